@@ -1,0 +1,352 @@
+//! Dataset files: the features of many clips at 30 fps, a deterministic train/validation split
+//! by clip, and the normalisation statistics of the training split.
+//!
+//! Format (little endian), version 1:
+//! ```text
+//! magic  b"TEDIDSET"
+//! u32    format version
+//! u64    header length in bytes, then the header as JSON (DatasetHeader)
+//! u64    number of f32 values, then the raw (not normalised) features, frame-major
+//! u32    CRC-32 (IEEE) of every byte before it
+//! ```
+
+use crate::features::{self, FeatureMirror, Normalization, RootStart};
+use crate::skeleton::{Motion, Skeleton, MODEL_FPS};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+pub const MAGIC: &[u8; 8] = b"TEDIDSET";
+pub const VERSION: u32 = 1;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    Train,
+    Val,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ClipEntry {
+    /// Path relative to the dataset's source folder.
+    pub name: String,
+    pub split: Split,
+    /// Clips sharing a group always land on the same side (dance partners).
+    pub group: String,
+    /// First frame of this clip in the data.
+    pub start: usize,
+    pub frames: usize,
+    /// Where the clip starts in the world (to put decoded motion back in place).
+    pub root_start: [f64; 3],
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DatasetHeader {
+    pub profile: String,
+    pub fps: f64,
+    pub channels: usize,
+    pub channel_names: Vec<String>,
+    pub contact_speed_threshold: f64,
+    pub skeleton: Skeleton,
+    pub clips: Vec<ClipEntry>,
+    /// Statistics of the training split.
+    pub normalization: Normalization,
+    pub mirror: FeatureMirror,
+    /// Clips of the source folder that were not used, with the reason.
+    pub skipped: Vec<(String, String)>,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Dataset {
+    pub header: DatasetHeader,
+    /// Raw features, `frames * channels`.
+    pub data: Vec<f32>,
+}
+
+#[derive(Debug)]
+pub struct DatasetError(pub String);
+
+impl std::fmt::Display for DatasetError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "dataset: {}", self.0)
+    }
+}
+impl std::error::Error for DatasetError {}
+
+fn derr<T>(m: impl Into<String>) -> Result<T, DatasetError> {
+    Err(DatasetError(m.into()))
+}
+
+/// The clip group used by the split. CMU salsa clips n and n + 15 (n = 1..15) are the two
+/// partners of one dance and share a group; every other clip is its own group.
+pub fn group_key(rel_path: &str) -> String {
+    let p = Path::new(rel_path);
+    let stem = p.file_stem().and_then(|s| s.to_str()).unwrap_or(rel_path);
+    let parent = p.parent().and_then(|s| s.to_str()).unwrap_or("");
+    if parent.rsplit('/').next() == Some("salsa") {
+        if let Ok(n) = stem.parse::<u32>() {
+            if (1..=30).contains(&n) {
+                return format!("{parent}/pair{:02}", (n - 1) % 15 + 1);
+            }
+        }
+    }
+    rel_path.to_string()
+}
+
+fn fnv1a(s: &str) -> u64 {
+    s.bytes()
+        .fold(0xcbf29ce484222325u64, |h, b| (h ^ b as u64).wrapping_mul(0x100000001b3))
+}
+
+/// Deterministic split: within each folder (stratum), groups are ordered by a hash of their
+/// name and moved to validation until the folder's validation frames reach `val_fraction`.
+/// A folder with a single group stays in training.
+pub fn assign_splits(clips: &mut [ClipEntry], val_fraction: f64) {
+    let mut strata: Vec<String> = clips.iter().map(|c| stratum(&c.name)).collect();
+    strata.sort();
+    strata.dedup();
+    for s in strata {
+        let mut groups: Vec<(u64, String, usize)> = Vec::new();
+        let mut total = 0usize;
+        for c in clips.iter().filter(|c| stratum(&c.name) == s) {
+            total += c.frames;
+            match groups.iter_mut().find(|g| g.1 == c.group) {
+                Some(g) => g.2 += c.frames,
+                None => groups.push((fnv1a(&c.group), c.group.clone(), c.frames)),
+            }
+        }
+        groups.sort();
+        let mut val_groups = Vec::new();
+        let mut val_frames = 0usize;
+        for g in &groups {
+            if groups.len() - val_groups.len() <= 1 || val_frames as f64 >= val_fraction * total as f64 {
+                break;
+            }
+            val_frames += g.2;
+            val_groups.push(g.1.clone());
+        }
+        for c in clips.iter_mut().filter(|c| stratum(&c.name) == s) {
+            c.split = if val_groups.contains(&c.group) {
+                Split::Val
+            } else {
+                Split::Train
+            };
+        }
+    }
+}
+
+fn stratum(name: &str) -> String {
+    Path::new(name)
+        .parent()
+        .and_then(|p| p.to_str())
+        .unwrap_or("")
+        .to_string()
+}
+
+/// Every `.bvh` below `dir`, sorted, as (relative name, path).
+pub fn find_bvh_files(dir: &Path) -> Result<Vec<(String, std::path::PathBuf)>, DatasetError> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let entries = std::fs::read_dir(&d).map_err(|e| DatasetError(format!("cannot list {}: {e}", d.display())))?;
+        for e in entries {
+            let e = e.map_err(|e| DatasetError(format!("cannot list {}: {e}", d.display())))?;
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.extension().is_some_and(|x| x.eq_ignore_ascii_case("bvh")) {
+                let rel = p.strip_prefix(dir).unwrap_or(&p).to_string_lossy().replace('\\', "/");
+                out.push((rel, p));
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// A clip ready to go into a dataset.
+pub struct PreparedClip {
+    pub name: String,
+    pub skeleton: Skeleton,
+    pub motion: Motion,
+}
+
+/// Builds a dataset from prepared clips (all on one skeleton topology). Clips shorter than
+/// `min_frames` are skipped and listed in `header.skipped`.
+pub fn build(
+    clips: Vec<PreparedClip>,
+    mut skipped: Vec<(String, String)>,
+    val_fraction: f64,
+    min_frames: usize,
+) -> Result<Dataset, DatasetError> {
+    let mut reference: Option<Skeleton> = None;
+    let mut entries = Vec::new();
+    let mut data = Vec::new();
+    for c in clips {
+        if c.motion.num_frames() < min_frames {
+            skipped.push((
+                c.name.clone(),
+                format!("{} frames at 30 fps, fewer than {min_frames}", c.motion.num_frames()),
+            ));
+            continue;
+        }
+        match &reference {
+            None => reference = Some(c.skeleton.clone()),
+            Some(r) => {
+                let names = |s: &Skeleton| s.joints.iter().map(|j| (j.name.clone(), j.parent)).collect::<Vec<_>>();
+                if names(r) != names(&c.skeleton) {
+                    return derr(format!(
+                        "{}: skeleton differs from the first clip's ({} vs {})",
+                        c.name, c.skeleton.profile, r.profile
+                    ));
+                }
+            }
+        }
+        // Encode on the clip's own skeleton (its own bone lengths), so positions are exact.
+        let (f, start): (Vec<f32>, RootStart) = features::encode(&c.skeleton, &c.motion);
+        entries.push(ClipEntry {
+            group: group_key(&c.name),
+            name: c.name,
+            split: Split::Train,
+            start: data.len() / features::layout(&c.skeleton).channels(),
+            frames: c.motion.num_frames(),
+            root_start: [start.heading, start.x, start.z],
+        });
+        data.extend(f);
+    }
+    let Some(skeleton) = reference else {
+        return derr("no usable clips");
+    };
+    assign_splits(&mut entries, val_fraction);
+    let layout = features::layout(&skeleton);
+    let c = layout.channels();
+    let train_rows = entries
+        .iter()
+        .filter(|e| e.split == Split::Train)
+        .flat_map(|e| (e.start..e.start + e.frames).map(|f| &data[f * c..(f + 1) * c]));
+    let normalization = Normalization::from_frames(layout, train_rows);
+    skipped.sort();
+    let header = DatasetHeader {
+        profile: skeleton.profile.clone(),
+        fps: MODEL_FPS,
+        channels: c,
+        channel_names: features::channel_names(&skeleton),
+        contact_speed_threshold: features::CONTACT_SPEED_THRESHOLD,
+        mirror: FeatureMirror::new(&skeleton),
+        skeleton,
+        clips: entries,
+        normalization,
+        skipped,
+    };
+    Ok(Dataset { header, data })
+}
+
+struct Reader<'a> {
+    bytes: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], DatasetError> {
+        match self.pos.checked_add(n).filter(|&e| e <= self.bytes.len()) {
+            Some(e) => {
+                let s = &self.bytes[self.pos..e];
+                self.pos = e;
+                Ok(s)
+            }
+            None => derr(format!(
+                "truncated: {what} needs {n} bytes at offset {}, file has {}",
+                self.pos,
+                self.bytes.len()
+            )),
+        }
+    }
+}
+
+impl Dataset {
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let header = serde_json::to_vec(&self.header).unwrap_or_default();
+        let mut out = Vec::with_capacity(32 + header.len() + self.data.len() * 4);
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&VERSION.to_le_bytes());
+        out.extend_from_slice(&(header.len() as u64).to_le_bytes());
+        out.extend_from_slice(&header);
+        out.extend_from_slice(&(self.data.len() as u64).to_le_bytes());
+        for v in &self.data {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        let crc = crc32fast::hash(&out);
+        out.extend_from_slice(&crc.to_le_bytes());
+        out
+    }
+
+    pub fn from_bytes(bytes: &[u8]) -> Result<Dataset, DatasetError> {
+        let mut reader = Reader { bytes, pos: 0 };
+        if reader.take(8, "magic")? != MAGIC {
+            return derr("not a TEDi dataset file (bad magic)");
+        }
+        let version = u32::from_le_bytes(reader.take(4, "version")?.try_into().unwrap_or([0; 4]));
+        if version != VERSION {
+            return derr(format!("format version {version}, this build reads version {VERSION}"));
+        }
+        let hlen = u64::from_le_bytes(reader.take(8, "header length")?.try_into().unwrap_or([0; 8]));
+        let hlen = usize::try_from(hlen).map_err(|_| DatasetError("header length too large".into()))?;
+        let header: DatasetHeader = serde_json::from_slice(reader.take(hlen, "header")?)
+            .map_err(|e| DatasetError(format!("bad header: {e}")))?;
+        let n = u64::from_le_bytes(reader.take(8, "data length")?.try_into().unwrap_or([0; 8]));
+        let nbytes = usize::try_from(n)
+            .ok()
+            .and_then(|n| n.checked_mul(4))
+            .ok_or_else(|| DatasetError("data length too large".into()))?;
+        let raw = reader.take(nbytes, "feature data")?;
+        let data: Vec<f32> = raw
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        let body_len = reader.pos;
+        let crc = u32::from_le_bytes(reader.take(4, "CRC")?.try_into().unwrap_or([0; 4]));
+        if reader.pos != bytes.len() {
+            return derr(format!("{} unexpected bytes after the CRC", bytes.len() - reader.pos));
+        }
+        if crc32fast::hash(&bytes[..body_len]) != crc {
+            return derr("CRC mismatch: the file is corrupted");
+        }
+        let c = header.channels;
+        if c == 0 || data.len() % c != 0 || c != features::layout(&header.skeleton).channels() {
+            return derr(format!("{} values do not form frames of {} channels", data.len(), c));
+        }
+        let frames = data.len() / c;
+        for e in &header.clips {
+            if e.start.checked_add(e.frames).is_none_or(|end| end > frames) {
+                return derr(format!("clip '{}' runs past the data ({} frames)", e.name, frames));
+            }
+        }
+        if header.normalization.mean.len() != c || header.normalization.std.len() != c {
+            return derr("normalisation statistics do not match the channel count");
+        }
+        Ok(Dataset { header, data })
+    }
+
+    pub fn save(&self, path: &Path) -> Result<(), DatasetError> {
+        // Write to a temporary name first so an interrupted run never leaves half a file.
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, self.to_bytes())
+            .map_err(|e| DatasetError(format!("cannot write {}: {e}", tmp.display())))?;
+        std::fs::rename(&tmp, path).map_err(|e| DatasetError(format!("cannot rename to {}: {e}", path.display())))
+    }
+
+    pub fn load(path: &Path) -> Result<Dataset, DatasetError> {
+        let bytes = std::fs::read(path).map_err(|e| DatasetError(format!("cannot read {}: {e}", path.display())))?;
+        Dataset::from_bytes(&bytes).map_err(|e| DatasetError(format!("{}: {}", path.display(), e.0)))
+    }
+
+    pub fn clip_features(&self, clip: &ClipEntry) -> &[f32] {
+        let c = self.header.channels;
+        &self.data[clip.start * c..(clip.start + clip.frames) * c]
+    }
+
+    /// Counts per split: (clips, frames).
+    pub fn split_counts(&self, split: Split) -> (usize, usize) {
+        let it = self.header.clips.iter().filter(|c| c.split == split);
+        (it.clone().count(), it.map(|c| c.frames).sum())
+    }
+}

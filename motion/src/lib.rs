@@ -1,0 +1,64 @@
+//! `tedi-motion`: the std-side motion pipeline shared by the host simulator and the weights
+//! tool. BVH in and out ([`bvh`]), skeleton profiles, forward kinematics, resampling and
+//! mirroring ([`skeleton`]), TEDi's per-frame features and their statistics ([`features`]),
+//! dataset files ([`dataset`]) and stick-figure pictures ([`render`]).
+
+pub mod bvh;
+pub mod dataset;
+pub mod features;
+pub mod math;
+pub mod render;
+pub mod roundtrip;
+pub mod skeleton;
+
+pub use bvh::{Bvh, BvhError};
+pub use skeleton::{Motion, Profile, Skeleton};
+
+use std::path::Path;
+
+/// A clip loaded from disk, converted to the model frame rate.
+#[derive(Clone, Debug)]
+pub struct Clip {
+    pub skeleton: Skeleton,
+    /// At [`skeleton::MODEL_FPS`].
+    pub motion: Motion,
+    /// The file as parsed (source rate, all joints), for reference measurements.
+    pub source: Bvh,
+}
+
+/// Errors of file-level operations, each naming the file.
+#[derive(Debug)]
+pub struct LoadError {
+    pub path: String,
+    pub message: String,
+}
+
+impl std::fmt::Display for LoadError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {}", self.path, self.message)
+    }
+}
+impl std::error::Error for LoadError {}
+
+/// Reads a BVH file, detects its profile, builds the model skeleton and resamples to 30 fps.
+pub fn load_clip(path: &Path) -> Result<Clip, LoadError> {
+    let le = |m: String| LoadError {
+        path: path.display().to_string(),
+        message: m,
+    };
+    let text = std::fs::read_to_string(path).map_err(|e| le(format!("cannot read: {e}")))?;
+    clip_from_text(&text).map_err(le)
+}
+
+/// As [`load_clip`] for text already in memory.
+pub fn clip_from_text(text: &str) -> Result<Clip, String> {
+    let bvh = Bvh::parse(text).map_err(|e| e.to_string())?;
+    let profile = Profile::detect(&bvh).map_err(|e| e.to_string())?;
+    let (skeleton, motion) = Skeleton::from_bvh(&bvh, profile).map_err(|e| e.to_string())?;
+    let motion = skeleton::resample(&motion, skeleton::MODEL_FPS);
+    Ok(Clip {
+        skeleton,
+        motion,
+        source: bvh,
+    })
+}

@@ -1,0 +1,387 @@
+//! `tedi-weights`: data preparation (and later training, quantisation and evaluation) for TEDi.
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use tedi_motion::dataset::{self, Dataset, PreparedClip, Split};
+use tedi_motion::features;
+use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
+use tedi_motion::roundtrip;
+
+#[derive(Parser)]
+#[command(name = "tedi-weights", version, about = "TEDi data preparation and model tools")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Build a dataset file from a folder of BVH files (features at 30 fps, split, statistics).
+    Dataset {
+        /// Folder searched recursively for .bvh files.
+        #[arg(long)]
+        input: PathBuf,
+        /// Output dataset file (e.g. data/cmu-dance.tedids).
+        #[arg(long)]
+        output: PathBuf,
+        /// Fraction of frames (per sub-folder) held out for validation.
+        #[arg(long, default_value_t = 0.1)]
+        val_fraction: f64,
+        /// Clips with fewer frames at 30 fps are skipped (and listed).
+        #[arg(long, default_value_t = 30)]
+        min_frames: usize,
+    },
+    /// Print the summary of a dataset file.
+    Summary { dataset: PathBuf },
+    /// Measure the BVH -> features -> BVH round trip (joint-position error in metres).
+    Roundtrip {
+        /// BVH files or folders.
+        inputs: Vec<PathBuf>,
+        /// Use only every n-th file of each folder (sorted), for a quick sample.
+        #[arg(long, default_value_t = 1)]
+        every: usize,
+        /// Also write the report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Render a BVH as a stick-figure filmstrip PNG; with --roundtrip a second row shows the
+    /// decoded round trip.
+    Render {
+        input: PathBuf,
+        #[arg(long)]
+        output: PathBuf,
+        #[arg(long, default_value_t = 8)]
+        panels: usize,
+        /// First and last 30 fps frame to show (default: the whole clip).
+        #[arg(long)]
+        start: Option<usize>,
+        #[arg(long)]
+        end: Option<usize>,
+        #[arg(long)]
+        roundtrip: bool,
+    },
+    /// Histogram of contact-point speeds at 30 fps (to tune the contact threshold).
+    ContactStats {
+        inputs: Vec<PathBuf>,
+        #[arg(long, default_value_t = 1)]
+        every: usize,
+    },
+}
+
+fn main() {
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn collect_files(inputs: &[PathBuf], every: usize) -> Result<Vec<(String, PathBuf)>> {
+    if inputs.is_empty() {
+        bail!("no input files or folders given");
+    }
+    let every = every.max(1);
+    let mut out = Vec::new();
+    for i in inputs {
+        if i.is_dir() {
+            let files = dataset::find_bvh_files(i)?;
+            out.extend(files.into_iter().step_by(every));
+        } else if i.is_file() {
+            out.push((i.display().to_string(), i.clone()));
+        } else {
+            bail!("{} is neither a file nor a folder", i.display());
+        }
+    }
+    Ok(out)
+}
+
+fn progress(n: usize, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(n as u64);
+    pb.set_style(
+        ProgressStyle::with_template("{msg:>10} [{bar:40}] {pos}/{len} {elapsed_precise} eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    pb.set_message(what.to_string());
+    pb
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Dataset {
+            input,
+            output,
+            val_fraction,
+            min_frames,
+        } => {
+            if !(0.0..1.0).contains(&val_fraction) {
+                bail!("--val-fraction must be in [0, 1), got {val_fraction}");
+            }
+            let files = dataset::find_bvh_files(&input)?;
+            if files.is_empty() {
+                bail!("no .bvh files under {}", input.display());
+            }
+            let pb = progress(files.len(), "reading");
+            let mut clips = Vec::new();
+            let mut skipped = Vec::new();
+            for (name, path) in &files {
+                pb.inc(1);
+                match tedi_motion::load_clip(path) {
+                    Ok(c) => clips.push(PreparedClip {
+                        name: name.clone(),
+                        skeleton: c.skeleton,
+                        motion: c.motion,
+                    }),
+                    Err(e) => bail!("{e}"),
+                }
+                let _ = &mut skipped;
+            }
+            pb.finish_and_clear();
+            let ds = dataset::build(clips, skipped, val_fraction, min_frames)?;
+            if let Some(parent) = output.parent().filter(|p| !p.as_os_str().is_empty()) {
+                std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+            }
+            ds.save(&output)?;
+            print_summary(&ds, &output);
+        }
+        Command::Summary { dataset } => {
+            let ds = Dataset::load(&dataset)?;
+            print_summary(&ds, &dataset);
+        }
+        Command::Roundtrip { inputs, every, json } => {
+            let files = collect_files(&inputs, every)?;
+            let pb = progress(files.len(), "roundtrip");
+            let mut rows = Vec::new();
+            for (name, path) in &files {
+                let clip = tedi_motion::load_clip(path)?;
+                let (r, _) = roundtrip::round_trip(&clip).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+                rows.push((name.clone(), r));
+                pb.inc(1);
+            }
+            pb.finish_and_clear();
+            let mut total = 0.0;
+            let mut count = 0usize;
+            let mut worst: f64 = 0.0;
+            for (name, r) in &rows {
+                println!(
+                    "{name:50} {:5} frames  mean {:.3e} m  max {:.3e} m",
+                    r.frames, r.mean_m, r.max_m
+                );
+                total += r.mean_m * (r.frames * r.joints) as f64;
+                count += r.frames * r.joints;
+                worst = worst.max(r.max_m);
+            }
+            let mean = total / count.max(1) as f64;
+            println!(
+                "{} clips: mean {:.3e} m, max {:.3e} m over all 30 fps frames and model joints",
+                rows.len(),
+                mean,
+                worst
+            );
+            if let Some(j) = json {
+                let v = serde_json::json!({
+                    "clips": rows.iter().map(|(n, r)| serde_json::json!({"name": n, "result": r})).collect::<Vec<_>>(),
+                    "mean_m": mean, "max_m": worst,
+                });
+                std::fs::write(&j, serde_json::to_string_pretty(&v)?)
+                    .with_context(|| format!("writing {}", j.display()))?;
+            }
+        }
+        Command::Render {
+            input,
+            output,
+            panels,
+            start,
+            end,
+            roundtrip: with_rt,
+        } => {
+            let clip = tedi_motion::load_clip(&input)?;
+            let n = clip.motion.num_frames();
+            let (s, e) = (start.unwrap_or(0), end.map_or(n, |e| (e + 1).min(n)));
+            if s >= e {
+                bail!("empty frame range {s}..{e} (clip has {n} frames at 30 fps)");
+            }
+            let skel = &clip.skeleton;
+            let (feat, rs) = features::encode(skel, &clip.motion);
+            let contacts = contact_flags(skel, &feat, s, e);
+            let original = clip.motion.slice(s, e);
+            let decoded = features::decode(skel, &feat, clip.motion.fps, rs).slice(s, e);
+            let mut rows = vec![StripRow {
+                skeleton: skel,
+                motion: &original,
+                contacts: Some(contacts.clone()),
+            }];
+            if with_rt {
+                rows.push(StripRow {
+                    skeleton: skel,
+                    motion: &decoded,
+                    contacts: Some(contacts),
+                });
+            }
+            let png = filmstrip_png(
+                &rows,
+                &FilmstripOptions {
+                    panels,
+                    ..Default::default()
+                },
+            )?;
+            std::fs::write(&output, png).with_context(|| format!("writing {}", output.display()))?;
+            println!(
+                "wrote {} ({} rows, {panels} panels, frames {s}..{})",
+                output.display(),
+                rows.len(),
+                e - 1
+            );
+        }
+        Command::ContactStats { inputs, every } => {
+            let files = collect_files(&inputs, every)?;
+            contact_stats(&files)?;
+        }
+    }
+    Ok(())
+}
+
+/// Contact labels of frames `s..e` as booleans.
+fn contact_flags(skel: &tedi_motion::Skeleton, feat: &[f32], s: usize, e: usize) -> Vec<Vec<bool>> {
+    let l = features::layout(skel);
+    let c = l.channels();
+    (s..e)
+        .map(|t| {
+            (0..l.contacts)
+                .map(|k| feat[t * c + l.contact_labels() + k] > 0.5)
+                .collect()
+        })
+        .collect()
+}
+
+fn print_summary(ds: &Dataset, path: &Path) {
+    let h = &ds.header;
+    let frames = ds.data.len() / h.channels.max(1);
+    let (tc, tf) = ds.split_counts(Split::Train);
+    let (vc, vf) = ds.split_counts(Split::Val);
+    let size = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
+    println!("dataset {} ({:.1} MB)", path.display(), size as f64 / 1e6);
+    println!(
+        "  profile     {} ({} joints, {} contact points)",
+        h.profile,
+        h.skeleton.num_joints(),
+        h.skeleton.contacts.len()
+    );
+    println!(
+        "  channels    {} = 4 root + {}x3 positions + {}x3 velocities + {}x6 rotations + {} contacts",
+        h.channels,
+        h.skeleton.num_joints(),
+        h.skeleton.num_joints(),
+        h.skeleton.num_joints(),
+        h.skeleton.contacts.len()
+    );
+    println!(
+        "  clips       {} ({} train, {} validation), {} skipped",
+        h.clips.len(),
+        tc,
+        vc,
+        h.skipped.len()
+    );
+    println!(
+        "  frames      {} at {} fps = {:.2} min ({} train = {:.2} min, {} validation = {:.2} min)",
+        frames,
+        h.fps,
+        frames as f64 / h.fps / 60.0,
+        tf,
+        tf as f64 / h.fps / 60.0,
+        vf,
+        vf as f64 / h.fps / 60.0
+    );
+    let l = features::layout(&h.skeleton);
+    let c = h.channels;
+    let rate = |k: usize| {
+        let on = (0..frames)
+            .filter(|&f| ds.data[f * c + l.contact_labels() + k] > 0.5)
+            .count();
+        100.0 * on as f64 / frames.max(1) as f64
+    };
+    let rates: Vec<String> = h
+        .skeleton
+        .contacts
+        .iter()
+        .enumerate()
+        .map(|(k, p)| format!("{} {:.0}%", p.name, rate(k)))
+        .collect();
+    println!(
+        "  contacts    below {} m/s: {}",
+        h.contact_speed_threshold,
+        rates.join(", ")
+    );
+    let val: Vec<&str> = h
+        .clips
+        .iter()
+        .filter(|c| c.split == Split::Val)
+        .map(|c| c.name.as_str())
+        .collect();
+    println!("  validation  {}", val.join(" "));
+    for (n, why) in &h.skipped {
+        println!("  skipped     {n}: {why}");
+    }
+}
+
+/// Speed histogram of the contact points and agreement of speed thresholds with a height proxy
+/// ("near the floor": within 5 cm of that point's 5th-percentile height in the clip).
+fn contact_stats(files: &[(String, PathBuf)]) -> Result<()> {
+    let mut hist = [0usize; 21];
+    let thresholds: Vec<f64> = (1..=20).map(|i| i as f64 * 0.05).collect();
+    // Per threshold: true positives, false positives, false negatives.
+    let mut tally = vec![(0usize, 0usize, 0usize); thresholds.len()];
+    let mut total = 0usize;
+    for (_, path) in files {
+        let clip = tedi_motion::load_clip(path)?;
+        let skel = &clip.skeleton;
+        let pts: Vec<Vec<tedi_motion::math::Vec3>> = (0..clip.motion.num_frames())
+            .map(|f| skel.contact_positions(&skel.forward_kinematics(&clip.motion, f)))
+            .collect();
+        for k in 0..skel.contacts.len() {
+            let mut heights: Vec<f64> = pts.iter().map(|p| p[k].y).collect();
+            heights.sort_by(f64::total_cmp);
+            let floor = heights.get(heights.len() / 20).copied().unwrap_or(0.0);
+            for f in 1..pts.len() {
+                let v = pts[f][k].distance(pts[f - 1][k]) * clip.motion.fps;
+                hist[((v / 0.05) as usize).min(20)] += 1;
+                total += 1;
+                let near = pts[f][k].y < floor + 0.05;
+                for (t, th) in tally.iter_mut().zip(&thresholds) {
+                    match (v < *th, near) {
+                        (true, true) => t.0 += 1,
+                        (true, false) => t.1 += 1,
+                        (false, true) => t.2 += 1,
+                        _ => {}
+                    }
+                }
+            }
+        }
+    }
+    println!(
+        "contact-point speed at 30 fps over {} files ({total} samples); threshold in use: {} m/s",
+        files.len(),
+        features::CONTACT_SPEED_THRESHOLD
+    );
+    let peak = hist.iter().copied().max().unwrap_or(1).max(1);
+    for (i, h) in hist.iter().enumerate() {
+        let label = if i == 20 {
+            ">=1.00".to_string()
+        } else {
+            format!("{:.2}-{:.2}", i as f64 * 0.05, (i + 1) as f64 * 0.05)
+        };
+        println!(
+            "{label:>10} m/s {:6.2}% {}",
+            100.0 * *h as f64 / total.max(1) as f64,
+            "#".repeat(60 * h / peak)
+        );
+    }
+    println!("threshold  precision  recall  F1   (against 'within 5 cm of the floor')");
+    for (t, th) in tally.iter().zip(&thresholds) {
+        let p = t.0 as f64 / (t.0 + t.1).max(1) as f64;
+        let r = t.0 as f64 / (t.0 + t.2).max(1) as f64;
+        println!("{th:9.2}  {p:9.3}  {r:6.3}  {:.3}", 2.0 * p * r / (p + r).max(1e-12));
+    }
+    Ok(())
+}
