@@ -62,6 +62,85 @@ enum Command {
         #[arg(long)]
         roundtrip: bool,
     },
+    /// Train (or resume) a TEDi model from a config and a dataset file.
+    Train {
+        #[arg(long)]
+        config: PathBuf,
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Output folder: checkpoint/, log.csv, ema.safetensors.
+        #[arg(long)]
+        out: PathBuf,
+        /// Continue from out/checkpoint if present.
+        #[arg(long)]
+        resume: bool,
+        /// Stop after this many steps in this run.
+        #[arg(long)]
+        max_steps: Option<usize>,
+    },
+    /// Parameters and multiply-accumulates of a model config.
+    Inspect {
+        #[arg(long)]
+        config: PathBuf,
+        /// Feature channels (260 for the cmu-dance skeleton).
+        #[arg(long, default_value_t = 260)]
+        channels: usize,
+    },
+    /// Package a training run as a model folder (weights, config, meta, primers, log, loss plot).
+    ExportModel {
+        #[arg(long)]
+        run: PathBuf,
+        #[arg(long)]
+        dataset: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of validation clips to store as primers.
+        #[arg(long, default_value_t = 4)]
+        primers: usize,
+        #[arg(long)]
+        licence: String,
+        /// The command line that trained the run (recorded in meta.json).
+        #[arg(long)]
+        provenance: String,
+    },
+    /// Stream motion from a model folder with the float sampler and write it as BVH.
+    Sample {
+        #[arg(long)]
+        model: PathBuf,
+        #[arg(long, default_value_t = 1000)]
+        frames: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Bundled primer name or a BVH file (default: the first bundled primer).
+        #[arg(long)]
+        primer: Option<String>,
+        /// Inference schedule index into the config's `inference` list.
+        #[arg(long, default_value_t = 0)]
+        schedule: usize,
+        /// Guide clips, `file.bvh@FRAME` (several allowed).
+        #[arg(long)]
+        guide: Vec<String>,
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write a filmstrip PNG.
+        #[arg(long)]
+        png: Option<PathBuf>,
+    },
+    /// Quality metrics of a model against validation data: JSON, Markdown and PNG plots.
+    Eval {
+        #[arg(long)]
+        model: PathBuf,
+        #[arg(long)]
+        dataset: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 5000)]
+        frames: usize,
+        #[arg(long, default_value_t = 4)]
+        rollouts: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Histogram of contact-point speeds at 30 fps (to tune the contact threshold).
     ContactStats {
         inputs: Vec<PathBuf>,
@@ -233,6 +312,73 @@ fn run(cli: Cli) -> Result<()> {
                 rows.len(),
                 e - 1
             );
+        }
+        Command::Train {
+            config,
+            dataset,
+            out,
+            resume,
+            max_steps,
+        } => {
+            let cfg = tedi_weights::config::Config::load(&config)?;
+            let ds = Dataset::load(&dataset)?;
+            std::fs::create_dir_all(&out)?;
+            std::fs::copy(&config, out.join("config.json")).context("copying the config")?;
+            let opts = tedi_weights::train::TrainOptions {
+                out,
+                resume,
+                max_steps_this_run: max_steps,
+            };
+            tedi_weights::train::train(&cfg, &ds, &opts)?;
+            println!("training done");
+        }
+        Command::Inspect { config, channels } => {
+            let cfg = tedi_weights::config::Config::load(&config)?;
+            let device = burn::prelude::Device::flex();
+            let model = tedi_weights::model::Tedi::new(&cfg.model, channels, &device);
+            let report = tedi_weights::inspect::count(&model, &cfg, channels);
+            print!("{report}");
+        }
+        Command::ExportModel {
+            run,
+            dataset,
+            out,
+            primers,
+            licence,
+            provenance,
+        } => {
+            tedi_weights::report::export_model(&run, &dataset, &out, primers, &licence, &provenance)?;
+        }
+        Command::Sample {
+            model,
+            frames,
+            seed,
+            primer,
+            schedule,
+            guide,
+            out,
+            png,
+        } => {
+            tedi_weights::report::sample(
+                &model,
+                frames,
+                seed,
+                primer.as_deref(),
+                schedule,
+                &guide,
+                &out,
+                png.as_deref(),
+            )?;
+        }
+        Command::Eval {
+            model,
+            dataset,
+            out,
+            frames,
+            rollouts,
+            seed,
+        } => {
+            tedi_weights::report::eval(&model, &dataset, &out, frames, rollouts, seed)?;
         }
         Command::ContactStats { inputs, every } => {
             let files = collect_files(&inputs, every)?;

@@ -1,0 +1,173 @@
+//! The one config file of a model: network shape, diffusion schedule, inference schedules,
+//! losses and training settings (JSON).
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub model: ModelConfig,
+    pub diffusion: DiffusionConfig,
+    /// Buffer layouts used at inference; the ramp branch of training draws from these.
+    pub inference: Vec<InferenceSchedule>,
+    pub loss: LossConfig,
+    pub train: TrainConfig,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Frames in the network's window (= the motion buffer).
+    pub window: usize,
+    /// Channel width at each resolution; level l works on window / 2^l frames.
+    pub widths: Vec<usize>,
+    /// Residual blocks per level on the way down (the way up has the same count).
+    pub blocks: usize,
+    /// Residual blocks at the lowest resolution.
+    pub mid_blocks: usize,
+    pub groups: usize,
+    /// Sinusoidal noise-level features, and the width of the embedding MLP.
+    pub level_features: usize,
+    pub embed_width: usize,
+    /// Kernel sizes of the input and output projections (1 or 3).
+    pub in_kernel: usize,
+    pub out_kernel: usize,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DiffusionConfig {
+    /// Trained noise levels 1..=levels (level 0 is clean).
+    pub levels: usize,
+    /// Cosine schedule offset s (Nichol & Dhariwal 2021).
+    pub cosine_s: f64,
+    /// Probability of the i.i.d. random level vector (else a ramp from `inference`).
+    pub p_random: f64,
+}
+
+/// A motion buffer: `history` clean frames (level 0) followed by `slots` noisy blocks of
+/// `block` frames each; block j (1-based) sits at level round(j * levels / slots).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InferenceSchedule {
+    pub history: usize,
+    pub slots: usize,
+    pub block: usize,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LossConfig {
+    pub diff: f64,
+    pub pos: f64,
+    pub contact: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub batch: usize,
+    pub steps: usize,
+    pub lr: f64,
+    pub warmup: usize,
+    pub weight_decay: f64,
+    pub grad_clip: f64,
+    pub ema: f64,
+    pub seed: u64,
+    /// Left/right mirroring as augmentation (probability 1/2 per window).
+    pub mirror: bool,
+    pub checkpoint_every: usize,
+    pub log_every: usize,
+}
+
+impl InferenceSchedule {
+    pub fn frames(&self) -> usize {
+        self.history + self.slots * self.block
+    }
+
+    /// Level of each of the `frames()` buffer positions.
+    pub fn levels(&self, levels: usize) -> Vec<usize> {
+        let mut out = vec![0; self.history];
+        for j in 1..=self.slots {
+            let l = ((j * levels) as f64 / self.slots as f64).round() as usize;
+            out.extend(std::iter::repeat_n(l.clamp(1, levels), self.block));
+        }
+        out
+    }
+}
+
+impl Config {
+    pub fn load(path: &Path) -> Result<Config> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
+        let c: Config = serde_json::from_str(&text).with_context(|| format!("parsing config {}", path.display()))?;
+        c.validate().with_context(|| format!("config {}", path.display()))?;
+        Ok(c)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let m = &self.model;
+        if m.widths.is_empty() {
+            bail!("model.widths is empty");
+        }
+        let factor = 1usize << (m.widths.len() - 1);
+        if m.window == 0 || m.window % factor != 0 {
+            bail!(
+                "model.window {} must be a positive multiple of 2^(levels-1) = {factor}",
+                m.window
+            );
+        }
+        for w in &m.widths {
+            if *w == 0 || w % m.groups != 0 {
+                bail!("width {w} is not a positive multiple of groups {}", m.groups);
+            }
+        }
+        if !matches!(m.in_kernel, 1 | 3) || !matches!(m.out_kernel, 1 | 3) {
+            bail!("in_kernel and out_kernel must be 1 or 3");
+        }
+        if m.level_features % 2 != 0 || m.level_features == 0 {
+            bail!("level_features must be even and positive");
+        }
+        if self.diffusion.levels == 0 || !(0.0..=1.0).contains(&self.diffusion.p_random) {
+            bail!("diffusion.levels must be positive and p_random in [0, 1]");
+        }
+        if self.inference.is_empty() {
+            bail!("at least one inference schedule is needed");
+        }
+        for s in &self.inference {
+            if s.frames() != m.window || s.slots == 0 || s.block == 0 || s.slots > self.diffusion.levels {
+                bail!(
+                    "inference schedule {s:?} must fill the window ({} frames) with 1..={} slots",
+                    m.window,
+                    self.diffusion.levels
+                );
+            }
+        }
+        if self.train.batch == 0 || self.train.steps == 0 {
+            bail!("train.batch and train.steps must be positive");
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schedule_levels() {
+        let s = InferenceSchedule {
+            history: 2,
+            slots: 4,
+            block: 2,
+        };
+        assert_eq!(s.levels(8), vec![0, 0, 2, 2, 4, 4, 6, 6, 8, 8]);
+        let paper = InferenceSchedule {
+            history: 0,
+            slots: 5,
+            block: 1,
+        };
+        assert_eq!(paper.levels(5), vec![1, 2, 3, 4, 5]);
+    }
+}

@@ -1,0 +1,104 @@
+//! Cosine variance schedule, per-frame level vectors, forward noising and the DDPM posterior
+//! between any two levels (respacing).
+
+use crate::config::{Config, InferenceSchedule};
+use rand::Rng;
+
+/// `alpha_bar[t]` for t = 0..=levels, with `alpha_bar[0] = 1` (clean).
+#[derive(Clone, Debug)]
+pub struct Schedule {
+    pub alpha_bar: Vec<f64>,
+}
+
+impl Schedule {
+    /// Nichol & Dhariwal's cosine schedule: `f(t) = cos(((t/T + s) / (1 + s)) * pi/2)^2`,
+    /// `alpha_bar(t) = f(t) / f(0)`, with each step's beta clipped to 0.999.
+    pub fn cosine(levels: usize, s: f64) -> Schedule {
+        let f = |t: f64| {
+            (((t / levels as f64 + s) / (1.0 + s)) * std::f64::consts::FRAC_PI_2)
+                .cos()
+                .powi(2)
+        };
+        let mut alpha_bar = vec![1.0];
+        for t in 1..=levels {
+            let beta = (1.0 - f(t as f64) / f((t - 1) as f64)).min(0.999);
+            let prev = alpha_bar[t - 1];
+            alpha_bar.push(prev * (1.0 - beta));
+        }
+        Schedule { alpha_bar }
+    }
+
+    pub fn levels(&self) -> usize {
+        self.alpha_bar.len() - 1
+    }
+
+    /// Coefficients of `q(x_s | x_t, x0)` for s < t: mean `c0 * x0 + ct * x_t`, std `sigma`.
+    /// With s = t - 1 this is the usual DDPM posterior; larger gaps are the respaced one.
+    pub fn posterior(&self, t: usize, s: usize) -> (f64, f64, f64) {
+        let (at, as_) = (self.alpha_bar[t], self.alpha_bar[s]);
+        let a_ts = at / as_;
+        let beta_ts = 1.0 - a_ts;
+        let c0 = as_.sqrt() * beta_ts / (1.0 - at);
+        let ct = a_ts.sqrt() * (1.0 - as_) / (1.0 - at);
+        let var = if s == 0 {
+            0.0
+        } else {
+            beta_ts * (1.0 - as_) / (1.0 - at)
+        };
+        (c0, ct, var.sqrt())
+    }
+}
+
+/// The level vector of one training window: i.i.d. uniform levels in 0..=T with probability
+/// `p_random`, else the ramp of a uniformly chosen inference schedule.
+pub fn training_levels<R: Rng>(config: &Config, rng: &mut R) -> Vec<usize> {
+    let t = config.diffusion.levels;
+    let k = config.model.window;
+    if rng.random::<f64>() < config.diffusion.p_random {
+        (0..k).map(|_| rng.random_range(0..=t)).collect()
+    } else {
+        let s: &InferenceSchedule = &config.inference[rng.random_range(0..config.inference.len())];
+        s.levels(t)
+    }
+}
+
+/// Sinusoidal features of a level (transformer-style, base 10000), `n` values.
+pub fn level_features(level: usize, n: usize) -> Vec<f32> {
+    let half = n / 2;
+    let mut out = Vec::with_capacity(n);
+    for i in 0..half {
+        let freq = (-(10000f64.ln()) * i as f64 / half as f64).exp();
+        out.push((level as f64 * freq).sin() as f32);
+    }
+    for i in 0..half {
+        let freq = (-(10000f64.ln()) * i as f64 / half as f64).exp();
+        out.push((level as f64 * freq).cos() as f32);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cosine_schedule_is_monotone_and_ends_noisy() {
+        let s = Schedule::cosine(64, 0.008);
+        assert_eq!(s.alpha_bar[0], 1.0);
+        assert!(s.alpha_bar.windows(2).all(|w| w[1] < w[0]));
+        assert!(s.alpha_bar[64] < 1e-3);
+    }
+
+    #[test]
+    fn posterior_of_a_noise_free_chain_returns_x0() {
+        // If x_t = sqrt(ab_t) x0 exactly, the posterior mean is sqrt(ab_s) x0.
+        let s = Schedule::cosine(64, 0.008);
+        for (t, u) in [(10, 9), (40, 20), (64, 0)] {
+            let (c0, ct, _) = s.posterior(t, u);
+            let x0 = 0.7;
+            let xt = s.alpha_bar[t].sqrt() * x0;
+            assert!((c0 * x0 + ct * xt - s.alpha_bar[u].sqrt() * x0).abs() < 1e-12);
+        }
+        assert_eq!(s.posterior(5, 0).2, 0.0);
+    }
+}

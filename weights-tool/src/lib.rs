@@ -1,0 +1,13 @@
+//! Library side of `tedi-weights`: config, diffusion schedule, the burn model, losses, training.
+
+pub mod bundle;
+pub mod config;
+pub mod diffusion;
+pub mod eval;
+pub mod inspect;
+pub mod losses;
+pub mod model;
+pub mod plot;
+pub mod report;
+pub mod sampler;
+pub mod train;

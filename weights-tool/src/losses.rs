@@ -1,0 +1,193 @@
+//! The training losses of paper §3.3.1 as tensor code: x0 reconstruction (eq. 1), forward
+//! kinematics positions (eq. 4) and foot contact (eq. 5).
+//!
+//! Units: positions are compared in units of 10 cm and contact-point velocities in m/s, so the
+//! three terms have comparable magnitudes with weights near 1.
+
+use burn::prelude::*;
+use tedi_core::FeatureLayout;
+use tedi_motion::Skeleton;
+
+/// What the losses need of the skeleton and the normalisation, as tensors.
+#[derive(Clone, Debug)]
+pub struct LossContext {
+    pub layout: FeatureLayout,
+    pub parents: Vec<Option<usize>>,
+    pub offsets: Vec<[f32; 3]>,
+    /// (joint, offset in the joint's frame) of each contact point.
+    pub contacts: Vec<(usize, [f32; 3])>,
+    pub fps: f32,
+    /// [C] normalisation statistics.
+    pub mean: Vec<f32>,
+    pub std: Vec<f32>,
+}
+
+impl LossContext {
+    pub fn new(skel: &Skeleton, mean: &[f32], std: &[f32], fps: f64) -> LossContext {
+        let f3 = |a: [f64; 3]| [a[0] as f32, a[1] as f32, a[2] as f32];
+        LossContext {
+            layout: tedi_motion::features::layout(skel),
+            parents: skel.joints.iter().map(|j| j.parent).collect(),
+            offsets: skel.joints.iter().map(|j| f3(j.offset)).collect(),
+            contacts: skel.contacts.iter().map(|c| (c.joint, f3(c.offset))).collect(),
+            fps: fps as f32,
+            mean: mean.to_vec(),
+            std: std.to_vec(),
+        }
+    }
+}
+
+/// A rotation as its three columns, each [N, 3].
+#[derive(Clone)]
+struct Rot {
+    c: [Tensor<2>; 3],
+}
+
+impl Rot {
+    /// `R v` for a batch of vectors v [N, 3].
+    fn apply(&self, v: Tensor<2>) -> Tensor<2> {
+        let x = v.clone().narrow(1, 0, 1);
+        let y = v.clone().narrow(1, 1, 1);
+        let z = v.narrow(1, 2, 1);
+        self.c[0].clone() * x + self.c[1].clone() * y + self.c[2].clone() * z
+    }
+
+    /// `R o` for one constant offset.
+    fn apply_const(&self, o: [f32; 3]) -> Tensor<2> {
+        self.c[0].clone().mul_scalar(o[0]) + self.c[1].clone().mul_scalar(o[1]) + self.c[2].clone().mul_scalar(o[2])
+    }
+
+    fn compose(&self, local: &Rot) -> Rot {
+        Rot {
+            c: [
+                self.apply(local.c[0].clone()),
+                self.apply(local.c[1].clone()),
+                self.apply(local.c[2].clone()),
+            ],
+        }
+    }
+}
+
+fn normalize_rows(v: Tensor<2>) -> Tensor<2> {
+    let n = (v.clone() * v.clone()).sum_dim(1).add_scalar(1e-8).sqrt();
+    v / n
+}
+
+fn cross(a: Tensor<2>, b: Tensor<2>) -> Tensor<2> {
+    let g = |t: &Tensor<2>, i: usize| t.clone().narrow(1, i, 1);
+    let x = g(&a, 1) * g(&b, 2) - g(&a, 2) * g(&b, 1);
+    let y = g(&a, 2) * g(&b, 0) - g(&a, 0) * g(&b, 2);
+    let z = g(&a, 0) * g(&b, 1) - g(&a, 1) * g(&b, 0);
+    Tensor::cat(vec![x, y, z], 1)
+}
+
+/// 6D [N, 6] -> rotation by Gram–Schmidt (as in `Mat3::from_6d`).
+fn rot_from_6d(six: Tensor<2>) -> Rot {
+    let a = six.clone().narrow(1, 0, 3);
+    let b = six.narrow(1, 3, 3);
+    let c0 = normalize_rows(a);
+    let proj = (c0.clone() * b.clone()).sum_dim(1);
+    let c1 = normalize_rows(b - c0.clone() * proj);
+    let c2 = cross(c0.clone(), c1.clone());
+    Rot { c: [c0, c1, c2] }
+}
+
+/// Denormalised channels `[start, start + n)` of x [B, C, K], as [B, K, n].
+fn channels(ctx: &LossContext, x: &Tensor<3>, start: usize, n: usize) -> Tensor<3> {
+    // Constants follow the input's dtype, so the f64 gradient check stays in f64.
+    let opts = (&x.device(), x.dtype());
+    let mean = Tensor::<1>::from_data(TensorData::new(ctx.mean[start..start + n].to_vec(), [n]), opts);
+    let std = Tensor::<1>::from_data(TensorData::new(ctx.std[start..start + n].to_vec(), [n]), opts);
+    let part = x.clone().narrow(1, start, n).swap_dims(1, 2); // [B, K, n]
+    part * std.reshape([1, 1, n]) + mean.reshape([1, 1, n])
+}
+
+/// Root-space positions of every joint and contact point: [B*K, J + C, 3] as a list of [N, 3]
+/// tensors (joints first, then contact points), from the 6D rotations and the root height.
+pub fn root_space_positions(ctx: &LossContext, x: &Tensor<3>) -> Vec<Tensor<2>> {
+    let l = ctx.layout;
+    let [b, _, k] = x.dims();
+    let n = b * k;
+    let six = channels(ctx, x, l.rotations(), 6 * l.joints).reshape([n, l.joints, 6]);
+    let height = channels(ctx, x, 3, 1).reshape([n, 1]);
+    let zeros = height.zeros_like();
+    let root = Tensor::cat(vec![zeros.clone(), height, zeros], 1);
+    let mut rots: Vec<Rot> = Vec::with_capacity(l.joints);
+    let mut pos: Vec<Tensor<2>> = Vec::with_capacity(l.joints + ctx.contacts.len());
+    for j in 0..l.joints {
+        let local = rot_from_6d(six.clone().narrow(1, j, 1).reshape([n, 6]));
+        match ctx.parents[j] {
+            None => {
+                rots.push(local);
+                pos.push(root.clone());
+            }
+            Some(p) => {
+                let g = rots[p].compose(&local);
+                let pj = pos[p].clone() + rots[p].apply_const(ctx.offsets[j]);
+                rots.push(g);
+                pos.push(pj);
+            }
+        }
+    }
+    for &(j, o) in &ctx.contacts {
+        pos.push(pos[j].clone() + rots[j].apply_const(o));
+    }
+    pos
+}
+
+/// The three loss terms for predicted and true x0 (both normalised, [B, C, K]).
+pub struct Losses {
+    pub diff: Tensor<1>,
+    pub pos: Tensor<1>,
+    pub contact: Tensor<1>,
+}
+
+pub fn losses(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>) -> Losses {
+    let diff = (pred.clone() - target.clone()).powi_scalar(2).mean();
+    let pp = root_space_positions(ctx, pred);
+    let tp = root_space_positions(ctx, target);
+    let pos_err: Vec<Tensor<2>> = pp
+        .iter()
+        .zip(&tp)
+        .map(|(a, b)| (a.clone() - b.clone()).powi_scalar(2))
+        .collect();
+    let pos = Tensor::cat(pos_err, 1).mean().mul_scalar(100.0); // (m / 0.1 m)^2
+    let contact = contact_loss(ctx, pred, &pp);
+    Losses { diff, pos, contact }
+}
+
+/// Eq. 5: squared world velocity of each contact point, weighted by `s(L_hat)` with
+/// `s(x) = 1 / (1 + exp(-12 (x - 0.5)))` on the predicted label. The window's root trajectory
+/// is integrated from the predicted heading and displacement channels.
+pub fn contact_loss(ctx: &LossContext, pred: &Tensor<3>, positions: &[Tensor<2>]) -> Tensor<1> {
+    let l = ctx.layout;
+    let [b, _, k] = pred.dims();
+    let nc = ctx.contacts.len();
+    let w = channels(ctx, pred, 0, 1).reshape([b, k]);
+    let d = channels(ctx, pred, 1, 2); // [B, K, 2] heading-frame (x, z)
+    let theta = w.cumsum(1); // heading relative to the window's first frame
+    let (s, c) = (theta.clone().sin(), theta.cos());
+    let dx = d.clone().narrow(2, 0, 1).reshape([b, k]);
+    let dz = d.narrow(2, 1, 1).reshape([b, k]);
+    // Ry(theta) (x, z) = (c x + s z, -s x + c z).
+    let gx = (c.clone() * dx.clone() + s.clone() * dz.clone()).cumsum(1);
+    let gz = (c.clone() * dz - s.clone() * dx).cumsum(1);
+    let label = channels(ctx, pred, l.contact_labels(), nc); // [B, K, C]
+    let z = label.sub_scalar(0.5).mul_scalar(-12.0);
+    let weight = z.exp().add_scalar(1.0).recip();
+    let mut terms = Vec::with_capacity(nc);
+    for (ci, p) in positions[l.joints..].iter().enumerate() {
+        let p = p.clone().reshape([b, k, 3]);
+        let px = p.clone().narrow(2, 0, 1).reshape([b, k]);
+        let py = p.clone().narrow(2, 1, 1).reshape([b, k]);
+        let pz = p.narrow(2, 2, 1).reshape([b, k]);
+        let wx = c.clone() * px.clone() + s.clone() * pz.clone() + gx.clone();
+        let wz = c.clone() * pz - s.clone() * px + gz.clone();
+        let world = Tensor::stack::<3>(vec![wx, py, wz], 2); // [B, K, 3]
+        let vel = (world.clone().narrow(1, 1, k - 1) - world.narrow(1, 0, k - 1)).mul_scalar(ctx.fps);
+        let speed2 = vel.powi_scalar(2).sum_dim(2).reshape([b, k - 1]);
+        let wt = weight.clone().narrow(2, ci, 1).reshape([b, k]).narrow(1, 0, k - 1);
+        terms.push((speed2 * wt).mean());
+    }
+    Tensor::cat(terms, 0).mean()
+}

@@ -1,0 +1,401 @@
+//! The model-level commands: export a run as a model folder, sample, evaluate.
+
+use crate::bundle::{Bundle, Meta};
+use crate::eval::{self, MotionStats};
+use crate::plot::{line_plot, Series};
+use crate::sampler::{Guide, Sampler};
+use anyhow::{bail, Context, Result};
+use std::fmt::Write as _;
+use std::path::Path;
+use tedi_motion::dataset::{Dataset, Split};
+use tedi_motion::features::{self, RootStart};
+use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
+
+pub fn export_model(
+    run: &Path,
+    dataset: &Path,
+    out: &Path,
+    primers: usize,
+    licence: &str,
+    provenance: &str,
+) -> Result<()> {
+    let ds = Dataset::load(dataset)?;
+    let h = &ds.header;
+    std::fs::create_dir_all(out.join("primers"))?;
+    let config = crate::config::Config::load(&run.join("config.json"))?;
+    std::fs::copy(run.join("config.json"), out.join("config.json"))?;
+    let weights = if run.join("ema.safetensors").exists() {
+        run.join("ema.safetensors")
+    } else {
+        run.join("checkpoint/ema.safetensors")
+    };
+    std::fs::copy(&weights, out.join("ema.safetensors")).with_context(|| format!("copying {}", weights.display()))?;
+    std::fs::copy(run.join("log.csv"), out.join("log.csv"))?;
+    let meta = Meta {
+        profile: h.profile.clone(),
+        fps: h.fps,
+        channels: h.channels,
+        skeleton: h.skeleton.clone(),
+        normalization: h.normalization.clone(),
+        mirror: h.mirror.clone(),
+        licence: licence.to_string(),
+        provenance: provenance.to_string(),
+    };
+    std::fs::write(out.join("meta.json"), serde_json::to_string_pretty(&meta)?)?;
+    // Primers: the first frames of validation clips (never trained on), 3 windows long so
+    // they also serve as guides.
+    let len = 3 * config.model.window;
+    let mut written = 0;
+    for clip in h.clips.iter().filter(|c| c.split == Split::Val && c.frames >= len) {
+        if written == primers {
+            break;
+        }
+        let raw = &ds.clip_features(clip)[..len * h.channels];
+        let m = features::decode(&h.skeleton, raw, h.fps, RootStart::default());
+        let name = clip.name.trim_end_matches(".bvh").replace('/', "_");
+        std::fs::write(
+            out.join("primers").join(format!("{name}.bvh")),
+            h.skeleton.to_bvh(&m).write(),
+        )?;
+        written += 1;
+    }
+    // Loss plot from the log.
+    let log = std::fs::read_to_string(run.join("log.csv"))?;
+    let losses: Vec<f64> = log
+        .lines()
+        .skip(1)
+        .filter_map(|l| l.split(',').nth(2)?.parse().ok())
+        .collect();
+    let ymax = losses.iter().copied().fold(0.0, f64::max);
+    if let Some(png) = line_plot(
+        &[Series {
+            values: &losses,
+            color: (40, 90, 200),
+            reference: false,
+        }],
+        800,
+        400,
+        ymax,
+    ) {
+        std::fs::write(out.join("loss.png"), png)?;
+    }
+    println!(
+        "wrote {} ({} primers, {} log rows)",
+        out.display(),
+        written,
+        losses.len()
+    );
+    Ok(())
+}
+
+fn parse_guide(spec: &str) -> Result<(String, usize)> {
+    let (path, frame) = spec
+        .rsplit_once('@')
+        .ok_or_else(|| anyhow::anyhow!("guide '{spec}' must be file.bvh@FRAME"))?;
+    let frame = frame
+        .parse()
+        .with_context(|| format!("guide '{spec}': FRAME must be a frame number"))?;
+    Ok((path.to_string(), frame))
+}
+
+/// Streams `frames` frames; returns raw (denormalised) features.
+pub fn rollout(
+    bundle: &Bundle,
+    primer: &[f32],
+    schedule: usize,
+    seed: u64,
+    frames: usize,
+    guides: Vec<Guide>,
+) -> Result<Vec<f32>> {
+    let layout = *bundle.config.inference.get(schedule).ok_or_else(|| {
+        anyhow::anyhow!(
+            "schedule {schedule} does not exist; the model has {}",
+            bundle.config.inference.len()
+        )
+    })?;
+    let mut s = Sampler::new(
+        &bundle.model,
+        &bundle.config,
+        layout,
+        bundle.meta.channels,
+        primer,
+        seed,
+    )?;
+    s.guides = guides;
+    s.apply_controls();
+    let mut out = s.run(frames);
+    if out.iter().any(|v| !v.is_finite()) {
+        bail!("the sampler produced non-finite values");
+    }
+    bundle.meta.normalization.denormalize(&mut out);
+    Ok(out)
+}
+
+#[allow(clippy::too_many_arguments)]
+pub fn sample(
+    model: &Path,
+    frames: usize,
+    seed: u64,
+    primer: Option<&str>,
+    schedule: usize,
+    guide: &[String],
+    out: &Path,
+    png: Option<&Path>,
+) -> Result<()> {
+    let b = Bundle::load(model)?;
+    let names = b.primer_names();
+    let primer_name = primer
+        .map(str::to_string)
+        .or_else(|| names.first().cloned())
+        .ok_or_else(|| anyhow::anyhow!("no primers bundled"))?;
+    let p = b.primer(&primer_name)?;
+    let mut guides = Vec::new();
+    for g in guide {
+        let (path, at) = parse_guide(g)?;
+        let clip = tedi_motion::load_clip_on(Path::new(&path), &b.meta.skeleton)?;
+        let (mut f, _) = features::encode(&b.meta.skeleton, &clip);
+        b.meta.normalization.normalize(&mut f);
+        guides.push(Guide { at, frames: f });
+    }
+    let t0 = std::time::Instant::now();
+    let raw = rollout(&b, &p, schedule, seed, frames, guides)?;
+    let secs = t0.elapsed().as_secs_f64();
+    let m = features::decode(&b.meta.skeleton, &raw, b.meta.fps, RootStart::default());
+    std::fs::write(out, b.meta.skeleton.to_bvh(&m).write())?;
+    println!(
+        "wrote {} ({frames} frames, primer {primer_name}, schedule {:?}) at {:.0} frames/s",
+        out.display(),
+        b.config.inference[schedule],
+        frames as f64 / secs
+    );
+    if let Some(png) = png {
+        let rows = [StripRow {
+            skeleton: &b.meta.skeleton,
+            motion: &m,
+            contacts: Some(contact_flags(&b, &raw)),
+        }];
+        std::fs::write(
+            png,
+            filmstrip_png(
+                &rows,
+                &FilmstripOptions {
+                    panels: 10,
+                    ..Default::default()
+                },
+            )?,
+        )?;
+    }
+    Ok(())
+}
+
+fn contact_flags(b: &Bundle, raw: &[f32]) -> Vec<Vec<bool>> {
+    let l = features::layout(&b.meta.skeleton);
+    raw.chunks(l.channels())
+        .map(|r| (0..l.contacts).map(|k| r[l.contact_labels() + k] > 0.5).collect())
+        .collect()
+}
+
+fn pooled(stats: &[(MotionStats, usize)]) -> MotionStats {
+    let total: usize = stats.iter().map(|s| s.1).sum::<usize>().max(1);
+    let w = |f: &dyn Fn(&MotionStats) -> f64| stats.iter().map(|(s, n)| f(s) * *n as f64).sum::<f64>() / total as f64;
+    MotionStats {
+        frames: total,
+        running_variance: stats.iter().flat_map(|s| s.0.running_variance.clone()).collect(),
+        mean_running_variance: w(&|s| s.mean_running_variance),
+        skating_mps: w(&|s| s.skating_mps),
+        contact_fraction: w(&|s| s.contact_fraction),
+        accel_mean: w(&|s| s.accel_mean),
+        accel_max: stats.iter().map(|s| s.0.accel_max).fold(0.0, f64::max),
+        jerk_mean: w(&|s| s.jerk_mean),
+        jerk_max: stats.iter().map(|s| s.0.jerk_max).fold(0.0, f64::max),
+    }
+}
+
+#[derive(serde::Serialize)]
+struct ScheduleReport {
+    schedule: crate::config::InferenceSchedule,
+    stats: MotionStats,
+    min_running_variance_after_500: f64,
+    min_ratio_to_data: f64,
+    skating_ratio_to_data: f64,
+    diversity_m: f64,
+    frechet: f64,
+    frames_per_second: f64,
+}
+
+pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: usize, seed: u64) -> Result<()> {
+    let b = Bundle::load(model)?;
+    let ds = Dataset::load(dataset)?;
+    let skel = &b.meta.skeleton;
+    let fps = b.meta.fps;
+    std::fs::create_dir_all(out)?;
+    // Data reference: every validation clip.
+    let val: Vec<&tedi_motion::dataset::ClipEntry> = ds.header.clips.iter().filter(|c| c.split == Split::Val).collect();
+    let data_stats: Vec<(MotionStats, usize)> = val
+        .iter()
+        .map(|c| (eval::motion_stats(skel, ds.clip_features(c), fps), c.frames))
+        .collect();
+    let data = pooled(&data_stats);
+    let data_windows: Vec<Vec<f64>> = val
+        .iter()
+        .flat_map(|c| eval::window_features(skel, ds.clip_features(c), fps))
+        .collect();
+    let primer_name = b
+        .primer_names()
+        .first()
+        .cloned()
+        .ok_or_else(|| anyhow::anyhow!("no primers"))?;
+    let primer = b.primer(&primer_name)?;
+    let mut reports = Vec::new();
+    let mut first_rollout = None;
+    for (si, sch) in b.config.inference.iter().enumerate() {
+        let t0 = std::time::Instant::now();
+        let raw = rollout(&b, &primer, si, seed, frames, Vec::new())?;
+        let fps_achieved = frames as f64 / t0.elapsed().as_secs_f64();
+        let stats = eval::motion_stats(skel, &raw, fps);
+        // Windows start every 10 frames: index 50 is frame 500.
+        let min_after = stats
+            .running_variance
+            .iter()
+            .skip(50)
+            .copied()
+            .fold(f64::INFINITY, f64::min);
+        let gen_windows = eval::window_features(skel, &raw, fps);
+        let frechet = eval::frechet(&gen_windows, &data_windows);
+        let div_rollouts: Vec<Vec<f32>> = (0..rollouts as u64)
+            .map(|r| rollout(&b, &primer, si, seed + 1000 + r, 400, Vec::new()))
+            .collect::<Result<_>>()?;
+        let diversity = eval::diversity(skel, &div_rollouts, 300, 400);
+        println!(
+            "schedule {sch:?}: running variance min after frame 500 {:.2e} (data mean {:.2e}), skating {:.3} m/s (data {:.3}), diversity {:.3} m, FD {:.3}, {:.0} frames/s",
+            min_after, data.mean_running_variance, stats.skating_mps, data.skating_mps, diversity, frechet, fps_achieved
+        );
+        if si == 0 {
+            first_rollout = Some(raw.clone());
+        }
+        reports.push(ScheduleReport {
+            schedule: *sch,
+            min_running_variance_after_500: min_after,
+            min_ratio_to_data: min_after / data.mean_running_variance.max(1e-12),
+            skating_ratio_to_data: stats.skating_mps / data.skating_mps.max(1e-12),
+            diversity_m: diversity,
+            frechet,
+            frames_per_second: fps_achieved,
+            stats,
+        });
+    }
+    let data_fd = {
+        // Validation against itself split in halves: the FD noise floor.
+        let (a, bb) = data_windows.split_at(data_windows.len() / 2);
+        eval::frechet(a, bb)
+    };
+    let json = serde_json::json!({
+        "model": model.display().to_string(), "dataset": dataset.display().to_string(), "frames": frames,
+        "rollouts_for_diversity": rollouts, "seed": seed, "primer": primer_name,
+        "data": data, "data_frechet_half_vs_half": data_fd, "schedules": reports,
+    });
+    std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&json)?)?;
+    // Running-variance plot: one line per schedule, dashed line at the data's mean.
+    let colors = [
+        (40, 90, 200),
+        (200, 50, 40),
+        (40, 150, 60),
+        (150, 60, 170),
+        (120, 120, 0),
+    ];
+    let mut series: Vec<Series> = reports
+        .iter()
+        .enumerate()
+        .map(|(i, r)| Series {
+            values: &r.stats.running_variance,
+            color: colors[i % colors.len()],
+            reference: false,
+        })
+        .collect();
+    let data_rv = vec![data.mean_running_variance];
+    series.push(Series {
+        values: &data_rv,
+        color: (0, 0, 0),
+        reference: true,
+    });
+    let ymax = reports
+        .iter()
+        .flat_map(|r| r.stats.running_variance.iter().copied())
+        .fold(data.mean_running_variance, f64::max)
+        * 1.1;
+    if let Some(png) = line_plot(&series, 1000, 360, ymax) {
+        std::fs::write(out.join("running_variance.png"), png)?;
+    }
+    if let Some(raw) = &first_rollout {
+        let c = b.meta.channels;
+        let n = (raw.len() / c).min(1000);
+        let m = features::decode(skel, &raw[..n * c], fps, RootStart::default());
+        let rows = [StripRow {
+            skeleton: skel,
+            motion: &m,
+            contacts: Some(contact_flags(&b, &raw[..n * c])),
+        }];
+        std::fs::write(
+            out.join("rollout_1000.png"),
+            filmstrip_png(
+                &rows,
+                &FilmstripOptions {
+                    panels: 10,
+                    ..Default::default()
+                },
+            )?,
+        )?;
+        std::fs::write(out.join("rollout_1000.bvh"), skel.to_bvh(&m).write())?;
+    }
+    let mut md = String::new();
+    let _ = writeln!(md, "# Evaluation of `{}`\n", model.display());
+    let _ = writeln!(md, "Command: `tedi-weights eval --model {} --dataset {} --out {} --frames {frames} --rollouts {rollouts} --seed {seed}`\n", model.display(), dataset.display(), out.display());
+    let _ = writeln!(
+        md,
+        "Primer: `{primer_name}` (validation clip). Data: {} validation clips, {} frames.\n",
+        val.len(),
+        data.frames
+    );
+    let _ = writeln!(md, "| schedule (history, slots x block) | min running var. after frame 500 / data mean | foot skating m/s (x data) | accel mean / max m/s² | jerk mean / max m/s³ | diversity m | Fréchet | frames/s |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
+    for r in &reports {
+        let s = &r.stats;
+        let _ = writeln!(
+            md,
+            "| H={}, {}x{} | {:.2} | {:.3} ({:.2}x) | {:.1} / {:.0} | {:.0} / {:.0} | {:.3} | {:.2} | {:.0} |",
+            r.schedule.history,
+            r.schedule.slots,
+            r.schedule.block,
+            r.min_ratio_to_data,
+            s.skating_mps,
+            r.skating_ratio_to_data,
+            s.accel_mean,
+            s.accel_max,
+            s.jerk_mean,
+            s.jerk_max,
+            r.diversity_m,
+            r.frechet,
+            r.frames_per_second
+        );
+    }
+    let _ = writeln!(
+        md,
+        "| data (validation) | 1.00 (mean {:.2e} m²) | {:.3} | {:.1} / {:.0} | {:.0} / {:.0} | - | {:.2} (half vs half) | - |",
+        data.mean_running_variance, data.skating_mps, data.accel_mean, data.accel_max, data.jerk_mean, data.jerk_max, data_fd
+    );
+    let _ = writeln!(md, "\n- Running variance: mean over root-space joint coordinates of the variance within 50-frame windows (stride 10), on decoded motion; the paper's collapse test (Fig. 6).");
+    let _ = writeln!(md, "- Foot skating: mean horizontal speed of contact points in frames labelled in contact (generated: the model's own labels).");
+    let _ = writeln!(md, "- Diversity: mean pairwise distance of root-space joint positions between {rollouts} rollouts from one primer, frames 300-400.");
+    let _ = writeln!(md, "- Fréchet: between Gaussian fits of 32-frame window features (per joint: mean height, positional spread, mean speed) of generated and validation motion.");
+    let _ = writeln!(md, "\n![running variance](running_variance.png)\n\nRunning variance over the {frames}-frame rollouts (x: window start, 0 to {frames} frames; y: 0 to {ymax:.2e} m²); one line per schedule in table order (blue, red, green, purple), dashed black: data mean.\n");
+    let _ = writeln!(
+        md,
+        "![rollout](rollout_1000.png)\n\nFirst 1,000 frames of the first schedule's rollout, 10 equally spaced frames."
+    );
+    std::fs::write(out.join("report.md"), md)?;
+    println!(
+        "wrote {}/report.json, report.md, running_variance.png, rollout_1000.png",
+        out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,222 @@
+//! The float streaming sampler (paper §3.4), the reference the fixed-point core is held to.
+//!
+//! The buffer holds `history` clean frames, then `slots` blocks of `block` frames, block j at
+//! level l_j (see `InferenceSchedule::levels`). One step is one network pass:
+//! 1. x0_hat = model(buffer);
+//! 2. block j moves from l_j to l_{j-1} by the DDPM posterior q(x_{l_{j-1}} | x_{l_j}, x0_hat)
+//!    (respaced when levels are skipped); block 1 reaches level 0 and is emitted;
+//! 3. the buffer shifts by one block: emitted frames become the newest history frames, a block
+//!    of fresh N(0, I) noise enters at the back;
+//! 4. guides and trajectory targets are written into the frames they cover, noised to each
+//!    frame's level, except in the `protect` blocks nearest emission (paper Algorithm 1), so
+//!    the network smooths the join.
+
+use crate::config::{Config, InferenceSchedule};
+use crate::diffusion::{level_features, Schedule};
+use crate::model::Tedi;
+use anyhow::{bail, Result};
+use burn::prelude::*;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+
+/// A clip (normalised frames, frame-major) to appear from output frame `at` on.
+#[derive(Clone, Debug)]
+pub struct Guide {
+    pub at: usize,
+    pub frames: Vec<f32>,
+}
+
+/// Root-channel targets (normalised channels 0..3: angular velocity, x and z displacement)
+/// for output frames `at..`.
+#[derive(Clone, Debug)]
+pub struct Trajectory {
+    pub at: usize,
+    /// Three values per frame.
+    pub root: Vec<f32>,
+}
+
+pub struct Sampler<'a> {
+    pub model: &'a Tedi,
+    pub schedule: Schedule,
+    pub layout: InferenceSchedule,
+    pub channels: usize,
+    level_of: Vec<usize>,
+    level_feats: Tensor<3>,
+    device: Device,
+    /// [K * C], frame-major, normalised.
+    pub buffer: Vec<f32>,
+    rng: StdRng,
+    /// Output frame index of buffer position `history` (the first noisy frame).
+    pub emitted: usize,
+    pub guides: Vec<Guide>,
+    pub trajectory: Option<Trajectory>,
+    /// Blocks nearest emission that guides and trajectories leave alone.
+    pub protect: usize,
+}
+
+impl<'a> Sampler<'a> {
+    /// Primes the buffer with a real clip of `window` normalised frames noised by the ramp.
+    pub fn new(
+        model: &'a Tedi,
+        config: &Config,
+        layout: InferenceSchedule,
+        channels: usize,
+        primer: &[f32],
+        seed: u64,
+    ) -> Result<Sampler<'a>> {
+        let k = layout.frames();
+        if k != config.model.window {
+            bail!(
+                "schedule {layout:?} has {k} frames, the model's window is {}",
+                config.model.window
+            );
+        }
+        if !config.inference.contains(&layout) {
+            bail!(
+                "schedule {layout:?} is not one the model was trained for ({:?})",
+                config.inference
+            );
+        }
+        if primer.len() != k * channels {
+            bail!(
+                "primer has {} values, expected {k} frames x {channels} channels",
+                primer.len()
+            );
+        }
+        let schedule = Schedule::cosine(config.diffusion.levels, config.diffusion.cosine_s);
+        let level_of = layout.levels(config.diffusion.levels);
+        let device = model.input.weight.val().device();
+        let f = config.model.level_features;
+        let feats: Vec<f32> = level_of.iter().flat_map(|&l| level_features(l, f)).collect();
+        let level_feats = Tensor::<3>::from_data(TensorData::new(feats, [1, k, f]), &device);
+        let mut rng = StdRng::seed_from_u64(seed);
+        let mut buffer = primer.to_vec();
+        for (p, &l) in level_of.iter().enumerate() {
+            let ab = schedule.alpha_bar[l];
+            for v in &mut buffer[p * channels..(p + 1) * channels] {
+                let e: f32 = rng.sample(StandardNormal);
+                *v = ab.sqrt() as f32 * *v + (1.0 - ab).sqrt() as f32 * e;
+            }
+        }
+        Ok(Sampler {
+            model,
+            schedule,
+            layout,
+            channels,
+            level_of,
+            level_feats,
+            device,
+            buffer,
+            rng,
+            emitted: 0,
+            guides: Vec::new(),
+            trajectory: None,
+            protect: 4,
+        })
+    }
+
+    /// x0 prediction of the whole buffer, [K * C] frame-major.
+    pub fn predict(&self) -> Vec<f32> {
+        let (k, c) = (self.layout.frames(), self.channels);
+        let mut cm = vec![0f32; k * c];
+        for t in 0..k {
+            for ch in 0..c {
+                cm[ch * k + t] = self.buffer[t * c + ch];
+            }
+        }
+        let x = Tensor::<3>::from_data(TensorData::new(cm, [1, c, k]), &self.device);
+        let y: Vec<f32> = self
+            .model
+            .forward(x, self.level_feats.clone())
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap_or_default();
+        let mut out = vec![0f32; k * c];
+        for t in 0..k {
+            for ch in 0..c {
+                out[t * c + ch] = y.get(ch * k + t).copied().unwrap_or(0.0);
+            }
+        }
+        out
+    }
+
+    /// One network pass; returns the `block` emitted frames (normalised, frame-major).
+    pub fn step(&mut self) -> Vec<f32> {
+        let (c, h, b) = (self.channels, self.layout.history, self.layout.block);
+        let k = self.layout.frames();
+        let x0 = self.predict();
+        let mut next = self.buffer.clone();
+        for p in h..k {
+            let l = self.level_of[p];
+            let prev_level = if p < h + b { 0 } else { self.level_of[p - b] };
+            let (c0, ct, sigma) = self.schedule.posterior(l, prev_level);
+            for ch in 0..c {
+                let i = p * c + ch;
+                let e: f32 = if sigma > 0.0 {
+                    self.rng.sample(StandardNormal)
+                } else {
+                    0.0
+                };
+                next[i] = (c0 * x0[i] as f64 + ct * self.buffer[i] as f64 + sigma * e as f64) as f32;
+            }
+        }
+        let out = next[h * c..(h + b) * c].to_vec();
+        // Shift by one block: history takes the emitted frames, noise enters at the back.
+        let mut shifted = Vec::with_capacity(k * c);
+        if h > 0 {
+            let hist: Vec<f32> = self.buffer[..h * c].iter().chain(out.iter()).copied().collect();
+            shifted.extend_from_slice(&hist[hist.len() - h * c..]);
+        }
+        shifted.extend_from_slice(&next[(h + b) * c..]);
+        for _ in 0..b * c {
+            shifted.push(self.rng.sample(StandardNormal));
+        }
+        self.buffer = shifted;
+        self.emitted += b;
+        self.apply_controls();
+        out
+    }
+
+    /// Writes guide frames and trajectory targets, noised to each frame's level, into every
+    /// noisy frame outside the protected blocks.
+    pub fn apply_controls(&mut self) {
+        let (c, h, b) = (self.channels, self.layout.history, self.layout.block);
+        let k = self.layout.frames();
+        let first = h + self.protect * b;
+        for p in first..k {
+            let frame = self.emitted + (p - h);
+            let ab = self.schedule.alpha_bar[self.level_of[p]];
+            let (sa, sn) = (ab.sqrt() as f32, (1.0 - ab).sqrt() as f32);
+            for g in &self.guides {
+                let n = g.frames.len() / c;
+                if frame >= g.at && frame < g.at + n {
+                    let src = &g.frames[(frame - g.at) * c..(frame - g.at + 1) * c];
+                    for ch in 0..c {
+                        let e: f32 = self.rng.sample(StandardNormal);
+                        self.buffer[p * c + ch] = sa * src[ch] + sn * e;
+                    }
+                }
+            }
+            if let Some(t) = &self.trajectory {
+                let n = t.root.len() / 3;
+                if frame >= t.at && frame < t.at + n {
+                    for ch in 0..3 {
+                        let e: f32 = self.rng.sample(StandardNormal);
+                        self.buffer[p * c + ch] = sa * t.root[(frame - t.at) * 3 + ch] + sn * e;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Streams `frames` output frames (rounded up to whole blocks).
+    pub fn run(&mut self, frames: usize) -> Vec<f32> {
+        let mut out = Vec::with_capacity(frames * self.channels);
+        while out.len() < frames * self.channels {
+            out.extend(self.step());
+        }
+        out.truncate(frames * self.channels);
+        out
+    }
+}

@@ -1,0 +1,346 @@
+//! TEDi training (paper §3.3): windows of K frames, a per-sample level vector (i.i.d. random
+//! with probability p, else an inference ramp), x0 prediction, L_diff + L_pos + L_contact,
+//! AdamW with warm-up and cosine decay, gradient-norm clipping, EMA weights, fixed seeds, and
+//! checkpoints that resume exactly (the batch of step n depends only on the seed and n).
+
+use crate::config::Config;
+use crate::diffusion::{level_features, training_levels, Schedule};
+use crate::losses::{losses, LossContext};
+use crate::model::Tedi;
+use anyhow::{bail, Context, Result};
+use burn::module::{ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::optim::grad_clipping::GradientClippingConfig;
+use burn::optim::{AdamWConfig, GradientsParams};
+use burn::prelude::*;
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use tedi_motion::dataset::{Dataset, Split};
+
+/// Windows of normalised features drawn from one split of a dataset.
+pub struct WindowSampler<'a> {
+    pub dataset: &'a Dataset,
+    /// (clip start frame, usable start positions) for clips at least one window long.
+    clips: Vec<(usize, usize)>,
+    total: usize,
+    pub window: usize,
+}
+
+impl<'a> WindowSampler<'a> {
+    pub fn new(dataset: &'a Dataset, split: Split, window: usize) -> Result<WindowSampler<'a>> {
+        let clips: Vec<(usize, usize)> = dataset
+            .header
+            .clips
+            .iter()
+            .filter(|c| c.split == split && c.frames >= window)
+            .map(|c| (c.start, c.frames - window + 1))
+            .collect();
+        let total = clips.iter().map(|c| c.1).sum();
+        if total == 0 {
+            bail!("no {split:?} clip is at least {window} frames long");
+        }
+        Ok(WindowSampler {
+            dataset,
+            clips,
+            total,
+            window,
+        })
+    }
+
+    /// One window, frame-major [K * C], normalised, mirrored when asked.
+    pub fn window<R: Rng>(&self, rng: &mut R, mirror: bool) -> Vec<f32> {
+        let mut pick = rng.random_range(0..self.total);
+        let mut start = 0;
+        for &(s, n) in &self.clips {
+            if pick < n {
+                start = s + pick;
+                break;
+            }
+            pick -= n;
+        }
+        let c = self.dataset.header.channels;
+        let raw = &self.dataset.data[start * c..(start + self.window) * c];
+        let mut w = if mirror {
+            self.dataset.header.mirror.apply(raw)
+        } else {
+            raw.to_vec()
+        };
+        self.dataset.header.normalization.normalize(&mut w);
+        w
+    }
+}
+
+/// A training batch as flat data: x_t and x0 as [B, C, K], level features as [B, K, F].
+pub struct Batch {
+    pub noisy: Vec<f32>,
+    pub clean: Vec<f32>,
+    pub level_features: Vec<f32>,
+    pub levels: Vec<usize>,
+}
+
+pub fn make_batch(config: &Config, sampler: &WindowSampler, schedule: &Schedule, rng: &mut StdRng) -> Batch {
+    let (b, k) = (config.train.batch, config.model.window);
+    let c = sampler.dataset.header.channels;
+    let f = config.model.level_features;
+    let mut noisy = vec![0f32; b * c * k];
+    let mut clean = vec![0f32; b * c * k];
+    let mut level_feats = Vec::with_capacity(b * k * f);
+    let mut levels = Vec::with_capacity(b * k);
+    for i in 0..b {
+        let mirror = config.train.mirror && rng.random::<bool>();
+        let w = sampler.window(rng, mirror);
+        let lv = training_levels(config, rng);
+        for (t, &l) in lv.iter().enumerate() {
+            let ab = schedule.alpha_bar[l];
+            let (sa, sn) = (ab.sqrt() as f32, (1.0 - ab).sqrt() as f32);
+            for ch in 0..c {
+                let x0 = w[t * c + ch];
+                let e: f32 = rng.sample(StandardNormal);
+                clean[(i * c + ch) * k + t] = x0;
+                noisy[(i * c + ch) * k + t] = sa * x0 + sn * e;
+            }
+            level_feats.extend(level_features(l, f));
+        }
+        levels.extend(lv);
+    }
+    Batch {
+        noisy,
+        clean,
+        level_features: level_feats,
+        levels,
+    }
+}
+
+pub fn tensors(config: &Config, channels: usize, batch: &Batch, device: &Device) -> (Tensor<3>, Tensor<3>, Tensor<3>) {
+    let (b, k, f) = (
+        batch.noisy.len() / (channels * config.model.window),
+        config.model.window,
+        config.model.level_features,
+    );
+    let x = Tensor::<3>::from_data(TensorData::new(batch.noisy.clone(), [b, channels, k]), device);
+    let y = Tensor::<3>::from_data(TensorData::new(batch.clean.clone(), [b, channels, k]), device);
+    let l = Tensor::<3>::from_data(TensorData::new(batch.level_features.clone(), [b, k, f]), device);
+    (x, y, l)
+}
+
+/// Learning rate at `step`: linear warm-up, then cosine decay to 5% of the peak.
+pub fn learning_rate(config: &Config, step: usize) -> f64 {
+    let t = &config.train;
+    if step < t.warmup {
+        return t.lr * (step + 1) as f64 / t.warmup as f64;
+    }
+    let p = (step - t.warmup) as f64 / (t.steps - t.warmup).max(1) as f64;
+    t.lr * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * p.min(1.0)).cos()))
+}
+
+/// Parameters by id, flattened (used for the EMA update).
+struct Collect(HashMap<ParamId, Tensor<1>>);
+impl ModuleVisitor for Collect {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let t = param.val();
+        let n = t.shape().num_elements();
+        self.0.insert(param.id, t.reshape([n]));
+    }
+}
+
+struct EmaUpdate<'a> {
+    current: &'a HashMap<ParamId, Tensor<1>>,
+    decay: f64,
+}
+impl ModuleMapper for EmaUpdate<'_> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let id = param.id;
+        match self.current.get(&id) {
+            Some(cur) => {
+                let cur = cur.clone();
+                param.map(|e| {
+                    let shape = e.shape();
+                    e.mul_scalar(self.decay) + cur.reshape(shape).mul_scalar(1.0 - self.decay)
+                })
+            }
+            None => param,
+        }
+    }
+}
+
+/// EMA of `model` into `ema` (both without autodiff).
+pub fn ema_update(ema: Tedi, model: &Tedi, decay: f64) -> Tedi {
+    let mut c = Collect(HashMap::new());
+    model.visit(&mut c);
+    ema.map(&mut EmaUpdate { current: &c.0, decay })
+}
+
+pub fn save_safetensors(model: &Tedi, path: &Path, metadata: &[(&str, String)]) -> Result<()> {
+    let mut store = SafetensorsStore::from_file(path).overwrite(true);
+    for (k, v) in metadata {
+        store = store.metadata(*k, v.clone());
+    }
+    model
+        .save_into(&mut store)
+        .map_err(|e| anyhow::anyhow!("saving {}: {e:?}", path.display()))
+}
+
+pub fn load_safetensors(model: &mut Tedi, path: &Path) -> Result<()> {
+    let mut store = SafetensorsStore::from_file(path);
+    let r = model
+        .load_from(&mut store)
+        .map_err(|e| anyhow::anyhow!("loading {}: {e:?}", path.display()))?;
+    if !r.errors.is_empty() || !r.missing.is_empty() {
+        bail!(
+            "loading {}: {} errors, missing {:?}",
+            path.display(),
+            r.errors.len(),
+            r.missing
+        );
+    }
+    Ok(())
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct TrainState {
+    step: usize,
+}
+
+pub struct TrainOptions {
+    pub out: PathBuf,
+    pub resume: bool,
+    /// Stop after this many steps in this run (the schedule still follows `train.steps`).
+    pub max_steps_this_run: Option<usize>,
+}
+
+/// Runs (or resumes) training; writes `checkpoint/`, `log.csv`, `ema.safetensors` under `out`.
+/// Returns the trained model (without autodiff) and its EMA.
+pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<(Tedi, Tedi)> {
+    std::fs::create_dir_all(opts.out.join("checkpoint")).context("creating the output folder")?;
+    let device = Device::flex().autodiff();
+    device.seed(config.train.seed);
+    let channels = dataset.header.channels;
+    let sampler = WindowSampler::new(dataset, Split::Train, config.model.window)?;
+    let schedule = Schedule::cosine(config.diffusion.levels, config.diffusion.cosine_s);
+    let ctx = LossContext::new(
+        &dataset.header.skeleton,
+        &dataset.header.normalization.mean,
+        &dataset.header.normalization.std,
+        dataset.header.fps,
+    );
+    let mut model = Tedi::new(&config.model, channels, &device);
+    let mut optim = AdamWConfig::new()
+        .with_weight_decay(config.train.weight_decay as f32)
+        .with_grad_clipping(Some(GradientClippingConfig::Norm(config.train.grad_clip as f32)))
+        .init();
+    let ck = opts.out.join("checkpoint");
+    let mut start = 0;
+    let mut ema;
+    if opts.resume && ck.join("state.json").exists() {
+        let state: TrainState = serde_json::from_str(&std::fs::read_to_string(ck.join("state.json"))?)?;
+        let record = burn::store::ModuleRecord::load(ck.join("model.bpk")).map_err(|e| anyhow::anyhow!("{e}"))?;
+        model = model.load_record(record);
+        optim = optim.load(ck.join("optim.bpk")).map_err(|e| anyhow::anyhow!("{e}"))?;
+        ema = model.valid();
+        load_safetensors(&mut ema, &ck.join("ema.safetensors"))?;
+        start = state.step;
+        println!("resumed at step {start}");
+    } else {
+        ema = model.valid();
+    }
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(opts.out.join("log.csv"))?;
+    if start == 0 {
+        writeln!(log, "step,lr,loss,diff,pos,contact,seconds")?;
+    }
+    let end = opts
+        .max_steps_this_run
+        .map_or(config.train.steps, |m| (start + m).min(config.train.steps));
+    let t0 = std::time::Instant::now();
+    let mut acc = [0f64; 4];
+    let mut acc_n = 0usize;
+    for step in start..end {
+        let mut rng = StdRng::seed_from_u64(config.train.seed.wrapping_mul(0x9E3779B97F4A7C15) ^ step as u64);
+        let batch = make_batch(config, &sampler, &schedule, &mut rng);
+        let (x, y, lf) = tensors(config, channels, &batch, &device);
+        let pred = model.forward(x, lf);
+        let l = losses(&ctx, &pred, &y);
+        let w = &config.loss;
+        let total = l.diff.clone().mul_scalar(w.diff)
+            + l.pos.clone().mul_scalar(w.pos)
+            + l.contact.clone().mul_scalar(w.contact);
+        let vals: Vec<f32> = Tensor::cat(vec![total.clone(), l.diff, l.pos, l.contact], 0)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap_or_default();
+        if vals.iter().any(|v| !v.is_finite()) {
+            bail!("non-finite loss at step {step}: {vals:?}");
+        }
+        for (a, v) in acc.iter_mut().zip(&vals) {
+            *a += *v as f64;
+        }
+        acc_n += 1;
+        let grads = GradientsParams::from_grads(total.backward(), &model);
+        let lr = learning_rate(config, step);
+        model = optim.step(lr, model, grads);
+        ema = ema_update(ema, &model.valid(), config.train.ema);
+        let done = step + 1;
+        if done % config.train.log_every == 0 || done == end {
+            let n = acc_n.max(1) as f64;
+            let secs = t0.elapsed().as_secs_f64();
+            writeln!(
+                log,
+                "{done},{lr:.3e},{:.5},{:.5},{:.5},{:.5},{secs:.1}",
+                acc[0] / n,
+                acc[1] / n,
+                acc[2] / n,
+                acc[3] / n
+            )?;
+            log.flush()?;
+            println!(
+                "step {done:6} lr {lr:.2e} loss {:.4} (diff {:.4} pos {:.4} contact {:.4}) {:.2} s/step",
+                acc[0] / n,
+                acc[1] / n,
+                acc[2] / n,
+                acc[3] / n,
+                secs / (done - start) as f64
+            );
+            acc = [0.0; 4];
+            acc_n = 0;
+        }
+        if done % config.train.checkpoint_every == 0 || done == end {
+            model
+                .clone()
+                .into_record()
+                .save(ck.join("model.bpk"))
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            optim.save(ck.join("optim.bpk")).map_err(|e| anyhow::anyhow!("{e}"))?;
+            save_safetensors(&ema, &ck.join("ema.safetensors"), &[])?;
+            std::fs::write(
+                ck.join("state.json"),
+                serde_json::to_string(&TrainState { step: done })?,
+            )?;
+        }
+    }
+    save_safetensors(&ema, &opts.out.join("ema.safetensors"), &[("steps", end.to_string())])?;
+    Ok((model.valid(), ema))
+}
+
+/// Mean x0 loss of `model` on a fixed batch (for the tiny-training test and validation).
+pub fn fixed_batch_loss(config: &Config, dataset: &Dataset, model: &Tedi, seed: u64) -> Result<f64> {
+    let device = model.input.weight.val().device();
+    let sampler = WindowSampler::new(dataset, Split::Train, config.model.window)?;
+    let schedule = Schedule::cosine(config.diffusion.levels, config.diffusion.cosine_s);
+    let mut rng = StdRng::seed_from_u64(seed);
+    let batch = make_batch(config, &sampler, &schedule, &mut rng);
+    let (x, y, lf) = tensors(config, dataset.header.channels, &batch, &device);
+    let pred = model.forward(x, lf);
+    let v: Vec<f32> = (pred - y)
+        .powi_scalar(2)
+        .mean()
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap_or_default();
+    Ok(v.first().copied().unwrap_or(f32::NAN) as f64)
+}

@@ -1,0 +1,141 @@
+//! Finite-difference gradient checks, in f64, of the custom parts of training: the
+//! forward-kinematics position loss, the contact loss, and FiLM.
+
+use burn::prelude::*;
+use burn::tensor::DType;
+use tedi_weights::losses::{losses, LossContext};
+use tedi_weights::model::film_apply;
+
+fn device() -> Device {
+    Device::flex().autodiff()
+}
+
+fn f64_tensor<const D: usize>(values: Vec<f64>, shape: [usize; D], device: &Device) -> Tensor<D> {
+    Tensor::from_data(TensorData::new(values, shape), (device, DType::F64))
+}
+
+fn scalar(t: Tensor<1>) -> f64 {
+    t.into_data().try_to_vec::<f64>().expect("f64 scalar")[0]
+}
+
+/// A 4-joint chain with one contact point on an end site, and made-up statistics.
+fn context() -> LossContext {
+    let layout = tedi_core::FeatureLayout::new(4, 2);
+    let c = layout.channels();
+    let mean: Vec<f32> = (0..c).map(|i| ((i * 37) % 11) as f32 * 0.01).collect();
+    let std: Vec<f32> = (0..c).map(|i| 0.5 + ((i * 13) % 7) as f32 * 0.1).collect();
+    LossContext {
+        layout,
+        parents: vec![None, Some(0), Some(1), Some(1)],
+        offsets: vec![[0.0; 3], [0.1, -0.4, 0.0], [0.0, -0.4, 0.05], [-0.1, -0.4, 0.0]],
+        contacts: vec![(2, [0.0; 3]), (3, [0.0, -0.05, 0.12])],
+        fps: 30.0,
+        mean,
+        std,
+    }
+}
+
+fn pseudo_random(n: usize, seed: u64) -> Vec<f64> {
+    let mut s = seed;
+    (0..n)
+        .map(|_| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        })
+        .collect()
+}
+
+#[test]
+fn fk_and_contact_losses_match_finite_differences() {
+    let dev = device();
+    let ctx = context();
+    let (b, c, k) = (2, ctx.layout.channels(), 5);
+    let pred_v = pseudo_random(b * c * k, 1);
+    let target = f64_tensor(pseudo_random(b * c * k, 2), [b, c, k], &dev);
+    let loss_of = |v: &[f64]| {
+        let p = f64_tensor(v.to_vec(), [b, c, k], &dev);
+        let l = losses(&ctx, &p, &target);
+        scalar(l.pos + l.contact)
+    };
+    let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev).require_grad();
+    let l = losses(&ctx, &pred, &target);
+    assert_eq!(l.pos.dtype(), DType::F64);
+    let grads = (l.pos + l.contact).backward();
+    let g = pred
+        .grad(&grads)
+        .expect("gradient")
+        .into_data()
+        .try_to_vec::<f64>()
+        .unwrap();
+    // Central differences: eps large enough that the loss's rounding (the loss is ~1e2 here,
+    // some derivatives ~1e-4) stays below the truncation error, which is O(eps^2).
+    let eps = 1e-5;
+    let mut checked = 0;
+    let mut worst: f64 = 0.0;
+    // Every channel of one frame: root, positions (no gradient), rotations, contacts.
+    for ch in 0..c {
+        let i = (ch * k) + 2; // batch 0, frame 2
+        let mut up = pred_v.clone();
+        up[i] += eps;
+        let mut down = pred_v.clone();
+        down[i] -= eps;
+        let fd = (loss_of(&up) - loss_of(&down)) / (2.0 * eps);
+        let err = (fd - g[i]).abs() / (1e-6 + fd.abs().max(g[i].abs()));
+        let e = if fd.abs().max(g[i].abs()) < 1e-9 { 0.0 } else { err };
+        if e > 1e-6 {
+            println!("channel {ch}: fd {fd:.9e} autodiff {:.9e}", g[i]);
+        }
+        worst = worst.max(e);
+        checked += 1;
+    }
+    println!("{checked} channels checked, worst relative error {worst:.2e}");
+    // A wrong gradient is off by O(1); rounding and truncation stay below 1e-4.
+    assert!(worst < 1e-4, "worst relative error {worst}");
+    // The rotations and contact labels actually receive gradient.
+    let rot = ctx.layout.rotations() * k + 2;
+    assert!(g[rot].abs() > 1e-9);
+    assert!(g[ctx.layout.contact_labels() * k + 2].abs() > 1e-12);
+}
+
+#[test]
+fn film_matches_finite_differences() {
+    let dev = device();
+    let shape = [2, 3, 4];
+    let n = 24;
+    let (h, sc, sh) = (pseudo_random(n, 3), pseudo_random(n, 4), pseudo_random(n, 5));
+    let f = |h: &[f64], sc: &[f64], sh: &[f64]| {
+        let out = film_apply(
+            f64_tensor(h.to_vec(), shape, &dev),
+            f64_tensor(sc.to_vec(), shape, &dev),
+            f64_tensor(sh.to_vec(), shape, &dev),
+        );
+        scalar(out.powi_scalar(2).sum())
+    };
+    let ht = f64_tensor(h.clone(), shape, &dev).require_grad();
+    let st = f64_tensor(sc.clone(), shape, &dev).require_grad();
+    let bt = f64_tensor(sh.clone(), shape, &dev).require_grad();
+    let grads = film_apply(ht.clone(), st.clone(), bt.clone())
+        .powi_scalar(2)
+        .sum()
+        .backward();
+    let gh = ht.grad(&grads).unwrap().into_data().try_to_vec::<f64>().unwrap();
+    let gs = st.grad(&grads).unwrap().into_data().try_to_vec::<f64>().unwrap();
+    let gb = bt.grad(&grads).unwrap().into_data().try_to_vec::<f64>().unwrap();
+    let eps = 1e-6;
+    for i in 0..n {
+        let bump = |v: &[f64], d: f64| {
+            let mut w = v.to_vec();
+            w[i] += d;
+            w
+        };
+        let fd_h = (f(&bump(&h, eps), &sc, &sh) - f(&bump(&h, -eps), &sc, &sh)) / (2.0 * eps);
+        let fd_s = (f(&h, &bump(&sc, eps), &sh) - f(&h, &bump(&sc, -eps), &sh)) / (2.0 * eps);
+        let fd_b = (f(&h, &sc, &bump(&sh, eps)) - f(&h, &sc, &bump(&sh, -eps))) / (2.0 * eps);
+        for (fd, g) in [(fd_h, gh[i]), (fd_s, gs[i]), (fd_b, gb[i])] {
+            assert!(
+                (fd - g).abs() < 1e-6 * (1.0 + fd.abs()),
+                "element {i}: fd {fd} vs autodiff {g}"
+            );
+        }
+    }
+}

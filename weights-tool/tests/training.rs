@@ -1,0 +1,170 @@
+//! Training and sampling end to end on committed data: a tiny run on the CMU fixture lowers
+//! the loss, resumes exactly, and the committed default model streams without NaN.
+
+use std::path::PathBuf;
+use tedi_motion::dataset::{self, PreparedClip};
+use tedi_weights::config::{Config, DiffusionConfig, InferenceSchedule, LossConfig, ModelConfig, TrainConfig};
+use tedi_weights::train::{fixed_batch_loss, train, TrainOptions};
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn fixture_dataset() -> dataset::Dataset {
+    let clip = tedi_motion::load_clip(&repo().join("data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh")).unwrap();
+    let clips = vec![PreparedClip {
+        name: "salsa/01.bvh".into(),
+        skeleton: clip.skeleton,
+        motion: clip.motion,
+    }];
+    dataset::build(clips, Vec::new(), 0.0, 30).unwrap()
+}
+
+fn tiny_config(steps: usize) -> Config {
+    Config {
+        model: ModelConfig {
+            window: 16,
+            widths: vec![16, 32],
+            blocks: 1,
+            mid_blocks: 1,
+            groups: 4,
+            level_features: 8,
+            embed_width: 16,
+            in_kernel: 1,
+            out_kernel: 3,
+        },
+        diffusion: DiffusionConfig {
+            levels: 16,
+            cosine_s: 0.008,
+            p_random: 0.6667,
+        },
+        inference: vec![
+            InferenceSchedule {
+                history: 0,
+                slots: 16,
+                block: 1,
+            },
+            InferenceSchedule {
+                history: 4,
+                slots: 6,
+                block: 2,
+            },
+        ],
+        loss: LossConfig {
+            diff: 1.0,
+            pos: 1.0,
+            contact: 0.1,
+        },
+        train: TrainConfig {
+            batch: 8,
+            steps,
+            lr: 3e-3,
+            warmup: 10,
+            weight_decay: 0.0,
+            grad_clip: 1.0,
+            ema: 0.9,
+            seed: 7,
+            mirror: true,
+            checkpoint_every: 50,
+            log_every: 50,
+        },
+    }
+}
+
+#[test]
+fn tiny_training_lowers_the_loss_on_a_fixed_batch() {
+    let ds = fixture_dataset();
+    let cfg = tiny_config(400);
+    cfg.validate().unwrap();
+    let device = burn::prelude::Device::flex();
+    device.seed(11);
+    let untrained = tedi_weights::model::Tedi::new(&cfg.model, ds.header.channels, &device);
+    let before = fixed_batch_loss(&cfg, &ds, &untrained, 99).unwrap();
+    let dir = std::env::temp_dir().join(format!("tedi-tiny-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let (model, _ema) = train(
+        &cfg,
+        &ds,
+        &TrainOptions {
+            out: dir.clone(),
+            resume: false,
+            max_steps_this_run: None,
+        },
+    )
+    .unwrap();
+    let after = fixed_batch_loss(&cfg, &ds, &model, 99).unwrap();
+    println!(
+        "fixed-batch x0 loss {before:.4} -> {after:.4} ({:.1}x lower)",
+        before / after
+    );
+    assert!(
+        after * 3.0 < before,
+        "loss {before} -> {after}: expected at least 3x lower"
+    );
+    assert!(dir.join("ema.safetensors").exists() && dir.join("log.csv").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn resuming_from_a_checkpoint_gives_the_same_weights() {
+    let ds = fixture_dataset();
+    let cfg = tiny_config(60);
+    let base = std::env::temp_dir().join(format!("tedi-resume-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let straight = base.join("straight");
+    let split = base.join("split");
+    let (a, _) = train(
+        &cfg,
+        &ds,
+        &TrainOptions {
+            out: straight,
+            resume: false,
+            max_steps_this_run: None,
+        },
+    )
+    .unwrap();
+    let mut cfg_split = cfg.clone();
+    cfg_split.train.checkpoint_every = 30;
+    // The checkpoint cadence does not change the result; stop at 30, then resume.
+    train(
+        &cfg_split,
+        &ds,
+        &TrainOptions {
+            out: split.clone(),
+            resume: false,
+            max_steps_this_run: Some(30),
+        },
+    )
+    .unwrap();
+    let (b, _) = train(
+        &cfg_split,
+        &ds,
+        &TrainOptions {
+            out: split,
+            resume: true,
+            max_steps_this_run: None,
+        },
+    )
+    .unwrap();
+    let la = fixed_batch_loss(&cfg, &ds, &a, 5).unwrap();
+    let lb = fixed_batch_loss(&cfg, &ds, &b, 5).unwrap();
+    println!("straight {la:.6}, resumed {lb:.6}");
+    assert!((la - lb).abs() < 1e-4 * la.max(1e-6), "straight {la} vs resumed {lb}");
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+#[test]
+fn default_model_streams_1000_frames_without_nan() {
+    let dir = repo().join("models/default");
+    let bundle = tedi_weights::bundle::Bundle::load(&dir).expect("the committed default model loads");
+    let primer = bundle.primer(&bundle.primer_names()[0]).unwrap();
+    let raw = tedi_weights::report::rollout(&bundle, &primer, 0, 3, 1000, Vec::new()).unwrap();
+    assert_eq!(raw.len(), 1000 * bundle.meta.channels);
+    assert!(raw.iter().all(|v| v.is_finite()));
+    // Decoded poses are sane: the root stays within a plausible height band.
+    let c = bundle.meta.channels;
+    for t in 0..1000 {
+        let h = raw[t * c + 3];
+        assert!((0.2..2.0).contains(&h), "frame {t}: root height {h} m");
+    }
+}
