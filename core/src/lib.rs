@@ -6,10 +6,7 @@
 #![no_std]
 #![forbid(unsafe_code)]
 // The core must never panic on data: no unwrap, expect, panic or unchecked indexing (tests may).
-#![cfg_attr(
-    not(test),
-    deny(clippy::unwrap_used, clippy::expect_used, clippy::panic, clippy::indexing_slicing)
-)]
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used, clippy::panic, clippy::indexing_slicing))]
 
 pub mod layout;
 

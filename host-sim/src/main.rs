@@ -61,24 +61,12 @@ fn demo(out: PathBuf, input: Option<PathBuf>, panels: usize) -> Result<()> {
     let skel = &clip.skeleton;
     let layout = features::layout(skel);
     println!("clip      {name}");
-    println!(
-        "skeleton  {} ({} model joints, {} contact points)",
-        skel.profile,
-        skel.num_joints(),
-        skel.contacts.len()
-    );
-    println!(
-        "frames    {} at 30 fps, {} feature channels per frame",
-        clip.motion.num_frames(),
-        layout.channels()
-    );
+    println!("skeleton  {} ({} model joints, {} contact points)", skel.profile, skel.num_joints(), skel.contacts.len());
+    println!("frames    {} at 30 fps, {} feature channels per frame", clip.motion.num_frames(), layout.channels());
 
     let (rt, decoded_text) = tedi_motion::roundtrip::round_trip(&clip).map_err(anyhow::Error::msg)?;
     std::fs::write(out.join("decoded.bvh"), &decoded_text)?;
-    println!(
-        "roundtrip BVH -> features -> BVH joint-position error: mean {:.2e} m, max {:.2e} m",
-        rt.mean_m, rt.max_m
-    );
+    println!("roundtrip BVH -> features -> BVH joint-position error: mean {:.2e} m, max {:.2e} m", rt.mean_m, rt.max_m);
 
     let mirrored = mirror(skel, &clip.motion);
     std::fs::write(out.join("mirrored.bvh"), skel.to_bvh(&mirrored).write())?;
@@ -87,38 +75,16 @@ fn demo(out: PathBuf, input: Option<PathBuf>, panels: usize) -> Result<()> {
     let decoded = features::decode(skel, &feat, clip.motion.fps, start);
     let flags = |f: &[f32]| -> Vec<Vec<bool>> {
         f.chunks(layout.channels())
-            .map(|row| {
-                (0..layout.contacts)
-                    .map(|k| row[layout.contact_labels() + k] > 0.5)
-                    .collect()
-            })
+            .map(|row| (0..layout.contacts).map(|k| row[layout.contact_labels() + k] > 0.5).collect())
             .collect()
     };
     let (mfeat, _) = features::encode(skel, &mirrored);
     let rows = [
-        StripRow {
-            skeleton: skel,
-            motion: &clip.motion,
-            contacts: Some(flags(&feat)),
-        },
-        StripRow {
-            skeleton: skel,
-            motion: &decoded,
-            contacts: Some(flags(&feat)),
-        },
-        StripRow {
-            skeleton: skel,
-            motion: &mirrored,
-            contacts: Some(flags(&mfeat)),
-        },
+        StripRow { skeleton: skel, motion: &clip.motion, contacts: Some(flags(&feat)) },
+        StripRow { skeleton: skel, motion: &decoded, contacts: Some(flags(&feat)) },
+        StripRow { skeleton: skel, motion: &mirrored, contacts: Some(flags(&mfeat)) },
     ];
-    let png = filmstrip_png(
-        &rows,
-        &FilmstripOptions {
-            panels,
-            ..Default::default()
-        },
-    )?;
+    let png = filmstrip_png(&rows, &FilmstripOptions { panels, ..Default::default() })?;
     std::fs::write(out.join("filmstrip.png"), png)?;
     println!(
         "wrote     {0}/decoded.bvh, {0}/mirrored.bvh, {0}/filmstrip.png (rows: original, decoded, mirrored) in {1:.2} s",

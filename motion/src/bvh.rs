@@ -119,10 +119,7 @@ impl fmt::Display for BvhError {
 impl std::error::Error for BvhError {}
 
 fn err<T>(line: usize, message: impl Into<String>) -> Result<T, BvhError> {
-    Err(BvhError {
-        line,
-        message: message.into(),
-    })
+    Err(BvhError { line, message: message.into() })
 }
 
 struct Token<'a> {
@@ -196,11 +193,7 @@ impl Bvh {
                 items.push(Token { text: w, line: i + 1 });
             }
         }
-        let mut tokens = Tokens {
-            items,
-            pos: 0,
-            last_line: hierarchy_end.max(1),
-        };
+        let mut tokens = Tokens { items, pos: 0, last_line: hierarchy_end.max(1) };
         tokens.expect("HIERARCHY")?;
         let mut joints = Vec::new();
         tokens.expect("ROOT")?;
@@ -221,11 +214,7 @@ impl Bvh {
         }
 
         // Header lines: "Frames: N" and "Frame Time: T", skipping blank lines.
-        let mut rest = lines
-            .iter()
-            .enumerate()
-            .skip(motion_line + 1)
-            .filter(|(_, l)| !l.trim().is_empty());
+        let mut rest = lines.iter().enumerate().skip(motion_line + 1).filter(|(_, l)| !l.trim().is_empty());
         let (frames_line, l) = rest.next().ok_or_else(|| BvhError {
             line: lines.len(),
             message: "expected 'Frames: <count>', found end of file".into(),
@@ -258,10 +247,7 @@ impl Bvh {
         let mut frames_read = 0usize;
         for (i, l) in rest {
             if frames_read == num_frames {
-                return err(
-                    i + 1,
-                    format!("expected end of file after {num_frames} frames, found more data"),
-                );
+                return err(i + 1, format!("expected end of file after {num_frames} frames, found more data"));
             }
             let before = motion.len();
             for w in l.split_whitespace() {
@@ -271,10 +257,7 @@ impl Bvh {
                 if motion.len() - before == num_channels {
                     return err(
                         i + 1,
-                        format!(
-                            "expected {num_channels} values in frame {}, found more",
-                            frames_read + 1
-                        ),
+                        format!("expected {num_channels} values in frame {}, found more", frames_read + 1),
                     );
                 }
                 motion.push(v);
@@ -283,10 +266,7 @@ impl Bvh {
             if found != num_channels {
                 return err(
                     i + 1,
-                    format!(
-                        "expected {num_channels} values in frame {}, found {found}",
-                        frames_read + 1
-                    ),
+                    format!("expected {num_channels} values in frame {}, found {found}", frames_read + 1),
                 );
             }
             frames_read += 1;
@@ -294,18 +274,10 @@ impl Bvh {
         if frames_read != num_frames {
             return err(
                 lines.len(),
-                format!(
-                    "expected {num_frames} frames (declared on line {}), found {frames_read}",
-                    frames_line + 1
-                ),
+                format!("expected {num_frames} frames (declared on line {}), found {frames_read}", frames_line + 1),
             );
         }
-        Ok(Bvh {
-            joints,
-            frame_time,
-            num_frames,
-            motion,
-        })
+        Ok(Bvh { joints, frame_time, num_frames, motion })
     }
 
     /// Writes the file with tabs, LF line ends and six decimals (1e-6 degrees, 1e-6 units).
@@ -320,13 +292,8 @@ impl Bvh {
             Open(usize, usize),
             Close(usize),
         }
-        let mut stack: Vec<Step> = self
-            .joints
-            .iter()
-            .enumerate()
-            .filter(|(_, j)| j.parent.is_none())
-            .map(|(i, _)| Step::Open(i, 0))
-            .collect();
+        let mut stack: Vec<Step> =
+            self.joints.iter().enumerate().filter(|(_, j)| j.parent.is_none()).map(|(i, _)| Step::Open(i, 0)).collect();
         stack.reverse();
         while let Some(step) = stack.pop() {
             match step {
@@ -346,10 +313,7 @@ impl Bvh {
                     if kids.is_empty() {
                         // BVH readers expect a leaf to end in exactly one End Site.
                         let o = j.end_sites.first().copied().unwrap_or([0.0; 3]);
-                        s += &format!(
-                            "{ind}\tEnd Site\n{ind}\t{{\n{ind}\t\tOFFSET {}\n{ind}\t}}\n",
-                            fmt_offset(&o)
-                        );
+                        s += &format!("{ind}\tEnd Site\n{ind}\t{{\n{ind}\t\tOFFSET {}\n{ind}\t}}\n", fmt_offset(&o));
                     }
                 }
                 Step::Close(i) => {
@@ -366,16 +330,10 @@ impl Bvh {
                 }
             }
         }
-        s += &format!(
-            "MOTION\nFrames: {}\nFrame Time: {:.8}\n",
-            self.num_frames, self.frame_time
-        );
+        s += &format!("MOTION\nFrames: {}\nFrame Time: {:.8}\n", self.num_frames, self.frame_time);
         let c = self.num_channels();
         for f in 0..self.num_frames {
-            let row: Vec<String> = self.motion[f * c..(f + 1) * c]
-                .iter()
-                .map(|v| format!("{v:.6}"))
-                .collect();
+            let row: Vec<String> = self.motion[f * c..(f + 1) * c].iter().map(|v| format!("{v:.6}")).collect();
             s += &row.join(" ");
             s.push('\n');
         }
@@ -399,11 +357,7 @@ fn parse_hierarchy(tokens: &mut Tokens, joints: &mut Vec<BvhJoint>) -> Result<()
             }
             tokens.expect("{")?;
             tokens.expect("OFFSET")?;
-            let offset = [
-                tokens.number("OFFSET x")?,
-                tokens.number("OFFSET y")?,
-                tokens.number("OFFSET z")?,
-            ];
+            let offset = [tokens.number("OFFSET x")?, tokens.number("OFFSET y")?, tokens.number("OFFSET z")?];
             let ch_line = tokens.expect("CHANNELS")?;
             let count_tok = tokens.next("a channel count")?;
             let count = match count_tok.text.parse::<usize>() {
@@ -438,14 +392,7 @@ fn parse_hierarchy(tokens: &mut Tokens, joints: &mut Vec<BvhJoint>) -> Result<()
                 return err(ch_line, format!("expected 3 rotation channels, found {rotations}"));
             }
             let channel_start = joints.iter().map(|j: &BvhJoint| j.channels.len()).sum();
-            joints.push(BvhJoint {
-                name,
-                parent,
-                offset,
-                channels,
-                channel_start,
-                end_sites: Vec::new(),
-            });
+            joints.push(BvhJoint { name, parent, offset, channels, channel_start, end_sites: Vec::new() });
             open.push(joints.len() - 1);
         }
         let Some(&current) = open.last() else {
@@ -467,11 +414,7 @@ fn parse_hierarchy(tokens: &mut Tokens, joints: &mut Vec<BvhJoint>) -> Result<()
                 }
                 tokens.expect("{")?;
                 tokens.expect("OFFSET")?;
-                let o = [
-                    tokens.number("OFFSET x")?,
-                    tokens.number("OFFSET y")?,
-                    tokens.number("OFFSET z")?,
-                ];
+                let o = [tokens.number("OFFSET x")?, tokens.number("OFFSET y")?, tokens.number("OFFSET z")?];
                 tokens.expect("}")?;
                 if let Some(j) = joints.get_mut(current) {
                     j.end_sites.push(o);
@@ -484,10 +427,7 @@ fn parse_hierarchy(tokens: &mut Tokens, joints: &mut Vec<BvhJoint>) -> Result<()
                 }
             }
             other => {
-                return err(
-                    t.line,
-                    format!("expected 'JOINT', 'End Site' or '}}', found unknown keyword '{other}'"),
-                );
+                return err(t.line, format!("expected 'JOINT', 'End Site' or '}}', found unknown keyword '{other}'"));
             }
         }
     }
@@ -534,10 +474,7 @@ mod tests {
         assert_eq!(e.line, 9);
         assert!(e.message.contains("3 or 6"), "{e}");
         // Fewer channel names than declared.
-        let e = error_of(&lf.replace(
-            "CHANNELS 3 Zrotation Xrotation Yrotation",
-            "CHANNELS 3 Zrotation Xrotation",
-        ));
+        let e = error_of(&lf.replace("CHANNELS 3 Zrotation Xrotation Yrotation", "CHANNELS 3 Zrotation Xrotation"));
         assert_eq!(e.line, 10, "{e}");
         // Non-numeric value in the motion data.
         let e = error_of(&lf.replace("-1 -2 -3", "-1 abc -3"));

@@ -93,8 +93,7 @@ pub fn group_key(rel_path: &str) -> String {
 }
 
 fn fnv1a(s: &str) -> u64 {
-    s.bytes()
-        .fold(0xcbf29ce484222325u64, |h, b| (h ^ b as u64).wrapping_mul(0x100000001b3))
+    s.bytes().fold(0xcbf29ce484222325u64, |h, b| (h ^ b as u64).wrapping_mul(0x100000001b3))
 }
 
 /// Deterministic split: within each folder (stratum), groups are ordered by a hash of their
@@ -125,21 +124,13 @@ pub fn assign_splits(clips: &mut [ClipEntry], val_fraction: f64) {
             val_groups.push(g.1.clone());
         }
         for c in clips.iter_mut().filter(|c| stratum(&c.name) == s) {
-            c.split = if val_groups.contains(&c.group) {
-                Split::Val
-            } else {
-                Split::Train
-            };
+            c.split = if val_groups.contains(&c.group) { Split::Val } else { Split::Train };
         }
     }
 }
 
 fn stratum(name: &str) -> String {
-    Path::new(name)
-        .parent()
-        .and_then(|p| p.to_str())
-        .unwrap_or("")
-        .to_string()
+    Path::new(name).parent().and_then(|p| p.to_str()).unwrap_or("").to_string()
 }
 
 /// Every `.bvh` below `dir`, sorted, as (relative name, path).
@@ -183,10 +174,8 @@ pub fn build(
     let mut data = Vec::new();
     for c in clips {
         if c.motion.num_frames() < min_frames {
-            skipped.push((
-                c.name.clone(),
-                format!("{} frames at 30 fps, fewer than {min_frames}", c.motion.num_frames()),
-            ));
+            skipped
+                .push((c.name.clone(), format!("{} frames at 30 fps, fewer than {min_frames}", c.motion.num_frames())));
             continue;
         }
         match &reference {
@@ -253,11 +242,9 @@ impl<'a> Reader<'a> {
                 self.pos = e;
                 Ok(s)
             }
-            None => derr(format!(
-                "truncated: {what} needs {n} bytes at offset {}, file has {}",
-                self.pos,
-                self.bytes.len()
-            )),
+            None => {
+                derr(format!("truncated: {what} needs {n} bytes at offset {}, file has {}", self.pos, self.bytes.len()))
+            }
         }
     }
 }
@@ -298,10 +285,7 @@ impl Dataset {
             .and_then(|n| n.checked_mul(4))
             .ok_or_else(|| DatasetError("data length too large".into()))?;
         let raw = reader.take(nbytes, "feature data")?;
-        let data: Vec<f32> = raw
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect();
+        let data: Vec<f32> = raw.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
         let body_len = reader.pos;
         let crc = u32::from_le_bytes(reader.take(4, "CRC")?.try_into().unwrap_or([0; 4]));
         if reader.pos != bytes.len() {

@@ -62,10 +62,7 @@ pub fn encode(skel: &Skeleton, motion: &Motion) -> (Vec<f32>, RootStart) {
             (0.0, Vec3::ZERO)
         } else {
             let inv_d = Mat3::rot_y(-headings[d]);
-            (
-                wrap_angle(headings[d] - headings[d - 1]),
-                inv_d.mul_vec(motion.root_pos[d] - motion.root_pos[d - 1]),
-            )
+            (wrap_angle(headings[d] - headings[d - 1]), inv_d.mul_vec(motion.root_pos[d] - motion.root_pos[d - 1]))
         };
         row[0] = w as f32;
         row[1] = disp.x as f32;
@@ -83,31 +80,19 @@ pub fn encode(skel: &Skeleton, motion: &Motion) -> (Vec<f32>, RootStart) {
                 row[l.positions() + 3 * j + k] = p.to_array()[k] as f32;
                 row[l.velocities() + 3 * j + k] = v.to_array()[k] as f32;
             }
-            let r = if j == 0 {
-                inv * motion.frame_rotations(t)[0]
-            } else {
-                motion.frame_rotations(t)[j]
-            };
+            let r = if j == 0 { inv * motion.frame_rotations(t)[0] } else { motion.frame_rotations(t)[j] };
             for (k, v) in r.to_6d().iter().enumerate() {
                 row[l.rotations() + 6 * j + k] = *v as f32;
             }
         }
         for (k, _) in skel.contacts.iter().enumerate() {
-            let speed = if d == 0 {
-                0.0
-            } else {
-                contacts[d][k].distance(contacts[d - 1][k]) * motion.fps
-            };
+            let speed = if d == 0 { 0.0 } else { contacts[d][k].distance(contacts[d - 1][k]) * motion.fps };
             row[l.contact_labels() + k] = if speed < CONTACT_SPEED_THRESHOLD { 1.0 } else { 0.0 };
         }
     }
     let start = match n {
         0 => RootStart::default(),
-        _ => RootStart {
-            heading: headings[0],
-            x: motion.root_pos[0].x,
-            z: motion.root_pos[0].z,
-        },
+        _ => RootStart { heading: headings[0], x: motion.root_pos[0].x, z: motion.root_pos[0].z },
     };
     (out, start)
 }
@@ -141,11 +126,7 @@ pub fn decode(skel: &Skeleton, features: &[f32], fps: f64, start: RootStart) -> 
             rotations.push(if j == 0 { Mat3::rot_y(heading) * r } else { r });
         }
     }
-    Motion {
-        fps,
-        root_pos,
-        rotations,
-    }
+    Motion { fps, root_pos, rotations }
 }
 
 /// Mirroring in feature space: `mirrored[c] = sign[c] * features[source[c]]`. Equal to
@@ -271,10 +252,7 @@ impl Normalization {
                 std_out[k] = 0.5;
             }
         }
-        Normalization {
-            mean: mean_out,
-            std: std_out,
-        }
+        Normalization { mean: mean_out, std: std_out }
     }
 
     pub fn normalize(&self, features: &mut [f32]) {
@@ -298,12 +276,8 @@ impl Normalization {
 
 /// Human-readable channel names, e.g. `pos.lShldr.x`, `rot6d.hip.3`, `contact.left_toe`.
 pub fn channel_names(skel: &Skeleton) -> Vec<String> {
-    let mut names = vec![
-        "root.ang_vel_y".to_string(),
-        "root.disp_x".into(),
-        "root.disp_z".into(),
-        "root.height".into(),
-    ];
+    let mut names =
+        vec!["root.ang_vel_y".to_string(), "root.disp_x".into(), "root.disp_z".into(), "root.height".into()];
     for prefix in ["pos", "vel"] {
         for j in &skel.joints {
             for a in ["x", "y", "z"] {

@@ -42,10 +42,7 @@ impl std::error::Error for LoadError {}
 
 /// Reads a BVH file, detects its profile, builds the model skeleton and resamples to 30 fps.
 pub fn load_clip(path: &Path) -> Result<Clip, LoadError> {
-    let le = |m: String| LoadError {
-        path: path.display().to_string(),
-        message: m,
-    };
+    let le = |m: String| LoadError { path: path.display().to_string(), message: m };
     let text = std::fs::read_to_string(path).map_err(|e| le(format!("cannot read: {e}")))?;
     clip_from_text(&text).map_err(le)
 }
@@ -56,38 +53,22 @@ pub fn clip_from_text(text: &str) -> Result<Clip, String> {
     let profile = Profile::detect(&bvh).map_err(|e| e.to_string())?;
     let (skeleton, motion) = Skeleton::from_bvh(&bvh, profile).map_err(|e| e.to_string())?;
     let motion = skeleton::resample(&motion, skeleton::MODEL_FPS);
-    Ok(Clip {
-        skeleton,
-        motion,
-        source: bvh,
-    })
+    Ok(Clip { skeleton, motion, source: bvh })
 }
 
 /// Loads a BVH as motion on `skeleton` (the model's): either a file of one of the known
 /// profiles whose model skeleton has the same joints, or a file written by
 /// [`Skeleton::to_bvh`] (same joint names). Returns the motion at 30 fps.
 pub fn load_clip_on(path: &Path, skeleton: &Skeleton) -> Result<Motion, LoadError> {
-    let le = |m: String| LoadError {
-        path: path.display().to_string(),
-        message: m,
-    };
+    let le = |m: String| LoadError { path: path.display().to_string(), message: m };
     let text = std::fs::read_to_string(path).map_err(|e| le(format!("cannot read: {e}")))?;
     let bvh = Bvh::parse(&text).map_err(|e| le(e.to_string()))?;
-    let profile = Profile::detect(&bvh)
-        .ok()
-        .or_else(|| Profile::by_name(&skeleton.profile));
+    let profile = Profile::detect(&bvh).ok().or_else(|| Profile::by_name(&skeleton.profile));
     let profile = profile.ok_or_else(|| le(format!("unknown profile '{}'", skeleton.profile)))?;
     // A file written on the model skeleton is in metres already.
     let written = bvh.joints.len() == skeleton.num_joints()
         && bvh.joints.iter().zip(&skeleton.joints).all(|(a, b)| a.name == b.name);
-    let profile = if written {
-        Profile {
-            unit_m: 1.0,
-            ..profile.clone()
-        }
-    } else {
-        profile.clone()
-    };
+    let profile = if written { Profile { unit_m: 1.0, ..profile.clone() } } else { profile.clone() };
     let (skel, motion) = Skeleton::from_bvh(&bvh, &profile).map_err(|e| le(e.to_string()))?;
     let names = |s: &Skeleton| s.joints.iter().map(|j| (j.name.clone(), j.parent)).collect::<Vec<_>>();
     if names(&skel) != names(skeleton) {

@@ -25,11 +25,7 @@ impl Vec3 {
         self.x * o.x + self.y * o.y + self.z * o.z
     }
     pub fn cross(self, o: Vec3) -> Vec3 {
-        Vec3::new(
-            self.y * o.z - self.z * o.y,
-            self.z * o.x - self.x * o.z,
-            self.x * o.y - self.y * o.x,
-        )
+        Vec3::new(self.y * o.z - self.z * o.y, self.z * o.x - self.x * o.z, self.x * o.y - self.y * o.x)
     }
     pub fn length(self) -> f64 {
         self.dot(self).sqrt()
@@ -71,14 +67,10 @@ pub struct Mat3 {
 }
 
 impl Mat3 {
-    pub const IDENTITY: Mat3 = Mat3 {
-        m: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-    };
+    pub const IDENTITY: Mat3 = Mat3 { m: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]] };
 
     pub fn diag(d: [f64; 3]) -> Mat3 {
-        Mat3 {
-            m: [[d[0], 0.0, 0.0], [0.0, d[1], 0.0], [0.0, 0.0, d[2]]],
-        }
+        Mat3 { m: [[d[0], 0.0, 0.0], [0.0, d[1], 0.0], [0.0, 0.0, d[2]]] }
     }
 
     /// Elementary rotation about one axis (0 = x, 1 = y, 2 = z) by `angle` radians.
@@ -98,13 +90,7 @@ impl Mat3 {
 
     pub fn transpose(&self) -> Mat3 {
         let m = &self.m;
-        Mat3 {
-            m: [
-                [m[0][0], m[1][0], m[2][0]],
-                [m[0][1], m[1][1], m[2][1]],
-                [m[0][2], m[1][2], m[2][2]],
-            ],
-        }
+        Mat3 { m: [[m[0][0], m[1][0], m[2][0]], [m[0][1], m[1][1], m[2][1]], [m[0][2], m[1][2], m[2][2]]] }
     }
 
     pub fn col(&self, c: usize) -> Vec3 {
@@ -112,9 +98,7 @@ impl Mat3 {
     }
 
     pub fn from_cols(a: Vec3, b: Vec3, c: Vec3) -> Mat3 {
-        Mat3 {
-            m: [[a.x, b.x, c.x], [a.y, b.y, c.y], [a.z, b.z, c.z]],
-        }
+        Mat3 { m: [[a.x, b.x, c.x], [a.y, b.y, c.y], [a.z, b.z, c.z]] }
     }
 
     pub fn mul_vec(&self, v: Vec3) -> Vec3 {
@@ -141,22 +125,14 @@ impl Mat3 {
         let a = Vec3::new(get(0), get(1), get(2));
         let b = Vec3::new(get(3), get(4), get(5));
         let la = a.length();
-        let c0 = if la > 1e-12 {
-            a.scale(1.0 / la)
-        } else {
-            Vec3::new(1.0, 0.0, 0.0)
-        };
+        let c0 = if la > 1e-12 { a.scale(1.0 / la) } else { Vec3::new(1.0, 0.0, 0.0) };
         let b_orth = b - c0.scale(c0.dot(b));
         let lb = b_orth.length();
         let c1 = if lb > 1e-12 {
             b_orth.scale(1.0 / lb)
         } else {
             // Any unit vector orthogonal to c0.
-            let helper = if c0.x.abs() < 0.9 {
-                Vec3::new(1.0, 0.0, 0.0)
-            } else {
-                Vec3::new(0.0, 1.0, 0.0)
-            };
+            let helper = if c0.x.abs() < 0.9 { Vec3::new(1.0, 0.0, 0.0) } else { Vec3::new(0.0, 1.0, 0.0) };
             let h = helper - c0.scale(c0.dot(helper));
             h.scale(1.0 / h.length())
         };
@@ -234,36 +210,16 @@ impl Quat {
         let tr = m[0][0] + m[1][1] + m[2][2];
         let q = if tr > 0.0 {
             let s = (tr + 1.0).sqrt() * 2.0;
-            Quat {
-                w: 0.25 * s,
-                x: (m[2][1] - m[1][2]) / s,
-                y: (m[0][2] - m[2][0]) / s,
-                z: (m[1][0] - m[0][1]) / s,
-            }
+            Quat { w: 0.25 * s, x: (m[2][1] - m[1][2]) / s, y: (m[0][2] - m[2][0]) / s, z: (m[1][0] - m[0][1]) / s }
         } else if m[0][0] > m[1][1] && m[0][0] > m[2][2] {
             let s = (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt() * 2.0;
-            Quat {
-                w: (m[2][1] - m[1][2]) / s,
-                x: 0.25 * s,
-                y: (m[0][1] + m[1][0]) / s,
-                z: (m[0][2] + m[2][0]) / s,
-            }
+            Quat { w: (m[2][1] - m[1][2]) / s, x: 0.25 * s, y: (m[0][1] + m[1][0]) / s, z: (m[0][2] + m[2][0]) / s }
         } else if m[1][1] > m[2][2] {
             let s = (1.0 + m[1][1] - m[0][0] - m[2][2]).sqrt() * 2.0;
-            Quat {
-                w: (m[0][2] - m[2][0]) / s,
-                x: (m[0][1] + m[1][0]) / s,
-                y: 0.25 * s,
-                z: (m[1][2] + m[2][1]) / s,
-            }
+            Quat { w: (m[0][2] - m[2][0]) / s, x: (m[0][1] + m[1][0]) / s, y: 0.25 * s, z: (m[1][2] + m[2][1]) / s }
         } else {
             let s = (1.0 + m[2][2] - m[0][0] - m[1][1]).sqrt() * 2.0;
-            Quat {
-                w: (m[1][0] - m[0][1]) / s,
-                x: (m[0][2] + m[2][0]) / s,
-                y: (m[1][2] + m[2][1]) / s,
-                z: 0.25 * s,
-            }
+            Quat { w: (m[1][0] - m[0][1]) / s, x: (m[0][2] + m[2][0]) / s, y: (m[1][2] + m[2][1]) / s, z: 0.25 * s }
         };
         q.normalized()
     }
@@ -272,21 +228,9 @@ impl Quat {
         let Quat { w, x, y, z } = self;
         Mat3 {
             m: [
-                [
-                    1.0 - 2.0 * (y * y + z * z),
-                    2.0 * (x * y - w * z),
-                    2.0 * (x * z + w * y),
-                ],
-                [
-                    2.0 * (x * y + w * z),
-                    1.0 - 2.0 * (x * x + z * z),
-                    2.0 * (y * z - w * x),
-                ],
-                [
-                    2.0 * (x * z - w * y),
-                    2.0 * (y * z + w * x),
-                    1.0 - 2.0 * (x * x + y * y),
-                ],
+                [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+                [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+                [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
             ],
         }
     }
@@ -297,12 +241,7 @@ impl Quat {
 
     fn normalized(self) -> Quat {
         let n = self.dot(self).sqrt();
-        Quat {
-            w: self.w / n,
-            x: self.x / n,
-            y: self.y / n,
-            z: self.z / n,
-        }
+        Quat { w: self.w / n, x: self.x / n, y: self.y / n, z: self.z / n }
     }
 
     /// Spherical linear interpolation along the shorter arc.
@@ -310,12 +249,7 @@ impl Quat {
         let mut d = self.dot(o);
         let o = if d < 0.0 {
             d = -d;
-            Quat {
-                w: -o.w,
-                x: -o.x,
-                y: -o.y,
-                z: -o.z,
-            }
+            Quat { w: -o.w, x: -o.x, y: -o.y, z: -o.z }
         } else {
             o
         };
@@ -326,13 +260,8 @@ impl Quat {
             let s = th.sin();
             (((1.0 - t) * th).sin() / s, (t * th).sin() / s)
         };
-        Quat {
-            w: a * self.w + b * o.w,
-            x: a * self.x + b * o.x,
-            y: a * self.y + b * o.y,
-            z: a * self.z + b * o.z,
-        }
-        .normalized()
+        Quat { w: a * self.w + b * o.w, x: a * self.x + b * o.x, y: a * self.y + b * o.y, z: a * self.z + b * o.z }
+            .normalized()
     }
 }
 

@@ -14,6 +14,9 @@ pub struct FilmstripOptions {
     /// Camera azimuth about +y and elevation, degrees.
     pub azimuth_deg: f64,
     pub elevation_deg: f64,
+    /// Centre every panel on the root (the grid slides underneath, showing travel) instead of
+    /// one fixed view of the whole motion; for long motions that travel far.
+    pub follow: bool,
 }
 
 impl Default for FilmstripOptions {
@@ -24,6 +27,7 @@ impl Default for FilmstripOptions {
             panel_height: 300,
             azimuth_deg: 30.0,
             elevation_deg: 15.0,
+            follow: false,
         }
     }
 }
@@ -80,10 +84,7 @@ pub fn filmstrip_png(rows: &[StripRow], opts: &FilmstripOptions) -> Result<Vec<u
     if let Some(r) = rows.iter().find(|r| r.motion.num_frames() == 0) {
         return Err(RenderError(format!("a '{}' motion has no frames", r.skeleton.profile)));
     }
-    let cam = Camera {
-        az: opts.azimuth_deg.to_radians(),
-        el: opts.elevation_deg.to_radians(),
-    };
+    let cam = Camera { az: opts.azimuth_deg.to_radians(), el: opts.elevation_deg.to_radians() };
     // Frame choice and world bounds over everything drawn, so all panels share one camera.
     let mut lo = (f64::INFINITY, f64::INFINITY);
     let mut hi = (f64::NEG_INFINITY, f64::NEG_INFINITY);
@@ -94,24 +95,19 @@ pub fn filmstrip_png(rows: &[StripRow], opts: &FilmstripOptions) -> Result<Vec<u
         let n = row.motion.num_frames();
         let mut row_poses = Vec::new();
         for k in 0..opts.panels {
-            let f = if opts.panels == 1 {
-                0
-            } else {
-                k * (n - 1) / (opts.panels - 1)
-            };
+            let f = if opts.panels == 1 { 0 } else { k * (n - 1) / (opts.panels - 1) };
             let pose = row.skeleton.forward_kinematics(row.motion, f);
-            for p in pose
-                .positions
-                .iter()
-                .chain(row.skeleton.end_site_positions(&pose).iter().map(|(_, p)| p))
-            {
-                let (x, y) = cam.project(*p);
+            let root = row.motion.root_pos[f];
+            let off = if opts.follow { Vec3::new(root.x, 0.0, root.z) } else { Vec3::ZERO };
+            for p in pose.positions.iter().chain(row.skeleton.end_site_positions(&pose).iter().map(|(_, p)| p)) {
+                let p = *p - off;
+                let (x, y) = cam.project(p);
                 lo = (lo.0.min(x), lo.1.min(y));
                 hi = (hi.0.max(x), hi.1.max(y));
                 ground_lo = (ground_lo.0.min(p.x), ground_lo.1.min(p.z));
                 ground_hi = (ground_hi.0.max(p.x), ground_hi.1.max(p.z));
             }
-            row_poses.push((f, pose));
+            row_poses.push((f, pose, off));
         }
         poses.push(row_poses);
     }
@@ -141,8 +137,8 @@ pub fn filmstrip_png(rows: &[StripRow], opts: &FilmstripOptions) -> Result<Vec<u
         Pixmap::new(width, height).ok_or_else(|| RenderError(format!("cannot allocate a {width}x{height} image")))?;
     pix.fill(Color::WHITE);
 
-    let to_px = |p: Vec3, col: usize, row: usize| -> (f32, f32) {
-        let (x, y) = cam.project(p);
+    let to_px = |p: Vec3, col: usize, row: usize, off: Vec3| -> (f32, f32) {
+        let (x, y) = cam.project(p - off);
         let cx = col as f64 * pw + margin + (x - lo.0) * scale + ((pw - 2.0 * margin) - (hi.0 - lo.0) * scale) / 2.0;
         let cy =
             row as f64 * ph + ph - margin - (y - lo.1) * scale - ((ph - 2.0 * margin) - (hi.1 - lo.1) * scale) / 2.0;
@@ -156,11 +152,7 @@ pub fn filmstrip_png(rows: &[StripRow], opts: &FilmstripOptions) -> Result<Vec<u
             let mut paint = Paint::default();
             paint.set_color(color);
             paint.anti_alias = true;
-            let stroke = Stroke {
-                width: w,
-                line_cap: tiny_skia::LineCap::Round,
-                ..Stroke::default()
-            };
+            let stroke = Stroke { width: w, line_cap: tiny_skia::LineCap::Round, ..Stroke::default() };
             pix.stroke_path(&path, &paint, &stroke, Transform::identity(), None);
         }
     };
@@ -176,7 +168,8 @@ pub fn filmstrip_png(rows: &[StripRow], opts: &FilmstripOptions) -> Result<Vec<u
     let grid = Color::from_rgba8(200, 200, 200, 255);
     for (r, row) in rows.iter().enumerate() {
         let profile = Profile::by_name(&row.skeleton.profile);
-        for (col, (frame, pose)) in poses[r].iter().enumerate() {
+        for (col, (frame, pose, off)) in poses[r].iter().enumerate() {
+            let off = *off;
             // Separator and ground grid (0.5 m cells).
             line(
                 &mut pix,
@@ -185,23 +178,25 @@ pub fn filmstrip_png(rows: &[StripRow], opts: &FilmstripOptions) -> Result<Vec<u
                 grid,
                 1.0,
             );
-            let mut x = gx0;
+            // Grid lines on world multiples of 0.5 m, inside this panel's view of the floor.
+            let (gx0, gx1, gz0, gz1) = (off.x + gx0, off.x + gx1, off.z + gz0, off.z + gz1);
+            let mut x = snap(gx0 - 1e-9, true);
             while x <= gx1 + 1e-9 {
                 line(
                     &mut pix,
-                    to_px(Vec3::new(x, 0.0, gz0), col, r),
-                    to_px(Vec3::new(x, 0.0, gz1), col, r),
+                    to_px(Vec3::new(x, 0.0, gz0), col, r, off),
+                    to_px(Vec3::new(x, 0.0, gz1), col, r, off),
                     grid,
                     1.0,
                 );
                 x += 0.5;
             }
-            let mut z = gz0;
+            let mut z = snap(gz0 - 1e-9, true);
             while z <= gz1 + 1e-9 {
                 line(
                     &mut pix,
-                    to_px(Vec3::new(gx0, 0.0, z), col, r),
-                    to_px(Vec3::new(gx1, 0.0, z), col, r),
+                    to_px(Vec3::new(gx0, 0.0, z), col, r, off),
+                    to_px(Vec3::new(gx1, 0.0, z), col, r, off),
                     grid,
                     1.0,
                 );
@@ -210,11 +205,15 @@ pub fn filmstrip_png(rows: &[StripRow], opts: &FilmstripOptions) -> Result<Vec<u
             // Root path so far, on the ground.
             let trail = Color::from_rgba8(120, 180, 120, 255);
             let step = (frame / 60).max(1);
+            let (x0, x1) = ((col as f64 * pw) as f32, ((col + 1) as f64 * pw) as f32);
+            let (y0, y1) = ((r as f64 * ph) as f32, ((r + 1) as f64 * ph) as f32);
+            let inside = |q: (f32, f32)| q.0 >= x0 && q.0 <= x1 && q.1 >= y0 && q.1 <= y1;
             let mut prev: Option<(f32, f32)> = None;
             for f in (0..=*frame).step_by(step) {
                 let p = row.motion.root_pos[f];
-                let q = to_px(Vec3::new(p.x, 0.0, p.z), col, r);
-                if let Some(a) = prev {
+                let q = to_px(Vec3::new(p.x, 0.0, p.z), col, r, off);
+                // Segments leaving the panel are dropped (a following camera sees little of the path).
+                if let Some(a) = prev.filter(|a| inside(*a) && inside(q)) {
                     line(&mut pix, a, q, trail, 1.5);
                 }
                 prev = Some(q);
@@ -225,8 +224,8 @@ pub fn filmstrip_png(rows: &[StripRow], opts: &FilmstripOptions) -> Result<Vec<u
                 if let Some(p) = joint.parent {
                     line(
                         &mut pix,
-                        to_px(pose.positions[p], col, r),
-                        to_px(pose.positions[j], col, r),
+                        to_px(pose.positions[p], col, r, off),
+                        to_px(pose.positions[j], col, r, off),
                         color,
                         3.0,
                     );
@@ -234,9 +233,9 @@ pub fn filmstrip_png(rows: &[StripRow], opts: &FilmstripOptions) -> Result<Vec<u
             }
             for (j, p) in row.skeleton.end_site_positions(pose) {
                 let color = side_color(profile, &row.skeleton.joints[j].name);
-                line(&mut pix, to_px(pose.positions[j], col, r), to_px(p, col, r), color, 2.0);
+                line(&mut pix, to_px(pose.positions[j], col, r, off), to_px(p, col, r, off), color, 2.0);
             }
-            let head = pose.positions.iter().map(|p| to_px(*p, col, r));
+            let head = pose.positions.iter().map(|p| to_px(*p, col, r, off));
             for p in head {
                 dot(&mut pix, p, 2.0, Color::from_rgba8(30, 30, 30, 255));
             }
@@ -244,13 +243,12 @@ pub fn filmstrip_png(rows: &[StripRow], opts: &FilmstripOptions) -> Result<Vec<u
                 if let Some(flags) = contacts.get(*frame) {
                     for (k, c) in row.skeleton.contact_positions(pose).iter().enumerate() {
                         if flags.get(k).copied().unwrap_or(false) {
-                            dot(&mut pix, to_px(*c, col, r), 4.5, Color::from_rgba8(250, 160, 0, 255));
+                            dot(&mut pix, to_px(*c, col, r, off), 4.5, Color::from_rgba8(250, 160, 0, 255));
                         }
                     }
                 }
             }
         }
     }
-    pix.encode_png()
-        .map_err(|e| RenderError(format!("PNG encoding failed: {e}")))
+    pix.encode_png().map_err(|e| RenderError(format!("PNG encoding failed: {e}")))
 }

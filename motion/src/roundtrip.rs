@@ -33,19 +33,12 @@ pub fn round_trip(clip: &Clip) -> Result<(RoundTrip, String), String> {
     let src_index: Vec<usize> = skel
         .joints
         .iter()
-        .map(|j| {
-            clip.source
-                .joint_index(&j.name)
-                .ok_or(format!("joint {} missing in source", j.name))
-        })
+        .map(|j| clip.source.joint_index(&j.name).ok_or(format!("joint {} missing in source", j.name)))
         .collect::<Result<_, _>>()?;
     let back_index: Vec<usize> = skel
         .joints
         .iter()
-        .map(|j| {
-            back.joint_index(&j.name)
-                .ok_or(format!("joint {} missing in written file", j.name))
-        })
+        .map(|j| back.joint_index(&j.name).ok_or(format!("joint {} missing in written file", j.name)))
         .collect::<Result<_, _>>()?;
     let n = clip.motion.num_frames();
     if back.num_frames != n {
@@ -55,10 +48,7 @@ pub fn round_trip(clip: &Clip) -> Result<(RoundTrip, String), String> {
     for t in 0..n {
         let reference: Vec<crate::math::Vec3> = if integer_ratio {
             let g = bvh_frame_globals(&clip.source, t * ratio.round() as usize);
-            src_index
-                .iter()
-                .map(|&i| g.positions[i].scale(profile.unit_m))
-                .collect()
+            src_index.iter().map(|&i| g.positions[i].scale(profile.unit_m)).collect()
         } else {
             skel.forward_kinematics(&clip.motion, t).positions
         };

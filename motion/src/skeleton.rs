@@ -189,20 +189,17 @@ impl Profile {
     }
 
     pub fn detect(bvh: &Bvh) -> Result<&'static Profile, SkeletonError> {
-        PROFILES
-            .iter()
-            .find(|p| p.signature.iter().all(|n| bvh.joint_index(n).is_some()))
-            .map_or_else(
-                || {
-                    let names: Vec<&str> = PROFILES.iter().map(|p| p.name).collect();
-                    serr(format!(
-                        "no skeleton profile matches this hierarchy (root '{}'); known profiles: {}",
-                        bvh.joints.first().map_or("", |j| j.name.as_str()),
-                        names.join(", ")
-                    ))
-                },
-                Ok,
-            )
+        PROFILES.iter().find(|p| p.signature.iter().all(|n| bvh.joint_index(n).is_some())).map_or_else(
+            || {
+                let names: Vec<&str> = PROFILES.iter().map(|p| p.name).collect();
+                serr(format!(
+                    "no skeleton profile matches this hierarchy (root '{}'); known profiles: {}",
+                    bvh.joints.first().map_or("", |j| j.name.as_str()),
+                    names.join(", ")
+                ))
+            },
+            Ok,
+        )
     }
 
     fn keeps(&self, name: &str) -> bool {
@@ -340,12 +337,9 @@ impl Skeleton {
     /// Builds the model skeleton and the 30 fps-or-source-rate motion of a BVH file.
     /// The motion keeps the file's frame rate; see [`resample`].
     pub fn from_bvh(bvh: &Bvh, profile: &Profile) -> Result<(Skeleton, Motion), SkeletonError> {
-        let root_src = bvh.joint_index(profile.root).ok_or_else(|| {
-            SkeletonError(format!(
-                "profile '{}' needs root joint '{}'",
-                profile.name, profile.root
-            ))
-        })?;
+        let root_src = bvh
+            .joint_index(profile.root)
+            .ok_or_else(|| SkeletonError(format!("profile '{}' needs root joint '{}'", profile.name, profile.root)))?;
         // Kept joints: the root and its descendants whose names pass the drop filter and whose
         // parent is kept. BVH order is depth-first, so parents come first.
         let mut src_to_model: Vec<Option<usize>> = vec![None; bvh.joints.len()];
@@ -359,11 +353,8 @@ impl Skeleton {
             if !(is_root || (parent_model.is_some() && profile.keeps(&j.name))) {
                 // A dropped direct child of a kept joint becomes an End Site (for drawing).
                 if let Some(p) = parent_model {
-                    let first = if bvh.num_frames > 0 {
-                        bvh_local(j, bvh.frame(0)).0
-                    } else {
-                        Vec3::from_array(j.offset)
-                    };
+                    let first =
+                        if bvh.num_frames > 0 { bvh_local(j, bvh.frame(0)).0 } else { Vec3::from_array(j.offset) };
                     joints[p].end_sites.push(scale(first.to_array()));
                 }
                 continue;
@@ -392,10 +383,7 @@ impl Skeleton {
         }
         let find = |name: &str| {
             joints.iter().position(|j| j.name == name).ok_or_else(|| {
-                SkeletonError(format!(
-                    "profile '{}' needs joint '{name}', which is missing or dropped",
-                    profile.name
-                ))
+                SkeletonError(format!("profile '{}' needs joint '{name}', which is missing or dropped", profile.name))
             })
         };
         let mut contacts = Vec::new();
@@ -408,11 +396,7 @@ impl Skeleton {
             } else {
                 [0.0; 3]
             };
-            contacts.push(ContactPoint {
-                name: c.name.to_string(),
-                joint,
-                offset,
-            });
+            contacts.push(ContactPoint { name: c.name.to_string(), joint, offset });
         }
         let mut mirror_pair = Vec::new();
         for j in &joints {
@@ -424,11 +408,7 @@ impl Skeleton {
 
         // Facing direction in the root frame: (left hip - right hip) x up, from the rest pose.
         let rest = rest_positions(&joints);
-        let [lh, rh, sp] = [
-            find(profile.heading[0])?,
-            find(profile.heading[1])?,
-            find(profile.heading[2])?,
-        ];
+        let [lh, rh, sp] = [find(profile.heading[0])?, find(profile.heading[1])?, find(profile.heading[2])?];
         let across = rest[lh] - rest[rh];
         let up = rest[sp] - rest[0];
         let fwd = across.cross(up);
@@ -469,14 +449,7 @@ impl Skeleton {
             }
         }
         let fps = snap_fps(1.0 / bvh.frame_time);
-        Ok((
-            skel,
-            Motion {
-                fps,
-                root_pos,
-                rotations,
-            },
-        ))
+        Ok((skel, Motion { fps, root_pos, rotations }))
     }
 
     /// Global rotations and positions of every joint of one frame.
@@ -549,12 +522,7 @@ impl Skeleton {
                 data.extend(r.to_euler(j.euler_order).map(f64::to_degrees));
             }
         }
-        Bvh {
-            joints,
-            frame_time: 1.0 / motion.fps,
-            num_frames: motion.num_frames(),
-            motion: data,
-        }
+        Bvh { joints, frame_time: 1.0 / motion.fps, num_frames: motion.num_frames(), motion: data }
     }
 }
 
@@ -610,11 +578,7 @@ pub fn resample(motion: &Motion, fps: f64) -> Motion {
             }
         }
     }
-    Motion {
-        fps,
-        root_pos,
-        rotations,
-    }
+    Motion { fps, root_pos, rotations }
 }
 
 /// Chooses, for every joint, the axis reflection `S_j` (diag with one -1) that maps the rest
@@ -624,9 +588,8 @@ pub fn resample(motion: &Motion, fps: f64) -> Motion {
 fn mirror_signs(s: &Skeleton) -> Vec<[f64; 3]> {
     let n = s.joints.len();
     let candidates: [[f64; 3]; 3] = [[-1.0, 1.0, 1.0], [1.0, -1.0, 1.0], [1.0, 1.0, -1.0]];
-    let children: Vec<Vec<usize>> = (0..n)
-        .map(|p| (0..n).filter(|&c| s.joints[c].parent == Some(p)).collect())
-        .collect();
+    let children: Vec<Vec<usize>> =
+        (0..n).map(|p| (0..n).filter(|&c| s.joints[c].parent == Some(p)).collect()).collect();
     let mut out: Vec<[f64; 3]> = Vec::with_capacity(n);
     for j in 0..n {
         let partner = s.mirror_pair[j];
@@ -634,12 +597,7 @@ fn mirror_signs(s: &Skeleton) -> Vec<[f64; 3]> {
         let mut level_j: Vec<(usize, Vec3)> = vec![(j, Vec3::ZERO)];
         let mut level_p: Vec<(usize, Vec3)> = vec![(partner, Vec3::ZERO)];
         let mut alive: Vec<usize> = (0..3).collect();
-        let scale = s
-            .joints
-            .iter()
-            .map(|j| Vec3::from_array(j.offset).length())
-            .fold(0.0, f64::max)
-            .max(1e-9);
+        let scale = s.joints.iter().map(|j| Vec3::from_array(j.offset).length()).fold(0.0, f64::max).max(1e-9);
         let tol = 1e-3 * scale;
         while alive.len() > 1 && !level_j.is_empty() {
             let mut pts_j = Vec::new();
@@ -670,12 +628,7 @@ fn mirror_signs(s: &Skeleton) -> Vec<[f64; 3]> {
             };
             let errs: Vec<f64> = alive.iter().map(|&c| error(&candidates[c])).collect();
             let best = errs.iter().copied().fold(f64::INFINITY, f64::min);
-            let keep: Vec<usize> = alive
-                .iter()
-                .zip(&errs)
-                .filter(|(_, &e)| e <= best + tol)
-                .map(|(&c, _)| c)
-                .collect();
+            let keep: Vec<usize> = alive.iter().zip(&errs).filter(|(_, &e)| e <= best + tol).map(|(&c, _)| c).collect();
             alive = keep;
             level_j = next_j;
             level_p = next_p;
@@ -708,9 +661,20 @@ pub fn mirror(skel: &Skeleton, motion: &Motion) -> Motion {
         }
     }
     let root_pos = motion.root_pos.iter().map(|p| Vec3::new(-p.x, p.y, p.z)).collect();
-    Motion {
-        fps: motion.fps,
-        root_pos,
-        rotations,
+    Motion { fps: motion.fps, root_pos, rotations }
+}
+
+/// Drops leading frames in the rest pose (every non-root joint within 10 degrees of its rest
+/// orientation), such as the T-pose frame that starts each cmu-dance clip: a jump from the
+/// rest pose into the dance is not motion the model should learn. Returns the motion and how many frames
+/// were dropped; a clip that is all rest pose is left as it is.
+pub fn drop_leading_rest_frames(motion: &Motion) -> (Motion, usize) {
+    // Rotation angle from the trace: cos(angle) = (tr R - 1) / 2.
+    let near_identity = |r: &Mat3| (r.m[0][0] + r.m[1][1] + r.m[2][2] - 1.0) / 2.0 > 10f64.to_radians().cos();
+    let is_rest = |f: usize| motion.frame_rotations(f).iter().skip(1).all(near_identity);
+    let n = (0..motion.num_frames()).take_while(|&f| is_rest(f)).count();
+    if n == 0 || n == motion.num_frames() {
+        return (motion.clone(), 0);
     }
+    (motion.slice(n, motion.num_frames()), n)
 }

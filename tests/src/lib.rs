@@ -15,9 +15,8 @@ pub fn fixtures() -> PathBuf {
 /// `../shared/data` next to the repository, or `None` (with the reason printed) when absent,
 /// so tests that need the full data sets skip instead of failing on a fresh clone.
 pub fn shared_data(test: &str) -> Option<PathBuf> {
-    let dir = std::env::var_os("TEDI_SHARED_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo_root().join("../shared/data"));
+    let dir =
+        std::env::var_os("TEDI_SHARED_DATA").map(PathBuf::from).unwrap_or_else(|| repo_root().join("../shared/data"));
     if dir.join("cmu-dance").is_dir() {
         Some(dir)
     } else {

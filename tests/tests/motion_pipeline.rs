@@ -13,20 +13,13 @@ use tedi_tests::fixtures;
 fn fixture_clips() -> Vec<(String, tedi_motion::Clip)> {
     let files = dataset::find_bvh_files(&fixtures()).expect("fixtures folder");
     assert_eq!(files.len(), 4, "expected the 4 committed fixtures");
-    files
-        .into_iter()
-        .map(|(n, p)| (n, load_clip(&p).expect("fixture loads")))
-        .collect()
+    files.into_iter().map(|(n, p)| (n, load_clip(&p).expect("fixture loads"))).collect()
 }
 
 #[test]
 fn fixtures_detect_their_profiles() {
     for (name, clip) in fixture_clips() {
-        let expected = if name.starts_with("cmu-dance") {
-            "cmu-dance"
-        } else {
-            "cmu-hahne"
-        };
+        let expected = if name.starts_with("cmu-dance") { "cmu-dance" } else { "cmu-hahne" };
         assert_eq!(clip.skeleton.profile, expected, "{name}");
         // Fingers, thumbs and eyes are dropped.
         for j in &clip.skeleton.joints {
@@ -62,14 +55,8 @@ fn units_give_human_leg_lengths() {
 fn round_trip_is_below_a_millimetre() {
     for (name, clip) in fixture_clips() {
         let (r, _) = roundtrip::round_trip(&clip).expect("round trip");
-        println!(
-            "{name}: {} frames, mean {:.3e} m, max {:.3e} m",
-            r.frames, r.mean_m, r.max_m
-        );
-        assert!(
-            r.reference_is_source,
-            "{name}: 120 fps sources decimate exactly to 30 fps"
-        );
+        println!("{name}: {} frames, mean {:.3e} m, max {:.3e} m", r.frames, r.mean_m, r.max_m);
+        assert!(r.reference_is_source, "{name}: 120 fps sources decimate exactly to 30 fps");
         assert!(r.mean_m < 1e-3, "{name}: mean {}", r.mean_m);
         assert!(r.max_m < 1e-3, "{name}: max {}", r.max_m);
     }
@@ -162,10 +149,7 @@ fn feature_mirror_equals_encoding_the_mirrored_motion() {
         println!("{name}: worst channel difference {worst:.2e}, contact flips {contact_mismatch}");
         assert!(worst < 0.03, "{name}: {worst}");
         // Contacts near the speed threshold may flip with the asymmetry: allow 5% of frames.
-        assert!(
-            contact_mismatch * 20 < fm.len() / c,
-            "{name}: {contact_mismatch} contact flips"
-        );
+        assert!(contact_mismatch * 20 < fm.len() / c, "{name}: {contact_mismatch} contact flips");
     }
 }
 
@@ -202,10 +186,7 @@ fn normalization_rules() {
     let norm = Normalization::from_frames(l, f.chunks(c));
     // Contacts map {0,1} to {-1,+1}.
     for k in 0..l.contacts {
-        assert_eq!(
-            (norm.mean[l.contact_labels() + k], norm.std[l.contact_labels() + k]),
-            (0.5, 0.5)
-        );
+        assert_eq!((norm.mean[l.contact_labels() + k], norm.std[l.contact_labels() + k]), (0.5, 0.5));
     }
     // 6D channels of one joint share one deviation.
     for j in 0..l.joints {
@@ -213,10 +194,7 @@ fn normalization_rules() {
         assert!(norm.std[b..b + 6].iter().all(|&v| v == norm.std[b]));
     }
     // The root's own root-space x is identically 0: floored, not divided by zero.
-    assert_eq!(
-        norm.std[l.positions()],
-        features::std_floor(tedi_core::ChannelKind::Position) as f32
-    );
+    assert_eq!(norm.std[l.positions()], features::std_floor(tedi_core::ChannelKind::Position) as f32);
     let mut g = f.clone();
     norm.normalize(&mut g);
     assert!(g.iter().all(|v| v.is_finite()));
@@ -235,11 +213,7 @@ fn fixture_dataset() -> Dataset {
     let clips: Vec<PreparedClip> = fixture_clips()
         .into_iter()
         .filter(|(n, _)| n.starts_with("cmu_"))
-        .map(|(name, c)| PreparedClip {
-            name: format!("hahne/{name}"),
-            skeleton: c.skeleton,
-            motion: c.motion,
-        })
+        .map(|(name, c)| PreparedClip { name: format!("hahne/{name}"), skeleton: c.skeleton, motion: c.motion })
         .collect();
     dataset::build(clips, Vec::new(), 0.3, 30).expect("dataset builds")
 }
@@ -273,10 +247,7 @@ fn corrupted_dataset_files_are_rejected_with_reasons() {
     assert!(Dataset::from_bytes(&magic).unwrap_err().to_string().contains("magic"));
     let mut version = bytes.clone();
     version[8] = 99;
-    assert!(Dataset::from_bytes(&version)
-        .unwrap_err()
-        .to_string()
-        .contains("version 99"));
+    assert!(Dataset::from_bytes(&version).unwrap_err().to_string().contains("version 99"));
     for cut in (0..bytes.len()).step_by(997) {
         assert!(Dataset::from_bytes(&bytes[..cut]).is_err());
     }
@@ -292,17 +263,8 @@ fn salsa_partners_share_a_split_group() {
 #[test]
 fn filmstrip_draws_the_figure() {
     let clip = load_clip(&fixtures().join("cmu_02_01_walk.bvh")).unwrap();
-    let opts = FilmstripOptions {
-        panels: 4,
-        panel_width: 100,
-        panel_height: 150,
-        ..Default::default()
-    };
-    let rows = [StripRow {
-        skeleton: &clip.skeleton,
-        motion: &clip.motion,
-        contacts: None,
-    }];
+    let opts = FilmstripOptions { panels: 4, panel_width: 100, panel_height: 150, ..Default::default() };
+    let rows = [StripRow { skeleton: &clip.skeleton, motion: &clip.motion, contacts: None }];
     let png = filmstrip_png(&rows, &opts).unwrap();
     let img = tiny_skia::Pixmap::decode_png(&png).unwrap();
     assert_eq!((img.width(), img.height()), (400, 150));
@@ -336,9 +298,16 @@ fn truncated_fixture_errors_name_a_line() {
 fn fixtures_cover_crlf_and_lf() {
     let crlf = std::fs::read(fixtures().join("cmu_02_01_walk.bvh")).unwrap();
     let lf = std::fs::read(fixtures().join("cmu_01_01_jumps_first481.bvh")).unwrap();
-    assert!(
-        crlf.windows(2).any(|w| w == b"\r\n"),
-        "walk fixture keeps its CRLF line ends"
-    );
+    assert!(crlf.windows(2).any(|w| w == b"\r\n"), "walk fixture keeps its CRLF line ends");
     assert!(!lf.contains(&b'\r'));
+}
+
+#[test]
+fn the_leading_t_pose_frame_is_dropped() {
+    let clip = load_clip(&fixtures().join("cmu-dance_salsa_01_first480.bvh")).unwrap();
+    let (m, n) = skeleton::drop_leading_rest_frames(&clip.motion);
+    assert_eq!(n, 1, "cmu-dance clips start with one rest-pose frame");
+    assert_eq!(m.num_frames(), clip.motion.num_frames() - 1);
+    let walk = load_clip(&fixtures().join("cmu_02_01_walk.bvh")).unwrap();
+    assert_eq!(skeleton::drop_leading_rest_frames(&walk.motion).1, 0);
 }

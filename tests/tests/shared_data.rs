@@ -12,11 +12,7 @@ fn every_shared_bvh_parses_and_loads() {
         return;
     };
     let files = dataset::find_bvh_files(&dir).unwrap();
-    assert!(
-        files.len() >= 200,
-        "expected the three sets, found {} files",
-        files.len()
-    );
+    assert!(files.len() >= 200, "expected the three sets, found {} files", files.len());
     let mut frames = 0usize;
     for (name, path) in &files {
         let text = std::fs::read_to_string(path).unwrap();
@@ -34,12 +30,7 @@ fn round_trip_set(dir: &std::path::Path, every: usize) -> (usize, f64, f64) {
     for (name, path) in files.iter().step_by(every) {
         let clip = load_clip(path).unwrap();
         let (r, _) = roundtrip::round_trip(&clip).unwrap_or_else(|e| panic!("{name}: {e}"));
-        assert!(
-            r.mean_m < 1e-3 && r.max_m < 1e-3,
-            "{name}: mean {} max {}",
-            r.mean_m,
-            r.max_m
-        );
+        assert!(r.mean_m < 1e-3 && r.max_m < 1e-3, "{name}: mean {} max {}", r.mean_m, r.max_m);
         sum += r.mean_m * (r.frames * r.joints) as f64;
         count += r.frames * r.joints;
         max = max.max(r.max_m);
@@ -84,11 +75,7 @@ fn cmu_dance_split_keeps_partners_together() {
         .iter()
         .map(|(name, path)| {
             let c = load_clip(path).unwrap();
-            PreparedClip {
-                name: name.clone(),
-                skeleton: c.skeleton,
-                motion: c.motion,
-            }
+            PreparedClip { name: name.clone(), skeleton: c.skeleton, motion: c.motion }
         })
         .collect();
     let ds = dataset::build(clips, Vec::new(), 0.1, 30).unwrap();
@@ -106,13 +93,7 @@ fn cmu_dance_split_keeps_partners_together() {
     assert!((0.08..0.25).contains(&frac), "validation fraction {frac}");
     // Every sub-folder is represented in validation.
     for folder in ["salsa/", "martial/", "indian/"] {
-        assert!(
-            ds.header
-                .clips
-                .iter()
-                .any(|c| c.split == Split::Val && c.name.starts_with(folder)),
-            "{folder}"
-        );
+        assert!(ds.header.clips.iter().any(|c| c.split == Split::Val && c.name.starts_with(folder)), "{folder}");
     }
     assert_eq!(ds.header.skipped.len(), 1, "standard.bvh (the rest pose) is too short");
 }

@@ -45,24 +45,14 @@ impl Bundle {
         let device = Device::flex();
         let mut model = Tedi::new(&config.model, meta.channels, &device);
         load_safetensors(&mut model, &dir.join("ema.safetensors"))?;
-        Ok(Bundle {
-            dir: dir.to_path_buf(),
-            config,
-            meta,
-            model,
-        })
+        Ok(Bundle { dir: dir.to_path_buf(), config, meta, model })
     }
 
     pub fn primer_names(&self) -> Vec<String> {
         let mut names: Vec<String> = std::fs::read_dir(self.dir.join("primers"))
             .map(|d| {
                 d.filter_map(|e| e.ok())
-                    .filter_map(|e| {
-                        e.file_name()
-                            .to_str()
-                            .and_then(|n| n.strip_suffix(".bvh"))
-                            .map(str::to_string)
-                    })
+                    .filter_map(|e| e.file_name().to_str().and_then(|n| n.strip_suffix(".bvh")).map(str::to_string))
                     .collect()
             })
             .unwrap_or_default();
@@ -73,21 +63,14 @@ impl Bundle {
     /// Normalised features of a primer (bundled name or BVH path), first `window` frames.
     pub fn primer(&self, name_or_path: &str) -> Result<Vec<f32>> {
         let bundled = self.dir.join("primers").join(format!("{name_or_path}.bvh"));
-        let path = if bundled.exists() {
-            bundled
-        } else {
-            PathBuf::from(name_or_path)
-        };
+        let path = if bundled.exists() { bundled } else { PathBuf::from(name_or_path) };
         let clip = tedi_motion::load_clip_on(&path, &self.meta.skeleton)
             .with_context(|| format!("primer '{name_or_path}' (bundled: {:?})", self.primer_names()))?;
         let (mut f, _) = features::encode(&self.meta.skeleton, &clip);
         let k = self.config.model.window;
         let c = self.meta.channels;
         if f.len() < k * c {
-            bail!(
-                "primer '{name_or_path}' has {} frames at 30 fps, the model needs {k}",
-                f.len() / c
-            );
+            bail!("primer '{name_or_path}' has {} frames at 30 fps, the model needs {k}", f.len() / c);
         }
         f.truncate(k * c);
         self.meta.normalization.normalize(&mut f);

@@ -113,10 +113,7 @@ impl Config {
         }
         let factor = 1usize << (m.widths.len() - 1);
         if m.window == 0 || m.window % factor != 0 {
-            bail!(
-                "model.window {} must be a positive multiple of 2^(levels-1) = {factor}",
-                m.window
-            );
+            bail!("model.window {} must be a positive multiple of 2^(levels-1) = {factor}", m.window);
         }
         for w in &m.widths {
             if *w == 0 || w % m.groups != 0 {
@@ -157,17 +154,9 @@ mod tests {
 
     #[test]
     fn schedule_levels() {
-        let s = InferenceSchedule {
-            history: 2,
-            slots: 4,
-            block: 2,
-        };
+        let s = InferenceSchedule { history: 2, slots: 4, block: 2 };
         assert_eq!(s.levels(8), vec![0, 0, 2, 2, 4, 4, 6, 6, 8, 8]);
-        let paper = InferenceSchedule {
-            history: 0,
-            slots: 5,
-            block: 1,
-        };
+        let paper = InferenceSchedule { history: 0, slots: 5, block: 1 };
         assert_eq!(paper.levels(5), vec![1, 2, 3, 4, 5]);
     }
 }

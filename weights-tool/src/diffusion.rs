@@ -14,11 +14,7 @@ impl Schedule {
     /// Nichol & Dhariwal's cosine schedule: `f(t) = cos(((t/T + s) / (1 + s)) * pi/2)^2`,
     /// `alpha_bar(t) = f(t) / f(0)`, with each step's beta clipped to 0.999.
     pub fn cosine(levels: usize, s: f64) -> Schedule {
-        let f = |t: f64| {
-            (((t / levels as f64 + s) / (1.0 + s)) * std::f64::consts::FRAC_PI_2)
-                .cos()
-                .powi(2)
-        };
+        let f = |t: f64| (((t / levels as f64 + s) / (1.0 + s)) * std::f64::consts::FRAC_PI_2).cos().powi(2);
         let mut alpha_bar = vec![1.0];
         for t in 1..=levels {
             let beta = (1.0 - f(t as f64) / f((t - 1) as f64)).min(0.999);
@@ -40,11 +36,7 @@ impl Schedule {
         let beta_ts = 1.0 - a_ts;
         let c0 = as_.sqrt() * beta_ts / (1.0 - at);
         let ct = a_ts.sqrt() * (1.0 - as_) / (1.0 - at);
-        let var = if s == 0 {
-            0.0
-        } else {
-            beta_ts * (1.0 - as_) / (1.0 - at)
-        };
+        let var = if s == 0 { 0.0 } else { beta_ts * (1.0 - as_) / (1.0 - at) };
         (c0, ct, var.sqrt())
     }
 }

@@ -212,9 +212,8 @@ mod tests {
 
     #[test]
     fn frechet_of_identical_sets_is_zero_and_grows_with_shift() {
-        let a: Vec<Vec<f64>> = (0..200)
-            .map(|i| vec![(i as f64 * 0.37).sin(), (i as f64 * 0.11).cos(), i as f64 % 7.0])
-            .collect();
+        let a: Vec<Vec<f64>> =
+            (0..200).map(|i| vec![(i as f64 * 0.37).sin(), (i as f64 * 0.11).cos(), i as f64 % 7.0]).collect();
         assert!(frechet(&a, &a).abs() < 1e-9);
         let b: Vec<Vec<f64>> = a.iter().map(|r| r.iter().map(|v| v + 1.0).collect()).collect();
         assert!((frechet(&a, &b) - 3.0).abs() < 1e-6);

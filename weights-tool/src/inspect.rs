@@ -85,11 +85,7 @@ pub fn count(model: &Tedi, config: &Config, channels: usize) -> String {
         "window        {} frames, {} channels, widths {:?}",
         config.model.window, channels, config.model.widths
     );
-    let _ = writeln!(
-        s,
-        "parameters    {params} (budget 600000: {})",
-        if params <= 600_000 { "ok" } else { "OVER" }
-    );
+    let _ = writeln!(s, "parameters    {params} (budget 600000: {})", if params <= 600_000 { "ok" } else { "OVER" });
     let _ = writeln!(
         s,
         "MACs / pass   {} = {} convolutions + {} level embedding and FiLM (schedule-constant)",
@@ -97,11 +93,7 @@ pub fn count(model: &Tedi, config: &Config, channels: usize) -> String {
         m.conv,
         m.embedding
     );
-    let _ = writeln!(
-        s,
-        "              budget 20000000: {}",
-        if m.total() <= 20_000_000 { "ok" } else { "OVER" }
-    );
+    let _ = writeln!(s, "              budget 20000000: {}", if m.total() <= 20_000_000 { "ok" } else { "OVER" });
     for sch in &config.inference {
         let _ = writeln!(
             s,

@@ -58,13 +58,7 @@ impl Rot {
     }
 
     fn compose(&self, local: &Rot) -> Rot {
-        Rot {
-            c: [
-                self.apply(local.c[0].clone()),
-                self.apply(local.c[1].clone()),
-                self.apply(local.c[2].clone()),
-            ],
-        }
+        Rot { c: [self.apply(local.c[0].clone()), self.apply(local.c[1].clone()), self.apply(local.c[2].clone())] }
     }
 }
 
@@ -146,11 +140,7 @@ pub fn losses(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>) -> Losses
     let diff = (pred.clone() - target.clone()).powi_scalar(2).mean();
     let pp = root_space_positions(ctx, pred);
     let tp = root_space_positions(ctx, target);
-    let pos_err: Vec<Tensor<2>> = pp
-        .iter()
-        .zip(&tp)
-        .map(|(a, b)| (a.clone() - b.clone()).powi_scalar(2))
-        .collect();
+    let pos_err: Vec<Tensor<2>> = pp.iter().zip(&tp).map(|(a, b)| (a.clone() - b.clone()).powi_scalar(2)).collect();
     let pos = Tensor::cat(pos_err, 1).mean().mul_scalar(100.0); // (m / 0.1 m)^2
     let contact = contact_loss(ctx, pred, &pp);
     Losses { diff, pos, contact }

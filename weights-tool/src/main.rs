@@ -32,6 +32,9 @@ enum Command {
         /// Clips with fewer frames at 30 fps are skipped (and listed).
         #[arg(long, default_value_t = 30)]
         min_frames: usize,
+        /// Keep leading rest-pose (T-pose) frames instead of dropping them.
+        #[arg(long)]
+        keep_rest_frames: bool,
     },
     /// Print the summary of a dataset file.
     Summary { dataset: PathBuf },
@@ -120,6 +123,9 @@ enum Command {
         /// Guide clips, `file.bvh@FRAME` (several allowed).
         #[arg(long)]
         guide: Vec<String>,
+        /// A root trajectory, `path.csv@FRAME`: one `x,z` line in metres per 30 fps frame.
+        #[arg(long)]
+        trajectory: Option<String>,
         #[arg(long)]
         out: PathBuf,
         /// Also write a filmstrip PNG.
@@ -188,12 +194,7 @@ fn progress(n: usize, what: &str) -> ProgressBar {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Dataset {
-            input,
-            output,
-            val_fraction,
-            min_frames,
-        } => {
+        Command::Dataset { input, output, val_fraction, min_frames, keep_rest_frames } => {
             if !(0.0..1.0).contains(&val_fraction) {
                 bail!("--val-fraction must be in [0, 1), got {val_fraction}");
             }
@@ -203,21 +204,24 @@ fn run(cli: Cli) -> Result<()> {
             }
             let pb = progress(files.len(), "reading");
             let mut clips = Vec::new();
-            let mut skipped = Vec::new();
+            let mut dropped = 0;
             for (name, path) in &files {
                 pb.inc(1);
-                match tedi_motion::load_clip(path) {
-                    Ok(c) => clips.push(PreparedClip {
-                        name: name.clone(),
-                        skeleton: c.skeleton,
-                        motion: c.motion,
-                    }),
-                    Err(e) => bail!("{e}"),
-                }
-                let _ = &mut skipped;
+                let c = tedi_motion::load_clip(path)?;
+                let motion = if keep_rest_frames {
+                    c.motion
+                } else {
+                    let (m, n) = tedi_motion::skeleton::drop_leading_rest_frames(&c.motion);
+                    dropped += n;
+                    m
+                };
+                clips.push(PreparedClip { name: name.clone(), skeleton: c.skeleton, motion });
+            }
+            if dropped > 0 {
+                println!("dropped {dropped} leading rest-pose frames (--keep-rest-frames keeps them)");
             }
             pb.finish_and_clear();
-            let ds = dataset::build(clips, skipped, val_fraction, min_frames)?;
+            let ds = dataset::build(clips, Vec::new(), val_fraction, min_frames)?;
             if let Some(parent) = output.parent().filter(|p| !p.as_os_str().is_empty()) {
                 std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
             }
@@ -243,10 +247,7 @@ fn run(cli: Cli) -> Result<()> {
             let mut count = 0usize;
             let mut worst: f64 = 0.0;
             for (name, r) in &rows {
-                println!(
-                    "{name:50} {:5} frames  mean {:.3e} m  max {:.3e} m",
-                    r.frames, r.mean_m, r.max_m
-                );
+                println!("{name:50} {:5} frames  mean {:.3e} m  max {:.3e} m", r.frames, r.mean_m, r.max_m);
                 total += r.mean_m * (r.frames * r.joints) as f64;
                 count += r.frames * r.joints;
                 worst = worst.max(r.max_m);
@@ -267,14 +268,7 @@ fn run(cli: Cli) -> Result<()> {
                     .with_context(|| format!("writing {}", j.display()))?;
             }
         }
-        Command::Render {
-            input,
-            output,
-            panels,
-            start,
-            end,
-            roundtrip: with_rt,
-        } => {
+        Command::Render { input, output, panels, start, end, roundtrip: with_rt } => {
             let clip = tedi_motion::load_clip(&input)?;
             let n = clip.motion.num_frames();
             let (s, e) = (start.unwrap_or(0), end.map_or(n, |e| (e + 1).min(n)));
@@ -286,49 +280,20 @@ fn run(cli: Cli) -> Result<()> {
             let contacts = contact_flags(skel, &feat, s, e);
             let original = clip.motion.slice(s, e);
             let decoded = features::decode(skel, &feat, clip.motion.fps, rs).slice(s, e);
-            let mut rows = vec![StripRow {
-                skeleton: skel,
-                motion: &original,
-                contacts: Some(contacts.clone()),
-            }];
+            let mut rows = vec![StripRow { skeleton: skel, motion: &original, contacts: Some(contacts.clone()) }];
             if with_rt {
-                rows.push(StripRow {
-                    skeleton: skel,
-                    motion: &decoded,
-                    contacts: Some(contacts),
-                });
+                rows.push(StripRow { skeleton: skel, motion: &decoded, contacts: Some(contacts) });
             }
-            let png = filmstrip_png(
-                &rows,
-                &FilmstripOptions {
-                    panels,
-                    ..Default::default()
-                },
-            )?;
+            let png = filmstrip_png(&rows, &FilmstripOptions { panels, ..Default::default() })?;
             std::fs::write(&output, png).with_context(|| format!("writing {}", output.display()))?;
-            println!(
-                "wrote {} ({} rows, {panels} panels, frames {s}..{})",
-                output.display(),
-                rows.len(),
-                e - 1
-            );
+            println!("wrote {} ({} rows, {panels} panels, frames {s}..{})", output.display(), rows.len(), e - 1);
         }
-        Command::Train {
-            config,
-            dataset,
-            out,
-            resume,
-            max_steps,
-        } => {
+        Command::Train { config, dataset, out, resume, max_steps } => {
             let cfg = tedi_weights::config::Config::load(&config)?;
             let ds = Dataset::load(&dataset)?;
             std::fs::create_dir_all(&out)?;
             std::fs::copy(&config, out.join("config.json")).context("copying the config")?;
-            let opts = tedi_weights::train::TrainOptions {
-                out,
-                resume,
-                max_steps_this_run: max_steps,
-            };
+            let opts = tedi_weights::train::TrainOptions { out, resume, max_steps_this_run: max_steps };
             tedi_weights::train::train(&cfg, &ds, &opts)?;
             println!("training done");
         }
@@ -339,45 +304,14 @@ fn run(cli: Cli) -> Result<()> {
             let report = tedi_weights::inspect::count(&model, &cfg, channels);
             print!("{report}");
         }
-        Command::ExportModel {
-            run,
-            dataset,
-            out,
-            primers,
-            licence,
-            provenance,
-        } => {
+        Command::ExportModel { run, dataset, out, primers, licence, provenance } => {
             tedi_weights::report::export_model(&run, &dataset, &out, primers, &licence, &provenance)?;
         }
-        Command::Sample {
-            model,
-            frames,
-            seed,
-            primer,
-            schedule,
-            guide,
-            out,
-            png,
-        } => {
-            tedi_weights::report::sample(
-                &model,
-                frames,
-                seed,
-                primer.as_deref(),
-                schedule,
-                &guide,
-                &out,
-                png.as_deref(),
-            )?;
+        Command::Sample { model, frames, seed, primer, schedule, guide, trajectory, out, png } => {
+            let req = tedi_weights::report::SampleRequest { frames, seed, primer, schedule, guides: guide, trajectory };
+            tedi_weights::report::sample(&model, &req, &out, png.as_deref())?;
         }
-        Command::Eval {
-            model,
-            dataset,
-            out,
-            frames,
-            rollouts,
-            seed,
-        } => {
+        Command::Eval { model, dataset, out, frames, rollouts, seed } => {
             tedi_weights::report::eval(&model, &dataset, &out, frames, rollouts, seed)?;
         }
         Command::ContactStats { inputs, every } => {
@@ -392,13 +326,7 @@ fn run(cli: Cli) -> Result<()> {
 fn contact_flags(skel: &tedi_motion::Skeleton, feat: &[f32], s: usize, e: usize) -> Vec<Vec<bool>> {
     let l = features::layout(skel);
     let c = l.channels();
-    (s..e)
-        .map(|t| {
-            (0..l.contacts)
-                .map(|k| feat[t * c + l.contact_labels() + k] > 0.5)
-                .collect()
-        })
-        .collect()
+    (s..e).map(|t| (0..l.contacts).map(|k| feat[t * c + l.contact_labels() + k] > 0.5).collect()).collect()
 }
 
 fn print_summary(ds: &Dataset, path: &Path) {
@@ -422,13 +350,7 @@ fn print_summary(ds: &Dataset, path: &Path) {
         h.skeleton.num_joints(),
         h.skeleton.contacts.len()
     );
-    println!(
-        "  clips       {} ({} train, {} validation), {} skipped",
-        h.clips.len(),
-        tc,
-        vc,
-        h.skipped.len()
-    );
+    println!("  clips       {} ({} train, {} validation), {} skipped", h.clips.len(), tc, vc, h.skipped.len());
     println!(
         "  frames      {} at {} fps = {:.2} min ({} train = {:.2} min, {} validation = {:.2} min)",
         frames,
@@ -442,29 +364,13 @@ fn print_summary(ds: &Dataset, path: &Path) {
     let l = features::layout(&h.skeleton);
     let c = h.channels;
     let rate = |k: usize| {
-        let on = (0..frames)
-            .filter(|&f| ds.data[f * c + l.contact_labels() + k] > 0.5)
-            .count();
+        let on = (0..frames).filter(|&f| ds.data[f * c + l.contact_labels() + k] > 0.5).count();
         100.0 * on as f64 / frames.max(1) as f64
     };
-    let rates: Vec<String> = h
-        .skeleton
-        .contacts
-        .iter()
-        .enumerate()
-        .map(|(k, p)| format!("{} {:.0}%", p.name, rate(k)))
-        .collect();
-    println!(
-        "  contacts    below {} m/s: {}",
-        h.contact_speed_threshold,
-        rates.join(", ")
-    );
-    let val: Vec<&str> = h
-        .clips
-        .iter()
-        .filter(|c| c.split == Split::Val)
-        .map(|c| c.name.as_str())
-        .collect();
+    let rates: Vec<String> =
+        h.skeleton.contacts.iter().enumerate().map(|(k, p)| format!("{} {:.0}%", p.name, rate(k))).collect();
+    println!("  contacts    below {} m/s: {}", h.contact_speed_threshold, rates.join(", "));
+    let val: Vec<&str> = h.clips.iter().filter(|c| c.split == Split::Val).map(|c| c.name.as_str()).collect();
     println!("  validation  {}", val.join(" "));
     for (n, why) in &h.skipped {
         println!("  skipped     {n}: {why}");
@@ -512,16 +418,9 @@ fn contact_stats(files: &[(String, PathBuf)]) -> Result<()> {
     );
     let peak = hist.iter().copied().max().unwrap_or(1).max(1);
     for (i, h) in hist.iter().enumerate() {
-        let label = if i == 20 {
-            ">=1.00".to_string()
-        } else {
-            format!("{:.2}-{:.2}", i as f64 * 0.05, (i + 1) as f64 * 0.05)
-        };
-        println!(
-            "{label:>10} m/s {:6.2}% {}",
-            100.0 * *h as f64 / total.max(1) as f64,
-            "#".repeat(60 * h / peak)
-        );
+        let label =
+            if i == 20 { ">=1.00".to_string() } else { format!("{:.2}-{:.2}", i as f64 * 0.05, (i + 1) as f64 * 0.05) };
+        println!("{label:>10} m/s {:6.2}% {}", 100.0 * *h as f64 / total.max(1) as f64, "#".repeat(60 * h / peak));
     }
     println!("threshold  precision  recall  F1   (against 'within 5 cm of the floor')");
     for (t, th) in tally.iter().zip(&thresholds) {

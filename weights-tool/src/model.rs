@@ -94,9 +94,7 @@ impl Tedi {
                 downs.push(conv(w[l], w[l + 1], 3, 2, device));
             }
         }
-        let mid = (0..cfg.mid_blocks)
-            .map(|_| ResBlock::new(w[n - 1], w[n - 1], g, e, device))
-            .collect();
+        let mid = (0..cfg.mid_blocks).map(|_| ResBlock::new(w[n - 1], w[n - 1], g, e, device)).collect();
         let mut ups = Vec::new();
         let mut up_blocks = Vec::new();
         for l in (0..n - 1).rev() {

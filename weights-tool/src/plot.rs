@@ -29,10 +29,7 @@ pub fn line_plot(series: &[Series], width: u32, height: u32, y_max: f64) -> Opti
             let mut paint = Paint::default();
             paint.set_color(color);
             paint.anti_alias = true;
-            let mut stroke = Stroke {
-                width,
-                ..Stroke::default()
-            };
+            let mut stroke = Stroke { width, ..Stroke::default() };
             if dash {
                 stroke.dash = tiny_skia::StrokeDash::new(vec![8.0, 6.0], 0.0);
             }
@@ -46,19 +43,10 @@ pub fn line_plot(series: &[Series], width: u32, height: u32, y_max: f64) -> Opti
         stroke_line(&mut pix, &[(x, m), (x, h - m)], grid, 1.0, false);
         stroke_line(&mut pix, &[(m, y), (w - m, y)], grid, 1.0, false);
     }
-    let n = series
-        .iter()
-        .filter(|s| !s.reference)
-        .map(|s| s.values.len())
-        .max()
-        .unwrap_or(1)
-        .max(2);
+    let n = series.iter().filter(|s| !s.reference).map(|s| s.values.len()).max().unwrap_or(1).max(2);
     let ymax = y_max.max(1e-12);
     let to_px = |i: usize, v: f64| {
-        (
-            m + (w - 2.0 * m) * i as f32 / (n - 1) as f32,
-            h - m - (h - 2.0 * m) * (v / ymax).clamp(0.0, 1.0) as f32,
-        )
+        (m + (w - 2.0 * m) * i as f32 / (n - 1) as f32, h - m - (h - 2.0 * m) * (v / ymax).clamp(0.0, 1.0) as f32)
     };
     for s in series {
         let color = Color::from_rgba8(s.color.0, s.color.1, s.color.2, 255);

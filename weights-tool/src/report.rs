@@ -3,7 +3,7 @@
 use crate::bundle::{Bundle, Meta};
 use crate::eval::{self, MotionStats};
 use crate::plot::{line_plot, Series};
-use crate::sampler::{Guide, Sampler};
+use crate::sampler::{read_trajectory_csv, trajectory_root_channels, Guide, Sampler, Trajectory};
 use anyhow::{bail, Context, Result};
 use std::fmt::Write as _;
 use std::path::Path;
@@ -53,48 +53,25 @@ pub fn export_model(
         let raw = &ds.clip_features(clip)[..len * h.channels];
         let m = features::decode(&h.skeleton, raw, h.fps, RootStart::default());
         let name = clip.name.trim_end_matches(".bvh").replace('/', "_");
-        std::fs::write(
-            out.join("primers").join(format!("{name}.bvh")),
-            h.skeleton.to_bvh(&m).write(),
-        )?;
+        std::fs::write(out.join("primers").join(format!("{name}.bvh")), h.skeleton.to_bvh(&m).write())?;
         written += 1;
     }
     // Loss plot from the log.
     let log = std::fs::read_to_string(run.join("log.csv"))?;
-    let losses: Vec<f64> = log
-        .lines()
-        .skip(1)
-        .filter_map(|l| l.split(',').nth(2)?.parse().ok())
-        .collect();
+    let losses: Vec<f64> = log.lines().skip(1).filter_map(|l| l.split(',').nth(2)?.parse().ok()).collect();
     let ymax = losses.iter().copied().fold(0.0, f64::max);
-    if let Some(png) = line_plot(
-        &[Series {
-            values: &losses,
-            color: (40, 90, 200),
-            reference: false,
-        }],
-        800,
-        400,
-        ymax,
-    ) {
+    if let Some(png) = line_plot(&[Series { values: &losses, color: (40, 90, 200), reference: false }], 800, 400, ymax)
+    {
         std::fs::write(out.join("loss.png"), png)?;
     }
-    println!(
-        "wrote {} ({} primers, {} log rows)",
-        out.display(),
-        written,
-        losses.len()
-    );
+    println!("wrote {} ({} primers, {} log rows)", out.display(), written, losses.len());
     Ok(())
 }
 
 fn parse_guide(spec: &str) -> Result<(String, usize)> {
-    let (path, frame) = spec
-        .rsplit_once('@')
-        .ok_or_else(|| anyhow::anyhow!("guide '{spec}' must be file.bvh@FRAME"))?;
-    let frame = frame
-        .parse()
-        .with_context(|| format!("guide '{spec}': FRAME must be a frame number"))?;
+    let (path, frame) =
+        spec.rsplit_once('@').ok_or_else(|| anyhow::anyhow!("guide '{spec}' must be file.bvh@FRAME"))?;
+    let frame = frame.parse().with_context(|| format!("guide '{spec}': FRAME must be a frame number"))?;
     Ok((path.to_string(), frame))
 }
 
@@ -107,21 +84,26 @@ pub fn rollout(
     frames: usize,
     guides: Vec<Guide>,
 ) -> Result<Vec<f32>> {
+    rollout_with(bundle, primer, schedule, seed, frames, guides, None)
+}
+
+/// As [`rollout`], with a trajectory.
+pub fn rollout_with(
+    bundle: &Bundle,
+    primer: &[f32],
+    schedule: usize,
+    seed: u64,
+    frames: usize,
+    guides: Vec<Guide>,
+    trajectory: Option<Trajectory>,
+) -> Result<Vec<f32>> {
     let layout = *bundle.config.inference.get(schedule).ok_or_else(|| {
-        anyhow::anyhow!(
-            "schedule {schedule} does not exist; the model has {}",
-            bundle.config.inference.len()
-        )
+        anyhow::anyhow!("schedule {schedule} does not exist; the model has {}", bundle.config.inference.len())
     })?;
-    let mut s = Sampler::new(
-        &bundle.model,
-        &bundle.config,
-        layout,
-        bundle.meta.channels,
-        primer,
-        seed,
-    )?;
+    let mut s = Sampler::new(&bundle.model, &bundle.config, layout, bundle.meta.channels, primer, seed)?;
     s.guides = guides;
+    s.trajectory = trajectory;
+    s.coupling = Some((bundle.meta.normalization.clone(), features::layout(&bundle.meta.skeleton)));
     s.apply_controls();
     let mut out = s.run(frames);
     if out.iter().any(|v| !v.is_finite()) {
@@ -131,34 +113,56 @@ pub fn rollout(
     Ok(out)
 }
 
-#[allow(clippy::too_many_arguments)]
-pub fn sample(
-    model: &Path,
-    frames: usize,
-    seed: u64,
-    primer: Option<&str>,
-    schedule: usize,
-    guide: &[String],
-    out: &Path,
-    png: Option<&Path>,
-) -> Result<()> {
-    let b = Bundle::load(model)?;
-    let names = b.primer_names();
-    let primer_name = primer
-        .map(str::to_string)
-        .or_else(|| names.first().cloned())
-        .ok_or_else(|| anyhow::anyhow!("no primers bundled"))?;
-    let p = b.primer(&primer_name)?;
+/// What to stream: length, seed, primer, schedule and controls.
+pub struct SampleRequest {
+    pub frames: usize,
+    pub seed: u64,
+    /// Bundled primer name or a BVH path; `None` takes the first bundled primer.
+    pub primer: Option<String>,
+    pub schedule: usize,
+    /// `file.bvh@FRAME` specs.
+    pub guides: Vec<String>,
+    /// `path.csv@FRAME`.
+    pub trajectory: Option<String>,
+}
+
+/// Guides and trajectory of a request, normalised for the sampler.
+pub fn controls(b: &Bundle, req: &SampleRequest) -> Result<(Vec<Guide>, Option<Trajectory>)> {
     let mut guides = Vec::new();
-    for g in guide {
+    for g in &req.guides {
         let (path, at) = parse_guide(g)?;
         let clip = tedi_motion::load_clip_on(Path::new(&path), &b.meta.skeleton)?;
         let (mut f, _) = features::encode(&b.meta.skeleton, &clip);
         b.meta.normalization.normalize(&mut f);
         guides.push(Guide { at, frames: f });
     }
+    let trajectory = match &req.trajectory {
+        None => None,
+        Some(spec) => {
+            let (path, at) = parse_guide(spec)?;
+            let text = std::fs::read_to_string(&path).with_context(|| format!("reading trajectory {path}"))?;
+            let points = read_trajectory_csv(&text).with_context(|| format!("trajectory {path}"))?;
+            let n = &b.meta.normalization;
+            let root = trajectory_root_channels(&points)
+                .iter()
+                .flat_map(|r| (0..3).map(move |k| ((r[k] as f32) - n.mean[k]) / n.std[k]))
+                .collect();
+            Some(Trajectory { at, root })
+        }
+    };
+    Ok((guides, trajectory))
+}
+
+pub fn sample(model: &Path, req: &SampleRequest, out: &Path, png: Option<&Path>) -> Result<()> {
+    let b = Bundle::load(model)?;
+    let names = b.primer_names();
+    let primer_name =
+        req.primer.clone().or_else(|| names.first().cloned()).ok_or_else(|| anyhow::anyhow!("no primers bundled"))?;
+    let p = b.primer(&primer_name)?;
+    let (guides, trajectory) = controls(&b, req)?;
+    let (frames, schedule) = (req.frames, req.schedule);
     let t0 = std::time::Instant::now();
-    let raw = rollout(&b, &p, schedule, seed, frames, guides)?;
+    let raw = rollout_with(&b, &p, schedule, req.seed, frames, guides, trajectory)?;
     let secs = t0.elapsed().as_secs_f64();
     let m = features::decode(&b.meta.skeleton, &raw, b.meta.fps, RootStart::default());
     std::fs::write(out, b.meta.skeleton.to_bvh(&m).write())?;
@@ -169,20 +173,10 @@ pub fn sample(
         frames as f64 / secs
     );
     if let Some(png) = png {
-        let rows = [StripRow {
-            skeleton: &b.meta.skeleton,
-            motion: &m,
-            contacts: Some(contact_flags(&b, &raw)),
-        }];
+        let rows = [StripRow { skeleton: &b.meta.skeleton, motion: &m, contacts: Some(contact_flags(&b, &raw)) }];
         std::fs::write(
             png,
-            filmstrip_png(
-                &rows,
-                &FilmstripOptions {
-                    panels: 10,
-                    ..Default::default()
-                },
-            )?,
+            filmstrip_png(&rows, &FilmstripOptions { panels: 10, follow: true, ..Default::default() })?,
         )?;
     }
     Ok(())
@@ -190,9 +184,7 @@ pub fn sample(
 
 fn contact_flags(b: &Bundle, raw: &[f32]) -> Vec<Vec<bool>> {
     let l = features::layout(&b.meta.skeleton);
-    raw.chunks(l.channels())
-        .map(|r| (0..l.contacts).map(|k| r[l.contact_labels() + k] > 0.5).collect())
-        .collect()
+    raw.chunks(l.channels()).map(|r| (0..l.contacts).map(|k| r[l.contact_labels() + k] > 0.5).collect()).collect()
 }
 
 fn pooled(stats: &[(MotionStats, usize)]) -> MotionStats {
@@ -231,20 +223,12 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
     std::fs::create_dir_all(out)?;
     // Data reference: every validation clip.
     let val: Vec<&tedi_motion::dataset::ClipEntry> = ds.header.clips.iter().filter(|c| c.split == Split::Val).collect();
-    let data_stats: Vec<(MotionStats, usize)> = val
-        .iter()
-        .map(|c| (eval::motion_stats(skel, ds.clip_features(c), fps), c.frames))
-        .collect();
+    let data_stats: Vec<(MotionStats, usize)> =
+        val.iter().map(|c| (eval::motion_stats(skel, ds.clip_features(c), fps), c.frames)).collect();
     let data = pooled(&data_stats);
-    let data_windows: Vec<Vec<f64>> = val
-        .iter()
-        .flat_map(|c| eval::window_features(skel, ds.clip_features(c), fps))
-        .collect();
-    let primer_name = b
-        .primer_names()
-        .first()
-        .cloned()
-        .ok_or_else(|| anyhow::anyhow!("no primers"))?;
+    let data_windows: Vec<Vec<f64>> =
+        val.iter().flat_map(|c| eval::window_features(skel, ds.clip_features(c), fps)).collect();
+    let primer_name = b.primer_names().first().cloned().ok_or_else(|| anyhow::anyhow!("no primers"))?;
     let primer = b.primer(&primer_name)?;
     let mut reports = Vec::new();
     let mut first_rollout = None;
@@ -254,12 +238,7 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
         let fps_achieved = frames as f64 / t0.elapsed().as_secs_f64();
         let stats = eval::motion_stats(skel, &raw, fps);
         // Windows start every 10 frames: index 50 is frame 500.
-        let min_after = stats
-            .running_variance
-            .iter()
-            .skip(50)
-            .copied()
-            .fold(f64::INFINITY, f64::min);
+        let min_after = stats.running_variance.iter().skip(50).copied().fold(f64::INFINITY, f64::min);
         let gen_windows = eval::window_features(skel, &raw, fps);
         let frechet = eval::frechet(&gen_windows, &data_windows);
         let div_rollouts: Vec<Vec<f32>> = (0..rollouts as u64)
@@ -296,28 +275,14 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
     });
     std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&json)?)?;
     // Running-variance plot: one line per schedule, dashed line at the data's mean.
-    let colors = [
-        (40, 90, 200),
-        (200, 50, 40),
-        (40, 150, 60),
-        (150, 60, 170),
-        (120, 120, 0),
-    ];
+    let colors = [(40, 90, 200), (200, 50, 40), (40, 150, 60), (150, 60, 170), (120, 120, 0)];
     let mut series: Vec<Series> = reports
         .iter()
         .enumerate()
-        .map(|(i, r)| Series {
-            values: &r.stats.running_variance,
-            color: colors[i % colors.len()],
-            reference: false,
-        })
+        .map(|(i, r)| Series { values: &r.stats.running_variance, color: colors[i % colors.len()], reference: false })
         .collect();
     let data_rv = vec![data.mean_running_variance];
-    series.push(Series {
-        values: &data_rv,
-        color: (0, 0, 0),
-        reference: true,
-    });
+    series.push(Series { values: &data_rv, color: (0, 0, 0), reference: true });
     let ymax = reports
         .iter()
         .flat_map(|r| r.stats.running_variance.iter().copied())
@@ -330,20 +295,10 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
         let c = b.meta.channels;
         let n = (raw.len() / c).min(1000);
         let m = features::decode(skel, &raw[..n * c], fps, RootStart::default());
-        let rows = [StripRow {
-            skeleton: skel,
-            motion: &m,
-            contacts: Some(contact_flags(&b, &raw[..n * c])),
-        }];
+        let rows = [StripRow { skeleton: skel, motion: &m, contacts: Some(contact_flags(&b, &raw[..n * c])) }];
         std::fs::write(
             out.join("rollout_1000.png"),
-            filmstrip_png(
-                &rows,
-                &FilmstripOptions {
-                    panels: 10,
-                    ..Default::default()
-                },
-            )?,
+            filmstrip_png(&rows, &FilmstripOptions { panels: 10, follow: true, ..Default::default() })?,
         )?;
         std::fs::write(out.join("rollout_1000.bvh"), skel.to_bvh(&m).write())?;
     }
@@ -393,9 +348,6 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
         "![rollout](rollout_1000.png)\n\nFirst 1,000 frames of the first schedule's rollout, 10 equally spaced frames."
     );
     std::fs::write(out.join("report.md"), md)?;
-    println!(
-        "wrote {}/report.json, report.md, running_variance.png, rollout_1000.png",
-        out.display()
-    );
+    println!("wrote {}/report.json, report.md, running_variance.png, rollout_1000.png", out.display());
     Ok(())
 }

@@ -53,6 +53,12 @@ pub struct Sampler<'a> {
     pub trajectory: Option<Trajectory>,
     /// Blocks nearest emission that guides and trajectories leave alone.
     pub protect: usize,
+    /// Normalisation and layout, for keeping joint velocities consistent with an imposed
+    /// root trajectory (see [`Sampler::apply_controls`]); without it only the root channels
+    /// are written.
+    pub coupling: Option<(tedi_motion::features::Normalization, tedi_core::FeatureLayout)>,
+    /// The last x0 prediction, frame-major, in buffer positions of that pass.
+    last_x0: Vec<f32>,
 }
 
 impl<'a> Sampler<'a> {
@@ -67,22 +73,13 @@ impl<'a> Sampler<'a> {
     ) -> Result<Sampler<'a>> {
         let k = layout.frames();
         if k != config.model.window {
-            bail!(
-                "schedule {layout:?} has {k} frames, the model's window is {}",
-                config.model.window
-            );
+            bail!("schedule {layout:?} has {k} frames, the model's window is {}", config.model.window);
         }
         if !config.inference.contains(&layout) {
-            bail!(
-                "schedule {layout:?} is not one the model was trained for ({:?})",
-                config.inference
-            );
+            bail!("schedule {layout:?} is not one the model was trained for ({:?})", config.inference);
         }
         if primer.len() != k * channels {
-            bail!(
-                "primer has {} values, expected {k} frames x {channels} channels",
-                primer.len()
-            );
+            bail!("primer has {} values, expected {k} frames x {channels} channels", primer.len());
         }
         let schedule = Schedule::cosine(config.diffusion.levels, config.diffusion.cosine_s);
         let level_of = layout.levels(config.diffusion.levels);
@@ -113,6 +110,8 @@ impl<'a> Sampler<'a> {
             guides: Vec::new(),
             trajectory: None,
             protect: 4,
+            coupling: None,
+            last_x0: Vec::new(),
         })
     }
 
@@ -126,12 +125,8 @@ impl<'a> Sampler<'a> {
             }
         }
         let x = Tensor::<3>::from_data(TensorData::new(cm, [1, c, k]), &self.device);
-        let y: Vec<f32> = self
-            .model
-            .forward(x, self.level_feats.clone())
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap_or_default();
+        let y: Vec<f32> =
+            self.model.forward(x, self.level_feats.clone()).into_data().try_to_vec::<f32>().unwrap_or_default();
         let mut out = vec![0f32; k * c];
         for t in 0..k {
             for ch in 0..c {
@@ -146,6 +141,7 @@ impl<'a> Sampler<'a> {
         let (c, h, b) = (self.channels, self.layout.history, self.layout.block);
         let k = self.layout.frames();
         let x0 = self.predict();
+        self.last_x0 = x0.clone();
         let mut next = self.buffer.clone();
         for p in h..k {
             let l = self.level_of[p];
@@ -153,11 +149,7 @@ impl<'a> Sampler<'a> {
             let (c0, ct, sigma) = self.schedule.posterior(l, prev_level);
             for ch in 0..c {
                 let i = p * c + ch;
-                let e: f32 = if sigma > 0.0 {
-                    self.rng.sample(StandardNormal)
-                } else {
-                    0.0
-                };
+                let e: f32 = if sigma > 0.0 { self.rng.sample(StandardNormal) } else { 0.0 };
                 next[i] = (c0 * x0[i] as f64 + ct * self.buffer[i] as f64 + sigma * e as f64) as f32;
             }
         }
@@ -201,9 +193,26 @@ impl<'a> Sampler<'a> {
             if let Some(t) = &self.trajectory {
                 let n = t.root.len() / 3;
                 if frame >= t.at && frame < t.at + n {
+                    let target = &t.root[(frame - t.at) * 3..(frame - t.at + 1) * 3];
+                    // Joint velocities in root space contain the root's own displacement: shift
+                    // them by the change imposed on it (against the last x0 estimate of this
+                    // frame, one block further back in that pass), so the frame stays
+                    // self-consistent and the network does not undo the trajectory.
+                    if let (Some((norm, layout)), Some(prev)) =
+                        (&self.coupling, self.last_x0.get((p + b) * c..(p + b + 1) * c))
+                    {
+                        let raw = |ch: usize, v: f32| v * norm.std[ch] + norm.mean[ch];
+                        let dx = raw(1, target[1]) - raw(1, prev[1]);
+                        let dz = raw(2, target[2]) - raw(2, prev[2]);
+                        for j in 0..layout.joints {
+                            let vx = layout.velocities() + 3 * j;
+                            self.buffer[p * c + vx] += sa * dx / norm.std[vx];
+                            self.buffer[p * c + vx + 2] += sa * dz / norm.std[vx + 2];
+                        }
+                    }
                     for ch in 0..3 {
                         let e: f32 = self.rng.sample(StandardNormal);
-                        self.buffer[p * c + ch] = sa * t.root[(frame - t.at) * 3 + ch] + sn * e;
+                        self.buffer[p * c + ch] = sa * target[ch] + sn * e;
                     }
                 }
             }
@@ -219,4 +228,53 @@ impl<'a> Sampler<'a> {
         out.truncate(frames * self.channels);
         out
     }
+}
+
+/// Root-channel targets (raw units: rad/frame, m/frame) for a world path of (x, z) points, one
+/// per 30 fps frame: the figure faces along the path, so the heading is the direction of travel
+/// (held through stops), the displacement is the step in that heading's frame.
+pub fn trajectory_root_channels(path: &[(f64, f64)]) -> Vec<[f64; 3]> {
+    let mut out = Vec::with_capacity(path.len());
+    let mut heading: Option<f64> = None;
+    for t in 0..path.len() {
+        let (dx, dz) = if t == 0 { (0.0, 0.0) } else { (path[t].0 - path[t - 1].0, path[t].1 - path[t - 1].1) };
+        let prev = heading.unwrap_or(0.0);
+        let h = if dx.hypot(dz) > 1e-4 { dx.atan2(dz) } else { prev };
+        let w = if heading.is_some() { tedi_motion::math::wrap_angle(h - prev) } else { 0.0 };
+        heading = Some(h);
+        let (s, c) = h.sin_cos();
+        // Ry(-h) (dx, dz): x' = c dx - s dz, z' = s dx + c dz.
+        out.push([w, c * dx - s * dz, s * dx + c * dz]);
+    }
+    out
+}
+
+/// Reads a trajectory CSV: one `x,z` line (metres) per 30 fps frame; blank lines and lines
+/// starting with `#` are skipped.
+pub fn read_trajectory_csv(text: &str) -> anyhow::Result<Vec<(f64, f64)>> {
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let l = line.trim();
+        if l.is_empty() || l.starts_with('#') {
+            continue;
+        }
+        let mut it = l.split(',').map(str::trim);
+        let parse = |v: Option<&str>, what: &str| -> anyhow::Result<f64> {
+            let v = v.ok_or_else(|| anyhow::anyhow!("trajectory line {}: expected 'x,z', missing {what}", i + 1))?;
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| anyhow::anyhow!("trajectory line {}: {what} '{v}' is not a finite number", i + 1))
+        };
+        let x = parse(it.next(), "x")?;
+        let z = parse(it.next(), "z")?;
+        if it.next().is_some() {
+            anyhow::bail!("trajectory line {}: expected 2 values 'x,z'", i + 1);
+        }
+        out.push((x, z));
+    }
+    if out.len() < 2 {
+        anyhow::bail!("a trajectory needs at least 2 points, found {}", out.len());
+    }
+    Ok(out)
 }

@@ -43,12 +43,7 @@ impl<'a> WindowSampler<'a> {
         if total == 0 {
             bail!("no {split:?} clip is at least {window} frames long");
         }
-        Ok(WindowSampler {
-            dataset,
-            clips,
-            total,
-            window,
-        })
+        Ok(WindowSampler { dataset, clips, total, window })
     }
 
     /// One window, frame-major [K * C], normalised, mirrored when asked.
@@ -64,11 +59,7 @@ impl<'a> WindowSampler<'a> {
         }
         let c = self.dataset.header.channels;
         let raw = &self.dataset.data[start * c..(start + self.window) * c];
-        let mut w = if mirror {
-            self.dataset.header.mirror.apply(raw)
-        } else {
-            raw.to_vec()
-        };
+        let mut w = if mirror { self.dataset.header.mirror.apply(raw) } else { raw.to_vec() };
         self.dataset.header.normalization.normalize(&mut w);
         w
     }
@@ -107,20 +98,12 @@ pub fn make_batch(config: &Config, sampler: &WindowSampler, schedule: &Schedule,
         }
         levels.extend(lv);
     }
-    Batch {
-        noisy,
-        clean,
-        level_features: level_feats,
-        levels,
-    }
+    Batch { noisy, clean, level_features: level_feats, levels }
 }
 
 pub fn tensors(config: &Config, channels: usize, batch: &Batch, device: &Device) -> (Tensor<3>, Tensor<3>, Tensor<3>) {
-    let (b, k, f) = (
-        batch.noisy.len() / (channels * config.model.window),
-        config.model.window,
-        config.model.level_features,
-    );
+    let (b, k, f) =
+        (batch.noisy.len() / (channels * config.model.window), config.model.window, config.model.level_features);
     let x = Tensor::<3>::from_data(TensorData::new(batch.noisy.clone(), [b, channels, k]), device);
     let y = Tensor::<3>::from_data(TensorData::new(batch.clean.clone(), [b, channels, k]), device);
     let l = Tensor::<3>::from_data(TensorData::new(batch.level_features.clone(), [b, k, f]), device);
@@ -179,23 +162,14 @@ pub fn save_safetensors(model: &Tedi, path: &Path, metadata: &[(&str, String)]) 
     for (k, v) in metadata {
         store = store.metadata(*k, v.clone());
     }
-    model
-        .save_into(&mut store)
-        .map_err(|e| anyhow::anyhow!("saving {}: {e:?}", path.display()))
+    model.save_into(&mut store).map_err(|e| anyhow::anyhow!("saving {}: {e:?}", path.display()))
 }
 
 pub fn load_safetensors(model: &mut Tedi, path: &Path) -> Result<()> {
     let mut store = SafetensorsStore::from_file(path);
-    let r = model
-        .load_from(&mut store)
-        .map_err(|e| anyhow::anyhow!("loading {}: {e:?}", path.display()))?;
+    let r = model.load_from(&mut store).map_err(|e| anyhow::anyhow!("loading {}: {e:?}", path.display()))?;
     if !r.errors.is_empty() || !r.missing.is_empty() {
-        bail!(
-            "loading {}: {} errors, missing {:?}",
-            path.display(),
-            r.errors.len(),
-            r.missing
-        );
+        bail!("loading {}: {} errors, missing {:?}", path.display(), r.errors.len(), r.missing);
     }
     Ok(())
 }
@@ -247,16 +221,11 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
     } else {
         ema = model.valid();
     }
-    let mut log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(opts.out.join("log.csv"))?;
+    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(opts.out.join("log.csv"))?;
     if start == 0 {
         writeln!(log, "step,lr,loss,diff,pos,contact,seconds")?;
     }
-    let end = opts
-        .max_steps_this_run
-        .map_or(config.train.steps, |m| (start + m).min(config.train.steps));
+    let end = opts.max_steps_this_run.map_or(config.train.steps, |m| (start + m).min(config.train.steps));
     let t0 = std::time::Instant::now();
     let mut acc = [0f64; 4];
     let mut acc_n = 0usize;
@@ -310,17 +279,10 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
             acc_n = 0;
         }
         if done % config.train.checkpoint_every == 0 || done == end {
-            model
-                .clone()
-                .into_record()
-                .save(ck.join("model.bpk"))
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            model.clone().into_record().save(ck.join("model.bpk")).map_err(|e| anyhow::anyhow!("{e}"))?;
             optim.save(ck.join("optim.bpk")).map_err(|e| anyhow::anyhow!("{e}"))?;
             save_safetensors(&ema, &ck.join("ema.safetensors"), &[])?;
-            std::fs::write(
-                ck.join("state.json"),
-                serde_json::to_string(&TrainState { step: done })?,
-            )?;
+            std::fs::write(ck.join("state.json"), serde_json::to_string(&TrainState { step: done })?)?;
         }
     }
     save_safetensors(&ema, &opts.out.join("ema.safetensors"), &[("steps", end.to_string())])?;
@@ -336,11 +298,6 @@ pub fn fixed_batch_loss(config: &Config, dataset: &Dataset, model: &Tedi, seed: 
     let batch = make_batch(config, &sampler, &schedule, &mut rng);
     let (x, y, lf) = tensors(config, dataset.header.channels, &batch, &device);
     let pred = model.forward(x, lf);
-    let v: Vec<f32> = (pred - y)
-        .powi_scalar(2)
-        .mean()
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap_or_default();
+    let v: Vec<f32> = (pred - y).powi_scalar(2).mean().into_data().try_to_vec::<f32>().unwrap_or_default();
     Ok(v.first().copied().unwrap_or(f32::NAN) as f64)
 }

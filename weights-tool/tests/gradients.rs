@@ -61,12 +61,7 @@ fn fk_and_contact_losses_match_finite_differences() {
     let l = losses(&ctx, &pred, &target);
     assert_eq!(l.pos.dtype(), DType::F64);
     let grads = (l.pos + l.contact).backward();
-    let g = pred
-        .grad(&grads)
-        .expect("gradient")
-        .into_data()
-        .try_to_vec::<f64>()
-        .unwrap();
+    let g = pred.grad(&grads).expect("gradient").into_data().try_to_vec::<f64>().unwrap();
     // Central differences: eps large enough that the loss's rounding (the loss is ~1e2 here,
     // some derivatives ~1e-4) stays below the truncation error, which is O(eps^2).
     let eps = 1e-5;
@@ -114,10 +109,7 @@ fn film_matches_finite_differences() {
     let ht = f64_tensor(h.clone(), shape, &dev).require_grad();
     let st = f64_tensor(sc.clone(), shape, &dev).require_grad();
     let bt = f64_tensor(sh.clone(), shape, &dev).require_grad();
-    let grads = film_apply(ht.clone(), st.clone(), bt.clone())
-        .powi_scalar(2)
-        .sum()
-        .backward();
+    let grads = film_apply(ht.clone(), st.clone(), bt.clone()).powi_scalar(2).sum().backward();
     let gh = ht.grad(&grads).unwrap().into_data().try_to_vec::<f64>().unwrap();
     let gs = st.grad(&grads).unwrap().into_data().try_to_vec::<f64>().unwrap();
     let gb = bt.grad(&grads).unwrap().into_data().try_to_vec::<f64>().unwrap();
@@ -132,10 +124,7 @@ fn film_matches_finite_differences() {
         let fd_s = (f(&h, &bump(&sc, eps), &sh) - f(&h, &bump(&sc, -eps), &sh)) / (2.0 * eps);
         let fd_b = (f(&h, &sc, &bump(&sh, eps)) - f(&h, &sc, &bump(&sh, -eps))) / (2.0 * eps);
         for (fd, g) in [(fd_h, gh[i]), (fd_s, gs[i]), (fd_b, gb[i])] {
-            assert!(
-                (fd - g).abs() < 1e-6 * (1.0 + fd.abs()),
-                "element {i}: fd {fd} vs autodiff {g}"
-            );
+            assert!((fd - g).abs() < 1e-6 * (1.0 + fd.abs()), "element {i}: fd {fd} vs autodiff {g}");
         }
     }
 }

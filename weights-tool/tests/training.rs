@@ -12,11 +12,7 @@ fn repo() -> PathBuf {
 
 fn fixture_dataset() -> dataset::Dataset {
     let clip = tedi_motion::load_clip(&repo().join("data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh")).unwrap();
-    let clips = vec![PreparedClip {
-        name: "salsa/01.bvh".into(),
-        skeleton: clip.skeleton,
-        motion: clip.motion,
-    }];
+    let clips = vec![PreparedClip { name: "salsa/01.bvh".into(), skeleton: clip.skeleton, motion: clip.motion }];
     dataset::build(clips, Vec::new(), 0.0, 30).unwrap()
 }
 
@@ -33,28 +29,12 @@ fn tiny_config(steps: usize) -> Config {
             in_kernel: 1,
             out_kernel: 3,
         },
-        diffusion: DiffusionConfig {
-            levels: 16,
-            cosine_s: 0.008,
-            p_random: 0.6667,
-        },
+        diffusion: DiffusionConfig { levels: 16, cosine_s: 0.008, p_random: 0.6667 },
         inference: vec![
-            InferenceSchedule {
-                history: 0,
-                slots: 16,
-                block: 1,
-            },
-            InferenceSchedule {
-                history: 4,
-                slots: 6,
-                block: 2,
-            },
+            InferenceSchedule { history: 0, slots: 16, block: 1 },
+            InferenceSchedule { history: 4, slots: 6, block: 2 },
         ],
-        loss: LossConfig {
-            diff: 1.0,
-            pos: 1.0,
-            contact: 0.1,
-        },
+        loss: LossConfig { diff: 1.0, pos: 1.0, contact: 0.1 },
         train: TrainConfig {
             batch: 8,
             steps,
@@ -82,25 +62,11 @@ fn tiny_training_lowers_the_loss_on_a_fixed_batch() {
     let before = fixed_batch_loss(&cfg, &ds, &untrained, 99).unwrap();
     let dir = std::env::temp_dir().join(format!("tedi-tiny-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let (model, _ema) = train(
-        &cfg,
-        &ds,
-        &TrainOptions {
-            out: dir.clone(),
-            resume: false,
-            max_steps_this_run: None,
-        },
-    )
-    .unwrap();
+    let (model, _ema) =
+        train(&cfg, &ds, &TrainOptions { out: dir.clone(), resume: false, max_steps_this_run: None }).unwrap();
     let after = fixed_batch_loss(&cfg, &ds, &model, 99).unwrap();
-    println!(
-        "fixed-batch x0 loss {before:.4} -> {after:.4} ({:.1}x lower)",
-        before / after
-    );
-    assert!(
-        after * 3.0 < before,
-        "loss {before} -> {after}: expected at least 3x lower"
-    );
+    println!("fixed-batch x0 loss {before:.4} -> {after:.4} ({:.1}x lower)", before / after);
+    assert!(after * 3.0 < before, "loss {before} -> {after}: expected at least 3x lower");
     assert!(dir.join("ema.safetensors").exists() && dir.join("log.csv").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -113,39 +79,12 @@ fn resuming_from_a_checkpoint_gives_the_same_weights() {
     let _ = std::fs::remove_dir_all(&base);
     let straight = base.join("straight");
     let split = base.join("split");
-    let (a, _) = train(
-        &cfg,
-        &ds,
-        &TrainOptions {
-            out: straight,
-            resume: false,
-            max_steps_this_run: None,
-        },
-    )
-    .unwrap();
+    let (a, _) = train(&cfg, &ds, &TrainOptions { out: straight, resume: false, max_steps_this_run: None }).unwrap();
     let mut cfg_split = cfg.clone();
     cfg_split.train.checkpoint_every = 30;
     // The checkpoint cadence does not change the result; stop at 30, then resume.
-    train(
-        &cfg_split,
-        &ds,
-        &TrainOptions {
-            out: split.clone(),
-            resume: false,
-            max_steps_this_run: Some(30),
-        },
-    )
-    .unwrap();
-    let (b, _) = train(
-        &cfg_split,
-        &ds,
-        &TrainOptions {
-            out: split,
-            resume: true,
-            max_steps_this_run: None,
-        },
-    )
-    .unwrap();
+    train(&cfg_split, &ds, &TrainOptions { out: split.clone(), resume: false, max_steps_this_run: Some(30) }).unwrap();
+    let (b, _) = train(&cfg_split, &ds, &TrainOptions { out: split, resume: true, max_steps_this_run: None }).unwrap();
     let la = fixed_batch_loss(&cfg, &ds, &a, 5).unwrap();
     let lb = fixed_batch_loss(&cfg, &ds, &b, 5).unwrap();
     println!("straight {la:.6}, resumed {lb:.6}");
