@@ -22,6 +22,9 @@ pub struct Meta {
     pub mirror: FeatureMirror,
     pub licence: String,
     pub provenance: String,
+    /// Index into the config's `inference` list used when none is asked for.
+    #[serde(default)]
+    pub default_schedule: usize,
 }
 
 pub struct Bundle {

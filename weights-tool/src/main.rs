@@ -105,6 +105,9 @@ enum Command {
         /// The command line that trained the run (recorded in meta.json).
         #[arg(long)]
         provenance: String,
+        /// The inference schedule `sample` uses by default (index into the config's list).
+        #[arg(long, default_value_t = 0)]
+        default_schedule: usize,
     },
     /// Stream motion from a model folder with the float sampler and write it as BVH.
     Sample {
@@ -117,9 +120,9 @@ enum Command {
         /// Bundled primer name or a BVH file (default: the first bundled primer).
         #[arg(long)]
         primer: Option<String>,
-        /// Inference schedule index into the config's `inference` list.
-        #[arg(long, default_value_t = 0)]
-        schedule: usize,
+        /// Inference schedule index into the config's `inference` list (default: the model's).
+        #[arg(long)]
+        schedule: Option<usize>,
         /// Guide clips, `file.bvh@FRAME` (several allowed).
         #[arg(long)]
         guide: Vec<String>,
@@ -304,8 +307,14 @@ fn run(cli: Cli) -> Result<()> {
             let report = tedi_weights::inspect::count(&model, &cfg, channels);
             print!("{report}");
         }
-        Command::ExportModel { run, dataset, out, primers, licence, provenance } => {
-            tedi_weights::report::export_model(&run, &dataset, &out, primers, &licence, &provenance)?;
+        Command::ExportModel { run, dataset, out, primers, licence, provenance, default_schedule } => {
+            let req = tedi_weights::report::ExportRequest {
+                primers,
+                licence: &licence,
+                provenance: &provenance,
+                default_schedule,
+            };
+            tedi_weights::report::export_model(&run, &dataset, &out, &req)?;
         }
         Command::Sample { model, frames, seed, primer, schedule, guide, trajectory, out, png } => {
             let req = tedi_weights::report::SampleRequest { frames, seed, primer, schedule, guides: guide, trajectory };

@@ -11,14 +11,16 @@ use tedi_motion::dataset::{Dataset, Split};
 use tedi_motion::features::{self, RootStart};
 use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
 
-pub fn export_model(
-    run: &Path,
-    dataset: &Path,
-    out: &Path,
-    primers: usize,
-    licence: &str,
-    provenance: &str,
-) -> Result<()> {
+/// How to package a training run as a model folder.
+pub struct ExportRequest<'a> {
+    pub primers: usize,
+    pub licence: &'a str,
+    pub provenance: &'a str,
+    pub default_schedule: usize,
+}
+
+pub fn export_model(run: &Path, dataset: &Path, out: &Path, req: &ExportRequest) -> Result<()> {
+    let (primers, licence, provenance) = (req.primers, req.licence, req.provenance);
     let ds = Dataset::load(dataset)?;
     let h = &ds.header;
     std::fs::create_dir_all(out.join("primers"))?;
@@ -40,7 +42,11 @@ pub fn export_model(
         mirror: h.mirror.clone(),
         licence: licence.to_string(),
         provenance: provenance.to_string(),
+        default_schedule: req.default_schedule,
     };
+    if req.default_schedule >= config.inference.len() {
+        bail!("--default-schedule {} but the config has {} schedules", req.default_schedule, config.inference.len());
+    }
     std::fs::write(out.join("meta.json"), serde_json::to_string_pretty(&meta)?)?;
     // Primers: the first frames of validation clips (never trained on), 3 windows long so
     // they also serve as guides.
@@ -50,8 +56,13 @@ pub fn export_model(
         if written == primers {
             break;
         }
-        let raw = &ds.clip_features(clip)[..len * h.channels];
-        let m = features::decode(&h.skeleton, raw, h.fps, RootStart::default());
+        // Skip a leading rest-pose frame (datasets built with --keep-rest-frames have one).
+        let all = features::decode(&h.skeleton, ds.clip_features(clip), h.fps, RootStart::default());
+        let (all, _) = tedi_motion::skeleton::drop_leading_rest_frames(&all);
+        if all.num_frames() < len {
+            continue;
+        }
+        let m = all.slice(0, len);
         let name = clip.name.trim_end_matches(".bvh").replace('/', "_");
         std::fs::write(out.join("primers").join(format!("{name}.bvh")), h.skeleton.to_bvh(&m).write())?;
         written += 1;
@@ -119,7 +130,8 @@ pub struct SampleRequest {
     pub seed: u64,
     /// Bundled primer name or a BVH path; `None` takes the first bundled primer.
     pub primer: Option<String>,
-    pub schedule: usize,
+    /// Index into the config's `inference` list; `None` takes the model's default.
+    pub schedule: Option<usize>,
     /// `file.bvh@FRAME` specs.
     pub guides: Vec<String>,
     /// `path.csv@FRAME`.
@@ -160,7 +172,7 @@ pub fn sample(model: &Path, req: &SampleRequest, out: &Path, png: Option<&Path>)
         req.primer.clone().or_else(|| names.first().cloned()).ok_or_else(|| anyhow::anyhow!("no primers bundled"))?;
     let p = b.primer(&primer_name)?;
     let (guides, trajectory) = controls(&b, req)?;
-    let (frames, schedule) = (req.frames, req.schedule);
+    let (frames, schedule) = (req.frames, req.schedule.unwrap_or(b.meta.default_schedule));
     let t0 = std::time::Instant::now();
     let raw = rollout_with(&b, &p, schedule, req.seed, frames, guides, trajectory)?;
     let secs = t0.elapsed().as_secs_f64();
@@ -209,6 +221,9 @@ struct ScheduleReport {
     stats: MotionStats,
     min_running_variance_after_500: f64,
     min_ratio_to_data: f64,
+    /// Paper Fig. 6 form: running variance averaged over 500-frame blocks, the lowest block
+    /// after frame 500, over the data's mean.
+    min_500_block_ratio_to_data: f64,
     skating_ratio_to_data: f64,
     diversity_m: f64,
     frechet: f64,
@@ -239,6 +254,13 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
         let stats = eval::motion_stats(skel, &raw, fps);
         // Windows start every 10 frames: index 50 is frame 500.
         let min_after = stats.running_variance.iter().skip(50).copied().fold(f64::INFINITY, f64::min);
+        let block_min = stats
+            .running_variance
+            .chunks(50)
+            .skip(1)
+            .filter(|b| b.len() == 50)
+            .map(|b| b.iter().sum::<f64>() / 50.0)
+            .fold(f64::INFINITY, f64::min);
         let gen_windows = eval::window_features(skel, &raw, fps);
         let frechet = eval::frechet(&gen_windows, &data_windows);
         let div_rollouts: Vec<Vec<f32>> = (0..rollouts as u64)
@@ -249,13 +271,14 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
             "schedule {sch:?}: running variance min after frame 500 {:.2e} (data mean {:.2e}), skating {:.3} m/s (data {:.3}), diversity {:.3} m, FD {:.3}, {:.0} frames/s",
             min_after, data.mean_running_variance, stats.skating_mps, data.skating_mps, diversity, frechet, fps_achieved
         );
-        if si == 0 {
+        if si == b.meta.default_schedule {
             first_rollout = Some(raw.clone());
         }
         reports.push(ScheduleReport {
             schedule: *sch,
             min_running_variance_after_500: min_after,
             min_ratio_to_data: min_after / data.mean_running_variance.max(1e-12),
+            min_500_block_ratio_to_data: block_min / data.mean_running_variance.max(1e-12),
             skating_ratio_to_data: stats.skating_mps / data.skating_mps.max(1e-12),
             diversity_m: diversity,
             frechet,
@@ -263,15 +286,27 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
             stats,
         });
     }
-    let data_fd = {
-        // Validation against itself split in halves: the FD noise floor.
-        let (a, bb) = data_windows.split_at(data_windows.len() / 2);
-        eval::frechet(a, bb)
-    };
+    // The data's own figures, from its pooled windows (5 clips, so blocks span clip ends).
+    let data_min = data.running_variance.iter().copied().fold(f64::INFINITY, f64::min);
+    let data_block_min = data
+        .running_variance
+        .chunks(50)
+        .filter(|b| b.len() == 50)
+        .map(|b| b.iter().sum::<f64>() / 50.0)
+        .fold(f64::INFINITY, f64::min);
+    // Reference: training-split windows against the validation windows.
+    let train_windows: Vec<Vec<f64>> = ds
+        .header
+        .clips
+        .iter()
+        .filter(|c| c.split == Split::Train)
+        .flat_map(|c| eval::window_features(skel, ds.clip_features(c), fps))
+        .collect();
+    let data_fd = eval::frechet(&train_windows, &data_windows);
     let json = serde_json::json!({
         "model": model.display().to_string(), "dataset": dataset.display().to_string(), "frames": frames,
         "rollouts_for_diversity": rollouts, "seed": seed, "primer": primer_name,
-        "data": data, "data_frechet_half_vs_half": data_fd, "schedules": reports,
+        "data": data, "data_frechet_train_vs_validation": data_fd, "schedules": reports,
     });
     std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&json)?)?;
     // Running-variance plot: one line per schedule, dashed line at the data's mean.
@@ -311,16 +346,17 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
         val.len(),
         data.frames
     );
-    let _ = writeln!(md, "| schedule (history, slots x block) | min running var. after frame 500 / data mean | foot skating m/s (x data) | accel mean / max m/s² | jerk mean / max m/s³ | diversity m | Fréchet | frames/s |");
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "| schedule (history, slots x block) | lowest 500-frame mean of running var. after frame 500 / data mean | min running var. after frame 500 / data mean | foot skating m/s (x data) | accel mean / max m/s² | jerk mean / max m/s³ | diversity m | Fréchet | frames/s |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
     for r in &reports {
         let s = &r.stats;
         let _ = writeln!(
             md,
-            "| H={}, {}x{} | {:.2} | {:.3} ({:.2}x) | {:.1} / {:.0} | {:.0} / {:.0} | {:.3} | {:.2} | {:.0} |",
+            "| H={}, {}x{} | {:.2} | {:.2} | {:.3} ({:.2}x) | {:.1} / {:.0} | {:.0} / {:.0} | {:.3} | {:.2} | {:.0} |",
             r.schedule.history,
             r.schedule.slots,
             r.schedule.block,
+            r.min_500_block_ratio_to_data,
             r.min_ratio_to_data,
             s.skating_mps,
             r.skating_ratio_to_data,
@@ -335,8 +371,11 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
     }
     let _ = writeln!(
         md,
-        "| data (validation) | 1.00 (mean {:.2e} m²) | {:.3} | {:.1} / {:.0} | {:.0} / {:.0} | - | {:.2} (half vs half) | - |",
-        data.mean_running_variance, data.skating_mps, data.accel_mean, data.accel_max, data.jerk_mean, data.jerk_max, data_fd
+        "| data (validation) | {:.2} (mean {:.2e} m²) | {:.3} | {:.3} | {:.1} / {:.0} | {:.0} / {:.0} | - | {:.2} (train vs validation) | - |",
+        data_block_min / data.mean_running_variance.max(1e-12),
+        data.mean_running_variance,
+        data_min / data.mean_running_variance.max(1e-12),
+        data.skating_mps, data.accel_mean, data.accel_max, data.jerk_mean, data.jerk_max, data_fd
     );
     let _ = writeln!(md, "\n- Running variance: mean over root-space joint coordinates of the variance within 50-frame windows (stride 10), on decoded motion; the paper's collapse test (Fig. 6).");
     let _ = writeln!(md, "- Foot skating: mean horizontal speed of contact points in frames labelled in contact (generated: the model's own labels).");
@@ -345,7 +384,7 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
     let _ = writeln!(md, "\n![running variance](running_variance.png)\n\nRunning variance over the {frames}-frame rollouts (x: window start, 0 to {frames} frames; y: 0 to {ymax:.2e} m²); one line per schedule in table order (blue, red, green, purple), dashed black: data mean.\n");
     let _ = writeln!(
         md,
-        "![rollout](rollout_1000.png)\n\nFirst 1,000 frames of the first schedule's rollout, 10 equally spaced frames."
+        "![rollout](rollout_1000.png)\n\nFirst 1,000 frames of the rollout with the model's default schedule, 10 equally spaced frames (camera follows the root; orange: feet labelled in contact)."
     );
     std::fs::write(out.join("report.md"), md)?;
     println!("wrote {}/report.json, report.md, running_variance.png, rollout_1000.png", out.display());

@@ -278,3 +278,38 @@ pub fn read_trajectory_csv(text: &str) -> anyhow::Result<Vec<(f64, f64)>> {
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trajectory_channels_integrate_back_to_the_path() {
+        let path: Vec<(f64, f64)> = (0..100).map(|t| ((t as f64 * 0.05).sin(), t as f64 * 0.02)).collect();
+        let ch = trajectory_root_channels(&path);
+        // Integrate as the decoder does: theta += w, p += Ry(theta) d, from the first heading.
+        let first = (path[1].0 - path[0].0).atan2(path[1].1 - path[0].1);
+        let (mut th, mut x, mut z) = (first, path[0].0, path[0].1);
+        for (t, c) in ch.iter().enumerate().skip(1) {
+            if t > 1 {
+                th += c[0];
+            }
+            x += th.cos() * c[1] + th.sin() * c[2];
+            z += -th.sin() * c[1] + th.cos() * c[2];
+            assert!((x - path[t].0).abs() < 1e-9 && (z - path[t].1).abs() < 1e-9, "frame {t}");
+        }
+        // Walking forward: all displacement along the heading.
+        assert!(ch.iter().skip(1).all(|c| c[1].abs() < 1e-9 && c[2] > 0.0));
+    }
+
+    #[test]
+    fn bad_trajectory_files_name_the_line() {
+        let e = read_trajectory_csv("0,0\n1,abc\n").unwrap_err().to_string();
+        assert!(e.contains("line 2") && e.contains("abc"), "{e}");
+        let e = read_trajectory_csv("0,0\n1,NaN\n").unwrap_err().to_string();
+        assert!(e.contains("finite"), "{e}");
+        assert!(read_trajectory_csv("# header\n0,0\n").is_err(), "one point is not a path");
+        assert!(read_trajectory_csv("0,0,0\n1,1\n").unwrap_err().to_string().contains("2 values"));
+        assert_eq!(read_trajectory_csv("# x,z\n0,0\n\n1,2\n").unwrap(), vec![(0.0, 0.0), (1.0, 2.0)]);
+    }
+}

@@ -43,7 +43,7 @@ fn a_guide_appears_at_its_frame_number() {
         frames: 300,
         seed: 5,
         primer: None,
-        schedule: 0,
+        schedule: Some(0),
         guides,
         trajectory: None,
     };
@@ -77,7 +77,7 @@ fn a_trajectory_pulls_the_root() {
         frames: 320,
         seed: 2,
         primer: None,
-        schedule: 0,
+        schedule: Some(0),
         guides: Vec::new(),
         trajectory: Some(format!("{}@100", csv.display())),
     };
