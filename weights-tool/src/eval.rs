@@ -29,9 +29,8 @@ pub struct MotionStats {
     pub jerk_max: f64,
 }
 
-/// World joint and contact positions per frame of raw (denormalised) features.
-fn world_positions(skel: &Skeleton, raw: &[f32], fps: f64) -> (Vec<Vec<Vec3>>, Vec<Vec<Vec3>>) {
-    let m = features::decode(skel, raw, fps, RootStart::default());
+/// World joint and contact positions per frame of a decoded motion.
+fn world_positions(skel: &Skeleton, m: &tedi_motion::Motion) -> (Vec<Vec<Vec3>>, Vec<Vec<Vec3>>) {
     let mut joints = Vec::with_capacity(m.num_frames());
     let mut contacts = Vec::with_capacity(m.num_frames());
     for f in 0..m.num_frames() {
@@ -46,9 +45,9 @@ pub fn motion_stats(skel: &Skeleton, raw: &[f32], fps: f64) -> MotionStats {
     let l = features::layout(skel);
     let c = l.channels();
     let n = raw.len() / c;
-    let (world, contact_pts) = world_positions(skel, raw, fps);
-    // Root-space positions of the decoded motion (re-encoded, so rotations decide).
     let decoded = features::decode(skel, raw, fps, RootStart::default());
+    let (world, contact_pts) = world_positions(skel, &decoded);
+    // Root-space positions of the decoded motion (re-encoded, so rotations decide).
     let (re, _) = features::encode(skel, &decoded);
     let pcount = 3 * l.joints;
     let mut running = Vec::new();

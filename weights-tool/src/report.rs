@@ -86,20 +86,9 @@ fn parse_guide(spec: &str) -> Result<(String, usize)> {
     Ok((path.to_string(), frame))
 }
 
-/// Streams `frames` frames; returns raw (denormalised) features.
+/// Streams `frames` frames with optional guides and trajectory; returns raw (denormalised)
+/// features.
 pub fn rollout(
-    bundle: &Bundle,
-    primer: &[f32],
-    schedule: usize,
-    seed: u64,
-    frames: usize,
-    guides: Vec<Guide>,
-) -> Result<Vec<f32>> {
-    rollout_with(bundle, primer, schedule, seed, frames, guides, None)
-}
-
-/// As [`rollout`], with a trajectory.
-pub fn rollout_with(
     bundle: &Bundle,
     primer: &[f32],
     schedule: usize,
@@ -174,7 +163,7 @@ pub fn sample(model: &Path, req: &SampleRequest, out: &Path, png: Option<&Path>)
     let (guides, trajectory) = controls(&b, req)?;
     let (frames, schedule) = (req.frames, req.schedule.unwrap_or(b.meta.default_schedule));
     let t0 = std::time::Instant::now();
-    let raw = rollout_with(&b, &p, schedule, req.seed, frames, guides, trajectory)?;
+    let raw = rollout(&b, &p, schedule, req.seed, frames, guides, trajectory)?;
     let secs = t0.elapsed().as_secs_f64();
     let m = features::decode(&b.meta.skeleton, &raw, b.meta.fps, RootStart::default());
     std::fs::write(out, b.meta.skeleton.to_bvh(&m).write())?;
@@ -249,7 +238,7 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
     let mut first_rollout = None;
     for (si, sch) in b.config.inference.iter().enumerate() {
         let t0 = std::time::Instant::now();
-        let raw = rollout(&b, &primer, si, seed, frames, Vec::new())?;
+        let raw = rollout(&b, &primer, si, seed, frames, Vec::new(), None)?;
         let fps_achieved = frames as f64 / t0.elapsed().as_secs_f64();
         let stats = eval::motion_stats(skel, &raw, fps);
         // Windows start every 10 frames: index 50 is frame 500.
@@ -264,7 +253,7 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
         let gen_windows = eval::window_features(skel, &raw, fps);
         let frechet = eval::frechet(&gen_windows, &data_windows);
         let div_rollouts: Vec<Vec<f32>> = (0..rollouts as u64)
-            .map(|r| rollout(&b, &primer, si, seed + 1000 + r, 400, Vec::new()))
+            .map(|r| rollout(&b, &primer, si, seed + 1000 + r, 400, Vec::new(), None))
             .collect::<Result<_>>()?;
         let diversity = eval::diversity(skel, &div_rollouts, 300, 400);
         println!(

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use tedi_motion::features;
 use tedi_weights::bundle::Bundle;
-use tedi_weights::report::{controls, rollout_with, SampleRequest};
+use tedi_weights::report::{controls, rollout, SampleRequest};
 
 fn model_dir() -> PathBuf {
     std::env::var_os("TEDI_MODEL")
@@ -50,8 +50,8 @@ fn a_guide_appears_at_its_frame_number() {
     let (guides, _) = controls(&b, &req(vec![format!("{}@{at}", guide_path.display())])).unwrap();
     let mut guide_raw = guides[0].frames.clone();
     b.meta.normalization.denormalize(&mut guide_raw);
-    let free = rollout_with(&b, &primer, 0, 5, 300, Vec::new(), None).unwrap();
-    let guided = rollout_with(&b, &primer, 0, 5, 300, guides, None).unwrap();
+    let free = rollout(&b, &primer, 0, 5, 300, Vec::new(), None).unwrap();
+    let guided = rollout(&b, &primer, 0, 5, 300, guides, None).unwrap();
     let d_free = pose_distance(&b, &free, &guide_raw, at, n);
     let d_guided = pose_distance(&b, &guided, &guide_raw, at, n);
     println!(
@@ -82,8 +82,8 @@ fn a_trajectory_pulls_the_root() {
         trajectory: Some(format!("{}@100", csv.display())),
     };
     let (_, traj) = controls(&b, &req).unwrap();
-    let raw = rollout_with(&b, &primer, 0, 2, 320, Vec::new(), traj).unwrap();
-    let free = rollout_with(&b, &primer, 0, 2, 320, Vec::new(), None).unwrap();
+    let raw = rollout(&b, &primer, 0, 2, 320, Vec::new(), traj).unwrap();
+    let free = rollout(&b, &primer, 0, 2, 320, Vec::new(), None).unwrap();
     let c = b.meta.channels;
     // Net displacement from frame 100 to 300 in the heading frame of frame 100, from the root
     // channels (theta += w, p += Ry(theta) d).

@@ -97,7 +97,7 @@ fn default_model_streams_1000_frames_without_nan() {
     let dir = repo().join("models/default");
     let bundle = tedi_weights::bundle::Bundle::load(&dir).expect("the committed default model loads");
     let primer = bundle.primer(&bundle.primer_names()[0]).unwrap();
-    let raw = tedi_weights::report::rollout(&bundle, &primer, 0, 3, 1000, Vec::new()).unwrap();
+    let raw = tedi_weights::report::rollout(&bundle, &primer, 0, 3, 1000, Vec::new(), None).unwrap();
     assert_eq!(raw.len(), 1000 * bundle.meta.channels);
     assert!(raw.iter().all(|v| v.is_finite()));
     // Decoded poses are sane: the root stays within a plausible height band.
