@@ -34,7 +34,7 @@ fn world_positions(skel: &Skeleton, m: &tedi_motion::Motion) -> (Vec<Vec<Vec3>>,
     let mut joints = Vec::with_capacity(m.num_frames());
     let mut contacts = Vec::with_capacity(m.num_frames());
     for f in 0..m.num_frames() {
-        let pose = skel.forward_kinematics(&m, f);
+        let pose = skel.forward_kinematics(m, f);
         contacts.push(skel.contact_positions(&pose));
         joints.push(pose.positions);
     }
