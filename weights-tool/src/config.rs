@@ -63,6 +63,20 @@ pub struct LossConfig {
     pub diff: f64,
     pub pos: f64,
     pub contact: f64,
+    /// Which contact labels weight the foot velocities in L_contact (eq. 5).
+    #[serde(default)]
+    pub contact_labels: ContactLabels,
+}
+
+/// `predicted` (the default model was trained so) can be gamed: a model lowers L_contact by
+/// predicting no contact at all (seen with weight 1.0: contact fraction fell to ~0). `target`
+/// uses the data's labels, as the paper's "true contact labels".
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ContactLabels {
+    #[default]
+    Predicted,
+    Target,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

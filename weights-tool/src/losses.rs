@@ -4,6 +4,7 @@
 //! Units: positions are compared in units of 10 cm and contact-point velocities in m/s, so the
 //! three terms have comparable magnitudes with weights near 1.
 
+use crate::config::ContactLabels;
 use burn::prelude::*;
 use tedi_core::FeatureLayout;
 use tedi_motion::Skeleton;
@@ -137,19 +138,29 @@ pub struct Losses {
 }
 
 pub fn losses(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>) -> Losses {
+    losses_with(ctx, pred, target, ContactLabels::Predicted)
+}
+
+/// As [`losses`], choosing which labels weight the contact term.
+pub fn losses_with(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>, labels: ContactLabels) -> Losses {
     let diff = (pred.clone() - target.clone()).powi_scalar(2).mean();
     let pp = root_space_positions(ctx, pred);
     let tp = root_space_positions(ctx, target);
     let pos_err: Vec<Tensor<2>> = pp.iter().zip(&tp).map(|(a, b)| (a.clone() - b.clone()).powi_scalar(2)).collect();
     let pos = Tensor::cat(pos_err, 1).mean().mul_scalar(100.0); // (m / 0.1 m)^2
-    let contact = contact_loss(ctx, pred, &pp);
+    let label_source = match labels {
+        ContactLabels::Predicted => pred,
+        ContactLabels::Target => target,
+    };
+    let contact = contact_loss(ctx, pred, &pp, label_source);
     Losses { diff, pos, contact }
 }
 
-/// Eq. 5: squared world velocity of each contact point, weighted by `s(L_hat)` with
-/// `s(x) = 1 / (1 + exp(-12 (x - 0.5)))` on the predicted label. The window's root trajectory
-/// is integrated from the predicted heading and displacement channels.
-pub fn contact_loss(ctx: &LossContext, pred: &Tensor<3>, positions: &[Tensor<2>]) -> Tensor<1> {
+/// Eq. 5: squared world velocity of each contact point of the prediction, weighted by `s(L)`
+/// with `s(x) = 1 / (1 + exp(-12 (x - 0.5)))` on the labels of `labels` (the prediction or the
+/// target). The window's root trajectory is integrated from the predicted heading and
+/// displacement channels.
+pub fn contact_loss(ctx: &LossContext, pred: &Tensor<3>, positions: &[Tensor<2>], labels: &Tensor<3>) -> Tensor<1> {
     let l = ctx.layout;
     let [b, _, k] = pred.dims();
     let nc = ctx.contacts.len();
@@ -162,7 +173,7 @@ pub fn contact_loss(ctx: &LossContext, pred: &Tensor<3>, positions: &[Tensor<2>]
     // Ry(theta) (x, z) = (c x + s z, -s x + c z).
     let gx = (c.clone() * dx.clone() + s.clone() * dz.clone()).cumsum(1);
     let gz = (c.clone() * dz - s.clone() * dx).cumsum(1);
-    let label = channels(ctx, pred, l.contact_labels(), nc); // [B, K, C]
+    let label = channels(ctx, labels, l.contact_labels(), nc); // [B, K, C]
     let z = label.sub_scalar(0.5).mul_scalar(-12.0);
     let weight = z.exp().add_scalar(1.0).recip();
     let mut terms = Vec::with_capacity(nc);

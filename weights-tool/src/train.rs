@@ -5,7 +5,7 @@
 
 use crate::config::Config;
 use crate::diffusion::{level_features, training_levels, Schedule};
-use crate::losses::{losses, LossContext};
+use crate::losses::{losses_with, LossContext};
 use crate::model::Tedi;
 use anyhow::{bail, Context, Result};
 use burn::module::{ModuleMapper, ModuleVisitor, Param, ParamId};
@@ -234,7 +234,7 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
         let batch = make_batch(config, &sampler, &schedule, &mut rng);
         let (x, y, lf) = tensors(config, channels, &batch, &device);
         let pred = model.forward(x, lf);
-        let l = losses(&ctx, &pred, &y);
+        let l = losses_with(&ctx, &pred, &y, config.loss.contact_labels);
         let w = &config.loss;
         let total = l.diff.clone().mul_scalar(w.diff)
             + l.pos.clone().mul_scalar(w.pos)

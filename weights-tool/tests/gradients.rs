@@ -3,7 +3,8 @@
 
 use burn::prelude::*;
 use burn::tensor::DType;
-use tedi_weights::losses::{losses, LossContext};
+use tedi_weights::config::ContactLabels;
+use tedi_weights::losses::{losses, losses_with, LossContext};
 use tedi_weights::model::film_apply;
 
 fn device() -> Device {
@@ -127,4 +128,32 @@ fn film_matches_finite_differences() {
             assert!((fd - g).abs() < 1e-6 * (1.0 + fd.abs()), "element {i}: fd {fd} vs autodiff {g}");
         }
     }
+}
+
+#[test]
+fn contact_loss_with_target_labels_matches_finite_differences() {
+    let dev = device();
+    let ctx = context();
+    let (b, c, k) = (1, ctx.layout.channels(), 4);
+    let pred_v = pseudo_random(b * c * k, 8);
+    let target = f64_tensor(pseudo_random(b * c * k, 9), [b, c, k], &dev);
+    let loss_of = |v: &[f64]| {
+        let p = f64_tensor(v.to_vec(), [b, c, k], &dev);
+        scalar(losses_with(&ctx, &p, &target, ContactLabels::Target).contact)
+    };
+    let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev).require_grad();
+    let grads = losses_with(&ctx, &pred, &target, ContactLabels::Target).contact.backward();
+    let g = pred.grad(&grads).expect("gradient").into_data().try_to_vec::<f64>().unwrap();
+    let eps = 1e-5;
+    for ch in 0..c {
+        let i = ch * k + 1;
+        let (mut up, mut down) = (pred_v.clone(), pred_v.clone());
+        up[i] += eps;
+        down[i] -= eps;
+        let fd = (loss_of(&up) - loss_of(&down)) / (2.0 * eps);
+        let scale = fd.abs().max(g[i].abs());
+        assert!(scale < 1e-9 || (fd - g[i]).abs() / (1e-6 + scale) < 1e-4, "channel {ch}: fd {fd} vs {}", g[i]);
+    }
+    // With target labels the predicted label channels get no gradient from this term.
+    assert_eq!(g[ctx.layout.contact_labels() * k + 1], 0.0);
 }

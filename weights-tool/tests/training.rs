@@ -34,7 +34,7 @@ fn tiny_config(steps: usize) -> Config {
             InferenceSchedule { history: 0, slots: 16, block: 1 },
             InferenceSchedule { history: 4, slots: 6, block: 2 },
         ],
-        loss: LossConfig { diff: 1.0, pos: 1.0, contact: 0.1 },
+        loss: LossConfig { diff: 1.0, pos: 1.0, contact: 0.1, contact_labels: Default::default() },
         train: TrainConfig {
             batch: 8,
             steps,
