@@ -73,11 +73,7 @@ fn demo(out: PathBuf, input: Option<PathBuf>, panels: usize) -> Result<()> {
 
     let (feat, start) = features::encode(skel, &clip.motion);
     let decoded = features::decode(skel, &feat, clip.motion.fps, start);
-    let flags = |f: &[f32]| -> Vec<Vec<bool>> {
-        f.chunks(layout.channels())
-            .map(|row| (0..layout.contacts).map(|k| row[layout.contact_labels() + k] > 0.5).collect())
-            .collect()
-    };
+    let flags = |f: &[f32]| features::contact_flags(layout, f);
     let (mfeat, _) = features::encode(skel, &mirrored);
     let rows = [
         StripRow { skeleton: skel, motion: &clip.motion, contacts: Some(flags(&feat)) },

@@ -290,7 +290,7 @@ impl Bvh {
         // Iterative depth-first write, so a deep hierarchy cannot overflow the stack.
         enum Step {
             Open(usize, usize),
-            Close(usize),
+            Close(usize), // indentation depth
         }
         let mut stack: Vec<Step> =
             self.joints.iter().enumerate().filter(|(_, j)| j.parent.is_none()).map(|(i, _)| Step::Open(i, 0)).collect();
@@ -305,7 +305,7 @@ impl Bvh {
                     s += &format!("{ind}\tOFFSET {}\n", fmt_offset(&j.offset));
                     let names: Vec<&str> = j.channels.iter().map(|c| c.name()).collect();
                     s += &format!("{ind}\tCHANNELS {} {}\n", j.channels.len(), names.join(" "));
-                    stack.push(Step::Close(i));
+                    stack.push(Step::Close(depth));
                     let kids: Vec<usize> = children(i).map(|(c, _)| c).collect();
                     for &c in kids.iter().rev() {
                         stack.push(Step::Open(c, depth + 1));
@@ -316,18 +316,7 @@ impl Bvh {
                         s += &format!("{ind}\tEnd Site\n{ind}\t{{\n{ind}\t\tOFFSET {}\n{ind}\t}}\n", fmt_offset(&o));
                     }
                 }
-                Step::Close(i) => {
-                    let depth = {
-                        let mut d = 0;
-                        let mut p = self.joints[i].parent;
-                        while let Some(q) = p {
-                            d += 1;
-                            p = self.joints[q].parent;
-                        }
-                        d
-                    };
-                    s += &format!("{}}}\n", "\t".repeat(depth));
-                }
+                Step::Close(depth) => s += &format!("{}}}\n", "\t".repeat(depth)),
             }
         }
         s += &format!("MOTION\nFrames: {}\nFrame Time: {:.8}\n", self.num_frames, self.frame_time);

@@ -163,12 +163,8 @@ pub struct PreparedClip {
 
 /// Builds a dataset from prepared clips (all on one skeleton topology). Clips shorter than
 /// `min_frames` are skipped and listed in `header.skipped`.
-pub fn build(
-    clips: Vec<PreparedClip>,
-    mut skipped: Vec<(String, String)>,
-    val_fraction: f64,
-    min_frames: usize,
-) -> Result<Dataset, DatasetError> {
+pub fn build(clips: Vec<PreparedClip>, val_fraction: f64, min_frames: usize) -> Result<Dataset, DatasetError> {
+    let mut skipped = Vec::new();
     let mut reference: Option<Skeleton> = None;
     let mut entries = Vec::new();
     let mut data = Vec::new();

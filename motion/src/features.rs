@@ -58,10 +58,11 @@ pub fn encode(skel: &Skeleton, motion: &Motion) -> (Vec<f32>, RootStart) {
         let root = motion.root_pos[t];
         let ground = Vec3::new(root.x, 0.0, root.z);
         let d = diff_frame(t);
+        // Differences are expressed in the heading frame of their frame `d`.
+        let inv_d = Mat3::rot_y(-headings[d]);
         let (w, disp) = if d == 0 {
             (0.0, Vec3::ZERO)
         } else {
-            let inv_d = Mat3::rot_y(-headings[d]);
             (wrap_angle(headings[d] - headings[d - 1]), inv_d.mul_vec(motion.root_pos[d] - motion.root_pos[d - 1]))
         };
         row[0] = w as f32;
@@ -71,11 +72,7 @@ pub fn encode(skel: &Skeleton, motion: &Motion) -> (Vec<f32>, RootStart) {
         let pose = &poses[t];
         for j in 0..nj {
             let p = inv.mul_vec(pose.positions[j] - ground);
-            let v = if d == 0 {
-                Vec3::ZERO
-            } else {
-                Mat3::rot_y(-headings[d]).mul_vec(poses[d].positions[j] - poses[d - 1].positions[j])
-            };
+            let v = if d == 0 { Vec3::ZERO } else { inv_d.mul_vec(poses[d].positions[j] - poses[d - 1].positions[j]) };
             for k in 0..3 {
                 row[l.positions() + 3 * j + k] = p.to_array()[k] as f32;
                 row[l.velocities() + 3 * j + k] = v.to_array()[k] as f32;
@@ -127,6 +124,15 @@ pub fn decode(skel: &Skeleton, features: &[f32], fps: f64, start: RootStart) -> 
         }
     }
     Motion { fps, root_pos, rotations }
+}
+
+/// Contact labels of raw (denormalised) features, per frame and contact point: planted when
+/// the label is above 0.5.
+pub fn contact_flags(layout: FeatureLayout, features: &[f32]) -> Vec<Vec<bool>> {
+    features
+        .chunks_exact(layout.channels())
+        .map(|row| (0..layout.contacts).map(|k| row[layout.contact_labels() + k] > 0.5).collect())
+        .collect()
 }
 
 /// Mirroring in feature space: `mirrored[c] = sign[c] * features[source[c]]`. Equal to

@@ -3,7 +3,7 @@
 
 use crate::bvh::Bvh;
 use crate::features;
-use crate::skeleton::{bvh_frame_globals, Profile, Skeleton, MODEL_FPS};
+use crate::skeleton::{bvh_frame_globals, Profile, MODEL_FPS};
 use crate::Clip;
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -74,9 +74,9 @@ pub fn round_trip(clip: &Clip) -> Result<(RoundTrip, String), String> {
 
 /// Mean heading-frame root displacement per frame (x, z), a sanity figure: forward walking has
 /// z > 0 and |x| small.
-pub fn mean_root_displacement(skel: &Skeleton, clip: &Clip) -> (f64, f64) {
-    let (f, _) = features::encode(skel, &clip.motion);
-    let c = features::layout(skel).channels();
+pub fn mean_root_displacement(clip: &Clip) -> (f64, f64) {
+    let (f, _) = features::encode(&clip.skeleton, &clip.motion);
+    let c = features::layout(&clip.skeleton).channels();
     let n = (f.len() / c).max(1) as f64;
     let (mut x, mut z) = (0.0, 0.0);
     for row in f.chunks(c) {

@@ -156,7 +156,7 @@ fn feature_mirror_equals_encoding_the_mirrored_motion() {
 #[test]
 fn walking_forward_moves_along_the_heading() {
     let clip = load_clip(&fixtures().join("cmu_02_01_walk.bvh")).unwrap();
-    let (x, z) = roundtrip::mean_root_displacement(&clip.skeleton, &clip);
+    let (x, z) = roundtrip::mean_root_displacement(&clip);
     // 30 fps walking: about 1 m/s forward, little sideways.
     assert!(z * 30.0 > 0.5, "forward speed {} m/s", z * 30.0);
     assert!(x.abs() < 0.2 * z, "sideways {x} vs forward {z}");
@@ -215,7 +215,7 @@ fn fixture_dataset() -> Dataset {
         .filter(|(n, _)| n.starts_with("cmu_"))
         .map(|(name, c)| PreparedClip { name: format!("hahne/{name}"), skeleton: c.skeleton, motion: c.motion })
         .collect();
-    dataset::build(clips, Vec::new(), 0.3, 30).expect("dataset builds")
+    dataset::build(clips, 0.3, 30).expect("dataset builds")
 }
 
 #[test]

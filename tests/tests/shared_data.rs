@@ -57,10 +57,10 @@ fn bandai_walks_forward_along_the_heading() {
         return;
     };
     let clip = load_clip(&dir.join("bandai-namco-1/data/dataset-1_walk_normal_001.bvh")).unwrap();
-    let (x, z) = roundtrip::mean_root_displacement(&clip.skeleton, &clip);
+    let (x, z) = roundtrip::mean_root_displacement(&clip);
     assert!(z * 30.0 > 0.5 && x.abs() < 0.2 * z, "x {x} z {z}");
     let back = load_clip(&dir.join("bandai-namco-1/data/dataset-1_walk-back_normal_001.bvh")).unwrap();
-    let (_, zb) = roundtrip::mean_root_displacement(&back.skeleton, &back);
+    let (_, zb) = roundtrip::mean_root_displacement(&back);
     assert!(zb * 30.0 < -0.3, "walking backwards: z {zb}");
 }
 
@@ -78,7 +78,7 @@ fn cmu_dance_split_keeps_partners_together() {
             PreparedClip { name: name.clone(), skeleton: c.skeleton, motion: c.motion }
         })
         .collect();
-    let ds = dataset::build(clips, Vec::new(), 0.1, 30).unwrap();
+    let ds = dataset::build(clips, 0.1, 30).unwrap();
     let split_of = |n: &str| ds.header.clips.iter().find(|c| c.name == n).map(|c| c.split);
     for k in 1..=15 {
         let (a, b) = (format!("salsa/{k:02}.bvh"), format!("salsa/{:02}.bvh", k + 15));

@@ -41,14 +41,28 @@ fn world_positions(skel: &Skeleton, m: &tedi_motion::Motion) -> (Vec<Vec<Vec3>>,
     (joints, contacts)
 }
 
-pub fn motion_stats(skel: &Skeleton, raw: &[f32], fps: f64) -> MotionStats {
+/// Raw features decoded to a motion (start at the origin, heading 0) and that motion
+/// re-encoded, so root-space positions come from the rotations. Shared by every metric.
+pub struct Decoded {
+    pub motion: tedi_motion::Motion,
+    pub reencoded: Vec<f32>,
+}
+
+impl Decoded {
+    pub fn new(skel: &Skeleton, raw: &[f32], fps: f64) -> Decoded {
+        let motion = features::decode(skel, raw, fps, RootStart::default());
+        let (reencoded, _) = features::encode(skel, &motion);
+        Decoded { motion, reencoded }
+    }
+}
+
+/// Metrics of raw features `raw` (contact labels are read from them) and their decoding.
+pub fn motion_stats(skel: &Skeleton, raw: &[f32], decoded: &Decoded, fps: f64) -> MotionStats {
     let l = features::layout(skel);
     let c = l.channels();
     let n = raw.len() / c;
-    let decoded = features::decode(skel, raw, fps, RootStart::default());
-    let (world, contact_pts) = world_positions(skel, &decoded);
-    // Root-space positions of the decoded motion (re-encoded, so rotations decide).
-    let (re, _) = features::encode(skel, &decoded);
+    let (world, contact_pts) = world_positions(skel, &decoded.motion);
+    let re = &decoded.reencoded;
     let pcount = 3 * l.joints;
     let mut running = Vec::new();
     let mut start = 0;
@@ -108,12 +122,11 @@ pub fn motion_stats(skel: &Skeleton, raw: &[f32], fps: f64) -> MotionStats {
 
 /// Per window of `FD_WINDOW` frames (stride 8): mean root-space height of each joint, spread
 /// of each joint's root-space position, mean speed of each joint.
-pub fn window_features(skel: &Skeleton, raw: &[f32], fps: f64) -> Vec<Vec<f64>> {
+pub fn window_features(skel: &Skeleton, decoded: &Decoded, fps: f64) -> Vec<Vec<f64>> {
     let l = features::layout(skel);
     let c = l.channels();
-    let n = raw.len() / c;
-    let decoded = features::decode(skel, raw, fps, RootStart::default());
-    let (re, _) = features::encode(skel, &decoded);
+    let re = &decoded.reencoded;
+    let n = re.len() / c;
     let mut out = Vec::new();
     let mut s = 0;
     while s + FD_WINDOW <= n {

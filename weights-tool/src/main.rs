@@ -224,7 +224,7 @@ fn run(cli: Cli) -> Result<()> {
                 println!("dropped {dropped} leading rest-pose frames (--keep-rest-frames keeps them)");
             }
             pb.finish_and_clear();
-            let ds = dataset::build(clips, Vec::new(), val_fraction, min_frames)?;
+            let ds = dataset::build(clips, val_fraction, min_frames)?;
             if let Some(parent) = output.parent().filter(|p| !p.as_os_str().is_empty()) {
                 std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
             }
@@ -280,7 +280,8 @@ fn run(cli: Cli) -> Result<()> {
             }
             let skel = &clip.skeleton;
             let (feat, rs) = features::encode(skel, &clip.motion);
-            let contacts = contact_flags(skel, &feat, s, e);
+            let c = features::layout(skel).channels();
+            let contacts = features::contact_flags(features::layout(skel), &feat[s * c..e * c]);
             let original = clip.motion.slice(s, e);
             let decoded = features::decode(skel, &feat, clip.motion.fps, rs).slice(s, e);
             let mut rows = vec![StripRow { skeleton: skel, motion: &original, contacts: Some(contacts.clone()) }];
@@ -329,13 +330,6 @@ fn run(cli: Cli) -> Result<()> {
         }
     }
     Ok(())
-}
-
-/// Contact labels of frames `s..e` as booleans.
-fn contact_flags(skel: &tedi_motion::Skeleton, feat: &[f32], s: usize, e: usize) -> Vec<Vec<bool>> {
-    let l = features::layout(skel);
-    let c = l.channels();
-    (s..e).map(|t| (0..l.contacts).map(|k| feat[t * c + l.contact_labels() + k] > 0.5).collect()).collect()
 }
 
 fn print_summary(ds: &Dataset, path: &Path) {

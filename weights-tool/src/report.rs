@@ -174,18 +174,17 @@ pub fn sample(model: &Path, req: &SampleRequest, out: &Path, png: Option<&Path>)
         frames as f64 / secs
     );
     if let Some(png) = png {
-        let rows = [StripRow { skeleton: &b.meta.skeleton, motion: &m, contacts: Some(contact_flags(&b, &raw)) }];
+        let rows = [StripRow {
+            skeleton: &b.meta.skeleton,
+            motion: &m,
+            contacts: Some(features::contact_flags(features::layout(&b.meta.skeleton), &raw)),
+        }];
         std::fs::write(
             png,
             filmstrip_png(&rows, &FilmstripOptions { panels: 10, follow: true, ..Default::default() })?,
         )?;
     }
     Ok(())
-}
-
-fn contact_flags(b: &Bundle, raw: &[f32]) -> Vec<Vec<bool>> {
-    let l = features::layout(&b.meta.skeleton);
-    raw.chunks(l.channels()).map(|r| (0..l.contacts).map(|k| r[l.contact_labels() + k] > 0.5).collect()).collect()
 }
 
 fn pooled(stats: &[(MotionStats, usize)]) -> MotionStats {
@@ -227,11 +226,15 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
     std::fs::create_dir_all(out)?;
     // Data reference: every validation clip.
     let val: Vec<&tedi_motion::dataset::ClipEntry> = ds.header.clips.iter().filter(|c| c.split == Split::Val).collect();
-    let data_stats: Vec<(MotionStats, usize)> =
-        val.iter().map(|c| (eval::motion_stats(skel, ds.clip_features(c), fps), c.frames)).collect();
+    let val_decoded: Vec<eval::Decoded> =
+        val.iter().map(|c| eval::Decoded::new(skel, ds.clip_features(c), fps)).collect();
+    let data_stats: Vec<(MotionStats, usize)> = val
+        .iter()
+        .zip(&val_decoded)
+        .map(|(c, d)| (eval::motion_stats(skel, ds.clip_features(c), d, fps), c.frames))
+        .collect();
     let data = pooled(&data_stats);
-    let data_windows: Vec<Vec<f64>> =
-        val.iter().flat_map(|c| eval::window_features(skel, ds.clip_features(c), fps)).collect();
+    let data_windows: Vec<Vec<f64>> = val_decoded.iter().flat_map(|d| eval::window_features(skel, d, fps)).collect();
     let primer_name = b.primer_names().first().cloned().ok_or_else(|| anyhow::anyhow!("no primers"))?;
     let primer = b.primer(&primer_name)?;
     let mut reports = Vec::new();
@@ -240,7 +243,8 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
         let t0 = std::time::Instant::now();
         let raw = rollout(&b, &primer, si, seed, frames, Vec::new(), None)?;
         let fps_achieved = frames as f64 / t0.elapsed().as_secs_f64();
-        let stats = eval::motion_stats(skel, &raw, fps);
+        let decoded = eval::Decoded::new(skel, &raw, fps);
+        let stats = eval::motion_stats(skel, &raw, &decoded, fps);
         // Windows start every 10 frames: index 50 is frame 500.
         let min_after = stats.running_variance.iter().skip(50).copied().fold(f64::INFINITY, f64::min);
         let block_min = stats
@@ -250,7 +254,7 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
             .filter(|b| b.len() == 50)
             .map(|b| b.iter().sum::<f64>() / 50.0)
             .fold(f64::INFINITY, f64::min);
-        let gen_windows = eval::window_features(skel, &raw, fps);
+        let gen_windows = eval::window_features(skel, &decoded, fps);
         let frechet = eval::frechet(&gen_windows, &data_windows);
         let div_rollouts: Vec<Vec<f32>> = (0..rollouts as u64)
             .map(|r| rollout(&b, &primer, si, seed + 1000 + r, 400, Vec::new(), None))
@@ -289,7 +293,7 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
         .clips
         .iter()
         .filter(|c| c.split == Split::Train)
-        .flat_map(|c| eval::window_features(skel, ds.clip_features(c), fps))
+        .flat_map(|c| eval::window_features(skel, &eval::Decoded::new(skel, ds.clip_features(c), fps), fps))
         .collect();
     let data_fd = eval::frechet(&train_windows, &data_windows);
     let json = serde_json::json!({
@@ -319,7 +323,11 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
         let c = b.meta.channels;
         let n = (raw.len() / c).min(1000);
         let m = features::decode(skel, &raw[..n * c], fps, RootStart::default());
-        let rows = [StripRow { skeleton: skel, motion: &m, contacts: Some(contact_flags(&b, &raw[..n * c])) }];
+        let rows = [StripRow {
+            skeleton: skel,
+            motion: &m,
+            contacts: Some(features::contact_flags(features::layout(skel), &raw[..n * c])),
+        }];
         std::fs::write(
             out.join("rollout_1000.png"),
             filmstrip_png(&rows, &FilmstripOptions { panels: 10, follow: true, ..Default::default() })?,

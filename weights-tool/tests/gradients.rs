@@ -46,6 +46,38 @@ fn pseudo_random(n: usize, seed: u64) -> Vec<f64> {
         .collect()
 }
 
+/// Worst relative error between the gradient `g` and central differences of `loss_of` at
+/// `base`, over every channel of frame `frame` (batch 0, layout [B, C, K]). Entries where both
+/// are below 1e-9 count as agreeing. eps = 1e-5: large enough that the loss's rounding (the loss
+/// is ~1e2 here, some derivatives ~1e-4) stays below the truncation error, which is O(eps^2).
+fn worst_fd_error(
+    loss_of: impl Fn(&[f64]) -> f64,
+    base: &[f64],
+    g: &[f64],
+    channels: usize,
+    k: usize,
+    frame: usize,
+) -> f64 {
+    let eps = 1e-5;
+    let mut worst: f64 = 0.0;
+    for ch in 0..channels {
+        let i = ch * k + frame;
+        let (mut up, mut down) = (base.to_vec(), base.to_vec());
+        up[i] += eps;
+        down[i] -= eps;
+        let fd = (loss_of(&up) - loss_of(&down)) / (2.0 * eps);
+        let scale = fd.abs().max(g[i].abs());
+        if scale >= 1e-9 {
+            let e = (fd - g[i]).abs() / (1e-6 + scale);
+            if e > 1e-6 {
+                println!("channel {ch}: fd {fd:.9e} autodiff {:.9e}", g[i]);
+            }
+            worst = worst.max(e);
+        }
+    }
+    worst
+}
+
 #[test]
 fn fk_and_contact_losses_match_finite_differences() {
     let dev = device();
@@ -63,28 +95,9 @@ fn fk_and_contact_losses_match_finite_differences() {
     assert_eq!(l.pos.dtype(), DType::F64);
     let grads = (l.pos + l.contact).backward();
     let g = pred.grad(&grads).expect("gradient").into_data().try_to_vec::<f64>().unwrap();
-    // Central differences: eps large enough that the loss's rounding (the loss is ~1e2 here,
-    // some derivatives ~1e-4) stays below the truncation error, which is O(eps^2).
-    let eps = 1e-5;
-    let mut checked = 0;
-    let mut worst: f64 = 0.0;
     // Every channel of one frame: root, positions (no gradient), rotations, contacts.
-    for ch in 0..c {
-        let i = (ch * k) + 2; // batch 0, frame 2
-        let mut up = pred_v.clone();
-        up[i] += eps;
-        let mut down = pred_v.clone();
-        down[i] -= eps;
-        let fd = (loss_of(&up) - loss_of(&down)) / (2.0 * eps);
-        let err = (fd - g[i]).abs() / (1e-6 + fd.abs().max(g[i].abs()));
-        let e = if fd.abs().max(g[i].abs()) < 1e-9 { 0.0 } else { err };
-        if e > 1e-6 {
-            println!("channel {ch}: fd {fd:.9e} autodiff {:.9e}", g[i]);
-        }
-        worst = worst.max(e);
-        checked += 1;
-    }
-    println!("{checked} channels checked, worst relative error {worst:.2e}");
+    let worst = worst_fd_error(loss_of, &pred_v, &g, c, k, 2);
+    println!("{c} channels checked, worst relative error {worst:.2e}");
     // A wrong gradient is off by O(1); rounding and truncation stay below 1e-4.
     assert!(worst < 1e-4, "worst relative error {worst}");
     // The rotations and contact labels actually receive gradient.
@@ -144,16 +157,8 @@ fn contact_loss_with_target_labels_matches_finite_differences() {
     let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev).require_grad();
     let grads = losses_with(&ctx, &pred, &target, ContactLabels::Target).contact.backward();
     let g = pred.grad(&grads).expect("gradient").into_data().try_to_vec::<f64>().unwrap();
-    let eps = 1e-5;
-    for ch in 0..c {
-        let i = ch * k + 1;
-        let (mut up, mut down) = (pred_v.clone(), pred_v.clone());
-        up[i] += eps;
-        down[i] -= eps;
-        let fd = (loss_of(&up) - loss_of(&down)) / (2.0 * eps);
-        let scale = fd.abs().max(g[i].abs());
-        assert!(scale < 1e-9 || (fd - g[i]).abs() / (1e-6 + scale) < 1e-4, "channel {ch}: fd {fd} vs {}", g[i]);
-    }
+    let worst = worst_fd_error(loss_of, &pred_v, &g, c, k, 1);
+    assert!(worst < 1e-4, "worst relative error {worst}");
     // With target labels the predicted label channels get no gradient from this term.
     assert_eq!(g[ctx.layout.contact_labels() * k + 1], 0.0);
 }

@@ -13,7 +13,7 @@ fn repo() -> PathBuf {
 fn fixture_dataset() -> dataset::Dataset {
     let clip = tedi_motion::load_clip(&repo().join("data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh")).unwrap();
     let clips = vec![PreparedClip { name: "salsa/01.bvh".into(), skeleton: clip.skeleton, motion: clip.motion }];
-    dataset::build(clips, Vec::new(), 0.0, 30).unwrap()
+    dataset::build(clips, 0.0, 30).unwrap()
 }
 
 fn tiny_config(steps: usize) -> Config {
