@@ -1,15 +1,21 @@
-//! `tedi-core`: the `no_std`, heap-free side of TEDi.
-//!
-//! Status: this crate currently holds the per-frame feature layout (paper §3.1), shared by the
-//! std-side encoder (`tedi-motion`) and later the device-side decoder, and the integer
-//! requantisation / square-root primitives with their rounding rule ([`fixed`]). The quantised
-//! U-Net, the ring-buffer streamer and the weight blob are not written yet.
+//! `tedi-core`: the `no_std`, heap-free side of TEDi: the weight blob ([`blob`]), the integer
+//! network ([`net`]), the ring-buffer streamer ([`stream`]), the Gaussian noise generator
+//! ([`noise`]) and the fixed-point pose decoder ([`decode`]). Integer arithmetic only, so every
+//! target produces the same bits; the rounding and saturation rules are in [`fixed`].
 #![no_std]
 #![forbid(unsafe_code)]
 // The core must never panic on data: no unwrap, expect, panic or unchecked indexing (tests may).
 #![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used, clippy::panic, clippy::indexing_slicing))]
 
+pub mod blob;
+pub mod decode;
+pub mod error;
 pub mod fixed;
 pub mod layout;
+pub mod net;
+pub mod noise;
+pub mod stream;
+pub mod tables;
 
+pub use error::{Error, Section};
 pub use layout::{ChannelKind, FeatureLayout};

@@ -8,6 +8,7 @@ pub mod inspect;
 pub mod losses;
 pub mod model;
 pub mod plot;
+pub mod quantize;
 pub mod report;
 pub mod sampler;
 pub mod train;

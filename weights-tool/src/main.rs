@@ -81,13 +81,32 @@ enum Command {
         #[arg(long)]
         max_steps: Option<usize>,
     },
-    /// Parameters and multiply-accumulates of a model config.
+    /// Parameters and multiply-accumulates of a model config, or sizes of a quantised blob.
     Inspect {
-        #[arg(long)]
-        config: PathBuf,
+        #[arg(long, required_unless_present = "blob")]
+        config: Option<PathBuf>,
+        /// A weight blob (`quantize` output): flash, arena, MACs per pass and per frame.
+        #[arg(long, conflicts_with = "config")]
+        blob: Option<PathBuf>,
         /// Feature channels (260 for the cmu-dance skeleton).
         #[arg(long, default_value_t = 260)]
         channels: usize,
+    },
+    /// Quantise a model folder into the core's weight blob (int8 weights, i16 activations).
+    Quantize {
+        #[arg(long)]
+        model: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Inference schedules to include (indices into the config's list; default all).
+        #[arg(long, value_delimiter = ',')]
+        schedules: Vec<usize>,
+        /// Bundled primers to include (default all).
+        #[arg(long, value_delimiter = ',')]
+        primers: Vec<String>,
+        /// Float streaming steps per primer and schedule used for calibration.
+        #[arg(long, default_value_t = 96)]
+        steps: usize,
     },
     /// Package a training run as a model folder (weights, config, meta, primers, log, loss plot).
     ExportModel {
@@ -296,12 +315,43 @@ fn run(cli: Cli) -> Result<()> {
             let cfg = tedi_weights::config::Config::load(&config)?;
             let ds = Dataset::load(&dataset)?;
             std::fs::create_dir_all(&out)?;
-            std::fs::copy(&config, out.join("config.json")).context("copying the config")?;
+            let dest = out.join("config.json");
+            // Copying a file onto itself truncates it: skip when the config already is the copy.
+            let same = dest.canonicalize().ok().is_some_and(|d| config.canonicalize().ok() == Some(d));
+            if !same {
+                std::fs::copy(&config, &dest).context("copying the config")?;
+            }
             let opts = tedi_weights::train::TrainOptions { out, resume, max_steps_this_run: max_steps };
             tedi_weights::train::train(&cfg, &ds, &opts)?;
             println!("training done");
         }
-        Command::Inspect { config, channels } => {
+        Command::Inspect { blob: Some(blob), .. } => {
+            let bytes = std::fs::read(&blob).with_context(|| format!("reading {}", blob.display()))?;
+            print!("{}", tedi_weights::quantize::describe_blob(&bytes).with_context(|| blob.display().to_string())?);
+        }
+        Command::Quantize { model, out, schedules, primers, steps } => {
+            let bundle = tedi_weights::bundle::Bundle::load(&model)?;
+            let opts = tedi_weights::quantize::QuantizeOptions {
+                schedules,
+                primers,
+                calibration_steps: steps,
+                ..Default::default()
+            };
+            let t0 = std::time::Instant::now();
+            let q = tedi_weights::quantize::quantize(&bundle, &opts)?;
+            std::fs::write(&out, &q.blob).with_context(|| format!("writing {}", out.display()))?;
+            println!(
+                "wrote {} ({} bytes; buffer Q{}; calibrated on {} float passes in {:.1} s)",
+                out.display(),
+                q.blob.len(),
+                q.buffer_frac_bits,
+                q.calibration_passes,
+                t0.elapsed().as_secs_f64()
+            );
+            print!("{}", tedi_weights::quantize::accuracy_report(&bundle, &q)?);
+        }
+        Command::Inspect { config, channels, .. } => {
+            let config = config.context("--config or --blob is required")?;
             let cfg = tedi_weights::config::Config::load(&config)?;
             let device = burn::prelude::Device::flex();
             let model = tedi_weights::model::Tedi::new(&cfg.model, channels, &device);

@@ -36,6 +36,23 @@ pub struct Trajectory {
     pub root: Vec<f32>,
 }
 
+/// Where the sampler's N(0, 1) draws come from: its own `StdRng`, or the fixed-point core's
+/// generator (Q12 values), so a float and an integer stream can share their noise exactly.
+#[derive(Clone, Debug)]
+pub enum Noise {
+    Std(Box<StdRng>),
+    Core(tedi_core::noise::Gaussian),
+}
+
+impl Noise {
+    pub fn sample(&mut self) -> f32 {
+        match self {
+            Noise::Std(r) => r.sample(StandardNormal),
+            Noise::Core(g) => g.next_q12() as f32 / (1 << tedi_core::noise::NOISE_FRAC_BITS) as f32,
+        }
+    }
+}
+
 pub struct Sampler<'a> {
     pub model: &'a Tedi,
     pub schedule: Schedule,
@@ -46,7 +63,7 @@ pub struct Sampler<'a> {
     device: Device,
     /// [K * C], frame-major, normalised.
     pub buffer: Vec<f32>,
-    rng: StdRng,
+    rng: Noise,
     /// Output frame index of buffer position `history` (the first noisy frame).
     pub emitted: usize,
     pub guides: Vec<Guide>,
@@ -71,6 +88,18 @@ impl<'a> Sampler<'a> {
         primer: &[f32],
         seed: u64,
     ) -> Result<Sampler<'a>> {
+        Self::with_noise(model, config, layout, channels, primer, Noise::Std(Box::new(StdRng::seed_from_u64(seed))))
+    }
+
+    /// [`Sampler::new`] with a given noise source.
+    pub fn with_noise(
+        model: &'a Tedi,
+        config: &Config,
+        layout: InferenceSchedule,
+        channels: usize,
+        primer: &[f32],
+        noise: Noise,
+    ) -> Result<Sampler<'a>> {
         let k = layout.frames();
         if k != config.model.window {
             bail!("schedule {layout:?} has {k} frames, the model's window is {}", config.model.window);
@@ -87,12 +116,12 @@ impl<'a> Sampler<'a> {
         let f = config.model.level_features;
         let feats: Vec<f32> = level_of.iter().flat_map(|&l| level_features(l, f)).collect();
         let level_feats = Tensor::<3>::from_data(TensorData::new(feats, [1, k, f]), &device);
-        let mut rng = StdRng::seed_from_u64(seed);
+        let mut rng = noise;
         let mut buffer = primer.to_vec();
         for (p, &l) in level_of.iter().enumerate() {
             let ab = schedule.alpha_bar[l];
             for v in &mut buffer[p * channels..(p + 1) * channels] {
-                let e: f32 = rng.sample(StandardNormal);
+                let e: f32 = rng.sample();
                 *v = ab.sqrt() as f32 * *v + (1.0 - ab).sqrt() as f32 * e;
             }
         }
@@ -149,7 +178,7 @@ impl<'a> Sampler<'a> {
             let (c0, ct, sigma) = self.schedule.posterior(l, prev_level);
             for ch in 0..c {
                 let i = p * c + ch;
-                let e: f32 = if sigma > 0.0 { self.rng.sample(StandardNormal) } else { 0.0 };
+                let e: f32 = if sigma > 0.0 { self.rng.sample() } else { 0.0 };
                 next[i] = (c0 * x0[i] as f64 + ct * self.buffer[i] as f64 + sigma * e as f64) as f32;
             }
         }
@@ -162,7 +191,7 @@ impl<'a> Sampler<'a> {
         }
         shifted.extend_from_slice(&next[(h + b) * c..]);
         for _ in 0..b * c {
-            shifted.push(self.rng.sample(StandardNormal));
+            shifted.push(self.rng.sample());
         }
         self.buffer = shifted;
         self.emitted += b;
@@ -185,7 +214,7 @@ impl<'a> Sampler<'a> {
                 if frame >= g.at && frame < g.at + n {
                     let src = &g.frames[(frame - g.at) * c..(frame - g.at + 1) * c];
                     for ch in 0..c {
-                        let e: f32 = self.rng.sample(StandardNormal);
+                        let e: f32 = self.rng.sample();
                         self.buffer[p * c + ch] = sa * src[ch] + sn * e;
                     }
                 }
@@ -211,7 +240,7 @@ impl<'a> Sampler<'a> {
                         }
                     }
                     for ch in 0..3 {
-                        let e: f32 = self.rng.sample(StandardNormal);
+                        let e: f32 = self.rng.sample();
                         self.buffer[p * c + ch] = sa * target[ch] + sn * e;
                     }
                 }

@@ -1,0 +1,134 @@
+//! Every way the core can refuse: one enum, each variant saying what was wrong.
+
+use core::fmt;
+
+/// Which part of a weight blob an error refers to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Section {
+    Header,
+    Skeleton,
+    Normalization,
+    Coupling,
+    /// Layer record `n` (0-based, in forward order).
+    Layer(u16),
+    /// Schedule record `n`.
+    Schedule(u16),
+    /// Primer record `n`.
+    Primer(u16),
+    Crc,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Error {
+    /// The blob ends inside `section`: `needed` bytes from its start, `available` left.
+    Truncated { section: Section, needed: usize, available: usize },
+    /// The first 8 bytes are not `TEDIBLOB`.
+    BadMagic,
+    /// The blob's format version is not the one this core reads.
+    UnsupportedVersion { found: u32, supported: u32 },
+    /// The header's total length does not match the slice.
+    LengthMismatch { header: usize, actual: usize },
+    /// The blob does not start on a 4-byte boundary (flash placement: use `#[repr(align(4))]`).
+    Misaligned { address: usize },
+    /// Stored CRC-32 differs from the one computed over the blob.
+    BadCrc { stored: u32, computed: u32 },
+    /// A dimension or record contradicts the header (what, the value found, the one expected).
+    Inconsistent { section: Section, what: &'static str, found: u32, expected: u32 },
+    /// A dimension is beyond what this build of the core supports.
+    TooLarge { what: &'static str, found: u32, max: u32 },
+    /// Bytes left over after the last section and before the CRC.
+    TrailingBytes { count: usize },
+    /// The caller's arena is smaller than the model needs (both in i16 elements).
+    ArenaTooSmall { needed: usize, provided: usize },
+    /// No schedule with this index in the blob.
+    NoSuchSchedule { index: usize, available: usize },
+    /// No schedule in the blob emits this many frames per pass.
+    UnsupportedBlock { block: usize },
+    /// No primer with this index in the blob.
+    NoSuchPrimer { index: usize, available: usize },
+    /// A caller-supplied primer has the wrong number of values.
+    PrimerLength { found: usize, expected: usize },
+    /// A guide's values are not whole frames of the model's channel count.
+    GuideLength { values: usize, channels: usize },
+    /// A guide would start at a frame the stream has already emitted, or its end overflows.
+    GuideOutOfRange { at: u64, frames: usize, next_frame: u64 },
+    /// More guides than the streamer holds at once.
+    TooManyGuides { max: usize },
+    /// A trajectory is not three values (angular velocity, x, z displacement) per frame.
+    TrajectoryLength { values: usize },
+    /// An output slice is too short for what the call writes.
+    OutputTooShort { needed: usize, provided: usize },
+}
+
+impl fmt::Display for Section {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Section::Header => write!(f, "header"),
+            Section::Skeleton => write!(f, "skeleton"),
+            Section::Normalization => write!(f, "normalisation"),
+            Section::Coupling => write!(f, "trajectory coupling"),
+            Section::Layer(n) => write!(f, "layer {n}"),
+            Section::Schedule(n) => write!(f, "schedule {n}"),
+            Section::Primer(n) => write!(f, "primer {n}"),
+            Section::Crc => write!(f, "CRC"),
+        }
+    }
+}
+
+impl fmt::Display for Error {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Error::Truncated { section, needed, available } => {
+                write!(f, "weight blob truncated in the {section}: needs {needed} more bytes, {available} left")
+            }
+            Error::BadMagic => write!(f, "not a TEDi weight blob (magic is not TEDIBLOB)"),
+            Error::UnsupportedVersion { found, supported } => {
+                write!(f, "weight blob format version {found}; this core reads version {supported}")
+            }
+            Error::LengthMismatch { header, actual } => {
+                write!(f, "weight blob header says {header} bytes, the slice has {actual}")
+            }
+            Error::Misaligned { address } => {
+                write!(f, "weight blob at address {address:#x} is not 4-byte aligned")
+            }
+            Error::BadCrc { stored, computed } => {
+                write!(f, "weight blob CRC-32 mismatch: stored {stored:#010x}, computed {computed:#010x} (corrupted)")
+            }
+            Error::Inconsistent { section, what, found, expected } => {
+                write!(f, "weight blob {section}: {what} is {found}, expected {expected}")
+            }
+            Error::TooLarge { what, found, max } => {
+                write!(f, "weight blob: {what} is {found}, this core supports at most {max}")
+            }
+            Error::TrailingBytes { count } => write!(f, "weight blob has {count} unexpected bytes before its CRC"),
+            Error::ArenaTooSmall { needed, provided } => {
+                write!(f, "arena too small: the model needs {needed} i16 elements, {provided} given")
+            }
+            Error::NoSuchSchedule { index, available } => {
+                write!(f, "schedule {index} requested, the blob has {available}")
+            }
+            Error::UnsupportedBlock { block } => {
+                write!(f, "no schedule in the blob emits {block} frames per pass (the model was not built for it)")
+            }
+            Error::NoSuchPrimer { index, available } => write!(f, "primer {index} requested, the blob has {available}"),
+            Error::PrimerLength { found, expected } => {
+                write!(f, "primer has {found} values, expected {expected} (window x channels)")
+            }
+            Error::GuideLength { values, channels } => {
+                write!(f, "guide has {values} values, not a whole number of {channels}-channel frames")
+            }
+            Error::GuideOutOfRange { at, frames, next_frame } => {
+                write!(f, "guide of {frames} frames at frame {at} is out of range (next frame to emit is {next_frame})")
+            }
+            Error::TooManyGuides { max } => write!(f, "too many guides (at most {max} at once)"),
+            Error::TrajectoryLength { values } => {
+                write!(f, "trajectory has {values} values, not 3 (angular velocity, x, z) per frame")
+            }
+            Error::OutputTooShort { needed, provided } => {
+                write!(f, "output slice holds {provided} values, {needed} needed")
+            }
+        }
+    }
+}
+
+impl core::error::Error for Error {}

@@ -1,0 +1,430 @@
+//! The integer U-Net forward pass over the motion buffer (one pass = one streaming step).
+//!
+//! Number formats (every scale is folded into weights and multipliers by the tool, so the
+//! device only multiplies, adds and shifts):
+//! - activations are i16; each tensor has its own calibrated scale, except the outputs of
+//!   GroupNorm+SiLU, which are always Q10 (range +-32), so one SiLU table serves every layer;
+//! - weights are i8 per output channel; a conv's input scale (per input channel, so the two
+//!   halves of a concatenated skip keep their own scales) is folded into its weights;
+//! - accumulators are i32: `|sum w x| <= 127 * 32768 * fan_in`, and the parser rejects any
+//!   layer whose fan-in plus bias could exceed `i32::MAX`, so they cannot overflow;
+//! - requantisation: [`Requant::apply`] (round half up), then a clamp to i16 that is counted
+//!   per layer in [`Stats::saturations`];
+//! - GroupNorm: exact i64 sums, one integer square root and one division per group, then
+//!   `z = d * R >> s` per value (z in Q10), the affine `z * a` requantised plus `b` (Q10);
+//! - SiLU: [`SILU_Q10`] interpolated linearly in steps of 1/16 (error below 1 LSB + 2.5e-4).
+
+use crate::blob::{Affine, ConvLayer, Dims, Layer, Model, NormLayer, ScheduleView, MAX_CHANNELS, MAX_LAYERS};
+use crate::fixed::{isqrt_u64, round_shift};
+use crate::tables::SILU_Q10;
+
+/// Per-layer saturation counts (values clamped to i16), indexed like `Model::layers`.
+#[derive(Clone, Debug)]
+pub struct Stats {
+    pub saturations: [u32; MAX_LAYERS],
+    pub passes: u64,
+}
+
+impl Default for Stats {
+    fn default() -> Self {
+        Stats { saturations: [0; MAX_LAYERS], passes: 0 }
+    }
+}
+
+impl Stats {
+    pub fn total_saturations(&self) -> u64 {
+        self.saturations.iter().map(|&s| s as u64).sum()
+    }
+    fn add(&mut self, layer: usize, n: u32) {
+        if let Some(s) = self.saturations.get_mut(layer) {
+            *s = s.saturating_add(n);
+        }
+    }
+}
+
+/// Where a tensor lives in the arena: position `t`, channel `c` is at
+/// `base + ((t + rot) % len) * stride + c` (`rot` is the ring offset of the motion buffer).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct View {
+    pub base: usize,
+    pub len: usize,
+    pub ch: usize,
+    pub stride: usize,
+    pub rot: usize,
+}
+
+impl View {
+    #[inline]
+    fn row(&self, t: usize) -> usize {
+        let p = if self.len == 0 { 0 } else { (t + self.rot) % self.len };
+        self.base + p * self.stride
+    }
+}
+
+/// Arena regions (offsets in i16 elements), fixed for a model; see [`Regions::of`].
+#[derive(Clone, Copy, Debug)]
+pub struct Regions {
+    pub ring: usize,
+    pub x0_root: usize,
+    pub pending: usize,
+    pub concat: [usize; crate::blob::MAX_LEVELS],
+    pub work: [usize; 3],
+    pub total: usize,
+}
+
+impl Regions {
+    pub fn of(d: &Dims, max_block: usize) -> Regions {
+        let (k, c) = (d.window, d.channels);
+        let mut at = 0;
+        let mut take = |n: usize| {
+            let s = at;
+            at += n;
+            s
+        };
+        let ring = take(k * c);
+        let x0_root = take(3 * k);
+        let pending = take(max_block * c);
+        let mut concat = [0; crate::blob::MAX_LEVELS];
+        let mut work_len = 0;
+        for l in 0..d.levels {
+            let w = d.widths.get(l).copied().unwrap_or(0);
+            if l + 1 < d.levels {
+                if let Some(slot) = concat.get_mut(l) {
+                    *slot = take((k >> l) * 2 * w);
+                }
+                work_len = work_len.max((k >> l) * 2 * w);
+            } else {
+                work_len = work_len.max((k >> l) * w);
+            }
+        }
+        let work = [take(work_len), take(work_len), take(work_len)];
+        Regions { ring, x0_root, pending, concat, work, total: at }
+    }
+}
+
+#[inline]
+fn sat16(v: i64, sat: &mut u32) -> i16 {
+    if v > i16::MAX as i64 {
+        *sat += 1;
+        i16::MAX
+    } else if v < i16::MIN as i64 {
+        *sat += 1;
+        i16::MIN
+    } else {
+        v as i16
+    }
+}
+
+/// SiLU of a Q10 value, Q10.
+#[inline]
+pub fn silu_q10(v: i16) -> i16 {
+    let u = (v as i32 + 32768) as usize;
+    let (i, frac) = (u >> 6, (u & 63) as i64);
+    let a = SILU_Q10.get(i).copied().unwrap_or(0) as i64;
+    let b = SILU_Q10.get(i + 1).copied().unwrap_or(0) as i64;
+    (a + round_shift((b - a) * frac, 6)) as i16
+}
+
+#[inline]
+fn dot(w: &[u8], x: &[i16]) -> i32 {
+    // No overflow: the parser bounds 127 * 32768 * fan_in + |bias| below i32::MAX.
+    w.iter().zip(x).fold(0i32, |s, (&w, &x)| s.wrapping_add((w as i8 as i32) * (x as i32)))
+}
+
+/// Accumulators of output position `t` (bias included) into `acc[..cout]`.
+fn conv_acc(arena: &[i16], x: View, c: &ConvLayer, t: usize, acc: &mut [i32]) {
+    let (k, cin) = (c.kernel, c.cin);
+    let pad = k / 2;
+    for (o, a) in acc.iter_mut().enumerate().take(c.cout) {
+        *a = c.bias.get(o);
+    }
+    for j in 0..k {
+        let u = if c.upsample {
+            (t + j).checked_sub(pad).filter(|&v| v < 2 * x.len).map(|v| v / 2)
+        } else {
+            (t * c.stride + j).checked_sub(pad).filter(|&v| v < x.len)
+        };
+        let Some(u) = u else { continue };
+        let r = x.row(u);
+        let Some(xrow) = arena.get(r..r + cin) else { continue };
+        for (o, a) in acc.iter_mut().enumerate().take(c.cout) {
+            let s = (o * k + j) * cin;
+            if let Some(wrow) = c.weights.get(s..s + cin) {
+                *a = a.wrapping_add(dot(wrow, xrow));
+            }
+        }
+    }
+}
+
+/// How a residual block's second conv is combined with its skip path.
+enum Skip<'l, 'a> {
+    None,
+    Rescale(crate::fixed::Requant, View),
+    Conv(&'l ConvLayer<'a>, View),
+}
+
+/// A conv layer over `x`, written to `y` (output length `y.len`), optionally plus a skip path.
+fn conv(arena: &mut [i16], x: View, y: View, c: &ConvLayer, skip: Skip, sat: &mut u32) {
+    let mut acc = [0i32; MAX_CHANNELS];
+    let mut acc_skip = [0i32; MAX_CHANNELS];
+    let mut row = [0i16; MAX_CHANNELS];
+    for t in 0..y.len {
+        conv_acc(arena, x, c, t, &mut acc);
+        if let Skip::Conv(s, sx) = &skip {
+            conv_acc(arena, *sx, s, t, &mut acc_skip);
+        }
+        for o in 0..c.cout.min(MAX_CHANNELS) {
+            let mut v = c.requant(o).apply(acc.get(o).copied().unwrap_or(0));
+            match &skip {
+                Skip::None => {}
+                Skip::Rescale(r, sx) => {
+                    v += r.apply(arena.get(sx.row(t) + o).copied().unwrap_or(0) as i32);
+                }
+                Skip::Conv(s, _) => v += s.requant(o).apply(acc_skip.get(o).copied().unwrap_or(0)),
+            }
+            if let Some(r) = row.get_mut(o) {
+                *r = sat16(v, sat);
+            }
+        }
+        let base = y.row(t);
+        if let (Some(dst), Some(src)) = (arena.get_mut(base..base + c.cout), row.get(..c.cout)) {
+            dst.copy_from_slice(src);
+        }
+    }
+}
+
+/// GroupNorm of `x` into `y` (may be the same view), then the affine (per channel, or per
+/// (position, channel) for FiLM) and SiLU. Output Q10.
+fn group_norm_silu(arena: &mut [i16], x: View, y: View, n: &NormLayer, affine: &Affine, film: bool, sat: &mut u32) {
+    let cg = n.channels / n.groups.max(1);
+    let count = (cg * x.len) as i64;
+    for g in 0..n.groups {
+        let (c0, c1) = (g * cg, (g + 1) * cg);
+        let (mut s, mut q) = (0i64, 0i64);
+        for t in 0..x.len {
+            let r = x.row(t);
+            for v in arena.get(r + c0..r + c1).unwrap_or(&[]) {
+                s += *v as i64;
+                q += (*v as i64) * (*v as i64);
+            }
+        }
+        // count^2 * variance, exact; plus count^2 * eps (eps in squared input units, Q8).
+        let eps = n.eps_q8.get(g) as u32 as i64;
+        let v = (count * q - s * s).saturating_add((count * count).saturating_mul(eps) >> 8).max(1);
+        let k = (62 - (64 - v.leading_zeros())) / 2;
+        let sq = isqrt_u64((v as u64) << (2 * k)).max(1);
+        let recip = ((1u64 << 62) / sq) as i64; // in (2^31, 2^32]
+        let shift = 52 - k;
+        for t in 0..x.len {
+            let (rx, ry) = (x.row(t), y.row(t));
+            for c in c0..c1 {
+                let xv = arena.get(rx + c).copied().unwrap_or(0) as i64;
+                let z = sat16(round_shift((count * xv - s) * recip, shift), sat);
+                let i = if film { t * n.channels + c } else { c };
+                let a = affine.scale.get(i) as i32;
+                let h = affine.scale_requant.apply(z as i32 * a) + affine.shift.get(i) as i64;
+                let out = silu_q10(sat16(h, sat));
+                if let Some(dst) = arena.get_mut(ry + c) {
+                    *dst = out;
+                }
+            }
+        }
+    }
+}
+
+/// Where a block's tensors live.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Loc {
+    Work(usize),
+    /// The whole concat buffer of a level (both halves).
+    Concat(usize),
+    /// The skip half (second half) of a level's concat buffer.
+    SkipHalf(usize),
+}
+
+struct Pass<'m, 'a, 's> {
+    model: &'m Model<'a>,
+    sched: &'s ScheduleView<'a>,
+    regions: &'m Regions,
+    stats: &'m mut Stats,
+    layer: usize,
+    film: usize,
+}
+
+impl<'m, 'a> Pass<'m, 'a, '_> {
+    fn view(&self, loc: Loc, level: usize, ch: usize) -> View {
+        let d = &self.model.dims;
+        let len = d.window >> level;
+        let w = d.widths.get(level).copied().unwrap_or(0);
+        let concat = self.regions.concat.get(level).copied().unwrap_or(0);
+        match loc {
+            Loc::Work(i) => View { base: self.regions.work.get(i).copied().unwrap_or(0), len, ch, stride: ch, rot: 0 },
+            Loc::Concat(_) => View { base: concat, len, ch: 2 * w, stride: 2 * w, rot: 0 },
+            Loc::SkipHalf(_) => View { base: concat + w, len, ch: w, stride: 2 * w, rot: 0 },
+        }
+    }
+
+    fn next(&mut self) -> (usize, Option<&'m Layer<'a>>) {
+        let i = self.layer;
+        self.layer += 1;
+        (i, self.model.layers.get(i))
+    }
+
+    fn conv_layer(&mut self, arena: &mut [i16], x: View, y: View) {
+        let (i, layer) = self.next();
+        if let Some(Layer::Conv(c)) = layer {
+            let mut sat = 0;
+            conv(arena, x, y, c, Skip::None, &mut sat);
+            self.stats.add(i, sat);
+        }
+    }
+
+    fn norm_layer(&mut self, arena: &mut [i16], x: View, y: View) {
+        let (i, layer) = self.next();
+        if let Some(Layer::Norm(n)) = layer {
+            let (affine, film) = match n.affine {
+                Some(a) => (Some(a), false),
+                None => {
+                    let a = self.sched.film.get(self.film).copied();
+                    self.film += 1;
+                    (a, true)
+                }
+            };
+            if let Some(a) = affine {
+                let mut sat = 0;
+                group_norm_silu(arena, x, y, n, &a, film, &mut sat);
+                self.stats.add(i, sat);
+            }
+        }
+    }
+
+    /// GN, SiLU, conv, GN+FiLM, SiLU, conv, plus the skip path; input at `x`, output at `dest`.
+    fn res_block(
+        &mut self,
+        arena: &mut [i16],
+        x: Loc,
+        cin: usize,
+        cout: usize,
+        level: usize,
+        dest: Option<Loc>,
+    ) -> Loc {
+        let free: heapless::Vec<usize, 3> = (0..3).filter(|&i| Loc::Work(i) != x).collect();
+        let (a, b) = (free.first().copied().unwrap_or(0), free.get(1).copied().unwrap_or(1));
+        let xv = self.view(x, level, cin);
+        let av = self.view(Loc::Work(a), level, cin);
+        self.norm_layer(arena, xv, av);
+        let bv = self.view(Loc::Work(b), level, cout);
+        self.conv_layer(arena, av, bv);
+        self.norm_layer(arena, bv, bv);
+        let out = dest.unwrap_or(Loc::Work(a));
+        let ov = self.view(out, level, cout);
+        let (i2, conv2) = self.next();
+        let (i3, skip) = self.next();
+        if let Some(Layer::Conv(c2)) = conv2 {
+            let skip = match skip {
+                Some(Layer::Rescale(r)) => Skip::Rescale(*r, xv),
+                Some(Layer::Conv(s)) => Skip::Conv(s, xv),
+                _ => Skip::None,
+            };
+            let mut sat = 0;
+            conv(arena, bv, ov, c2, skip, &mut sat);
+            // Saturation happens once, on the sum: count it against the second conv.
+            self.stats.add(i2, sat);
+        }
+        let _ = i3;
+        out
+    }
+}
+
+/// One network pass: reads the motion buffer (ring at `regions.ring`, logical frame 0 at
+/// physical frame `ring_start`), and calls `sink(t, x0_row, arena)` with the predicted clean
+/// frame of every buffer position `t` in order, in the buffer format. The ring is read only by
+/// the first layer, so the sink may update it.
+pub fn forward(
+    model: &Model,
+    sched: &ScheduleView,
+    regions: &Regions,
+    arena: &mut [i16],
+    ring_start: usize,
+    stats: &mut Stats,
+    mut sink: impl FnMut(usize, &[i16], &mut [i16]),
+) {
+    let d = model.dims;
+    let n = d.levels;
+    let w = |l: usize| d.widths.get(l).copied().unwrap_or(0);
+    let mut p = Pass { model, sched, regions, stats, layer: 0, film: 0 };
+    let ring = View { base: regions.ring, len: d.window, ch: d.channels, stride: d.channels, rot: ring_start };
+    let mut cur = Loc::Work(0);
+    let v0 = p.view(cur, 0, w(0));
+    p.conv_layer(arena, ring, v0);
+    for l in 0..n {
+        for b in 0..d.blocks {
+            let dest = (l + 1 < n && b + 1 == d.blocks).then_some(Loc::SkipHalf(l));
+            cur = p.res_block(arena, cur, w(l), w(l), l, dest);
+        }
+        if l + 1 < n {
+            let x = p.view(cur, l, w(l));
+            let next = Loc::Work((0..3).find(|&i| Loc::Work(i) != cur).unwrap_or(0));
+            let y = p.view(next, l + 1, w(l + 1));
+            p.conv_layer(arena, x, y);
+            cur = next;
+        }
+    }
+    for _ in 0..d.mid_blocks {
+        cur = p.res_block(arena, cur, w(n - 1), w(n - 1), n - 1, None);
+    }
+    for l in (0..n.saturating_sub(1)).rev() {
+        let x = p.view(cur, l + 1, w(l + 1));
+        // The up conv writes the first half of the level's concat buffer; its second half
+        // still holds the skip saved on the way down.
+        let y = View { ch: w(l), ..p.view(Loc::Concat(l), l, 2 * w(l)) };
+        p.conv_layer(arena, x, y);
+        cur = Loc::Concat(l);
+        for k in 0..d.blocks.max(1) {
+            let cin = if k == 0 { 2 * w(l) } else { w(l) };
+            cur = p.res_block(arena, cur, cin, w(l), l, None);
+        }
+    }
+    let x = p.view(cur, 0, w(0));
+    let out = Loc::Work((0..3).find(|&i| Loc::Work(i) != cur).unwrap_or(0));
+    let y = p.view(out, 0, w(0));
+    p.norm_layer(arena, x, y);
+    let (i, layer) = p.next();
+    if let Some(Layer::Conv(c)) = layer {
+        let mut acc = [0i32; MAX_CHANNELS];
+        let mut row = [0i16; MAX_CHANNELS];
+        let mut sat = 0;
+        for t in 0..d.window {
+            conv_acc(arena, y, c, t, &mut acc);
+            for (o, r) in row.iter_mut().enumerate().take(c.cout) {
+                *r = sat16(c.requant(o).apply(acc.get(o).copied().unwrap_or(0)), &mut sat);
+            }
+            sink(t, row.get(..c.cout).unwrap_or(&[]), arena);
+        }
+        p.stats.add(i, sat);
+    }
+    p.stats.passes += 1;
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+
+    #[test]
+    fn silu_table_is_silu() {
+        let mut worst = 0f64;
+        for v in i16::MIN..=i16::MAX {
+            let x = v as f64 / 1024.0;
+            let exact = x / (1.0 + (-x).exp());
+            let got = silu_q10(v) as f64 / 1024.0;
+            // Clamped at the top: silu(32) = 32 does not fit Q10.
+            if exact < 31.99 {
+                worst = worst.max((got - exact).abs());
+            }
+        }
+        // Table rounding (half an LSB) plus linear interpolation (h^2/8 max|f''| = 2.4e-4)
+        // plus the interpolation rounding (half an LSB).
+        assert!(worst < 1.0 / 1024.0 + 2.5e-4, "worst {worst}");
+    }
+}

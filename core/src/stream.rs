@@ -1,0 +1,364 @@
+//! The streamer (paper §3.4) on a caller-supplied arena: a ring buffer of `window` frames,
+//! `history` clean frames then `slots` blocks of `block` frames at increasing noise levels.
+//! One [`Streamer::step`] is one network pass:
+//! 1. x0 = net(buffer);
+//! 2. every noisy frame moves one level down by the DDPM posterior (per position coefficients
+//!    from the blob, noise from [`Gaussian`]); the first block reaches level 0 and is emitted;
+//! 3. the ring start advances by one block (no copying): the emitted frames become the newest
+//!    history frames, the oldest frames' storage takes fresh noise at the back;
+//! 4. guides and the trajectory are written, noised to each frame's level, outside the
+//!    `protect` blocks nearest emission (Algorithm 1).
+//!
+//! The order of noise draws is the float sampler's (`tedi-weights`' `Sampler`), so the two can
+//! be run on the same noise and compared.
+
+use crate::blob::{Model, ScheduleView};
+use crate::error::Error;
+use crate::fixed::{round_shift, Requant};
+use crate::net::{forward, Regions, Stats};
+use crate::noise::{Gaussian, NOISE_FRAC_BITS};
+
+pub const MAX_GUIDES: usize = 8;
+/// Blocks nearest emission that guides and trajectories leave alone (as the float sampler).
+pub const DEFAULT_PROTECT: usize = 4;
+
+/// Frames (normalised, buffer format, frame-major) to appear from output frame `at` on.
+#[derive(Clone, Copy, Debug)]
+pub struct Guide<'g> {
+    pub at: u64,
+    pub frames: &'g [i16],
+}
+
+/// Root-channel targets (angular velocity, x and z displacement; buffer format), three per
+/// output frame from `at` on.
+#[derive(Clone, Copy, Debug)]
+pub struct Trajectory<'g> {
+    pub at: u64,
+    pub root: &'g [i16],
+}
+
+/// What primes the buffer.
+#[derive(Clone, Copy, Debug)]
+pub enum Primer<'p> {
+    /// A primer bundled in the blob, by index.
+    Bundled(usize),
+    /// `window x channels` normalised frames in the buffer format.
+    Frames(&'p [i16]),
+}
+
+pub struct Streamer<'m, 'a, 'r, 'g> {
+    model: &'m Model<'a>,
+    sched: &'m ScheduleView<'a>,
+    regions: Regions,
+    arena: &'r mut [i16],
+    start: usize,
+    /// Output frame index of buffer position `history` (the next frame a pass emits).
+    emitted: u64,
+    /// Emitted frames not yet handed out by [`Streamer::next_frame`].
+    pending: usize,
+    noise: Gaussian,
+    guides: heapless::Vec<Guide<'g>, MAX_GUIDES>,
+    trajectory: Option<Trajectory<'g>>,
+    pub protect: usize,
+    controls_due: bool,
+    has_x0: bool,
+    pub stats: Stats,
+    /// Saturations in the posterior update and control writes (outside the network).
+    pub sampler_saturations: u32,
+}
+
+#[inline]
+fn q30(c: i32, v: i32) -> i64 {
+    c as i64 * v as i64
+}
+
+#[inline]
+fn sat16(v: i64, sat: &mut u32) -> i16 {
+    if v > i16::MAX as i64 {
+        *sat = sat.saturating_add(1);
+        i16::MAX
+    } else if v < i16::MIN as i64 {
+        *sat = sat.saturating_add(1);
+        i16::MIN
+    } else {
+        v as i16
+    }
+}
+
+impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
+    /// Arena elements (i16) this model needs: also `model.dims.arena_len`.
+    pub fn arena_len(model: &Model) -> usize {
+        Regions::of(&model.dims, model.schedules.iter().map(|s| s.block).max().unwrap_or(1)).total
+    }
+
+    pub fn new(
+        model: &'m Model<'a>,
+        schedule: usize,
+        arena: &'r mut [i16],
+        primer: Primer,
+        seed: u64,
+    ) -> Result<Self, Error> {
+        let sched = model.schedule(schedule)?;
+        let regions = Regions::of(&model.dims, model.schedules.iter().map(|s| s.block).max().unwrap_or(1));
+        if arena.len() < regions.total {
+            return Err(Error::ArenaTooSmall { needed: regions.total, provided: arena.len() });
+        }
+        let (k, c) = (model.dims.window, model.dims.channels);
+        let mut s = Streamer {
+            model,
+            sched,
+            regions,
+            arena,
+            start: 0,
+            emitted: 0,
+            pending: 0,
+            noise: Gaussian::new(seed),
+            guides: heapless::Vec::new(),
+            trajectory: None,
+            protect: DEFAULT_PROTECT,
+            controls_due: true,
+            has_x0: false,
+            stats: Stats::default(),
+            sampler_saturations: 0,
+        };
+        let frames = match primer {
+            Primer::Bundled(i) => {
+                model.primers.get(i).ok_or(Error::NoSuchPrimer { index: i, available: model.primers.len() })?.frames
+            }
+            Primer::Frames(f) => {
+                if f.len() != k * c {
+                    return Err(Error::PrimerLength { found: f.len(), expected: k * c });
+                }
+                // Copy first, noise below: one code path for both sources.
+                if let Some(dst) = s.arena.get_mut(s.regions.ring..s.regions.ring + k * c) {
+                    dst.copy_from_slice(f);
+                }
+                crate::blob::I16s::default()
+            }
+        };
+        let mut sat = 0;
+        for p in 0..k {
+            let (a, n) = (sched.noise_a.get(p), sched.noise_s.get(p));
+            for ch in 0..c {
+                let i = s.regions.ring + p * c + ch;
+                let x = if frames.is_empty() { s.arena.get(i).copied().unwrap_or(0) } else { frames.get(p * c + ch) };
+                let e = s.noise.next_q12();
+                let v = round_shift(q30(a, x as i32) + q30(n, e as i32), 30);
+                if let Some(dst) = s.arena.get_mut(i) {
+                    *dst = sat16(v, &mut sat);
+                }
+            }
+        }
+        s.sampler_saturations = sat;
+        Ok(s)
+    }
+
+    fn sched(&self) -> &'m ScheduleView<'a> {
+        self.sched
+    }
+
+    pub fn block(&self) -> usize {
+        self.sched().block
+    }
+
+    /// Index of the next frame [`Streamer::next_frame`] returns.
+    pub fn next_index(&self) -> u64 {
+        self.emitted - self.pending as u64
+    }
+
+    pub fn add_guide(&mut self, g: Guide<'g>) -> Result<(), Error> {
+        let c = self.model.dims.channels;
+        if g.frames.is_empty() || g.frames.len() % c != 0 {
+            return Err(Error::GuideLength { values: g.frames.len(), channels: c });
+        }
+        let n = g.frames.len() / c;
+        let end = g.at.checked_add(n as u64);
+        if end.is_none_or(|e| e <= self.emitted) {
+            return Err(Error::GuideOutOfRange { at: g.at, frames: n, next_frame: self.emitted });
+        }
+        // Guides that are entirely in the past free their slot.
+        self.guides.retain(|h| h.at + (h.frames.len() / c) as u64 > self.emitted);
+        self.guides.push(g).map_err(|_| Error::TooManyGuides { max: MAX_GUIDES })
+    }
+
+    pub fn set_trajectory(&mut self, t: Option<Trajectory<'g>>) -> Result<(), Error> {
+        if let Some(t) = &t {
+            if t.root.is_empty() || t.root.len() % 3 != 0 {
+                return Err(Error::TrajectoryLength { values: t.root.len() });
+            }
+            if t.at.checked_add((t.root.len() / 3) as u64).is_none() {
+                return Err(Error::GuideOutOfRange { at: t.at, frames: t.root.len() / 3, next_frame: self.emitted });
+            }
+        }
+        self.trajectory = t;
+        Ok(())
+    }
+
+    /// One network pass: emits `block` frames into `out` (buffer format, frame-major) and
+    /// returns how many.
+    pub fn step(&mut self, out: &mut [i16]) -> Result<usize, Error> {
+        let (b, c) = (self.sched.block, self.model.dims.channels);
+        if out.len() < b * c {
+            return Err(Error::OutputTooShort { needed: b * c, provided: out.len() });
+        }
+        self.pass();
+        let src = self.regions.pending;
+        if let (Some(o), Some(p)) = (out.get_mut(..b * c), self.arena.get(src..src + b * c)) {
+            o.copy_from_slice(p);
+        }
+        self.pending = 0;
+        Ok(b)
+    }
+
+    /// The pass itself; the emitted block goes to the arena's pending area.
+    fn pass(&mut self) {
+        let (k, c) = (self.model.dims.window, self.model.dims.channels);
+        let sched = self.sched;
+        let (h, b) = (sched.history, sched.block);
+        if self.controls_due {
+            self.apply_controls();
+            self.controls_due = false;
+        }
+        let regions = self.regions;
+        let start = self.start;
+        let noise = &mut self.noise;
+        let mut sat = 0u32;
+        forward(self.model, sched, &regions, self.arena, start, &mut self.stats, |t, x0, arena| {
+            if let (Some(dst), Some(src)) =
+                (arena.get_mut(regions.x0_root + 3 * t..regions.x0_root + 3 * t + 3), x0.get(..3))
+            {
+                dst.copy_from_slice(src);
+            }
+            if t < h {
+                return;
+            }
+            let (c0, ct, sg) = (sched.post_c0.get(t), sched.post_ct.get(t), sched.post_sigma.get(t));
+            let row = regions.ring + ((start + t) % k) * c;
+            for (ch, &x0v) in x0.iter().enumerate().take(c) {
+                let e = if sg != 0 { noise.next_q12() } else { 0 };
+                if let Some(xt) = arena.get_mut(row + ch) {
+                    let v = round_shift(q30(c0, x0v as i32) + q30(ct, *xt as i32) + q30(sg, e as i32), 30);
+                    *xt = sat16(v, &mut sat);
+                }
+            }
+        });
+        self.has_x0 = true;
+        // Keep the emitted block (logical positions h..h+b) before its storage is reused.
+        for f in 0..b {
+            let src = regions.ring + ((start + h + f) % k) * c;
+            let dst = regions.pending + f * c;
+            // The pending area lies after the ring, so the two never overlap.
+            if src + c <= self.arena.len() && dst + c <= self.arena.len() {
+                self.arena.copy_within(src..src + c, dst);
+            }
+        }
+        // Rotate by one block; the storage of the oldest block takes fresh N(0, 1) noise.
+        let frac = self.model.dims.buffer_frac_bits;
+        for f in 0..b {
+            let row = regions.ring + ((start + f) % k) * c;
+            for ch in 0..c {
+                let e = self.noise.next_q12() as i64;
+                let v = if frac <= NOISE_FRAC_BITS {
+                    round_shift(e, NOISE_FRAC_BITS - frac)
+                } else {
+                    e << (frac - NOISE_FRAC_BITS)
+                };
+                if let Some(x) = self.arena.get_mut(row + ch) {
+                    *x = sat16(v, &mut sat);
+                }
+            }
+        }
+        self.start = (start + b) % k;
+        self.emitted += b as u64;
+        self.pending = b;
+        self.sampler_saturations = self.sampler_saturations.saturating_add(sat);
+        self.apply_controls();
+    }
+
+    /// The next output frame (a pass runs when the last block is used up); returns its index.
+    pub fn next_frame(&mut self, out: &mut [i16]) -> Result<u64, Error> {
+        let c = self.model.dims.channels;
+        if out.len() < c {
+            return Err(Error::OutputTooShort { needed: c, provided: out.len() });
+        }
+        if self.pending == 0 {
+            self.pass();
+        }
+        let b = self.block();
+        let f = b - self.pending;
+        let src = self.regions.pending + f * c;
+        if let (Some(o), Some(s)) = (out.get_mut(..c), self.arena.get(src..src + c)) {
+            o.copy_from_slice(s);
+        }
+        self.pending -= 1;
+        Ok(self.emitted - self.pending as u64 - 1)
+    }
+
+    /// Writes guides and trajectory targets into the noisy frames outside the protected blocks.
+    fn apply_controls(&mut self) {
+        let (k, c) = (self.model.dims.window, self.model.dims.channels);
+        let sched = self.sched;
+        let (h, b) = (sched.history, sched.block);
+        let first = h + self.protect * b;
+        let j = self.model.dims.joints;
+        let vel = crate::layout::FeatureLayout::new(j, self.model.dims.contacts).velocities();
+        let mut sat = 0u32;
+        for p in first..k {
+            let frame = self.emitted + (p - h) as u64;
+            let (sa, sn) = (sched.noise_a.get(p), sched.noise_s.get(p));
+            let row = self.regions.ring + ((self.start + p) % k) * c;
+            for g in self.guides.iter() {
+                let n = (g.frames.len() / c) as u64;
+                if frame >= g.at && frame < g.at + n {
+                    let src = ((frame - g.at) as usize) * c;
+                    for ch in 0..c {
+                        let e = self.noise.next_q12();
+                        let x = g.frames.get(src + ch).copied().unwrap_or(0);
+                        if let Some(dst) = self.arena.get_mut(row + ch) {
+                            *dst = sat16(round_shift(q30(sa, x as i32) + q30(sn, e as i32), 30), &mut sat);
+                        }
+                    }
+                }
+            }
+            if let Some(t) = &self.trajectory {
+                let n = (t.root.len() / 3) as u64;
+                if frame >= t.at && frame < t.at + n {
+                    let i = ((frame - t.at) as usize) * 3;
+                    let target = |ch: usize| t.root.get(i + ch).copied().unwrap_or(0) as i32;
+                    // Joint velocities (root space) contain the root's own displacement: shift
+                    // them by the change imposed on it, against the last x0 of this frame (one
+                    // block further back in that pass), as the float sampler does.
+                    let prev = self.regions.x0_root + 3 * (p + b);
+                    if self.has_x0 && p + b < k {
+                        let px = self.arena.get(prev + 1).copied().unwrap_or(0) as i32;
+                        let pz = self.arena.get(prev + 2).copied().unwrap_or(0) as i32;
+                        for jj in 0..j {
+                            let rx = Requant {
+                                multiplier: self.model.coupling.get(4 * jj),
+                                shift: self.model.coupling.get(4 * jj + 1),
+                            };
+                            let rz = Requant {
+                                multiplier: self.model.coupling.get(4 * jj + 2),
+                                shift: self.model.coupling.get(4 * jj + 3),
+                            };
+                            let dx = rx.apply(target(1) - px).clamp(i32::MIN as i64, i32::MAX as i64) as i32;
+                            let dz = rz.apply(target(2) - pz).clamp(i32::MIN as i64, i32::MAX as i64) as i32;
+                            for (off, d) in [(0, dx), (2, dz)] {
+                                if let Some(v) = self.arena.get_mut(row + vel + 3 * jj + off) {
+                                    *v = sat16(*v as i64 + round_shift(q30(sa, d), 30), &mut sat);
+                                }
+                            }
+                        }
+                    }
+                    for ch in 0..3 {
+                        let e = self.noise.next_q12();
+                        if let Some(dst) = self.arena.get_mut(row + ch) {
+                            *dst = sat16(round_shift(q30(sa, target(ch)) + q30(sn, e as i32), 30), &mut sat);
+                        }
+                    }
+                }
+            }
+        }
+        self.sampler_saturations = self.sampler_saturations.saturating_add(sat);
+    }
+}

@@ -1,0 +1,143 @@
+//! Quantisation accuracy: the committed blob against the float model it came from.
+//!
+//! - the blob is exactly what `tedi-weights quantize` writes (reproducible artifact);
+//! - one integer pass against the burn pass on real streaming buffers;
+//! - integer streaming against float streaming on the same primer and the same noise draws;
+//! - a 1,000-frame integer stream: no saturation storm, moving, plausible poses.
+
+use std::path::Path;
+use tedi_core::blob::Model;
+use tedi_core::decode::Decoder;
+use tedi_core::noise::Gaussian;
+use tedi_core::stream::{Primer, Streamer};
+use tedi_weights::bundle::Bundle;
+use tedi_weights::quantize::{quantize, QuantizeOptions};
+use tedi_weights::sampler::{Noise, Sampler};
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap()
+}
+
+/// The blob in 4-byte aligned storage, as it would sit in flash.
+fn blob_words() -> Vec<u32> {
+    let bytes = std::fs::read(root().join("models/default/model.tedi")).unwrap();
+    let mut words = vec![0u32; bytes.len().div_ceil(4)];
+    bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(&bytes);
+    assert_eq!(bytes.len() % 4, 0);
+    words
+}
+
+fn bundle() -> Bundle {
+    Bundle::load(&root().join("models/default")).unwrap()
+}
+
+/// The options the committed blob was written with (models/default/README.md).
+fn committed_options() -> QuantizeOptions {
+    QuantizeOptions { schedules: vec![1, 3], ..Default::default() }
+}
+
+#[test]
+fn committed_blob_is_what_quantize_writes() {
+    let q = quantize(&bundle(), &committed_options()).unwrap();
+    let words = blob_words();
+    let committed: &[u8] = bytemuck::cast_slice(&words);
+    assert_eq!(
+        q.blob.len(),
+        committed.len(),
+        "blob size changed: re-run the quantize command in models/default/README.md"
+    );
+    assert!(q.blob == committed, "blob bytes differ from a fresh quantize run");
+}
+
+#[test]
+fn integer_pass_matches_the_float_pass() {
+    let b = bundle();
+    let q = quantize(&b, &committed_options()).unwrap();
+    // A primer and seed the calibration did not use.
+    let errs = tedi_weights::quantize::pass_errors(&b, &q, "salsa_09", 6, 4242).unwrap();
+    for (s, e) in q.schedules.iter().zip(&errs) {
+        println!("{s:?}: {e:?}");
+        assert!(e.graph_max_abs < 1e-4, "the f64 mirror of the graph is not the burn model: {e:?}");
+        assert!(e.relative_rms < 0.04, "integer x0 too far from float: {e:?}");
+        assert!(e.max_abs < 0.5, "{e:?}");
+        assert_eq!(e.saturations, 0, "{e:?}");
+    }
+}
+
+/// Per-frame RMS difference (normalised units) between two streams.
+fn frame_rms(a: &[f32], b: &[f32], c: usize) -> Vec<f64> {
+    a.chunks(c)
+        .zip(b.chunks(c))
+        .map(|(x, y)| (x.iter().zip(y).map(|(p, q)| (*p as f64 - *q as f64).powi(2)).sum::<f64>() / c as f64).sqrt())
+        .collect()
+}
+
+#[test]
+fn integer_stream_follows_the_float_stream_on_the_same_noise() {
+    let b = bundle();
+    let words = blob_words();
+    let model = Model::parse(bytemuck::cast_slice(&words)).unwrap();
+    let (c, scale) = (model.dims.channels, (1 << model.dims.buffer_frac_bits) as f32);
+    let frames = 120;
+    for (blob_schedule, config_schedule) in [(0usize, 1usize), (1, 3)] {
+        let layout = b.config.inference[config_schedule];
+        let primer: Vec<f32> =
+            (0..model.dims.window * c).map(|i| model.primers[0].frames.get(i) as f32 / scale).collect();
+        let float_run = |seed: u64| {
+            let mut s =
+                Sampler::with_noise(&b.model, &b.config, layout, c, &primer, Noise::Core(Gaussian::new(seed))).unwrap();
+            s.run(frames)
+        };
+        let float = float_run(5);
+        let other_seed = float_run(6);
+        let mut arena = vec![0i16; Streamer::arena_len(&model)];
+        let mut st = Streamer::new(&model, blob_schedule, &mut arena, Primer::Bundled(0), 5).unwrap();
+        let mut fixed = Vec::new();
+        let mut frame = vec![0i16; c];
+        for i in 0..frames as u64 {
+            assert_eq!(st.next_frame(&mut frame).unwrap(), i);
+            fixed.extend(frame.iter().map(|&v| v as f32 / scale));
+        }
+        let same = frame_rms(&fixed, &float, c);
+        let diff = frame_rms(&other_seed, &float, c);
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let (early, late) = (mean(&same[..30]), mean(&same[30..]));
+        let (d_early, d_late) = (mean(&diff[..30]), mean(&diff[30..]));
+        println!(
+            "schedule {config_schedule}: per-frame RMS, integer vs float on the same noise: frames 0-29 {early:.4}, \
+             30-{frames} {late:.4}; float vs float on other noise: {d_early:.4}, {d_late:.4}"
+        );
+        // Shared noise keeps the integer stream on the float stream's path, far closer than
+        // the float model is to itself under other noise (measured for schedule 1: 0.036 vs 0.164 in frames 0-29, 0.12 vs 0.95 after).
+        assert!(early < 0.35 * d_early, "early divergence {early} (other noise {d_early})");
+        assert!(late < 0.25 * d_late, "late divergence {late} (other noise {d_late})");
+        assert_eq!(st.stats.total_saturations(), 0);
+    }
+}
+
+#[test]
+fn integer_stream_of_1000_frames_moves_and_stays_in_range() {
+    let words = blob_words();
+    let model = Model::parse(bytemuck::cast_slice(&words)).unwrap();
+    let c = model.dims.channels;
+    let mut arena = vec![0i16; Streamer::arena_len(&model)];
+    let mut st = Streamer::new(&model, 0, &mut arena, Primer::Bundled(1), 11).unwrap();
+    let mut dec = Decoder::new();
+    let mut frame = vec![0i16; c];
+    let (mut heights, mut rot) = (Vec::new(), Vec::new());
+    for _ in 0..1000 {
+        st.next_frame(&mut frame).unwrap();
+        let pose = dec.decode(&model, &frame);
+        heights.push(pose.root[1].to_num::<f64>());
+        // A forearm-ish joint's rotation entry, to see the figure move.
+        rot.push(pose.rotations[10][1].to_num::<f64>());
+    }
+    let values = 1000.0 * c as f64;
+    let sat = st.stats.total_saturations() + st.sampler_saturations as u64;
+    assert!((sat as f64) < values * 1e-4, "{sat} saturations in 1000 frames");
+    let (lo, hi) = heights.iter().fold((f64::MAX, f64::MIN), |(a, b), &h| (a.min(h), b.max(h)));
+    assert!(lo > 0.3 && hi < 1.5, "root height {lo}..{hi} m");
+    let mean = rot.iter().sum::<f64>() / rot.len() as f64;
+    let sd = (rot.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / rot.len() as f64).sqrt();
+    assert!(sd > 0.02, "joint rotation barely moves (sd {sd})");
+}

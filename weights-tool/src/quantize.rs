@@ -1,0 +1,933 @@
+//! Quantisation: the float (burn) model -> the core's weight blob.
+//!
+//! 1. [`FloatNet`] copies the burn weights into plain f64 arrays and runs the same graph as the
+//!    integer core (`tedi_core::net`), layer for layer, position-major; it is the float side of
+//!    the float-vs-fixed comparison and checked against burn in the tests.
+//! 2. Calibration runs it on real primers noised by each schedule's ramp and on buffers met
+//!    along float streaming rollouts; every layer output keeps its largest magnitude. Noise
+//!    levels differ per buffer position, so all positions of real streaming buffers are
+//!    covered (not only clean or only noisy frames).
+//! 3. Each tensor gets a scale `max * margin / 32767`; GroupNorm+SiLU outputs are Q10; conv
+//!    input scales are folded into int8 weights per output channel; everything constant for a
+//!    schedule (level embeddings, FiLM, posterior coefficients) is precomputed here.
+
+use crate::bundle::Bundle;
+use crate::config::InferenceSchedule;
+use crate::diffusion::{level_features, Schedule};
+use crate::model::{ResBlock, Tedi};
+use crate::sampler::Sampler;
+use anyhow::{bail, Context, Result};
+use burn::nn::conv::Conv1d;
+use burn::nn::{GroupNorm, Linear};
+use burn::prelude::*;
+use tedi_core::blob::{self, Dims, Expected, Plan};
+use tedi_core::fixed::Requant;
+use tedi_motion::features;
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f64> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default().into_iter().map(f64::from).collect()
+}
+
+#[derive(Clone, Debug)]
+pub struct FConv {
+    pub cin: usize,
+    pub cout: usize,
+    pub k: usize,
+    pub stride: usize,
+    pub upsample: bool,
+    /// `[out][in][k]` (burn's layout).
+    pub w: Vec<f64>,
+    pub b: Vec<f64>,
+}
+
+#[derive(Clone, Debug)]
+pub struct FNorm {
+    pub channels: usize,
+    pub groups: usize,
+    pub eps: f64,
+    pub gamma: Vec<f64>,
+    pub beta: Vec<f64>,
+}
+
+#[derive(Clone, Debug)]
+pub struct FLinear {
+    pub din: usize,
+    pub dout: usize,
+    /// `[in][out]` (burn's layout).
+    pub w: Vec<f64>,
+    pub b: Vec<f64>,
+}
+
+impl FLinear {
+    fn of(l: &Linear) -> FLinear {
+        let [din, dout] = l.weight.val().dims();
+        let b = l.bias.as_ref().map(|b| values(b.val())).unwrap_or_else(|| vec![0.0; dout]);
+        FLinear { din, dout, w: values(l.weight.val()), b }
+    }
+    fn apply(&self, x: &[f64]) -> Vec<f64> {
+        (0..self.dout)
+            .map(|o| self.b[o] + (0..self.din).map(|i| x[i] * self.w[i * self.dout + o]).sum::<f64>())
+            .collect()
+    }
+}
+
+#[derive(Clone, Debug)]
+pub enum FLayer {
+    Conv(FConv),
+    Norm(FNorm),
+    /// Identity residual (no weights).
+    Identity,
+}
+
+fn fconv(c: &Conv1d, upsample: bool) -> FConv {
+    let [cout, cin, k] = c.weight.val().dims();
+    let b = c.bias.as_ref().map(|b| values(b.val())).unwrap_or_else(|| vec![0.0; cout]);
+    FConv { cin, cout, k, stride: c.stride, upsample, w: values(c.weight.val()), b }
+}
+
+fn fnorm(n: &GroupNorm) -> FNorm {
+    let c = n.num_channels;
+    FNorm {
+        channels: c,
+        groups: n.num_groups,
+        eps: n.epsilon,
+        gamma: n.gamma.as_ref().map(|g| values(g.val())).unwrap_or_else(|| vec![1.0; c]),
+        beta: n.beta.as_ref().map(|b| values(b.val())).unwrap_or_else(|| vec![0.0; c]),
+    }
+}
+
+/// The network as plain arrays, in the core's layer order (see `tedi_core::blob::Plan`).
+#[derive(Clone, Debug)]
+pub struct FloatNet {
+    pub dims: Dims,
+    pub layers: Vec<FLayer>,
+    /// FiLM linear of each residual block, in layer order.
+    pub film: Vec<FLinear>,
+    pub embed1: FLinear,
+    pub embed2: FLinear,
+    pub level_features: usize,
+}
+
+/// A position-major tensor `[len][ch]` with the scale of each channel (quantisation walk).
+#[derive(Clone, Debug)]
+struct T {
+    len: usize,
+    ch: usize,
+    v: Vec<f64>,
+    s: Vec<f64>,
+}
+
+/// What one walk of the graph records or uses.
+#[derive(Clone, Debug, Default)]
+pub struct Walk {
+    /// Largest |output| per layer (block sums at the second conv's index), and of the
+    /// pre-SiLU values at GroupNorm layers.
+    pub max: Vec<f64>,
+    /// Output scale per layer, when quantising.
+    pub scales: Option<Vec<f64>>,
+    /// Per-input-channel scales each layer saw.
+    pub in_scales: Vec<Vec<f64>>,
+}
+
+pub const Q10: f64 = 1.0 / 1024.0;
+
+fn silu(x: f64) -> f64 {
+    x / (1.0 + (-x).exp())
+}
+
+impl FloatNet {
+    pub fn from_model(m: &Tedi, dims: Dims, level_features: usize) -> FloatNet {
+        let mut layers = Vec::new();
+        let mut film = Vec::new();
+        let mut block = |b: &ResBlock, layers: &mut Vec<FLayer>| {
+            layers.push(FLayer::Norm(fnorm(&b.norm1)));
+            layers.push(FLayer::Conv(fconv(&b.conv1, false)));
+            layers.push(FLayer::Norm(fnorm(&b.norm2)));
+            layers.push(FLayer::Conv(fconv(&b.conv2, false)));
+            layers.push(b.skip.as_ref().map(|s| FLayer::Conv(fconv(s, false))).unwrap_or(FLayer::Identity));
+            film.push(FLinear::of(&b.film));
+        };
+        let n = dims.levels;
+        layers.push(FLayer::Conv(fconv(&m.input, false)));
+        let mut down = m.down_blocks.iter();
+        for l in 0..n {
+            for _ in 0..dims.blocks {
+                if let Some(b) = down.next() {
+                    block(b, &mut layers);
+                }
+            }
+            if l + 1 < n {
+                layers.push(FLayer::Conv(fconv(&m.downs[l], false)));
+            }
+        }
+        for b in &m.mid {
+            block(b, &mut layers);
+        }
+        let mut up = m.up_blocks.iter();
+        for u in &m.ups {
+            layers.push(FLayer::Conv(fconv(u, true)));
+            for _ in 0..dims.blocks.max(1) {
+                if let Some(b) = up.next() {
+                    block(b, &mut layers);
+                }
+            }
+        }
+        layers.push(FLayer::Norm(fnorm(&m.out_norm)));
+        layers.push(FLayer::Conv(fconv(&m.output, false)));
+        FloatNet { dims, layers, film, embed1: FLinear::of(&m.embed1), embed2: FLinear::of(&m.embed2), level_features }
+    }
+
+    /// The combined GroupNorm affine x FiLM of every residual block for a schedule's levels:
+    /// `A = gamma (1 + scale)`, `B = beta (1 + scale) + shift`, per (position, channel).
+    pub fn film_tables(&self, levels: &[usize]) -> Vec<(Vec<f64>, Vec<f64>)> {
+        let mut emb: Vec<Vec<f64>> = levels
+            .iter()
+            .map(|&l| {
+                let f: Vec<f64> = level_features(l, self.level_features).into_iter().map(f64::from).collect();
+                self.embed2.apply(&self.embed1.apply(&f).into_iter().map(silu).collect::<Vec<_>>())
+            })
+            .collect();
+        let mut per_level = vec![emb.clone()];
+        for _ in 1..self.dims.levels {
+            emb = emb.chunks(2).map(|p| (0..p[0].len()).map(|i| (p[0][i] + p[1][i]) / 2.0).collect()).collect();
+            per_level.push(emb.clone());
+        }
+        let plan = Plan::of(&self.dims);
+        let mut out = Vec::new();
+        let mut film = self.film.iter();
+        for (i, (e, level)) in plan.layers.iter().enumerate() {
+            if let Expected::Norm { film: true, channels } = e {
+                let (Some(lin), FLayer::Norm(norm)) = (film.next(), &self.layers[i]) else { continue };
+                let emb = &per_level[*level];
+                let (mut a, mut b) = (Vec::new(), Vec::new());
+                for e in emb {
+                    let fs = lin.apply(e);
+                    for c in 0..*channels {
+                        let (sc, sh) = (fs[c], fs[channels + c]);
+                        a.push(norm.gamma[c] * (1.0 + sc));
+                        b.push(norm.beta[c] * (1.0 + sc) + sh);
+                    }
+                }
+                out.push((a, b));
+            }
+        }
+        out
+    }
+
+    /// One pass over a buffer (`window x channels`, frame-major, normalised): x0, same layout.
+    pub fn forward(&self, x: &[f64], film: &[(Vec<f64>, Vec<f64>)], buffer_scale: f64, walk: &mut Walk) -> Vec<f64> {
+        let d = self.dims;
+        let n = d.levels;
+        let nl = self.layers.len();
+        if walk.max.len() != nl {
+            walk.max = vec![0.0; nl];
+            walk.in_scales = vec![Vec::new(); nl];
+        }
+        let mut cx = Cx { net: self, walk, film, layer: 0, film_i: 0 };
+        let input = T { len: d.window, ch: d.channels, v: x.to_vec(), s: vec![buffer_scale; d.channels] };
+        let mut h = cx.conv(&input);
+        let mut skips = Vec::new();
+        for l in 0..n {
+            for _ in 0..d.blocks {
+                h = cx.res_block(&h);
+            }
+            if l + 1 < n {
+                skips.push(h.clone());
+                h = cx.conv(&h);
+            }
+        }
+        for _ in 0..d.mid_blocks {
+            h = cx.res_block(&h);
+        }
+        for _ in (0..n - 1).rev() {
+            let up = cx.conv(&h);
+            let skip = skips.pop().unwrap_or_else(|| up.clone());
+            h = concat(&up, &skip);
+            for _ in 0..d.blocks.max(1) {
+                h = cx.res_block(&h);
+            }
+        }
+        let a = cx.norm(&h);
+        let mut out = cx.conv(&a);
+        // The output is the buffer format.
+        out.s = vec![buffer_scale; d.channels];
+        out.v
+    }
+}
+
+fn concat(a: &T, b: &T) -> T {
+    let ch = a.ch + b.ch;
+    let mut v = Vec::with_capacity(a.len * ch);
+    for t in 0..a.len {
+        v.extend_from_slice(&a.v[t * a.ch..(t + 1) * a.ch]);
+        v.extend_from_slice(&b.v[t * b.ch..(t + 1) * b.ch]);
+    }
+    T { len: a.len, ch, v, s: a.s.iter().chain(&b.s).copied().collect() }
+}
+
+struct Cx<'a> {
+    net: &'a FloatNet,
+    walk: &'a mut Walk,
+    film: &'a [(Vec<f64>, Vec<f64>)],
+    layer: usize,
+    film_i: usize,
+}
+
+impl Cx<'_> {
+    fn record(&mut self, i: usize, v: &[f64]) {
+        let m = v.iter().fold(0f64, |m, x| m.max(x.abs()));
+        self.walk.max[i] = self.walk.max[i].max(m);
+    }
+    fn out_scale(&self, i: usize) -> f64 {
+        self.walk.scales.as_ref().map(|s| s[i]).unwrap_or(1.0)
+    }
+
+    fn conv_raw(&mut self, x: &T, c: &FConv) -> T {
+        let len = if c.upsample { 2 * x.len } else { x.len / c.stride };
+        let pad = c.k / 2;
+        let mut v = vec![0f64; len * c.cout];
+        for t in 0..len {
+            for o in 0..c.cout {
+                let mut acc = c.b[o];
+                for j in 0..c.k {
+                    let u = if c.upsample {
+                        (t + j).checked_sub(pad).filter(|&u| u < 2 * x.len).map(|u| u / 2)
+                    } else {
+                        (t * c.stride + j).checked_sub(pad).filter(|&u| u < x.len)
+                    };
+                    let Some(u) = u else { continue };
+                    let row = &x.v[u * x.ch..(u + 1) * x.ch];
+                    for (ci, xv) in row.iter().enumerate() {
+                        acc += c.w[(o * c.cin + ci) * c.k + j] * xv;
+                    }
+                }
+                v[t * c.cout + o] = acc;
+            }
+        }
+        T { len, ch: c.cout, v, s: Vec::new() }
+    }
+
+    fn conv(&mut self, x: &T) -> T {
+        let i = self.layer;
+        self.layer += 1;
+        let FLayer::Conv(c) = &self.net.layers[i] else { panic!("layer {i} is not a conv") };
+        self.walk.in_scales[i] = x.s.clone();
+        let mut y = self.conv_raw(x, c);
+        self.record(i, &y.v);
+        y.s = vec![self.out_scale(i); y.ch];
+        y
+    }
+
+    /// GroupNorm (affine per channel, or the schedule's FiLM table) + SiLU; output Q10.
+    fn norm(&mut self, x: &T) -> T {
+        let i = self.layer;
+        self.layer += 1;
+        let FLayer::Norm(n) = &self.net.layers[i] else { panic!("layer {i} is not a norm") };
+        self.walk.in_scales[i] = x.s.clone();
+        let film = if n.channels == x.ch && self.is_film(i) {
+            let f = &self.film[self.film_i];
+            self.film_i += 1;
+            Some(f)
+        } else {
+            None
+        };
+        let cg = n.channels / n.groups;
+        let mut pre = vec![0f64; x.v.len()];
+        for g in 0..n.groups {
+            let vals: Vec<f64> = (0..x.len)
+                .flat_map(|t| (g * cg..(g + 1) * cg).map(move |c| (t, c)))
+                .map(|(t, c)| x.v[t * x.ch + c])
+                .collect();
+            let mean = vals.iter().sum::<f64>() / vals.len() as f64;
+            let var = vals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / vals.len() as f64;
+            let inv = 1.0 / (var + n.eps).sqrt();
+            for t in 0..x.len {
+                for c in g * cg..(g + 1) * cg {
+                    let z = (x.v[t * x.ch + c] - mean) * inv;
+                    pre[t * x.ch + c] = match film {
+                        Some((a, b)) => z * a[t * x.ch + c] + b[t * x.ch + c],
+                        None => z * n.gamma[c] + n.beta[c],
+                    };
+                }
+            }
+        }
+        self.record(i, &pre);
+        T { len: x.len, ch: x.ch, v: pre.into_iter().map(silu).collect(), s: vec![Q10; x.ch] }
+    }
+
+    fn is_film(&self, i: usize) -> bool {
+        matches!(Plan::of(&self.net.dims).layers.get(i), Some((Expected::Norm { film: true, .. }, _)))
+    }
+
+    fn res_block(&mut self, x: &T) -> T {
+        let a = self.norm(x);
+        let h = self.conv(&a);
+        let a2 = self.norm(&h);
+        let i2 = self.layer;
+        let mut y = self.conv(&a2);
+        let is = self.layer;
+        self.layer += 1;
+        self.walk.in_scales[is] = x.s.clone();
+        match &self.net.layers[is] {
+            FLayer::Identity => {
+                for (yv, xv) in y.v.iter_mut().zip(&x.v) {
+                    *yv += xv;
+                }
+            }
+            FLayer::Conv(c) => {
+                let s = self.conv_raw(x, c);
+                for (yv, sv) in y.v.iter_mut().zip(&s.v) {
+                    *yv += sv;
+                }
+            }
+            FLayer::Norm(_) => panic!("layer {is} is not a skip"),
+        }
+        // The block output is the sum: its range is recorded at the second conv.
+        self.walk.max[i2] = 0.0_f64.max(self.walk.max[i2]);
+        let m = y.v.iter().fold(0f64, |m, v| m.max(v.abs()));
+        self.walk.max[i2] = self.walk.max[i2].max(m);
+        y.s = vec![self.out_scale(i2); y.ch];
+        y
+    }
+}
+
+/// Settings of `tedi-weights quantize`.
+#[derive(Clone, Debug)]
+pub struct QuantizeOptions {
+    /// Indices into the config's inference schedules to include.
+    pub schedules: Vec<usize>,
+    /// Bundled primer names to include (all when empty).
+    pub primers: Vec<String>,
+    /// Float streaming steps per (primer, schedule) for calibration.
+    pub calibration_steps: usize,
+    /// Headroom on each calibrated range.
+    pub margin: f64,
+    pub seed: u64,
+}
+
+impl Default for QuantizeOptions {
+    fn default() -> Self {
+        QuantizeOptions { schedules: Vec::new(), primers: Vec::new(), calibration_steps: 96, margin: 1.25, seed: 1 }
+    }
+}
+
+/// A quantised model: the blob and what the calibration saw.
+pub struct Quantized {
+    pub blob: Vec<u8>,
+    pub buffer_frac_bits: u32,
+    pub calibration_passes: usize,
+    pub walk: Walk,
+    pub schedules: Vec<InferenceSchedule>,
+}
+
+pub fn dims_of(b: &Bundle, schedules: usize, primers: usize, max_block: usize) -> Dims {
+    let m = &b.config.model;
+    let mut widths = [0; blob::MAX_LEVELS];
+    for (w, &v) in widths.iter_mut().zip(&m.widths) {
+        *w = v;
+    }
+    let mut d = Dims {
+        channels: b.meta.channels,
+        joints: b.meta.skeleton.num_joints(),
+        contacts: b.meta.skeleton.contacts.len(),
+        window: m.window,
+        levels: m.widths.len(),
+        blocks: m.blocks,
+        mid_blocks: m.mid_blocks,
+        groups: m.groups,
+        in_kernel: m.in_kernel,
+        out_kernel: m.out_kernel,
+        schedules,
+        primers,
+        diffusion_levels: b.config.diffusion.levels,
+        fps: b.meta.fps.round() as usize,
+        buffer_frac_bits: 0,
+        widths,
+        layers: 0,
+        arena_len: 0,
+    };
+    d.layers = Plan::of(&d).count;
+    d.arena_len = blob::arena_len(&d, max_block);
+    d
+}
+
+/// Primer frames noised by a schedule's ramp (the float sampler's rule, own noise).
+fn calibration_buffers(
+    b: &Bundle,
+    layout: InferenceSchedule,
+    primer: &[f32],
+    steps: usize,
+    seed: u64,
+) -> Result<Vec<Vec<f64>>> {
+    let mut s = Sampler::new(&b.model, &b.config, layout, b.meta.channels, primer, seed)?;
+    let mut out = vec![s.buffer.iter().map(|&v| v as f64).collect()];
+    for step in 0..steps {
+        s.step();
+        // Every 4th buffer: positions move by one block per step, so this still visits each
+        // frame at every level of the ramp.
+        if step % 4 == 3 {
+            out.push(s.buffer.iter().map(|&v| v as f64).collect());
+        }
+    }
+    Ok(out)
+}
+
+fn q16(v: f64) -> i32 {
+    (v * 65536.0).round().clamp(i32::MIN as f64, i32::MAX as f64) as i32
+}
+
+fn sat_i16(v: f64) -> i16 {
+    v.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
+}
+
+fn requant(r: f64) -> Result<Requant> {
+    Requant::from_real(r).with_context(|| format!("scale {r} has no fixed-point representation"))
+}
+
+pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
+    let all: Vec<usize> = (0..b.config.inference.len()).collect();
+    let sched_idx = if opts.schedules.is_empty() { all } else { opts.schedules.clone() };
+    let mut schedules = Vec::new();
+    for &i in &sched_idx {
+        schedules.push(
+            *b.config
+                .inference
+                .get(i)
+                .with_context(|| format!("schedule {i} does not exist; the model has {}", b.config.inference.len()))?,
+        );
+    }
+    let primer_names = if opts.primers.is_empty() { b.primer_names() } else { opts.primers.clone() };
+    if primer_names.is_empty() {
+        bail!("the model has no primers to calibrate on");
+    }
+    if primer_names.len() > blob::MAX_PRIMERS {
+        bail!("{} primers given, a blob holds at most {}", primer_names.len(), blob::MAX_PRIMERS);
+    }
+    let primers: Vec<Vec<f32>> = primer_names.iter().map(|n| b.primer(n)).collect::<Result<_>>()?;
+    let max_block = schedules.iter().map(|s| s.block).max().unwrap_or(1);
+    let mut dims = dims_of(b, schedules.len(), primers.len(), max_block);
+    let net = FloatNet::from_model(&b.model, dims, b.config.model.level_features);
+    let t = b.config.diffusion.levels;
+    let films: Vec<_> = schedules.iter().map(|s| net.film_tables(&s.levels(t))).collect();
+
+    // Calibration: float passes over real streaming buffers of every schedule and primer.
+    let mut walk = Walk::default();
+    let mut buffer_max = 0f64;
+    let mut passes = 0;
+    for (si, s) in schedules.iter().enumerate() {
+        for (pi, p) in primers.iter().enumerate() {
+            let seed = opts.seed.wrapping_add((si * 100 + pi) as u64);
+            for buf in calibration_buffers(b, *s, p, opts.calibration_steps, seed)? {
+                let x0 = net.forward(&buf, &films[si], 1.0, &mut walk);
+                buffer_max = buf.iter().chain(&x0).fold(buffer_max, |m, v| m.max(v.abs()));
+                passes += 1;
+            }
+        }
+    }
+    let frac = ((32767.0 / (buffer_max * opts.margin)).log2().floor() as i32).clamp(6, 12) as u32;
+    dims.buffer_frac_bits = frac;
+    let s_buf = 2f64.powi(-(frac as i32));
+    let scales: Vec<f64> = walk.max.iter().map(|&m| (m * opts.margin).max(1e-6) / 32767.0).collect();
+    // One more walk with the scales assigned, to learn each layer's input scales.
+    let mut qwalk = Walk { scales: Some(scales.clone()), ..Default::default() };
+    let probe = primers[0].iter().map(|&v| v as f64).collect::<Vec<_>>();
+    net.forward(&probe, &films[0], s_buf, &mut qwalk);
+
+    let mut w = Writer::default();
+    w.header(&dims);
+    // Skeleton.
+    let skel = &b.meta.skeleton;
+    for (j, joint) in skel.joints.iter().enumerate() {
+        w.u16(joint.parent.map(|p| p as u16).unwrap_or(u16::MAX));
+        w.u16(0);
+        let mut name = [0u8; 16];
+        for (d, s) in name.iter_mut().zip(joint.name.bytes()) {
+            *d = s;
+        }
+        w.bytes(&name);
+        for k in 0..3 {
+            w.i32(q16(joint.offset[k]));
+        }
+        let _ = j;
+    }
+    for c in &skel.contacts {
+        w.u16(c.joint as u16);
+    }
+    w.pad4();
+    let norm = &b.meta.normalization;
+    for &m in &norm.mean {
+        w.i32(q16(m as f64));
+    }
+    for &s in &norm.std {
+        w.i32(q16(s as f64));
+    }
+    let layout = features::layout(skel);
+    for j in 0..layout.joints {
+        let vx = layout.velocities() + 3 * j;
+        for (root, v) in [(1, vx), (2, vx + 2)] {
+            let r = requant(norm.std[root] as f64 / norm.std[v] as f64)?;
+            w.i32(r.multiplier);
+            w.i32(r.shift);
+        }
+    }
+    // Layers.
+    let plan = Plan::of(&dims);
+    for (i, (e, _)) in plan.layers.iter().enumerate() {
+        let ins = &qwalk.in_scales[i];
+        match (&net.layers[i], e) {
+            (FLayer::Conv(c), Expected::Conv { .. }) => {
+                // Output scale: the layer's own, or the block sum's for a second conv (same
+                // index), or the buffer format for the last layer.
+                let s_out = if i + 1 == plan.count { s_buf } else { scales[i] };
+                let s_out =
+                    if let Some((Expected::Skip { .. }, _)) = plan.layers.get(i + 1) { scales[i] } else { s_out };
+                w.conv(i, c, ins, s_out)?;
+            }
+            (FLayer::Conv(c), Expected::Skip { .. }) => w.conv(i, c, ins, scales[i - 1])?,
+            (FLayer::Identity, Expected::Skip { .. }) => {
+                w.layer_header(3, 0, 0, 0, 0, 0);
+                let r = requant(ins[0] / scales[i - 1])?;
+                w.i32(r.multiplier);
+                w.i32(r.shift);
+            }
+            (FLayer::Norm(n), Expected::Norm { film, .. }) => {
+                w.layer_header(2, 0, 0, u8::from(!film), n.channels, n.groups);
+                let cg = n.channels / n.groups;
+                for g in 0..n.groups {
+                    let s = ins[g * cg];
+                    w.i32((n.eps / (s * s) * 256.0).round().min(i32::MAX as f64) as i32);
+                }
+                if !film {
+                    w.affine(&n.gamma, &n.beta)?;
+                }
+            }
+            (l, e) => bail!("layer {i}: float layer {l:?} does not match the plan's {e:?}"),
+        }
+    }
+    // Schedules.
+    let sch = Schedule::cosine(t, b.config.diffusion.cosine_s);
+    let noise_fold = 2f64.powi(frac as i32 - tedi_core::noise::NOISE_FRAC_BITS as i32);
+    let q30 = |v: f64| (v * 2f64.powi(30)).round() as i32;
+    for (si, s) in schedules.iter().enumerate() {
+        let level = s.levels(t);
+        w.u16(s.history as u16);
+        w.u16(s.slots as u16);
+        w.u16(s.block as u16);
+        w.u16(0);
+        for &l in &level {
+            w.u16(l as u16);
+        }
+        w.pad4();
+        let k = level.len();
+        let (mut c0, mut ct, mut sg, mut na, mut ns) = (vec![0; k], vec![0; k], vec![0; k], vec![0; k], vec![0; k]);
+        for p in 0..k {
+            let ab = sch.alpha_bar[level[p]];
+            na[p] = q30(ab.sqrt());
+            ns[p] = q30((1.0 - ab).sqrt() * noise_fold);
+            if p >= s.history {
+                let prev = if p < s.history + s.block { 0 } else { level[p - s.block] };
+                let (a, c, sigma) = sch.posterior(level[p], prev);
+                c0[p] = q30(a);
+                ct[p] = q30(c);
+                // A positive sigma must stay positive: it decides whether noise is drawn.
+                sg[p] = if sigma > 0.0 { q30(sigma * noise_fold).max(1) } else { 0 };
+            }
+        }
+        for v in [&c0, &ct, &sg, &na, &ns] {
+            for &x in v.iter() {
+                w.i32(x);
+            }
+        }
+        for (a, bb) in &films[si] {
+            w.affine(a, bb)?;
+        }
+    }
+    for (name, p) in primer_names.iter().zip(&primers) {
+        let mut n = [0u8; 16];
+        for (d, s) in n.iter_mut().zip(name.bytes()) {
+            *d = s;
+        }
+        w.bytes(&n);
+        for &v in p {
+            w.i16(sat_i16(v as f64 / s_buf));
+        }
+        w.pad4();
+    }
+    let blob = w.finish();
+    tedi_core::blob::Model::parse(&blob).map_err(|e| anyhow::anyhow!("the written blob does not parse: {e}"))?;
+    Ok(Quantized { blob, buffer_frac_bits: frac, calibration_passes: passes, walk, schedules })
+}
+
+#[derive(Default)]
+struct Writer {
+    b: Vec<u8>,
+}
+
+impl Writer {
+    fn bytes(&mut self, v: &[u8]) {
+        self.b.extend_from_slice(v);
+    }
+    fn u16(&mut self, v: u16) {
+        self.bytes(&v.to_le_bytes());
+    }
+    fn i16(&mut self, v: i16) {
+        self.bytes(&v.to_le_bytes());
+    }
+    fn i32(&mut self, v: i32) {
+        self.bytes(&v.to_le_bytes());
+    }
+    fn pad4(&mut self) {
+        while self.b.len() % 4 != 0 {
+            self.b.push(0);
+        }
+    }
+    fn header(&mut self, d: &Dims) {
+        self.bytes(blob::MAGIC);
+        self.i32(blob::VERSION as i32);
+        self.i32(0); // total length, patched in finish
+        self.i32(d.arena_len as i32);
+        for v in [
+            d.channels,
+            d.joints,
+            d.contacts,
+            d.window,
+            d.levels,
+            d.blocks,
+            d.mid_blocks,
+            d.groups,
+            d.in_kernel,
+            d.out_kernel,
+            d.schedules,
+            d.primers,
+            d.diffusion_levels,
+            d.fps,
+            d.buffer_frac_bits as usize,
+            d.widths[0],
+            d.widths[1],
+            d.widths[2],
+            d.widths[3],
+            d.layers,
+        ] {
+            self.u16(v as u16);
+        }
+        self.i32(0);
+    }
+    fn layer_header(&mut self, kind: u8, kernel: u8, stride: u8, flags: u8, a: usize, b: usize) {
+        self.bytes(&[kind, kernel, stride, flags]);
+        self.u16(a as u16);
+        self.u16(b as u16);
+    }
+    /// i16 scale table with one requant, i16 Q10 shift table.
+    fn affine(&mut self, a: &[f64], b: &[f64]) -> Result<()> {
+        let amax = a.iter().fold(0f64, |m, v| m.max(v.abs())).max(1e-9);
+        let sa = amax / 32767.0;
+        for &v in a {
+            self.i16(sat_i16(v / sa));
+        }
+        self.pad4();
+        for &v in b {
+            self.i16(sat_i16(v / Q10));
+        }
+        self.pad4();
+        let r = requant(sa)?;
+        self.i32(r.multiplier);
+        self.i32(r.shift);
+        Ok(())
+    }
+    fn conv(&mut self, i: usize, c: &FConv, in_scales: &[f64], s_out: f64) -> Result<()> {
+        if in_scales.len() != c.cin {
+            bail!("layer {i}: {} input scales for {} input channels", in_scales.len(), c.cin);
+        }
+        self.layer_header(1, c.k as u8, c.stride as u8, u8::from(c.upsample), c.cin, c.cout);
+        let mut sw = vec![0f64; c.cout];
+        let mut q = Vec::with_capacity(c.cout * c.k * c.cin);
+        for o in 0..c.cout {
+            let folded = |j: usize, ci: usize| c.w[(o * c.cin + ci) * c.k + j] * in_scales[ci];
+            let m = (0..c.k)
+                .flat_map(|j| (0..c.cin).map(move |ci| (j, ci)))
+                .fold(0f64, |m, (j, ci)| m.max(folded(j, ci).abs()));
+            sw[o] = if m > 0.0 { m / 127.0 } else { 1.0 };
+            for j in 0..c.k {
+                for ci in 0..c.cin {
+                    q.push((folded(j, ci) / sw[o]).round().clamp(-127.0, 127.0) as i8 as u8);
+                }
+            }
+        }
+        self.bytes(&q);
+        self.pad4();
+        let room = (i32::MAX as i64 - 127 * 32768 * (c.cin * c.k) as i64) as f64;
+        for o in 0..c.cout {
+            self.i32((c.b[o] / sw[o]).round().clamp(-room, room) as i32);
+        }
+        let rq: Vec<Requant> = sw.iter().map(|&s| requant(s / s_out)).collect::<Result<_>>()?;
+        for r in &rq {
+            self.i32(r.multiplier);
+        }
+        for r in &rq {
+            self.i32(r.shift);
+        }
+        Ok(())
+    }
+    fn finish(mut self) -> Vec<u8> {
+        self.pad4();
+        let total = (self.b.len() + 4) as u32;
+        self.b[12..16].copy_from_slice(&total.to_le_bytes());
+        let crc = blob::crc32(&self.b);
+        self.b.extend_from_slice(&crc.to_le_bytes());
+        self.b
+    }
+}
+
+/// Runs the core's integer forward pass on one float buffer (quantised to the buffer format);
+/// returns x0 in normalised float units.
+pub fn core_predict(model: &tedi_core::blob::Model, schedule: usize, buffer: &[f64]) -> Result<Vec<f64>> {
+    Ok(core_predict_stats(model, schedule, buffer)?.0)
+}
+
+/// Sizes and costs of a blob, as `tedi-weights inspect --blob` prints them.
+pub fn describe_blob(bytes: &[u8]) -> Result<String> {
+    use std::fmt::Write;
+    let m = tedi_core::blob::Model::parse(bytes).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let d = m.dims;
+    let plan = Plan::of(&d);
+    let (mut weights, mut biases, mut macs) = (0usize, 0usize, 0usize);
+    let mut gn_values = 0usize;
+    for (layer, (_, level)) in m.layers.iter().zip(plan.layers.iter()) {
+        let len = d.window >> level;
+        match layer {
+            tedi_core::blob::Layer::Conv(c) => {
+                weights += c.weights.len();
+                biases += c.cout;
+                macs += c.cout * c.cin * c.kernel * len;
+            }
+            tedi_core::blob::Layer::Norm(n) => gn_values += n.channels * len,
+            tedi_core::blob::Layer::Rescale(_) => {}
+        }
+    }
+    let film_values: usize = m.schedules.first().map(|s| s.film.iter().map(|f| f.scale.len()).sum()).unwrap_or(0);
+    let mut o = String::new();
+    writeln!(o, "blob: {} bytes (flash), format version {}", m.bytes, tedi_core::blob::VERSION)?;
+    writeln!(
+        o,
+        "model: window {}, channels {}, joints {}, widths {:?}, blocks {}, mid {}, groups {}, {} layers",
+        d.window,
+        d.channels,
+        d.joints,
+        &d.widths[..d.levels],
+        d.blocks,
+        d.mid_blocks,
+        d.groups,
+        d.layers
+    )?;
+    writeln!(
+        o,
+        "buffer format: i16 with {} fraction bits (range +-{})",
+        d.buffer_frac_bits,
+        1 << (15 - d.buffer_frac_bits)
+    )?;
+    writeln!(
+        o,
+        "parameters: {weights} int8 conv weights + {biases} i32 biases (embedding MLP and FiLM folded into tables)"
+    )?;
+    writeln!(o, "per-schedule FiLM tables: {film_values} (scale, shift) pairs = {} bytes each", 4 * film_values)?;
+    writeln!(
+        o,
+        "multiply-accumulates per pass: {macs} ({:.2} M) in convolutions, plus {gn_values} group-norm/SiLU values",
+        macs as f64 / 1e6
+    )?;
+    for (i, s) in m.schedules.iter().enumerate() {
+        writeln!(
+            o,
+            "schedule {i}: history {}, {} slots x {} frames: {:.2} M MACs per emitted frame",
+            s.history,
+            s.slots,
+            s.block,
+            macs as f64 / s.block as f64 / 1e6
+        )?;
+    }
+    let names: Vec<&str> = m.primers.iter().map(|p| p.name()).collect();
+    writeln!(o, "primers: {names:?} ({} bytes each)", 2 * d.window * d.channels)?;
+    writeln!(o, "arena: {} i16 elements = {} bytes (RAM)", d.arena_len, 2 * d.arena_len)?;
+    Ok(o)
+}
+
+/// Error of the integer pass against the float (burn) pass on one buffer.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct PassError {
+    /// RMS(core - float) / RMS(float) over all x0 values.
+    pub relative_rms: f64,
+    /// Largest |core - float| (normalised units).
+    pub max_abs: f64,
+    /// Largest |f64 graph - burn|: checks that the mirrored graph is the model.
+    pub graph_max_abs: f64,
+    pub saturations: u64,
+}
+
+/// Compares the blob's integer pass with the float model on streaming buffers met by the
+/// float sampler (seeds not used for calibration), per schedule of the blob.
+pub fn pass_errors(b: &Bundle, q: &Quantized, primer: &str, buffers: usize, seed: u64) -> Result<Vec<PassError>> {
+    let model = tedi_core::blob::Model::parse(&q.blob).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let net = FloatNet::from_model(&b.model, model.dims, b.config.model.level_features);
+    let p = b.primer(primer)?;
+    let mut out = Vec::new();
+    for (si, s) in q.schedules.iter().enumerate() {
+        let film = net.film_tables(&s.levels(b.config.diffusion.levels));
+        let mut sampler = Sampler::new(&b.model, &b.config, *s, b.meta.channels, &p, seed)?;
+        let mut e = PassError::default();
+        let (mut num, mut den) = (0f64, 0f64);
+        for _ in 0..buffers {
+            for _ in 0..7 {
+                sampler.step();
+            }
+            let buf: Vec<f64> = sampler.buffer.iter().map(|&v| v as f64).collect();
+            let float: Vec<f64> = sampler.predict().into_iter().map(f64::from).collect();
+            let graph = net.forward(&buf, &film, 1.0, &mut Walk::default());
+            let (core, sat) = core_predict_stats(&model, si, &buf)?;
+            e.saturations += sat;
+            for ((c, f), g) in core.iter().zip(&float).zip(&graph) {
+                num += (c - f).powi(2);
+                den += f * f;
+                e.max_abs = e.max_abs.max((c - f).abs());
+                e.graph_max_abs = e.graph_max_abs.max((g - f).abs());
+            }
+        }
+        e.relative_rms = (num / den.max(1e-30)).sqrt();
+        out.push(e);
+    }
+    Ok(out)
+}
+
+fn core_predict_stats(model: &tedi_core::blob::Model, schedule: usize, buffer: &[f64]) -> Result<(Vec<f64>, u64)> {
+    let d = model.dims;
+    let s_buf = 2f64.powi(d.buffer_frac_bits as i32);
+    let regions = tedi_core::net::Regions::of(&d, model.schedules.iter().map(|s| s.block).max().unwrap_or(1));
+    let mut arena = vec![0i16; regions.total];
+    for (dst, &v) in arena[regions.ring..].iter_mut().zip(buffer) {
+        *dst = sat_i16(v * s_buf);
+    }
+    let sched = model.schedule(schedule).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut out = vec![0f64; d.window * d.channels];
+    let mut stats = tedi_core::net::Stats::default();
+    tedi_core::net::forward(model, sched, &regions, &mut arena, 0, &mut stats, |t, row, _| {
+        for (c, &v) in row.iter().enumerate() {
+            out[t * d.channels + c] = v as f64 / s_buf;
+        }
+    });
+    Ok((out, stats.total_saturations()))
+}
+
+/// The accuracy lines `quantize` prints.
+pub fn accuracy_report(b: &Bundle, q: &Quantized) -> Result<String> {
+    use std::fmt::Write;
+    let mut o = String::new();
+    let primer = b.primer_names().first().cloned().context("no primer")?;
+    let errs = pass_errors(b, q, &primer, 4, 9999)?;
+    for (s, e) in q.schedules.iter().zip(&errs) {
+        writeln!(
+            o,
+            "schedule H={} {}x{}: integer vs float x0 on 4 streaming buffers: relative RMS {:.4}, max |err| {:.4}, {} saturations; f64 graph vs burn max |diff| {:.1e}",
+            s.history, s.slots, s.block, e.relative_rms, e.max_abs, e.saturations, e.graph_max_abs
+        )?;
+    }
+    Ok(o)
+}
