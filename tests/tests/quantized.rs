@@ -141,3 +141,44 @@ fn integer_stream_of_1000_frames_moves_and_stays_in_range() {
     let sd = (rot.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / rot.len() as f64).sqrt();
     assert!(sd > 0.02, "joint rotation barely moves (sd {sd})");
 }
+
+#[test]
+fn fixed_point_decoder_matches_the_float_decoder() {
+    let b = bundle();
+    let words = blob_words();
+    let model = Model::parse(bytemuck::cast_slice(&words)).unwrap();
+    let (c, scale) = (model.dims.channels, (1 << model.dims.buffer_frac_bits) as f32);
+    let mut arena = vec![0i16; Streamer::arena_len(&model)];
+    let mut st = Streamer::new(&model, 0, &mut arena, Primer::Bundled(3), 2).unwrap();
+    let mut dec = Decoder::new();
+    let (mut poses, mut raw) = (Vec::new(), Vec::new());
+    let mut frame = vec![0i16; c];
+    for _ in 0..300 {
+        st.next_frame(&mut frame).unwrap();
+        poses.push(dec.decode(&model, &frame));
+        raw.extend(frame.iter().map(|&v| v as f32 / scale));
+    }
+    b.meta.normalization.denormalize(&mut raw);
+    let skel = &b.meta.skeleton;
+    let motion = tedi_motion::features::decode(skel, &raw, 30.0, Default::default());
+    let nj = skel.num_joints();
+    let (mut rot_err, mut pos_err) = (0f64, 0f64);
+    for (t, pose) in poses.iter().enumerate() {
+        let p = motion.root_pos[t];
+        for (k, v) in [p.x, p.y, p.z].into_iter().enumerate() {
+            pos_err = pos_err.max((pose.root[k].to_num::<f64>() - v).abs());
+        }
+        for j in 0..nj {
+            let m = motion.rotations[t * nj + j];
+            for r in 0..3 {
+                for col in 0..3 {
+                    rot_err = rot_err.max((pose.rotations[j][3 * r + col].to_num::<f64>() - m.m[r][col]).abs());
+                }
+            }
+        }
+    }
+    println!("300 frames: max rotation-matrix entry error {rot_err:.2e}, max root position error {pos_err:.2e} m");
+    // Measured 8.6e-4 (0.05 degrees): mean and std are stored in Q16.
+    assert!(rot_err < 2e-3, "rotation error {rot_err}");
+    assert!(pos_err < 5e-3, "root position error {pos_err} m after 300 frames");
+}
