@@ -58,6 +58,12 @@ pub enum Error {
     TrajectoryLength { values: usize },
     /// An output slice is too short for what the call writes.
     OutputTooShort { needed: usize, provided: usize },
+    /// The rig JSON could not be read.
+    RigJson { problem: &'static str },
+    /// Servo `servo` (0-based; `usize::MAX` for the rig itself) has a bad value.
+    RigValue { servo: usize, what: &'static str },
+    /// Servo `servo` names a joint the model's skeleton does not have.
+    RigUnknownJoint { servo: usize },
 }
 
 impl fmt::Display for Section {
@@ -126,6 +132,12 @@ impl fmt::Display for Error {
             }
             Error::OutputTooShort { needed, provided } => {
                 write!(f, "output slice holds {provided} values, {needed} needed")
+            }
+            Error::RigJson { problem } => write!(f, "rig JSON: {problem}"),
+            Error::RigValue { servo: usize::MAX, what } => write!(f, "rig: bad {what}"),
+            Error::RigValue { servo, what } => write!(f, "rig servo {servo}: bad {what}"),
+            Error::RigUnknownJoint { servo } => {
+                write!(f, "rig servo {servo}: its joint is not in the model's skeleton")
             }
         }
     }

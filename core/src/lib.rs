@@ -14,6 +14,7 @@ pub mod fixed;
 pub mod layout;
 pub mod net;
 pub mod noise;
+pub mod rig;
 pub mod stream;
 pub mod tables;
 

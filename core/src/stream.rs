@@ -243,6 +243,21 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
             }
         });
         self.has_x0 = true;
+        // A trajectory is the specification of the root: emitted frames take it exactly (the
+        // level-0 case of writing targets noised to each frame's level).
+        if let Some(t) = &self.trajectory {
+            for f in 0..b {
+                let frame = self.emitted + f as u64;
+                let n = (t.root.len() / 3) as u64;
+                if frame >= t.at && frame < t.at + n {
+                    let i = ((frame - t.at) as usize) * 3;
+                    let row = regions.ring + ((start + h + f) % k) * c;
+                    if let (Some(dst), Some(src)) = (self.arena.get_mut(row..row + 3), t.root.get(i..i + 3)) {
+                        dst.copy_from_slice(src);
+                    }
+                }
+            }
+        }
         // Keep the emitted block (logical positions h..h+b) before its storage is reused.
         for f in 0..b {
             let src = regions.ring + ((start + h + f) % k) * c;
@@ -303,11 +318,13 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         let j = self.model.dims.joints;
         let vel = crate::layout::FeatureLayout::new(j, self.model.dims.contacts).velocities();
         let mut sat = 0u32;
-        for p in first..k {
+        // Guides skip the protected blocks (the network smooths the join); the trajectory is
+        // written into every noisy frame, and exactly into emitted ones (see `pass`).
+        for p in h..k {
             let frame = self.emitted + (p - h) as u64;
             let (sa, sn) = (sched.noise_a.get(p), sched.noise_s.get(p));
             let row = self.regions.ring + ((self.start + p) % k) * c;
-            for g in self.guides.iter() {
+            for g in self.guides.iter().filter(|_| p >= first) {
                 let n = (g.frames.len() / c) as u64;
                 if frame >= g.at && frame < g.at + n {
                     let src = ((frame - g.at) as usize) * c;

@@ -57,3 +57,13 @@ for i in range(0, 257, 8):
     out.append("    " + ", ".join(str(v) for v in s[i:i + 8]) + ",")
 out.append("];")
 print("\n".join(out))
+# CORDIC: atan(2^-i) as a binary angle (2^32 = one turn), i = 0..31.
+c = [rnd(math.atan(2.0 ** -i) / (2.0 * math.pi) * 2.0 ** 32) for i in range(31)]
+tail = []
+tail.append("")
+tail.append("/// `atan(2^-i)` as a binary angle (2^32 = one turn), i = 0..31: the CORDIC rotation angles.")
+tail.append("pub const CORDIC_ATAN: [i64; 31] = [")
+for i in range(0, 31, 6):
+    tail.append("    " + ", ".join(str(v) for v in c[i:i + 6]) + ",")
+tail.append("];")
+print("\n".join(tail))

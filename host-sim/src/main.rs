@@ -1,10 +1,11 @@
-//! `tedi-sim`: the host-side driver. Until the model and the fixed-point streamer exist, its
-//! `demo` runs the motion pipeline the streamer will feed: a bundled CMU clip through TEDi's
-//! per-frame features and back, written as BVH and pictured as a filmstrip.
+//! `tedi-sim`: the host-side driver of the fixed-point core. `stream` is the main job (the
+//! bundled default model to BVH, JSON Lines and pictures, optionally in real time and to
+//! servos); `demo` shows the motion pipeline alone (a CMU clip to features and back).
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
 use tedi_motion::features;
 use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
 use tedi_motion::skeleton::mirror;
@@ -21,6 +22,46 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Stream motion from the fixed-point core (the bundled default model unless --model) to
+    /// OUT/stream.bvh, OUT/stream.jsonl, OUT/stream.png and OUT/stream.gif.
+    Stream {
+        /// Output folder (created if missing).
+        #[arg(default_value = "out")]
+        out: PathBuf,
+        /// Frames to stream (30 fps; default one minute).
+        #[arg(long, default_value_t = 1800)]
+        frames: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// A bundled primer name (indian_08, martial_04, martial_07, salsa_09) or a BVH file.
+        #[arg(long)]
+        primer: Option<String>,
+        /// A weight blob (from `tedi-weights quantize`) instead of the bundled model.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Frames per network pass (the blob must hold a schedule for it; default model: 1 or 4).
+        #[arg(long)]
+        block: Option<usize>,
+        /// Guide clips, `clip.bvh@FRAME` (several allowed): the motion plans toward them.
+        #[arg(long)]
+        guide: Vec<String>,
+        /// A root path, `path.csv@FRAME`: one `x,z` line in metres per 30 fps frame.
+        #[arg(long)]
+        trajectory: Option<String>,
+        /// Pace frames at the model's rate and count missed deadlines.
+        #[arg(long)]
+        realtime: bool,
+        /// Rig for --servo: a JSON file, or the bundled `upper-body` (default) or `full-body-16`.
+        #[arg(long)]
+        rig: Option<String>,
+        /// Drive servos: `sim`, `maestro:/dev/ttyACM0[@DEVICE]`, `ssc32:/dev/ttyUSB0`,
+        /// `pca9685:/dev/i2c-1[@0x40]`. Real links run in real time.
+        #[arg(long)]
+        servo: Option<String>,
+        /// Seconds of motion in the GIF.
+        #[arg(long, default_value_t = 10.0)]
+        gif_seconds: f64,
+    },
     /// Encode a clip (bundled CMU salsa by default) to TEDi features, decode it back, and write
     /// the decoded and mirrored motion as BVH plus a filmstrip PNG (original / decoded / mirrored).
     Demo {
@@ -45,6 +86,60 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Demo { out, input, panels } => demo(out, input, panels),
+        Command::Stream {
+            out,
+            frames,
+            seed,
+            primer,
+            model,
+            block,
+            guide,
+            trajectory,
+            realtime,
+            rig,
+            servo,
+            gif_seconds,
+        } => {
+            let opts = tedi_sim::stream::StreamOptions {
+                out,
+                frames,
+                seed,
+                primer,
+                model,
+                block,
+                guides: guide,
+                trajectory,
+                realtime,
+                rig,
+                servo,
+                gif_seconds,
+                ..Default::default()
+            };
+            let stop: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));
+            ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed)).context("installing the Ctrl-C handler")?;
+            let r = tedi_sim::stream::run(&opts, stop)?;
+            println!(
+                "streamed {} frames in {:.2} s of generation: {:.0} frames/s ({:.1}x real time at 30 fps); {} saturations",
+                r.frames,
+                r.generation_seconds,
+                r.frames_per_second,
+                r.frames_per_second / 30.0,
+                r.saturations
+            );
+            if opts.realtime {
+                println!("real time: {} missed frame deadlines", r.missed_deadlines);
+            }
+            if let Some(s) = &r.servo {
+                println!(
+                    "servos ({}): {} ticks, limit hits {:?}, pulse clamps {:?}, watchdog ticks {}, link errors {}, homed at end: {}",
+                    s.link, s.ticks, s.limit_hits, s.pulse_clamps, s.watchdog_ticks, s.link_errors, s.homed_at_end
+                );
+            }
+            for f in &r.files {
+                println!("wrote {}", f.display());
+            }
+            Ok(())
+        }
     }
 }
 

@@ -10,6 +10,7 @@ pub mod math;
 pub mod render;
 pub mod roundtrip;
 pub mod skeleton;
+pub mod trajectory;
 
 pub use bvh::{Bvh, BvhError};
 pub use skeleton::{Motion, Profile, Skeleton};

@@ -3,13 +3,14 @@
 use crate::bundle::{Bundle, Meta};
 use crate::eval::{self, MotionStats};
 use crate::plot::{line_plot, Series};
-use crate::sampler::{read_trajectory_csv, trajectory_root_channels, Guide, Sampler, Trajectory};
+use crate::sampler::{Guide, Sampler, Trajectory};
 use anyhow::{bail, Context, Result};
 use std::fmt::Write as _;
 use std::path::Path;
 use tedi_motion::dataset::{Dataset, Split};
 use tedi_motion::features::{self, RootStart};
 use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
+use tedi_motion::trajectory::{read_trajectory_csv, trajectory_root_channels};
 
 /// How to package a training run as a model folder.
 pub struct ExportRequest<'a> {
@@ -142,7 +143,7 @@ pub fn controls(b: &Bundle, req: &SampleRequest) -> Result<(Vec<Guide>, Option<T
         Some(spec) => {
             let (path, at) = parse_guide(spec)?;
             let text = std::fs::read_to_string(&path).with_context(|| format!("reading trajectory {path}"))?;
-            let points = read_trajectory_csv(&text).with_context(|| format!("trajectory {path}"))?;
+            let points = read_trajectory_csv(&text).map_err(|e| anyhow::anyhow!("trajectory {path}: {e}"))?;
             let n = &b.meta.normalization;
             let root = trajectory_root_channels(&points)
                 .iter()

@@ -8,8 +8,9 @@
 //! 3. the buffer shifts by one block: emitted frames become the newest history frames, a block
 //!    of fresh N(0, I) noise enters at the back;
 //! 4. guides and trajectory targets are written into the frames they cover, noised to each
-//!    frame's level, except in the `protect` blocks nearest emission (paper Algorithm 1), so
-//!    the network smooths the join.
+//!    frame's level; guides skip the `protect` blocks nearest emission (paper Algorithm 1), so
+//!    the network smooths the join; the trajectory (root channels only) is the specification
+//!    of the root, so it is written everywhere and emitted frames take it exactly.
 
 use crate::config::{Config, InferenceSchedule};
 use crate::diffusion::{level_features, Schedule};
@@ -182,6 +183,17 @@ impl<'a> Sampler<'a> {
                 next[i] = (c0 * x0[i] as f64 + ct * self.buffer[i] as f64 + sigma * e as f64) as f32;
             }
         }
+        // A trajectory is the specification of the root: emitted frames take it exactly.
+        if let Some(t) = &self.trajectory {
+            for f in 0..b {
+                let frame = self.emitted + f;
+                let n = t.root.len() / 3;
+                if frame >= t.at && frame < t.at + n {
+                    let i = (h + f) * c;
+                    next[i..i + 3].copy_from_slice(&t.root[(frame - t.at) * 3..(frame - t.at + 1) * 3]);
+                }
+            }
+        }
         let out = next[h * c..(h + b) * c].to_vec();
         // Shift by one block: history takes the emitted frames, noise enters at the back.
         let mut shifted = Vec::with_capacity(k * c);
@@ -199,17 +211,19 @@ impl<'a> Sampler<'a> {
         out
     }
 
-    /// Writes guide frames and trajectory targets, noised to each frame's level, into every
-    /// noisy frame outside the protected blocks.
+    /// Writes guide frames (outside the protected blocks) and trajectory targets (in every
+    /// noisy frame), noised to each frame's level.
     pub fn apply_controls(&mut self) {
         let (c, h, b) = (self.channels, self.layout.history, self.layout.block);
         let k = self.layout.frames();
         let first = h + self.protect * b;
-        for p in first..k {
+        // Guides skip the protected blocks (the network smooths the join); the trajectory is
+        // written into every noisy frame, and exactly into emitted ones (see `step`).
+        for p in h..k {
             let frame = self.emitted + (p - h);
             let ab = self.schedule.alpha_bar[self.level_of[p]];
             let (sa, sn) = (ab.sqrt() as f32, (1.0 - ab).sqrt() as f32);
-            for g in &self.guides {
+            for g in self.guides.iter().filter(|_| p >= first) {
                 let n = g.frames.len() / c;
                 if frame >= g.at && frame < g.at + n {
                     let src = &g.frames[(frame - g.at) * c..(frame - g.at + 1) * c];
@@ -256,89 +270,5 @@ impl<'a> Sampler<'a> {
         }
         out.truncate(frames * self.channels);
         out
-    }
-}
-
-/// Root-channel targets (raw units: rad/frame, m/frame) for a world path of (x, z) points, one
-/// per 30 fps frame: the figure faces along the path, so the heading is the direction of travel
-/// (held through stops), the displacement is the step in that heading's frame.
-pub fn trajectory_root_channels(path: &[(f64, f64)]) -> Vec<[f64; 3]> {
-    let mut out = Vec::with_capacity(path.len());
-    let mut heading: Option<f64> = None;
-    for t in 0..path.len() {
-        let (dx, dz) = if t == 0 { (0.0, 0.0) } else { (path[t].0 - path[t - 1].0, path[t].1 - path[t - 1].1) };
-        let prev = heading.unwrap_or(0.0);
-        let h = if dx.hypot(dz) > 1e-4 { dx.atan2(dz) } else { prev };
-        let w = if heading.is_some() { tedi_motion::math::wrap_angle(h - prev) } else { 0.0 };
-        heading = Some(h);
-        let (s, c) = h.sin_cos();
-        // Ry(-h) (dx, dz): x' = c dx - s dz, z' = s dx + c dz.
-        out.push([w, c * dx - s * dz, s * dx + c * dz]);
-    }
-    out
-}
-
-/// Reads a trajectory CSV: one `x,z` line (metres) per 30 fps frame; blank lines and lines
-/// starting with `#` are skipped.
-pub fn read_trajectory_csv(text: &str) -> anyhow::Result<Vec<(f64, f64)>> {
-    let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let l = line.trim();
-        if l.is_empty() || l.starts_with('#') {
-            continue;
-        }
-        let mut it = l.split(',').map(str::trim);
-        let parse = |v: Option<&str>, what: &str| -> anyhow::Result<f64> {
-            let v = v.ok_or_else(|| anyhow::anyhow!("trajectory line {}: expected 'x,z', missing {what}", i + 1))?;
-            v.parse::<f64>()
-                .ok()
-                .filter(|x| x.is_finite())
-                .ok_or_else(|| anyhow::anyhow!("trajectory line {}: {what} '{v}' is not a finite number", i + 1))
-        };
-        let x = parse(it.next(), "x")?;
-        let z = parse(it.next(), "z")?;
-        if it.next().is_some() {
-            anyhow::bail!("trajectory line {}: expected 2 values 'x,z'", i + 1);
-        }
-        out.push((x, z));
-    }
-    if out.len() < 2 {
-        anyhow::bail!("a trajectory needs at least 2 points, found {}", out.len());
-    }
-    Ok(out)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn trajectory_channels_integrate_back_to_the_path() {
-        let path: Vec<(f64, f64)> = (0..100).map(|t| ((t as f64 * 0.05).sin(), t as f64 * 0.02)).collect();
-        let ch = trajectory_root_channels(&path);
-        // Integrate as the decoder does: theta += w, p += Ry(theta) d, from the first heading.
-        let first = (path[1].0 - path[0].0).atan2(path[1].1 - path[0].1);
-        let (mut th, mut x, mut z) = (first, path[0].0, path[0].1);
-        for (t, c) in ch.iter().enumerate().skip(1) {
-            if t > 1 {
-                th += c[0];
-            }
-            x += th.cos() * c[1] + th.sin() * c[2];
-            z += -th.sin() * c[1] + th.cos() * c[2];
-            assert!((x - path[t].0).abs() < 1e-9 && (z - path[t].1).abs() < 1e-9, "frame {t}");
-        }
-        // Walking forward: all displacement along the heading.
-        assert!(ch.iter().skip(1).all(|c| c[1].abs() < 1e-9 && c[2] > 0.0));
-    }
-
-    #[test]
-    fn bad_trajectory_files_name_the_line() {
-        let e = read_trajectory_csv("0,0\n1,abc\n").unwrap_err().to_string();
-        assert!(e.contains("line 2") && e.contains("abc"), "{e}");
-        let e = read_trajectory_csv("0,0\n1,NaN\n").unwrap_err().to_string();
-        assert!(e.contains("finite"), "{e}");
-        assert!(read_trajectory_csv("# header\n0,0\n").is_err(), "one point is not a path");
-        assert!(read_trajectory_csv("0,0,0\n1,1\n").unwrap_err().to_string().contains("2 values"));
-        assert_eq!(read_trajectory_csv("# x,z\n0,0\n\n1,2\n").unwrap(), vec![(0.0, 0.0), (1.0, 2.0)]);
     }
 }

@@ -63,7 +63,6 @@ fn a_guide_appears_at_its_frame_number() {
 }
 
 #[test]
-#[ignore = "known gap: the default (salsa) model keeps turning (w ~ 0.03 rad/frame) against an imposed straight path; run with --ignored to measure"]
 fn a_trajectory_pulls_the_root() {
     let b = Bundle::load(&model_dir()).unwrap();
     let primer = b.primer(&b.primer_names()[0]).unwrap();
@@ -113,6 +112,8 @@ fn a_trajectory_pulls_the_root() {
     let (fx, fz) = displacement(&free);
     println!("net displacement frames 100..300 in the frame-100 heading frame: with trajectory ({tx:.2}, {tz:.2}) m, free ({fx:.2}, {fz:.2}) m, target (0, {target:.2}) m");
     let _ = std::fs::remove_dir_all(&dir);
-    // Within 25% of the path length.
-    assert!(tx.hypot(tz - target) < 0.25 * target, "ended at ({tx}, {tz}), target (0, {target})");
+    // The root takes the trajectory exactly in emitted frames (f32 round-off only); the free
+    // stream goes elsewhere.
+    assert!(fx.hypot(fz - target) > 0.25 * target, "free motion happened to follow the path");
+    assert!(tx.hypot(tz - target) < 0.01 * target, "ended at ({tx}, {tz}), target (0, {target})");
 }

@@ -1,0 +1,6 @@
+//! Library side of `tedi-sim`, so integration tests drive the same code as the binary.
+
+pub mod model;
+pub mod picture;
+pub mod servo;
+pub mod stream;

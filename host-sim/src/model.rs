@@ -1,0 +1,114 @@
+//! The model the simulator drives: the bundled default blob (embedded in the binary) or a
+//! blob file, plus the skeleton needed to write BVH and draw the figure.
+
+use anyhow::{bail, Context, Result};
+use std::path::Path;
+use tedi_core::blob::Model;
+use tedi_motion::math::Mat3;
+use tedi_motion::skeleton::{ContactPoint, Joint, Motion, Skeleton};
+
+/// Flash-like storage: the blob starts on a 4-byte boundary, as the core requires.
+#[repr(C, align(4))]
+struct Aligned<T: ?Sized>(T);
+
+static DEFAULT_BLOB: &Aligned<[u8]> = &Aligned(*include_bytes!("../../models/default/model.tedi"));
+/// The default model's float-side metadata: its skeleton has the End Sites used for drawing.
+const DEFAULT_META: &str = include_str!("../../models/default/meta.json");
+
+/// Blob bytes, 4-byte aligned.
+pub enum BlobBytes {
+    Bundled,
+    File(Vec<u32>, usize),
+}
+
+impl BlobBytes {
+    pub fn load(path: Option<&Path>) -> Result<BlobBytes> {
+        let Some(path) = path else { return Ok(BlobBytes::Bundled) };
+        let bytes = std::fs::read(path).with_context(|| format!("reading model blob {}", path.display()))?;
+        let mut words = vec![0u32; bytes.len().div_ceil(4)];
+        bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(&bytes);
+        Ok(BlobBytes::File(words, bytes.len()))
+    }
+
+    pub fn bytes(&self) -> &[u8] {
+        match self {
+            BlobBytes::Bundled => &DEFAULT_BLOB.0,
+            BlobBytes::File(w, n) => &bytemuck::cast_slice::<u32, u8>(w)[..*n],
+        }
+    }
+
+    pub fn parse(&self) -> Result<Model<'_>> {
+        Model::parse(self.bytes()).map_err(|e| anyhow::anyhow!("{e}"))
+    }
+}
+
+/// The skeleton of a blob: the bundled metadata's when the joints match (for its End Sites
+/// and profile colours), else one rebuilt from the blob (ZXY Euler order for BVH output).
+pub fn skeleton(model: &Model) -> Result<Skeleton> {
+    if let Ok(meta) = serde_json::from_str::<serde_json::Value>(DEFAULT_META) {
+        if let Ok(s) = serde_json::from_value::<Skeleton>(meta["skeleton"].clone()) {
+            let same = s.joints.len() == model.joints.len()
+                && s.joints.iter().zip(model.joints.iter()).all(|(a, b)| a.name == b.name());
+            if same {
+                return Ok(s);
+            }
+        }
+    }
+    let q16 = |v: i32| v as f64 / 65536.0;
+    let joints: Vec<Joint> = model
+        .joints
+        .iter()
+        .map(|j| Joint {
+            name: j.name().to_string(),
+            parent: (j.parent >= 0).then_some(j.parent as usize),
+            offset: j.offset.map(q16),
+            euler_order: [2, 0, 1],
+            end_sites: Vec::new(),
+        })
+        .collect();
+    if joints.is_empty() {
+        bail!("the blob has no joints");
+    }
+    let n = joints.len();
+    let contacts = model
+        .contact_joints
+        .iter()
+        .enumerate()
+        .map(|(i, &j)| ContactPoint { name: format!("contact{i}"), joint: j as usize, offset: [0.0; 3] })
+        .collect::<Vec<_>>();
+    Ok(Skeleton {
+        profile: "blob".into(),
+        contact_pair: (0..contacts.len()).collect(),
+        contacts,
+        mirror_pair: (0..n).collect(),
+        mirror_signs: vec![[1.0; 3]; n],
+        forward_local: [0.0, 0.0, 1.0],
+        joints,
+    })
+}
+
+/// A decoded pose in the float types of `tedi-motion` (for BVH and pictures).
+pub fn to_motion_frame(pose: &tedi_core::decode::Pose, motion: &mut Motion) {
+    let r = pose.root.map(|v| v.to_num::<f64>());
+    motion.root_pos.push(tedi_motion::math::Vec3::new(r[0], r[1], r[2]));
+    for m in &pose.rotations {
+        let v = m.map(|x| x.to_num::<f64>());
+        motion.rotations.push(Mat3 { m: [[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]] });
+    }
+}
+
+/// Normalised float frames (a primer, a guide) in the blob's buffer format.
+pub fn quantize_frames(model: &Model, raw: &[f32]) -> Vec<i16> {
+    let c = model.dims.channels;
+    let scale = (1u32 << model.dims.buffer_frac_bits) as f64;
+    raw.iter()
+        .enumerate()
+        .map(|(i, &v)| {
+            let ch = i % c;
+            let mean = model.mean.get(ch) as f64 / 65536.0;
+            let std = model.std.get(ch) as f64 / 65536.0;
+            let x = if std > 0.0 { (v as f64 - mean) / std } else { 0.0 };
+            (x * scale).round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
+        })
+        .collect()
+}

@@ -1,0 +1,234 @@
+//! Servo back-ends: what one set of pulses becomes on the wire.
+//!
+//! - `sim`: virtual servos with first-order dynamics (time constant 60 ms); CSV and plot.
+//! - `maestro`: Pololu Maestro over a serial device, "Set Multiple Targets" (compact protocol
+//!   `0x9F`, or the Pololu protocol `0xAA, device, 0x1F` when a device number is given), targets
+//!   in quarter-microseconds as two 7-bit bytes, one command per run of consecutive channels.
+//! - `ssc32`: Lynxmotion SSC-32 group move, `#<ch>P<us>...T<ms>\r`.
+//! - `pca9685`: NXP PCA9685 over Linux I2C (`linux-embedded-hal`, `pwm-pca9685`), prescale 121
+//!   (25 MHz / (4096 x 122) = 50.03 Hz), pulses as 12-bit off counts.
+
+use anyhow::{bail, Context, Result};
+use std::io::Write;
+use std::time::Duration;
+use tedi_core::rig::Rig;
+
+/// One servo link. `pulses` are quarter-microseconds, `positions` Q16 degrees, per rig servo.
+pub trait Link {
+    fn send(&mut self, rig: &Rig, pulses: &[u16], positions: &[i64]) -> Result<()>;
+    fn name(&self) -> String;
+}
+
+/// Servos of a rig sorted by channel, as (channel, pulse).
+fn by_channel(rig: &Rig, pulses: &[u16]) -> Vec<(u8, u16)> {
+    let mut v: Vec<(u8, u16)> = rig.servos.iter().zip(pulses).map(|(s, &p)| (s.channel, p)).collect();
+    v.sort_by_key(|&(c, _)| c);
+    v
+}
+
+/// Maestro "Set Multiple Targets" commands for these pulses.
+pub fn maestro_bytes(rig: &Rig, pulses: &[u16], device: Option<u8>) -> Vec<u8> {
+    let servos = by_channel(rig, pulses);
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < servos.len() {
+        let mut j = i + 1;
+        while j < servos.len() && servos[j].0 == servos[j - 1].0 + 1 {
+            j += 1;
+        }
+        match device {
+            None => out.push(0x9F),
+            Some(d) => out.extend([0xAA, d & 0x7F, 0x1F]),
+        }
+        out.push((j - i) as u8);
+        out.push(servos[i].0);
+        for &(_, p) in &servos[i..j] {
+            out.push((p & 0x7F) as u8);
+            out.push(((p >> 7) & 0x7F) as u8);
+        }
+        i = j;
+    }
+    out
+}
+
+/// An SSC-32 group move reaching the pulses in `time_ms`.
+pub fn ssc32_bytes(rig: &Rig, pulses: &[u16], time_ms: u32) -> Vec<u8> {
+    let mut s = String::new();
+    for (c, p) in by_channel(rig, pulses) {
+        // Quarter-microseconds to microseconds, rounded.
+        s.push_str(&format!("#{c}P{}", (p as u32 + 2) / 4));
+    }
+    s.push_str(&format!("T{time_ms}\r"));
+    s.into_bytes()
+}
+
+/// A serial device speaking one of the two serial protocols.
+pub struct Serial<W: Write> {
+    pub port: W,
+    pub protocol: SerialProtocol,
+    pub label: String,
+}
+
+#[derive(Clone, Copy, Debug)]
+pub enum SerialProtocol {
+    Maestro { device: Option<u8> },
+    Ssc32 { time_ms: u32 },
+}
+
+impl<W: Write> Link for Serial<W> {
+    fn send(&mut self, rig: &Rig, pulses: &[u16], _positions: &[i64]) -> Result<()> {
+        let bytes = match self.protocol {
+            SerialProtocol::Maestro { device } => maestro_bytes(rig, pulses, device),
+            SerialProtocol::Ssc32 { time_ms } => ssc32_bytes(rig, pulses, time_ms),
+        };
+        self.port.write_all(&bytes).context("serial write")?;
+        self.port.flush().context("serial flush")?;
+        Ok(())
+    }
+    fn name(&self) -> String {
+        self.label.clone()
+    }
+}
+
+/// Opens a serial device (no libudev: `serialport` without default features).
+pub fn open_serial(path: &str, baud: u32) -> Result<Box<dyn serialport::SerialPort>> {
+    serialport::new(path, baud).timeout(Duration::from_millis(100)).open().with_context(|| format!("opening {path}"))
+}
+
+/// PCA9685 prescale for 50 Hz from its 25 MHz oscillator: round(25e6 / (4096 * 50)) - 1.
+pub const PCA9685_PRESCALE: u8 = 121;
+
+/// Off count (of 4096) for a pulse in quarter-microseconds at [`PCA9685_PRESCALE`].
+pub fn pca9685_counts(quarter_us: u16) -> u16 {
+    // One count lasts (prescale + 1) / 25 MHz = 4.88 us.
+    let us = quarter_us as u64;
+    ((us * 25 + 2 * (PCA9685_PRESCALE as u64 + 1)) / (4 * (PCA9685_PRESCALE as u64 + 1))).min(4095) as u16
+}
+
+pub struct Pca9685Link<I2C: embedded_hal::i2c::I2c> {
+    pub dev: pwm_pca9685::Pca9685<I2C>,
+    pub label: String,
+}
+
+impl<I2C: embedded_hal::i2c::I2c> Pca9685Link<I2C>
+where
+    I2C::Error: std::fmt::Debug,
+{
+    pub fn new(i2c: I2C, address: u8, label: String) -> Result<Self> {
+        let mut dev = pwm_pca9685::Pca9685::new(i2c, address).map_err(|e| anyhow::anyhow!("PCA9685 address: {e:?}"))?;
+        dev.set_prescale(PCA9685_PRESCALE).map_err(|e| anyhow::anyhow!("PCA9685 prescale: {e:?}"))?;
+        dev.enable().map_err(|e| anyhow::anyhow!("PCA9685 enable: {e:?}"))?;
+        Ok(Pca9685Link { dev, label })
+    }
+}
+
+impl<I2C: embedded_hal::i2c::I2c> Link for Pca9685Link<I2C>
+where
+    I2C::Error: std::fmt::Debug,
+{
+    fn send(&mut self, rig: &Rig, pulses: &[u16], _positions: &[i64]) -> Result<()> {
+        for (c, p) in by_channel(rig, pulses) {
+            let ch = pwm_pca9685::Channel::try_from(c).map_err(|_| anyhow::anyhow!("PCA9685 has no channel {c}"))?;
+            self.dev
+                .set_channel_on_off(ch, 0, pca9685_counts(p))
+                .map_err(|e| anyhow::anyhow!("PCA9685 write: {e:?}"))?;
+        }
+        Ok(())
+    }
+    fn name(&self) -> String {
+        self.label.clone()
+    }
+}
+
+/// Virtual servos: first-order lag behind the command.
+pub struct Sim {
+    pub tau_s: f64,
+    pub dt_s: f64,
+    pub reached: Vec<f64>,
+    /// Per tick: commanded and reached degrees per servo.
+    pub log: Vec<(Vec<f64>, Vec<f64>)>,
+}
+
+impl Sim {
+    pub fn new(rig: &Rig) -> Sim {
+        Sim {
+            tau_s: 0.06,
+            dt_s: 1.0 / rig.update_hz as f64,
+            reached: rig.servos.iter().map(|s| s.home as f64 / 65536.0).collect(),
+            log: Vec::new(),
+        }
+    }
+
+    pub fn csv(&self, rig: &Rig) -> String {
+        let mut s = String::from("time_s");
+        for sv in &rig.servos {
+            s.push_str(&format!(",{0}_commanded_deg,{0}_reached_deg", sv.name));
+        }
+        s.push('\n');
+        for (t, (c, r)) in self.log.iter().enumerate() {
+            s.push_str(&format!("{:.3}", t as f64 * self.dt_s));
+            for (a, b) in c.iter().zip(r) {
+                s.push_str(&format!(",{a:.3},{b:.3}"));
+            }
+            s.push('\n');
+        }
+        s
+    }
+}
+
+impl Link for Sim {
+    fn send(&mut self, _rig: &Rig, _pulses: &[u16], positions: &[i64]) -> Result<()> {
+        let k = 1.0 - (-self.dt_s / self.tau_s).exp();
+        let cmd: Vec<f64> = positions.iter().map(|&p| p as f64 / 65536.0).collect();
+        for (r, c) in self.reached.iter_mut().zip(&cmd) {
+            *r += (c - *r) * k;
+        }
+        self.log.push((cmd, self.reached.clone()));
+        Ok(())
+    }
+    fn name(&self) -> String {
+        "sim".into()
+    }
+}
+
+/// `kind[:path][@option]`, e.g. `sim`, `maestro:/dev/ttyACM0`, `maestro:/dev/ttyACM0@12`
+/// (device number), `ssc32:/dev/ttyUSB0`, `pca9685:/dev/i2c-1@0x40`.
+#[derive(Clone, Debug, PartialEq)]
+pub enum LinkSpec {
+    Sim,
+    Maestro { path: String, device: Option<u8> },
+    Ssc32 { path: String },
+    Pca9685 { path: String, address: u8 },
+}
+
+pub fn parse_link(spec: &str) -> Result<LinkSpec> {
+    let (kind, rest) = spec.split_once(':').unwrap_or((spec, ""));
+    let (path, opt) = rest.split_once('@').map_or((rest, None), |(p, o)| (p, Some(o)));
+    let need_path = |what: &str| -> Result<String> {
+        if path.is_empty() {
+            bail!("servo link '{spec}': {what} needs a device path, e.g. {what}:/dev/ttyACM0");
+        }
+        Ok(path.to_string())
+    };
+    Ok(match kind {
+        "sim" => LinkSpec::Sim,
+        "maestro" => LinkSpec::Maestro {
+            path: need_path("maestro")?,
+            device: opt
+                .map(|o| o.parse::<u8>().ok().filter(|d| *d < 128).context("maestro device number must be 0..=127"))
+                .transpose()?,
+        },
+        "ssc32" => LinkSpec::Ssc32 { path: need_path("ssc32")? },
+        "pca9685" => {
+            let address = match opt {
+                None => 0x40,
+                Some(o) => {
+                    let v = o.strip_prefix("0x").map_or_else(|| o.parse::<u8>(), |h| u8::from_str_radix(h, 16));
+                    v.ok().filter(|a| (0x03..=0x77).contains(a)).with_context(|| format!("bad I2C address '{o}'"))?
+                }
+            };
+            LinkSpec::Pca9685 { path: need_path("pca9685")?, address }
+        }
+        _ => bail!("unknown servo link '{kind}' (sim, maestro, ssc32 or pca9685)"),
+    })
+}

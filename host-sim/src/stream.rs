@@ -1,0 +1,497 @@
+//! `tedi-sim stream`: the fixed-point core streaming on the host, written as BVH, JSON Lines
+//! and pictures, optionally paced in real time and driving servos.
+//!
+//! A producer thread runs the core (`Streamer::next_frame` + `Decoder::decode`) into a bounded
+//! channel; the consumer writes every frame as it arrives (so the files are complete up to the
+//! last frame even after Ctrl-C) and, with `--servo`, ticks the core's servo `Driver` at the
+//! rig's update rate. A stalled producer (no frame within the rig's watchdog time) sends the
+//! servos home; on Ctrl-C the servos move home within their limits before the program exits.
+
+use crate::model::{quantize_frames, skeleton, to_motion_frame, BlobBytes};
+use crate::servo::{self, Link, LinkSpec};
+use anyhow::{bail, Context, Result};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+use tedi_core::decode::{Decoder, Pose};
+use tedi_core::rig::{targets, Driver, Rig, MAX_SERVOS};
+use tedi_core::stream::{Guide, Primer, Streamer, Trajectory};
+use tedi_motion::features;
+use tedi_motion::math::{Mat3, Quat};
+use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
+use tedi_motion::skeleton::Motion;
+
+pub const UPPER_BODY_RIG: &str = include_str!("../../rigs/upper-body.json");
+pub const FULL_BODY_RIG: &str = include_str!("../../rigs/full-body-16.json");
+
+#[derive(Clone, Debug)]
+pub struct StreamOptions {
+    pub out: PathBuf,
+    pub frames: usize,
+    pub seed: u64,
+    /// Bundled primer name or a BVH file.
+    pub primer: Option<String>,
+    /// A blob file instead of the bundled default model.
+    pub model: Option<PathBuf>,
+    /// Frames per pass (selects the blob's schedule with this block).
+    pub block: Option<usize>,
+    /// `clip.bvh@FRAME`.
+    pub guides: Vec<String>,
+    /// `path.csv@FRAME`.
+    pub trajectory: Option<String>,
+    pub realtime: bool,
+    /// A rig JSON file, or the bundled `upper-body` / `full-body-16`.
+    pub rig: Option<String>,
+    /// A servo link (see [`servo::parse_link`]).
+    pub servo: Option<String>,
+    /// Seconds of motion in the GIF.
+    pub gif_seconds: f64,
+    pub pictures: bool,
+    pub progress: bool,
+    /// Fault injection: the producer stalls for this long before this frame (watchdog tests).
+    pub producer_stall: Option<(usize, Duration)>,
+}
+
+impl Default for StreamOptions {
+    fn default() -> Self {
+        StreamOptions {
+            out: PathBuf::from("out"),
+            frames: 1800,
+            seed: 1,
+            primer: None,
+            model: None,
+            block: None,
+            guides: Vec::new(),
+            trajectory: None,
+            realtime: false,
+            rig: None,
+            servo: None,
+            gif_seconds: 10.0,
+            pictures: true,
+            progress: true,
+            producer_stall: None,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct ServoReport {
+    pub link: String,
+    pub ticks: u64,
+    pub limit_hits: Vec<u32>,
+    pub pulse_clamps: Vec<u32>,
+    /// Ticks driven towards home because no frame had arrived within the watchdog time.
+    pub watchdog_ticks: u64,
+    pub link_errors: u64,
+    /// Per servo: largest |position| step (deg per tick) and |velocity| step seen.
+    pub max_step_deg: Vec<f64>,
+    pub max_accel_step_deg: Vec<f64>,
+    pub positions_in_limits: bool,
+    pub homed_at_end: bool,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct StreamReport {
+    pub frames: usize,
+    pub generation_seconds: f64,
+    pub frames_per_second: f64,
+    pub missed_deadlines: usize,
+    pub saturations: u64,
+    pub files: Vec<PathBuf>,
+    pub servo: Option<ServoReport>,
+    /// Decoded root positions (x, y, z) per frame, for tests.
+    pub root: Vec<[f64; 3]>,
+    /// Joint positions in the buffer format per frame, for tests.
+    pub frames_q: Vec<Vec<i16>>,
+}
+
+/// `spec@FRAME`.
+fn split_at_frame(spec: &str, what: &str) -> Result<(String, u64)> {
+    let (path, at) =
+        spec.rsplit_once('@').with_context(|| format!("{what} '{spec}' must be FILE@FRAME (e.g. clip.bvh@300)"))?;
+    let at = at.parse::<u64>().with_context(|| format!("{what} '{spec}': frame '{at}' is not a whole number"))?;
+    Ok((path.to_string(), at))
+}
+
+pub fn rig_json(spec: Option<&str>) -> Result<String> {
+    match spec {
+        None | Some("upper-body") => Ok(UPPER_BODY_RIG.to_string()),
+        Some("full-body-16") => Ok(FULL_BODY_RIG.to_string()),
+        Some(path) => std::fs::read_to_string(path)
+            .with_context(|| format!("reading rig '{path}' (bundled rigs: upper-body, full-body-16)")),
+    }
+}
+
+/// Frame messages from the producer.
+struct Produced {
+    index: u64,
+    frame: Vec<i16>,
+    pose: Pose,
+}
+
+fn quat_of(m: &[fixed::types::I2F30; 9]) -> [f64; 4] {
+    let v = m.map(|x| x.to_num::<f64>());
+    let q = Quat::from_mat3(&Mat3 { m: [[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]] });
+    [q.w, q.x, q.y, q.z]
+}
+
+pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
+    let blob = BlobBytes::load(opts.model.as_deref())?;
+    let model = blob.parse()?;
+    let skel = skeleton(&model)?;
+    let (k, c) = (model.dims.window, model.dims.channels);
+    let schedule = match opts.block {
+        Some(b) => model.schedule_for_block(b).map_err(|e| {
+            let have: Vec<usize> = model.schedules.iter().map(|s| s.block).collect();
+            anyhow::anyhow!("{e}; this blob has frames per pass {have:?}")
+        })?,
+        None => 0,
+    };
+    let names: Vec<String> = model.primers.iter().map(|p| p.name().to_string()).collect();
+    let encode_file = |path: &Path| -> Result<Vec<f32>> {
+        let m = tedi_motion::load_clip_on(path, &skel).with_context(|| format!("{}", path.display()))?;
+        Ok(features::encode(&skel, &m).0)
+    };
+    let primer_frames: Option<Vec<i16>> = match &opts.primer {
+        None => None,
+        Some(p) if model.primer_index(p).is_some() => None,
+        Some(p) => {
+            let path = Path::new(p);
+            if !path.exists() {
+                bail!("primer '{p}' is neither a bundled primer ({names:?}) nor a file");
+            }
+            let raw = encode_file(path)?;
+            if raw.len() < k * c {
+                bail!("primer '{p}' has {} frames at 30 fps; the model needs {k}", raw.len() / c);
+            }
+            Some(quantize_frames(&model, &raw[..k * c]))
+        }
+    };
+    let primer = match (&primer_frames, &opts.primer) {
+        (Some(f), _) => Primer::Frames(f),
+        (None, Some(p)) => Primer::Bundled(model.primer_index(p).unwrap_or(0)),
+        (None, None) => Primer::Bundled(0),
+    };
+    let mut guides = Vec::new();
+    for g in &opts.guides {
+        let (path, at) = split_at_frame(g, "guide")?;
+        let raw = encode_file(Path::new(&path)).with_context(|| format!("guide {g}"))?;
+        guides.push((at, quantize_frames(&model, &raw)));
+    }
+    let trajectory = match &opts.trajectory {
+        None => None,
+        Some(spec) => {
+            let (path, at) = split_at_frame(spec, "trajectory")?;
+            let text = std::fs::read_to_string(&path).with_context(|| format!("reading trajectory {path}"))?;
+            let points = tedi_motion::trajectory::read_trajectory_csv(&text)
+                .map_err(|e| anyhow::anyhow!("trajectory {path}: {e}"))?;
+            let root = tedi_motion::trajectory::trajectory_root_channels(&points);
+            // The root channels in the buffer format (normalised with the blob's statistics).
+            let scale = (1u32 << model.dims.buffer_frac_bits) as f64;
+            let q: Vec<i16> = root
+                .iter()
+                .flat_map(|r| {
+                    (0..3).map(|ch| {
+                        let (m, s) = (model.mean.get(ch) as f64 / 65536.0, model.std.get(ch) as f64 / 65536.0);
+                        ((r[ch] - m) / s * scale).round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
+                    })
+                })
+                .collect();
+            Some((at, q))
+        }
+    };
+    let link_spec = opts.servo.as_deref().map(servo::parse_link).transpose()?;
+    let rig_text = rig_json(opts.rig.as_deref())?;
+    let rig = if link_spec.is_some() {
+        Some(Rig::parse(rig_text.as_bytes(), &model).map_err(|e| anyhow::anyhow!("rig: {e}"))?)
+    } else {
+        None
+    };
+    std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
+    let mut report = StreamReport::default();
+    let jsonl_path = opts.out.join("stream.jsonl");
+    let mut jsonl = BufWriter::new(
+        std::fs::File::create(&jsonl_path).with_context(|| format!("creating {}", jsonl_path.display()))?,
+    );
+    let fps = model.dims.fps.max(1) as f64;
+    let mut motion = Motion { fps, root_pos: Vec::new(), rotations: Vec::new() };
+    let mut contacts: Vec<Vec<bool>> = Vec::new();
+    let joint_names: Vec<String> = model.joints.iter().map(|j| j.name().to_string()).collect();
+
+    let (tx, rx) = mpsc::sync_channel::<Produced>(if opts.realtime { 4 } else { 64 });
+    let mut gen_seconds = 0f64;
+    let mut saturations = 0u64;
+    let frames = opts.frames;
+    std::thread::scope(|scope| -> Result<()> {
+        let producer = scope.spawn(|| -> Result<(f64, u64)> {
+            let mut arena = vec![0i16; Streamer::arena_len(&model)];
+            let mut st =
+                Streamer::new(&model, schedule, &mut arena, primer, opts.seed).map_err(|e| anyhow::anyhow!("{e}"))?;
+            for (at, f) in &guides {
+                st.add_guide(Guide { at: *at, frames: f }).map_err(|e| anyhow::anyhow!("guide: {e}"))?;
+            }
+            if let Some((at, root)) = &trajectory {
+                st.set_trajectory(Some(Trajectory { at: *at, root }))
+                    .map_err(|e| anyhow::anyhow!("trajectory: {e}"))?;
+            }
+            let mut dec = Decoder::new();
+            let mut secs = 0f64;
+            for i in 0..frames {
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                if let Some((at, d)) = opts.producer_stall {
+                    if i == at {
+                        std::thread::sleep(d);
+                    }
+                }
+                let mut frame = vec![0i16; c];
+                let t0 = Instant::now();
+                let index = st.next_frame(&mut frame).map_err(|e| anyhow::anyhow!("{e}"))?;
+                let pose = dec.decode(&model, &frame);
+                secs += t0.elapsed().as_secs_f64();
+                if tx.send(Produced { index, frame, pose }).is_err() {
+                    break;
+                }
+            }
+            drop(tx);
+            Ok((secs, st.stats.total_saturations() + st.sampler_saturations as u64))
+        });
+        let t_start = Instant::now();
+        let mut consume = |p: Produced, report: &mut StreamReport| -> Result<()> {
+            let pose = &p.pose;
+            let mut joints = serde_json::Map::new();
+            for (name, m) in joint_names.iter().zip(&pose.rotations) {
+                joints.insert(name.clone(), serde_json::json!(quat_of(m)));
+            }
+            let root = pose.root.map(|v| v.to_num::<f64>());
+            let line = serde_json::json!({
+                "frame": p.index,
+                "time": p.index as f64 / fps,
+                "root": root,
+                "heading_deg": pose.heading as f64 / 4294967296.0 * 360.0,
+                "contacts": pose.contacts.iter().collect::<Vec<_>>(),
+                "rotations": joints,
+            });
+            writeln!(jsonl, "{line}")?;
+            to_motion_frame(pose, &mut motion);
+            contacts.push(pose.contacts.iter().copied().collect());
+            report.root.push(root);
+            report.frames_q.push(p.frame);
+            report.frames += 1;
+            if opts.progress && report.frames % (frames / 10).max(1) == 0 {
+                eprintln!(
+                    "  {} / {frames} frames ({:.0} frames/s wall)",
+                    report.frames,
+                    report.frames as f64 / t_start.elapsed().as_secs_f64()
+                );
+            }
+            Ok(())
+        };
+        match (&link_spec, &rig) {
+            (Some(spec), Some(rig)) => {
+                let r = drive_servos(spec, rig, opts, fps, &rx, stop, &model, &mut report, &mut consume)?;
+                report.servo = Some(r);
+            }
+            _ => {
+                for p in rx.iter() {
+                    if opts.realtime {
+                        let deadline = t_start + Duration::from_secs_f64((p.index + 1) as f64 / fps);
+                        let now = Instant::now();
+                        if now > deadline {
+                            report.missed_deadlines += 1;
+                        } else {
+                            std::thread::sleep(deadline - now);
+                        }
+                    }
+                    consume(p, &mut report)?;
+                    if stop.load(Ordering::Relaxed) {
+                        break;
+                    }
+                }
+            }
+        }
+        drop(rx);
+        let (secs, sat) = producer.join().map_err(|_| anyhow::anyhow!("the streaming thread panicked"))??;
+        gen_seconds = secs;
+        saturations = sat;
+        Ok(())
+    })?;
+    jsonl.flush()?;
+    report.files.push(jsonl_path);
+    report.generation_seconds = gen_seconds;
+    report.frames_per_second = report.frames as f64 / gen_seconds.max(1e-9);
+    report.saturations = saturations;
+    if report.frames == 0 {
+        bail!("no frames were produced");
+    }
+    let bvh_path = opts.out.join("stream.bvh");
+    std::fs::write(&bvh_path, skel.to_bvh(&motion).write())
+        .with_context(|| format!("writing {}", bvh_path.display()))?;
+    report.files.push(bvh_path);
+    if opts.pictures {
+        let png_path = opts.out.join("stream.png");
+        let strip = FilmstripOptions { panels: 10, follow: true, ..Default::default() };
+        let png =
+            filmstrip_png(&[StripRow { skeleton: &skel, motion: &motion, contacts: Some(contacts.clone()) }], &strip)?;
+        std::fs::write(&png_path, png)?;
+        report.files.push(png_path);
+        let gif_path = opts.out.join("stream.gif");
+        std::fs::write(&gif_path, crate::picture::gif(&skel, &motion, Some(contacts), opts.gif_seconds, 10)?)?;
+        report.files.push(gif_path);
+    }
+    Ok(report)
+}
+
+/// The servo loop: ticks at the rig's rate, pulling frames as the resampler needs them.
+#[allow(clippy::too_many_arguments)]
+fn drive_servos(
+    spec: &LinkSpec,
+    rig: &Rig,
+    opts: &StreamOptions,
+    fps: f64,
+    rx: &mpsc::Receiver<Produced>,
+    stop: &AtomicBool,
+    model: &tedi_core::blob::Model,
+    report: &mut StreamReport,
+    consume: &mut dyn FnMut(Produced, &mut StreamReport) -> Result<()>,
+) -> Result<ServoReport> {
+    let mut sim = None;
+    let mut link: Box<dyn Link> = match spec {
+        LinkSpec::Sim => {
+            sim = Some(servo::Sim::new(rig));
+            Box::new(NullLink)
+        }
+        LinkSpec::Maestro { path, device } => Box::new(servo::Serial {
+            port: servo::open_serial(path, 115_200)?,
+            protocol: servo::SerialProtocol::Maestro { device: *device },
+            label: format!("maestro {path}"),
+        }),
+        LinkSpec::Ssc32 { path } => Box::new(servo::Serial {
+            port: servo::open_serial(path, 115_200)?,
+            protocol: servo::SerialProtocol::Ssc32 { time_ms: 1000 / rig.update_hz },
+            label: format!("ssc32 {path}"),
+        }),
+        LinkSpec::Pca9685 { path, address } => {
+            let i2c = linux_embedded_hal::I2cdev::new(path).with_context(|| format!("opening {path}"))?;
+            Box::new(servo::Pca9685Link::new(i2c, *address, format!("pca9685 {path}@{address:#x}"))?)
+        }
+    };
+    let realtime = opts.realtime || !matches!(spec, LinkSpec::Sim);
+    let n = rig.servos.len();
+    let mut out = ServoReport { link: link.name(), positions_in_limits: true, ..Default::default() };
+    out.max_step_deg = vec![0.0; n];
+    out.max_accel_step_deg = vec![0.0; n];
+    let mut driver = Driver::new(rig, fps.round() as u32);
+    let (mut pulses, mut pos) = ([0u16; MAX_SERVOS], [0i64; MAX_SERVOS]);
+    let (mut prev, mut prev_step) = (vec![0i64; n], vec![0i64; n]);
+    for (p, s) in prev.iter_mut().zip(rig.servos.iter()) {
+        *p = s.home;
+    }
+    let tick_dt = Duration::from_secs_f64(1.0 / rig.update_hz as f64);
+    let watchdog = Duration::from_millis(rig.watchdog_ms as u64);
+    let t0 = Instant::now();
+    let mut last_frame = Instant::now();
+    let mut stream_done = false;
+    let mut targets_buf = [0i64; MAX_SERVOS];
+    // Soft start: hold home for one second so servos of unknown position get there first.
+    let soft_start = rig.update_hz as u64;
+    let mut tick: u64 = 0;
+    let mut homing_ticks = 0u64;
+    loop {
+        let stopping = stop.load(Ordering::Relaxed) || stream_done;
+        let mut home = tick < soft_start || stopping;
+        if !home {
+            while driver.needs_frame() {
+                let next = if realtime {
+                    rx.recv_timeout(tick_dt.saturating_sub(Duration::from_millis(2)))
+                } else {
+                    rx.recv().map_err(|_| mpsc::RecvTimeoutError::Disconnected)
+                };
+                match next {
+                    Ok(p) => {
+                        targets(rig, &p.pose, &mut targets_buf);
+                        driver.push_frame(rig, &targets_buf[..n]);
+                        consume(p, report)?;
+                        last_frame = Instant::now();
+                    }
+                    Err(mpsc::RecvTimeoutError::Disconnected) => {
+                        stream_done = true;
+                        break;
+                    }
+                    Err(mpsc::RecvTimeoutError::Timeout) => break,
+                }
+            }
+            if driver.needs_frame() && (stream_done || last_frame.elapsed() > watchdog) {
+                home = true;
+                if !stream_done {
+                    out.watchdog_ticks += 1;
+                }
+            }
+        }
+        driver.tick(rig, home, &mut pulses[..n], &mut pos[..n]);
+        let sent = match &mut sim {
+            Some(s) => s.send(rig, &pulses[..n], &pos[..n]),
+            None => link.send(rig, &pulses[..n], &pos[..n]),
+        };
+        if sent.is_err() {
+            out.link_errors += 1;
+        }
+        for i in 0..n {
+            let step = pos[i] - prev[i];
+            let s = &rig.servos[i];
+            if pos[i] < s.min || pos[i] > s.max {
+                out.positions_in_limits = false;
+            }
+            out.max_step_deg[i] = out.max_step_deg[i].max(step.abs() as f64 / 65536.0);
+            out.max_accel_step_deg[i] = out.max_accel_step_deg[i].max((step - prev_step[i]).abs() as f64 / 65536.0);
+            prev_step[i] = step;
+            prev[i] = pos[i];
+        }
+        tick += 1;
+        if stopping {
+            homing_ticks += 1;
+            // Home reached (or give up after 10 s of homing).
+            if driver.at_home(rig) || homing_ticks > 10 * rig.update_hz as u64 {
+                break;
+            }
+        }
+        if realtime {
+            let deadline = t0 + tick_dt * tick as u32;
+            let now = Instant::now();
+            if now < deadline {
+                std::thread::sleep(deadline - now);
+            }
+        }
+    }
+    out.ticks = tick;
+    out.homed_at_end = driver.at_home(rig);
+    out.limit_hits = driver.stats.iter().take(n).map(|s| s.limit_hits).collect();
+    out.pulse_clamps = driver.stats.iter().take(n).map(|s| s.pulse_clamps).collect();
+    if let Some(s) = &sim {
+        let csv = opts.out.join("servos.csv");
+        std::fs::write(&csv, s.csv(rig))?;
+        report.files.push(csv);
+        if opts.pictures {
+            let limits: Vec<(f64, f64)> =
+                rig.servos.iter().map(|s| (s.min as f64 / 65536.0, s.max as f64 / 65536.0)).collect();
+            let png = opts.out.join("servos.png");
+            std::fs::write(&png, crate::picture::servo_plot(n, &limits, &s.log)?)?;
+            report.files.push(png);
+        }
+    }
+    let _ = model;
+    Ok(out)
+}
+
+struct NullLink;
+impl Link for NullLink {
+    fn send(&mut self, _: &Rig, _: &[u16], _: &[i64]) -> Result<()> {
+        Ok(())
+    }
+    fn name(&self) -> String {
+        "sim".into()
+    }
+}

@@ -1,0 +1,343 @@
+//! `tedi-sim stream` end to end: outputs, servo protocols on the wire, limits over a long
+//! simulated run, guides and trajectories, real-time pacing, watchdog and Ctrl-C.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+use tedi_core::rig::Rig;
+use tedi_sim::model::BlobBytes;
+use tedi_sim::servo::{self, Link, SerialProtocol};
+use tedi_sim::stream::{run, StreamOptions, FULL_BODY_RIG, UPPER_BODY_RIG};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("tedi-sim-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn quiet(out: PathBuf, frames: usize) -> StreamOptions {
+    StreamOptions { out, frames, progress: false, pictures: false, ..Default::default() }
+}
+
+#[test]
+fn stream_writes_bvh_jsonl_png_and_gif() {
+    let out = tmp("outputs");
+    let opts = StreamOptions { gif_seconds: 2.0, pictures: true, ..quiet(out.clone(), 90) };
+    let r = run(&opts, &AtomicBool::new(false)).unwrap();
+    assert_eq!(r.frames, 90);
+    assert_eq!(r.saturations, 0);
+    let bvh = tedi_motion::bvh::Bvh::parse(&std::fs::read_to_string(out.join("stream.bvh")).unwrap()).unwrap();
+    assert_eq!(bvh.num_frames, 90);
+    assert!((bvh.frame_time - 1.0 / 30.0).abs() < 1e-6);
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(out.join("stream.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 90);
+    for (i, l) in lines.iter().enumerate() {
+        assert_eq!(l["frame"].as_u64(), Some(i as u64), "frames numbered without gaps");
+        let q = l["rotations"]["head"].as_array().unwrap();
+        let norm: f64 = q.iter().map(|v| v.as_f64().unwrap().powi(2)).sum();
+        assert!((norm - 1.0).abs() < 1e-3, "unit quaternion");
+    }
+    assert!(std::fs::metadata(out.join("stream.png")).unwrap().len() > 10_000);
+    // The GIF decodes: 2 s at 10 fps, and the frames differ (the figure moves).
+    let mut dec = gif::DecodeOptions::new();
+    dec.set_color_output(gif::ColorOutput::RGBA);
+    let mut d = dec.read_info(std::fs::File::open(out.join("stream.gif")).unwrap()).unwrap();
+    let mut frames = Vec::new();
+    while let Some(f) = d.read_next_frame().unwrap() {
+        frames.push(f.buffer.to_vec());
+    }
+    assert!(frames.len() >= 19, "{} GIF frames", frames.len());
+    assert!(frames[0] != frames[frames.len() - 1]);
+    let dark = frames[0].chunks(4).filter(|p| p[0] < 100 && p[1] < 100).count();
+    assert!(dark > 200, "the figure is drawn ({dark} dark pixels)");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+fn rig(text: &str, blob: &BlobBytes) -> (Rig<'static>, &'static tedi_core::blob::Model<'static>) {
+    let blob: &'static BlobBytes = Box::leak(Box::new(match blob {
+        BlobBytes::Bundled => BlobBytes::Bundled,
+        BlobBytes::File(w, n) => BlobBytes::File(w.clone(), *n),
+    }));
+    let model: &'static tedi_core::blob::Model<'static> = Box::leak(Box::new(blob.parse().unwrap()));
+    let text: &'static str = Box::leak(text.to_string().into_boxed_str());
+    (Rig::parse(text.as_bytes(), model).unwrap(), model)
+}
+
+#[test]
+fn maestro_and_ssc32_bytes_through_a_pseudo_terminal() {
+    let (rig, _) = rig(UPPER_BODY_RIG, &BlobBytes::Bundled);
+    // 1500 us on every servo (6000 quarter-us), channel 4 at 1000 us (4000).
+    let mut pulses = vec![6000u16; rig.servos.len()];
+    pulses[4] = 4000;
+    // Pololu's own example: target 6000 is the two 7-bit bytes 0x70, 0x2E.
+    let compact = servo::maestro_bytes(&rig, &pulses, None);
+    let mut want = vec![0x9F, 12, 0];
+    for i in 0..12 {
+        want.extend(if i == 4 { [0x20, 0x1F] } else { [0x70, 0x2E] });
+    }
+    assert_eq!(compact, want);
+    let pololu = servo::maestro_bytes(&rig, &pulses[..], Some(12));
+    assert_eq!(&pololu[..5], &[0xAA, 12, 0x1F, 12, 0]);
+    assert_eq!(&pololu[5..], &want[3..]);
+    let ssc = String::from_utf8(servo::ssc32_bytes(&rig, &pulses, 20)).unwrap();
+    assert!(ssc.starts_with("#0P1500#1P1500#2P1500#3P1500#4P1000#5P1500"), "{ssc}");
+    assert!(ssc.ends_with("#11P1500T20\r"), "{ssc}");
+    // Through a real pseudo-terminal pair: what the link writes is what the device reads.
+    for (protocol, expected) in [
+        (SerialProtocol::Maestro { device: None }, want.clone()),
+        (SerialProtocol::Ssc32 { time_ms: 20 }, ssc.into_bytes()),
+    ] {
+        let (mut master, slave) = serialport::TTYPort::pair().expect("pseudo-terminal");
+        let mut link = servo::Serial { port: slave, protocol, label: "pty".into() };
+        link.send(&rig, &pulses, &[0; 12]).unwrap();
+        let mut got = vec![0u8; expected.len()];
+        let t0 = Instant::now();
+        let mut n = 0;
+        while n < got.len() && t0.elapsed() < Duration::from_secs(2) {
+            n += master.read(&mut got[n..]).unwrap_or(0);
+        }
+        assert_eq!(got, expected, "{protocol:?}");
+    }
+}
+
+/// An I2C bus that records every write (address, bytes).
+#[derive(Default)]
+struct MockI2c {
+    writes: Vec<(u8, Vec<u8>)>,
+}
+
+impl embedded_hal::i2c::ErrorType for MockI2c {
+    type Error = std::convert::Infallible;
+}
+
+impl embedded_hal::i2c::I2c for MockI2c {
+    fn transaction(&mut self, address: u8, ops: &mut [embedded_hal::i2c::Operation<'_>]) -> Result<(), Self::Error> {
+        for op in ops {
+            match op {
+                embedded_hal::i2c::Operation::Write(b) => self.writes.push((address, b.to_vec())),
+                embedded_hal::i2c::Operation::Read(b) => b.fill(0),
+            }
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn pca9685_register_writes_on_a_mock_bus() {
+    let (rig, _) = rig(FULL_BODY_RIG, &BlobBytes::Bundled);
+    let mut link = servo::Pca9685Link::new(MockI2c::default(), 0x40, "mock".into()).unwrap();
+    let mut pulses = vec![6000u16; 16];
+    pulses[3] = 8000; // 2000 us
+    link.send(&rig, &pulses, &[0; 16]).unwrap();
+    let bus = link.dev.destroy();
+    assert!(bus.writes.iter().all(|(a, _)| *a == 0x40));
+    // Prescale register 0xFE gets 121 (50 Hz) while the chip still sleeps (its power-on state;
+    // the prescaler is writable only then), and MODE1 (0x00) clears SLEEP (bit 4) afterwards.
+    let pre = bus.writes.iter().position(|(_, w)| w == &vec![0xFE, 121]).expect("prescale write");
+    assert!(!bus.writes[..pre].iter().any(|(_, w)| w[0] == 0x00 && w[1] & 0x10 == 0), "woken before the prescale");
+    assert!(bus.writes[pre..].iter().any(|(_, w)| w[0] == 0x00 && w[1] & 0x10 == 0), "never woken");
+    // Channel n: LEDn_ON_L = 0x06 + 4n, then ON_L, ON_H, OFF_L, OFF_H. 1500 us = 307 counts of
+    // 4.88 us (0x133); 2000 us = 410 (0x19A).
+    let ch0 = bus.writes.iter().find(|(_, w)| w[0] == 0x06).expect("channel 0");
+    assert_eq!(ch0.1, vec![0x06, 0, 0, 0x33, 0x01]);
+    let ch3 = bus.writes.iter().find(|(_, w)| w[0] == 0x06 + 12).expect("channel 3");
+    assert_eq!(ch3.1, vec![0x12, 0, 0, 0x9A, 0x01]);
+    assert_eq!(bus.writes.iter().filter(|(_, w)| w.len() == 5).count(), 16);
+}
+
+#[test]
+fn ten_simulated_minutes_at_50_hz_stay_inside_every_limit() {
+    let out = tmp("soak");
+    // B = 4 (the embedded schedule) keeps the run short: 18,000 frames, 30,000 servo ticks.
+    let opts = StreamOptions {
+        servo: Some("sim".into()),
+        rig: Some("full-body-16".into()),
+        block: Some(4),
+        ..quiet(out.clone(), 18_000)
+    };
+    let t0 = Instant::now();
+    let r = run(&opts, &AtomicBool::new(false)).unwrap();
+    let s = r.servo.unwrap();
+    let (rig, _) = rig(FULL_BODY_RIG, &BlobBytes::Bundled);
+    println!(
+        "{} ticks in {:.1} s; limit hits {:?}; pulse clamps {:?}",
+        s.ticks,
+        t0.elapsed().as_secs_f64(),
+        s.limit_hits,
+        s.pulse_clamps
+    );
+    assert!(s.ticks >= 30_000, "{} ticks", s.ticks);
+    assert!(s.positions_in_limits, "a servo left its soft limits");
+    for (i, sv) in rig.servos.iter().enumerate() {
+        let (v, a) = (sv.max_speed as f64 / 65536.0, sv.max_accel as f64 / 65536.0);
+        assert!(s.max_step_deg[i] <= v + 1e-9, "{}: step {} > {v} deg/tick", sv.name, s.max_step_deg[i]);
+        assert!(s.max_accel_step_deg[i] <= a + 1e-9, "{}: {} > {a} deg/tick^2", sv.name, s.max_accel_step_deg[i]);
+    }
+    assert!(s.pulse_clamps.iter().all(|&c| c == 0), "pulses outside their range: {:?}", s.pulse_clamps);
+    assert!(s.homed_at_end);
+    // The CSV has one row per tick.
+    let csv = std::fs::read_to_string(out.join("servos.csv")).unwrap();
+    assert_eq!(csv.lines().count() as u64, s.ticks + 1);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn a_guide_on_the_command_line_appears_at_its_frame_number() {
+    let clip = root().join("data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh");
+    let at = 150usize;
+    let free = run(&quiet(tmp("free"), 230), &AtomicBool::new(false)).unwrap();
+    let guided_opts = StreamOptions { guides: vec![format!("{}@{at}", clip.display())], ..quiet(tmp("guided"), 230) };
+    let guided = run(&guided_opts, &AtomicBool::new(false)).unwrap();
+    // The guide's frames in the buffer format, as the stream quantised them.
+    let blob = BlobBytes::Bundled;
+    let model = blob.parse().unwrap();
+    let skel = tedi_sim::model::skeleton(&model).unwrap();
+    let m = tedi_motion::load_clip_on(&clip, &skel).unwrap();
+    let g = tedi_sim::model::quantize_frames(&model, &tedi_motion::features::encode(&skel, &m).0);
+    let c = model.dims.channels;
+    // Joint positions in root space (channels 4..67), RMS over frames at..at+60.
+    let dist = |frames: &[Vec<i16>]| {
+        let mut s = 0f64;
+        for f in 0..60 {
+            for ch in 4..67 {
+                s += (frames[at + f][ch] as f64 - g[f * c + ch] as f64).powi(2);
+            }
+        }
+        (s / (60.0 * 63.0)).sqrt() / (1 << model.dims.buffer_frac_bits) as f64
+    };
+    let (df, dg) = (dist(&free.frames_q), dist(&guided.frames_q));
+    println!("RMS to the guide over its 60 frames (normalised units): free {df:.3}, guided {dg:.3}");
+    assert!(dg < 0.5 * df, "free {df}, guided {dg}");
+}
+
+#[test]
+fn a_trajectory_on_the_command_line_moves_the_root_along_it() {
+    let dir = tmp("traj");
+    std::fs::create_dir_all(&dir).unwrap();
+    // A quarter circle of radius 2 m walked in 200 frames (1.57 m/s), starting at frame 40.
+    let pts: Vec<(f64, f64)> = (0..200)
+        .map(|t| t as f64 / 199.0 * std::f64::consts::FRAC_PI_2)
+        .map(|a| (2.0 - 2.0 * a.cos(), 2.0 * a.sin()))
+        .collect();
+    let text: String = pts.iter().map(|(x, z)| format!("{x},{z}\n")).collect();
+    std::fs::write(dir.join("path.csv"), text).unwrap();
+    let opts = StreamOptions {
+        trajectory: Some(format!("{}@40", dir.join("path.csv").display())),
+        ..quiet(dir.join("o"), 260)
+    };
+    let r = run(&opts, &AtomicBool::new(false)).unwrap();
+    // The decoded root path, relative to frame 40 and rotated so the first step points the
+    // way the CSV's does: compare its shape with the CSV path.
+    let p = |t: usize| (r.root[t][0] - r.root[40][0], r.root[t][2] - r.root[40][2]);
+    let (dx, dz) = (p(41).0, p(41).1);
+    let (cx, cz) = (pts[1].0 - pts[0].0, pts[1].1 - pts[0].1);
+    let rot = cz.atan2(cx) - dz.atan2(dx);
+    let (s, c) = rot.sin_cos();
+    let mut worst = 0f64;
+    for t in 0..200 {
+        let (x, z) = p(40 + t);
+        let (x, z) = (c * x - s * z, s * x + c * z);
+        worst = worst.max((x - (pts[t].0 - pts[0].0)).hypot(z - (pts[t].1 - pts[0].1)));
+    }
+    println!("worst distance of the root from the 3.1 m trajectory: {:.3} m", worst);
+    assert!(worst < 0.05, "root left the trajectory by {worst} m");
+    // And the free stream does not follow it.
+    let free = run(&quiet(dir.join("f"), 260), &AtomicBool::new(false)).unwrap();
+    let end = (free.root[239][0] - free.root[40][0], free.root[239][2] - free.root[40][2]);
+    assert!(end.0.hypot(end.1) < 2.0, "free motion travelled the same arc: {end:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn realtime_pacing_holds_the_frame_rate() {
+    let opts = StreamOptions { realtime: true, block: Some(4), ..quiet(tmp("rt"), 45) };
+    let t0 = Instant::now();
+    let r = run(&opts, &AtomicBool::new(false)).unwrap();
+    let wall = t0.elapsed().as_secs_f64();
+    println!("45 frames in {wall:.2} s, {} missed deadlines", r.missed_deadlines);
+    assert!(wall >= 1.45, "45 frames at 30 fps take 1.5 s, took {wall}");
+    assert!(wall < 4.0);
+}
+
+#[test]
+fn ctrl_c_sends_the_servos_home_and_leaves_complete_files() {
+    let out = tmp("ctrlc");
+    let stop: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));
+    let opts = StreamOptions { servo: Some("sim".into()), realtime: true, block: Some(4), ..quiet(out.clone(), 3000) };
+    let h = std::thread::spawn(move || run(&opts, stop));
+    std::thread::sleep(Duration::from_millis(2500));
+    stop.store(true, Ordering::Relaxed);
+    let r = h.join().unwrap().unwrap();
+    let s = r.servo.unwrap();
+    assert!(r.frames > 20 && r.frames < 3000, "{} frames", r.frames);
+    assert!(s.homed_at_end, "servos not home after Ctrl-C");
+    let lines = std::fs::read_to_string(out.join("stream.jsonl")).unwrap().lines().count();
+    assert_eq!(lines, r.frames, "JSON Lines has every frame handed out");
+    let bvh = tedi_motion::bvh::Bvh::parse(&std::fs::read_to_string(out.join("stream.bvh")).unwrap()).unwrap();
+    assert_eq!(bvh.num_frames, r.frames);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn a_stalled_producer_sends_the_servos_home_and_the_stream_recovers() {
+    let out = tmp("stall");
+    // Real time, the producer stalls for 1.2 s before frame 60 (the rig's watchdog is 200 ms).
+    let opts = StreamOptions {
+        servo: Some("sim".into()),
+        realtime: true,
+        block: Some(4),
+        producer_stall: Some((60, Duration::from_millis(1200))),
+        ..quiet(out.clone(), 150)
+    };
+    let r = run(&opts, &AtomicBool::new(false)).unwrap();
+    let s = r.servo.unwrap();
+    println!("watchdog ticks {} of {}", s.watchdog_ticks, s.ticks);
+    assert_eq!(r.frames, 150, "the stream resumed after the stall");
+    // 1.2 s stall - 200 ms watchdog = about 50 ticks at 50 Hz driven home.
+    assert!(s.watchdog_ticks >= 35 && s.watchdog_ticks <= 65, "{} watchdog ticks", s.watchdog_ticks);
+    // During the stall every servo heads home: the commanded angles' distance from home shrinks.
+    let csv = std::fs::read_to_string(out.join("servos.csv")).unwrap();
+    let rows: Vec<Vec<f64>> = csv.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    let (rig, _) = rig(UPPER_BODY_RIG, &BlobBytes::Bundled);
+    let away = |row: &Vec<f64>| -> f64 {
+        rig.servos.iter().enumerate().map(|(i, sv)| (row[1 + 2 * i] - sv.home as f64 / 65536.0).abs()).sum()
+    };
+    // Skip the one-second soft start (at home by construction) and the first frames after it.
+    let min_away = rows[s.ticks as usize / 2 - 30..].iter().map(away).fold(f64::MAX, f64::min);
+    assert!(away(&rows[60]) > 1.0, "already home before the stall");
+    assert!(min_away < 0.5, "the servos never got home during the stall (closest {min_away} deg summed)");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn bad_rigs_and_arguments_are_named() {
+    let blob = BlobBytes::Bundled;
+    let model = blob.parse().unwrap();
+    let err = |t: &str| Rig::parse(t.as_bytes(), &model).unwrap_err().to_string();
+    let good = UPPER_BODY_RIG;
+    assert!(err(&good.replacen("\"head\"", "\"skull\"", 1)).contains("joint"), "unknown joint");
+    assert!(err(&good.replacen("\"axis\": \"y\"", "\"axis\": \"w\"", 1)).contains("axis"));
+    assert!(err(&good.replacen("\"max_speed_dps\": 300,", "\"max_speed_dps\": 1e40,", 1)).contains("servo 0"));
+    assert!(err(&good[..good.len() / 2]).contains("rig JSON"), "truncated");
+    assert!(err("{\"name\": \"x\", \"servos\": []}").contains("at least one"));
+    let e = run(&StreamOptions { block: Some(3), ..quiet(tmp("bad"), 10) }, &AtomicBool::new(false)).unwrap_err();
+    assert!(e.to_string().contains("3 frames per pass"), "{e}");
+    let e = run(&StreamOptions { primer: Some("nope".into()), ..quiet(tmp("bad"), 10) }, &AtomicBool::new(false))
+        .unwrap_err();
+    assert!(e.to_string().contains("salsa_09"), "lists the bundled primers: {e}");
+    let e = run(&StreamOptions { guides: vec!["x.bvh".into()], ..quiet(tmp("bad"), 10) }, &AtomicBool::new(false))
+        .unwrap_err();
+    assert!(e.to_string().contains("FILE@FRAME"), "{e}");
+    assert!(servo::parse_link("maestro").unwrap_err().to_string().contains("device path"));
+    assert!(servo::parse_link("pca9685:/dev/i2c-1@0x99").is_err());
+    assert!(servo::parse_link("telnet:x").unwrap_err().to_string().contains("unknown servo link"));
+}
