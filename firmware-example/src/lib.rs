@@ -1,6 +1,20 @@
-//! Placeholder for the Cortex-M4F firmware (a later issue): for now it only proves that
-//! `tedi-core` links into a `no_std` consumer; CI builds it for `thumbv7em-none-eabihf`.
+//! TEDi firmware logic, board-independent: the default model's blob in flash, a static arena
+//! sized by the core's constant, the streamer frame after frame, the core's rig mapping to
+//! servo pulses, and one JSON line (`serde-json-core`) per frame and per servo tick.
+//!
+//! The same code runs on the host (`cargo run -p tedi-firmware-example`), which is how the
+//! host/firmware comparison gets its reference: identical lines, bit for bit.
 #![no_std]
+#![forbid(unsafe_code)]
+
+pub mod pca9685;
+
+use serde::Serialize;
+use tedi_core::blob::{arena_len_of, crc32, Model};
+use tedi_core::decode::Decoder;
+use tedi_core::rig::{targets, Driver, Rig, MAX_SERVOS};
+use tedi_core::stream::{Primer, Streamer};
+use tedi_core::Error;
 
 pub use tedi_core::FeatureLayout;
 
@@ -8,3 +22,200 @@ pub use tedi_core::FeatureLayout;
 /// compile time so a layout change is noticed here first.
 pub const CMU_DANCE_LAYOUT: FeatureLayout = FeatureLayout::new(21, 4);
 const _: () = assert!(CMU_DANCE_LAYOUT.channels() == 260);
+
+const BLOB_BYTES: &[u8] = include_bytes!("../../models/default/model.tedi");
+const BLOB_LEN: usize = BLOB_BYTES.len();
+
+/// Flash placement with the 4-byte alignment the core checks.
+#[repr(C, align(4))]
+pub struct Aligned<T>(pub T);
+
+/// The default model's weight blob (in `.rodata`, i.e. flash).
+pub static BLOB: Aligned<[u8; BLOB_LEN]> = Aligned(*include_bytes!("../../models/default/model.tedi"));
+
+/// Arena elements the default model needs, known at compile time from the blob header.
+pub const ARENA_LEN: usize = arena_len_of(BLOB_BYTES);
+const _: () = assert!(ARENA_LEN > 0, "the bundled blob has no valid header");
+
+/// The rig the example drives.
+pub const RIG_JSON: &str = include_str!("../../rigs/upper-body.json");
+
+/// What a board provides: servo outputs and a clock for the measurements. Text goes to any
+/// `core::fmt::Write` (semihosting on QEMU, a UART on a real board).
+pub trait Board {
+    type Error;
+    /// Sets every rig servo's pulse (quarter-microseconds), in rig order.
+    fn set_pulses(&mut self, rig: &Rig, pulses: &[u16]) -> Result<(), Self::Error>;
+    /// A monotonic counter (any unit) for timing frames; return 0 where there is none.
+    fn now(&mut self) -> u64;
+}
+
+/// Servo outputs as embedded-hal 1.0 PWM channels (`SetDutyCycle`), one per rig channel
+/// number, with a 20 ms period (50 Hz): duty = pulse / period.
+pub struct PwmBank<P, const N: usize> {
+    pub channels: [P; N],
+    pub period_us: u32,
+}
+
+impl<P: embedded_hal::pwm::SetDutyCycle, const N: usize> Board for PwmBank<P, N> {
+    type Error = P::Error;
+    fn set_pulses(&mut self, rig: &Rig, pulses: &[u16]) -> Result<(), P::Error> {
+        for (s, &p) in rig.servos.iter().zip(pulses) {
+            if let Some(ch) = self.channels.get_mut(s.channel as usize) {
+                let max = ch.max_duty_cycle() as u64;
+                let duty = (p as u64 * max / (4 * self.period_us as u64)).min(max) as u16;
+                ch.set_duty_cycle(duty)?;
+            }
+        }
+        Ok(())
+    }
+    fn now(&mut self) -> u64 {
+        0
+    }
+}
+
+/// What the firmware streams.
+#[derive(Clone, Copy, Debug)]
+pub struct Config {
+    pub frames: u32,
+    /// Frames per network pass (selects the blob's schedule).
+    pub block: usize,
+    pub primer: usize,
+    pub seed: u64,
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Report {
+    pub frames: u32,
+    pub ticks: u64,
+    pub saturations: u64,
+    /// Board clock per emitted frame (network pass share, decoding and mapping included).
+    pub total_frame_time: u64,
+    pub max_frame_time: u64,
+    pub link_errors: u32,
+}
+
+#[derive(Serialize)]
+struct FrameLine {
+    frame: u64,
+    /// CRC-32 of the frame's i16 values (little-endian), in the buffer format.
+    crc: u32,
+    /// Root x, height, z in Q16 metres; heading as a binary angle.
+    root: [i32; 3],
+    heading: u32,
+    /// CRC-32 of every joint's rotation matrix (Q30 bits, little-endian).
+    rotations: u32,
+    /// Contact flags, bit k for contact point k.
+    contacts: u8,
+}
+
+#[derive(Serialize)]
+struct TickLine<'a> {
+    tick: u64,
+    pulses: &'a [u16],
+}
+
+fn write_json<W: core::fmt::Write, T: Serialize>(out: &mut W, v: &T) {
+    let mut buf = [0u8; 384];
+    if let Ok(n) = serde_json_core::to_slice(v, &mut buf) {
+        if let Some(s) = buf.get(..n).and_then(|b| core::str::from_utf8(b).ok()) {
+            let _ = out.write_str(s);
+            let _ = out.write_str("\n");
+        }
+    }
+}
+
+/// Streams `cfg.frames` frames and ticks the servos at the rig's rate, writing one JSON line
+/// per frame and per tick.
+pub fn run<B: Board, W: core::fmt::Write>(
+    blob: &[u8],
+    rig_json: &str,
+    arena: &mut [i16],
+    cfg: &Config,
+    board: &mut B,
+    out: &mut W,
+) -> Result<Report, Error> {
+    let model = Model::parse(blob)?;
+    let rig = Rig::parse(rig_json.as_bytes(), &model)?;
+    let schedule = model.schedule_for_block(cfg.block)?;
+    let mut st = Streamer::new(&model, schedule, arena, Primer::Bundled(cfg.primer), cfg.seed)?;
+    let mut dec = Decoder::new();
+    let mut driver = Driver::new(&rig, model.dims.fps as u32);
+    let n = rig.servos.len();
+    let (mut pulses, mut pos, mut tgt) = ([0u16; MAX_SERVOS], [0i64; MAX_SERVOS], [0i64; MAX_SERVOS]);
+    let mut frame = [0i16; tedi_core::blob::MAX_CHANNELS];
+    let c = model.dims.channels;
+    let mut report = Report::default();
+    while report.frames < cfg.frames {
+        while driver.needs_frame() && report.frames < cfg.frames {
+            let t0 = board.now();
+            let index = st.next_frame(frame.get_mut(..c).unwrap_or(&mut []))?;
+            let row = frame.get(..c).unwrap_or(&[]);
+            let pose = dec.decode(&model, row);
+            targets(&rig, &pose, &mut tgt);
+            driver.push_frame(&rig, tgt.get(..n).unwrap_or(&[]));
+            let dt = board.now().wrapping_sub(t0);
+            report.total_frame_time = report.total_frame_time.wrapping_add(dt);
+            report.max_frame_time = report.max_frame_time.max(dt);
+            let mut bytes = [0u8; 2 * tedi_core::blob::MAX_CHANNELS];
+            for (b, v) in bytes.chunks_exact_mut(2).zip(row) {
+                b.copy_from_slice(&v.to_le_bytes());
+            }
+            let mut rot = [0u8; 36 * tedi_core::blob::MAX_JOINTS];
+            for (chunk, m) in rot.chunks_exact_mut(36).zip(pose.rotations.iter()) {
+                for (b, v) in chunk.chunks_exact_mut(4).zip(m.iter()) {
+                    b.copy_from_slice(&v.to_bits().to_le_bytes());
+                }
+            }
+            let line = FrameLine {
+                frame: index,
+                crc: crc32(bytes.get(..2 * c).unwrap_or(&[])),
+                root: pose.root.map(|v| v.to_bits()),
+                heading: pose.heading,
+                rotations: crc32(rot.get(..36 * pose.rotations.len()).unwrap_or(&[])),
+                contacts: pose.contacts.iter().enumerate().fold(0u8, |m, (k, &b)| m | (u8::from(b) << k)),
+            };
+            write_json(out, &line);
+            report.frames += 1;
+        }
+        driver.tick(&rig, false, pulses.get_mut(..n).unwrap_or(&mut []), pos.get_mut(..n).unwrap_or(&mut []));
+        let p = pulses.get(..n).unwrap_or(&[]);
+        if board.set_pulses(&rig, p).is_err() {
+            report.link_errors += 1;
+        }
+        write_json(out, &TickLine { tick: driver.ticks() - 1, pulses: p });
+        report.ticks += 1;
+    }
+    report.saturations = st.stats.total_saturations() + st.sampler_saturations as u64;
+    Ok(report)
+}
+
+/// The configuration both the host reference and the QEMU firmware run, unless the build
+/// sets `TEDI_FW_FRAMES` / `TEDI_FW_BLOCK` (used by the measurement script).
+pub const fn default_config() -> Config {
+    Config {
+        frames: parse_env(option_env!("TEDI_FW_FRAMES"), 48),
+        block: parse_env(option_env!("TEDI_FW_BLOCK"), 4) as usize,
+        primer: 0,
+        seed: 7,
+    }
+}
+
+const fn parse_env(v: Option<&str>, default: u32) -> u32 {
+    let Some(s) = v else { return default };
+    let b = s.as_bytes();
+    if b.is_empty() {
+        return default;
+    }
+    let mut i = 0;
+    let mut n = 0u32;
+    while i < b.len() {
+        let d = b[i];
+        if d < b'0' || d > b'9' {
+            return default;
+        }
+        n = n * 10 + (d - b'0') as u32;
+        i += 1;
+    }
+    n
+}

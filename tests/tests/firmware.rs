@@ -1,0 +1,98 @@
+//! Host/firmware agreement: the Cortex-M4F firmware under QEMU (`mps2-an386`, semihosting)
+//! prints the same JSON lines, bit for bit (frames, decoded poses, servo pulses), as the same
+//! firmware logic compiled for the host.
+//!
+//! Needs `qemu-system-arm` and the `thumbv7em-none-eabihf` target. Without them the test prints
+//! `SKIPPED` and passes, unless `TEDI_REQUIRE_QEMU=1` (set by `.ci/run`) makes it fail.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap()
+}
+
+fn skip_or_fail(why: &str) {
+    if std::env::var("TEDI_REQUIRE_QEMU").is_ok_and(|v| v == "1") {
+        panic!("TEDI_REQUIRE_QEMU=1 but {why}");
+    }
+    println!("SKIPPED firmware_matches_host: {why}");
+}
+
+#[test]
+fn firmware_under_qemu_matches_the_host_bit_for_bit() {
+    if Command::new("qemu-system-arm").arg("--version").output().is_err() {
+        return skip_or_fail("qemu-system-arm is not installed (apt-get install -y qemu-system-arm)");
+    }
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let build = Command::new(cargo)
+        .current_dir(root())
+        .args(["build", "--release", "-p", "tedi-firmware-example", "--target", "thumbv7em-none-eabihf"])
+        .env_remove("TEDI_FW_FRAMES")
+        .env_remove("TEDI_FW_BLOCK")
+        .status()
+        .expect("running cargo");
+    if !build.success() {
+        return skip_or_fail("the firmware did not build (rustup target add thumbv7em-none-eabihf)");
+    }
+    let elf = root().join("target/thumbv7em-none-eabihf/release/tedi-firmware-example");
+    let mut child = Command::new("qemu-system-arm")
+        .args(["-cpu", "cortex-m4", "-machine", "mps2-an386", "-nographic"])
+        .args(["-semihosting-config", "enable=on,target=native", "-icount", "shift=0", "-kernel"])
+        .arg(&elf)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("starting QEMU");
+    // A hung emulator must not hang the test suite.
+    let pid = child.id();
+    let watchdog = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_secs(300));
+        let _ = Command::new("kill").arg(pid.to_string()).status();
+    });
+    let out = {
+        use std::io::Read;
+        let mut s = String::new();
+        child.stdout.take().unwrap().read_to_string(&mut s).unwrap();
+        s
+    };
+    let status = child.wait().unwrap();
+    drop(watchdog);
+    assert!(status.success(), "firmware exited with {status}:\n{}", &out[out.len().saturating_sub(2000)..]);
+
+    let cfg = tedi_firmware_example::default_config();
+    let mut arena = vec![0i16; tedi_firmware_example::ARENA_LEN];
+    let mut host = String::new();
+    struct NoServos;
+    impl tedi_firmware_example::Board for NoServos {
+        type Error = ();
+        fn set_pulses(&mut self, _: &tedi_core::rig::Rig, _: &[u16]) -> Result<(), ()> {
+            Ok(())
+        }
+        fn now(&mut self) -> u64 {
+            0
+        }
+    }
+    let r = tedi_firmware_example::run(
+        &tedi_firmware_example::BLOB.0,
+        tedi_firmware_example::RIG_JSON,
+        &mut arena,
+        &cfg,
+        &mut NoServos,
+        &mut host,
+    )
+    .unwrap();
+    let fw: Vec<&str> = out.lines().filter(|l| !l.starts_with("{\"summary\"")).collect();
+    let hl: Vec<&str> = host.lines().collect();
+    assert_eq!(fw.len(), hl.len(), "line count: firmware {} host {}", fw.len(), hl.len());
+    for (i, (a, b)) in fw.iter().zip(&hl).enumerate() {
+        assert_eq!(a, b, "line {i} differs");
+    }
+    let frames = fw.iter().filter(|l| l.starts_with("{\"frame\"")).count();
+    let ticks = fw.iter().filter(|l| l.starts_with("{\"tick\"")).count();
+    assert_eq!(frames as u32, cfg.frames);
+    assert_eq!(ticks as u64, r.ticks);
+    let summary = out.lines().find(|l| l.starts_with("{\"summary\"")).expect("summary line");
+    println!("{frames} frames and {ticks} servo ticks identical on QEMU and the host; {summary}");
+}
