@@ -125,19 +125,39 @@ pub fn silu_q10(v: i16) -> i16 {
     (a + round_shift((b - a) * frac, 6)) as i16
 }
 
-#[inline]
-fn dot(w: &[u8], x: &[i16]) -> i32 {
-    // No overflow: the parser bounds 127 * 32768 * fan_in + |bias| below i32::MAX.
-    w.iter().zip(x).fold(0i32, |s, (&w, &x)| s.wrapping_add((w as i8 as i32) * (x as i32)))
+/// How a residual block's second conv is combined with its skip path.
+enum Skip<'l, 'a> {
+    None,
+    Rescale(crate::fixed::Requant, View),
+    Conv(&'l ConvLayer<'a>, View),
 }
 
-/// Accumulators of output position `t` (bias included) into `acc[..cout]`.
-fn conv_acc(arena: &[i16], x: View, c: &ConvLayer, t: usize, acc: &mut [i32]) {
+/// `sum w x` over i16 pairs: written as pairs so LLVM's ARM backend can use the dual 16-bit
+/// multiply-accumulate (SMLAD) on Cortex-M4. No overflow: the parser bounds
+/// `127 * 32768 * fan_in + |bias|` below `i32::MAX`.
+#[inline]
+fn dot16(w: &[i16], x: &[i16]) -> i32 {
+    let (wp, xp) = (w.chunks_exact(2), x.chunks_exact(2));
+    let (wr, xr) = (wp.remainder(), xp.remainder());
+    let mut acc = 0i32;
+    for (a, b) in wp.zip(xp) {
+        if let (&[a0, a1], &[b0, b1]) = (a, b) {
+            acc = acc.wrapping_add((a0 as i32) * (b0 as i32) + (a1 as i32) * (b1 as i32));
+        }
+    }
+    for (a, b) in wr.iter().zip(xr) {
+        acc = acc.wrapping_add((*a as i32) * (*b as i32));
+    }
+    acc
+}
+
+/// Accumulator of output channel `o` at position `t` with the channel's weights already
+/// widened to i16 (`w`, `[kernel][cin]`).
+#[inline]
+fn conv_acc_one(arena: &[i16], x: View, c: &ConvLayer, w: &[i16], o: usize, t: usize) -> i32 {
     let (k, cin) = (c.kernel, c.cin);
     let pad = k / 2;
-    for (o, a) in acc.iter_mut().enumerate().take(c.cout) {
-        *a = c.bias.get(o);
-    }
+    let mut acc = c.bias.get(o);
     for j in 0..k {
         let u = if c.upsample {
             (t + j).checked_sub(pad).filter(|&v| v < 2 * x.len).map(|v| v / 2)
@@ -146,49 +166,46 @@ fn conv_acc(arena: &[i16], x: View, c: &ConvLayer, t: usize, acc: &mut [i32]) {
         };
         let Some(u) = u else { continue };
         let r = x.row(u);
-        let Some(xrow) = arena.get(r..r + cin) else { continue };
-        for (o, a) in acc.iter_mut().enumerate().take(c.cout) {
-            let s = (o * k + j) * cin;
-            if let Some(wrow) = c.weights.get(s..s + cin) {
-                *a = a.wrapping_add(dot(wrow, xrow));
-            }
+        if let (Some(xrow), Some(wrow)) = (arena.get(r..r + cin), w.get(j * cin..(j + 1) * cin)) {
+            acc = acc.wrapping_add(dot16(wrow, xrow));
+        }
+    }
+    acc
+}
+
+/// Widens output channel `o`'s int8 weights to i16 (once per channel and pass, so the inner
+/// loop runs on 16-bit pairs).
+fn widen(c: &ConvLayer, o: usize, out: &mut [i16]) {
+    let n = c.kernel * c.cin;
+    if let (Some(src), Some(dst)) = (c.weights.get(o * n..(o + 1) * n), out.get_mut(..n)) {
+        for (d, &s) in dst.iter_mut().zip(src) {
+            *d = s as i8 as i16;
         }
     }
 }
 
-/// How a residual block's second conv is combined with its skip path.
-enum Skip<'l, 'a> {
-    None,
-    Rescale(crate::fixed::Requant, View),
-    Conv(&'l ConvLayer<'a>, View),
-}
-
 /// A conv layer over `x`, written to `y` (output length `y.len`), optionally plus a skip path.
+/// Output channel outer, position inner: each channel's weights are widened once.
 fn conv(arena: &mut [i16], x: View, y: View, c: &ConvLayer, skip: Skip, sat: &mut u32) {
-    let mut acc = [0i32; MAX_CHANNELS];
-    let mut acc_skip = [0i32; MAX_CHANNELS];
-    let mut row = [0i16; MAX_CHANNELS];
-    for t in 0..y.len {
-        conv_acc(arena, x, c, t, &mut acc);
-        if let Skip::Conv(s, sx) = &skip {
-            conv_acc(arena, *sx, s, t, &mut acc_skip);
+    let mut w = [0i16; crate::blob::MAX_FAN_IN];
+    let mut ws = [0i16; crate::blob::MAX_FAN_IN];
+    for o in 0..c.cout {
+        widen(c, o, &mut w);
+        if let Skip::Conv(s, _) = &skip {
+            widen(s, o, &mut ws);
         }
-        for o in 0..c.cout.min(MAX_CHANNELS) {
-            let mut v = c.requant(o).apply(acc.get(o).copied().unwrap_or(0));
+        let r = c.requant(o);
+        for t in 0..y.len {
+            let mut v = r.apply(conv_acc_one(arena, x, c, &w, o, t));
             match &skip {
                 Skip::None => {}
-                Skip::Rescale(r, sx) => {
-                    v += r.apply(arena.get(sx.row(t) + o).copied().unwrap_or(0) as i32);
-                }
-                Skip::Conv(s, _) => v += s.requant(o).apply(acc_skip.get(o).copied().unwrap_or(0)),
+                Skip::Rescale(q, sx) => v += q.apply(arena.get(sx.row(t) + o).copied().unwrap_or(0) as i32),
+                Skip::Conv(s, sx) => v += s.requant(o).apply(conv_acc_one(arena, *sx, s, &ws, o, t)),
             }
-            if let Some(r) = row.get_mut(o) {
-                *r = sat16(v, sat);
+            let out = sat16(v, sat);
+            if let Some(d) = arena.get_mut(y.row(t) + o) {
+                *d = out;
             }
-        }
-        let base = y.row(t);
-        if let (Some(dst), Some(src)) = (arena.get_mut(base..base + c.cout), row.get(..c.cout)) {
-            dst.copy_from_slice(src);
         }
     }
 }
@@ -391,15 +408,30 @@ pub fn forward(
     p.norm_layer(arena, x, y);
     let (i, layer) = p.next();
     if let Some(Layer::Conv(c)) = layer {
-        let mut acc = [0i32; MAX_CHANNELS];
-        let mut row = [0i16; MAX_CHANNELS];
+        // Tiles of positions: within a tile, output channel outer (weights widened once per
+        // tile), then the rows go to the sink in position order.
+        const TILE: usize = 8;
+        let mut w = [0i16; crate::blob::MAX_FAN_IN];
+        let mut tile = [0i16; TILE * MAX_CHANNELS];
         let mut sat = 0;
-        for t in 0..d.window {
-            conv_acc(arena, y, c, t, &mut acc);
-            for (o, r) in row.iter_mut().enumerate().take(c.cout) {
-                *r = sat16(c.requant(o).apply(acc.get(o).copied().unwrap_or(0)), &mut sat);
+        let cout = c.cout.min(MAX_CHANNELS);
+        let mut t0 = 0;
+        while t0 < d.window {
+            let n = TILE.min(d.window - t0);
+            for o in 0..cout {
+                widen(c, o, &mut w);
+                let r = c.requant(o);
+                for dt in 0..n {
+                    let v = sat16(r.apply(conv_acc_one(arena, y, c, &w, o, t0 + dt)), &mut sat);
+                    if let Some(slot) = tile.get_mut(dt * cout + o) {
+                        *slot = v;
+                    }
+                }
             }
-            sink(t, row.get(..c.cout).unwrap_or(&[]), arena);
+            for dt in 0..n {
+                sink(t0 + dt, tile.get(dt * cout..(dt + 1) * cout).unwrap_or(&[]), arena);
+            }
+            t0 += n;
         }
         p.stats.add(i, sat);
     }

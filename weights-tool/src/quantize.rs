@@ -792,13 +792,16 @@ pub fn describe_blob(bytes: &[u8]) -> Result<String> {
     let plan = Plan::of(&d);
     let (mut weights, mut biases, mut macs) = (0usize, 0usize, 0usize);
     let mut gn_values = 0usize;
-    for (layer, (_, level)) in m.layers.iter().zip(plan.layers.iter()) {
+    let mut per_layer = Vec::new();
+    for (i, (layer, (_, level))) in m.layers.iter().zip(plan.layers.iter()).enumerate() {
         let len = d.window >> level;
         match layer {
             tedi_core::blob::Layer::Conv(c) => {
                 weights += c.weights.len();
                 biases += c.cout;
-                macs += c.cout * c.cin * c.kernel * len;
+                let n = c.cout * c.cin * c.kernel * len;
+                macs += n;
+                per_layer.push((n, i, c.cin, c.cout, c.kernel, len));
             }
             tedi_core::blob::Layer::Norm(n) => gn_values += n.channels * len,
             tedi_core::blob::Layer::Rescale(_) => {}
@@ -843,6 +846,16 @@ pub fn describe_blob(bytes: &[u8]) -> Result<String> {
             s.slots,
             s.block,
             macs as f64 / s.block as f64 / 1e6
+        )?;
+    }
+    per_layer.sort_by_key(|p| std::cmp::Reverse(p.0));
+    writeln!(o, "costliest layers (MACs per pass):")?;
+    for (n, i, cin, cout, k, len) in per_layer.iter().take(6) {
+        writeln!(
+            o,
+            "  layer {i:2}: conv {cin} -> {cout}, kernel {k}, {len} positions: {:.2} M ({:.0}%)",
+            *n as f64 / 1e6,
+            100.0 * *n as f64 / macs as f64
         )?;
     }
     let names: Vec<&str> = m.primers.iter().map(|p| p.name()).collect();
