@@ -3,4 +3,5 @@
 pub mod model;
 pub mod picture;
 pub mod servo;
+pub mod soak;
 pub mod stream;

@@ -22,6 +22,17 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// A long fixed-point run with nothing but the core: saturations per layer, pose ranges,
+    /// memory, running variance, determinism hash, wall time.
+    Soak {
+        #[arg(long, default_value_t = 1_000_000)]
+        frames: u64,
+        /// Frames per pass (1 or 4 with the default model).
+        #[arg(long, default_value_t = 4)]
+        block: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Stream motion from the fixed-point core (the bundled default model unless --model) to
     /// OUT/stream.bvh, OUT/stream.jsonl, OUT/stream.png and OUT/stream.gif.
     Stream {
@@ -86,6 +97,33 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Demo { out, input, panels } => demo(out, input, panels),
+        Command::Soak { frames, block, seed } => {
+            let r = tedi_sim::soak::run(frames, block, seed, true)?;
+            println!(
+                "{} frames (B = {block}, seed {seed}) in {:.1} s: {:.0} frames/s",
+                r.frames,
+                r.seconds,
+                r.frames as f64 / r.seconds
+            );
+            println!("saturations per layer {:?}, in the sampler {}", r.layer_saturations, r.sampler_saturations);
+            println!(
+                "root height {:.3}..{:.3} m; worst rotation orthonormality error {:.2e}",
+                r.root_height.0, r.root_height.1, r.worst_orthonormality
+            );
+            println!(
+                "running variance (m^2): mean {:.3e}, lowest 500-frame block {:.3e} ({:.0}% of the mean), first tenth {:.3e}, last tenth {:.3e}",
+                r.variance_mean,
+                r.variance_lowest_block,
+                100.0 * r.variance_lowest_block / r.variance_mean.max(1e-12),
+                r.variance_first_tenth,
+                r.variance_last_tenth
+            );
+            println!(
+                "resident memory {} KiB after a tenth, {} KiB at the end; frame hash {:016x}",
+                r.rss_kib.0, r.rss_kib.1, r.hash
+            );
+            Ok(())
+        }
         Command::Stream {
             out,
             frames,

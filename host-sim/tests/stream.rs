@@ -341,3 +341,17 @@ fn bad_rigs_and_arguments_are_named() {
     assert!(servo::parse_link("pca9685:/dev/i2c-1@0x99").is_err());
     assert!(servo::parse_link("telnet:x").unwrap_err().to_string().contains("unknown servo link"));
 }
+
+#[test]
+fn short_soak_is_deterministic_bounded_and_alive() {
+    let a = tedi_sim::soak::run(3000, 4, 5, false).unwrap();
+    let b = tedi_sim::soak::run(3000, 4, 5, false).unwrap();
+    println!("{a:?}");
+    assert_eq!(a.hash, b.hash, "same seed, same frames");
+    assert_ne!(a.hash, tedi_sim::soak::run(300, 4, 6, false).unwrap().hash);
+    assert_eq!(a.layer_saturations.iter().sum::<u32>() + a.sampler_saturations, 0);
+    assert!(a.worst_orthonormality < 1e-3, "{}", a.worst_orthonormality);
+    assert!(a.root_height.0 > 0.2 && a.root_height.1 < 1.5, "{:?}", a.root_height);
+    assert!(a.variance_last_tenth > 0.1 * a.variance_first_tenth, "collapse: {a:?}");
+    assert!(a.rss_kib.1 <= a.rss_kib.0 + 1024, "memory grew: {:?}", a.rss_kib);
+}
