@@ -17,6 +17,88 @@ use tedi_core::rig::Rig;
 pub trait Link {
     fn send(&mut self, rig: &Rig, pulses: &[u16], positions: &[i64]) -> Result<()>;
     fn name(&self) -> String;
+    /// Called after consecutive failed sends (an unplugged device): reopen if possible.
+    fn reconnect(&mut self) -> Result<()> {
+        Ok(())
+    }
+    /// Writes whatever the link recorded (the sim's CSV and plot) into `out`.
+    fn finish(&mut self, _rig: &Rig, _out: &std::path::Path, _pictures: bool) -> Result<Vec<std::path::PathBuf>> {
+        Ok(Vec::new())
+    }
+}
+
+/// Fault injection on a link, deterministic from a seed (smoltcp-style): random write errors,
+/// an unplugged window (every send fails, reconnects fail until it ends), slow sends.
+#[derive(Clone, Debug, Default)]
+pub struct FaultPlan {
+    pub seed: u64,
+    /// Probability that one send fails.
+    pub error_rate: f64,
+    /// Sends `start..end` (0-based) find the device unplugged.
+    pub unplugged: Option<(u64, u64)>,
+    /// Every `n`-th send stalls `ms` milliseconds (a slow consumer).
+    pub slow: Option<(u64, u64)>,
+}
+
+pub struct Faulty<L: Link> {
+    pub inner: L,
+    pub plan: FaultPlan,
+    sends: u64,
+    state: u64,
+    /// Set once the device was unplugged: the old handle stays dead until `reconnect`.
+    dead: bool,
+    /// Faults injected: write errors, unplugged sends, slow sends, reconnect attempts.
+    pub injected: [u64; 4],
+}
+
+impl<L: Link> Faulty<L> {
+    pub fn new(inner: L, plan: FaultPlan) -> Self {
+        let state = plan.seed | 1;
+        Faulty { inner, plan, sends: 0, state, dead: false, injected: [0; 4] }
+    }
+    fn unplugged(&self) -> bool {
+        self.plan.unplugged.is_some_and(|(a, b)| self.sends >= a && self.sends < b)
+    }
+}
+
+impl<L: Link> Link for Faulty<L> {
+    fn send(&mut self, rig: &Rig, pulses: &[u16], positions: &[i64]) -> Result<()> {
+        self.sends += 1;
+        self.state ^= self.state << 13;
+        self.state ^= self.state >> 7;
+        self.state ^= self.state << 17;
+        if self.unplugged() || self.dead {
+            self.dead = true;
+            self.injected[1] += 1;
+            bail!("device unplugged (injected)");
+        }
+        if let Some((n, ms)) = self.plan.slow {
+            if n > 0 && self.sends % n == 0 {
+                self.injected[2] += 1;
+                std::thread::sleep(Duration::from_millis(ms));
+            }
+        }
+        if (self.state >> 11) as f64 / (1u64 << 53) as f64 <= self.plan.error_rate {
+            self.injected[0] += 1;
+            bail!("write error (injected)");
+        }
+        self.inner.send(rig, pulses, positions)
+    }
+    fn name(&self) -> String {
+        format!("{} with injected faults", self.inner.name())
+    }
+    fn reconnect(&mut self) -> Result<()> {
+        self.injected[3] += 1;
+        if self.unplugged() {
+            bail!("still unplugged");
+        }
+        self.inner.reconnect()?;
+        self.dead = false;
+        Ok(())
+    }
+    fn finish(&mut self, rig: &Rig, out: &std::path::Path, pictures: bool) -> Result<Vec<std::path::PathBuf>> {
+        self.inner.finish(rig, out, pictures)
+    }
 }
 
 /// Servos of a rig sorted by channel, as (channel, pulse).
@@ -67,6 +149,8 @@ pub struct Serial<W: Write> {
     pub port: W,
     pub protocol: SerialProtocol,
     pub label: String,
+    /// Reopens the device after it was unplugged (`None`: the port cannot be reopened).
+    pub reopen: Option<Box<dyn FnMut() -> Result<W> + Send>>,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -87,6 +171,15 @@ impl<W: Write> Link for Serial<W> {
     }
     fn name(&self) -> String {
         self.label.clone()
+    }
+    fn reconnect(&mut self) -> Result<()> {
+        match &mut self.reopen {
+            Some(f) => {
+                self.port = f()?;
+                Ok(())
+            }
+            None => bail!("{} cannot be reopened", self.label),
+        }
     }
 }
 
@@ -177,6 +270,20 @@ impl Sim {
 }
 
 impl Link for Sim {
+    fn finish(&mut self, rig: &Rig, out: &std::path::Path, pictures: bool) -> Result<Vec<std::path::PathBuf>> {
+        let mut files = Vec::new();
+        let csv = out.join("servos.csv");
+        std::fs::write(&csv, self.csv(rig))?;
+        files.push(csv);
+        if pictures {
+            let limits: Vec<(f64, f64)> =
+                rig.servos.iter().map(|s| (s.min as f64 / 65536.0, s.max as f64 / 65536.0)).collect();
+            let png = out.join("servos.png");
+            std::fs::write(&png, crate::picture::servo_plot(rig.servos.len(), &limits, &self.log)?)?;
+            files.push(png);
+        }
+        Ok(files)
+    }
     fn send(&mut self, _rig: &Rig, _pulses: &[u16], positions: &[i64]) -> Result<()> {
         let k = 1.0 - (-self.dt_s / self.tau_s).exp();
         let cmd: Vec<f64> = positions.iter().map(|&p| p as f64 / 65536.0).collect();

@@ -52,6 +52,8 @@ pub struct StreamOptions {
     pub progress: bool,
     /// Fault injection: the producer stalls for this long before this frame (watchdog tests).
     pub producer_stall: Option<(usize, Duration)>,
+    /// Fault injection on the servo link.
+    pub link_faults: Option<servo::FaultPlan>,
 }
 
 impl Default for StreamOptions {
@@ -72,6 +74,7 @@ impl Default for StreamOptions {
             pictures: true,
             progress: true,
             producer_stall: None,
+            link_faults: None,
         }
     }
 }
@@ -85,6 +88,8 @@ pub struct ServoReport {
     /// Ticks driven towards home because no frame had arrived within the watchdog time.
     pub watchdog_ticks: u64,
     pub link_errors: u64,
+    /// Successful reopenings after consecutive failed sends.
+    pub reconnects: u64,
     /// Per servo: largest |position| step (deg per tick) and |velocity| step seen.
     pub max_step_deg: Vec<f64>,
     pub max_accel_step_deg: Vec<f64>,
@@ -151,7 +156,7 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
     };
     let names: Vec<String> = model.primers.iter().map(|p| p.name().to_string()).collect();
     let encode_file = |path: &Path| -> Result<Vec<f32>> {
-        let m = tedi_motion::load_clip_on(path, &skel).with_context(|| format!("{}", path.display()))?;
+        let m = tedi_motion::load_clip_on(path, &skel)?;
         Ok(features::encode(&skel, &m).0)
     };
     let primer_frames: Option<Vec<i16>> = match &opts.primer {
@@ -178,6 +183,9 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
     for g in &opts.guides {
         let (path, at) = split_at_frame(g, "guide")?;
         let raw = encode_file(Path::new(&path)).with_context(|| format!("guide {g}"))?;
+        if at >= opts.frames as u64 {
+            bail!("guide {g} starts at frame {at}, but the stream has only {} frames", opts.frames);
+        }
         guides.push((at, quantize_frames(&model, &raw)));
     }
     let trajectory = match &opts.trajectory {
@@ -187,6 +195,14 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
             let text = std::fs::read_to_string(&path).with_context(|| format!("reading trajectory {path}"))?;
             let points = tedi_motion::trajectory::read_trajectory_csv(&text)
                 .map_err(|e| anyhow::anyhow!("trajectory {path}: {e}"))?;
+            if at + points.len() as u64 > opts.frames as u64 {
+                bail!(
+                    "trajectory {path} covers frames {at}..{} but the stream has only {} frames (use --frames {} or a shorter path)",
+                    at + points.len() as u64,
+                    opts.frames,
+                    at + points.len() as u64
+                );
+            }
             let root = tedi_motion::trajectory::trajectory_root_channels(&points);
             // The root channels in the buffer format (normalised with the blob's statistics).
             let scale = (1u32 << model.dims.buffer_frac_bits) as f64;
@@ -358,26 +374,28 @@ fn drive_servos(
     report: &mut StreamReport,
     consume: &mut dyn FnMut(Produced, &mut StreamReport) -> Result<()>,
 ) -> Result<ServoReport> {
-    let mut sim = None;
-    let mut link: Box<dyn Link> = match spec {
-        LinkSpec::Sim => {
-            sim = Some(servo::Sim::new(rig));
-            Box::new(NullLink)
-        }
+    let link: Box<dyn Link> = match spec {
+        LinkSpec::Sim => Box::new(servo::Sim::new(rig)),
         LinkSpec::Maestro { path, device } => Box::new(servo::Serial {
             port: servo::open_serial(path, 115_200)?,
             protocol: servo::SerialProtocol::Maestro { device: *device },
             label: format!("maestro {path}"),
+            reopen: Some(reopen(path)),
         }),
         LinkSpec::Ssc32 { path } => Box::new(servo::Serial {
             port: servo::open_serial(path, 115_200)?,
             protocol: servo::SerialProtocol::Ssc32 { time_ms: 1000 / rig.update_hz },
             label: format!("ssc32 {path}"),
+            reopen: Some(reopen(path)),
         }),
         LinkSpec::Pca9685 { path, address } => {
             let i2c = linux_embedded_hal::I2cdev::new(path).with_context(|| format!("opening {path}"))?;
             Box::new(servo::Pca9685Link::new(i2c, *address, format!("pca9685 {path}@{address:#x}"))?)
         }
+    };
+    let mut link: Box<dyn Link> = match &opts.link_faults {
+        Some(plan) => Box::new(servo::Faulty::new(BoxedLink(link), plan.clone())),
+        None => link,
     };
     let realtime = opts.realtime || !matches!(spec, LinkSpec::Sim);
     let n = rig.servos.len();
@@ -400,6 +418,7 @@ fn drive_servos(
     let soft_start = rig.update_hz as u64;
     let mut tick: u64 = 0;
     let mut homing_ticks = 0u64;
+    let mut consecutive_errors = 0u32;
     loop {
         let stopping = stop.load(Ordering::Relaxed) || stream_done;
         let mut home = tick < soft_start || stopping;
@@ -432,12 +451,18 @@ fn drive_servos(
             }
         }
         driver.tick(rig, home, &mut pulses[..n], &mut pos[..n]);
-        let sent = match &mut sim {
-            Some(s) => s.send(rig, &pulses[..n], &pos[..n]),
-            None => link.send(rig, &pulses[..n], &pos[..n]),
-        };
-        if sent.is_err() {
-            out.link_errors += 1;
+        match link.send(rig, &pulses[..n], &pos[..n]) {
+            Ok(()) => consecutive_errors = 0,
+            Err(_) => {
+                out.link_errors += 1;
+                consecutive_errors += 1;
+                // Absolute targets: the next tick re-sends everything, so a lost write costs
+                // one tick. After 5 in a row (100 ms at 50 Hz) try to reopen the device.
+                if consecutive_errors >= 5 && link.reconnect().is_ok() {
+                    out.reconnects += 1;
+                    consecutive_errors = 0;
+                }
+            }
         }
         for i in 0..n {
             let step = pos[i] - prev[i];
@@ -470,28 +495,31 @@ fn drive_servos(
     out.homed_at_end = driver.at_home(rig);
     out.limit_hits = driver.stats.iter().take(n).map(|s| s.limit_hits).collect();
     out.pulse_clamps = driver.stats.iter().take(n).map(|s| s.pulse_clamps).collect();
-    if let Some(s) = &sim {
-        let csv = opts.out.join("servos.csv");
-        std::fs::write(&csv, s.csv(rig))?;
-        report.files.push(csv);
-        if opts.pictures {
-            let limits: Vec<(f64, f64)> =
-                rig.servos.iter().map(|s| (s.min as f64 / 65536.0, s.max as f64 / 65536.0)).collect();
-            let png = opts.out.join("servos.png");
-            std::fs::write(&png, crate::picture::servo_plot(n, &limits, &s.log)?)?;
-            report.files.push(png);
-        }
-    }
+    report.files.extend(link.finish(rig, &opts.out, opts.pictures)?);
     let _ = model;
     Ok(out)
 }
 
-struct NullLink;
-impl Link for NullLink {
-    fn send(&mut self, _: &Rig, _: &[u16], _: &[i64]) -> Result<()> {
-        Ok(())
+type SerialBox = Box<dyn serialport::SerialPort>;
+
+fn reopen(path: &str) -> Box<dyn FnMut() -> Result<SerialBox> + Send> {
+    let path = path.to_string();
+    Box::new(move || servo::open_serial(&path, 115_200))
+}
+
+/// A boxed link as a `Link` value (for wrapping in `Faulty`).
+struct BoxedLink(Box<dyn Link>);
+impl Link for BoxedLink {
+    fn send(&mut self, rig: &Rig, pulses: &[u16], positions: &[i64]) -> Result<()> {
+        self.0.send(rig, pulses, positions)
     }
     fn name(&self) -> String {
-        "sim".into()
+        self.0.name()
+    }
+    fn reconnect(&mut self) -> Result<()> {
+        self.0.reconnect()
+    }
+    fn finish(&mut self, rig: &Rig, out: &Path, pictures: bool) -> Result<Vec<PathBuf>> {
+        self.0.finish(rig, out, pictures)
     }
 }

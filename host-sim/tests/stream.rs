@@ -97,7 +97,7 @@ fn maestro_and_ssc32_bytes_through_a_pseudo_terminal() {
         (SerialProtocol::Ssc32 { time_ms: 20 }, ssc.into_bytes()),
     ] {
         let (mut master, slave) = serialport::TTYPort::pair().expect("pseudo-terminal");
-        let mut link = servo::Serial { port: slave, protocol, label: "pty".into() };
+        let mut link = servo::Serial { port: slave, protocol, label: "pty".into(), reopen: None };
         link.send(&rig, &pulses, &[0; 12]).unwrap();
         let mut got = vec![0u8; expected.len()];
         let t0 = Instant::now();
@@ -319,6 +319,40 @@ fn a_stalled_producer_sends_the_servos_home_and_the_stream_recovers() {
 }
 
 #[test]
+fn link_faults_are_counted_survived_and_recovered_from() {
+    let out = tmp("faults");
+    // Real time, 5 s: 5% random write errors, the device unplugged for sends 120..180 (1.2 s),
+    // every 40th send stalls 45 ms (longer than a 20 ms tick).
+    let plan = servo::FaultPlan { seed: 3, error_rate: 0.05, unplugged: Some((120, 180)), slow: Some((40, 45)) };
+    let opts = StreamOptions {
+        servo: Some("sim".into()),
+        realtime: true,
+        block: Some(4),
+        link_faults: Some(plan),
+        ..quiet(out.clone(), 150)
+    };
+    let r = run(&opts, &AtomicBool::new(false)).unwrap();
+    let s = r.servo.unwrap();
+    println!("{} ticks, {} link errors, {} reconnects", s.ticks, s.link_errors, s.reconnects);
+    assert_eq!(r.frames, 150, "the stream continued through the faults");
+    assert!(s.link_errors >= 60, "the unplugged window alone fails 60 sends: {}", s.link_errors);
+    assert!(s.reconnects >= 1, "reconnected after the device returned");
+    // The sim (behind the faults) kept receiving after the unplugged window and the servos
+    // reached home at the end.
+    let csv = std::fs::read_to_string(out.join("servos.csv")).unwrap();
+    assert!(csv.lines().count() as u64 > s.ticks - s.link_errors, "sends after the window reached the device");
+    assert!(s.homed_at_end);
+    // Files complete and gap-free.
+    let frames: Vec<u64> = std::fs::read_to_string(out.join("stream.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["frame"].as_u64().unwrap())
+        .collect();
+    assert_eq!(frames, (0..150).collect::<Vec<u64>>());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
 fn bad_rigs_and_arguments_are_named() {
     let blob = BlobBytes::Bundled;
     let model = blob.parse().unwrap();
@@ -337,6 +371,30 @@ fn bad_rigs_and_arguments_are_named() {
     let e = run(&StreamOptions { guides: vec!["x.bvh".into()], ..quiet(tmp("bad"), 10) }, &AtomicBool::new(false))
         .unwrap_err();
     assert!(e.to_string().contains("FILE@FRAME"), "{e}");
+    let dir = tmp("long-traj");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("p.csv"), (0..50).map(|t| format!("0,{}\n", t as f64 * 0.01)).collect::<String>()).unwrap();
+    let spec = format!("{}@20", dir.join("p.csv").display());
+    let e = run(&StreamOptions { trajectory: Some(spec), ..quiet(dir.join("o"), 40) }, &AtomicBool::new(false))
+        .unwrap_err();
+    assert!(e.to_string().contains("only 40 frames"), "{e}");
+    let clip = root().join("data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh");
+    let e = run(
+        &StreamOptions { guides: vec![format!("{}@500", clip.display())], ..quiet(dir.join("o"), 40) },
+        &AtomicBool::new(false),
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("only 40 frames"), "{e}");
+    // A guide from another skeleton (Hahne's 25 joints) is refused by the loader.
+    let hahne = root().join("data/fixtures/cmu/cmu_02_01_walk.bvh");
+    let e = run(
+        &StreamOptions { guides: vec![format!("{}@5", hahne.display())], ..quiet(dir.join("o"), 40) },
+        &AtomicBool::new(false),
+    )
+    .unwrap_err();
+    println!("guide from another skeleton: {e:#}");
+    assert!(format!("{e:#}").contains("guide"), "{e:#}");
+    let _ = std::fs::remove_dir_all(&dir);
     assert!(servo::parse_link("maestro").unwrap_err().to_string().contains("device path"));
     assert!(servo::parse_link("pca9685:/dev/i2c-1@0x99").is_err());
     assert!(servo::parse_link("telnet:x").unwrap_err().to_string().contains("unknown servo link"));
