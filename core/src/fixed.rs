@@ -102,6 +102,21 @@ impl Requant {
     }
 }
 
+/// `v` clamped to i16; a clamp adds one to `count` (saturating), so callers can report
+/// saturation per layer.
+#[inline]
+pub fn clamp_i16(v: i64, count: &mut u32) -> i16 {
+    if v > i16::MAX as i64 {
+        *count = count.saturating_add(1);
+        i16::MAX
+    } else if v < i16::MIN as i64 {
+        *count = count.saturating_add(1);
+        i16::MIN
+    } else {
+        v as i16
+    }
+}
+
 /// Integer square root: the largest `r` with `r * r <= n`.
 pub const fn isqrt_u64(n: u64) -> u64 {
     if n < 2 {
@@ -181,6 +196,11 @@ mod tests {
         assert_eq!(Requant { multiplier: i32::MAX, shift: -100 }.apply(i32::MAX), 0);
         assert_eq!(Requant { multiplier: i32::MAX, shift: 100 }.apply(-1), i64::MIN);
         assert_eq!(Requant { multiplier: i32::MAX, shift: i32::MIN }.apply(5), 0);
+        let mut n = u32::MAX - 1;
+        assert_eq!(clamp_i16(1 << 40, &mut n), i16::MAX);
+        assert_eq!(clamp_i16(-(1 << 40), &mut n), i16::MIN);
+        assert_eq!(n, u32::MAX, "the count saturates instead of wrapping");
+        assert_eq!(clamp_i16(-32768, &mut n), -32768);
     }
 
     #[test]

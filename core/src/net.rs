@@ -15,7 +15,7 @@
 //! - SiLU: [`SILU_Q10`] interpolated linearly in steps of 1/16 (error below 1 LSB + 2.5e-4).
 
 use crate::blob::{Affine, ConvLayer, Dims, Layer, Model, NormLayer, ScheduleView, MAX_CHANNELS, MAX_LAYERS};
-use crate::fixed::{isqrt_u64, round_shift};
+use crate::fixed::{clamp_i16, isqrt_u64, round_shift};
 use crate::tables::SILU_Q10;
 
 /// Per-layer saturation counts (values clamped to i16), indexed like `Model::layers`.
@@ -99,19 +99,6 @@ impl Regions {
         }
         let work = [take(work_len), take(work_len), take(work_len)];
         Regions { ring, x0_root, pending, concat, work, total: at }
-    }
-}
-
-#[inline]
-fn sat16(v: i64, sat: &mut u32) -> i16 {
-    if v > i16::MAX as i64 {
-        *sat += 1;
-        i16::MAX
-    } else if v < i16::MIN as i64 {
-        *sat += 1;
-        i16::MIN
-    } else {
-        v as i16
     }
 }
 
@@ -202,7 +189,7 @@ fn conv(arena: &mut [i16], x: View, y: View, c: &ConvLayer, skip: Skip, sat: &mu
                 Skip::Rescale(q, sx) => v += q.apply(arena.get(sx.row(t) + o).copied().unwrap_or(0) as i32),
                 Skip::Conv(s, sx) => v += s.requant(o).apply(conv_acc_one(arena, *sx, s, &ws, o, t)),
             }
-            let out = sat16(v, sat);
+            let out = clamp_i16(v, sat);
             if let Some(d) = arena.get_mut(y.row(t) + o) {
                 *d = out;
             }
@@ -236,11 +223,11 @@ fn group_norm_silu(arena: &mut [i16], x: View, y: View, n: &NormLayer, affine: &
             let (rx, ry) = (x.row(t), y.row(t));
             for c in c0..c1 {
                 let xv = arena.get(rx + c).copied().unwrap_or(0) as i64;
-                let z = sat16(round_shift((count * xv - s) * recip, shift), sat);
+                let z = clamp_i16(round_shift((count * xv - s) * recip, shift), sat);
                 let i = if film { t * n.channels + c } else { c };
                 let a = affine.scale.get(i) as i32;
                 let h = affine.scale_requant.apply(z as i32 * a) + affine.shift.get(i) as i64;
-                let out = silu_q10(sat16(h, sat));
+                let out = silu_q10(clamp_i16(h, sat));
                 if let Some(dst) = arena.get_mut(ry + c) {
                     *dst = out;
                 }
@@ -422,7 +409,7 @@ pub fn forward(
                 widen(c, o, &mut w);
                 let r = c.requant(o);
                 for dt in 0..n {
-                    let v = sat16(r.apply(conv_acc_one(arena, y, c, &w, o, t0 + dt)), &mut sat);
+                    let v = clamp_i16(r.apply(conv_acc_one(arena, y, c, &w, o, t0 + dt)), &mut sat);
                     if let Some(slot) = tile.get_mut(dt * cout + o) {
                         *slot = v;
                     }

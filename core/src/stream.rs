@@ -14,7 +14,7 @@
 
 use crate::blob::{Model, ScheduleView};
 use crate::error::Error;
-use crate::fixed::{round_shift, Requant};
+use crate::fixed::{clamp_i16, round_shift, Requant};
 use crate::net::{forward, Regions, Stats};
 use crate::noise::{Gaussian, NOISE_FRAC_BITS};
 
@@ -70,19 +70,6 @@ pub struct Streamer<'m, 'a, 'r, 'g> {
 #[inline]
 fn q30(c: i32, v: i32) -> i64 {
     c as i64 * v as i64
-}
-
-#[inline]
-fn sat16(v: i64, sat: &mut u32) -> i16 {
-    if v > i16::MAX as i64 {
-        *sat = sat.saturating_add(1);
-        i16::MAX
-    } else if v < i16::MIN as i64 {
-        *sat = sat.saturating_add(1);
-        i16::MIN
-    } else {
-        v as i16
-    }
 }
 
 impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
@@ -145,7 +132,7 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
                 let e = s.noise.next_q12();
                 let v = round_shift(q30(a, x as i32) + q30(n, e as i32), 30);
                 if let Some(dst) = s.arena.get_mut(i) {
-                    *dst = sat16(v, &mut sat);
+                    *dst = clamp_i16(v, &mut sat);
                 }
             }
         }
@@ -238,7 +225,7 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
                 let e = if sg != 0 { noise.next_q12() } else { 0 };
                 if let Some(xt) = arena.get_mut(row + ch) {
                     let v = round_shift(q30(c0, x0v as i32) + q30(ct, *xt as i32) + q30(sg, e as i32), 30);
-                    *xt = sat16(v, &mut sat);
+                    *xt = clamp_i16(v, &mut sat);
                 }
             }
         });
@@ -279,7 +266,7 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
                     e << (frac - NOISE_FRAC_BITS)
                 };
                 if let Some(x) = self.arena.get_mut(row + ch) {
-                    *x = sat16(v, &mut sat);
+                    *x = clamp_i16(v, &mut sat);
                 }
             }
         }
@@ -332,7 +319,7 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
                         let e = self.noise.next_q12();
                         let x = g.frames.get(src + ch).copied().unwrap_or(0);
                         if let Some(dst) = self.arena.get_mut(row + ch) {
-                            *dst = sat16(round_shift(q30(sa, x as i32) + q30(sn, e as i32), 30), &mut sat);
+                            *dst = clamp_i16(round_shift(q30(sa, x as i32) + q30(sn, e as i32), 30), &mut sat);
                         }
                     }
                 }
@@ -362,7 +349,7 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
                             let dz = rz.apply(target(2) - pz).clamp(i32::MIN as i64, i32::MAX as i64) as i32;
                             for (off, d) in [(0, dx), (2, dz)] {
                                 if let Some(v) = self.arena.get_mut(row + vel + 3 * jj + off) {
-                                    *v = sat16(*v as i64 + round_shift(q30(sa, d), 30), &mut sat);
+                                    *v = clamp_i16(*v as i64 + round_shift(q30(sa, d), 30), &mut sat);
                                 }
                             }
                         }
@@ -370,7 +357,7 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
                     for ch in 0..3 {
                         let e = self.noise.next_q12();
                         if let Some(dst) = self.arena.get_mut(row + ch) {
-                            *dst = sat16(round_shift(q30(sa, target(ch)) + q30(sn, e as i32), 30), &mut sat);
+                            *dst = clamp_i16(round_shift(q30(sa, target(ch)) + q30(sn, e as i32), 30), &mut sat);
                         }
                     }
                 }

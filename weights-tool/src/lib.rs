@@ -1,5 +1,6 @@
 //! Library side of `tedi-weights`: config, diffusion schedule, the burn model, losses, training.
 
+pub mod bench;
 pub mod bundle;
 pub mod config;
 pub mod diffusion;

@@ -92,6 +92,16 @@ enum Command {
         #[arg(long, default_value_t = 260)]
         channels: usize,
     },
+    /// Performance side by side: core vs burn per pass, MACs per frame for TEDi, the
+    /// outpainting baseline and the paper's configuration, cost against window size.
+    Bench {
+        #[arg(long, default_value = "models/default")]
+        model: PathBuf,
+        #[arg(long, default_value = "models/default/model.tedi")]
+        blob: PathBuf,
+        #[arg(long, default_value_t = 40)]
+        passes: usize,
+    },
     /// Quantise a model folder into the core's weight blob (int8 weights, i16 activations).
     Quantize {
         #[arg(long)]
@@ -325,6 +335,7 @@ fn run(cli: Cli) -> Result<()> {
             tedi_weights::train::train(&cfg, &ds, &opts)?;
             println!("training done");
         }
+        Command::Bench { model, blob, passes } => print!("{}", tedi_weights::bench::run(&model, &blob, passes)?),
         Command::Inspect { blob: Some(blob), .. } => {
             let bytes = std::fs::read(&blob).with_context(|| format!("reading {}", blob.display()))?;
             print!("{}", tedi_weights::quantize::describe_blob(&bytes).with_context(|| blob.display().to_string())?);
