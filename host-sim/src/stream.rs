@@ -308,7 +308,7 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
         };
         match (&link_spec, &rig) {
             (Some(spec), Some(rig)) => {
-                let r = drive_servos(spec, rig, opts, fps, &rx, stop, &model, &mut report, &mut consume)?;
+                let r = drive_servos(spec, rig, opts, fps, &rx, stop, &mut report, &mut consume)?;
                 report.servo = Some(r);
             }
             _ => {
@@ -370,7 +370,6 @@ fn drive_servos(
     fps: f64,
     rx: &mpsc::Receiver<Produced>,
     stop: &AtomicBool,
-    model: &tedi_core::blob::Model,
     report: &mut StreamReport,
     consume: &mut dyn FnMut(Produced, &mut StreamReport) -> Result<()>,
 ) -> Result<ServoReport> {
@@ -496,7 +495,6 @@ fn drive_servos(
     out.limit_hits = driver.stats.iter().take(n).map(|s| s.limit_hits).collect();
     out.pulse_clamps = driver.stats.iter().take(n).map(|s| s.pulse_clamps).collect();
     report.files.extend(link.finish(rig, &opts.out, opts.pictures)?);
-    let _ = model;
     Ok(out)
 }
 

@@ -383,7 +383,6 @@ impl Cx<'_> {
             FLayer::Norm(_) => panic!("layer {is} is not a skip"),
         }
         // The block output is the sum: its range is recorded at the second conv.
-        self.walk.max[i2] = 0.0_f64.max(self.walk.max[i2]);
         let m = y.v.iter().fold(0f64, |m, v| m.max(v.abs()));
         self.walk.max[i2] = self.walk.max[i2].max(m);
         y.s = vec![self.out_scale(i2); y.ch];
@@ -576,11 +575,9 @@ pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
         let ins = &qwalk.in_scales[i];
         match (&net.layers[i], e) {
             (FLayer::Conv(c), Expected::Conv { .. }) => {
-                // Output scale: the layer's own, or the block sum's for a second conv (same
-                // index), or the buffer format for the last layer.
+                // Output scale: the layer's own (for a block's second conv that is the block
+                // sum's, recorded at its index), or the buffer format for the last layer.
                 let s_out = if i + 1 == plan.count { s_buf } else { scales[i] };
-                let s_out =
-                    if let Some((Expected::Skip { .. }, _)) = plan.layers.get(i + 1) { scales[i] } else { s_out };
                 w.conv(i, c, ins, s_out)?;
             }
             (FLayer::Conv(c), Expected::Skip { .. }) => w.conv(i, c, ins, scales[i - 1])?,
