@@ -154,6 +154,47 @@ fn pca9685_register_writes_on_a_mock_bus() {
     assert_eq!(bus.writes.iter().filter(|(_, w)| w.len() == 5).count(), 16);
 }
 
+/// An I2C bus whose device stops acknowledging while `nak` is set.
+struct NakI2c {
+    nak: std::rc::Rc<std::cell::Cell<bool>>,
+    writes: usize,
+}
+
+impl embedded_hal::i2c::ErrorType for NakI2c {
+    type Error = embedded_hal::i2c::ErrorKind;
+}
+
+impl embedded_hal::i2c::I2c for NakI2c {
+    fn transaction(&mut self, _: u8, ops: &mut [embedded_hal::i2c::Operation<'_>]) -> Result<(), Self::Error> {
+        if self.nak.get() {
+            return Err(embedded_hal::i2c::ErrorKind::NoAcknowledge(embedded_hal::i2c::NoAcknowledgeSource::Address));
+        }
+        for op in ops {
+            match op {
+                embedded_hal::i2c::Operation::Write(_) => self.writes += 1,
+                embedded_hal::i2c::Operation::Read(b) => b.fill(0),
+            }
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn pca9685_naks_are_errors_and_the_link_recovers() {
+    let (rig, _) = rig(FULL_BODY_RIG, &BlobBytes::Bundled);
+    let nak = std::rc::Rc::new(std::cell::Cell::new(false));
+    let mut link = servo::Pca9685Link::new(NakI2c { nak: nak.clone(), writes: 0 }, 0x40, "nak".into()).unwrap();
+    let pulses = vec![6000u16; 16];
+    link.send(&rig, &pulses, &[0; 16]).unwrap();
+    nak.set(true);
+    let e = link.send(&rig, &pulses, &[0; 16]).unwrap_err();
+    assert!(format!("{e:#}").contains("PCA9685 write"), "{e:#}");
+    assert!(format!("{e:#}").contains("NoAcknowledge"), "{e:#}");
+    nak.set(false);
+    link.send(&rig, &pulses, &[0; 16]).unwrap();
+    assert_eq!(link.dev.destroy().writes, 3 + 2 * 16, "init writes plus two full updates");
+}
+
 #[test]
 fn ten_simulated_minutes_at_50_hz_stay_inside_every_limit() {
     let out = tmp("soak");
