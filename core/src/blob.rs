@@ -183,6 +183,12 @@ pub struct ScheduleView<'a> {
     pub film: Vec<Affine<'a>, MAX_FILM>,
 }
 
+/// A fixed-size NUL-padded name field as text (non-UTF-8 names read as empty).
+fn nul_trimmed(field: &[u8]) -> &str {
+    let end = field.iter().position(|&b| b == 0).unwrap_or(field.len());
+    field.get(..end).and_then(|n| core::str::from_utf8(n).ok()).unwrap_or("")
+}
+
 #[derive(Clone, Copy, Debug)]
 pub struct PrimerView<'a> {
     pub name: &'a [u8],
@@ -192,8 +198,7 @@ pub struct PrimerView<'a> {
 impl PrimerView<'_> {
     /// The name without NUL padding (non-UTF-8 names read as empty).
     pub fn name(&self) -> &str {
-        let end = self.name.iter().position(|&b| b == 0).unwrap_or(self.name.len());
-        self.name.get(..end).and_then(|n| core::str::from_utf8(n).ok()).unwrap_or("")
+        nul_trimmed(self.name)
     }
 }
 
@@ -207,8 +212,7 @@ pub struct JointView<'a> {
 
 impl JointView<'_> {
     pub fn name(&self) -> &str {
-        let end = self.name.iter().position(|&b| b == 0).unwrap_or(self.name.len());
-        self.name.get(..end).and_then(|n| core::str::from_utf8(n).ok()).unwrap_or("")
+        nul_trimmed(self.name)
     }
 }
 

@@ -4,8 +4,7 @@
 use crate::Board;
 use tedi_core::rig::Rig;
 
-/// PCA9685 prescale for 50 Hz from its 25 MHz oscillator: round(25e6 / (4096 * 50)) - 1.
-pub const PRESCALE: u8 = 121;
+pub use tedi_core::rig::{pca9685_counts as counts, PCA9685_PRESCALE as PRESCALE};
 
 pub struct Pca9685Board<I2C> {
     pub dev: pwm_pca9685::Pca9685<I2C>,
@@ -20,12 +19,6 @@ impl<I2C: embedded_hal::i2c::I2c> Pca9685Board<I2C> {
         dev.enable()?;
         Ok(Pca9685Board { dev })
     }
-}
-
-/// Off count (of 4096) for a pulse in quarter-microseconds: one count is 122 / 25 MHz.
-pub fn counts(quarter_us: u16) -> u16 {
-    let q = quarter_us as u32;
-    ((q * 25 + 2 * (PRESCALE as u32 + 1)) / (4 * (PRESCALE as u32 + 1))).min(4095) as u16
 }
 
 impl<I2C: embedded_hal::i2c::I2c> Board for Pca9685Board<I2C> {

@@ -97,18 +97,18 @@ pub fn to_motion_frame(pose: &tedi_core::decode::Pose, motion: &mut Motion) {
     }
 }
 
-/// Normalised float frames (a primer, a guide) in the blob's buffer format.
+/// A raw (denormalised) value of channel `ch` in the blob's buffer format: normalised with
+/// the blob's statistics, then i16 with its fraction bits.
+pub fn to_buffer(model: &Model, ch: usize, raw: f64) -> i16 {
+    let scale = (1u32 << model.dims.buffer_frac_bits) as f64;
+    let mean = model.mean.get(ch) as f64 / 65536.0;
+    let std = model.std.get(ch) as f64 / 65536.0;
+    let x = if std > 0.0 { (raw - mean) / std } else { 0.0 };
+    (x * scale).round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
+}
+
+/// Raw feature frames (a primer, a guide; frame-major) in the blob's buffer format.
 pub fn quantize_frames(model: &Model, raw: &[f32]) -> Vec<i16> {
     let c = model.dims.channels;
-    let scale = (1u32 << model.dims.buffer_frac_bits) as f64;
-    raw.iter()
-        .enumerate()
-        .map(|(i, &v)| {
-            let ch = i % c;
-            let mean = model.mean.get(ch) as f64 / 65536.0;
-            let std = model.std.get(ch) as f64 / 65536.0;
-            let x = if std > 0.0 { (v as f64 - mean) / std } else { 0.0 };
-            (x * scale).round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
-        })
-        .collect()
+    raw.iter().enumerate().map(|(i, &v)| to_buffer(model, i % c, v as f64)).collect()
 }

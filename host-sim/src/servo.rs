@@ -188,15 +188,7 @@ pub fn open_serial(path: &str, baud: u32) -> Result<Box<dyn serialport::SerialPo
     serialport::new(path, baud).timeout(Duration::from_millis(100)).open().with_context(|| format!("opening {path}"))
 }
 
-/// PCA9685 prescale for 50 Hz from its 25 MHz oscillator: round(25e6 / (4096 * 50)) - 1.
-pub const PCA9685_PRESCALE: u8 = 121;
-
-/// Off count (of 4096) for a pulse in quarter-microseconds at [`PCA9685_PRESCALE`].
-pub fn pca9685_counts(quarter_us: u16) -> u16 {
-    // One count lasts (prescale + 1) / 25 MHz = 4.88 us.
-    let us = quarter_us as u64;
-    ((us * 25 + 2 * (PCA9685_PRESCALE as u64 + 1)) / (4 * (PCA9685_PRESCALE as u64 + 1))).min(4095) as u16
-}
+pub use tedi_core::rig::{pca9685_counts, PCA9685_PRESCALE};
 
 pub struct Pca9685Link<I2C: embedded_hal::i2c::I2c> {
     pub dev: pwm_pca9685::Pca9685<I2C>,

@@ -7,7 +7,7 @@
 //! rig's update rate. A stalled producer (no frame within the rig's watchdog time) sends the
 //! servos home; on Ctrl-C the servos move home within their limits before the program exits.
 
-use crate::model::{quantize_frames, skeleton, to_motion_frame, BlobBytes};
+use crate::model::{quantize_frames, skeleton, to_buffer, to_motion_frame, BlobBytes};
 use crate::servo::{self, Link, LinkSpec};
 use anyhow::{bail, Context, Result};
 use std::io::{BufWriter, Write};
@@ -204,17 +204,8 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
                 );
             }
             let root = tedi_motion::trajectory::trajectory_root_channels(&points);
-            // The root channels in the buffer format (normalised with the blob's statistics).
-            let scale = (1u32 << model.dims.buffer_frac_bits) as f64;
-            let q: Vec<i16> = root
-                .iter()
-                .flat_map(|r| {
-                    (0..3).map(|ch| {
-                        let (m, s) = (model.mean.get(ch) as f64 / 65536.0, model.std.get(ch) as f64 / 65536.0);
-                        ((r[ch] - m) / s * scale).round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
-                    })
-                })
-                .collect();
+            // The root channels in the buffer format.
+            let q: Vec<i16> = root.iter().flat_map(|r| (0..3).map(|ch| to_buffer(&model, ch, r[ch]))).collect();
             Some((at, q))
         }
     };
