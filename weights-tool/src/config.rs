@@ -45,6 +45,18 @@ pub struct DiffusionConfig {
     pub cosine_s: f64,
     /// Probability of the i.i.d. random level vector (else a ramp from `inference`).
     pub p_random: f64,
+    /// `per_frame` (TEDi) or `window`: one level for the whole window, the ordinary
+    /// diffusion model that the outpainting baseline of the benchmarks uses.
+    #[serde(default)]
+    pub levels_per: LevelsPer,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LevelsPer {
+    #[default]
+    PerFrame,
+    Window,
 }
 
 /// A motion buffer: `history` clean frames (level 0) followed by `slots` noisy blocks of

@@ -1,7 +1,7 @@
 //! Cosine variance schedule, per-frame level vectors, forward noising and the DDPM posterior
 //! between any two levels (respacing).
 
-use crate::config::{Config, InferenceSchedule};
+use crate::config::{Config, InferenceSchedule, LevelsPer};
 use rand::Rng;
 
 /// `alpha_bar[t]` for t = 0..=levels, with `alpha_bar[0] = 1` (clean).
@@ -42,10 +42,15 @@ impl Schedule {
 }
 
 /// The level vector of one training window: i.i.d. uniform levels in 0..=T with probability
-/// `p_random`, else the ramp of a uniformly chosen inference schedule.
+/// `p_random`, else the ramp of a uniformly chosen inference schedule. With
+/// `levels_per: window`, one level in 1..=T for every frame (ordinary DDPM training).
 pub fn training_levels<R: Rng>(config: &Config, rng: &mut R) -> Vec<usize> {
     let t = config.diffusion.levels;
     let k = config.model.window;
+    if config.diffusion.levels_per == LevelsPer::Window {
+        let level = rng.random_range(1..=t);
+        return vec![level; k];
+    }
     if rng.random::<f64>() < config.diffusion.p_random {
         (0..k).map(|_| rng.random_range(0..=t)).collect()
     } else {
@@ -92,5 +97,23 @@ mod tests {
             assert!((c0 * x0 + ct * xt - s.alpha_bar[u].sqrt() * x0).abs() < 1e-12);
         }
         assert_eq!(s.posterior(5, 0).2, 0.0);
+    }
+
+    #[test]
+    fn window_mode_gives_one_noisy_level_per_window() {
+        use rand::SeedableRng;
+        let mut config: Config =
+            serde_json::from_str(include_str!("../../models/default/config.json")).expect("config");
+        config.diffusion.levels_per = LevelsPer::Window;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let mut seen = std::collections::BTreeSet::new();
+        for _ in 0..2000 {
+            let v = training_levels(&config, &mut rng);
+            assert_eq!(v.len(), config.model.window);
+            assert!(v.iter().all(|&l| l == v[0] && (1..=config.diffusion.levels).contains(&l)));
+            seen.insert(v[0]);
+        }
+        // Every level is drawn (2,000 draws over 64 levels miss one with probability ~1e-12).
+        assert_eq!(seen.len(), config.diffusion.levels);
     }
 }

@@ -29,7 +29,7 @@ fn tiny_config(steps: usize) -> Config {
             in_kernel: 1,
             out_kernel: 3,
         },
-        diffusion: DiffusionConfig { levels: 16, cosine_s: 0.008, p_random: 0.6667 },
+        diffusion: DiffusionConfig { levels: 16, cosine_s: 0.008, p_random: 0.6667, levels_per: Default::default() },
         inference: vec![
             InferenceSchedule { history: 0, slots: 16, block: 1 },
             InferenceSchedule { history: 4, slots: 6, block: 2 },
