@@ -43,7 +43,7 @@ fn time_float(b: &Bundle, schedule: usize, passes: usize) -> Result<f64> {
 }
 
 /// Conv MACs per pass of a network built from `cfg` for `channels` feature channels.
-fn conv_macs_of(cfg: &ModelConfig, channels: usize) -> u64 {
+pub fn conv_macs_of(cfg: &ModelConfig, channels: usize) -> u64 {
     let model = Tedi::new(cfg, channels, &Device::flex());
     macs(&model, cfg.window).conv
 }

@@ -4,6 +4,7 @@
 
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 use serde::Serialize;
+use tedi_motion::dataset::{Dataset, Split};
 use tedi_motion::features::{self, RootStart};
 use tedi_motion::math::Vec3;
 use tedi_motion::Skeleton;
@@ -216,6 +217,141 @@ pub fn diversity(skel: &Skeleton, rollouts: &[Vec<f32>], from: usize, to: usize)
         }
     }
     sum / n.max(1) as f64
+}
+
+/// Per-frame jerk magnitude, mean over joints (m/s^3), from the stencil over frames
+/// t-1..t+2; entry t exists for t in 1..n-2 and is stored at index t - 1.
+pub fn frame_jerk(skel: &Skeleton, decoded: &Decoded, fps: f64) -> Vec<f64> {
+    let (world, _) = world_positions(skel, &decoded.motion);
+    let n = world.len();
+    (1..n.saturating_sub(2))
+        .map(|t| {
+            let j = world[t].len().max(1) as f64;
+            world[t]
+                .iter()
+                .enumerate()
+                .map(|(k, _)| {
+                    (world[t + 2][k] - world[t + 1][k].scale(3.0) + world[t][k].scale(3.0) - world[t - 1][k]).length()
+                })
+                .sum::<f64>()
+                * fps
+                * fps
+                * fps
+                / j
+        })
+        .collect()
+}
+
+/// Several clips' statistics pooled, weighted by frames.
+pub fn pooled(stats: &[(MotionStats, usize)]) -> MotionStats {
+    let total: usize = stats.iter().map(|s| s.1).sum::<usize>().max(1);
+    let w = |f: &dyn Fn(&MotionStats) -> f64| stats.iter().map(|(s, n)| f(s) * *n as f64).sum::<f64>() / total as f64;
+    MotionStats {
+        frames: total,
+        running_variance: stats.iter().flat_map(|s| s.0.running_variance.clone()).collect(),
+        mean_running_variance: w(&|s| s.mean_running_variance),
+        skating_mps: w(&|s| s.skating_mps),
+        contact_fraction: w(&|s| s.contact_fraction),
+        accel_mean: w(&|s| s.accel_mean),
+        accel_max: stats.iter().map(|s| s.0.accel_max).fold(0.0, f64::max),
+        jerk_mean: w(&|s| s.jerk_mean),
+        jerk_max: stats.iter().map(|s| s.0.jerk_max).fold(0.0, f64::max),
+    }
+}
+
+/// The lowest mean over 500-frame blocks (50 windows at stride 10), skipping the first
+/// `skip` blocks.
+fn lowest_block(running: &[f64], skip: usize) -> f64 {
+    running
+        .chunks(50)
+        .skip(skip)
+        .filter(|b| b.len() == 50)
+        .map(|b| b.iter().sum::<f64>() / 50.0)
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// The validation data as the reference every generated motion is scored against.
+pub struct Reference {
+    pub data: MotionStats,
+    pub windows: Vec<Vec<f64>>,
+    /// The data's own lowest 500-frame block and lowest window (5 clips pooled, so blocks
+    /// span clip ends).
+    pub block_min: f64,
+    pub min: f64,
+    /// Training-split windows against the validation windows.
+    pub frechet_train_val: f64,
+    pub clips: usize,
+}
+
+impl Reference {
+    pub fn new(ds: &Dataset, skel: &Skeleton, fps: f64) -> Reference {
+        let val: Vec<_> = ds.header.clips.iter().filter(|c| c.split == Split::Val).collect();
+        let decoded: Vec<Decoded> = val.iter().map(|c| Decoded::new(skel, ds.clip_features(c), fps)).collect();
+        let stats: Vec<(MotionStats, usize)> = val
+            .iter()
+            .zip(&decoded)
+            .map(|(c, d)| (motion_stats(skel, ds.clip_features(c), d, fps), c.frames))
+            .collect();
+        let data = pooled(&stats);
+        let windows: Vec<Vec<f64>> = decoded.iter().flat_map(|d| window_features(skel, d, fps)).collect();
+        let train_windows: Vec<Vec<f64>> = ds
+            .header
+            .clips
+            .iter()
+            .filter(|c| c.split == Split::Train)
+            .flat_map(|c| window_features(skel, &Decoded::new(skel, ds.clip_features(c), fps), fps))
+            .collect();
+        Reference {
+            block_min: lowest_block(&data.running_variance, 0),
+            min: data.running_variance.iter().copied().fold(f64::INFINITY, f64::min),
+            frechet_train_val: frechet(&train_windows, &windows),
+            clips: val.len(),
+            windows,
+            data,
+        }
+    }
+}
+
+/// Every metric of one long rollout (raw features) against the reference.
+#[derive(Clone, Debug, Serialize)]
+pub struct Score {
+    pub stats: MotionStats,
+    pub min_running_variance_after_500: f64,
+    pub min_ratio_to_data: f64,
+    /// Paper Fig. 6 form: running variance averaged over 500-frame blocks, the lowest block
+    /// after frame 500, over the data's mean.
+    pub min_500_block_ratio_to_data: f64,
+    pub skating_ratio_to_data: f64,
+    pub diversity_m: f64,
+    pub frechet: f64,
+    pub frames_per_second: f64,
+}
+
+/// Scores `raw`; `diversity_rollouts` are 400-frame rollouts from one primer (frames 300-400
+/// are compared).
+pub fn score(
+    skel: &Skeleton,
+    raw: &[f32],
+    diversity_rollouts: &[Vec<f32>],
+    reference: &Reference,
+    fps: f64,
+    frames_per_second: f64,
+) -> Score {
+    let decoded = Decoded::new(skel, raw, fps);
+    let stats = motion_stats(skel, raw, &decoded, fps);
+    // Windows start every 10 frames: index 50 is frame 500.
+    let min_after = stats.running_variance.iter().skip(50).copied().fold(f64::INFINITY, f64::min);
+    let data_mean = reference.data.mean_running_variance.max(1e-12);
+    Score {
+        min_running_variance_after_500: min_after,
+        min_ratio_to_data: min_after / data_mean,
+        min_500_block_ratio_to_data: lowest_block(&stats.running_variance, 1) / data_mean,
+        skating_ratio_to_data: stats.skating_mps / reference.data.skating_mps.max(1e-12),
+        diversity_m: diversity(skel, diversity_rollouts, 300, 400),
+        frechet: frechet(&window_features(skel, &decoded, fps), &reference.windows),
+        frames_per_second,
+        stats,
+    }
 }
 
 #[cfg(test)]

@@ -2,12 +2,14 @@
 
 pub mod bench;
 pub mod bundle;
+pub mod compare;
 pub mod config;
 pub mod diffusion;
 pub mod eval;
 pub mod inspect;
 pub mod losses;
 pub mod model;
+pub mod outpaint;
 pub mod plot;
 pub mod quantize;
 pub mod report;

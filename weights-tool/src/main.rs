@@ -179,6 +179,28 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// Every benchmark variant side by side (TEDi schedules, ramp-only ablation, quantised
+    /// core, outpainting baseline) with the metrics of `eval`, seam jerk and latency plots.
+    Compare {
+        #[arg(long)]
+        model: PathBuf,
+        #[arg(long)]
+        ramp_only: Option<PathBuf>,
+        #[arg(long)]
+        window: Option<PathBuf>,
+        #[arg(long)]
+        blob: Option<PathBuf>,
+        #[arg(long)]
+        dataset: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 5000)]
+        frames: usize,
+        #[arg(long, default_value_t = 4)]
+        rollouts: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Histogram of contact-point speeds at 30 fps (to tune the contact threshold).
     ContactStats {
         inputs: Vec<PathBuf>,
@@ -384,6 +406,20 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Eval { model, dataset, out, frames, rollouts, seed } => {
             tedi_weights::report::eval(&model, &dataset, &out, frames, rollouts, seed)?;
+        }
+        Command::Compare { model, ramp_only, window, blob, dataset, out, frames, rollouts, seed } => {
+            let req = tedi_weights::compare::CompareRequest {
+                model,
+                ramp_only,
+                window,
+                blob,
+                dataset,
+                out,
+                frames,
+                rollouts,
+                seed,
+            };
+            tedi_weights::compare::compare(&req)?;
         }
         Command::ContactStats { inputs, every } => {
             let files = collect_files(&inputs, every)?;

@@ -1,7 +1,7 @@
 //! The model-level commands: export a run as a model folder, sample, evaluate.
 
 use crate::bundle::{Bundle, Meta};
-use crate::eval::{self, MotionStats};
+use crate::eval;
 use crate::plot::{line_plot, Series};
 use crate::sampler::{Guide, Sampler, Trajectory};
 use anyhow::{bail, Context, Result};
@@ -188,35 +188,11 @@ pub fn sample(model: &Path, req: &SampleRequest, out: &Path, png: Option<&Path>)
     Ok(())
 }
 
-fn pooled(stats: &[(MotionStats, usize)]) -> MotionStats {
-    let total: usize = stats.iter().map(|s| s.1).sum::<usize>().max(1);
-    let w = |f: &dyn Fn(&MotionStats) -> f64| stats.iter().map(|(s, n)| f(s) * *n as f64).sum::<f64>() / total as f64;
-    MotionStats {
-        frames: total,
-        running_variance: stats.iter().flat_map(|s| s.0.running_variance.clone()).collect(),
-        mean_running_variance: w(&|s| s.mean_running_variance),
-        skating_mps: w(&|s| s.skating_mps),
-        contact_fraction: w(&|s| s.contact_fraction),
-        accel_mean: w(&|s| s.accel_mean),
-        accel_max: stats.iter().map(|s| s.0.accel_max).fold(0.0, f64::max),
-        jerk_mean: w(&|s| s.jerk_mean),
-        jerk_max: stats.iter().map(|s| s.0.jerk_max).fold(0.0, f64::max),
-    }
-}
-
 #[derive(serde::Serialize)]
 struct ScheduleReport {
     schedule: crate::config::InferenceSchedule,
-    stats: MotionStats,
-    min_running_variance_after_500: f64,
-    min_ratio_to_data: f64,
-    /// Paper Fig. 6 form: running variance averaged over 500-frame blocks, the lowest block
-    /// after frame 500, over the data's mean.
-    min_500_block_ratio_to_data: f64,
-    skating_ratio_to_data: f64,
-    diversity_m: f64,
-    frechet: f64,
-    frames_per_second: f64,
+    #[serde(flatten)]
+    score: eval::Score,
 }
 
 pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: usize, seed: u64) -> Result<()> {
@@ -225,17 +201,8 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
     let skel = &b.meta.skeleton;
     let fps = b.meta.fps;
     std::fs::create_dir_all(out)?;
-    // Data reference: every validation clip.
-    let val: Vec<&tedi_motion::dataset::ClipEntry> = ds.header.clips.iter().filter(|c| c.split == Split::Val).collect();
-    let val_decoded: Vec<eval::Decoded> =
-        val.iter().map(|c| eval::Decoded::new(skel, ds.clip_features(c), fps)).collect();
-    let data_stats: Vec<(MotionStats, usize)> = val
-        .iter()
-        .zip(&val_decoded)
-        .map(|(c, d)| (eval::motion_stats(skel, ds.clip_features(c), d, fps), c.frames))
-        .collect();
-    let data = pooled(&data_stats);
-    let data_windows: Vec<Vec<f64>> = val_decoded.iter().flat_map(|d| eval::window_features(skel, d, fps)).collect();
+    let reference = eval::Reference::new(&ds, skel, fps);
+    let data = &reference.data;
     let primer_name = b.primer_names().first().cloned().ok_or_else(|| anyhow::anyhow!("no primers"))?;
     let primer = b.primer(&primer_name)?;
     let mut reports = Vec::new();
@@ -244,63 +211,24 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
         let t0 = std::time::Instant::now();
         let raw = rollout(&b, &primer, si, seed, frames, Vec::new(), None)?;
         let fps_achieved = frames as f64 / t0.elapsed().as_secs_f64();
-        let decoded = eval::Decoded::new(skel, &raw, fps);
-        let stats = eval::motion_stats(skel, &raw, &decoded, fps);
-        // Windows start every 10 frames: index 50 is frame 500.
-        let min_after = stats.running_variance.iter().skip(50).copied().fold(f64::INFINITY, f64::min);
-        let block_min = stats
-            .running_variance
-            .chunks(50)
-            .skip(1)
-            .filter(|b| b.len() == 50)
-            .map(|b| b.iter().sum::<f64>() / 50.0)
-            .fold(f64::INFINITY, f64::min);
-        let gen_windows = eval::window_features(skel, &decoded, fps);
-        let frechet = eval::frechet(&gen_windows, &data_windows);
         let div_rollouts: Vec<Vec<f32>> = (0..rollouts as u64)
             .map(|r| rollout(&b, &primer, si, seed + 1000 + r, 400, Vec::new(), None))
             .collect::<Result<_>>()?;
-        let diversity = eval::diversity(skel, &div_rollouts, 300, 400);
+        let score = eval::score(skel, &raw, &div_rollouts, &reference, fps, fps_achieved);
         println!(
             "schedule {sch:?}: running variance min after frame 500 {:.2e} (data mean {:.2e}), skating {:.3} m/s (data {:.3}), diversity {:.3} m, FD {:.3}, {:.0} frames/s",
-            min_after, data.mean_running_variance, stats.skating_mps, data.skating_mps, diversity, frechet, fps_achieved
+            score.min_running_variance_after_500, data.mean_running_variance, score.stats.skating_mps, data.skating_mps, score.diversity_m, score.frechet, fps_achieved
         );
         if si == b.meta.default_schedule {
             first_rollout = Some(raw.clone());
         }
-        reports.push(ScheduleReport {
-            schedule: *sch,
-            min_running_variance_after_500: min_after,
-            min_ratio_to_data: min_after / data.mean_running_variance.max(1e-12),
-            min_500_block_ratio_to_data: block_min / data.mean_running_variance.max(1e-12),
-            skating_ratio_to_data: stats.skating_mps / data.skating_mps.max(1e-12),
-            diversity_m: diversity,
-            frechet,
-            frames_per_second: fps_achieved,
-            stats,
-        });
+        reports.push(ScheduleReport { schedule: *sch, score });
     }
-    // The data's own figures, from its pooled windows (5 clips, so blocks span clip ends).
-    let data_min = data.running_variance.iter().copied().fold(f64::INFINITY, f64::min);
-    let data_block_min = data
-        .running_variance
-        .chunks(50)
-        .filter(|b| b.len() == 50)
-        .map(|b| b.iter().sum::<f64>() / 50.0)
-        .fold(f64::INFINITY, f64::min);
-    // Reference: training-split windows against the validation windows.
-    let train_windows: Vec<Vec<f64>> = ds
-        .header
-        .clips
-        .iter()
-        .filter(|c| c.split == Split::Train)
-        .flat_map(|c| eval::window_features(skel, &eval::Decoded::new(skel, ds.clip_features(c), fps), fps))
-        .collect();
-    let data_fd = eval::frechet(&train_windows, &data_windows);
+    let (data_block_min, data_min, data_fd) = (reference.block_min, reference.min, reference.frechet_train_val);
     let json = serde_json::json!({
         "model": model.display().to_string(), "dataset": dataset.display().to_string(), "frames": frames,
         "rollouts_for_diversity": rollouts, "seed": seed, "primer": primer_name,
-        "data": data, "data_frechet_train_vs_validation": data_fd, "schedules": reports,
+        "data": reference.data, "data_frechet_train_vs_validation": data_fd, "schedules": reports,
     });
     std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&json)?)?;
     // Running-variance plot: one line per schedule, dashed line at the data's mean.
@@ -308,13 +236,17 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
     let mut series: Vec<Series> = reports
         .iter()
         .enumerate()
-        .map(|(i, r)| Series { values: &r.stats.running_variance, color: colors[i % colors.len()], reference: false })
+        .map(|(i, r)| Series {
+            values: &r.score.stats.running_variance,
+            color: colors[i % colors.len()],
+            reference: false,
+        })
         .collect();
     let data_rv = vec![data.mean_running_variance];
     series.push(Series { values: &data_rv, color: (0, 0, 0), reference: true });
     let ymax = reports
         .iter()
-        .flat_map(|r| r.stats.running_variance.iter().copied())
+        .flat_map(|r| r.score.stats.running_variance.iter().copied())
         .fold(data.mean_running_variance, f64::max)
         * 1.1;
     if let Some(png) = line_plot(&series, 1000, 360, ymax) {
@@ -341,19 +273,18 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
     let _ = writeln!(
         md,
         "Primer: `{primer_name}` (validation clip). Data: {} validation clips, {} frames.\n",
-        val.len(),
-        data.frames
+        reference.clips, data.frames
     );
     let _ = writeln!(md, "| schedule (history, slots x block) | lowest 500-frame mean of running var. after frame 500 / data mean | min running var. after frame 500 / data mean | foot skating m/s (x data) | accel mean / max m/s² | jerk mean / max m/s³ | diversity m | Fréchet | frames/s |");
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
     for r in &reports {
-        let s = &r.stats;
+        let (s, r_sched, r) = (&r.score.stats, r.schedule, &r.score);
         let _ = writeln!(
             md,
             "| H={}, {}x{} | {:.2} | {:.2} | {:.3} ({:.2}x) | {:.1} / {:.0} | {:.0} / {:.0} | {:.3} | {:.2} | {:.0} |",
-            r.schedule.history,
-            r.schedule.slots,
-            r.schedule.block,
+            r_sched.history,
+            r_sched.slots,
+            r_sched.block,
             r.min_500_block_ratio_to_data,
             r.min_ratio_to_data,
             s.skating_mps,

@@ -54,6 +54,28 @@ impl Noise {
     }
 }
 
+/// One pass of `model` over a frame-major `[K * C]` buffer with per-frame level features
+/// `[1, K, F]`; returns the x0 prediction, frame-major.
+pub fn predict_x0(model: &Tedi, device: &Device, buffer: &[f32], channels: usize, level_feats: &Tensor<3>) -> Vec<f32> {
+    let c = channels;
+    let k = buffer.len() / c;
+    let mut cm = vec![0f32; k * c];
+    for t in 0..k {
+        for ch in 0..c {
+            cm[ch * k + t] = buffer[t * c + ch];
+        }
+    }
+    let x = Tensor::<3>::from_data(TensorData::new(cm, [1, c, k]), device);
+    let y: Vec<f32> = model.forward(x, level_feats.clone()).into_data().try_to_vec::<f32>().unwrap_or_default();
+    let mut out = vec![0f32; k * c];
+    for t in 0..k {
+        for ch in 0..c {
+            out[t * c + ch] = y.get(ch * k + t).copied().unwrap_or(0.0);
+        }
+    }
+    out
+}
+
 pub struct Sampler<'a> {
     pub model: &'a Tedi,
     pub schedule: Schedule,
@@ -147,23 +169,7 @@ impl<'a> Sampler<'a> {
 
     /// x0 prediction of the whole buffer, [K * C] frame-major.
     pub fn predict(&self) -> Vec<f32> {
-        let (k, c) = (self.layout.frames(), self.channels);
-        let mut cm = vec![0f32; k * c];
-        for t in 0..k {
-            for ch in 0..c {
-                cm[ch * k + t] = self.buffer[t * c + ch];
-            }
-        }
-        let x = Tensor::<3>::from_data(TensorData::new(cm, [1, c, k]), &self.device);
-        let y: Vec<f32> =
-            self.model.forward(x, self.level_feats.clone()).into_data().try_to_vec::<f32>().unwrap_or_default();
-        let mut out = vec![0f32; k * c];
-        for t in 0..k {
-            for ch in 0..c {
-                out[t * c + ch] = y.get(ch * k + t).copied().unwrap_or(0.0);
-            }
-        }
-        out
+        predict_x0(self.model, &self.device, &self.buffer, self.channels, &self.level_feats)
     }
 
     /// One network pass; returns the `block` emitted frames (normalised, frame-major).

@@ -1,0 +1,388 @@
+//! `tedi-weights compare`: every variant of the benchmarks on the same primer, seed, data and
+//! metrics as `eval`: TEDi schedules (history H = 0 vs 8, frames per pass B = 1, 2, 4), the
+//! ramp-only training ablation (paper Fig. 6), the quantised core, and the fixed-window
+//! outpainting baseline with its seam jerk; plus running-variance, seam-jerk and latency plots.
+
+use crate::bundle::Bundle;
+use crate::eval::{self, Reference, Score};
+use crate::outpaint::{Outpainter, SeamJerk};
+use crate::plot::{line_plot, Series};
+use crate::sampler::Sampler;
+use anyhow::{anyhow, Context, Result};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::time::Instant;
+use tedi_core::blob::Model;
+use tedi_core::stream::{Primer, Streamer};
+use tedi_motion::dataset::Dataset;
+use tedi_motion::features::{self, RootStart};
+use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
+
+pub struct CompareRequest {
+    /// The default model (its primer, data normalisation and schedules).
+    pub model: PathBuf,
+    /// A model trained with `p_random: 0` (ramp-only levels).
+    pub ramp_only: Option<PathBuf>,
+    /// A model trained with `levels_per: window` (the outpainting baseline).
+    pub window: Option<PathBuf>,
+    /// The quantised default model.
+    pub blob: Option<PathBuf>,
+    pub dataset: PathBuf,
+    pub out: PathBuf,
+    pub frames: usize,
+    pub rollouts: usize,
+    pub seed: u64,
+}
+
+/// How a variant makes motion.
+enum Source<'a> {
+    Float { bundle: &'a Bundle, schedule: usize },
+    Fixed { model: &'a Model<'a>, schedule: usize },
+    Outpaint { bundle: &'a Bundle, overlap: usize, steps: usize },
+}
+
+struct Variant<'a> {
+    name: String,
+    source: Source<'a>,
+    /// Network passes per emitted frame and conv MACs per pass.
+    passes_per_frame: f64,
+    conv_macs_per_pass: u64,
+}
+
+/// A rollout: raw (denormalised) features and the wall-clock second at which each frame
+/// became available (from the first pass on).
+struct Rollout {
+    raw: Vec<f32>,
+    ready: Vec<f64>,
+}
+
+fn generate(v: &Variant, norm_of: &Bundle, primer: &[f32], seed: u64, frames: usize) -> Result<Rollout> {
+    let t0 = Instant::now();
+    let mut ready = Vec::with_capacity(frames);
+    let mut raw = Vec::new();
+    match &v.source {
+        Source::Float { bundle, schedule } => {
+            let layout = bundle.config.inference[*schedule];
+            let mut s = Sampler::new(&bundle.model, &bundle.config, layout, bundle.meta.channels, primer, seed)?;
+            while ready.len() < frames {
+                raw.extend(s.step());
+                let t = t0.elapsed().as_secs_f64();
+                ready.extend(std::iter::repeat_n(t, layout.block));
+            }
+        }
+        Source::Fixed { model, schedule } => {
+            let (c, scale) = (model.dims.channels, (1u32 << model.dims.buffer_frac_bits) as f32);
+            let q: Vec<i16> =
+                primer.iter().map(|v| (v * scale).round().clamp(i16::MIN as f32, i16::MAX as f32) as i16).collect();
+            let mut arena = vec![0i16; Streamer::arena_len(model)];
+            let mut st = Streamer::new(model, *schedule, &mut arena, Primer::Frames(&q), seed)
+                .map_err(|e| anyhow!("core streamer: {e}"))?;
+            let mut out = vec![0i16; st.block() * c];
+            while ready.len() < frames {
+                let n = st.step(&mut out).map_err(|e| anyhow!("core step: {e}"))?;
+                raw.extend(out[..n * c].iter().map(|&x| x as f32 / scale));
+                let t = t0.elapsed().as_secs_f64();
+                ready.extend(std::iter::repeat_n(t, n));
+            }
+        }
+        Source::Outpaint { bundle, overlap, steps } => {
+            let mut o =
+                Outpainter::new(&bundle.model, &bundle.config, bundle.meta.channels, primer, *overlap, *steps, seed)?;
+            while ready.len() < frames {
+                raw.extend(o.next_window());
+                let t = t0.elapsed().as_secs_f64();
+                ready.extend(std::iter::repeat_n(t, o.new_frames()));
+            }
+        }
+    }
+    let c = norm_of.meta.channels;
+    raw.truncate(frames * c);
+    ready.truncate(frames);
+    if raw.iter().any(|v| !v.is_finite()) {
+        return Err(anyhow!("{}: non-finite values", v.name));
+    }
+    norm_of.meta.normalization.denormalize(&mut raw);
+    Ok(Rollout { raw, ready })
+}
+
+#[derive(serde::Serialize)]
+struct VariantReport {
+    name: String,
+    passes_per_frame: f64,
+    conv_macs_per_frame: f64,
+    #[serde(flatten)]
+    score: Score,
+    seam_jerk: SeamJerk,
+    /// Longest wait between two consecutive frames, and the mean, in milliseconds.
+    max_frame_gap_ms: f64,
+    mean_frame_gap_ms: f64,
+}
+
+pub fn compare(req: &CompareRequest) -> Result<()> {
+    let base = Bundle::load(&req.model)?;
+    let ramp = req.ramp_only.as_deref().map(Bundle::load).transpose()?;
+    let window = req.window.as_deref().map(Bundle::load).transpose()?;
+    let blob_bytes = match &req.blob {
+        Some(p) => Some(std::fs::read(p).with_context(|| format!("reading {}", p.display()))?),
+        None => None,
+    };
+    let blob = blob_bytes.as_deref().map(Model::parse).transpose().map_err(|e| anyhow!("blob: {e}"))?;
+    for other in ramp.iter().chain(window.iter()) {
+        if other.meta.normalization.mean != base.meta.normalization.mean || other.meta.channels != base.meta.channels {
+            return Err(anyhow!("{} was not trained on the default model's data", other.dir.display()));
+        }
+    }
+    let ds = Dataset::load(&req.dataset)?;
+    let (skel, fps, c) = (&base.meta.skeleton, base.meta.fps, base.meta.channels);
+    let reference = Reference::new(&ds, skel, fps);
+    let primer_name = base.primer_names().first().cloned().ok_or_else(|| anyhow!("no primers"))?;
+    let primer = base.primer(&primer_name)?;
+    let pass = crate::bench::conv_macs_of(&base.config.model, c);
+    let k = base.config.model.window;
+    let levels = base.config.diffusion.levels;
+
+    let mut variants = Vec::new();
+    let schedule_name = |b: &Bundle, i: usize| {
+        let s = b.config.inference[i];
+        format!("H={} {}x{}", s.history, s.slots, s.block)
+    };
+    for (i, s) in base.config.inference.iter().enumerate() {
+        let tag = if i == base.meta.default_schedule { " (default)" } else { "" };
+        variants.push(Variant {
+            name: format!("TEDi {}{tag}", schedule_name(&base, i)),
+            source: Source::Float { bundle: &base, schedule: i },
+            passes_per_frame: 1.0 / s.block as f64,
+            conv_macs_per_pass: pass,
+        });
+    }
+    if let Some(r) = &ramp {
+        for (i, s) in r.config.inference.iter().enumerate().filter(|(_, s)| s.block == 1) {
+            variants.push(Variant {
+                name: format!("ramp-only training, {}", schedule_name(r, i)),
+                source: Source::Float { bundle: r, schedule: i },
+                passes_per_frame: 1.0 / s.block as f64,
+                conv_macs_per_pass: pass,
+            });
+        }
+    }
+    if let Some(m) = &blob {
+        for i in 0..m.dims.schedules {
+            let s = m.schedule(i).map_err(|e| anyhow!("{e}"))?;
+            variants.push(Variant {
+                name: format!("quantised core, H={} {}x{}", s.history, s.slots, s.block),
+                source: Source::Fixed { model: m, schedule: i },
+                passes_per_frame: 1.0 / s.block as f64,
+                conv_macs_per_pass: pass,
+            });
+        }
+    }
+    if let Some(w) = &window {
+        let overlap = k / 2;
+        for steps in [levels, k - overlap] {
+            variants.push(Variant {
+                name: format!("outpainting, {steps} steps, {} new frames per window", k - overlap),
+                source: Source::Outpaint { bundle: w, overlap, steps },
+                passes_per_frame: steps as f64 / (k - overlap) as f64,
+                conv_macs_per_pass: pass,
+            });
+        }
+    }
+
+    std::fs::create_dir_all(&req.out)?;
+    let mut reports = Vec::new();
+    let mut readies = Vec::new();
+    for v in &variants {
+        let t0 = Instant::now();
+        let long = generate(v, &base, &primer, req.seed, req.frames)?;
+        let secs = t0.elapsed().as_secs_f64();
+        let div: Vec<Vec<f32>> = (0..req.rollouts as u64)
+            .map(|r| generate(v, &base, &primer, req.seed + 1000 + r, 400).map(|r| r.raw))
+            .collect::<Result<_>>()?;
+        let score = eval::score(skel, &long.raw, &div, &reference, fps, req.frames as f64 / secs);
+        let decoded = eval::Decoded::new(skel, &long.raw, fps);
+        // frame_jerk index i is frame i + 1.
+        let mut jerk = vec![0.0];
+        jerk.extend(eval::frame_jerk(skel, &decoded, fps));
+        let seam = SeamJerk::of(&jerk, k / 2);
+        let gaps: Vec<f64> = long.ready.windows(2).map(|w| (w[1] - w[0]) * 1e3).collect();
+        let max_gap = gaps.iter().copied().fold(long.ready.first().copied().unwrap_or(0.0) * 1e3, f64::max);
+        let mean_gap = long.ready.last().copied().unwrap_or(0.0) * 1e3 / long.ready.len().max(1) as f64;
+        println!(
+            "{}: lowest block {:.2}, skating {:.2}x, diversity {:.3} m, FD {:.2}, seam/elsewhere jerk {:.2}, {:.0} frames/s",
+            v.name,
+            score.min_500_block_ratio_to_data,
+            score.skating_ratio_to_data,
+            score.diversity_m,
+            score.frechet,
+            seam.mean_ratio(),
+            score.frames_per_second
+        );
+        if v.name.starts_with("outpainting") || v.name.starts_with("ramp-only") {
+            let n = (long.raw.len() / c).min(1000);
+            let m = features::decode(skel, &long.raw[..n * c], fps, RootStart::default());
+            let rows = [StripRow {
+                skeleton: skel,
+                motion: &m,
+                contacts: Some(features::contact_flags(features::layout(skel), &long.raw[..n * c])),
+            }];
+            let file = format!("rollout_1000_{}.png", slug(&v.name));
+            std::fs::write(
+                req.out.join(file),
+                filmstrip_png(&rows, &FilmstripOptions { panels: 10, follow: true, ..Default::default() })?,
+            )?;
+        }
+        readies.push(long.ready);
+        reports.push(VariantReport {
+            name: v.name.clone(),
+            passes_per_frame: v.passes_per_frame,
+            conv_macs_per_frame: v.passes_per_frame * v.conv_macs_per_pass as f64,
+            score,
+            seam_jerk: seam,
+            max_frame_gap_ms: max_gap,
+            mean_frame_gap_ms: mean_gap,
+        });
+    }
+    write_outputs(req, &reports, &readies, &reference, &primer_name)
+}
+
+fn slug(name: &str) -> String {
+    let s: String =
+        name.chars().map(|ch| if ch.is_ascii_alphanumeric() { ch.to_ascii_lowercase() } else { '-' }).collect();
+    s.split('-').filter(|p| !p.is_empty()).collect::<Vec<_>>().join("-")
+}
+
+const COLORS: [(u8, u8, u8); 10] = [
+    (40, 90, 200),
+    (200, 50, 40),
+    (40, 150, 60),
+    (150, 60, 170),
+    (230, 140, 20),
+    (0, 170, 190),
+    (120, 120, 0),
+    (240, 90, 170),
+    (90, 60, 30),
+    (130, 130, 130),
+];
+
+fn color_name(i: usize) -> &'static str {
+    ["blue", "red", "green", "purple", "orange", "cyan", "olive", "pink", "brown", "grey"][i % 10]
+}
+
+fn write_outputs(
+    req: &CompareRequest,
+    reports: &[VariantReport],
+    readies: &[Vec<f64>],
+    reference: &Reference,
+    primer: &str,
+) -> Result<()> {
+    let out = &req.out;
+    let data = &reference.data;
+    let json = serde_json::json!({
+        "frames": req.frames, "rollouts_for_diversity": req.rollouts, "seed": req.seed, "primer": primer,
+        "data": data, "variants": reports,
+    });
+    std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&json)?)?;
+    let plot = |name: &str, series: &[Series], ymax: f64| -> Result<()> {
+        let png = line_plot(series, 1000, 360, ymax).ok_or_else(|| anyhow!("plot {name}"))?;
+        std::fs::write(out.join(name), png)?;
+        Ok(())
+    };
+    let mut rv: Vec<Series> = reports
+        .iter()
+        .enumerate()
+        .map(|(i, r)| Series { values: &r.score.stats.running_variance, color: COLORS[i % 10], reference: false })
+        .collect();
+    let data_rv = vec![data.mean_running_variance];
+    rv.push(Series { values: &data_rv, color: (0, 0, 0), reference: true });
+    let rv_max = reports
+        .iter()
+        .flat_map(|r| r.score.stats.running_variance.iter().copied())
+        .fold(data.mean_running_variance, f64::max)
+        * 1.1;
+    plot("running_variance.png", &rv, rv_max)?;
+    let seam: Vec<Series> = reports
+        .iter()
+        .enumerate()
+        .map(|(i, r)| Series { values: &r.seam_jerk.by_phase, color: COLORS[i % 10], reference: false })
+        .collect();
+    let seam_max = reports.iter().flat_map(|r| r.seam_jerk.by_phase.iter().copied()).fold(0.0, f64::max) * 1.1;
+    plot("seam_jerk.png", &seam, seam_max)?;
+    let latency_frames = 160.min(readies.iter().map(Vec::len).min().unwrap_or(0));
+    let lat: Vec<Vec<f64>> = readies.iter().map(|r| r[..latency_frames].to_vec()).collect();
+    let lat_series: Vec<Series> =
+        lat.iter().enumerate().map(|(i, r)| Series { values: r, color: COLORS[i % 10], reference: false }).collect();
+    let lat_max = lat.iter().flat_map(|r| r.iter().copied()).fold(0.0, f64::max) * 1.05;
+    plot("latency.png", &lat_series, lat_max)?;
+
+    let mut md = String::new();
+    let cmd = format!(
+        "tedi-weights compare --model {}{}{}{} --dataset {} --out {} --frames {} --rollouts {} --seed {}",
+        req.model.display(),
+        req.ramp_only.as_ref().map(|p| format!(" --ramp-only {}", p.display())).unwrap_or_default(),
+        req.window.as_ref().map(|p| format!(" --window {}", p.display())).unwrap_or_default(),
+        req.blob.as_ref().map(|p| format!(" --blob {}", p.display())).unwrap_or_default(),
+        req.dataset.display(),
+        out.display(),
+        req.frames,
+        req.rollouts,
+        req.seed
+    );
+    let _ = writeln!(md, "# Variants side by side\n\nCommand: `{cmd}`\n");
+    let _ = writeln!(
+        md,
+        "Primer `{primer}` (validation clip), seed {}; {} frames per rollout, {} rollouts of 400 frames for diversity. Data: {} validation clips, {} frames.\n",
+        req.seed, req.frames, req.rollouts, reference.clips, data.frames
+    );
+    let _ = writeln!(md, "| variant | lowest 500-frame running variance after frame 500 / data mean | foot skating (x data) | contact fraction | accel mean m/s² | jerk mean m/s³ | diversity m | Fréchet | seam / elsewhere jerk, mean (peak) | passes per frame | conv MACs per frame | longest wait for a frame, ms | frames/s (this run) |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for (i, r) in reports.iter().enumerate() {
+        let (s, j) = (&r.score, &r.seam_jerk);
+        let _ = writeln!(
+            md,
+            "| {} ({}) | {:.2} | {:.2}x | {:.2} | {:.1} | {:.0} | {:.3} | {:.2} | {:.2} ({:.2}) | {:.3} | {:.2} M | {:.1} | {:.0} |",
+            r.name,
+            color_name(i),
+            s.min_500_block_ratio_to_data,
+            s.skating_ratio_to_data,
+            s.stats.contact_fraction,
+            s.stats.accel_mean,
+            s.stats.jerk_mean,
+            s.diversity_m,
+            s.frechet,
+            j.mean_ratio(),
+            j.seam_peak / j.elsewhere_peak.max(1e-12),
+            r.passes_per_frame,
+            r.conv_macs_per_frame / 1e6,
+            r.max_frame_gap_ms,
+            s.frames_per_second
+        );
+    }
+    let _ = writeln!(
+        md,
+        "| validation data | {:.2} (mean {:.2e} m²) | 1x ({:.3} m/s) | {:.2} | {:.1} | {:.0} | - | {:.2} (train vs validation) | - | - | - | - | - |",
+        reference.block_min / data.mean_running_variance.max(1e-12),
+        data.mean_running_variance,
+        data.skating_mps,
+        data.contact_fraction,
+        data.accel_mean,
+        data.jerk_mean,
+        reference.frechet_train_val
+    );
+    let _ = writeln!(md, "\n- Metrics as in `tedi-weights eval` (see `models/default/eval/report.md`).");
+    let _ = writeln!(md, "- Seam jerk: per-frame jerk (mean over joints) of the stencils that straddle a window boundary (every {} frames, the outpainting window's new frames), against all other frames; for TEDi the same frames are measured, where nothing is stitched. Peak: the largest per-frame value in each set.", reports.first().map_or(0, |r| r.seam_jerk.period));
+    let _ = writeln!(md, "- Longest wait: the largest gap between two consecutive frames becoming available (the first frame counts from the start), on this run's machine.");
+    let _ = writeln!(md, "\n![running variance](running_variance.png)\n\nRunning variance over the {}-frame rollouts (x: window start, 0 to {} frames; y: 0 to {rv_max:.2e} m²), one line per variant in table order (colour in brackets); dashed black: data mean.\n", req.frames, req.frames);
+    let _ = writeln!(md, "![seam jerk](seam_jerk.png)\n\nMean jerk by frame position within the {}-frame period (x: 0 to {}; y: 0 to {seam_max:.0} m/s³); position 0 is the first new frame of an outpainting window.\n", reports.first().map_or(0, |r| r.seam_jerk.period), reports.first().map_or(0, |r| r.seam_jerk.period) - 1);
+    let _ = writeln!(md, "![latency](latency.png)\n\nWhen each of the first {latency_frames} frames became available (x: frame 0 to {latency_frames}; y: 0 to {lat_max:.2} s, wall clock on this machine); steps are bursts.\n");
+    std::fs::write(out.join("report.md"), md)?;
+    println!("wrote {}/report.md, report.json, running_variance.png, seam_jerk.png, latency.png", out.display());
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn slugs_are_file_names() {
+        assert_eq!(super::slug("outpainting, 64 steps, 32 new"), "outpainting-64-steps-32-new");
+    }
+}
