@@ -28,7 +28,9 @@ pub trait Link {
 }
 
 /// Fault injection on a link, deterministic from a seed (smoltcp-style): random write errors,
-/// an unplugged window (every send fails, reconnects fail until it ends), slow sends.
+/// an unplugged window (every send fails, reconnects fail until it ends), slow sends, and
+/// write timeouts (the send blocks for the port's timeout, then fails, as a serial write to a
+/// device that stopped reading).
 #[derive(Clone, Debug, Default)]
 pub struct FaultPlan {
     pub seed: u64,
@@ -38,6 +40,8 @@ pub struct FaultPlan {
     pub unplugged: Option<(u64, u64)>,
     /// Every `n`-th send stalls `ms` milliseconds (a slow consumer).
     pub slow: Option<(u64, u64)>,
+    /// Sends `start..end` block `ms` milliseconds and then fail with a timeout.
+    pub timeouts: Option<(u64, u64, u64)>,
 }
 
 pub struct Faulty<L: Link> {
@@ -47,14 +51,14 @@ pub struct Faulty<L: Link> {
     state: u64,
     /// Set once the device was unplugged: the old handle stays dead until `reconnect`.
     dead: bool,
-    /// Faults injected: write errors, unplugged sends, slow sends, reconnect attempts.
-    pub injected: [u64; 4],
+    /// Faults injected: write errors, unplugged sends, slow sends, reconnect attempts, timeouts.
+    pub injected: [u64; 5],
 }
 
 impl<L: Link> Faulty<L> {
     pub fn new(inner: L, plan: FaultPlan) -> Self {
         let state = plan.seed | 1;
-        Faulty { inner, plan, sends: 0, state, dead: false, injected: [0; 4] }
+        Faulty { inner, plan, sends: 0, state, dead: false, injected: [0; 5] }
     }
     fn unplugged(&self) -> bool {
         self.plan.unplugged.is_some_and(|(a, b)| self.sends >= a && self.sends < b)
@@ -71,6 +75,14 @@ impl<L: Link> Link for Faulty<L> {
             self.dead = true;
             self.injected[1] += 1;
             bail!("device unplugged (injected)");
+        }
+        if let Some((a, b, ms)) = self.plan.timeouts {
+            if self.sends > a && self.sends <= b {
+                self.injected[4] += 1;
+                std::thread::sleep(Duration::from_millis(ms));
+                return Err(std::io::Error::new(std::io::ErrorKind::TimedOut, "write timed out (injected)"))
+                    .context("serial write");
+            }
         }
         if let Some((n, ms)) = self.plan.slow {
             if n > 0 && self.sends % n == 0 {

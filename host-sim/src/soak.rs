@@ -52,7 +52,11 @@ pub fn run(frames: u64, block: usize, seed: u64, progress: bool) -> Result<SoakR
     // Joint positions (root space, metres) of the last 50 frames, for the running variance.
     let window = 50usize;
     let mut ring = vec![0f64; window * 3 * j];
-    let mut variances: Vec<f64> = Vec::new();
+    // Running statistics of the window variances, so memory stays constant however long the
+    // run: the number of windows is known ahead (one every 10 frames once 50 are in).
+    let windows = if frames >= window as u64 { (frames - window as u64) / 10 + 1 } else { 0 };
+    let tenth = (windows / 10).max(1);
+    let mut acc = VarianceAcc { lowest_block: f64::MAX, ..Default::default() };
     let t0 = Instant::now();
     for i in 0..frames {
         st.next_frame(&mut frame).map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -86,7 +90,7 @@ pub fn run(frames: u64, block: usize, seed: u64, progress: bool) -> Result<SoakR
                 let mean = (0..window).map(|w| ring[w * 3 * j + k]).sum::<f64>() / window as f64;
                 var += (0..window).map(|w| (ring[w * 3 * j + k] - mean).powi(2)).sum::<f64>() / window as f64;
             }
-            variances.push(var / (3 * j) as f64);
+            acc.push(var / (3 * j) as f64, windows, tenth);
         }
         if i + 1 == frames / 10 {
             r.rss_kib.0 = rss_kib();
@@ -100,15 +104,66 @@ pub fn run(frames: u64, block: usize, seed: u64, progress: bool) -> Result<SoakR
     r.frames = frames;
     r.layer_saturations = st.stats.saturations[..model.layers.len()].to_vec();
     r.sampler_saturations = st.sampler_saturations;
-    let mean = |v: &[f64]| if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 };
-    r.variance_mean = mean(&variances);
-    // 500-frame blocks are 50 windows at stride 10.
-    r.variance_lowest_block = variances.chunks(50).filter(|c| c.len() == 50).map(mean).fold(f64::MAX, f64::min);
-    if r.variance_lowest_block == f64::MAX {
-        r.variance_lowest_block = r.variance_mean;
-    }
-    let tenth = (variances.len() / 10).max(1);
-    r.variance_first_tenth = mean(&variances[..tenth.min(variances.len())]);
-    r.variance_last_tenth = mean(&variances[variances.len().saturating_sub(tenth)..]);
+    let per = |sum: f64, n: u64| if n == 0 { 0.0 } else { sum / n as f64 };
+    r.variance_mean = per(acc.sum, acc.count);
+    r.variance_lowest_block = if acc.lowest_block == f64::MAX { r.variance_mean } else { acc.lowest_block };
+    r.variance_first_tenth = per(acc.first.0, acc.first.1);
+    r.variance_last_tenth = per(acc.last.0, acc.last.1);
     Ok(r)
+}
+
+/// Running figures of the per-window variances: overall sum, the lowest mean over complete
+/// 500-frame blocks (50 windows), and the sums of the first and last tenth of the windows.
+#[derive(Default)]
+struct VarianceAcc {
+    sum: f64,
+    count: u64,
+    block: (f64, u64),
+    lowest_block: f64,
+    first: (f64, u64),
+    last: (f64, u64),
+}
+
+impl VarianceAcc {
+    fn push(&mut self, v: f64, windows: u64, tenth: u64) {
+        let index = self.count;
+        self.sum += v;
+        self.count += 1;
+        self.block.0 += v;
+        self.block.1 += 1;
+        if self.block.1 == 50 {
+            self.lowest_block = self.lowest_block.min(self.block.0 / 50.0);
+            self.block = (0.0, 0);
+        }
+        if index < tenth {
+            self.first.0 += v;
+            self.first.1 += 1;
+        }
+        if index + tenth >= windows {
+            self.last.0 += v;
+            self.last.1 += 1;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::VarianceAcc;
+
+    #[test]
+    fn running_figures_equal_the_stored_series() {
+        let series: Vec<f64> = (0..1234).map(|i| 1.0 + ((i * 37) % 101) as f64 / 50.0).collect();
+        let (n, tenth) = (series.len() as u64, (series.len() as u64 / 10).max(1));
+        let mut acc = VarianceAcc { lowest_block: f64::MAX, ..Default::default() };
+        for &v in &series {
+            acc.push(v, n, tenth);
+        }
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let t = tenth as usize;
+        assert!((acc.sum / acc.count as f64 - mean(&series)).abs() < 1e-12);
+        assert!((acc.first.0 / acc.first.1 as f64 - mean(&series[..t])).abs() < 1e-12);
+        assert!((acc.last.0 / acc.last.1 as f64 - mean(&series[series.len() - t..])).abs() < 1e-12);
+        let lowest = series.chunks(50).filter(|c| c.len() == 50).map(mean).fold(f64::MAX, f64::min);
+        assert!((acc.lowest_block - lowest).abs() < 1e-12);
+    }
 }

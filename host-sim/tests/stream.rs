@@ -1,6 +1,7 @@
 //! `tedi-sim stream` end to end: outputs, servo protocols on the wire, limits over a long
 //! simulated run, guides and trajectories, real-time pacing, watchdog and Ctrl-C.
 
+use serialport::SerialPort;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -107,6 +108,51 @@ fn maestro_and_ssc32_bytes_through_a_pseudo_terminal() {
         }
         assert_eq!(got, expected, "{protocol:?}");
     }
+}
+
+#[test]
+fn a_serial_write_to_a_device_that_stopped_reading_times_out_and_recovers() {
+    // A real pseudo-terminal whose reader stalls: the kernel buffer fills, the port's write
+    // timeout fires and `send` returns an error instead of blocking the servo loop; once the
+    // reader drains, sends go through again and the device sees whole commands.
+    let rig = Rig::parse(UPPER_BODY_RIG.as_bytes(), &BlobBytes::Bundled.parse().unwrap()).unwrap();
+    let pulses = [6000u16; 12];
+    let (mut master, mut slave) = serialport::TTYPort::pair().expect("pseudo-terminal");
+    slave.set_timeout(Duration::from_millis(30)).unwrap();
+    let mut link = servo::Serial {
+        port: slave,
+        protocol: SerialProtocol::Maestro { device: None },
+        label: "pty".into(),
+        reopen: None,
+    };
+    let command = servo::maestro_bytes(&rig, &pulses, None);
+    let (mut sent, mut err) = (0usize, None);
+    while sent < 100_000 {
+        let t0 = Instant::now();
+        match link.send(&rig, &pulses, &[0; 12]) {
+            Ok(()) => sent += 1,
+            Err(e) => {
+                err = Some((e, t0.elapsed()));
+                break;
+            }
+        }
+    }
+    let (e, took) = err.expect("a stalled reader never made a write time out");
+    println!("timed out after {sent} commands ({} bytes) in {took:?}: {e:#}", sent * command.len());
+    assert!(format!("{e:#}").to_lowercase().contains("timed out"), "{e:#}");
+    assert!(took < Duration::from_millis(500), "the failing send blocked {took:?}");
+    // Drain what the device has buffered, then a send goes through whole.
+    master.set_timeout(Duration::from_millis(50)).unwrap();
+    let mut buf = vec![0u8; 1 << 16];
+    while master.read(&mut buf).unwrap_or(0) > 0 {}
+    link.send(&rig, &pulses, &[0; 12]).expect("the link works again once the reader drains");
+    let mut got = vec![0u8; command.len()];
+    let mut n = 0;
+    let t0 = Instant::now();
+    while n < got.len() && t0.elapsed() < Duration::from_secs(2) {
+        n += master.read(&mut got[n..]).unwrap_or(0);
+    }
+    assert_eq!(got, command);
 }
 
 /// An I2C bus that records every write (address, bytes).
@@ -363,8 +409,15 @@ fn a_stalled_producer_sends_the_servos_home_and_the_stream_recovers() {
 fn link_faults_are_counted_survived_and_recovered_from() {
     let out = tmp("faults");
     // Real time, 5 s: 5% random write errors, the device unplugged for sends 120..180 (1.2 s),
-    // every 40th send stalls 45 ms (longer than a 20 ms tick).
-    let plan = servo::FaultPlan { seed: 3, error_rate: 0.05, unplugged: Some((120, 180)), slow: Some((40, 45)) };
+    // every 40th send stalls 45 ms (longer than a 20 ms tick), sends 200..206 time out after
+    // 100 ms each (a device that stopped reading).
+    let plan = servo::FaultPlan {
+        seed: 3,
+        error_rate: 0.05,
+        unplugged: Some((120, 180)),
+        slow: Some((40, 45)),
+        timeouts: Some((200, 206, 100)),
+    };
     let opts = StreamOptions {
         servo: Some("sim".into()),
         realtime: true,
@@ -376,7 +429,7 @@ fn link_faults_are_counted_survived_and_recovered_from() {
     let s = r.servo.unwrap();
     println!("{} ticks, {} link errors, {} reconnects", s.ticks, s.link_errors, s.reconnects);
     assert_eq!(r.frames, 150, "the stream continued through the faults");
-    assert!(s.link_errors >= 60, "the unplugged window alone fails 60 sends: {}", s.link_errors);
+    assert!(s.link_errors >= 66, "the unplugged window and the timeouts alone fail 66 sends: {}", s.link_errors);
     assert!(s.reconnects >= 1, "reconnected after the device returned");
     // The sim (behind the faults) kept receiving after the unplugged window and the servos
     // reached home at the end.
