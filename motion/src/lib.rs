@@ -63,23 +63,28 @@ pub fn clip_from_text(text: &str) -> Result<Clip, String> {
 pub fn load_clip_on(path: &Path, skeleton: &Skeleton) -> Result<Motion, LoadError> {
     let le = |m: String| LoadError { path: path.display().to_string(), message: m };
     let text = std::fs::read_to_string(path).map_err(|e| le(format!("cannot read: {e}")))?;
-    let bvh = Bvh::parse(&text).map_err(|e| le(e.to_string()))?;
+    clip_text_on(&text, skeleton).map_err(le)
+}
+
+/// As [`load_clip_on`] for text already in memory.
+pub fn clip_text_on(text: &str, skeleton: &Skeleton) -> Result<Motion, String> {
+    let bvh = Bvh::parse(text).map_err(|e| e.to_string())?;
     let profile = Profile::detect(&bvh).ok().or_else(|| Profile::by_name(&skeleton.profile));
-    let profile = profile.ok_or_else(|| le(format!("unknown profile '{}'", skeleton.profile)))?;
+    let profile = profile.ok_or_else(|| format!("unknown profile '{}'", skeleton.profile))?;
     // A file written on the model skeleton is in metres already.
     let written = bvh.joints.len() == skeleton.num_joints()
         && bvh.joints.iter().zip(&skeleton.joints).all(|(a, b)| a.name == b.name);
     let profile = if written { Profile { unit_m: 1.0, ..profile.clone() } } else { profile.clone() };
-    let (skel, motion) = Skeleton::from_bvh(&bvh, &profile).map_err(|e| le(e.to_string()))?;
+    let (skel, motion) = Skeleton::from_bvh(&bvh, &profile).map_err(|e| e.to_string())?;
     let names = |s: &Skeleton| s.joints.iter().map(|j| (j.name.clone(), j.parent)).collect::<Vec<_>>();
     if names(&skel) != names(skeleton) {
-        return Err(le(format!(
+        return Err(format!(
             "skeleton '{}' with {} joints does not match the model's '{}' ({} joints)",
             skel.profile,
             skel.num_joints(),
             skeleton.profile,
             skeleton.num_joints()
-        )));
+        ));
     }
     Ok(skeleton::resample(&motion, skeleton::MODEL_FPS))
 }

@@ -32,6 +32,8 @@ pub struct Outpainter<'a> {
     rng: StdRng,
     /// Network passes run so far.
     pub passes: usize,
+    /// The whole last window (context frames included), normalised, frame-major.
+    pub last_window: Vec<f32>,
 }
 
 impl<'a> Outpainter<'a> {
@@ -81,6 +83,7 @@ impl<'a> Outpainter<'a> {
             context: primer[..overlap * channels].to_vec(),
             rng: StdRng::seed_from_u64(seed),
             passes: 0,
+            last_window: Vec::new(),
         })
     }
 
@@ -116,6 +119,7 @@ impl<'a> Outpainter<'a> {
         }
         let out = x[o * c..].to_vec();
         self.context = x[(k - o) * c..].to_vec();
+        self.last_window = x;
         out
     }
 
