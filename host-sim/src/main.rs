@@ -72,6 +72,10 @@ enum Command {
         /// Seconds of motion in the GIF.
         #[arg(long, default_value_t = 10.0)]
         gif_seconds: f64,
+        /// Write the network's own root path: no root locking to planted feet (which the
+        /// files get by default unless a trajectory is given; servo angles are the same).
+        #[arg(long)]
+        no_root_lock: bool,
     },
     /// Encode a clip (bundled CMU salsa by default) to TEDi features, decode it back, and write
     /// the decoded and mirrored motion as BVH plus a filmstrip PNG (original / decoded / mirrored).
@@ -137,6 +141,7 @@ fn run(cli: Cli) -> Result<()> {
             rig,
             servo,
             gif_seconds,
+            no_root_lock,
         } => {
             let opts = tedi_sim::stream::StreamOptions {
                 out,
@@ -151,6 +156,7 @@ fn run(cli: Cli) -> Result<()> {
                 rig,
                 servo,
                 gif_seconds,
+                root_lock: !no_root_lock,
                 ..Default::default()
             };
             let stop: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));

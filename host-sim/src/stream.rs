@@ -19,6 +19,7 @@ use tedi_core::decode::{Decoder, Pose};
 use tedi_core::rig::{targets, Driver, Rig, MAX_SERVOS};
 use tedi_core::stream::{Guide, Primer, Streamer, Trajectory};
 use tedi_motion::features;
+use tedi_motion::footlock::{RootLock, DEFAULT_MAX_SLIDE_MPS};
 use tedi_motion::math::{Mat3, Quat};
 use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
 use tedi_motion::skeleton::Motion;
@@ -54,6 +55,9 @@ pub struct StreamOptions {
     pub producer_stall: Option<(usize, Duration)>,
     /// Fault injection on the servo link.
     pub link_faults: Option<servo::FaultPlan>,
+    /// Re-integrate the root from planted feet in the written files (`tedi_motion::footlock`);
+    /// off with a trajectory, whose root is the specification. Servo angles never change.
+    pub root_lock: bool,
 }
 
 impl Default for StreamOptions {
@@ -75,6 +79,7 @@ impl Default for StreamOptions {
             progress: true,
             producer_stall: None,
             link_faults: None,
+            root_lock: true,
         }
     }
 }
@@ -267,13 +272,20 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
             Ok((secs, st.stats.total_saturations() + st.sampler_saturations as u64))
         });
         let t_start = Instant::now();
+        let mut lock = (opts.root_lock && trajectory.is_none()).then(|| RootLock::new(DEFAULT_MAX_SLIDE_MPS));
         let mut consume = |p: Produced, report: &mut StreamReport| -> Result<()> {
             let pose = &p.pose;
+            let t = motion.num_frames();
+            to_motion_frame(pose, &mut motion);
+            let planted: Vec<bool> = pose.contacts.iter().copied().collect();
+            if let Some(lock) = &mut lock {
+                lock.apply(&skel, &mut motion, t, &planted);
+            }
             let mut joints = serde_json::Map::new();
             for (name, m) in joint_names.iter().zip(&pose.rotations) {
                 joints.insert(name.clone(), serde_json::json!(quat_of(m)));
             }
-            let root = pose.root.map(|v| v.to_num::<f64>());
+            let root = motion.root_pos.get(t).map_or([0.0; 3], |r| r.to_array());
             let line = serde_json::json!({
                 "frame": p.index,
                 "time": p.index as f64 / fps,
@@ -283,8 +295,7 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
                 "rotations": joints,
             });
             writeln!(jsonl, "{line}")?;
-            to_motion_frame(pose, &mut motion);
-            contacts.push(pose.contacts.iter().copied().collect());
+            contacts.push(planted);
             report.root.push(root);
             report.frames_q.push(p.frame);
             report.frames += 1;

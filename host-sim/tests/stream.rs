@@ -525,3 +525,15 @@ fn short_soak_is_deterministic_bounded_and_alive() {
     // same command goes calm after ~1,000 frames (4.97e-4), a known weakness of B = 4.
     assert!(a.variance_mean > 0.25 * 3.65e-3, "collapse: {a:?}");
 }
+
+#[test]
+fn the_integer_stream_with_one_frame_per_pass_stays_alive() {
+    // Before bias correction in the quantiser, this stream (the main job's default: B = 1,
+    // seed 1, first primer) settled into a stance within 1,500 frames: its lowest 500-frame
+    // block fell to 3% of the data's running variance, where the float model keeps 64%.
+    // Rounding the int8 weights shifted some output channels by up to 0.05 (normalised) per
+    // pass, and 56 passes per frame accumulate it.
+    let a = tedi_sim::soak::run(1500, 1, 1, false).unwrap();
+    println!("{a:?}");
+    assert!(a.variance_lowest_block > 0.3 * 3.65e-3, "the B = 1 stream went calm: {a:?}");
+}

@@ -6,6 +6,7 @@
 pub mod bvh;
 pub mod dataset;
 pub mod features;
+pub mod footlock;
 pub mod math;
 pub mod render;
 pub mod roundtrip;

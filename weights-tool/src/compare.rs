@@ -7,7 +7,7 @@ use crate::bundle::Bundle;
 use crate::eval::{self, Reference, Score};
 use crate::outpaint::{Outpainter, SeamJerk};
 use crate::plot::{line_plot, Series};
-use crate::sampler::Sampler;
+use crate::sampler::{Noise, Sampler};
 use anyhow::{anyhow, Context, Result};
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -32,13 +32,28 @@ pub struct CompareRequest {
     pub frames: usize,
     pub rollouts: usize,
     pub seed: u64,
+    /// Only the variants whose name contains this text.
+    pub only: Option<String>,
 }
 
 /// How a variant makes motion.
 enum Source<'a> {
-    Float { bundle: &'a Bundle, schedule: usize },
-    Fixed { model: &'a Model<'a>, schedule: usize },
-    Outpaint { bundle: &'a Bundle, overlap: usize, steps: usize },
+    /// `core_noise`: the fixed-point core's noise generator instead of the float sampler's,
+    /// which separates the core's noise from its arithmetic.
+    Float {
+        bundle: &'a Bundle,
+        schedule: usize,
+        core_noise: bool,
+    },
+    Fixed {
+        model: &'a Model<'a>,
+        schedule: usize,
+    },
+    Outpaint {
+        bundle: &'a Bundle,
+        overlap: usize,
+        steps: usize,
+    },
 }
 
 struct Variant<'a> {
@@ -61,9 +76,15 @@ fn generate(v: &Variant, norm_of: &Bundle, primer: &[f32], seed: u64, frames: us
     let mut ready = Vec::with_capacity(frames);
     let mut raw = Vec::new();
     match &v.source {
-        Source::Float { bundle, schedule } => {
+        Source::Float { bundle, schedule, core_noise } => {
             let layout = bundle.config.inference[*schedule];
-            let mut s = Sampler::new(&bundle.model, &bundle.config, layout, bundle.meta.channels, primer, seed)?;
+            let noise = if *core_noise {
+                Noise::Core(tedi_core::noise::Gaussian::new(seed))
+            } else {
+                Noise::Std(Box::new(<rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(seed)))
+            };
+            let mut s =
+                Sampler::with_noise(&bundle.model, &bundle.config, layout, bundle.meta.channels, primer, noise)?;
             while ready.len() < frames {
                 raw.extend(s.step());
                 let t = t0.elapsed().as_secs_f64();
@@ -150,7 +171,7 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
         let tag = if i == base.meta.default_schedule { " (default)" } else { "" };
         variants.push(Variant {
             name: format!("TEDi {}{tag}", schedule_name(&base, i)),
-            source: Source::Float { bundle: &base, schedule: i },
+            source: Source::Float { bundle: &base, schedule: i, core_noise: false },
             passes_per_frame: 1.0 / s.block as f64,
             conv_macs_per_pass: pass,
         });
@@ -159,7 +180,7 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
         for (i, s) in r.config.inference.iter().enumerate().filter(|(_, s)| s.block == 1) {
             variants.push(Variant {
                 name: format!("ramp-only training, {}", schedule_name(r, i)),
-                source: Source::Float { bundle: r, schedule: i },
+                source: Source::Float { bundle: r, schedule: i, core_noise: false },
                 passes_per_frame: 1.0 / s.block as f64,
                 conv_macs_per_pass: pass,
             });
@@ -168,6 +189,15 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
     if let Some(m) = &blob {
         for i in 0..m.dims.schedules {
             let s = m.schedule(i).map_err(|e| anyhow!("{e}"))?;
+            let layout = crate::config::InferenceSchedule { history: s.history, slots: s.slots, block: s.block };
+            if let Some(fi) = base.config.inference.iter().position(|l| *l == layout) {
+                variants.push(Variant {
+                    name: format!("float network, core noise, H={} {}x{}", s.history, s.slots, s.block),
+                    source: Source::Float { bundle: &base, schedule: fi, core_noise: true },
+                    passes_per_frame: 1.0 / s.block as f64,
+                    conv_macs_per_pass: pass,
+                });
+            }
             variants.push(Variant {
                 name: format!("quantised core, H={} {}x{}", s.history, s.slots, s.block),
                 source: Source::Fixed { model: m, schedule: i },
@@ -188,6 +218,9 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
         }
     }
 
+    if let Some(only) = &req.only {
+        variants.retain(|v| v.name.contains(only.as_str()));
+    }
     std::fs::create_dir_all(&req.out)?;
     let mut reports = Vec::new();
     let mut readies = Vec::new();
@@ -208,10 +241,11 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
         let max_gap = gaps.iter().copied().fold(long.ready.first().copied().unwrap_or(0.0) * 1e3, f64::max);
         let mean_gap = long.ready.last().copied().unwrap_or(0.0) * 1e3 / long.ready.len().max(1) as f64;
         println!(
-            "{}: lowest block {:.2}, skating {:.2}x, diversity {:.3} m, FD {:.2}, seam/elsewhere jerk {:.2}, {:.0} frames/s",
+            "{}: lowest block {:.2}, skating {:.2}x (root locked {:.2}x), diversity {:.3} m, FD {:.2}, seam/elsewhere jerk {:.2}, {:.0} frames/s",
             v.name,
             score.min_500_block_ratio_to_data,
             score.skating_ratio_to_data,
+            score.skating_locked_ratio_to_data,
             score.diversity_m,
             score.frechet,
             seam.mean_ratio(),
@@ -333,17 +367,18 @@ fn write_outputs(
         "Primer `{primer}` (validation clip), seed {}; {} frames per rollout, {} rollouts of 400 frames for diversity. Data: {} validation clips, {} frames.\n",
         req.seed, req.frames, req.rollouts, reference.clips, data.frames
     );
-    let _ = writeln!(md, "| variant | lowest 500-frame running variance after frame 500 / data mean | foot skating (x data) | contact fraction | accel mean m/s² | jerk mean m/s³ | diversity m | Fréchet | seam / elsewhere jerk, mean (peak) | passes per frame | conv MACs per frame | longest wait for a frame, ms | frames/s (this run) |");
+    let _ = writeln!(md, "| variant | lowest 500-frame running variance after frame 500 / data mean | foot skating (x data): network / root locked | contact fraction | accel mean m/s² | jerk mean m/s³ | diversity m | Fréchet | seam / elsewhere jerk, mean (peak) | passes per frame | conv MACs per frame | longest wait for a frame, ms | frames/s (this run) |");
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (i, r) in reports.iter().enumerate() {
         let (s, j) = (&r.score, &r.seam_jerk);
         let _ = writeln!(
             md,
-            "| {} ({}) | {:.2} | {:.2}x | {:.2} | {:.1} | {:.0} | {:.3} | {:.2} | {:.2} ({:.2}) | {:.3} | {:.2} M | {:.1} | {:.0} |",
+            "| {} ({}) | {:.2} | {:.2}x / {:.2}x | {:.2} | {:.1} | {:.0} | {:.3} | {:.2} | {:.2} ({:.2}) | {:.3} | {:.2} M | {:.1} | {:.0} |",
             r.name,
             color_name(i),
             s.min_500_block_ratio_to_data,
             s.skating_ratio_to_data,
+            s.skating_locked_ratio_to_data,
             s.stats.contact_fraction,
             s.stats.accel_mean,
             s.stats.jerk_mean,
@@ -359,10 +394,11 @@ fn write_outputs(
     }
     let _ = writeln!(
         md,
-        "| validation data | {:.2} (mean {:.2e} m²) | 1x ({:.3} m/s) | {:.2} | {:.1} | {:.0} | - | {:.2} (train vs validation) | - | - | - | - | - |",
+        "| validation data | {:.2} (mean {:.2e} m²) | 1x ({:.3} m/s) / {:.3} m/s locked | {:.2} | {:.1} | {:.0} | - | {:.2} (train vs validation) | - | - | - | - | - |",
         reference.block_min / data.mean_running_variance.max(1e-12),
         data.mean_running_variance,
         data.skating_mps,
+        data.skating_locked_mps,
         data.contact_fraction,
         data.accel_mean,
         data.jerk_mean,

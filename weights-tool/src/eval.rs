@@ -6,6 +6,7 @@ use nalgebra::{DMatrix, DVector, SymmetricEigen};
 use serde::Serialize;
 use tedi_motion::dataset::{Dataset, Split};
 use tedi_motion::features::{self, RootStart};
+use tedi_motion::footlock;
 use tedi_motion::math::Vec3;
 use tedi_motion::Skeleton;
 
@@ -23,6 +24,9 @@ pub struct MotionStats {
     pub mean_running_variance: f64,
     /// Mean horizontal speed of contact points while labelled in contact, m/s.
     pub skating_mps: f64,
+    /// The same after root locking (`tedi_motion::footlock`, what `sample` and `tedi-sim
+    /// stream` write by default), m/s.
+    pub skating_locked_mps: f64,
     pub contact_fraction: f64,
     pub accel_mean: f64,
     pub accel_max: f64,
@@ -77,17 +81,25 @@ pub fn motion_stats(skel: &Skeleton, raw: &[f32], decoded: &Decoded, fps: f64) -
         running.push(v / pcount as f64);
         start += 10;
     }
-    let (mut skate, mut in_contact, mut samples) = (0.0, 0usize, 0usize);
-    for t in 1..n {
-        for k in 0..l.contacts {
-            samples += 1;
-            if raw[t * c + l.contact_labels() + k] > 0.5 {
-                let d = contact_pts[t][k] - contact_pts[t - 1][k];
-                skate += (d.x * d.x + d.z * d.z).sqrt() * fps;
-                in_contact += 1;
+    let planted = features::contact_flags(l, raw);
+    let skating = |pts: &[Vec<Vec3>]| {
+        let (mut skate, mut in_contact, mut samples) = (0.0, 0usize, 0usize);
+        for t in 1..n {
+            for k in 0..l.contacts {
+                samples += 1;
+                if planted[t][k] {
+                    let d = pts[t][k] - pts[t - 1][k];
+                    skate += (d.x * d.x + d.z * d.z).sqrt() * fps;
+                    in_contact += 1;
+                }
             }
         }
-    }
+        (skate / in_contact.max(1) as f64, in_contact as f64 / samples.max(1) as f64)
+    };
+    let (skating_mps, contact_fraction) = skating(&contact_pts);
+    let mut locked = decoded.motion.clone();
+    footlock::lock_root(skel, &mut locked, &planted, footlock::DEFAULT_MAX_SLIDE_MPS);
+    let (skating_locked_mps, _) = skating(&world_positions(skel, &locked).1);
     let (mut am, mut ax, mut jm, mut jx, mut na, mut nj) = (0.0, 0.0f64, 0.0, 0.0f64, 0usize, 0usize);
     for t in 1..n.saturating_sub(1) {
         for j in 0..l.joints {
@@ -112,8 +124,9 @@ pub fn motion_stats(skel: &Skeleton, raw: &[f32], decoded: &Decoded, fps: f64) -
         frames: n,
         mean_running_variance: mean_rv,
         running_variance: running,
-        skating_mps: skate / in_contact.max(1) as f64,
-        contact_fraction: in_contact as f64 / samples.max(1) as f64,
+        skating_mps,
+        skating_locked_mps,
+        contact_fraction,
         accel_mean: am / na.max(1) as f64,
         accel_max: ax,
         jerk_mean: jm / nj.max(1) as f64,
@@ -251,6 +264,7 @@ pub fn pooled(stats: &[(MotionStats, usize)]) -> MotionStats {
         running_variance: stats.iter().flat_map(|s| s.0.running_variance.clone()).collect(),
         mean_running_variance: w(&|s| s.mean_running_variance),
         skating_mps: w(&|s| s.skating_mps),
+        skating_locked_mps: w(&|s| s.skating_locked_mps),
         contact_fraction: w(&|s| s.contact_fraction),
         accel_mean: w(&|s| s.accel_mean),
         accel_max: stats.iter().map(|s| s.0.accel_max).fold(0.0, f64::max),
@@ -322,6 +336,7 @@ pub struct Score {
     /// after frame 500, over the data's mean.
     pub min_500_block_ratio_to_data: f64,
     pub skating_ratio_to_data: f64,
+    pub skating_locked_ratio_to_data: f64,
     pub diversity_m: f64,
     pub frechet: f64,
     pub frames_per_second: f64,
@@ -347,6 +362,7 @@ pub fn score(
         min_ratio_to_data: min_after / data_mean,
         min_500_block_ratio_to_data: lowest_block(&stats.running_variance, 1) / data_mean,
         skating_ratio_to_data: stats.skating_mps / reference.data.skating_mps.max(1e-12),
+        skating_locked_ratio_to_data: stats.skating_locked_mps / reference.data.skating_mps.max(1e-12),
         diversity_m: diversity(skel, diversity_rollouts, 300, 400),
         frechet: frechet(&window_features(skel, &decoded, fps), &reference.windows),
         frames_per_second,

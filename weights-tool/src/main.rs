@@ -163,6 +163,9 @@ enum Command {
         /// Also write a filmstrip PNG.
         #[arg(long)]
         png: Option<PathBuf>,
+        /// Keep the network's root path (no root locking to planted feet).
+        #[arg(long)]
+        no_root_lock: bool,
     },
     /// Quality metrics of a model against validation data: JSON, Markdown and PNG plots.
     Eval {
@@ -200,6 +203,9 @@ enum Command {
         rollouts: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Only the variants whose name contains this text.
+        #[arg(long)]
+        only: Option<String>,
     },
     /// Histogram of contact-point speeds at 30 fps (to tune the contact threshold).
     ContactStats {
@@ -400,14 +406,22 @@ fn run(cli: Cli) -> Result<()> {
             };
             tedi_weights::report::export_model(&run, &dataset, &out, &req)?;
         }
-        Command::Sample { model, frames, seed, primer, schedule, guide, trajectory, out, png } => {
-            let req = tedi_weights::report::SampleRequest { frames, seed, primer, schedule, guides: guide, trajectory };
+        Command::Sample { model, frames, seed, primer, schedule, guide, trajectory, out, png, no_root_lock } => {
+            let req = tedi_weights::report::SampleRequest {
+                frames,
+                seed,
+                primer,
+                schedule,
+                guides: guide,
+                trajectory,
+                root_lock: !no_root_lock,
+            };
             tedi_weights::report::sample(&model, &req, &out, png.as_deref())?;
         }
         Command::Eval { model, dataset, out, frames, rollouts, seed } => {
             tedi_weights::report::eval(&model, &dataset, &out, frames, rollouts, seed)?;
         }
-        Command::Compare { model, ramp_only, window, blob, dataset, out, frames, rollouts, seed } => {
+        Command::Compare { model, ramp_only, window, blob, dataset, out, frames, rollouts, seed, only } => {
             let req = tedi_weights::compare::CompareRequest {
                 model,
                 ramp_only,
@@ -418,6 +432,7 @@ fn run(cli: Cli) -> Result<()> {
                 frames,
                 rollouts,
                 seed,
+                only,
             };
             tedi_weights::compare::compare(&req)?;
         }

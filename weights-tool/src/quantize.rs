@@ -127,6 +127,34 @@ pub struct Walk {
     pub scales: Option<Vec<f64>>,
     /// Per-input-channel scales each layer saw.
     pub in_scales: Vec<Vec<f64>>,
+    /// Per-input-channel sums of each conv's input (real units) and the number of positions
+    /// summed, over the calibration walks: the input means that bias correction needs.
+    pub in_sum: Vec<Vec<f64>>,
+    pub in_count: Vec<f64>,
+}
+
+impl Walk {
+    fn add_input(&mut self, i: usize, x: &T) {
+        if self.scales.is_some() {
+            return;
+        }
+        let sums = &mut self.in_sum[i];
+        if sums.len() != x.ch {
+            *sums = vec![0.0; x.ch];
+        }
+        for row in x.v.chunks_exact(x.ch.max(1)) {
+            for (s, v) in sums.iter_mut().zip(row) {
+                *s += v;
+            }
+        }
+        self.in_count[i] += x.len as f64;
+    }
+
+    /// Mean input per channel of conv layer `i` (empty if it was never walked).
+    pub fn input_mean(&self, i: usize) -> Vec<f64> {
+        let n = self.in_count.get(i).copied().unwrap_or(0.0);
+        self.in_sum.get(i).map_or(Vec::new(), |s| if n > 0.0 { s.iter().map(|v| v / n).collect() } else { Vec::new() })
+    }
 }
 
 pub const Q10: f64 = 1.0 / 1024.0;
@@ -222,6 +250,8 @@ impl FloatNet {
         if walk.max.len() != nl {
             walk.max = vec![0.0; nl];
             walk.in_scales = vec![Vec::new(); nl];
+            walk.in_sum = vec![Vec::new(); nl];
+            walk.in_count = vec![0.0; nl];
         }
         let mut cx = Cx { net: self, walk, film, layer: 0, film_i: 0 };
         let input = T { len: d.window, ch: d.channels, v: x.to_vec(), s: vec![buffer_scale; d.channels] };
@@ -312,6 +342,7 @@ impl Cx<'_> {
         self.layer += 1;
         let FLayer::Conv(c) = &self.net.layers[i] else { panic!("layer {i} is not a conv") };
         self.walk.in_scales[i] = x.s.clone();
+        self.walk.add_input(i, x);
         let mut y = self.conv_raw(x, c);
         self.record(i, &y.v);
         y.s = vec![self.out_scale(i); y.ch];
@@ -375,6 +406,7 @@ impl Cx<'_> {
                 }
             }
             FLayer::Conv(c) => {
+                self.walk.add_input(is, x);
                 let s = self.conv_raw(x, c);
                 for (yv, sv) in y.v.iter_mut().zip(&s.v) {
                     *yv += sv;
@@ -578,9 +610,9 @@ pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
                 // Output scale: the layer's own (for a block's second conv that is the block
                 // sum's, recorded at its index), or the buffer format for the last layer.
                 let s_out = if i + 1 == plan.count { s_buf } else { scales[i] };
-                w.conv(i, c, ins, s_out)?;
+                w.conv(i, c, ins, &walk.input_mean(i), s_out)?;
             }
-            (FLayer::Conv(c), Expected::Skip { .. }) => w.conv(i, c, ins, scales[i - 1])?,
+            (FLayer::Conv(c), Expected::Skip { .. }) => w.conv(i, c, ins, &walk.input_mean(i), scales[i - 1])?,
             (FLayer::Identity, Expected::Skip { .. }) => {
                 w.layer_header(3, 0, 0, 0, 0, 0);
                 let r = requant(ins[0] / scales[i - 1])?;
@@ -731,12 +763,18 @@ impl Writer {
         self.i32(r.shift);
         Ok(())
     }
-    fn conv(&mut self, i: usize, c: &FConv, in_scales: &[f64], s_out: f64) -> Result<()> {
+    /// A conv layer: int8 weights per output channel (input scales folded in), i32 biases,
+    /// requantisation to `s_out`. Bias correction: rounding the weights changes each output's
+    /// mean by `sum (w_q - w) E[x]`, which no later layer undoes and which the streaming
+    /// buffer accumulates over its passes (seen as a calmer integer stream); the bias takes
+    /// it back, from the calibration walks' input means `in_mean` (empty: no correction).
+    fn conv(&mut self, i: usize, c: &FConv, in_scales: &[f64], in_mean: &[f64], s_out: f64) -> Result<()> {
         if in_scales.len() != c.cin {
             bail!("layer {i}: {} input scales for {} input channels", in_scales.len(), c.cin);
         }
         self.layer_header(1, c.k as u8, c.stride as u8, u8::from(c.upsample), c.cin, c.cout);
         let mut sw = vec![0f64; c.cout];
+        let mut bias_shift = Vec::with_capacity(c.cout);
         let mut q = Vec::with_capacity(c.cout * c.k * c.cin);
         for o in 0..c.cout {
             let folded = |j: usize, ci: usize| c.w[(o * c.cin + ci) * c.k + j] * in_scales[ci];
@@ -744,17 +782,24 @@ impl Writer {
                 .flat_map(|j| (0..c.cin).map(move |ci| (j, ci)))
                 .fold(0f64, |m, (j, ci)| m.max(folded(j, ci).abs()));
             sw[o] = if m > 0.0 { m / 127.0 } else { 1.0 };
+            let mut shift = 0f64;
             for j in 0..c.k {
                 for ci in 0..c.cin {
-                    q.push((folded(j, ci) / sw[o]).round().clamp(-127.0, 127.0) as i8 as u8);
+                    let qv = (folded(j, ci) / sw[o]).round().clamp(-127.0, 127.0);
+                    q.push(qv as i8 as u8);
+                    if let Some(mean) = in_mean.get(ci) {
+                        // In accumulator units of this output: (q - w / sw) x_int, x_int = x / s_in.
+                        shift += (qv - folded(j, ci) / sw[o]) * mean / in_scales[ci];
+                    }
                 }
             }
+            bias_shift.push(shift);
         }
         self.bytes(&q);
         self.pad4();
         let room = (i32::MAX as i64 - 127 * 32768 * (c.cin * c.k) as i64) as f64;
         for o in 0..c.cout {
-            self.i32((c.b[o] / sw[o]).round().clamp(-room, room) as i32);
+            self.i32((c.b[o] / sw[o] - bias_shift[o]).round().clamp(-room, room) as i32);
         }
         let rq: Vec<Requant> = sw.iter().map(|&s| requant(s / s_out)).collect::<Result<_>>()?;
         for r in &rq {

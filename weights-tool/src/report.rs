@@ -126,6 +126,9 @@ pub struct SampleRequest {
     pub guides: Vec<String>,
     /// `path.csv@FRAME`.
     pub trajectory: Option<String>,
+    /// Re-integrate the root from planted feet (`tedi_motion::footlock`) when no trajectory
+    /// is given.
+    pub root_lock: bool,
 }
 
 /// Guides and trajectory of a request, normalised for the sampler.
@@ -166,7 +169,16 @@ pub fn sample(model: &Path, req: &SampleRequest, out: &Path, png: Option<&Path>)
     let t0 = std::time::Instant::now();
     let raw = rollout(&b, &p, schedule, req.seed, frames, guides, trajectory)?;
     let secs = t0.elapsed().as_secs_f64();
-    let m = features::decode(&b.meta.skeleton, &raw, b.meta.fps, RootStart::default());
+    let mut m = features::decode(&b.meta.skeleton, &raw, b.meta.fps, RootStart::default());
+    if req.root_lock && req.trajectory.is_none() {
+        let planted = features::contact_flags(features::layout(&b.meta.skeleton), &raw);
+        tedi_motion::footlock::lock_root(
+            &b.meta.skeleton,
+            &mut m,
+            &planted,
+            tedi_motion::footlock::DEFAULT_MAX_SLIDE_MPS,
+        );
+    }
     std::fs::write(out, b.meta.skeleton.to_bvh(&m).write())?;
     println!(
         "wrote {} ({frames} frames, primer {primer_name}, schedule {:?}) at {:.0} frames/s",
@@ -275,13 +287,13 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
         "Primer: `{primer_name}` (validation clip). Data: {} validation clips, {} frames.\n",
         reference.clips, data.frames
     );
-    let _ = writeln!(md, "| schedule (history, slots x block) | lowest 500-frame mean of running var. after frame 500 / data mean | min running var. after frame 500 / data mean | foot skating m/s (x data) | accel mean / max m/s² | jerk mean / max m/s³ | diversity m | Fréchet | frames/s |");
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "| schedule (history, slots x block) | lowest 500-frame mean of running var. after frame 500 / data mean | min running var. after frame 500 / data mean | foot skating m/s (x data) | with root locking m/s (x data) | accel mean / max m/s² | jerk mean / max m/s³ | diversity m | Fréchet | frames/s |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
     for r in &reports {
         let (s, r_sched, r) = (&r.score.stats, r.schedule, &r.score);
         let _ = writeln!(
             md,
-            "| H={}, {}x{} | {:.2} | {:.2} | {:.3} ({:.2}x) | {:.1} / {:.0} | {:.0} / {:.0} | {:.3} | {:.2} | {:.0} |",
+            "| H={}, {}x{} | {:.2} | {:.2} | {:.3} ({:.2}x) | {:.3} ({:.2}x) | {:.1} / {:.0} | {:.0} / {:.0} | {:.3} | {:.2} | {:.0} |",
             r_sched.history,
             r_sched.slots,
             r_sched.block,
@@ -289,6 +301,8 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
             r.min_ratio_to_data,
             s.skating_mps,
             r.skating_ratio_to_data,
+            s.skating_locked_mps,
+            r.skating_locked_ratio_to_data,
             s.accel_mean,
             s.accel_max,
             s.jerk_mean,
@@ -300,14 +314,14 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
     }
     let _ = writeln!(
         md,
-        "| data (validation) | {:.2} (mean {:.2e} m²) | {:.3} | {:.3} | {:.1} / {:.0} | {:.0} / {:.0} | - | {:.2} (train vs validation) | - |",
+        "| data (validation) | {:.2} (mean {:.2e} m²) | {:.3} | {:.3} | {:.3} (the data locked the same way) | {:.1} / {:.0} | {:.0} / {:.0} | - | {:.2} (train vs validation) | - |",
         data_block_min / data.mean_running_variance.max(1e-12),
         data.mean_running_variance,
         data_min / data.mean_running_variance.max(1e-12),
-        data.skating_mps, data.accel_mean, data.accel_max, data.jerk_mean, data.jerk_max, data_fd
+        data.skating_mps, data.skating_locked_mps, data.accel_mean, data.accel_max, data.jerk_mean, data.jerk_max, data_fd
     );
     let _ = writeln!(md, "\n- Running variance: mean over root-space joint coordinates of the variance within 50-frame windows (stride 10), on decoded motion; the paper's collapse test (Fig. 6).");
-    let _ = writeln!(md, "- Foot skating: mean horizontal speed of contact points in frames labelled in contact (generated: the model's own labels).");
+    let _ = writeln!(md, "- Foot skating: mean horizontal speed of contact points in frames labelled in contact (generated: the model's own labels). With root locking: the same after `tedi_motion::footlock` re-integrates the root from planted contact points (what `sample` and `tedi-sim stream` write unless a trajectory is given or `--no-root-lock`); limb rotations, and so servo angles, are unchanged.");
     let _ = writeln!(md, "- Diversity: mean pairwise distance of root-space joint positions between {rollouts} rollouts from one primer, frames 300-400.");
     let _ = writeln!(md, "- Fréchet: between Gaussian fits of 32-frame window features (per joint: mean height, positional spread, mean speed) of generated and validation motion.");
     let _ = writeln!(md, "\n![running variance](running_variance.png)\n\nRunning variance over the {frames}-frame rollouts (x: window start, 0 to {frames} frames; y: 0 to {ymax:.2e} m²); one line per schedule in table order (blue, red, green, purple), dashed black: data mean.\n");

@@ -46,6 +46,7 @@ fn a_guide_appears_at_its_frame_number() {
         schedule: Some(0),
         guides,
         trajectory: None,
+        root_lock: true,
     };
     let (guides, _) = controls(&b, &req(vec![format!("{}@{at}", guide_path.display())])).unwrap();
     let mut guide_raw = guides[0].frames.clone();
@@ -79,6 +80,7 @@ fn a_trajectory_pulls_the_root() {
         schedule: Some(0),
         guides: Vec::new(),
         trajectory: Some(format!("{}@100", csv.display())),
+        root_lock: true,
     };
     let (_, traj) = controls(&b, &req).unwrap();
     let raw = rollout(&b, &primer, 0, 2, 320, Vec::new(), traj).unwrap();
