@@ -537,3 +537,45 @@ fn the_integer_stream_with_one_frame_per_pass_stays_alive() {
     println!("{a:?}");
     assert!(a.variance_lowest_block > 0.3 * 3.65e-3, "the B = 1 stream went calm: {a:?}");
 }
+
+#[test]
+fn root_locking_moves_only_the_root_and_plants_the_feet() {
+    let jsonl = |out: &Path| -> Vec<serde_json::Value> {
+        std::fs::read_to_string(out.join("stream.jsonl"))
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    };
+    let (a, b) = (tmp("locked"), tmp("unlocked"));
+    let locked = run(&quiet(a.clone(), 300), &AtomicBool::new(false)).unwrap();
+    let free = run(&StreamOptions { root_lock: false, ..quiet(b.clone(), 300) }, &AtomicBool::new(false)).unwrap();
+    assert_eq!(locked.frames_q, free.frames_q, "the network's frames do not depend on locking");
+    let (la, lb) = (jsonl(&a), jsonl(&b));
+    assert!(la.iter().zip(&lb).all(|(x, y)| x["rotations"] == y["rotations"] && x["contacts"] == y["contacts"]));
+    assert_ne!(la.last().unwrap()["root"], lb.last().unwrap()["root"], "the root moved");
+    // Mean horizontal slide of planted contact points, from the written BVH.
+    let model = BlobBytes::Bundled.parse().unwrap();
+    let skel = tedi_sim::model::skeleton(&model).unwrap();
+    let slide = |out: &Path, rows: &[serde_json::Value]| {
+        let m = tedi_motion::load_clip_on(&out.join("stream.bvh"), &skel).unwrap();
+        let pts: Vec<_> =
+            (0..m.num_frames()).map(|t| skel.contact_positions(&skel.forward_kinematics(&m, t))).collect();
+        let planted = |t: usize, k: usize| rows[t]["contacts"][k].as_bool().unwrap();
+        let (mut s, mut n) = (0.0, 0);
+        for t in 1..pts.len() {
+            for k in 0..pts[t].len() {
+                if planted(t, k) && planted(t - 1, k) {
+                    let d = pts[t][k] - pts[t - 1][k];
+                    s += (d.x * d.x + d.z * d.z).sqrt() * 30.0;
+                    n += 1;
+                }
+            }
+        }
+        s / n.max(1) as f64
+    };
+    let (sa, sb) = (slide(&a, &la), slide(&b, &lb));
+    println!("planted-point slide: {sb:.3} m/s free, {sa:.3} m/s locked");
+    assert!(sa < 0.7 * sb, "locking plants the feet: {sa} vs {sb}");
+    let _ = (std::fs::remove_dir_all(&a), std::fs::remove_dir_all(&b));
+}
