@@ -3,7 +3,8 @@
 # AddressSanitizer): BVH, weight blobs (raw bytes, and edits of the real blob with the CRC
 # recomputed), rig JSON, guide clips and trajectory CSV into the streamer, servo-link specs.
 #
-#   scripts/fuzz.sh [SECONDS_PER_TARGET]     (default 60; needs the nightly toolchain)
+#   scripts/fuzz.sh [SECONDS_PER_TARGET [TARGET...]]   (default 60 s, every target; needs the
+#                                                       nightly toolchain)
 #
 # Each target runs with a 256 MB cap on any single allocation and a 1 GB RSS cap, so
 # unbounded memory is a failure like a panic. Crashes land in fuzz/artifacts/<target>/; the
@@ -11,6 +12,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SECS=${1:-60}
+shift || true
+TARGETS=("$@")
+[ ${#TARGETS[@]} -gt 0 ] || TARGETS=(bvh blob_bytes blob_edits rig_json guide_and_trajectory link_spec)
 command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked
 cargo +nightly fuzz build -O
 mkdir -p out/fuzz
@@ -35,13 +39,13 @@ printf '\0\0\0\0\0' > fuzz/corpus/blob_edits/none
 {
   echo "# Fuzzing summary"
   echo
-  echo "\`scripts/fuzz.sh $SECS\` on $(date -u +%Y-%m-%d), $SECS s per target, libFuzzer + AddressSanitizer, -malloc_limit_mb=256 -rss_limit_mb=1024."
+  echo "\`scripts/fuzz.sh $SECS ${TARGETS[*]}\` on $(date -u +%Y-%m-%d), $SECS s per target, libFuzzer + AddressSanitizer, -malloc_limit_mb=256 -rss_limit_mb=1024."
   echo
   echo "| target | inputs executed | corpus entries | coverage (edges) | crashes |"
   echo "|---|---|---|---|---|"
 } > out/fuzz/summary.md
 status=0
-for t in bvh blob_bytes blob_edits rig_json guide_and_trajectory link_spec; do
+for t in "${TARGETS[@]}"; do
   max_len=4096
   extra=""
   case $t in

@@ -5,20 +5,12 @@ use libfuzzer_sys::fuzz_target;
 use tedi_core::stream::{Guide, Primer, Streamer, Trajectory};
 use tedi_motion::features;
 use tedi_motion::trajectory::{read_trajectory_csv, trajectory_root_channels};
-use tedi_sim::model::{quantize_frames, skeleton, to_buffer, BlobBytes};
-
-static BLOB: BlobBytes = BlobBytes::Bundled;
-
-/// Parsed once: the bundled blob's CRC over 780 KB would dominate every run.
-fn model() -> &'static tedi_core::blob::Model<'static> {
-    static MODEL: std::sync::OnceLock<tedi_core::blob::Model<'static>> = std::sync::OnceLock::new();
-    MODEL.get_or_init(|| BLOB.parse().expect("the bundled blob parses"))
-}
+use tedi_sim::model::{quantize_frames, skeleton, to_buffer};
 
 fuzz_target!(|data: &[u8]| {
     let text = String::from_utf8_lossy(data);
     let (guide_text, csv) = text.split_once('\0').unwrap_or((&text, ""));
-    let model = model();
+    let model = tedi_fuzz::model();
     let Ok(skel) = skeleton(model) else { return };
     let guide = tedi_motion::clip_text_on(guide_text, &skel)
         .ok()

@@ -34,6 +34,38 @@ pub struct CompareRequest {
     pub seed: u64,
     /// Only the variants whose name contains this text.
     pub only: Option<String>,
+    /// Further rollouts of `alive_frames` frames (seeds `seed + 1 ..= seed + alive_seeds`)
+    /// that count how often a variant stays alive: collapse is seed-dependent.
+    pub alive_seeds: usize,
+    pub alive_frames: usize,
+}
+
+/// How many of a variant's rollouts kept their lowest 500-frame block after frame 500 at
+/// `ALIVE_RATIO` of the data's running variance or above (the eval acceptance line), and how
+/// many collapsed into a stance (below `COLLAPSED_RATIO`; collapsed rollouts sit near 0.03,
+/// live ones above 0.2, and the data's own lowest block is 0.3).
+#[derive(serde::Serialize)]
+struct Alive {
+    frames: usize,
+    seeds: Vec<u64>,
+    lowest_block_ratio: Vec<f64>,
+    alive: usize,
+    collapsed: usize,
+}
+
+const ALIVE_RATIO: f64 = 0.5;
+const COLLAPSED_RATIO: f64 = 0.1;
+
+impl Alive {
+    fn median(&self) -> f64 {
+        let mut v = self.lowest_block_ratio.clone();
+        v.sort_by(f64::total_cmp);
+        match v.len() {
+            0 => f64::NAN,
+            n if n % 2 == 1 => v[n / 2],
+            n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+        }
+    }
 }
 
 /// How a variant makes motion.
@@ -137,9 +169,16 @@ struct VariantReport {
     /// Longest wait between two consecutive frames, and the mean, in milliseconds.
     max_frame_gap_ms: f64,
     mean_frame_gap_ms: f64,
+    /// With `--alive-seeds`: the main rollout and the further ones.
+    alive: Option<Alive>,
 }
 
 pub fn compare(req: &CompareRequest) -> Result<()> {
+    // Two full 500-frame blocks of 50-frame windows: the lowest block after frame 500 exists.
+    let min_frames = 1000 + eval::VARIANCE_WINDOW;
+    if req.frames < min_frames || (req.alive_seeds > 0 && req.alive_frames < min_frames) {
+        return Err(anyhow!("rollouts need at least {min_frames} frames for a 500-frame block after frame 500"));
+    }
     let base = Bundle::load(&req.model)?;
     let ramp = req.ramp_only.as_deref().map(Bundle::load).transpose()?;
     let window = req.window.as_deref().map(Bundle::load).transpose()?;
@@ -240,8 +279,40 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
         let gaps: Vec<f64> = long.ready.windows(2).map(|w| (w[1] - w[0]) * 1e3).collect();
         let max_gap = gaps.iter().copied().fold(long.ready.first().copied().unwrap_or(0.0) * 1e3, f64::max);
         let mean_gap = long.ready.last().copied().unwrap_or(0.0) * 1e3 / long.ready.len().max(1) as f64;
+        let alive = (req.alive_seeds > 0)
+            .then(|| -> Result<Alive> {
+                let mut a = Alive {
+                    frames: req.alive_frames,
+                    seeds: Vec::new(),
+                    lowest_block_ratio: Vec::new(),
+                    alive: 0,
+                    collapsed: 0,
+                };
+                for seed in req.seed + 1..=req.seed + req.alive_seeds as u64 {
+                    let r = generate(v, &base, &primer, seed, req.alive_frames)?;
+                    let ratio = eval::lowest_block_ratio(skel, &r.raw, &reference, fps);
+                    a.alive += usize::from(ratio >= ALIVE_RATIO);
+                    a.collapsed += usize::from(ratio < COLLAPSED_RATIO);
+                    a.seeds.push(seed);
+                    a.lowest_block_ratio.push(ratio);
+                }
+                Ok(a)
+            })
+            .transpose()?;
+        let alive_text = alive
+            .as_ref()
+            .map(|a| {
+                format!(
+                    ", other seeds: {}/{} collapsed, {} >= {ALIVE_RATIO} (median {:.2})",
+                    a.collapsed,
+                    a.seeds.len(),
+                    a.alive,
+                    a.median()
+                )
+            })
+            .unwrap_or_default();
         println!(
-            "{}: lowest block {:.2}, skating {:.2}x (root locked {:.2}x), diversity {:.3} m, FD {:.2}, seam/elsewhere jerk {:.2}, {:.0} frames/s",
+            "{}: lowest block {:.2}{alive_text}, skating {:.2}x (root locked {:.2}x), diversity {:.3} m, FD {:.2}, seam/elsewhere jerk {:.2}, {:.0} frames/s",
             v.name,
             score.min_500_block_ratio_to_data,
             score.skating_ratio_to_data,
@@ -274,6 +345,7 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
             seam_jerk: seam,
             max_frame_gap_ms: max_gap,
             mean_frame_gap_ms: mean_gap,
+            alive,
         });
     }
     write_outputs(req, &reports, &readies, &reference, &primer_name)
@@ -350,7 +422,7 @@ fn write_outputs(
 
     let mut md = String::new();
     let cmd = format!(
-        "tedi-weights compare --model {}{}{}{} --dataset {} --out {} --frames {} --rollouts {} --seed {}",
+        "tedi-weights compare --model {}{}{}{} --dataset {} --out {} --frames {} --rollouts {} --seed {}{}{}",
         req.model.display(),
         req.ramp_only.as_ref().map(|p| format!(" --ramp-only {}", p.display())).unwrap_or_default(),
         req.window.as_ref().map(|p| format!(" --window {}", p.display())).unwrap_or_default(),
@@ -359,7 +431,13 @@ fn write_outputs(
         out.display(),
         req.frames,
         req.rollouts,
-        req.seed
+        req.seed,
+        if req.alive_seeds > 0 {
+            format!(" --alive-seeds {} --alive-frames {}", req.alive_seeds, req.alive_frames)
+        } else {
+            String::new()
+        },
+        req.only.as_ref().map(|o| format!(" --only \"{o}\"")).unwrap_or_default()
     );
     let _ = writeln!(md, "# Variants side by side\n\nCommand: `{cmd}`\n");
     let _ = writeln!(
@@ -367,16 +445,17 @@ fn write_outputs(
         "Primer `{primer}` (validation clip), seed {}; {} frames per rollout, {} rollouts of 400 frames for diversity. Data: {} validation clips, {} frames.\n",
         req.seed, req.frames, req.rollouts, reference.clips, data.frames
     );
-    let _ = writeln!(md, "| variant | lowest 500-frame running variance after frame 500 / data mean | foot skating (x data): network / root locked | contact fraction | accel mean m/s² | jerk mean m/s³ | diversity m | Fréchet | seam / elsewhere jerk, mean (peak) | passes per frame | conv MACs per frame | longest wait for a frame, ms | frames/s (this run) |");
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "| variant | lowest 500-frame running variance after frame 500 / data mean | other seeds: collapsed (lowest block < {COLLAPSED_RATIO}) / at least {ALIVE_RATIO}, median lowest block | foot skating (x data): network / root locked | contact fraction | accel mean m/s² | jerk mean m/s³ | diversity m | Fréchet | seam / elsewhere jerk, mean (peak) | passes per frame | conv MACs per frame | longest wait for a frame, ms | frames/s (this run) |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (i, r) in reports.iter().enumerate() {
         let (s, j) = (&r.score, &r.seam_jerk);
         let _ = writeln!(
             md,
-            "| {} ({}) | {:.2} | {:.2}x / {:.2}x | {:.2} | {:.1} | {:.0} | {:.3} | {:.2} | {:.2} ({:.2}) | {:.3} | {:.2} M | {:.1} | {:.0} |",
+            "| {} ({}) | {:.2} | {} | {:.2}x / {:.2}x | {:.2} | {:.1} | {:.0} | {:.3} | {:.2} | {:.2} ({:.2}) | {:.3} | {:.2} M | {:.1} | {:.0} |",
             r.name,
             color_name(i),
             s.min_500_block_ratio_to_data,
+            r.alive.as_ref().map_or("-".to_string(), |a| format!("{} / {} of {} ({} frames), {:.2}", a.collapsed, a.alive, a.seeds.len(), a.frames, a.median())),
             s.skating_ratio_to_data,
             s.skating_locked_ratio_to_data,
             s.stats.contact_fraction,
@@ -394,7 +473,7 @@ fn write_outputs(
     }
     let _ = writeln!(
         md,
-        "| validation data | {:.2} (mean {:.2e} m²) | 1x ({:.3} m/s) / {:.3} m/s locked | {:.2} | {:.1} | {:.0} | - | {:.2} (train vs validation) | - | - | - | - | - |",
+        "| validation data | {:.2} (mean {:.2e} m²) | - | 1x ({:.3} m/s) / {:.3} m/s locked | {:.2} | {:.1} | {:.0} | - | {:.2} (train vs validation) | - | - | - | - | - |",
         reference.block_min / data.mean_running_variance.max(1e-12),
         data.mean_running_variance,
         data.skating_mps,

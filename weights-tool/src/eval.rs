@@ -61,13 +61,13 @@ impl Decoded {
     }
 }
 
-/// Metrics of raw features `raw` (contact labels are read from them) and their decoding.
-pub fn motion_stats(skel: &Skeleton, raw: &[f32], decoded: &Decoded, fps: f64) -> MotionStats {
+/// Mean over root-space joint coordinates of their variance within a 50-frame window, per
+/// window start (stride 10), m^2: the paper's collapse test (Fig. 6).
+pub fn running_variance(skel: &Skeleton, decoded: &Decoded) -> Vec<f64> {
     let l = features::layout(skel);
     let c = l.channels();
-    let n = raw.len() / c;
-    let (world, contact_pts) = world_positions(skel, &decoded.motion);
     let re = &decoded.reencoded;
+    let n = re.len() / c;
     let pcount = 3 * l.joints;
     let mut running = Vec::new();
     let mut start = 0;
@@ -81,6 +81,23 @@ pub fn motion_stats(skel: &Skeleton, raw: &[f32], decoded: &Decoded, fps: f64) -
         running.push(v / pcount as f64);
         start += 10;
     }
+    running
+}
+
+/// The lowest 500-frame block of running variance after frame 500 over the data's mean
+/// (`Score::min_500_block_ratio_to_data` alone, for many rollouts).
+pub fn lowest_block_ratio(skel: &Skeleton, raw: &[f32], reference: &Reference, fps: f64) -> f64 {
+    let running = running_variance(skel, &Decoded::new(skel, raw, fps));
+    lowest_block(&running, 1) / reference.data.mean_running_variance.max(1e-12)
+}
+
+/// Metrics of raw features `raw` (contact labels are read from them) and their decoding.
+pub fn motion_stats(skel: &Skeleton, raw: &[f32], decoded: &Decoded, fps: f64) -> MotionStats {
+    let l = features::layout(skel);
+    let c = l.channels();
+    let n = raw.len() / c;
+    let (world, contact_pts) = world_positions(skel, &decoded.motion);
+    let running = running_variance(skel, decoded);
     let planted = features::contact_flags(l, raw);
     let skating = |pts: &[Vec<Vec3>]| {
         let (mut skate, mut in_contact, mut samples) = (0.0, 0usize, 0usize);

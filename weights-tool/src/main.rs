@@ -206,6 +206,13 @@ enum Command {
         /// Only the variants whose name contains this text.
         #[arg(long)]
         only: Option<String>,
+        /// Further rollouts per variant (seeds seed+1..=seed+N) counting how often it stays
+        /// alive (lowest 500-frame block >= 0.5 of the data's running variance).
+        #[arg(long, default_value_t = 0)]
+        alive_seeds: usize,
+        /// Frames per further rollout.
+        #[arg(long, default_value_t = 2000)]
+        alive_frames: usize,
     },
     /// Histogram of contact-point speeds at 30 fps (to tune the contact threshold).
     ContactStats {
@@ -421,7 +428,20 @@ fn run(cli: Cli) -> Result<()> {
         Command::Eval { model, dataset, out, frames, rollouts, seed } => {
             tedi_weights::report::eval(&model, &dataset, &out, frames, rollouts, seed)?;
         }
-        Command::Compare { model, ramp_only, window, blob, dataset, out, frames, rollouts, seed, only } => {
+        Command::Compare {
+            model,
+            ramp_only,
+            window,
+            blob,
+            dataset,
+            out,
+            frames,
+            rollouts,
+            seed,
+            only,
+            alive_seeds,
+            alive_frames,
+        } => {
             let req = tedi_weights::compare::CompareRequest {
                 model,
                 ramp_only,
@@ -433,6 +453,8 @@ fn run(cli: Cli) -> Result<()> {
                 rollouts,
                 seed,
                 only,
+                alive_seeds,
+                alive_frames,
             };
             tedi_weights::compare::compare(&req)?;
         }
