@@ -44,7 +44,8 @@ if [ -f data/cmu-dance.tedids ]; then
     done
   fi
   $W compare --model models/default --ramp-only models/ablations/ramp-only --window models/ablations/window \
-    --blob models/default/model.tedi --dataset data/cmu-dance.tedids --out "$OUT/compare" --frames 5000 --rollouts 4
+    --blob models/default/model.tedi --dataset data/cmu-dance.tedids --out "$OUT/compare" --frames 5000 --rollouts 4 \
+    --alive-seeds 4 --alive-frames 2000
   $W eval --model models/default --dataset data/cmu-dance.tedids --out "$OUT/eval" --frames 5000 --rollouts 4
 else
   echo "SKIPPED the quality figures: no data/cmu-dance.tedids and no ../shared/data/cmu-dance"

@@ -545,7 +545,6 @@ pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
     let mut walk = Walk::default();
     let mut buffer_max = 0f64;
     let mut passes = 0;
-    let mut seen = Vec::new();
     for (si, s) in schedules.iter().enumerate() {
         for (pi, p) in primers.iter().enumerate() {
             let seed = opts.seed.wrapping_add((si * 100 + pi) as u64);
@@ -553,7 +552,6 @@ pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
                 let x0 = net.forward(&buf, &films[si], 1.0, &mut walk);
                 buffer_max = buf.iter().chain(&x0).fold(buffer_max, |m, v| m.max(v.abs()));
                 passes += 1;
-                seen.push((si, buf, x0));
             }
         }
     }
@@ -566,149 +564,125 @@ pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
     let probe = primers[0].iter().map(|&v| v as f64).collect::<Vec<_>>();
     net.forward(&probe, &films[0], s_buf, &mut qwalk);
 
-    // The blob, with `out_fix` (per output channel, normalised units) taken off the output
-    // conv's bias: written once without, measured, written again with it (see below).
-    let write = |out_fix: &[f64]| -> Result<Vec<u8>> {
-        let mut w = Writer::default();
-        w.header(&dims);
-        // Skeleton.
-        let skel = &b.meta.skeleton;
-        for (j, joint) in skel.joints.iter().enumerate() {
-            w.u16(joint.parent.map(|p| p as u16).unwrap_or(u16::MAX));
-            w.u16(0);
-            let mut name = [0u8; 16];
-            for (d, s) in name.iter_mut().zip(joint.name.bytes()) {
-                *d = s;
+    let mut w = Writer::default();
+    w.header(&dims);
+    // Skeleton.
+    let skel = &b.meta.skeleton;
+    for (j, joint) in skel.joints.iter().enumerate() {
+        w.u16(joint.parent.map(|p| p as u16).unwrap_or(u16::MAX));
+        w.u16(0);
+        let mut name = [0u8; 16];
+        for (d, s) in name.iter_mut().zip(joint.name.bytes()) {
+            *d = s;
+        }
+        w.bytes(&name);
+        for k in 0..3 {
+            w.i32(q16(joint.offset[k]));
+        }
+        let _ = j;
+    }
+    for c in &skel.contacts {
+        w.u16(c.joint as u16);
+    }
+    w.pad4();
+    let norm = &b.meta.normalization;
+    for &m in &norm.mean {
+        w.i32(q16(m as f64));
+    }
+    for &s in &norm.std {
+        w.i32(q16(s as f64));
+    }
+    let layout = features::layout(skel);
+    for j in 0..layout.joints {
+        let vx = layout.velocities() + 3 * j;
+        for (root, v) in [(1, vx), (2, vx + 2)] {
+            let r = requant(norm.std[root] as f64 / norm.std[v] as f64)?;
+            w.i32(r.multiplier);
+            w.i32(r.shift);
+        }
+    }
+    // Layers.
+    let plan = Plan::of(&dims);
+    for (i, (e, _)) in plan.layers.iter().enumerate() {
+        let ins = &qwalk.in_scales[i];
+        match (&net.layers[i], e) {
+            (FLayer::Conv(c), Expected::Conv { .. }) => {
+                // Output scale: the layer's own (for a block's second conv that is the block
+                // sum's, recorded at its index), or the buffer format for the last layer.
+                let s_out = if i + 1 == plan.count { s_buf } else { scales[i] };
+                w.conv(i, c, ins, &walk.input_mean(i), s_out)?;
             }
-            w.bytes(&name);
-            for k in 0..3 {
-                w.i32(q16(joint.offset[k]));
-            }
-            let _ = j;
-        }
-        for c in &skel.contacts {
-            w.u16(c.joint as u16);
-        }
-        w.pad4();
-        let norm = &b.meta.normalization;
-        for &m in &norm.mean {
-            w.i32(q16(m as f64));
-        }
-        for &s in &norm.std {
-            w.i32(q16(s as f64));
-        }
-        let layout = features::layout(skel);
-        for j in 0..layout.joints {
-            let vx = layout.velocities() + 3 * j;
-            for (root, v) in [(1, vx), (2, vx + 2)] {
-                let r = requant(norm.std[root] as f64 / norm.std[v] as f64)?;
+            (FLayer::Conv(c), Expected::Skip { .. }) => w.conv(i, c, ins, &walk.input_mean(i), scales[i - 1])?,
+            (FLayer::Identity, Expected::Skip { .. }) => {
+                w.layer_header(3, 0, 0, 0, 0, 0);
+                let r = requant(ins[0] / scales[i - 1])?;
                 w.i32(r.multiplier);
                 w.i32(r.shift);
             }
+            (FLayer::Norm(n), Expected::Norm { film, .. }) => {
+                w.layer_header(2, 0, 0, u8::from(!film), n.channels, n.groups);
+                let cg = n.channels / n.groups;
+                for g in 0..n.groups {
+                    let s = ins[g * cg];
+                    w.i32((n.eps / (s * s) * 256.0).round().min(i32::MAX as f64) as i32);
+                }
+                if !film {
+                    w.affine(&n.gamma, &n.beta)?;
+                }
+            }
+            (l, e) => bail!("layer {i}: float layer {l:?} does not match the plan's {e:?}"),
         }
-        // Layers.
-        let plan = Plan::of(&dims);
-        for (i, (e, _)) in plan.layers.iter().enumerate() {
-            let ins = &qwalk.in_scales[i];
-            match (&net.layers[i], e) {
-                (FLayer::Conv(c), Expected::Conv { .. }) => {
-                    // Output scale: the layer's own (for a block's second conv that is the block
-                    // sum's, recorded at its index), or the buffer format for the last layer.
-                    let s_out = if i + 1 == plan.count { s_buf } else { scales[i] };
-                    w.conv(i, c, ins, &walk.input_mean(i), if i + 1 == plan.count { out_fix } else { &[] }, s_out)?;
-                }
-                (FLayer::Conv(c), Expected::Skip { .. }) => {
-                    w.conv(i, c, ins, &walk.input_mean(i), &[], scales[i - 1])?
-                }
-                (FLayer::Identity, Expected::Skip { .. }) => {
-                    w.layer_header(3, 0, 0, 0, 0, 0);
-                    let r = requant(ins[0] / scales[i - 1])?;
-                    w.i32(r.multiplier);
-                    w.i32(r.shift);
-                }
-                (FLayer::Norm(n), Expected::Norm { film, .. }) => {
-                    w.layer_header(2, 0, 0, u8::from(!film), n.channels, n.groups);
-                    let cg = n.channels / n.groups;
-                    for g in 0..n.groups {
-                        let s = ins[g * cg];
-                        w.i32((n.eps / (s * s) * 256.0).round().min(i32::MAX as f64) as i32);
-                    }
-                    if !film {
-                        w.affine(&n.gamma, &n.beta)?;
-                    }
-                }
-                (l, e) => bail!("layer {i}: float layer {l:?} does not match the plan's {e:?}"),
-            }
-        }
-        // Schedules.
-        let sch = Schedule::cosine(t, b.config.diffusion.cosine_s);
-        let noise_fold = 2f64.powi(frac as i32 - tedi_core::noise::NOISE_FRAC_BITS as i32);
-        let q30 = |v: f64| (v * 2f64.powi(30)).round() as i32;
-        for (si, s) in schedules.iter().enumerate() {
-            let level = s.levels(t);
-            w.u16(s.history as u16);
-            w.u16(s.slots as u16);
-            w.u16(s.block as u16);
-            w.u16(0);
-            for &l in &level {
-                w.u16(l as u16);
-            }
-            w.pad4();
-            let k = level.len();
-            let (mut c0, mut ct, mut sg, mut na, mut ns) = (vec![0; k], vec![0; k], vec![0; k], vec![0; k], vec![0; k]);
-            for p in 0..k {
-                let ab = sch.alpha_bar[level[p]];
-                na[p] = q30(ab.sqrt());
-                ns[p] = q30((1.0 - ab).sqrt() * noise_fold);
-                if p >= s.history {
-                    let prev = if p < s.history + s.block { 0 } else { level[p - s.block] };
-                    let (a, c, sigma) = sch.posterior(level[p], prev);
-                    c0[p] = q30(a);
-                    ct[p] = q30(c);
-                    // A positive sigma must stay positive: it decides whether noise is drawn.
-                    sg[p] = if sigma > 0.0 { q30(sigma * noise_fold).max(1) } else { 0 };
-                }
-            }
-            for v in [&c0, &ct, &sg, &na, &ns] {
-                for &x in v.iter() {
-                    w.i32(x);
-                }
-            }
-            for (a, bb) in &films[si] {
-                w.affine(a, bb)?;
-            }
-        }
-        for (name, p) in primer_names.iter().zip(&primers) {
-            let mut n = [0u8; 16];
-            for (d, s) in n.iter_mut().zip(name.bytes()) {
-                *d = s;
-            }
-            w.bytes(&n);
-            for &v in p {
-                w.i16(sat_i16(v as f64 / s_buf));
-            }
-            w.pad4();
-        }
-        Ok(w.finish())
-    };
-    // Empirical output-bias correction: the mean error per output channel of the integer pass
-    // over the calibration buffers (what the per-layer weight correction leaves: activation
-    // rounding, the integer GroupNorm), removed from the output conv's bias.
-    let first = write(&[])?;
-    let model =
-        tedi_core::blob::Model::parse(&first).map_err(|e| anyhow::anyhow!("the written blob does not parse: {e}"))?;
-    let c = dims.channels;
-    let mut err = vec![0f64; c];
-    let mut count = 0f64;
-    for (si, buf, x0) in &seen {
-        let core = core_predict(&model, *si, buf)?;
-        for (k, (q, f)) in core.iter().zip(x0).enumerate() {
-            err[k % c] += q - f;
-        }
-        count += (x0.len() / c) as f64;
     }
-    let out_fix: Vec<f64> = err.iter().map(|e| e / count.max(1.0)).collect();
-    let blob = write(&out_fix)?;
+    // Schedules.
+    let sch = Schedule::cosine(t, b.config.diffusion.cosine_s);
+    let noise_fold = 2f64.powi(frac as i32 - tedi_core::noise::NOISE_FRAC_BITS as i32);
+    let q30 = |v: f64| (v * 2f64.powi(30)).round() as i32;
+    for (si, s) in schedules.iter().enumerate() {
+        let level = s.levels(t);
+        w.u16(s.history as u16);
+        w.u16(s.slots as u16);
+        w.u16(s.block as u16);
+        w.u16(0);
+        for &l in &level {
+            w.u16(l as u16);
+        }
+        w.pad4();
+        let k = level.len();
+        let (mut c0, mut ct, mut sg, mut na, mut ns) = (vec![0; k], vec![0; k], vec![0; k], vec![0; k], vec![0; k]);
+        for p in 0..k {
+            let ab = sch.alpha_bar[level[p]];
+            na[p] = q30(ab.sqrt());
+            ns[p] = q30((1.0 - ab).sqrt() * noise_fold);
+            if p >= s.history {
+                let prev = if p < s.history + s.block { 0 } else { level[p - s.block] };
+                let (a, c, sigma) = sch.posterior(level[p], prev);
+                c0[p] = q30(a);
+                ct[p] = q30(c);
+                // A positive sigma must stay positive: it decides whether noise is drawn.
+                sg[p] = if sigma > 0.0 { q30(sigma * noise_fold).max(1) } else { 0 };
+            }
+        }
+        for v in [&c0, &ct, &sg, &na, &ns] {
+            for &x in v.iter() {
+                w.i32(x);
+            }
+        }
+        for (a, bb) in &films[si] {
+            w.affine(a, bb)?;
+        }
+    }
+    for (name, p) in primer_names.iter().zip(&primers) {
+        let mut n = [0u8; 16];
+        for (d, s) in n.iter_mut().zip(name.bytes()) {
+            *d = s;
+        }
+        w.bytes(&n);
+        for &v in p {
+            w.i16(sat_i16(v as f64 / s_buf));
+        }
+        w.pad4();
+    }
+    let blob = w.finish();
     tedi_core::blob::Model::parse(&blob).map_err(|e| anyhow::anyhow!("the written blob does not parse: {e}"))?;
     Ok(Quantized { blob, buffer_frac_bits: frac, calibration_passes: passes, walk, schedules })
 }
@@ -794,16 +768,7 @@ impl Writer {
     /// mean by `sum (w_q - w) E[x]`, which no later layer undoes and which the streaming
     /// buffer accumulates over its passes (seen as a calmer integer stream); the bias takes
     /// it back, from the calibration walks' input means `in_mean` (empty: no correction).
-    /// `out_fix`: a further shift per output (real units) to take off, for the output layer.
-    fn conv(
-        &mut self,
-        i: usize,
-        c: &FConv,
-        in_scales: &[f64],
-        in_mean: &[f64],
-        out_fix: &[f64],
-        s_out: f64,
-    ) -> Result<()> {
+    fn conv(&mut self, i: usize, c: &FConv, in_scales: &[f64], in_mean: &[f64], s_out: f64) -> Result<()> {
         if in_scales.len() != c.cin {
             bail!("layer {i}: {} input scales for {} input channels", in_scales.len(), c.cin);
         }
@@ -828,7 +793,7 @@ impl Writer {
                     }
                 }
             }
-            bias_shift.push(shift + out_fix.get(o).map_or(0.0, |e| e / sw[o]));
+            bias_shift.push(shift);
         }
         self.bytes(&q);
         self.pad4();
