@@ -7,7 +7,11 @@ import json
 import sys
 
 d = json.load(open(sys.argv[1] if len(sys.argv) > 1 else "benchmarks/compare/report.json"))
-print("| variant | lowest 500-frame block / data (seed 1, 5,000 frames) | seeds 2-5 (2,000 frames): collapsed / at least 0.5, median | foot skating x data: network / root locked | diversity m | Fréchet | seam / elsewhere jerk: mean, peak | passes per frame | conv MACs per frame | longest wait for a frame, ms |")
+seed, frames = d["seed"], d["frames"]
+seeds = next((v["alive"]["seeds"] for v in d["variants"] if v.get("alive")), [])
+further = f"seeds {seeds[0]}-{seeds[-1]}" if seeds else "further seeds"
+alive_frames = next((v["alive"]["frames"] for v in d["variants"] if v.get("alive")), 0)
+print(f"| variant | lowest 500-frame block / data (seed {seed}, {frames:,} frames) | {further} ({alive_frames:,} frames): collapsed / at least 0.5, median | foot skating x data: network / root locked | diversity m | Fréchet | seam / elsewhere jerk: mean, peak | passes per frame | conv MACs per frame | longest wait for a frame, ms |")
 print("|---|---|---|---|---|---|---|---|---|---|")
 for v in d["variants"]:
     a = v.get("alive")
