@@ -18,25 +18,40 @@ use tedi_motion::dataset::Dataset;
 use tedi_motion::features::{self, RootStart};
 use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
 
+/// Also the command line of `tedi-weights compare`.
+#[derive(clap::Args, Debug)]
 pub struct CompareRequest {
     /// The default model (its primer, data normalisation and schedules).
+    #[arg(long)]
     pub model: PathBuf,
     /// A model trained with `p_random: 0` (ramp-only levels).
+    #[arg(long)]
     pub ramp_only: Option<PathBuf>,
     /// A model trained with `levels_per: window` (the outpainting baseline).
+    #[arg(long)]
     pub window: Option<PathBuf>,
     /// The quantised default model.
+    #[arg(long)]
     pub blob: Option<PathBuf>,
+    #[arg(long)]
     pub dataset: PathBuf,
+    #[arg(long)]
     pub out: PathBuf,
+    #[arg(long, default_value_t = 5000)]
     pub frames: usize,
+    #[arg(long, default_value_t = 4)]
     pub rollouts: usize,
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Only the variants whose name contains this text.
+    #[arg(long)]
     pub only: Option<String>,
-    /// Further rollouts of `alive_frames` frames (seeds `seed + 1 ..= seed + alive_seeds`)
-    /// that count how often a variant stays alive: collapse is seed-dependent.
+    /// Further rollouts per variant (seeds seed+1..=seed+N) counting how often it collapses
+    /// (lowest 500-frame block < 0.1 of the data's running variance) or stays at 0.5 or above.
+    #[arg(long, default_value_t = 0)]
     pub alive_seeds: usize,
+    /// Frames per further rollout.
+    #[arg(long, default_value_t = 2000)]
     pub alive_frames: usize,
 }
 
@@ -270,8 +285,8 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
         let div: Vec<Vec<f32>> = (0..req.rollouts as u64)
             .map(|r| generate(v, &base, &primer, req.seed + 1000 + r, 400).map(|r| r.raw))
             .collect::<Result<_>>()?;
-        let score = eval::score(skel, &long.raw, &div, &reference, fps, req.frames as f64 / secs);
         let decoded = eval::Decoded::new(skel, &long.raw, fps);
+        let score = eval::score(skel, &long.raw, &decoded, &div, &reference, fps, req.frames as f64 / secs);
         // frame_jerk index i is frame i + 1.
         let mut jerk = vec![0.0];
         jerk.extend(eval::frame_jerk(skel, &decoded, fps));

@@ -359,18 +359,18 @@ pub struct Score {
     pub frames_per_second: f64,
 }
 
-/// Scores `raw`; `diversity_rollouts` are 400-frame rollouts from one primer (frames 300-400
-/// are compared).
+/// Scores `raw` (with its decoding `decoded`); `diversity_rollouts` are 400-frame rollouts
+/// from one primer (frames 300-400 are compared).
 pub fn score(
     skel: &Skeleton,
     raw: &[f32],
+    decoded: &Decoded,
     diversity_rollouts: &[Vec<f32>],
     reference: &Reference,
     fps: f64,
     frames_per_second: f64,
 ) -> Score {
-    let decoded = Decoded::new(skel, raw, fps);
-    let stats = motion_stats(skel, raw, &decoded, fps);
+    let stats = motion_stats(skel, raw, decoded, fps);
     // Windows start every 10 frames: index 50 is frame 500.
     let min_after = stats.running_variance.iter().skip(50).copied().fold(f64::INFINITY, f64::min);
     let data_mean = reference.data.mean_running_variance.max(1e-12);
@@ -381,7 +381,7 @@ pub fn score(
         skating_ratio_to_data: stats.skating_mps / reference.data.skating_mps.max(1e-12),
         skating_locked_ratio_to_data: stats.skating_locked_mps / reference.data.skating_mps.max(1e-12),
         diversity_m: diversity(skel, diversity_rollouts, 300, 400),
-        frechet: frechet(&window_features(skel, &decoded, fps), &reference.windows),
+        frechet: frechet(&window_features(skel, decoded, fps), &reference.windows),
         frames_per_second,
         stats,
     }

@@ -184,36 +184,7 @@ enum Command {
     },
     /// Every benchmark variant side by side (TEDi schedules, ramp-only ablation, quantised
     /// core, outpainting baseline) with the metrics of `eval`, seam jerk and latency plots.
-    Compare {
-        #[arg(long)]
-        model: PathBuf,
-        #[arg(long)]
-        ramp_only: Option<PathBuf>,
-        #[arg(long)]
-        window: Option<PathBuf>,
-        #[arg(long)]
-        blob: Option<PathBuf>,
-        #[arg(long)]
-        dataset: PathBuf,
-        #[arg(long)]
-        out: PathBuf,
-        #[arg(long, default_value_t = 5000)]
-        frames: usize,
-        #[arg(long, default_value_t = 4)]
-        rollouts: usize,
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Only the variants whose name contains this text.
-        #[arg(long)]
-        only: Option<String>,
-        /// Further rollouts per variant (seeds seed+1..=seed+N) counting how often it stays
-        /// alive (lowest 500-frame block >= 0.5 of the data's running variance).
-        #[arg(long, default_value_t = 0)]
-        alive_seeds: usize,
-        /// Frames per further rollout.
-        #[arg(long, default_value_t = 2000)]
-        alive_frames: usize,
-    },
+    Compare(tedi_weights::compare::CompareRequest),
     /// Histogram of contact-point speeds at 30 fps (to tune the contact threshold).
     ContactStats {
         inputs: Vec<PathBuf>,
@@ -428,34 +399,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Eval { model, dataset, out, frames, rollouts, seed } => {
             tedi_weights::report::eval(&model, &dataset, &out, frames, rollouts, seed)?;
         }
-        Command::Compare {
-            model,
-            ramp_only,
-            window,
-            blob,
-            dataset,
-            out,
-            frames,
-            rollouts,
-            seed,
-            only,
-            alive_seeds,
-            alive_frames,
-        } => {
-            let req = tedi_weights::compare::CompareRequest {
-                model,
-                ramp_only,
-                window,
-                blob,
-                dataset,
-                out,
-                frames,
-                rollouts,
-                seed,
-                only,
-                alive_seeds,
-                alive_frames,
-            };
+        Command::Compare(req) => {
             tedi_weights::compare::compare(&req)?;
         }
         Command::ContactStats { inputs, every } => {

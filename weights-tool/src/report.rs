@@ -226,7 +226,8 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
         let div_rollouts: Vec<Vec<f32>> = (0..rollouts as u64)
             .map(|r| rollout(&b, &primer, si, seed + 1000 + r, 400, Vec::new(), None))
             .collect::<Result<_>>()?;
-        let score = eval::score(skel, &raw, &div_rollouts, &reference, fps, fps_achieved);
+        let decoded = eval::Decoded::new(skel, &raw, fps);
+        let score = eval::score(skel, &raw, &decoded, &div_rollouts, &reference, fps, fps_achieved);
         println!(
             "schedule {sch:?}: running variance min after frame 500 {:.2e} (data mean {:.2e}), skating {:.3} m/s (data {:.3}), diversity {:.3} m, FD {:.3}, {:.0} frames/s",
             score.min_running_variance_after_500, data.mean_running_variance, score.stats.skating_mps, data.skating_mps, score.diversity_m, score.frechet, fps_achieved
