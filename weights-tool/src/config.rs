@@ -78,6 +78,22 @@ pub struct LossConfig {
     /// Which contact labels weight the foot velocities in L_contact (eq. 5).
     #[serde(default)]
     pub contact_labels: ContactLabels,
+    /// How each frame's noise level weights its L_contact term.
+    #[serde(default)]
+    pub contact_levels: ContactLevels,
+}
+
+/// `uniform` (the default model was trained so) weights every frame alike. `alpha-bar`
+/// weights a frame by alpha-bar of its level: feet are planted where the input still shows
+/// whether they are, instead of damping every foot in the blurred plan the network makes at
+/// high noise levels (seen with `uniform`, weight 1.0: skating 2.4x -> 1.6x the data's, but
+/// the lowest 500-frame running variance 0.63 -> 0.17 of the data's).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ContactLevels {
+    #[default]
+    Uniform,
+    AlphaBar,
 }
 
 /// `predicted` (the default model was trained so) can be gamed: a model lowers L_contact by

@@ -138,11 +138,18 @@ pub struct Losses {
 }
 
 pub fn losses(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>) -> Losses {
-    losses_with(ctx, pred, target, ContactLabels::Predicted)
+    losses_with(ctx, pred, target, ContactLabels::Predicted, None)
 }
 
-/// As [`losses`], choosing which labels weight the contact term.
-pub fn losses_with(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>, labels: ContactLabels) -> Losses {
+/// As [`losses`], choosing which labels weight the contact term and, optionally, a weight per
+/// frame ([B, K], e.g. alpha-bar of each frame's level) on the contact term.
+pub fn losses_with(
+    ctx: &LossContext,
+    pred: &Tensor<3>,
+    target: &Tensor<3>,
+    labels: ContactLabels,
+    frame_weights: Option<&Tensor<2>>,
+) -> Losses {
     let diff = (pred.clone() - target.clone()).powi_scalar(2).mean();
     let pp = root_space_positions(ctx, pred);
     let tp = root_space_positions(ctx, target);
@@ -152,15 +159,22 @@ pub fn losses_with(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>, labe
         ContactLabels::Predicted => pred,
         ContactLabels::Target => target,
     };
-    let contact = contact_loss(ctx, pred, &pp, label_source);
+    let contact = contact_loss(ctx, pred, &pp, label_source, frame_weights);
     Losses { diff, pos, contact }
 }
 
 /// Eq. 5: squared world velocity of each contact point of the prediction, weighted by `s(L)`
 /// with `s(x) = 1 / (1 + exp(-12 (x - 0.5)))` on the labels of `labels` (the prediction or the
 /// target). The window's root trajectory is integrated from the predicted heading and
-/// displacement channels.
-pub fn contact_loss(ctx: &LossContext, pred: &Tensor<3>, positions: &[Tensor<2>], labels: &Tensor<3>) -> Tensor<1> {
+/// displacement channels. `frame_weights` ([B, K]) scales each velocity term by the mean of
+/// its two frames' weights.
+pub fn contact_loss(
+    ctx: &LossContext,
+    pred: &Tensor<3>,
+    positions: &[Tensor<2>],
+    labels: &Tensor<3>,
+    frame_weights: Option<&Tensor<2>>,
+) -> Tensor<1> {
     let l = ctx.layout;
     let [b, _, k] = pred.dims();
     let nc = ctx.contacts.len();
@@ -176,6 +190,8 @@ pub fn contact_loss(ctx: &LossContext, pred: &Tensor<3>, positions: &[Tensor<2>]
     let label = channels(ctx, labels, l.contact_labels(), nc); // [B, K, C]
     let z = label.sub_scalar(0.5).mul_scalar(-12.0);
     let weight = z.exp().add_scalar(1.0).recip();
+    let pair_weight =
+        frame_weights.map(|f| (f.clone().narrow(1, 0, k - 1) + f.clone().narrow(1, 1, k - 1)).mul_scalar(0.5));
     let mut terms = Vec::with_capacity(nc);
     for (ci, p) in positions[l.joints..].iter().enumerate() {
         let p = p.clone().reshape([b, k, 3]);
@@ -187,7 +203,10 @@ pub fn contact_loss(ctx: &LossContext, pred: &Tensor<3>, positions: &[Tensor<2>]
         let world = Tensor::stack::<3>(vec![wx, py, wz], 2); // [B, K, 3]
         let vel = (world.clone().narrow(1, 1, k - 1) - world.narrow(1, 0, k - 1)).mul_scalar(ctx.fps);
         let speed2 = vel.powi_scalar(2).sum_dim(2).reshape([b, k - 1]);
-        let wt = weight.clone().narrow(2, ci, 1).reshape([b, k]).narrow(1, 0, k - 1);
+        let mut wt = weight.clone().narrow(2, ci, 1).reshape([b, k]).narrow(1, 0, k - 1);
+        if let Some(pw) = &pair_weight {
+            wt = wt * pw.clone();
+        }
         terms.push((speed2 * wt).mean());
     }
     Tensor::cat(terms, 0).mean()

@@ -80,6 +80,10 @@ enum Command {
         /// Stop after this many steps in this run.
         #[arg(long)]
         max_steps: Option<usize>,
+        /// Fine-tune: start from these weights (e.g. models/default/ema.safetensors) with a fresh
+        /// optimizer; the config must describe the same network.
+        #[arg(long)]
+        init: Option<PathBuf>,
     },
     /// Parameters and multiply-accumulates of a model config, or sizes of a quantised blob.
     Inspect {
@@ -327,7 +331,7 @@ fn run(cli: Cli) -> Result<()> {
             std::fs::write(&output, png).with_context(|| format!("writing {}", output.display()))?;
             println!("wrote {} ({} rows, {panels} panels, frames {s}..{})", output.display(), rows.len(), e - 1);
         }
-        Command::Train { config, dataset, out, resume, max_steps } => {
+        Command::Train { config, dataset, out, resume, max_steps, init } => {
             let cfg = tedi_weights::config::Config::load(&config)?;
             let ds = Dataset::load(&dataset)?;
             std::fs::create_dir_all(&out)?;
@@ -337,7 +341,7 @@ fn run(cli: Cli) -> Result<()> {
             if !same {
                 std::fs::copy(&config, &dest).context("copying the config")?;
             }
-            let opts = tedi_weights::train::TrainOptions { out, resume, max_steps_this_run: max_steps };
+            let opts = tedi_weights::train::TrainOptions { out, resume, max_steps_this_run: max_steps, init };
             tedi_weights::train::train(&cfg, &ds, &opts)?;
             println!("training done");
         }

@@ -916,6 +916,9 @@ pub struct PassError {
     /// Largest |f64 graph - burn|: checks that the mirrored graph is the model.
     pub graph_max_abs: f64,
     pub saturations: u64,
+    /// Least-squares slope of core on float x0 (through the origin): below 1 the integer
+    /// network predicts calmer frames than the float one, which compounds over a stream.
+    pub gain: f64,
 }
 
 /// Compares the blob's integer pass with the float model on streaming buffers met by the
@@ -929,7 +932,7 @@ pub fn pass_errors(b: &Bundle, q: &Quantized, primer: &str, buffers: usize, seed
         let film = net.film_tables(&s.levels(b.config.diffusion.levels));
         let mut sampler = Sampler::new(&b.model, &b.config, *s, b.meta.channels, &p, seed)?;
         let mut e = PassError::default();
-        let (mut num, mut den) = (0f64, 0f64);
+        let (mut num, mut den, mut cross) = (0f64, 0f64, 0f64);
         for _ in 0..buffers {
             for _ in 0..7 {
                 sampler.step();
@@ -942,11 +945,13 @@ pub fn pass_errors(b: &Bundle, q: &Quantized, primer: &str, buffers: usize, seed
             for ((c, f), g) in core.iter().zip(&float).zip(&graph) {
                 num += (c - f).powi(2);
                 den += f * f;
+                cross += c * f;
                 e.max_abs = e.max_abs.max((c - f).abs());
                 e.graph_max_abs = e.graph_max_abs.max((g - f).abs());
             }
         }
         e.relative_rms = (num / den.max(1e-30)).sqrt();
+        e.gain = cross / den.max(1e-30);
         out.push(e);
     }
     Ok(out)
@@ -980,8 +985,8 @@ pub fn accuracy_report(b: &Bundle, q: &Quantized) -> Result<String> {
     for (s, e) in q.schedules.iter().zip(&errs) {
         writeln!(
             o,
-            "schedule H={} {}x{}: integer vs float x0 on 4 streaming buffers: relative RMS {:.4}, max |err| {:.4}, {} saturations; f64 graph vs burn max |diff| {:.1e}",
-            s.history, s.slots, s.block, e.relative_rms, e.max_abs, e.saturations, e.graph_max_abs
+            "schedule H={} {}x{}: integer vs float x0 on 4 streaming buffers: relative RMS {:.4}, gain {:.4}, max |err| {:.4}, {} saturations; f64 graph vs burn max |diff| {:.1e}",
+            s.history, s.slots, s.block, e.relative_rms, e.gain, e.max_abs, e.saturations, e.graph_max_abs
         )?;
     }
     Ok(o)

@@ -3,7 +3,7 @@
 //! AdamW with warm-up and cosine decay, gradient-norm clipping, EMA weights, fixed seeds, and
 //! checkpoints that resume exactly (the batch of step n depends only on the seed and n).
 
-use crate::config::Config;
+use crate::config::{Config, ContactLevels};
 use crate::diffusion::{level_features, training_levels, Schedule};
 use crate::losses::{losses_with, LossContext};
 use crate::model::Tedi;
@@ -184,6 +184,10 @@ pub struct TrainOptions {
     pub resume: bool,
     /// Stop after this many steps in this run (the schedule still follows `train.steps`).
     pub max_steps_this_run: Option<usize>,
+    /// Start from these weights instead of a random init (a fine-tune): model and EMA both
+    /// begin as them, the optimizer and the learning-rate schedule start fresh. Ignored when a
+    /// checkpoint is resumed (the checkpoint already holds the fine-tuned state).
+    pub init: Option<PathBuf>,
 }
 
 /// Runs (or resumes) training; writes `checkpoint/`, `log.csv`, `ema.safetensors` under `out`.
@@ -219,6 +223,10 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
         start = state.step;
         println!("resumed at step {start}");
     } else {
+        if let Some(init) = &opts.init {
+            load_safetensors(&mut model, init)?;
+            println!("initialised from {}", init.display());
+        }
         ema = model.valid();
     }
     let mut log = std::fs::OpenOptions::new().create(true).append(true).open(opts.out.join("log.csv"))?;
@@ -234,7 +242,15 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
         let batch = make_batch(config, &sampler, &schedule, &mut rng);
         let (x, y, lf) = tensors(config, channels, &batch, &device);
         let pred = model.forward(x, lf);
-        let l = losses_with(&ctx, &pred, &y, config.loss.contact_labels);
+        let frame_weights = match config.loss.contact_levels {
+            ContactLevels::Uniform => None,
+            ContactLevels::AlphaBar => {
+                let w: Vec<f32> = batch.levels.iter().map(|&l| schedule.alpha_bar[l] as f32).collect();
+                let b = batch.levels.len() / config.model.window;
+                Some(Tensor::<2>::from_data(TensorData::new(w, [b, config.model.window]), &device))
+            }
+        };
+        let l = losses_with(&ctx, &pred, &y, config.loss.contact_labels, frame_weights.as_ref());
         let w = &config.loss;
         let total = l.diff.clone().mul_scalar(w.diff)
             + l.pos.clone().mul_scalar(w.pos)

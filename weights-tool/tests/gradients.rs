@@ -144,19 +144,27 @@ fn film_matches_finite_differences() {
 }
 
 #[test]
-fn contact_loss_with_target_labels_matches_finite_differences() {
+fn contact_loss_with_target_labels_and_frame_weights_matches_finite_differences() {
     let dev = device();
     let ctx = context();
     let (b, c, k) = (1, ctx.layout.channels(), 4);
     let pred_v = pseudo_random(b * c * k, 8);
     let target = f64_tensor(pseudo_random(b * c * k, 9), [b, c, k], &dev);
+    // Per-frame weights as alpha-bar of a level ramp gives them (config loss.contact_levels).
+    let frame_weights = f64_tensor(vec![1.0, 0.9, 0.5, 0.1], [b, k], &dev);
+    let unweighted = {
+        let p = f64_tensor(pred_v.clone(), [b, c, k], &dev);
+        scalar(losses_with(&ctx, &p, &target, ContactLabels::Target, None).contact)
+    };
     let loss_of = |v: &[f64]| {
         let p = f64_tensor(v.to_vec(), [b, c, k], &dev);
-        scalar(losses_with(&ctx, &p, &target, ContactLabels::Target).contact)
+        scalar(losses_with(&ctx, &p, &target, ContactLabels::Target, Some(&frame_weights)).contact)
     };
     let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev).require_grad();
-    let grads = losses_with(&ctx, &pred, &target, ContactLabels::Target).contact.backward();
+    let grads = losses_with(&ctx, &pred, &target, ContactLabels::Target, Some(&frame_weights)).contact.backward();
     let g = pred.grad(&grads).expect("gradient").into_data().try_to_vec::<f64>().unwrap();
+    let weighted = loss_of(&pred_v);
+    assert!(weighted < unweighted && weighted > 0.0, "weighted {weighted} vs unweighted {unweighted}");
     let worst = worst_fd_error(loss_of, &pred_v, &g, c, k, 1);
     assert!(worst < 1e-4, "worst relative error {worst}");
     // With target labels the predicted label channels get no gradient from this term.

@@ -34,7 +34,13 @@ fn tiny_config(steps: usize) -> Config {
             InferenceSchedule { history: 0, slots: 16, block: 1 },
             InferenceSchedule { history: 4, slots: 6, block: 2 },
         ],
-        loss: LossConfig { diff: 1.0, pos: 1.0, contact: 0.1, contact_labels: Default::default() },
+        loss: LossConfig {
+            diff: 1.0,
+            pos: 1.0,
+            contact: 0.1,
+            contact_labels: Default::default(),
+            contact_levels: Default::default(),
+        },
         train: TrainConfig {
             batch: 8,
             steps,
@@ -63,7 +69,8 @@ fn tiny_training_lowers_the_loss_on_a_fixed_batch() {
     let dir = std::env::temp_dir().join(format!("tedi-tiny-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let (model, _ema) =
-        train(&cfg, &ds, &TrainOptions { out: dir.clone(), resume: false, max_steps_this_run: None }).unwrap();
+        train(&cfg, &ds, &TrainOptions { out: dir.clone(), resume: false, max_steps_this_run: None, init: None })
+            .unwrap();
     let after = fixed_batch_loss(&cfg, &ds, &model, 99).unwrap();
     println!("fixed-batch x0 loss {before:.4} -> {after:.4} ({:.1}x lower)", before / after);
     assert!(after * 3.0 < before, "loss {before} -> {after}: expected at least 3x lower");
@@ -79,16 +86,44 @@ fn resuming_from_a_checkpoint_gives_the_same_weights() {
     let _ = std::fs::remove_dir_all(&base);
     let straight = base.join("straight");
     let split = base.join("split");
-    let (a, _) = train(&cfg, &ds, &TrainOptions { out: straight, resume: false, max_steps_this_run: None }).unwrap();
+    let (a, _) =
+        train(&cfg, &ds, &TrainOptions { out: straight, resume: false, max_steps_this_run: None, init: None }).unwrap();
     let mut cfg_split = cfg.clone();
     cfg_split.train.checkpoint_every = 30;
     // The checkpoint cadence does not change the result; stop at 30, then resume.
-    train(&cfg_split, &ds, &TrainOptions { out: split.clone(), resume: false, max_steps_this_run: Some(30) }).unwrap();
-    let (b, _) = train(&cfg_split, &ds, &TrainOptions { out: split, resume: true, max_steps_this_run: None }).unwrap();
+    train(
+        &cfg_split,
+        &ds,
+        &TrainOptions { out: split.clone(), resume: false, max_steps_this_run: Some(30), init: None },
+    )
+    .unwrap();
+    let (b, _) =
+        train(&cfg_split, &ds, &TrainOptions { out: split, resume: true, max_steps_this_run: None, init: None })
+            .unwrap();
     let la = fixed_batch_loss(&cfg, &ds, &a, 5).unwrap();
     let lb = fixed_batch_loss(&cfg, &ds, &b, 5).unwrap();
     println!("straight {la:.6}, resumed {lb:.6}");
     assert!((la - lb).abs() < 1e-4 * la.max(1e-6), "straight {la} vs resumed {lb}");
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+#[test]
+fn fine_tuning_starts_from_the_given_weights() {
+    let ds = fixture_dataset();
+    let cfg = tiny_config(60);
+    let base = std::env::temp_dir().join(format!("tedi-init-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let (_, trained_ema) =
+        train(&cfg, &ds, &TrainOptions { out: base.join("a"), resume: false, max_steps_this_run: None, init: None })
+            .unwrap();
+    let init = Some(base.join("a/ema.safetensors"));
+    // Zero steps of a fine-tune: model and EMA are exactly the initial weights.
+    let (m, e) =
+        train(&cfg, &ds, &TrainOptions { out: base.join("b"), resume: false, max_steps_this_run: Some(0), init })
+            .unwrap();
+    let want = fixed_batch_loss(&cfg, &ds, &trained_ema, 5).unwrap();
+    let (lm, le) = (fixed_batch_loss(&cfg, &ds, &m, 5).unwrap(), fixed_batch_loss(&cfg, &ds, &e, 5).unwrap());
+    assert_eq!((lm, le), (want, want), "fine-tune start {lm} / {le} vs trained {want}");
     let _ = std::fs::remove_dir_all(&base);
 }
 
