@@ -34,6 +34,14 @@ pub struct ModelConfig {
     /// Kernel sizes of the input and output projections (1 or 3).
     pub in_kernel: usize,
     pub out_kernel: usize,
+    /// Dropout probability inside every residual block during training (before its second
+    /// conv, as in DDPM); inference never drops. 0 (the default) is no dropout.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub dropout: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -120,6 +128,10 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Left/right mirroring as augmentation (probability 1/2 per window).
     pub mirror: bool,
+    /// Windows drawn with probability proportional to their motion (mean joint speed plus
+    /// root speed) to this power; 0 (the default) draws every window equally often.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub motion_power: f64,
     pub checkpoint_every: usize,
     pub log_every: usize,
 }
@@ -165,6 +177,9 @@ impl Config {
         if !matches!(m.in_kernel, 1 | 3) || !matches!(m.out_kernel, 1 | 3) {
             bail!("in_kernel and out_kernel must be 1 or 3");
         }
+        if !(0.0..1.0).contains(&m.dropout) {
+            bail!("model.dropout must be in [0, 1), got {}", m.dropout);
+        }
         if m.level_features % 2 != 0 || m.level_features == 0 {
             bail!("level_features must be even and positive");
         }
@@ -182,6 +197,9 @@ impl Config {
                     self.diffusion.levels
                 );
             }
+        }
+        if !(0.0..=4.0).contains(&self.train.motion_power) {
+            bail!("train.motion_power must be in [0, 4], got {}", self.train.motion_power);
         }
         if self.train.batch == 0 || self.train.steps == 0 {
             bail!("train.batch and train.steps must be positive");

@@ -185,6 +185,9 @@ enum Command {
         rollouts: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Bundled primer name or a BVH path (default: the first bundled primer).
+        #[arg(long)]
+        primer: Option<String>,
     },
     /// Every benchmark variant side by side (TEDi schedules, ramp-only ablation, quantised
     /// core, outpainting baseline) with the metrics of `eval`, seam jerk and latency plots.
@@ -240,6 +243,7 @@ fn run(cli: Cli) -> Result<()> {
             if !(0.0..1.0).contains(&val_fraction) {
                 bail!("--val-fraction must be in [0, 1), got {val_fraction}");
             }
+
             let files = dataset::find_bvh_files(&input)?;
             if files.is_empty() {
                 bail!("no .bvh files under {}", input.display());
@@ -262,6 +266,7 @@ fn run(cli: Cli) -> Result<()> {
             if dropped > 0 {
                 println!("dropped {dropped} leading rest-pose frames (--keep-rest-frames keeps them)");
             }
+
             pb.finish_and_clear();
             let ds = dataset::build(clips, val_fraction, min_frames)?;
             if let Some(parent) = output.parent().filter(|p| !p.as_os_str().is_empty()) {
@@ -400,8 +405,8 @@ fn run(cli: Cli) -> Result<()> {
             };
             tedi_weights::report::sample(&model, &req, &out, png.as_deref())?;
         }
-        Command::Eval { model, dataset, out, frames, rollouts, seed } => {
-            tedi_weights::report::eval(&model, &dataset, &out, frames, rollouts, seed)?;
+        Command::Eval { model, dataset, out, frames, rollouts, seed, primer } => {
+            tedi_weights::report::eval(&model, &dataset, &out, frames, rollouts, seed, primer.as_deref())?;
         }
         Command::Compare(req) => {
             tedi_weights::compare::compare(&req)?;
@@ -413,6 +418,10 @@ fn run(cli: Cli) -> Result<()> {
     }
     Ok(())
 }
+
+/// Window length and speed below which `summary` counts a training window as idle.
+const IDLE_WINDOW: usize = 64;
+const IDLE_MPS: f64 = 0.15;
 
 fn print_summary(ds: &Dataset, path: &Path) {
     let h = &ds.header;
@@ -455,6 +464,16 @@ fn print_summary(ds: &Dataset, path: &Path) {
     let rates: Vec<String> =
         h.skeleton.contacts.iter().enumerate().map(|(k, p)| format!("{} {:.0}%", p.name, rate(k))).collect();
     println!("  contacts    below {} m/s: {}", h.contact_speed_threshold, rates.join(", "));
+    // How much of what training draws is idle stance, uniformly and with `train.motion_power`.
+    if let Ok(s) = tedi_weights::train::WindowSampler::new(ds, Split::Train, IDLE_WINDOW) {
+        let share = |p: f64| 100.0 * s.idle_share(p, IDLE_MPS);
+        println!(
+            "  idle        {IDLE_WINDOW}-frame training windows slower than {IDLE_MPS} m/s (mean joint + root speed): {:.1}% of uniform draws, {:.1}% with motion_power 0.5, {:.1}% with 1",
+            share(0.0),
+            share(0.5),
+            share(1.0)
+        );
+    }
     let val: Vec<&str> = h.clips.iter().filter(|c| c.split == Split::Val).map(|c| c.name.as_str()).collect();
     println!("  validation  {}", val.join(" "));
     for (n, why) in &h.skipped {

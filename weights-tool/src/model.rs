@@ -10,6 +10,7 @@ use burn::nn::conv::{Conv1d, Conv1dConfig};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d};
 use burn::prelude::*;
 use burn::tensor::activation::silu;
+use burn::tensor::Distribution;
 
 #[derive(Module, Debug)]
 pub struct ResBlock {
@@ -40,21 +41,32 @@ impl ResBlock {
         }
     }
 
-    /// `x`: [B, C, L]; `emb`: [B, L, E] (the level embedding at this resolution).
-    pub fn forward(&self, x: Tensor<3>, emb: Tensor<3>) -> Tensor<3> {
+    /// `x`: [B, C, L]; `emb`: [B, L, E] (the level embedding at this resolution); `dropout`:
+    /// probability of zeroing an activation before the second conv (0 at inference).
+    pub fn forward(&self, x: Tensor<3>, emb: Tensor<3>, dropout: f64) -> Tensor<3> {
         let h = self.conv1.forward(silu(self.norm1.forward(x.clone())));
         let [_, c, _] = h.dims();
         let film = self.film.forward(emb).swap_dims(1, 2); // [B, 2C, L]
         let scale = film.clone().narrow(1, 0, c);
         let shift = film.narrow(1, c, c);
         let h = film_apply(self.norm2.forward(h), scale, shift);
-        let h = self.conv2.forward(silu(h));
+        let h = self.conv2.forward(drop(silu(h), dropout));
         let skip = match &self.skip {
             Some(s) => s.forward(x),
             None => x,
         };
         h + skip
     }
+}
+
+/// Inverted dropout: zero each value with probability `p`, scale the rest by 1 / (1 - p).
+/// The mask comes from the device's generator, which training reseeds every step.
+fn drop(h: Tensor<3>, p: f64) -> Tensor<3> {
+    if p <= 0.0 {
+        return h;
+    }
+    let keep = h.random_like(Distribution::Bernoulli(1.0 - p));
+    (h * keep).mul_scalar(1.0 / (1.0 - p))
 }
 
 /// FiLM: `h * (1 + scale) + shift`, per channel and position.
@@ -127,6 +139,11 @@ impl Tedi {
 
     /// `x`: noisy normalised frames [B, C, K]; `level_features`: [B, K, F]. Returns x0 [B, C, K].
     pub fn forward(&self, x: Tensor<3>, level_features: Tensor<3>) -> Tensor<3> {
+        self.forward_with_dropout(x, level_features, 0.0)
+    }
+
+    /// [`Tedi::forward`] with dropout `p` in every residual block (training only).
+    pub fn forward_with_dropout(&self, x: Tensor<3>, level_features: Tensor<3>, p: f64) -> Tensor<3> {
         let mut emb = vec![self.embed(level_features)];
         for l in 1..self.levels {
             let coarser = pair_average(emb[l - 1].clone());
@@ -138,7 +155,7 @@ impl Tedi {
         for l in 0..self.levels {
             for _ in 0..self.blocks {
                 if let Some(b) = blocks.next() {
-                    h = b.forward(h, emb[l].clone());
+                    h = b.forward(h, emb[l].clone(), p);
                 }
             }
             if l + 1 < self.levels {
@@ -147,7 +164,7 @@ impl Tedi {
             }
         }
         for b in &self.mid {
-            h = b.forward(h, emb[self.levels - 1].clone());
+            h = b.forward(h, emb[self.levels - 1].clone(), p);
         }
         let mut blocks = self.up_blocks.iter();
         for (i, up) in self.ups.iter().enumerate() {
@@ -159,7 +176,7 @@ impl Tedi {
             }
             for _ in 0..self.blocks.max(1) {
                 if let Some(b) = blocks.next() {
-                    h = b.forward(h, emb[l].clone());
+                    h = b.forward(h, emb[l].clone(), p);
                 }
             }
         }

@@ -200,6 +200,79 @@ pub fn sample(model: &Path, req: &SampleRequest, out: &Path, png: Option<&Path>)
     Ok(())
 }
 
+/// Denoising error on ramp-noised windows of the training and of the validation clips: a model
+/// that memorised its training clips reconstructs even nearly clean unseen frames badly.
+#[derive(serde::Serialize)]
+pub struct DenoisingGap {
+    pub windows: usize,
+    /// Slots nearest emission (the lowest noise levels) counted as "nearly clean".
+    pub clean_slots: usize,
+    /// Mean squared x0 error in normalised units: [train, validation].
+    pub nearly_clean_mse: [f64; 2],
+    pub all_slots_mse: [f64; 2],
+    /// The same for the noisy input itself (what copying the input would score), nearly clean slots.
+    pub input_mse_nearly_clean: [f64; 2],
+}
+
+/// [`DenoisingGap`] with the model's first schedule, `windows` windows per split (un-mirrored,
+/// normalised with the model's statistics).
+pub fn denoising_gap(b: &Bundle, ds: &Dataset, windows: usize, seed: u64) -> Result<DenoisingGap> {
+    use crate::diffusion::{level_features, Schedule};
+    use burn::prelude::{Tensor, TensorData};
+    use rand::{Rng, SeedableRng};
+    let cfg = &b.config;
+    let layout =
+        cfg.inference.first().copied().ok_or_else(|| anyhow::anyhow!("the model has no inference schedule"))?;
+    let (k, c, f) = (cfg.model.window, b.meta.channels, cfg.model.level_features);
+    let levels = layout.levels(cfg.diffusion.levels);
+    let schedule = Schedule::cosine(cfg.diffusion.levels, cfg.diffusion.cosine_s);
+    let device = b.model.input.weight.val().device();
+    let feats: Vec<f32> = levels.iter().flat_map(|&l| level_features(l, f)).collect();
+    let lf = Tensor::<3>::from_data(TensorData::new(feats, [1, k, f]), &device);
+    let clean_slots = 8.min(k);
+    let mut out = DenoisingGap {
+        windows,
+        clean_slots,
+        nearly_clean_mse: [0.0; 2],
+        all_slots_mse: [0.0; 2],
+        input_mse_nearly_clean: [0.0; 2],
+    };
+    for (i, split) in [Split::Train, Split::Val].into_iter().enumerate() {
+        let sampler = crate::train::WindowSampler::new(ds, split, k)?;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let (mut near, mut all, mut input) = (0.0, 0.0, 0.0);
+        for _ in 0..windows {
+            // The model's normalisation, whatever dataset the windows come from.
+            let mut clean = sampler.raw_window(&mut rng, false);
+            b.meta.normalization.normalize(&mut clean);
+            let mut noisy = clean.clone();
+            for (t, &l) in levels.iter().enumerate() {
+                let ab = schedule.alpha_bar[l];
+                for v in &mut noisy[t * c..(t + 1) * c] {
+                    let e: f32 = rng.sample(rand_distr::StandardNormal);
+                    *v = ab.sqrt() as f32 * *v + (1.0 - ab).sqrt() as f32 * e;
+                }
+            }
+            let x0 = crate::sampler::predict_x0(&b.model, &device, &noisy, c, &lf);
+            let sq = |a: &[f32], t: usize| -> f64 {
+                (0..c).map(|ch| (a[t * c + ch] as f64 - clean[t * c + ch] as f64).powi(2)).sum::<f64>() / c as f64
+            };
+            for t in 0..k {
+                all += sq(&x0, t) / k as f64;
+                if t < clean_slots {
+                    near += sq(&x0, t) / clean_slots as f64;
+                    input += sq(&noisy, t) / clean_slots as f64;
+                }
+            }
+        }
+        let n = windows.max(1) as f64;
+        out.nearly_clean_mse[i] = near / n;
+        out.all_slots_mse[i] = all / n;
+        out.input_mse_nearly_clean[i] = input / n;
+    }
+    Ok(out)
+}
+
 #[derive(serde::Serialize)]
 struct ScheduleReport {
     schedule: crate::config::InferenceSchedule,
@@ -207,7 +280,16 @@ struct ScheduleReport {
     score: eval::Score,
 }
 
-pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: usize, seed: u64) -> Result<()> {
+/// `primer`: a bundled primer name or a BVH path; `None` takes the first bundled primer.
+pub fn eval(
+    model: &Path,
+    dataset: &Path,
+    out: &Path,
+    frames: usize,
+    rollouts: usize,
+    seed: u64,
+    primer_choice: Option<&str>,
+) -> Result<()> {
     let b = Bundle::load(model)?;
     let ds = Dataset::load(dataset)?;
     let skel = &b.meta.skeleton;
@@ -215,7 +297,10 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
     std::fs::create_dir_all(out)?;
     let reference = eval::Reference::new(&ds, skel, fps);
     let data = &reference.data;
-    let primer_name = b.primer_names().first().cloned().ok_or_else(|| anyhow::anyhow!("no primers"))?;
+    let primer_name = match primer_choice {
+        Some(p) => p.to_string(),
+        None => b.primer_names().first().cloned().ok_or_else(|| anyhow::anyhow!("no primers bundled"))?,
+    };
     let primer = b.primer(&primer_name)?;
     let mut reports = Vec::new();
     let mut first_rollout = None;
@@ -238,10 +323,16 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
         reports.push(ScheduleReport { schedule: *sch, score });
     }
     let (data_block_min, data_min, data_fd) = (reference.block_min, reference.min, reference.frechet_train_val);
+    let gap = denoising_gap(&b, &ds, 64, seed)?;
+    println!(
+        "denoising x0 error, nearly clean slots: train {:.3}, validation {:.3} (noisy input itself {:.3} / {:.3})",
+        gap.nearly_clean_mse[0], gap.nearly_clean_mse[1], gap.input_mse_nearly_clean[0], gap.input_mse_nearly_clean[1]
+    );
     let json = serde_json::json!({
         "model": model.display().to_string(), "dataset": dataset.display().to_string(), "frames": frames,
         "rollouts_for_diversity": rollouts, "seed": seed, "primer": primer_name,
         "data": reference.data, "data_frechet_train_vs_validation": data_fd, "schedules": reports,
+        "denoising_gap": gap,
     });
     std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&json)?)?;
     // Running-variance plot: one line per schedule, dashed line at the data's mean.
@@ -282,11 +373,14 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
     }
     let mut md = String::new();
     let _ = writeln!(md, "# Evaluation of `{}`\n", model.display());
-    let _ = writeln!(md, "Command: `tedi-weights eval --model {} --dataset {} --out {} --frames {frames} --rollouts {rollouts} --seed {seed}`\n", model.display(), dataset.display(), out.display());
+    let primer_arg = if primer_choice.is_some() { format!(" --primer {primer_name}") } else { String::new() };
+    let _ = writeln!(md, "Command: `tedi-weights eval --model {} --dataset {} --out {} --frames {frames} --rollouts {rollouts} --seed {seed}{primer_arg}`\n", model.display(), dataset.display(), out.display());
     let _ = writeln!(
         md,
-        "Primer: `{primer_name}` (validation clip). Data: {} validation clips, {} frames.\n",
-        reference.clips, data.frames
+        "Primer: `{primer_name}` ({}). Data: {} validation clips, {} frames.\n",
+        if b.primer_names().contains(&primer_name) { "bundled validation clip" } else { "given file" },
+        reference.clips,
+        data.frames
     );
     let _ = writeln!(md, "| schedule (history, slots x block) | lowest 500-frame mean of running var. after frame 500 / data mean | min running var. after frame 500 / data mean | foot skating m/s (x data) | with root locking m/s (x data) | accel mean / max m/s² | jerk mean / max m/s³ | diversity m | Fréchet | frames/s |");
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
@@ -320,6 +414,18 @@ pub fn eval(model: &Path, dataset: &Path, out: &Path, frames: usize, rollouts: u
         data.mean_running_variance,
         data_min / data.mean_running_variance.max(1e-12),
         data.skating_mps, data.skating_locked_mps, data.accel_mean, data.accel_max, data.jerk_mean, data.jerk_max, data_fd
+    );
+    let _ = writeln!(
+        md,
+        "\nDenoising error (mean squared x0 error, normalised units, {} ramp-noised windows per split, schedule H=0): train {:.3} / validation {:.3} over the {} nearly clean slots (the noisy input itself: {:.3} / {:.3}); train {:.3} / validation {:.3} over all slots. The gap between training and validation shows how much the network relies on having seen a clip (memorisation); errors above the noisy input's mean nearly clean frames come back with less detail than they went in.",
+        gap.windows,
+        gap.nearly_clean_mse[0],
+        gap.nearly_clean_mse[1],
+        gap.clean_slots,
+        gap.input_mse_nearly_clean[0],
+        gap.input_mse_nearly_clean[1],
+        gap.all_slots_mse[0],
+        gap.all_slots_mse[1]
     );
     let _ = writeln!(md, "\n- Running variance: mean over root-space joint coordinates of the variance within 50-frame windows (stride 10), on decoded motion; the paper's collapse test (Fig. 6).");
     let _ = writeln!(md, "- Foot skating: mean horizontal speed of contact points in frames labelled in contact (generated: the model's own labels). With root locking: the same after `tedi_motion::footlock` re-integrates the root from planted contact points (what `sample` and `tedi-sim stream` write unless a trajectory is given or `--no-root-lock`); limb rotations, and so servo angles, are unchanged.");

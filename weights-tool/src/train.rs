@@ -28,6 +28,9 @@ pub struct WindowSampler<'a> {
     clips: Vec<(usize, usize)>,
     total: usize,
     pub window: usize,
+    /// Running sum of start weights over all usable starts (clip order), when windows are
+    /// weighted by their motion; `None` draws every start equally often.
+    cumulative: Option<Vec<f64>>,
 }
 
 impl<'a> WindowSampler<'a> {
@@ -43,12 +46,93 @@ impl<'a> WindowSampler<'a> {
         if total == 0 {
             bail!("no {split:?} clip is at least {window} frames long");
         }
-        Ok(WindowSampler { dataset, clips, total, window })
+        Ok(WindowSampler { dataset, clips, total, window, cumulative: None })
+    }
+
+    /// Mean activity (mean joint speed in root space plus root speed, m/s) of the window at
+    /// every usable start, in draw order.
+    pub fn window_activity(&self) -> Vec<f64> {
+        let h = &self.dataset.header;
+        let l = tedi_motion::features::layout(&h.skeleton);
+        let c = h.channels;
+        let frame_activity = |f: usize| -> f64 {
+            let row = &self.dataset.data[f * c..(f + 1) * c];
+            let joints: f64 = (0..l.joints)
+                .map(|j| {
+                    let v = &row[l.velocities() + 3 * j..l.velocities() + 3 * j + 3];
+                    ((v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) as f64).sqrt()
+                })
+                .sum();
+            (joints / l.joints.max(1) as f64 + ((row[1] * row[1] + row[2] * row[2]) as f64).sqrt()) * h.fps
+        };
+        let mut out = Vec::with_capacity(self.total);
+        for &(start, n) in &self.clips {
+            // Prefix sums over the clip's frames, so each window's mean is one subtraction.
+            let mut prefix = vec![0.0; n + self.window];
+            for i in 0..n + self.window - 1 {
+                prefix[i + 1] = prefix[i] + frame_activity(start + i);
+            }
+            out.extend((0..n).map(|s| (prefix[s + self.window] - prefix[s]) / self.window as f64));
+        }
+        out
+    }
+
+    /// Draw weight of a window of mean activity `a`; a floor of 1 cm/s keeps every window
+    /// reachable.
+    pub fn motion_weight(a: f64, power: f64) -> f64 {
+        a.max(0.01).powf(power)
+    }
+
+    /// Draws each window start with probability proportional to `activity ^ power` (see
+    /// [`WindowSampler::window_activity`]), so idle stances are drawn less often than actions.
+    /// `power = 0` keeps uniform draws.
+    pub fn weighted_by_motion(mut self, power: f64) -> WindowSampler<'a> {
+        if power == 0.0 {
+            self.cumulative = None;
+            return self;
+        }
+        let mut running = 0.0;
+        let cumulative = self
+            .window_activity()
+            .into_iter()
+            .map(|a| {
+                running += Self::motion_weight(a, power);
+                running
+            })
+            .collect();
+        self.cumulative = Some(cumulative);
+        self
+    }
+
+    /// Share of draws, with windows weighted by `power`, whose activity is below `mps`.
+    pub fn idle_share(&self, power: f64, mps: f64) -> f64 {
+        let (mut idle, mut all) = (0.0, 0.0);
+        for a in self.window_activity() {
+            let w = Self::motion_weight(a, power);
+            all += w;
+            if a < mps {
+                idle += w;
+            }
+        }
+        idle / all.max(f64::MIN_POSITIVE)
     }
 
     /// One window, frame-major [K * C], normalised, mirrored when asked.
     pub fn window<R: Rng>(&self, rng: &mut R, mirror: bool) -> Vec<f32> {
-        let mut pick = rng.random_range(0..self.total);
+        let mut w = self.raw_window(rng, mirror);
+        self.dataset.header.normalization.normalize(&mut w);
+        w
+    }
+
+    /// [`WindowSampler::window`] before normalisation (raw features).
+    pub fn raw_window<R: Rng>(&self, rng: &mut R, mirror: bool) -> Vec<f32> {
+        let mut pick = match &self.cumulative {
+            None => rng.random_range(0..self.total),
+            Some(cum) => {
+                let u = rng.random::<f64>() * cum.last().copied().unwrap_or(0.0);
+                cum.partition_point(|&v| v <= u).min(self.total - 1)
+            }
+        };
         let mut start = 0;
         for &(s, n) in &self.clips {
             if pick < n {
@@ -59,9 +143,11 @@ impl<'a> WindowSampler<'a> {
         }
         let c = self.dataset.header.channels;
         let raw = &self.dataset.data[start * c..(start + self.window) * c];
-        let mut w = if mirror { self.dataset.header.mirror.apply(raw) } else { raw.to_vec() };
-        self.dataset.header.normalization.normalize(&mut w);
-        w
+        if mirror {
+            self.dataset.header.mirror.apply(raw)
+        } else {
+            raw.to_vec()
+        }
     }
 }
 
@@ -197,7 +283,8 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
     let device = Device::flex().autodiff();
     device.seed(config.train.seed);
     let channels = dataset.header.channels;
-    let sampler = WindowSampler::new(dataset, Split::Train, config.model.window)?;
+    let sampler =
+        WindowSampler::new(dataset, Split::Train, config.model.window)?.weighted_by_motion(config.train.motion_power);
     let schedule = Schedule::cosine(config.diffusion.levels, config.diffusion.cosine_s);
     let ctx = LossContext::new(
         &dataset.header.skeleton,
@@ -241,7 +328,11 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
         let mut rng = StdRng::seed_from_u64(config.train.seed.wrapping_mul(0x9E3779B97F4A7C15) ^ step as u64);
         let batch = make_batch(config, &sampler, &schedule, &mut rng);
         let (x, y, lf) = tensors(config, channels, &batch, &device);
-        let pred = model.forward(x, lf);
+        // Reseeded per step so dropout masks, like batches, depend only on the seed and step.
+        if config.model.dropout > 0.0 {
+            device.seed(config.train.seed.wrapping_mul(0xD1B54A32D192ED03) ^ step as u64);
+        }
+        let pred = model.forward_with_dropout(x, lf, config.model.dropout);
         let frame_weights = match config.loss.contact_levels {
             ContactLevels::Uniform => None,
             ContactLevels::AlphaBar => {

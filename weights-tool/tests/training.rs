@@ -28,6 +28,7 @@ fn tiny_config(steps: usize) -> Config {
             embed_width: 16,
             in_kernel: 1,
             out_kernel: 3,
+            dropout: 0.0,
         },
         diffusion: DiffusionConfig { levels: 16, cosine_s: 0.008, p_random: 0.6667, levels_per: Default::default() },
         inference: vec![
@@ -51,6 +52,7 @@ fn tiny_config(steps: usize) -> Config {
             ema: 0.9,
             seed: 7,
             mirror: true,
+            motion_power: 0.0,
             checkpoint_every: 50,
             log_every: 50,
         },
@@ -81,7 +83,9 @@ fn tiny_training_lowers_the_loss_on_a_fixed_batch() {
 #[test]
 fn resuming_from_a_checkpoint_gives_the_same_weights() {
     let ds = fixture_dataset();
-    let cfg = tiny_config(60);
+    // With dropout, so the resumed run must also redraw the same masks.
+    let mut cfg = tiny_config(60);
+    cfg.model.dropout = 0.2;
     let base = std::env::temp_dir().join(format!("tedi-resume-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
     let straight = base.join("straight");
@@ -104,6 +108,13 @@ fn resuming_from_a_checkpoint_gives_the_same_weights() {
     let lb = fixed_batch_loss(&cfg, &ds, &b, 5).unwrap();
     println!("straight {la:.6}, resumed {lb:.6}");
     assert!((la - lb).abs() < 1e-4 * la.max(1e-6), "straight {la} vs resumed {lb}");
+    // Dropout takes part: the same run without it ends elsewhere.
+    let mut no_dropout = cfg.clone();
+    no_dropout.model.dropout = 0.0;
+    let opts = TrainOptions { out: base.join("plain"), resume: false, max_steps_this_run: None, init: None };
+    let (c, _) = train(&no_dropout, &ds, &opts).unwrap();
+    let lc = fixed_batch_loss(&cfg, &ds, &c, 5).unwrap();
+    assert!((la - lc).abs() > 1e-4 * la.max(1e-6), "dropout 0.2 gave {la}, none gave {lc}");
     let _ = std::fs::remove_dir_all(&base);
 }
 
@@ -141,4 +152,84 @@ fn default_model_streams_1000_frames_without_nan() {
         let h = raw[t * c + 3];
         assert!((0.2..2.0).contains(&h), "frame {t}: root height {h} m");
     }
+}
+
+#[test]
+fn default_model_denoises_unseen_clips() {
+    let dir = repo().join("models/default");
+    let bundle = tedi_weights::bundle::Bundle::load(&dir).unwrap();
+    // A clip it was trained on (salsa 01) and the bundled primers, validation clips it never saw.
+    let train_clip = tedi_motion::load_clip(&repo().join("data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh")).unwrap();
+    let mut clips = vec![PreparedClip {
+        name: "salsa/01.bvh".into(),
+        skeleton: train_clip.skeleton.clone(),
+        motion: train_clip.motion,
+    }];
+    for name in bundle.primer_names() {
+        let motion =
+            tedi_motion::load_clip_on(&dir.join(format!("primers/{name}.bvh")), &bundle.meta.skeleton).unwrap();
+        clips.push(PreparedClip { name: format!("val/{name}.bvh"), skeleton: bundle.meta.skeleton.clone(), motion });
+    }
+    let mut ds = dataset::build(clips, 0.0, 30).unwrap();
+    for c in ds.header.clips.iter_mut().filter(|c| c.name.starts_with("val/")) {
+        c.split = dataset::Split::Val;
+    }
+    let gap = tedi_weights::report::denoising_gap(&bundle, &ds, 32, 4).unwrap();
+    let [train, val] = gap.nearly_clean_mse;
+    println!(
+        "nearly clean x0 error train {train:.4}, validation {val:.4}; noisy input {:?}; all slots {:?}",
+        gap.input_mse_nearly_clean, gap.all_slots_mse
+    );
+    // Over the whole ramp it recovers unseen clips far better than the data mean would (about
+    // 1 in normalised units), and clips it trained on better still. Nearly clean frames come
+    // back noisier than they went in (about 0.07 against 0.018 on the training clip): the x0
+    // network does not pass fine detail through, which the eval report shows per model.
+    let [all_train, all_val] = gap.all_slots_mse;
+    assert!(all_val < 0.5, "validation x0 error over all slots {all_val}");
+    assert!(all_train < all_val && train < val, "training {train}/{all_train} vs validation {val}/{all_val}");
+}
+
+#[test]
+fn motion_weighting_draws_idle_windows_less_often() {
+    let clip = tedi_motion::load_clip(&repo().join("data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh")).unwrap();
+    // A clip that holds the first pose for 400 frames, beside the dance.
+    let still = {
+        let first = clip.motion.slice(0, 1);
+        let mut m = first.clone();
+        for _ in 1..400 {
+            m.root_pos.extend(first.root_pos.iter().copied());
+            m.rotations.extend(first.rotations.iter().copied());
+        }
+        m
+    };
+    let clips = vec![
+        PreparedClip { name: "salsa/01.bvh".into(), skeleton: clip.skeleton.clone(), motion: clip.motion.clone() },
+        PreparedClip { name: "still/01.bvh".into(), skeleton: clip.skeleton, motion: still },
+    ];
+    let ds = dataset::build(clips, 0.0, 30).unwrap();
+    let still_share = |power: f64| {
+        let s =
+            tedi_weights::train::WindowSampler::new(&ds, dataset::Split::Train, 16).unwrap().weighted_by_motion(power);
+        let l = tedi_motion::features::layout(&ds.header.skeleton);
+        let c = ds.header.channels;
+        let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(3);
+        let draws = 2000;
+        let still = (0..draws)
+            .filter(|_| {
+                let w = s.raw_window(&mut rng, false);
+                // The held pose has no joint velocity in any frame.
+                (0..16)
+                    .all(|t| w[t * c + l.velocities()..t * c + l.velocities() + 3 * l.joints].iter().all(|v| *v == 0.0))
+            })
+            .count();
+        still as f64 / draws as f64
+    };
+    let (uniform, weighted) = (still_share(0.0), still_share(1.0));
+    println!("share of still windows: uniform {uniform:.3}, weighted by motion {weighted:.3}");
+    // Uniform draws follow the count of window starts; weighted, the still starts get the
+    // 1 cm/s floor against the dance's speed.
+    let starts: Vec<f64> = ds.header.clips.iter().map(|c| (c.frames - 15) as f64).collect();
+    let expected = starts[1] / (starts[0] + starts[1]);
+    assert!((uniform - expected).abs() < 0.05, "uniform draws: {uniform}, expected {expected}");
+    assert!(weighted < uniform / 10.0, "weighted draws: {weighted} vs uniform {uniform}");
 }
