@@ -243,7 +243,6 @@ fn run(cli: Cli) -> Result<()> {
             if !(0.0..1.0).contains(&val_fraction) {
                 bail!("--val-fraction must be in [0, 1), got {val_fraction}");
             }
-
             let files = dataset::find_bvh_files(&input)?;
             if files.is_empty() {
                 bail!("no .bvh files under {}", input.display());
@@ -266,7 +265,6 @@ fn run(cli: Cli) -> Result<()> {
             if dropped > 0 {
                 println!("dropped {dropped} leading rest-pose frames (--keep-rest-frames keeps them)");
             }
-
             pb.finish_and_clear();
             let ds = dataset::build(clips, val_fraction, min_frames)?;
             if let Some(parent) = output.parent().filter(|p| !p.as_os_str().is_empty()) {
@@ -466,7 +464,8 @@ fn print_summary(ds: &Dataset, path: &Path) {
     println!("  contacts    below {} m/s: {}", h.contact_speed_threshold, rates.join(", "));
     // How much of what training draws is idle stance, uniformly and with `train.motion_power`.
     if let Ok(s) = tedi_weights::train::WindowSampler::new(ds, Split::Train, IDLE_WINDOW) {
-        let share = |p: f64| 100.0 * s.idle_share(p, IDLE_MPS);
+        let activity = s.window_activity();
+        let share = |p: f64| 100.0 * tedi_weights::train::WindowSampler::idle_share(&activity, p, IDLE_MPS);
         println!(
             "  idle        {IDLE_WINDOW}-frame training windows slower than {IDLE_MPS} m/s (mean joint + root speed): {:.1}% of uniform draws, {:.1}% with motion_power 0.5, {:.1}% with 1",
             share(0.0),

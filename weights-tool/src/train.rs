@@ -104,10 +104,11 @@ impl<'a> WindowSampler<'a> {
         self
     }
 
-    /// Share of draws, with windows weighted by `power`, whose activity is below `mps`.
-    pub fn idle_share(&self, power: f64, mps: f64) -> f64 {
+    /// Share of draws, with windows weighted by `power`, whose activity (from
+    /// [`WindowSampler::window_activity`]) is below `mps`.
+    pub fn idle_share(activity: &[f64], power: f64, mps: f64) -> f64 {
         let (mut idle, mut all) = (0.0, 0.0);
-        for a in self.window_activity() {
+        for &a in activity {
             let w = Self::motion_weight(a, power);
             all += w;
             if a < mps {
