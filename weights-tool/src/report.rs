@@ -217,18 +217,11 @@ pub struct DenoisingGap {
 /// [`DenoisingGap`] with the model's first schedule, `windows` windows per split (un-mirrored,
 /// normalised with the model's statistics).
 pub fn denoising_gap(b: &Bundle, ds: &Dataset, windows: usize, seed: u64) -> Result<DenoisingGap> {
-    use crate::diffusion::{level_features, Schedule};
-    use burn::prelude::{Tensor, TensorData};
-    use rand::{Rng, SeedableRng};
+    use rand::SeedableRng;
     let cfg = &b.config;
     let layout =
         cfg.inference.first().copied().ok_or_else(|| anyhow::anyhow!("the model has no inference schedule"))?;
-    let (k, c, f) = (cfg.model.window, b.meta.channels, cfg.model.level_features);
-    let levels = layout.levels(cfg.diffusion.levels);
-    let schedule = Schedule::cosine(cfg.diffusion.levels, cfg.diffusion.cosine_s);
-    let device = b.model.input.weight.val().device();
-    let feats: Vec<f32> = levels.iter().flat_map(|&l| level_features(l, f)).collect();
-    let lf = Tensor::<3>::from_data(TensorData::new(feats, [1, k, f]), &device);
+    let (k, c) = (cfg.model.window, b.meta.channels);
     let clean_slots = 8.min(k);
     let mut out = DenoisingGap {
         windows,
@@ -241,19 +234,13 @@ pub fn denoising_gap(b: &Bundle, ds: &Dataset, windows: usize, seed: u64) -> Res
         let sampler = crate::train::WindowSampler::new(ds, split, k)?;
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let (mut near, mut all, mut input) = (0.0, 0.0, 0.0);
-        for _ in 0..windows {
+        for w in 0..windows as u64 {
             // The model's normalisation, whatever dataset the windows come from.
             let mut clean = sampler.raw_window(&mut rng, false);
             b.meta.normalization.normalize(&mut clean);
-            let mut noisy = clean.clone();
-            for (t, &l) in levels.iter().enumerate() {
-                let ab = schedule.alpha_bar[l];
-                for v in &mut noisy[t * c..(t + 1) * c] {
-                    let e: f32 = rng.sample(rand_distr::StandardNormal);
-                    *v = ab.sqrt() as f32 * *v + (1.0 - ab).sqrt() as f32 * e;
-                }
-            }
-            let x0 = crate::sampler::predict_x0(&b.model, &device, &noisy, c, &lf);
+            // The sampler noises its primer by the ramp: exactly the input wanted here.
+            let s = Sampler::new(&b.model, cfg, layout, c, &clean, seed.wrapping_add(w))?;
+            let x0 = s.predict();
             let sq = |a: &[f32], t: usize| -> f64 {
                 (0..c).map(|ch| (a[t * c + ch] as f64 - clean[t * c + ch] as f64).powi(2)).sum::<f64>() / c as f64
             };
@@ -261,7 +248,7 @@ pub fn denoising_gap(b: &Bundle, ds: &Dataset, windows: usize, seed: u64) -> Res
                 all += sq(&x0, t) / k as f64;
                 if t < clean_slots {
                     near += sq(&x0, t) / clean_slots as f64;
-                    input += sq(&noisy, t) / clean_slots as f64;
+                    input += sq(&s.buffer, t) / clean_slots as f64;
                 }
             }
         }

@@ -182,7 +182,7 @@ fn default_model_denoises_unseen_clips() {
     );
     // Over the whole ramp it recovers unseen clips far better than the data mean would (about
     // 1 in normalised units), and clips it trained on better still. Nearly clean frames come
-    // back noisier than they went in (about 0.07 against 0.018 on the training clip): the x0
+    // back noisier than they went in (about 0.04-0.07 against 0.018 on the training clip): the x0
     // network does not pass fine detail through, which the eval report shows per model.
     let [all_train, all_val] = gap.all_slots_mse;
     assert!(all_val < 0.5, "validation x0 error over all slots {all_val}");
