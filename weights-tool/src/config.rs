@@ -38,29 +38,6 @@ pub struct ModelConfig {
     /// conv, as in DDPM); inference never drops. 0 (the default) is no dropout.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub dropout: f64,
-    /// What the output layer predicts (see [`Output`]); `x0` (the default) is the paper's.
-    #[serde(default, skip_serializing_if = "Output::is_x0")]
-    pub output: Output,
-}
-
-/// The network's output parameterisation. Either way the sampler and every loss see an x0
-/// estimate; they differ in how it is formed from the output `F` and the input `x_t`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Output {
-    /// x0 = F (paper §3.3).
-    #[default]
-    X0,
-    /// x0 = sqrt(ab) x_t + sqrt(1 - ab) F with each frame's own alpha-bar (v-prediction, the
-    /// EDM skip connection for unit-variance data): nearly clean frames pass through and the
-    /// network only corrects them, pure noise gives x0 = F.
-    Skip,
-}
-
-impl Output {
-    fn is_x0(&self) -> bool {
-        *self == Output::X0
-    }
 }
 
 fn is_zero(v: &f64) -> bool {

@@ -184,19 +184,6 @@ impl Tedi {
     }
 }
 
-/// The x0 estimate from the network output `y` for the input `x` (both [B, C, K]): `y` itself,
-/// or with `sqrt_ab` ([B, 1, K], sqrt(alpha-bar) of each frame's level) the skip
-/// parameterisation `sqrt_ab * x + sqrt(1 - ab) * y` ([`crate::config::Output::Skip`]).
-pub fn x0_estimate(x: Tensor<3>, y: Tensor<3>, sqrt_ab: Option<Tensor<3>>) -> Tensor<3> {
-    match sqrt_ab {
-        None => y,
-        Some(a) => {
-            let b = a.clone().powi_scalar(2).neg().add_scalar(1.0).clamp_min(0.0).sqrt();
-            x * a + y * b
-        }
-    }
-}
-
 /// Nearest-neighbour upsampling by 2 along time: [B, C, L] -> [B, C, 2L].
 pub fn upsample2(x: Tensor<3>) -> Tensor<3> {
     let [b, c, l] = x.dims();
@@ -207,28 +194,4 @@ pub fn upsample2(x: Tensor<3>) -> Tensor<3> {
 pub fn pair_average(x: Tensor<3>) -> Tensor<3> {
     let [b, l, e] = x.dims();
     x.reshape([b, l / 2, 2, e]).mean_dim(2).reshape([b, l / 2, e])
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn tensor(v: &[f32], shape: [usize; 3]) -> Tensor<3> {
-        Tensor::<3>::from_data(TensorData::new(v.to_vec(), shape), &Device::flex())
-    }
-
-    #[test]
-    fn skip_estimate_passes_clean_frames_through_and_takes_the_output_at_pure_noise() {
-        // One sample, two channels, three frames at sqrt(ab) = 1 (clean), 0.6 and 0 (pure noise).
-        let x = tensor(&[1.0, 2.0, 3.0, -1.0, -2.0, -3.0], [1, 2, 3]);
-        let y = tensor(&[10.0, 20.0, 30.0, -10.0, -20.0, -30.0], [1, 2, 3]);
-        let a = tensor(&[1.0, 0.6, 0.0], [1, 1, 3]);
-        let got: Vec<f32> = x0_estimate(x.clone(), y.clone(), Some(a)).into_data().try_to_vec().unwrap();
-        let want = [1.0, 0.6 * 2.0 + 0.8 * 20.0, 30.0, -1.0, -(0.6 * 2.0 + 0.8 * 20.0), -30.0];
-        for (g, w) in got.iter().zip(want) {
-            assert!((g - w).abs() < 1e-5, "{got:?} vs {want:?}");
-        }
-        let plain: Vec<f32> = x0_estimate(x, y, None).into_data().try_to_vec().unwrap();
-        assert_eq!(plain, vec![10.0, 20.0, 30.0, -10.0, -20.0, -30.0]);
-    }
 }

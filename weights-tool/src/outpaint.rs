@@ -6,7 +6,7 @@
 //! The other `window - overlap` frames are emitted; the next window takes its context from
 //! their end. Emission comes in bursts of `window - overlap` frames after `steps` passes.
 
-use crate::config::{Config, Output};
+use crate::config::Config;
 use crate::diffusion::{level_features, Schedule};
 use crate::model::Tedi;
 use crate::sampler::predict_x0;
@@ -27,8 +27,6 @@ pub struct Outpainter<'a> {
     pub steps: Vec<usize>,
     /// Level features of each step's level, `[1, K, F]` with every frame at that level.
     feats: Vec<Tensor<3>>,
-    /// Whether the model uses the skip output parameterisation.
-    skip: bool,
     /// The last `overlap` emitted frames (normalised, frame-major): the next window's context.
     context: Vec<f32>,
     rng: StdRng,
@@ -80,7 +78,6 @@ impl<'a> Outpainter<'a> {
             window: k,
             overlap,
             channels,
-            skip: config.model.output == Output::Skip,
             steps: levels,
             feats,
             context: primer[..overlap * channels].to_vec(),
@@ -105,8 +102,7 @@ impl<'a> Outpainter<'a> {
         let mut x: Vec<f32> = (0..k * c).map(|_| self.noise()).collect();
         for (i, &level) in self.steps.clone().iter().enumerate() {
             let next = self.steps.get(i + 1).copied().unwrap_or(0);
-            let skip = self.skip.then(|| vec![self.schedule.alpha_bar[level].sqrt() as f32; k]);
-            let x0 = predict_x0(self.model, &self.device, &x, c, &self.feats[i], skip.as_deref());
+            let x0 = predict_x0(self.model, &self.device, &x, c, &self.feats[i]);
             self.passes += 1;
             let (c0, ct, sigma) = self.schedule.posterior(level, next);
             for (v, p) in x.iter_mut().zip(&x0) {

@@ -516,9 +516,6 @@ fn requant(r: f64) -> Result<Requant> {
 }
 
 pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
-    if b.config.model.output != crate::config::Output::X0 {
-        bail!("the fixed-point core runs x0-output models only; this model uses output {:?}", b.config.model.output);
-    }
     let all: Vec<usize> = (0..b.config.inference.len()).collect();
     let sched_idx = if opts.schedules.is_empty() { all } else { opts.schedules.clone() };
     let mut schedules = Vec::new();

@@ -12,9 +12,9 @@
 //!    the network smooths the join; the trajectory (root channels only) is the specification
 //!    of the root, so it is written everywhere and emitted frames take it exactly.
 
-use crate::config::{Config, InferenceSchedule, Output};
+use crate::config::{Config, InferenceSchedule};
 use crate::diffusion::{level_features, Schedule};
-use crate::model::{x0_estimate, Tedi};
+use crate::model::Tedi;
 use anyhow::{bail, Result};
 use burn::prelude::*;
 use rand::rngs::StdRng;
@@ -55,16 +55,8 @@ impl Noise {
 }
 
 /// One pass of `model` over a frame-major `[K * C]` buffer with per-frame level features
-/// `[1, K, F]`; returns the x0 prediction, frame-major. `skip`: sqrt(alpha-bar) of each
-/// frame's level for a model with the skip output parameterisation, else None.
-pub fn predict_x0(
-    model: &Tedi,
-    device: &Device,
-    buffer: &[f32],
-    channels: usize,
-    level_feats: &Tensor<3>,
-    skip: Option<&[f32]>,
-) -> Vec<f32> {
+/// `[1, K, F]`; returns the x0 prediction, frame-major.
+pub fn predict_x0(model: &Tedi, device: &Device, buffer: &[f32], channels: usize, level_feats: &Tensor<3>) -> Vec<f32> {
     let c = channels;
     let k = buffer.len() / c;
     let mut cm = vec![0f32; k * c];
@@ -74,9 +66,7 @@ pub fn predict_x0(
         }
     }
     let x = Tensor::<3>::from_data(TensorData::new(cm, [1, c, k]), device);
-    let sqrt_ab = skip.map(|a| Tensor::<3>::from_data(TensorData::new(a.to_vec(), [1, 1, k]), device));
-    let y = x0_estimate(x.clone(), model.forward(x, level_feats.clone()), sqrt_ab);
-    let y: Vec<f32> = y.into_data().try_to_vec::<f32>().unwrap_or_default();
+    let y: Vec<f32> = model.forward(x, level_feats.clone()).into_data().try_to_vec::<f32>().unwrap_or_default();
     let mut out = vec![0f32; k * c];
     for t in 0..k {
         for ch in 0..c {
@@ -93,8 +83,6 @@ pub struct Sampler<'a> {
     pub channels: usize,
     level_of: Vec<usize>,
     level_feats: Tensor<3>,
-    /// sqrt(alpha-bar) per buffer position for a skip-output model.
-    skip: Option<Vec<f32>>,
     device: Device,
     /// [K * C], frame-major, normalised.
     pub buffer: Vec<f32>,
@@ -151,8 +139,6 @@ impl<'a> Sampler<'a> {
         let f = config.model.level_features;
         let feats: Vec<f32> = level_of.iter().flat_map(|&l| level_features(l, f)).collect();
         let level_feats = Tensor::<3>::from_data(TensorData::new(feats, [1, k, f]), &device);
-        let skip = (config.model.output == Output::Skip)
-            .then(|| level_of.iter().map(|&l| schedule.alpha_bar[l].sqrt() as f32).collect());
         let mut rng = noise;
         let mut buffer = primer.to_vec();
         for (p, &l) in level_of.iter().enumerate() {
@@ -169,7 +155,6 @@ impl<'a> Sampler<'a> {
             channels,
             level_of,
             level_feats,
-            skip,
             device,
             buffer,
             rng,
@@ -184,7 +169,7 @@ impl<'a> Sampler<'a> {
 
     /// x0 prediction of the whole buffer, [K * C] frame-major.
     pub fn predict(&self) -> Vec<f32> {
-        predict_x0(self.model, &self.device, &self.buffer, self.channels, &self.level_feats, self.skip.as_deref())
+        predict_x0(self.model, &self.device, &self.buffer, self.channels, &self.level_feats)
     }
 
     /// One network pass; returns the `block` emitted frames (normalised, frame-major).

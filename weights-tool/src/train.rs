@@ -3,10 +3,10 @@
 //! AdamW with warm-up and cosine decay, gradient-norm clipping, EMA weights, fixed seeds, and
 //! checkpoints that resume exactly (the batch of step n depends only on the seed and n).
 
-use crate::config::{Config, ContactLevels, Output};
+use crate::config::{Config, ContactLevels};
 use crate::diffusion::{level_features, training_levels, Schedule};
 use crate::losses::{losses_with, LossContext};
-use crate::model::{x0_estimate, Tedi};
+use crate::model::Tedi;
 use anyhow::{bail, Context, Result};
 use burn::module::{ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::optim::grad_clipping::GradientClippingConfig;
@@ -197,17 +197,6 @@ pub fn tensors(config: &Config, channels: usize, batch: &Batch, device: &Device)
     (x, y, l)
 }
 
-/// sqrt(alpha-bar) of every frame's level as [B, 1, K] when the model uses the skip output
-/// parameterisation (None for plain x0 output).
-pub fn skip_coefficients(config: &Config, schedule: &Schedule, levels: &[usize], device: &Device) -> Option<Tensor<3>> {
-    if config.model.output != Output::Skip {
-        return None;
-    }
-    let k = config.model.window;
-    let a: Vec<f32> = levels.iter().map(|&l| schedule.alpha_bar[l].sqrt() as f32).collect();
-    Some(Tensor::<3>::from_data(TensorData::new(a, [levels.len() / k, 1, k]), device))
-}
-
 /// Learning rate at `step`: linear warm-up, then cosine decay to 5% of the peak.
 pub fn learning_rate(config: &Config, step: usize) -> f64 {
     let t = &config.train;
@@ -344,8 +333,7 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
         if config.model.dropout > 0.0 {
             device.seed(config.train.seed.wrapping_mul(0xD1B54A32D192ED03) ^ step as u64);
         }
-        let out = model.forward_with_dropout(x.clone(), lf, config.model.dropout);
-        let pred = x0_estimate(x, out, skip_coefficients(config, &schedule, &batch.levels, &device));
+        let pred = model.forward_with_dropout(x, lf, config.model.dropout);
         let frame_weights = match config.loss.contact_levels {
             ContactLevels::Uniform => None,
             ContactLevels::AlphaBar => {
@@ -417,8 +405,7 @@ pub fn fixed_batch_loss(config: &Config, dataset: &Dataset, model: &Tedi, seed: 
     let mut rng = StdRng::seed_from_u64(seed);
     let batch = make_batch(config, &sampler, &schedule, &mut rng);
     let (x, y, lf) = tensors(config, dataset.header.channels, &batch, &device);
-    let out = model.forward(x.clone(), lf);
-    let pred = x0_estimate(x, out, skip_coefficients(config, &schedule, &batch.levels, &device));
+    let pred = model.forward(x, lf);
     let v: Vec<f32> = (pred - y).powi_scalar(2).mean().into_data().try_to_vec::<f32>().unwrap_or_default();
     Ok(v.first().copied().unwrap_or(f32::NAN) as f64)
 }

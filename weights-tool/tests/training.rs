@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 use tedi_motion::dataset::{self, PreparedClip};
-use tedi_weights::config::{Config, DiffusionConfig, InferenceSchedule, LossConfig, ModelConfig, Output, TrainConfig};
+use tedi_weights::config::{Config, DiffusionConfig, InferenceSchedule, LossConfig, ModelConfig, TrainConfig};
 use tedi_weights::train::{fixed_batch_loss, train, TrainOptions};
 
 fn repo() -> PathBuf {
@@ -29,7 +29,6 @@ fn tiny_config(steps: usize) -> Config {
             in_kernel: 1,
             out_kernel: 3,
             dropout: 0.0,
-            output: Default::default(),
         },
         diffusion: DiffusionConfig { levels: 16, cosine_s: 0.008, p_random: 0.6667, levels_per: Default::default() },
         inference: vec![
@@ -78,28 +77,6 @@ fn tiny_training_lowers_the_loss_on_a_fixed_batch() {
     println!("fixed-batch x0 loss {before:.4} -> {after:.4} ({:.1}x lower)", before / after);
     assert!(after * 3.0 < before, "loss {before} -> {after}: expected at least 3x lower");
     assert!(dir.join("ema.safetensors").exists() && dir.join("log.csv").exists());
-    let _ = std::fs::remove_dir_all(&dir);
-}
-
-#[test]
-fn tiny_training_with_the_skip_output_lowers_the_loss() {
-    let ds = fixture_dataset();
-    let mut cfg = tiny_config(400);
-    cfg.model.output = Output::Skip;
-    let device = burn::prelude::Device::flex();
-    device.seed(11);
-    let untrained = tedi_weights::model::Tedi::new(&cfg.model, ds.header.channels, &device);
-    let before = fixed_batch_loss(&cfg, &ds, &untrained, 99).unwrap();
-    let dir = std::env::temp_dir().join(format!("tedi-tiny-skip-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let (model, _ema) =
-        train(&cfg, &ds, &TrainOptions { out: dir.clone(), resume: false, max_steps_this_run: None, init: None })
-            .unwrap();
-    let after = fixed_batch_loss(&cfg, &ds, &model, 99).unwrap();
-    println!("skip output: fixed-batch x0 loss {before:.4} -> {after:.4} ({:.1}x lower)", before / after);
-    // Measured 0.458 -> 0.293 (1.6x): the untrained skip model already passes nearly clean
-    // frames through, so it starts lower than an untrained x0 model (0.86).
-    assert!(after * 1.4 < before, "loss {before} -> {after}: expected at least 1.4x lower");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
