@@ -185,6 +185,9 @@ enum Command {
         rollouts: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Also score seeds seed+1.. and report each metric's mean and range over them.
+        #[arg(long, default_value_t = 1)]
+        seeds: usize,
         /// Bundled primer name or a BVH path (default: the first bundled primer).
         #[arg(long)]
         primer: Option<String>,
@@ -403,8 +406,8 @@ fn run(cli: Cli) -> Result<()> {
             };
             tedi_weights::report::sample(&model, &req, &out, png.as_deref())?;
         }
-        Command::Eval { model, dataset, out, frames, rollouts, seed, primer } => {
-            tedi_weights::report::eval(&model, &dataset, &out, frames, rollouts, seed, primer.as_deref())?;
+        Command::Eval { model, dataset, out, frames, rollouts, seed, seeds, primer } => {
+            tedi_weights::report::eval(&model, &dataset, &out, frames, rollouts, seed, seeds, primer.as_deref())?;
         }
         Command::Compare(req) => {
             tedi_weights::compare::compare(&req)?;

@@ -265,9 +265,47 @@ struct ScheduleReport {
     schedule: crate::config::InferenceSchedule,
     #[serde(flatten)]
     score: eval::Score,
+    /// The headline metrics of every seed (the first is `score`'s), when more than one ran.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    seeds: Vec<SeedScore>,
+}
+
+/// One seed's headline metrics (see [`eval::Score`]).
+#[derive(Clone, Debug, serde::Serialize)]
+struct SeedScore {
+    seed: u64,
+    min_500_block_ratio_to_data: f64,
+    skating_ratio_to_data: f64,
+    skating_locked_ratio_to_data: f64,
+    diversity_m: f64,
+    frechet: f64,
+}
+
+impl SeedScore {
+    fn of(seed: u64, s: &eval::Score) -> SeedScore {
+        SeedScore {
+            seed,
+            min_500_block_ratio_to_data: s.min_500_block_ratio_to_data,
+            skating_ratio_to_data: s.skating_ratio_to_data,
+            skating_locked_ratio_to_data: s.skating_locked_ratio_to_data,
+            diversity_m: s.diversity_m,
+            frechet: s.frechet,
+        }
+    }
+}
+
+/// `mean (min-max)` of `f` over `seeds`.
+fn spread(seeds: &[SeedScore], f: impl Fn(&SeedScore) -> f64, digits: usize) -> String {
+    let v: Vec<f64> = seeds.iter().map(f).collect();
+    let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let (lo, hi) = v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+    format!("{mean:.digits$} ({lo:.digits$}-{hi:.digits$})")
 }
 
 /// `primer`: a bundled primer name or a BVH path; `None` takes the first bundled primer.
+/// `seeds` > 1 also scores seeds `seed + 1 ..` and reports the spread of the headline metrics
+/// (single-seed figures of one model move by +-15%, see `models/default/eval`).
+#[allow(clippy::too_many_arguments)]
 pub fn eval(
     model: &Path,
     dataset: &Path,
@@ -275,8 +313,12 @@ pub fn eval(
     frames: usize,
     rollouts: usize,
     seed: u64,
+    seeds: usize,
     primer_choice: Option<&str>,
 ) -> Result<()> {
+    if seeds == 0 {
+        bail!("--seeds must be at least 1");
+    }
     let b = Bundle::load(model)?;
     let ds = Dataset::load(dataset)?;
     let skel = &b.meta.skeleton;
@@ -291,7 +333,7 @@ pub fn eval(
     let primer = b.primer(&primer_name)?;
     let mut reports = Vec::new();
     let mut first_rollout = None;
-    for (si, sch) in b.config.inference.iter().enumerate() {
+    let score_seed = |si: usize, seed: u64| -> Result<(Vec<f32>, eval::Score)> {
         let t0 = std::time::Instant::now();
         let raw = rollout(&b, &primer, si, seed, frames, Vec::new(), None)?;
         let fps_achieved = frames as f64 / t0.elapsed().as_secs_f64();
@@ -299,15 +341,34 @@ pub fn eval(
             .map(|r| rollout(&b, &primer, si, seed + 1000 + r, 400, Vec::new(), None))
             .collect::<Result<_>>()?;
         let decoded = eval::Decoded::new(skel, &raw, fps);
-        let score = eval::score(skel, &raw, &decoded, &div_rollouts, &reference, fps, fps_achieved);
+        Ok((raw.clone(), eval::score(skel, &raw, &decoded, &div_rollouts, &reference, fps, fps_achieved)))
+    };
+    for (si, sch) in b.config.inference.iter().enumerate() {
+        let (raw, score) = score_seed(si, seed)?;
         println!(
             "schedule {sch:?}: running variance min after frame 500 {:.2e} (data mean {:.2e}), skating {:.3} m/s (data {:.3}), diversity {:.3} m, FD {:.3}, {:.0} frames/s",
-            score.min_running_variance_after_500, data.mean_running_variance, score.stats.skating_mps, data.skating_mps, score.diversity_m, score.frechet, fps_achieved
+            score.min_running_variance_after_500, data.mean_running_variance, score.stats.skating_mps, data.skating_mps, score.diversity_m, score.frechet, score.frames_per_second
         );
-        if si == b.meta.default_schedule {
-            first_rollout = Some(raw.clone());
+        let mut seed_scores = Vec::new();
+        if seeds > 1 {
+            seed_scores.push(SeedScore::of(seed, &score));
+            for extra in 1..seeds as u64 {
+                let (_, s) = score_seed(si, seed + extra)?;
+                println!(
+                    "  seed {}: lowest block {:.2}, skating {:.2}x, diversity {:.3} m, FD {:.2}",
+                    seed + extra,
+                    s.min_500_block_ratio_to_data,
+                    s.skating_ratio_to_data,
+                    s.diversity_m,
+                    s.frechet
+                );
+                seed_scores.push(SeedScore::of(seed + extra, &s));
+            }
         }
-        reports.push(ScheduleReport { schedule: *sch, score });
+        if si == b.meta.default_schedule {
+            first_rollout = Some(raw);
+        }
+        reports.push(ScheduleReport { schedule: *sch, score, seeds: seed_scores });
     }
     let (data_block_min, data_min, data_fd) = (reference.block_min, reference.min, reference.frechet_train_val);
     let gap = denoising_gap(&b, &ds, 64, seed)?;
@@ -317,7 +378,7 @@ pub fn eval(
     );
     let json = serde_json::json!({
         "model": model.display().to_string(), "dataset": dataset.display().to_string(), "frames": frames,
-        "rollouts_for_diversity": rollouts, "seed": seed, "primer": primer_name,
+        "rollouts_for_diversity": rollouts, "seed": seed, "seeds": seeds, "primer": primer_name,
         "data": reference.data, "data_frechet_train_vs_validation": data_fd, "schedules": reports,
         "denoising_gap": gap,
     });
@@ -361,7 +422,8 @@ pub fn eval(
     let mut md = String::new();
     let _ = writeln!(md, "# Evaluation of `{}`\n", model.display());
     let primer_arg = if primer_choice.is_some() { format!(" --primer {primer_name}") } else { String::new() };
-    let _ = writeln!(md, "Command: `tedi-weights eval --model {} --dataset {} --out {} --frames {frames} --rollouts {rollouts} --seed {seed}{primer_arg}`\n", model.display(), dataset.display(), out.display());
+    let seeds_arg = if seeds > 1 { format!(" --seeds {seeds}") } else { String::new() };
+    let _ = writeln!(md, "Command: `tedi-weights eval --model {} --dataset {} --out {} --frames {frames} --rollouts {rollouts} --seed {seed}{seeds_arg}{primer_arg}`\n", model.display(), dataset.display(), out.display());
     let _ = writeln!(
         md,
         "Primer: `{primer_name}` ({}). Data: {} validation clips, {} frames.\n",
@@ -402,6 +464,26 @@ pub fn eval(
         data_min / data.mean_running_variance.max(1e-12),
         data.skating_mps, data.skating_locked_mps, data.accel_mean, data.accel_max, data.jerk_mean, data.jerk_max, data_fd
     );
+    if seeds > 1 {
+        let _ = writeln!(md, "\nOver seeds {seed}-{} (the table above is seed {seed}): mean (min-max) of each seed's {frames}-frame rollout.\n", seed + seeds as u64 - 1);
+        let _ = writeln!(md, "| schedule | lowest 500-frame block / data mean | foot skating x data | with root locking x data | diversity m | Fréchet |");
+        let _ = writeln!(md, "|---|---|---|---|---|---|");
+        for r in &reports {
+            let (sc, v) = (r.schedule, &r.seeds);
+            let _ = writeln!(
+                md,
+                "| H={}, {}x{} | {} | {} | {} | {} | {} |",
+                sc.history,
+                sc.slots,
+                sc.block,
+                spread(v, |s| s.min_500_block_ratio_to_data, 2),
+                spread(v, |s| s.skating_ratio_to_data, 2),
+                spread(v, |s| s.skating_locked_ratio_to_data, 2),
+                spread(v, |s| s.diversity_m, 3),
+                spread(v, |s| s.frechet, 2)
+            );
+        }
+    }
     let _ = writeln!(
         md,
         "\nDenoising error (mean squared x0 error, normalised units, {} ramp-noised windows per split, schedule H=0): train {:.3} / validation {:.3} over the {} nearly clean slots (the noisy input itself: {:.3} / {:.3}); train {:.3} / validation {:.3} over all slots. The gap between training and validation shows how much the network relies on having seen a clip (memorisation); errors above the noisy input's mean nearly clean frames come back with less detail than they went in.",
@@ -426,4 +508,26 @@ pub fn eval(
     std::fs::write(out.join("report.md"), md)?;
     println!("wrote {}/report.json, report.md, running_variance.png, rollout_1000.png", out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seed_spread_is_mean_then_range() {
+        let seeds: Vec<SeedScore> = [2.4, 2.1, 2.7]
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| SeedScore {
+                seed: i as u64 + 1,
+                min_500_block_ratio_to_data: 0.0,
+                skating_ratio_to_data: x,
+                skating_locked_ratio_to_data: 0.0,
+                diversity_m: 0.0,
+                frechet: 0.0,
+            })
+            .collect();
+        assert_eq!(spread(&seeds, |s| s.skating_ratio_to_data, 2), "2.40 (2.10-2.70)");
+    }
 }
