@@ -12,6 +12,8 @@ use tedi_motion::Skeleton;
 
 /// Frames of the running-variance window (paper Fig. 6 uses the variance over time).
 pub const VARIANCE_WINDOW: usize = 50;
+/// Frames of the sustained-slide span (`MotionStats::slide_mps`).
+pub const SLIDE_SPAN: usize = 5;
 /// Frames per window of the Fréchet features.
 pub const FD_WINDOW: usize = 32;
 
@@ -27,6 +29,10 @@ pub struct MotionStats {
     /// The same after root locking (`tedi_motion::footlock`, what `sample` and `tedi-sim
     /// stream` write by default), m/s.
     pub skating_locked_mps: f64,
+    /// Sustained slide: horizontal displacement over `SLIDE_SPAN` frames / their duration, of
+    /// contact points labelled in contact throughout, m/s. Unlike `skating_mps` it ignores
+    /// frame-to-frame jitter and measures drift.
+    pub slide_mps: f64,
     pub contact_fraction: f64,
     pub accel_mean: f64,
     pub accel_max: f64,
@@ -114,6 +120,16 @@ pub fn motion_stats(skel: &Skeleton, raw: &[f32], decoded: &Decoded, fps: f64) -
         (skate / in_contact.max(1) as f64, in_contact as f64 / samples.max(1) as f64)
     };
     let (skating_mps, contact_fraction) = skating(&contact_pts);
+    let (mut slide, mut spans) = (0.0, 0usize);
+    for t in SLIDE_SPAN..n {
+        for k in 0..l.contacts {
+            if (t - SLIDE_SPAN..=t).all(|u| planted[u][k]) {
+                let d = contact_pts[t][k] - contact_pts[t - SLIDE_SPAN][k];
+                slide += (d.x * d.x + d.z * d.z).sqrt() * fps / SLIDE_SPAN as f64;
+                spans += 1;
+            }
+        }
+    }
     let mut locked = decoded.motion.clone();
     footlock::lock_root(skel, &mut locked, &planted, footlock::DEFAULT_MAX_SLIDE_MPS);
     let (skating_locked_mps, _) = skating(&world_positions(skel, &locked).1);
@@ -143,6 +159,7 @@ pub fn motion_stats(skel: &Skeleton, raw: &[f32], decoded: &Decoded, fps: f64) -
         running_variance: running,
         skating_mps,
         skating_locked_mps,
+        slide_mps: slide / spans.max(1) as f64,
         contact_fraction,
         accel_mean: am / na.max(1) as f64,
         accel_max: ax,
@@ -282,6 +299,7 @@ pub fn pooled(stats: &[(MotionStats, usize)]) -> MotionStats {
         mean_running_variance: w(&|s| s.mean_running_variance),
         skating_mps: w(&|s| s.skating_mps),
         skating_locked_mps: w(&|s| s.skating_locked_mps),
+        slide_mps: w(&|s| s.slide_mps),
         contact_fraction: w(&|s| s.contact_fraction),
         accel_mean: w(&|s| s.accel_mean),
         accel_max: stats.iter().map(|s| s.0.accel_max).fold(0.0, f64::max),
@@ -390,6 +408,39 @@ pub fn score(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sustained_slide_measures_drift_and_ignores_jitter() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh");
+        let clip = tedi_motion::load_clip(std::path::Path::new(path)).unwrap();
+        let skel = &clip.skeleton;
+        let (raw, _) = features::encode(skel, &clip.motion);
+        let c = features::layout(skel).channels();
+        let fps = 30.0;
+        let stats = |raw: &[f32]| motion_stats(skel, raw, &Decoded::new(skel, raw, fps), fps);
+        let base = stats(&raw);
+        // 1 cm per frame along the heading's x: every planted point drifts at 0.3 m/s
+        // (measured: slide 0.062 -> 0.314 m/s; jitter below: skating 0.126 -> 0.311, slide 0.086).
+        let mut drift = raw.clone();
+        for row in drift.chunks_exact_mut(c) {
+            row[1] += 0.01;
+        }
+        // +-1 cm on alternate frames: as fast frame to frame, but no displacement over 5 frames
+        // beyond one frame's worth.
+        let mut jitter = raw.clone();
+        for (t, row) in jitter.chunks_exact_mut(c).enumerate() {
+            row[1] += if t % 2 == 0 { 0.01 } else { -0.01 };
+        }
+        let (d, j) = (stats(&drift), stats(&jitter));
+        println!(
+            "skating / slide m/s: data {:.3} / {:.3}, drift {:.3} / {:.3}, jitter {:.3} / {:.3}",
+            base.skating_mps, base.slide_mps, d.skating_mps, d.slide_mps, j.skating_mps, j.slide_mps
+        );
+        assert!(base.slide_mps < base.skating_mps, "a planted foot's jitter averages out over a span");
+        assert!(d.slide_mps > base.slide_mps + 0.2, "drift shows in the slide");
+        assert!(j.skating_mps > base.skating_mps + 0.15, "jitter shows in the frame-to-frame skating");
+        assert!(j.slide_mps < base.slide_mps + 0.1, "but hardly in the slide");
+    }
 
     #[test]
     fn frechet_of_identical_sets_is_zero_and_grows_with_shift() {

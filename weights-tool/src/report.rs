@@ -431,13 +431,13 @@ pub fn eval(
         reference.clips,
         data.frames
     );
-    let _ = writeln!(md, "| schedule (history, slots x block) | lowest 500-frame mean of running var. after frame 500 / data mean | min running var. after frame 500 / data mean | foot skating m/s (x data) | with root locking m/s (x data) | accel mean / max m/s² | jerk mean / max m/s³ | diversity m | Fréchet | frames/s |");
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "| schedule (history, slots x block) | lowest 500-frame mean of running var. after frame 500 / data mean | min running var. after frame 500 / data mean | foot skating m/s (x data) | sustained slide m/s (x data) | contact fraction | with root locking m/s (x data) | accel mean / max m/s² | jerk mean / max m/s³ | diversity m | Fréchet | frames/s |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &reports {
         let (s, r_sched, r) = (&r.score.stats, r.schedule, &r.score);
         let _ = writeln!(
             md,
-            "| H={}, {}x{} | {:.2} | {:.2} | {:.3} ({:.2}x) | {:.3} ({:.2}x) | {:.1} / {:.0} | {:.0} / {:.0} | {:.3} | {:.2} | {:.0} |",
+            "| H={}, {}x{} | {:.2} | {:.2} | {:.3} ({:.2}x) | {:.3} ({:.2}x) | {:.2} | {:.3} ({:.2}x) | {:.1} / {:.0} | {:.0} / {:.0} | {:.3} | {:.2} | {:.0} |",
             r_sched.history,
             r_sched.slots,
             r_sched.block,
@@ -445,6 +445,9 @@ pub fn eval(
             r.min_ratio_to_data,
             s.skating_mps,
             r.skating_ratio_to_data,
+            s.slide_mps,
+            s.slide_mps / data.slide_mps.max(1e-12),
+            s.contact_fraction,
             s.skating_locked_mps,
             r.skating_locked_ratio_to_data,
             s.accel_mean,
@@ -458,11 +461,11 @@ pub fn eval(
     }
     let _ = writeln!(
         md,
-        "| data (validation) | {:.2} (mean {:.2e} m²) | {:.3} | {:.3} | {:.3} (the data locked the same way) | {:.1} / {:.0} | {:.0} / {:.0} | - | {:.2} (train vs validation) | - |",
+        "| data (validation) | {:.2} (mean {:.2e} m²) | {:.3} | {:.3} | {:.3} | {:.2} | {:.3} (the data locked the same way) | {:.1} / {:.0} | {:.0} / {:.0} | - | {:.2} (train vs validation) | - |",
         data_block_min / data.mean_running_variance.max(1e-12),
         data.mean_running_variance,
         data_min / data.mean_running_variance.max(1e-12),
-        data.skating_mps, data.skating_locked_mps, data.accel_mean, data.accel_max, data.jerk_mean, data.jerk_max, data_fd
+        data.skating_mps, data.slide_mps, data.contact_fraction, data.skating_locked_mps, data.accel_mean, data.accel_max, data.jerk_mean, data.jerk_max, data_fd
     );
     if seeds > 1 {
         let _ = writeln!(md, "\nOver seeds {seed}-{} (the table above is seed {seed}): mean (min-max) of each seed's {frames}-frame rollout.\n", seed + seeds as u64 - 1);
@@ -497,7 +500,7 @@ pub fn eval(
         gap.all_slots_mse[1]
     );
     let _ = writeln!(md, "\n- Running variance: mean over root-space joint coordinates of the variance within 50-frame windows (stride 10), on decoded motion; the paper's collapse test (Fig. 6).");
-    let _ = writeln!(md, "- Foot skating: mean horizontal speed of contact points in frames labelled in contact (generated: the model's own labels). With root locking: the same after `tedi_motion::footlock` re-integrates the root from planted contact points (what `sample` and `tedi-sim stream` write unless a trajectory is given or `--no-root-lock`); limb rotations, and so servo angles, are unchanged.");
+    let _ = writeln!(md, "- Foot skating: mean horizontal speed of contact points in frames labelled in contact (generated: the model's own labels). Sustained slide: the same over {}-frame spans labelled in contact throughout (displacement over the span / its duration), which leaves out frame-to-frame jitter and measures drift; contact fraction: the share of (frame, contact point) pairs labelled in contact. With root locking: the same after `tedi_motion::footlock` re-integrates the root from planted contact points (what `sample` and `tedi-sim stream` write unless a trajectory is given or `--no-root-lock`); limb rotations, and so servo angles, are unchanged.", eval::SLIDE_SPAN);
     let _ = writeln!(md, "- Diversity: mean pairwise distance of root-space joint positions between {rollouts} rollouts from one primer, frames 300-400.");
     let _ = writeln!(md, "- Fréchet: between Gaussian fits of 32-frame window features (per joint: mean height, positional spread, mean speed) of generated and validation motion.");
     let _ = writeln!(md, "\n![running variance](running_variance.png)\n\nRunning variance over the {frames}-frame rollouts (x: window start, 0 to {frames} frames; y: 0 to {ymax:.2e} m²); one line per schedule in table order (blue, red, green, purple), dashed black: data mean.\n");
