@@ -277,6 +277,7 @@ struct SeedScore {
     min_500_block_ratio_to_data: f64,
     skating_ratio_to_data: f64,
     skating_locked_ratio_to_data: f64,
+    slide_mps: f64,
     diversity_m: f64,
     frechet: f64,
 }
@@ -288,6 +289,7 @@ impl SeedScore {
             min_500_block_ratio_to_data: s.min_500_block_ratio_to_data,
             skating_ratio_to_data: s.skating_ratio_to_data,
             skating_locked_ratio_to_data: s.skating_locked_ratio_to_data,
+            slide_mps: s.stats.slide_mps,
             diversity_m: s.diversity_m,
             frechet: s.frechet,
         }
@@ -469,18 +471,19 @@ pub fn eval(
     );
     if seeds > 1 {
         let _ = writeln!(md, "\nOver seeds {seed}-{} (the table above is seed {seed}): mean (min-max) of each seed's {frames}-frame rollout.\n", seed + seeds as u64 - 1);
-        let _ = writeln!(md, "| schedule | lowest 500-frame block / data mean | foot skating x data | with root locking x data | diversity m | Fréchet |");
-        let _ = writeln!(md, "|---|---|---|---|---|---|");
+        let _ = writeln!(md, "| schedule | lowest 500-frame block / data mean | foot skating x data | sustained slide m/s (data {:.3}) | with root locking x data | diversity m | Fréchet |", data.slide_mps);
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|");
         for r in &reports {
             let (sc, v) = (r.schedule, &r.seeds);
             let _ = writeln!(
                 md,
-                "| H={}, {}x{} | {} | {} | {} | {} | {} |",
+                "| H={}, {}x{} | {} | {} | {} | {} | {} | {} |",
                 sc.history,
                 sc.slots,
                 sc.block,
                 spread(v, |s| s.min_500_block_ratio_to_data, 2),
                 spread(v, |s| s.skating_ratio_to_data, 2),
+                spread(v, |s| s.slide_mps, 3),
                 spread(v, |s| s.skating_locked_ratio_to_data, 2),
                 spread(v, |s| s.diversity_m, 3),
                 spread(v, |s| s.frechet, 2)
@@ -527,6 +530,7 @@ mod tests {
                 min_500_block_ratio_to_data: 0.0,
                 skating_ratio_to_data: x,
                 skating_locked_ratio_to_data: 0.0,
+                slide_mps: 0.0,
                 diversity_m: 0.0,
                 frechet: 0.0,
             })
