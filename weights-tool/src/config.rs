@@ -83,6 +83,11 @@ pub struct LossConfig {
     pub diff: f64,
     pub pos: f64,
     pub contact: f64,
+    /// Weight of the contact-point velocity term: the heading-frame velocity of each contact
+    /// point from the predicted rotations and root against the data's (unlike L_contact it
+    /// has no pull towards standing still). 0 (the default) leaves it out.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub vel: f64,
     /// Which contact labels weight the foot velocities in L_contact (eq. 5).
     #[serde(default)]
     pub contact_labels: ContactLabels,

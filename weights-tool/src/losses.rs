@@ -130,11 +130,13 @@ pub fn root_space_positions(ctx: &LossContext, x: &Tensor<3>) -> Vec<Tensor<2>> 
     pos
 }
 
-/// The three loss terms for predicted and true x0 (both normalised, [B, C, K]).
+/// The loss terms for predicted and true x0 (both normalised, [B, C, K]).
 pub struct Losses {
     pub diff: Tensor<1>,
     pub pos: Tensor<1>,
     pub contact: Tensor<1>,
+    /// Contact-point velocity against the data's ([`contact_velocities`]), (m/s)^2.
+    pub vel: Tensor<1>,
 }
 
 pub fn losses(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>) -> Losses {
@@ -160,7 +162,47 @@ pub fn losses_with(
         ContactLabels::Target => target,
     };
     let contact = contact_loss(ctx, pred, &pp, label_source, frame_weights);
-    Losses { diff, pos, contact }
+    let vel_err: Vec<Tensor<3>> = contact_velocities(ctx, pred, &pp)
+        .into_iter()
+        .zip(contact_velocities(ctx, target, &tp))
+        .map(|(a, b)| (a - b).powi_scalar(2))
+        .collect();
+    let vel = Tensor::cat(vel_err, 2).mean();
+    Losses { diff, pos, contact, vel }
+}
+
+/// Heading-frame velocity of each contact point between consecutive frames, m/s, [B, K - 1, 3]
+/// per point, from root-space `positions` ([`root_space_positions`] of `x`) and the root
+/// channels of `x`: `v_t = p_t + d_t - Ry(-w_t) p_(t-1)` (d: the frame's xz displacement, w: its
+/// heading change), which is how the features define joint velocities (in the heading frame
+/// of frame t). Nothing is integrated over the window, so an error in one frame's root stays
+/// in that frame; a root that slides under a planted foot shows as that foot's velocity.
+pub fn contact_velocities(ctx: &LossContext, x: &Tensor<3>, positions: &[Tensor<2>]) -> Vec<Tensor<3>> {
+    heading_velocities(ctx, x, &positions[ctx.layout.joints..])
+}
+
+/// [`contact_velocities`] of any root-space points ([B*K, 3] each) of `x`.
+pub fn heading_velocities(ctx: &LossContext, x: &Tensor<3>, points: &[Tensor<2>]) -> Vec<Tensor<3>> {
+    let [b, _, k] = x.dims();
+    let w = channels(ctx, x, 0, 1).reshape([b, k]).narrow(1, 1, k - 1);
+    let d = channels(ctx, x, 1, 2).narrow(1, 1, k - 1); // [B, K-1, 2]
+    let (s, c) = (w.clone().sin(), w.cos());
+    let dx = d.clone().narrow(2, 0, 1).reshape([b, k - 1]);
+    let dz = d.narrow(2, 1, 1).reshape([b, k - 1]);
+    points
+        .iter()
+        .map(|p| {
+            let p = p.clone().reshape([b, k, 3]);
+            let (now, before) = (p.clone().narrow(1, 1, k - 1), p.narrow(1, 0, k - 1));
+            let coord = |t: &Tensor<3>, i: usize| t.clone().narrow(2, i, 1).reshape([b, k - 1]);
+            // Ry(-w) (x, z) = (c x - s z, s x + c z).
+            let (bx, by, bz) = (coord(&before, 0), coord(&before, 1), coord(&before, 2));
+            let vx = coord(&now, 0) + dx.clone() - (c.clone() * bx.clone() - s.clone() * bz.clone());
+            let vy = coord(&now, 1) - by;
+            let vz = coord(&now, 2) + dz.clone() - (s.clone() * bx + c.clone() * bz);
+            Tensor::stack::<3>(vec![vx, vy, vz], 2).mul_scalar(ctx.fps)
+        })
+        .collect()
 }
 
 /// Eq. 5: squared world velocity of each contact point of the prediction, weighted by `s(L)`

@@ -319,11 +319,11 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
     }
     let mut log = std::fs::OpenOptions::new().create(true).append(true).open(opts.out.join("log.csv"))?;
     if start == 0 {
-        writeln!(log, "step,lr,loss,diff,pos,contact,seconds")?;
+        writeln!(log, "step,lr,loss,diff,pos,contact,vel,seconds")?;
     }
     let end = opts.max_steps_this_run.map_or(config.train.steps, |m| (start + m).min(config.train.steps));
     let t0 = std::time::Instant::now();
-    let mut acc = [0f64; 4];
+    let mut acc = [0f64; 5];
     let mut acc_n = 0usize;
     for step in start..end {
         let mut rng = StdRng::seed_from_u64(config.train.seed.wrapping_mul(0x9E3779B97F4A7C15) ^ step as u64);
@@ -346,8 +346,9 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
         let w = &config.loss;
         let total = l.diff.clone().mul_scalar(w.diff)
             + l.pos.clone().mul_scalar(w.pos)
-            + l.contact.clone().mul_scalar(w.contact);
-        let vals: Vec<f32> = Tensor::cat(vec![total.clone(), l.diff, l.pos, l.contact], 0)
+            + l.contact.clone().mul_scalar(w.contact)
+            + l.vel.clone().mul_scalar(w.vel);
+        let vals: Vec<f32> = Tensor::cat(vec![total.clone(), l.diff, l.pos, l.contact, l.vel], 0)
             .into_data()
             .try_to_vec::<f32>()
             .unwrap_or_default();
@@ -368,22 +369,24 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
             let secs = t0.elapsed().as_secs_f64();
             writeln!(
                 log,
-                "{done},{lr:.3e},{:.5},{:.5},{:.5},{:.5},{secs:.1}",
-                acc[0] / n,
-                acc[1] / n,
-                acc[2] / n,
-                acc[3] / n
-            )?;
-            log.flush()?;
-            println!(
-                "step {done:6} lr {lr:.2e} loss {:.4} (diff {:.4} pos {:.4} contact {:.4}) {:.2} s/step",
+                "{done},{lr:.3e},{:.5},{:.5},{:.5},{:.5},{:.5},{secs:.1}",
                 acc[0] / n,
                 acc[1] / n,
                 acc[2] / n,
                 acc[3] / n,
+                acc[4] / n
+            )?;
+            log.flush()?;
+            println!(
+                "step {done:6} lr {lr:.2e} loss {:.4} (diff {:.4} pos {:.4} contact {:.4} vel {:.4}) {:.2} s/step",
+                acc[0] / n,
+                acc[1] / n,
+                acc[2] / n,
+                acc[3] / n,
+                acc[4] / n,
                 secs / (done - start) as f64
             );
-            acc = [0.0; 4];
+            acc = [0.0; 5];
             acc_n = 0;
         }
         if done % config.train.checkpoint_every == 0 || done == end {

@@ -4,7 +4,7 @@
 use burn::prelude::*;
 use burn::tensor::DType;
 use tedi_weights::config::ContactLabels;
-use tedi_weights::losses::{losses, losses_with, LossContext};
+use tedi_weights::losses::{heading_velocities, losses, losses_with, root_space_positions, LossContext};
 use tedi_weights::model::film_apply;
 
 fn device() -> Device {
@@ -169,4 +169,62 @@ fn contact_loss_with_target_labels_and_frame_weights_matches_finite_differences(
     assert!(worst < 1e-4, "worst relative error {worst}");
     // With target labels the predicted label channels get no gradient from this term.
     assert_eq!(g[ctx.layout.contact_labels() * k + 1], 0.0);
+}
+
+#[test]
+fn contact_velocity_loss_matches_finite_differences() {
+    let dev = device();
+    let ctx = context();
+    let (b, c, k) = (2, ctx.layout.channels(), 5);
+    let pred_v = pseudo_random(b * c * k, 4);
+    let target = f64_tensor(pseudo_random(b * c * k, 5), [b, c, k], &dev);
+    let loss_of = |v: &[f64]| scalar(losses(&ctx, &f64_tensor(v.to_vec(), [b, c, k], &dev), &target).vel);
+    let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev).require_grad();
+    let grads = losses(&ctx, &pred, &target).vel.backward();
+    let g = pred.grad(&grads).expect("gradient").into_data().try_to_vec::<f64>().unwrap();
+    let worst = worst_fd_error(loss_of, &pred_v, &g, c, k, 2);
+    println!("{c} channels checked, worst relative error {worst:.2e}");
+    assert!(worst < 1e-4, "worst relative error {worst}");
+    // Heading change, displacement and rotations all move a contact point's velocity.
+    for ch in [0, 1, 2, ctx.layout.rotations()] {
+        assert!(g[ch * k + 2].abs() > 1e-9, "channel {ch} gets no gradient");
+    }
+}
+
+#[test]
+fn heading_velocities_of_real_motion_are_its_joint_velocity_features() {
+    // The velocity the loss computes from rotations and root channels must be the features'
+    // own definition of a joint's velocity (heading frame of the later frame).
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh");
+    let clip = tedi_motion::load_clip(std::path::Path::new(path)).unwrap();
+    let skel = &clip.skeleton;
+    let (raw, _) = tedi_motion::features::encode(skel, &clip.motion);
+    let layout = tedi_motion::features::layout(skel);
+    let c = layout.channels();
+    let (start, k) = (40, 32);
+    assert_eq!(clip.motion.fps, 30.0);
+    // Identity normalisation: the tensors hold raw features.
+    let ctx = LossContext::new(skel, &vec![0.0; c], &vec![1.0; c], 30.0);
+    let mut cm = vec![0f64; c * k];
+    for t in 0..k {
+        for ch in 0..c {
+            cm[ch * k + t] = raw[(start + t) * c + ch] as f64;
+        }
+    }
+    let dev = Device::flex();
+    let x = f64_tensor(cm, [1, c, k], &dev);
+    let pos = root_space_positions(&ctx, &x);
+    let vel = heading_velocities(&ctx, &x, &pos[..layout.joints]);
+    let mut worst: f64 = 0.0;
+    for (j, v) in vel.iter().enumerate() {
+        let v = v.clone().into_data().try_to_vec::<f64>().unwrap(); // [1, K-1, 3]
+        for t in 1..k {
+            for a in 0..3 {
+                let want = raw[(start + t) * c + layout.velocities() + 3 * j + a] as f64 * 30.0;
+                worst = worst.max((v[(t - 1) * 3 + a] - want).abs());
+            }
+        }
+    }
+    println!("worst joint velocity difference {worst:.2e} m/s");
+    assert!(worst < 1e-3, "worst {worst} m/s");
 }

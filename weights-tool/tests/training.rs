@@ -39,6 +39,7 @@ fn tiny_config(steps: usize) -> Config {
             diff: 1.0,
             pos: 1.0,
             contact: 0.1,
+            vel: 0.0,
             contact_labels: Default::default(),
             contact_levels: Default::default(),
         },
