@@ -277,6 +277,42 @@ pub struct TrainOptions {
     pub init: Option<PathBuf>,
 }
 
+const LOG_HEADER: &str = "step,lr,loss,diff,pos,contact,vel,seconds";
+
+/// Before a resume at `start`: drops the rows logged after that checkpoint (the resumed run
+/// logs them again), keeps the later of rows an earlier resume logged twice, and brings rows
+/// of logs written before the `vel` column existed to the current columns (vel left empty).
+fn tidy_log(path: &Path, start: usize) -> Result<()> {
+    let text = std::fs::read_to_string(path)?;
+    let mut rows: Vec<(usize, String)> = Vec::new();
+    for line in text.lines().skip(1) {
+        let fields: Vec<&str> = line.split(',').collect();
+        let step: usize = match fields.first().and_then(|f| f.parse().ok()) {
+            Some(s) => s,
+            None => bail!("{}: unreadable log row '{line}'", path.display()),
+        };
+        let row = match fields.len() {
+            8 => line.to_string(),
+            7 => format!("{},,{}", fields[..6].join(","), fields[6]),
+            n => bail!("{}: log row with {n} fields: '{line}'", path.display()),
+        };
+        // A step at or before an earlier row's starts a resumed stretch: it replaces those rows.
+        while rows.last().is_some_and(|(s, _)| *s >= step) {
+            rows.pop();
+        }
+        if step <= start {
+            rows.push((step, row));
+        }
+    }
+    let mut out = format!("{LOG_HEADER}\n");
+    for (_, row) in rows {
+        out.push_str(&row);
+        out.push('\n');
+    }
+    std::fs::write(path, out)?;
+    Ok(())
+}
+
 /// Runs (or resumes) training; writes `checkpoint/`, `log.csv`, `ema.safetensors` under `out`.
 /// Returns the trained model (without autodiff) and its EMA.
 pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<(Tedi, Tedi)> {
@@ -317,9 +353,13 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
         }
         ema = model.valid();
     }
-    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(opts.out.join("log.csv"))?;
+    let log_path = opts.out.join("log.csv");
+    if start > 0 && log_path.exists() {
+        tidy_log(&log_path, start)?;
+    }
+    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(&log_path)?;
     if start == 0 {
-        writeln!(log, "step,lr,loss,diff,pos,contact,vel,seconds")?;
+        writeln!(log, "{LOG_HEADER}")?;
     }
     let end = opts.max_steps_this_run.map_or(config.train.steps, |m| (start + m).min(config.train.steps));
     let t0 = std::time::Instant::now();
@@ -411,4 +451,29 @@ pub fn fixed_batch_loss(config: &Config, dataset: &Dataset, model: &Tedi, seed: 
     let pred = model.forward(x, lf);
     let v: Vec<f32> = (pred - y).powi_scalar(2).mean().into_data().try_to_vec::<f32>().unwrap_or_default();
     Ok(v.first().copied().unwrap_or(f32::NAN) as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resuming_tidies_the_log() {
+        let path = std::env::temp_dir().join(format!("tedi-log-{}.csv", std::process::id()));
+        // A log from before the vel column, stopped after step 50 with its last checkpoint at
+        // 25, resumed there with the vel column, then stopped after step 75 although the last
+        // checkpoint is step 50.
+        let old = "step,lr,loss,diff,pos,contact,seconds\n\
+                   25,1e-4,0.5,0.3,0.1,0.1,7.0\n\
+                   50,1e-4,0.4,0.2,0.1,0.1,14.0\n\
+                   50,1e-4,0.4,0.2,0.1,0.1,0.09,6.5\n\
+                   75,1e-4,0.3,0.2,0.05,0.05,0.02,13.0\n";
+        std::fs::write(&path, old).unwrap();
+        tidy_log(&path, 50).unwrap();
+        let got = std::fs::read_to_string(&path).unwrap();
+        assert_eq!(got, format!("{LOG_HEADER}\n25,1e-4,0.5,0.3,0.1,0.1,,7.0\n50,1e-4,0.4,0.2,0.1,0.1,0.09,6.5\n"));
+        std::fs::write(&path, "step,lr\nnot-a-step,1\n").unwrap();
+        assert!(tidy_log(&path, 50).is_err());
+        let _ = std::fs::remove_file(&path);
+    }
 }
