@@ -343,7 +343,8 @@ pub fn eval(
             .map(|r| rollout(&b, &primer, si, seed + 1000 + r, 400, Vec::new(), None))
             .collect::<Result<_>>()?;
         let decoded = eval::Decoded::new(skel, &raw, fps);
-        Ok((raw.clone(), eval::score(skel, &raw, &decoded, &div_rollouts, &reference, fps, fps_achieved)))
+        let score = eval::score(skel, &raw, &decoded, &div_rollouts, &reference, fps, fps_achieved);
+        Ok((raw, score))
     };
     for (si, sch) in b.config.inference.iter().enumerate() {
         let (raw, score) = score_seed(si, seed)?;
