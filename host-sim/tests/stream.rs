@@ -521,8 +521,9 @@ fn short_soak_is_deterministic_bounded_and_alive() {
     assert!(a.worst_orthonormality < 1e-3, "{}", a.worst_orthonormality);
     assert!(a.root_height.0 > 0.2 && a.root_height.1 < 1.5, "{:?}", a.root_height);
     // Alive: the running variance over the run against the validation data's mean
-    // (3.65e-3 m^2, models/default/eval/report.md). Seed 1 measures 1.78e-3; seed 5 of the
-    // same command goes calm after ~1,000 frames (4.97e-4), a known weakness of B = 4.
+    // (3.65e-3 m^2, models/default/eval/report.md). Seed 1 measures 2.91e-3 and seed 5
+    // 2.25e-3; with session 7's default seed 5 went calm after ~1,000 frames (4.97e-4), a
+    // known weakness of B = 4.
     assert!(a.variance_mean > 0.25 * 3.65e-3, "collapse: {a:?}");
 }
 
