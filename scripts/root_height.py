@@ -1,29 +1,49 @@
 #!/usr/bin/env python3
-"""Root (hip) height scan of BVH files written by `tedi-weights sample` (metres, 30 fps).
+"""Root (hip) height scan of BVH files (by default as `tedi-weights sample` writes them: metres,
+30 fps).
 
     scripts/root_height.py out/a.bvh [more.bvh ...]
+    scripts/root_height.py --scale 0.01 --step 4 ../shared/data/cmu-dance/*/*.bvh
 
-Prints the lowest hip height and its frame, how many frames are below 0.3 m and the largest
-frame-to-frame vertical hip speed. The cmu-dance data, resampled to 30 fps, never goes below
-0.24 m, is below 0.3 m in 0.24% of frames, and 99.9% of its vertical speeds are under 1.65 m/s.
+Prints per file the lowest hip height and its frame, how many frames are below 0.3 m and the
+largest frame-to-frame vertical hip speed, then the same over all files with the 99.9th
+percentile of the speed. `--scale` converts the file's units to metres and `--step` keeps every
+Nth frame (the CMU files are centimetres at 120 fps, so 0.01 and 4 give metres at 30 fps). The
+second command measures the data: lowest 0.24 m, 0.24% of frames below 0.3 m, 99.9% of vertical
+speeds under 1.65 m/s.
 """
-import sys
+import argparse
 
 
-def scan(path):
+def heights(path, scale, step):
     lines = open(path).read().split("\n")
     start = next(k for k, l in enumerate(lines) if l.strip().startswith("Frame Time"))
     channels = next(l for l in lines[:start] if "CHANNELS" in l).split()[2:]
     y = channels.index("Yposition")
-    heights = [float(l.split()[y]) for l in lines[start + 1 :] if l.strip()]
-    speeds = [abs(b - a) * 30 for a, b in zip(heights, heights[1:])]
-    low = min(range(len(heights)), key=heights.__getitem__)
-    return heights[low], low, sum(h < 0.3 for h in heights), max(speeds, default=0.0)
+    return [float(l.split()[y]) * scale for l in lines[start + 1 :] if l.strip()][::step]
+
+
+def report(name, hs, speeds):
+    low = min(range(len(hs)), key=hs.__getitem__)
+    below = sum(h < 0.3 for h in hs)
+    print(f"{name}: lowest hip {hs[low]:.2f} m at frame {low}, {below} frames below 0.3 m "
+          f"({100 * below / len(hs):.2f}%), max |vy| {max(speeds, default=0.0):.1f} m/s")
 
 
 if __name__ == "__main__":
-    if len(sys.argv) < 2:
-        sys.exit(__doc__)
-    for p in sys.argv[1:]:
-        h, at, below, vy = scan(p)
-        print(f"{p}: lowest hip {h:.2f} m at frame {at}, {below} frames below 0.3 m, max |vy| {vy:.1f} m/s")
+    ap = argparse.ArgumentParser(description="root height scan of BVH files")
+    ap.add_argument("files", nargs="+")
+    ap.add_argument("--scale", type=float, default=1.0, help="file units to metres")
+    ap.add_argument("--step", type=int, default=1, help="keep every Nth frame (to reach 30 fps)")
+    a = ap.parse_args()
+    all_h, all_v = [], []
+    for p in a.files:
+        hs = heights(p, a.scale, a.step)
+        vs = [abs(q - r) * 30 for r, q in zip(hs, hs[1:])]
+        report(p, hs, vs)
+        all_h += hs
+        all_v += vs
+    if len(a.files) > 1:
+        report("all files", all_h, all_v)
+        all_v.sort()
+        print(f"99.9% of vertical speeds under {all_v[int(len(all_v) * 0.999)]:.2f} m/s")
