@@ -23,10 +23,12 @@ def heights(path, scale, step):
     return [float(l.split()[y]) * scale for l in lines[start + 1 :] if l.strip()][::step]
 
 
-def report(name, hs, speeds):
+def report(name, hs, speeds, with_frame=True):
     low = min(range(len(hs)), key=hs.__getitem__)
     below = sum(h < 0.3 for h in hs)
-    print(f"{name}: lowest hip {hs[low]:.2f} m at frame {low}, {below} frames below 0.3 m "
+    # A frame index into several files joined end to end would name no frame of any of them.
+    at = f" at frame {low}" if with_frame else ""
+    print(f"{name}: lowest hip {hs[low]:.2f} m{at}, {below} frames below 0.3 m "
           f"({100 * below / len(hs):.2f}%), max |vy| {max(speeds, default=0.0):.1f} m/s")
 
 
@@ -44,6 +46,6 @@ if __name__ == "__main__":
         all_h += hs
         all_v += vs
     if len(a.files) > 1:
-        report("all files", all_h, all_v)
+        report("all files", all_h, all_v, with_frame=False)
         all_v.sort()
         print(f"99.9% of vertical speeds under {all_v[int(len(all_v) * 0.999)]:.2f} m/s")
