@@ -38,6 +38,11 @@ pub struct MotionStats {
     pub accel_max: f64,
     pub jerk_mean: f64,
     pub jerk_max: f64,
+    /// Lowest world height of the root joint (the hip) over all frames, m.
+    pub root_height_min: f64,
+    /// The root joint's world height per frame, m (not serialised: one entry per frame).
+    #[serde(skip)]
+    pub root_heights: Vec<f64>,
 }
 
 /// World joint and contact positions per frame of a decoded motion.
@@ -153,7 +158,10 @@ pub fn motion_stats(skel: &Skeleton, raw: &[f32], decoded: &Decoded, fps: f64) -
         }
     }
     let mean_rv = running.iter().sum::<f64>() / running.len().max(1) as f64;
+    let root_heights: Vec<f64> = world.iter().map(|joints| joints.first().map_or(0.0, |p| p.y)).collect();
     MotionStats {
+        root_height_min: root_heights.iter().copied().fold(f64::INFINITY, f64::min),
+        root_heights,
         frames: n,
         mean_running_variance: mean_rv,
         running_variance: running,
@@ -305,6 +313,8 @@ pub fn pooled(stats: &[(MotionStats, usize)]) -> MotionStats {
         accel_max: stats.iter().map(|s| s.0.accel_max).fold(0.0, f64::max),
         jerk_mean: w(&|s| s.jerk_mean),
         jerk_max: stats.iter().map(|s| s.0.jerk_max).fold(0.0, f64::max),
+        root_height_min: stats.iter().map(|s| s.0.root_height_min).fold(f64::INFINITY, f64::min),
+        root_heights: stats.iter().flat_map(|s| s.0.root_heights.clone()).collect(),
     }
 }
 
@@ -372,9 +382,17 @@ pub struct Score {
     pub min_500_block_ratio_to_data: f64,
     pub skating_ratio_to_data: f64,
     pub skating_locked_ratio_to_data: f64,
+    /// Share of frames whose root joint (hip) is lower than the data's lowest: a stream that
+    /// drops the hip to the floor can skate less without moving like the data.
+    pub root_below_data_fraction: f64,
     pub diversity_m: f64,
     pub frechet: f64,
     pub frames_per_second: f64,
+}
+
+/// Share of `heights` strictly below `floor`.
+pub fn below_fraction(heights: &[f64], floor: f64) -> f64 {
+    heights.iter().filter(|&&h| h < floor).count() as f64 / heights.len().max(1) as f64
 }
 
 /// Scores `raw` (with its decoding `decoded`); `diversity_rollouts` are 400-frame rollouts
@@ -398,6 +416,7 @@ pub fn score(
         min_500_block_ratio_to_data: lowest_block(&stats.running_variance, 1) / data_mean,
         skating_ratio_to_data: stats.skating_mps / reference.data.skating_mps.max(1e-12),
         skating_locked_ratio_to_data: stats.skating_locked_mps / reference.data.skating_mps.max(1e-12),
+        root_below_data_fraction: below_fraction(&stats.root_heights, reference.data.root_height_min),
         diversity_m: diversity(skel, diversity_rollouts, 300, 400),
         frechet: frechet(&window_features(skel, decoded, fps), &reference.windows),
         frames_per_second,
@@ -440,6 +459,38 @@ mod tests {
         assert!(d.slide_mps > base.slide_mps + 0.2, "drift shows in the slide");
         assert!(j.skating_mps > base.skating_mps + 0.15, "jitter shows in the frame-to-frame skating");
         assert!(j.slide_mps < base.slide_mps + 0.1, "but hardly in the slide");
+    }
+
+    #[test]
+    fn hip_height_follows_the_root_channel_and_counts_frames_below_a_floor() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh");
+        let clip = tedi_motion::load_clip(std::path::Path::new(path)).unwrap();
+        let skel = &clip.skeleton;
+        let (raw, _) = features::encode(skel, &clip.motion);
+        let c = features::layout(skel).channels();
+        let fps = 30.0;
+        let stats = |raw: &[f32]| motion_stats(skel, raw, &Decoded::new(skel, raw, fps), fps);
+        let base = stats(&raw);
+        assert!(
+            base.root_height_min > 0.5 && base.root_height_min < 1.2,
+            "a standing dancer's hip: {}",
+            base.root_height_min
+        );
+        assert_eq!(base.root_heights.len(), raw.len() / c);
+        assert_eq!(below_fraction(&base.root_heights, base.root_height_min), 0.0);
+        // Sink the hip by 40 cm in the second half: the minimum follows, and about half the
+        // frames are below the original minimum.
+        let mut sunk = raw.clone();
+        let n = raw.len() / c;
+        for row in sunk.chunks_exact_mut(c).skip(n / 2) {
+            row[3] -= 0.4;
+        }
+        let s = stats(&sunk);
+        let lowest = |h: &[f64]| h.iter().copied().fold(f64::INFINITY, f64::min);
+        let expected = lowest(&base.root_heights[..n / 2]).min(lowest(&base.root_heights[n / 2..]) - 0.4);
+        assert!((s.root_height_min - expected).abs() < 1e-4, "{} vs {expected}", s.root_height_min);
+        let frac = below_fraction(&s.root_heights, base.root_height_min);
+        assert!((frac - 0.5).abs() < 0.05, "share below the floor: {frac}");
     }
 
     #[test]
