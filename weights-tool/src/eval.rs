@@ -428,15 +428,25 @@ pub fn score(
 mod tests {
     use super::*;
 
-    #[test]
-    fn sustained_slide_measures_drift_and_ignores_jitter() {
+    /// The committed salsa fixture: skeleton, raw features, channels per frame.
+    fn salsa_fixture() -> (Skeleton, Vec<f32>, usize) {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh");
         let clip = tedi_motion::load_clip(std::path::Path::new(path)).unwrap();
-        let skel = &clip.skeleton;
-        let (raw, _) = features::encode(skel, &clip.motion);
-        let c = features::layout(skel).channels();
-        let fps = 30.0;
-        let stats = |raw: &[f32]| motion_stats(skel, raw, &Decoded::new(skel, raw, fps), fps);
+        let (raw, _) = features::encode(&clip.skeleton, &clip.motion);
+        let c = features::layout(&clip.skeleton).channels();
+        (clip.skeleton, raw, c)
+    }
+
+    /// `motion_stats` of raw features at the fixture's 30 fps.
+    fn fixture_stats(skel: &Skeleton, raw: &[f32]) -> MotionStats {
+        motion_stats(skel, raw, &Decoded::new(skel, raw, 30.0), 30.0)
+    }
+
+    #[test]
+    fn sustained_slide_measures_drift_and_ignores_jitter() {
+        let (skel, raw, c) = salsa_fixture();
+        let skel = &skel;
+        let stats = |raw: &[f32]| fixture_stats(skel, raw);
         let base = stats(&raw);
         // 1 cm per frame along the heading's x: every planted point drifts at 0.3 m/s
         // (measured: slide 0.062 -> 0.314 m/s; jitter below: skating 0.126 -> 0.311, slide 0.086).
@@ -463,13 +473,9 @@ mod tests {
 
     #[test]
     fn hip_height_follows_the_root_channel_and_counts_frames_below_a_floor() {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh");
-        let clip = tedi_motion::load_clip(std::path::Path::new(path)).unwrap();
-        let skel = &clip.skeleton;
-        let (raw, _) = features::encode(skel, &clip.motion);
-        let c = features::layout(skel).channels();
-        let fps = 30.0;
-        let stats = |raw: &[f32]| motion_stats(skel, raw, &Decoded::new(skel, raw, fps), fps);
+        let (skel, raw, c) = salsa_fixture();
+        let skel = &skel;
+        let stats = |raw: &[f32]| fixture_stats(skel, raw);
         let base = stats(&raw);
         assert!(
             base.root_height_min > 0.5 && base.root_height_min < 1.2,
