@@ -445,8 +445,7 @@ mod tests {
     #[test]
     fn sustained_slide_measures_drift_and_ignores_jitter() {
         let (skel, raw, c) = salsa_fixture();
-        let skel = &skel;
-        let stats = |raw: &[f32]| fixture_stats(skel, raw);
+        let stats = |raw: &[f32]| fixture_stats(&skel, raw);
         let base = stats(&raw);
         // 1 cm per frame along the heading's x: every planted point drifts at 0.3 m/s
         // (measured: slide 0.062 -> 0.314 m/s; jitter below: skating 0.126 -> 0.311, slide 0.086).
@@ -474,8 +473,7 @@ mod tests {
     #[test]
     fn hip_height_follows_the_root_channel_and_counts_frames_below_a_floor() {
         let (skel, raw, c) = salsa_fixture();
-        let skel = &skel;
-        let stats = |raw: &[f32]| fixture_stats(skel, raw);
+        let stats = |raw: &[f32]| fixture_stats(&skel, raw);
         let base = stats(&raw);
         assert!(
             base.root_height_min > 0.5 && base.root_height_min < 1.2,
