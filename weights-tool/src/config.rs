@@ -40,6 +40,14 @@ pub struct ModelConfig {
     pub dropout: f64,
 }
 
+fn default_slide_frames() -> usize {
+    crate::losses::DEFAULT_SLIDE_FRAMES
+}
+
+fn is_default_slide_frames(v: &usize) -> bool {
+    *v == crate::losses::DEFAULT_SLIDE_FRAMES
+}
+
 fn is_zero(v: &f64) -> bool {
     *v == 0.0
 }
@@ -88,6 +96,14 @@ pub struct LossConfig {
     /// has no pull towards standing still). 0 (the default) leaves it out.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub vel: f64,
+    /// Weight of the slide term: the same velocity error, horizontal only, averaged over
+    /// `slide_frames` consecutive frames before squaring, so a steady drift of a planted foot
+    /// counts in full while frame-to-frame jitter averages out. 0 (the default) leaves it out.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub slide: f64,
+    /// Frames the slide term averages over (default 8).
+    #[serde(default = "default_slide_frames", skip_serializing_if = "is_default_slide_frames")]
+    pub slide_frames: usize,
     /// Which contact labels weight the foot velocities in L_contact (eq. 5).
     #[serde(default)]
     pub contact_labels: ContactLabels,
@@ -191,6 +207,14 @@ impl Config {
         if self.diffusion.levels == 0 || !(0.0..=1.0).contains(&self.diffusion.p_random) {
             bail!("diffusion.levels must be positive and p_random in [0, 1]");
         }
+        let l = &self.loss;
+        if l.slide_frames == 0 || l.slide_frames >= m.window {
+            bail!(
+                "loss.slide_frames must be between 1 and model.window - 1 = {}, got {}",
+                m.window - 1,
+                l.slide_frames
+            );
+        }
         if self.inference.is_empty() {
             bail!("at least one inference schedule is needed");
         }
@@ -223,5 +247,21 @@ mod tests {
         assert_eq!(s.levels(8), vec![0, 0, 2, 2, 4, 4, 6, 6, 8, 8]);
         let paper = InferenceSchedule { history: 0, slots: 5, block: 1 };
         assert_eq!(paper.levels(5), vec![1, 2, 3, 4, 5]);
+    }
+
+    #[test]
+    fn slide_window_defaults_to_eight_frames_and_must_fit_the_window() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/config.json");
+        let text = std::fs::read_to_string(path).unwrap();
+        let mut c: Config = serde_json::from_str(&text).unwrap();
+        assert_eq!((c.loss.slide, c.loss.slide_frames), (0.0, 8));
+        // The defaults are left out when written, so older configs keep their bytes.
+        assert!(!serde_json::to_string(&c).unwrap().contains("slide"));
+        c.validate().unwrap();
+        for bad in [0, c.model.window] {
+            c.loss.slide_frames = bad;
+            let err = c.validate().unwrap_err().to_string();
+            assert!(err.contains("slide_frames"), "{err}");
+        }
     }
 }

@@ -137,20 +137,28 @@ pub struct Losses {
     pub contact: Tensor<1>,
     /// Contact-point velocity against the data's ([`contact_velocities`]), (m/s)^2.
     pub vel: Tensor<1>,
+    /// Horizontal contact-point velocity error averaged over `slide_frames` consecutive frames,
+    /// squared ([`slide_loss`]), (m/s)^2.
+    pub slide: Tensor<1>,
 }
+
+/// Frames over which [`slide_loss`] averages the velocity error unless a config says otherwise.
+pub const DEFAULT_SLIDE_FRAMES: usize = 8;
 
 pub fn losses(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>) -> Losses {
-    losses_with(ctx, pred, target, ContactLabels::Predicted, None)
+    losses_with(ctx, pred, target, ContactLabels::Predicted, None, DEFAULT_SLIDE_FRAMES)
 }
 
-/// As [`losses`], choosing which labels weight the contact term and, optionally, a weight per
-/// frame ([B, K], e.g. alpha-bar of each frame's level) on the contact term.
+/// As [`losses`], choosing which labels weight the contact term, optionally a weight per
+/// frame ([B, K], e.g. alpha-bar of each frame's level) on the contact term, and the window
+/// of the slide term.
 pub fn losses_with(
     ctx: &LossContext,
     pred: &Tensor<3>,
     target: &Tensor<3>,
     labels: ContactLabels,
     frame_weights: Option<&Tensor<2>>,
+    slide_frames: usize,
 ) -> Losses {
     let diff = (pred.clone() - target.clone()).powi_scalar(2).mean();
     let pp = root_space_positions(ctx, pred);
@@ -165,10 +173,33 @@ pub fn losses_with(
     let vel_err: Vec<Tensor<3>> = contact_velocities(ctx, pred, &pp)
         .into_iter()
         .zip(contact_velocities(ctx, target, &tp))
-        .map(|(a, b)| (a - b).powi_scalar(2))
+        .map(|(a, b)| a - b)
         .collect();
-    let vel = Tensor::cat(vel_err, 2).mean();
-    Losses { diff, pos, contact, vel }
+    let slide = slide_loss(&vel_err, slide_frames);
+    let vel = Tensor::cat(vel_err.into_iter().map(|e| e.powi_scalar(2)).collect(), 2).mean();
+    Losses { diff, pos, contact, vel, slide }
+}
+
+/// Squared horizontal velocity error of each contact point averaged over `n` consecutive
+/// frames (`vel_err`: predicted minus data, [B, K - 1, 3] per point), i.e. the error in the
+/// point's displacement over the run divided by its duration. The per-frame term weights a
+/// steady slide (the generated stream's planted feet drift at 3x the data's speed) no more
+/// than jitter of the same size; averaging first leaves mostly the drift. `n` is clamped to
+/// the window.
+pub fn slide_loss(vel_err: &[Tensor<3>], n: usize) -> Tensor<1> {
+    let terms: Vec<Tensor<3>> = vel_err
+        .iter()
+        .map(|e| {
+            let steps = e.dims()[1];
+            let n = n.clamp(1, steps.max(1));
+            let runs = steps + 1 - n;
+            let horizontal = Tensor::cat(vec![e.clone().narrow(2, 0, 1), e.clone().narrow(2, 2, 1)], 2);
+            let sum = (1..n)
+                .fold(horizontal.clone().narrow(1, 0, runs), |acc, j| acc + horizontal.clone().narrow(1, j, runs));
+            sum.div_scalar(n as f64).powi_scalar(2)
+        })
+        .collect();
+    Tensor::cat(terms, 2).mean()
 }
 
 /// Heading-frame velocity of each contact point between consecutive frames, m/s, [B, K - 1, 3]

@@ -277,11 +277,12 @@ pub struct TrainOptions {
     pub init: Option<PathBuf>,
 }
 
-const LOG_HEADER: &str = "step,lr,loss,diff,pos,contact,vel,seconds";
+const LOG_HEADER: &str = "step,lr,loss,diff,pos,contact,vel,slide,seconds";
 
 /// Before a resume at `start`: drops the rows logged after that checkpoint (the resumed run
 /// logs them again), keeps the later of rows an earlier resume logged twice, and brings rows
-/// of logs written before the `vel` column existed to the current columns (vel left empty).
+/// of logs written before the `vel` or `slide` columns existed to the current columns (the
+/// missing ones left empty).
 fn tidy_log(path: &Path, start: usize) -> Result<()> {
     let text = std::fs::read_to_string(path)?;
     let mut rows: Vec<(usize, String)> = Vec::new();
@@ -292,8 +293,9 @@ fn tidy_log(path: &Path, start: usize) -> Result<()> {
             None => bail!("{}: unreadable log row '{line}'", path.display()),
         };
         let row = match fields.len() {
-            8 => line.to_string(),
-            7 => format!("{},,{}", fields[..6].join(","), fields[6]),
+            9 => line.to_string(),
+            8 => format!("{},,{}", fields[..7].join(","), fields[7]),
+            7 => format!("{},,,{}", fields[..6].join(","), fields[6]),
             n => bail!("{}: log row with {n} fields: '{line}'", path.display()),
         };
         // A step at or before an earlier row's starts a resumed stretch: it replaces those rows.
@@ -363,7 +365,7 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
     }
     let end = opts.max_steps_this_run.map_or(config.train.steps, |m| (start + m).min(config.train.steps));
     let t0 = std::time::Instant::now();
-    let mut acc = [0f64; 5];
+    let mut acc = [0f64; 6];
     let mut acc_n = 0usize;
     for step in start..end {
         let mut rng = StdRng::seed_from_u64(config.train.seed.wrapping_mul(0x9E3779B97F4A7C15) ^ step as u64);
@@ -382,13 +384,14 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
                 Some(Tensor::<2>::from_data(TensorData::new(w, [b, config.model.window]), &device))
             }
         };
-        let l = losses_with(&ctx, &pred, &y, config.loss.contact_labels, frame_weights.as_ref());
         let w = &config.loss;
+        let l = losses_with(&ctx, &pred, &y, w.contact_labels, frame_weights.as_ref(), w.slide_frames);
         let total = l.diff.clone().mul_scalar(w.diff)
             + l.pos.clone().mul_scalar(w.pos)
             + l.contact.clone().mul_scalar(w.contact)
-            + l.vel.clone().mul_scalar(w.vel);
-        let vals: Vec<f32> = Tensor::cat(vec![total.clone(), l.diff, l.pos, l.contact, l.vel], 0)
+            + l.vel.clone().mul_scalar(w.vel)
+            + l.slide.clone().mul_scalar(w.slide);
+        let vals: Vec<f32> = Tensor::cat(vec![total.clone(), l.diff, l.pos, l.contact, l.vel, l.slide], 0)
             .into_data()
             .try_to_vec::<f32>()
             .unwrap_or_default();
@@ -409,24 +412,26 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
             let secs = t0.elapsed().as_secs_f64();
             writeln!(
                 log,
-                "{done},{lr:.3e},{:.5},{:.5},{:.5},{:.5},{:.5},{secs:.1}",
-                acc[0] / n,
-                acc[1] / n,
-                acc[2] / n,
-                acc[3] / n,
-                acc[4] / n
-            )?;
-            log.flush()?;
-            println!(
-                "step {done:6} lr {lr:.2e} loss {:.4} (diff {:.4} pos {:.4} contact {:.4} vel {:.4}) {:.2} s/step",
+                "{done},{lr:.3e},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{secs:.1}",
                 acc[0] / n,
                 acc[1] / n,
                 acc[2] / n,
                 acc[3] / n,
                 acc[4] / n,
+                acc[5] / n
+            )?;
+            log.flush()?;
+            println!(
+                "step {done:6} lr {lr:.2e} loss {:.4} (diff {:.4} pos {:.4} contact {:.4} vel {:.4} slide {:.4}) {:.2} s/step",
+                acc[0] / n,
+                acc[1] / n,
+                acc[2] / n,
+                acc[3] / n,
+                acc[4] / n,
+                acc[5] / n,
                 secs / (done - start) as f64
             );
-            acc = [0.0; 5];
+            acc = [0.0; 6];
             acc_n = 0;
         }
         if done % config.train.checkpoint_every == 0 || done == end {
@@ -461,17 +466,26 @@ mod tests {
     fn resuming_tidies_the_log() {
         let path = std::env::temp_dir().join(format!("tedi-log-{}.csv", std::process::id()));
         // A log from before the vel column, stopped after step 50 with its last checkpoint at
-        // 25, resumed there with the vel column, then stopped after step 75 although the last
-        // checkpoint is step 50.
+        // 25, resumed there with the vel column, stopped after step 75 with its checkpoint at
+        // 50, resumed there with the slide column, then stopped after step 100 although the
+        // last checkpoint is step 75.
         let old = "step,lr,loss,diff,pos,contact,seconds\n\
                    25,1e-4,0.5,0.3,0.1,0.1,7.0\n\
                    50,1e-4,0.4,0.2,0.1,0.1,14.0\n\
                    50,1e-4,0.4,0.2,0.1,0.1,0.09,6.5\n\
-                   75,1e-4,0.3,0.2,0.05,0.05,0.02,13.0\n";
+                   75,1e-4,0.3,0.2,0.05,0.05,0.02,13.0\n\
+                   75,1e-4,0.3,0.2,0.05,0.05,0.02,0.01,6.4\n\
+                   100,1e-4,0.2,0.1,0.05,0.05,0.02,0.01,12.9\n";
         std::fs::write(&path, old).unwrap();
-        tidy_log(&path, 50).unwrap();
+        tidy_log(&path, 75).unwrap();
         let got = std::fs::read_to_string(&path).unwrap();
-        assert_eq!(got, format!("{LOG_HEADER}\n25,1e-4,0.5,0.3,0.1,0.1,,7.0\n50,1e-4,0.4,0.2,0.1,0.1,0.09,6.5\n"));
+        assert_eq!(
+            got,
+            format!(
+                "{LOG_HEADER}\n25,1e-4,0.5,0.3,0.1,0.1,,,7.0\n50,1e-4,0.4,0.2,0.1,0.1,0.09,,6.5\n\
+                 75,1e-4,0.3,0.2,0.05,0.05,0.02,0.01,6.4\n"
+            )
+        );
         std::fs::write(&path, "step,lr\nnot-a-step,1\n").unwrap();
         assert!(tidy_log(&path, 50).is_err());
         let _ = std::fs::remove_file(&path);

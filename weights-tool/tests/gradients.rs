@@ -4,7 +4,7 @@
 use burn::prelude::*;
 use burn::tensor::DType;
 use tedi_weights::config::ContactLabels;
-use tedi_weights::losses::{heading_velocities, losses, losses_with, root_space_positions, LossContext};
+use tedi_weights::losses::{heading_velocities, losses, losses_with, root_space_positions, slide_loss, LossContext};
 use tedi_weights::model::film_apply;
 
 fn device() -> Device {
@@ -154,14 +154,14 @@ fn contact_loss_with_target_labels_and_frame_weights_matches_finite_differences(
     let frame_weights = f64_tensor(vec![1.0, 0.9, 0.5, 0.1], [b, k], &dev);
     let unweighted = {
         let p = f64_tensor(pred_v.clone(), [b, c, k], &dev);
-        scalar(losses_with(&ctx, &p, &target, ContactLabels::Target, None).contact)
+        scalar(losses_with(&ctx, &p, &target, ContactLabels::Target, None, 8).contact)
     };
     let loss_of = |v: &[f64]| {
         let p = f64_tensor(v.to_vec(), [b, c, k], &dev);
-        scalar(losses_with(&ctx, &p, &target, ContactLabels::Target, Some(&frame_weights)).contact)
+        scalar(losses_with(&ctx, &p, &target, ContactLabels::Target, Some(&frame_weights), 8).contact)
     };
     let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev).require_grad();
-    let grads = losses_with(&ctx, &pred, &target, ContactLabels::Target, Some(&frame_weights)).contact.backward();
+    let grads = losses_with(&ctx, &pred, &target, ContactLabels::Target, Some(&frame_weights), 8).contact.backward();
     let g = pred.grad(&grads).expect("gradient").into_data().try_to_vec::<f64>().unwrap();
     let weighted = loss_of(&pred_v);
     assert!(weighted < unweighted && weighted > 0.0, "weighted {weighted} vs unweighted {unweighted}");
@@ -189,6 +189,44 @@ fn contact_velocity_loss_matches_finite_differences() {
     for ch in [0, 1, 2, ctx.layout.rotations()] {
         assert!(g[ch * k + 2].abs() > 1e-9, "channel {ch} gets no gradient");
     }
+}
+
+#[test]
+fn slide_loss_matches_finite_differences() {
+    let dev = device();
+    let ctx = context();
+    // 6 frames, 5 velocity steps, runs of 3: frame 2 sits in every run.
+    let (b, c, k) = (2, ctx.layout.channels(), 6);
+    let pred_v = pseudo_random(b * c * k, 6);
+    let target = f64_tensor(pseudo_random(b * c * k, 7), [b, c, k], &dev);
+    let slide_of = |p: &Tensor<3>| losses_with(&ctx, p, &target, ContactLabels::Predicted, None, 3).slide;
+    let loss_of = |v: &[f64]| scalar(slide_of(&f64_tensor(v.to_vec(), [b, c, k], &dev)));
+    let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev).require_grad();
+    let grads = slide_of(&pred).backward();
+    let g = pred.grad(&grads).expect("gradient").into_data().try_to_vec::<f64>().unwrap();
+    let worst = worst_fd_error(loss_of, &pred_v, &g, c, k, 2);
+    println!("{c} channels checked, worst relative error {worst:.2e}");
+    assert!(worst < 1e-4, "worst relative error {worst}");
+    for ch in [0, 1, 2, ctx.layout.rotations()] {
+        assert!(g[ch * k + 2].abs() > 1e-9, "channel {ch} gets no gradient");
+    }
+}
+
+#[test]
+fn slide_loss_counts_a_steady_drift_and_averages_out_jitter() {
+    let dev = device();
+    let (b, steps) = (1, 16);
+    // 0.1 m/s in x and z: a steady drift, and the same speed alternating in sign.
+    let drift = f64_tensor(vec![0.1; b * steps * 3], [b, steps, 3], &dev);
+    let jitter: Vec<f64> = (0..steps).flat_map(|t| [if t % 2 == 0 { 0.1 } else { -0.1 }; 3]).collect();
+    let jitter = f64_tensor(jitter, [b, steps, 3], &dev);
+    let of = |e: &Tensor<3>, n| scalar(slide_loss(std::slice::from_ref(e), n));
+    // Horizontal only: the mean of x^2 and z^2.
+    assert!((of(&drift, 8) - 0.01).abs() < 1e-12, "drift {}", of(&drift, 8));
+    assert!(of(&jitter, 8).abs() < 1e-12, "jitter {}", of(&jitter, 8));
+    // One frame's run is the per-frame error; a run longer than the window is clamped to it.
+    assert!((of(&jitter, 1) - 0.01).abs() < 1e-12);
+    assert!((of(&drift, 100) - 0.01).abs() < 1e-12);
 }
 
 #[test]

@@ -40,6 +40,8 @@ fn tiny_config(steps: usize) -> Config {
             pos: 1.0,
             contact: 0.1,
             vel: 0.0,
+            slide: 0.0,
+            slide_frames: 8,
             contact_labels: Default::default(),
             contact_levels: Default::default(),
         },
