@@ -208,7 +208,8 @@ impl Config {
             bail!("diffusion.levels must be positive and p_random in [0, 1]");
         }
         let l = &self.loss;
-        if l.slide_frames == 0 || l.slide_frames >= m.window {
+        // Checked only where the term is used, so short-window configs need not set it.
+        if l.slide > 0.0 && (l.slide_frames == 0 || l.slide_frames >= m.window) {
             bail!(
                 "loss.slide_frames must be between 1 and model.window - 1 = {}, got {}",
                 m.window - 1,
@@ -250,7 +251,7 @@ mod tests {
     }
 
     #[test]
-    fn slide_window_defaults_to_eight_frames_and_must_fit_the_window() {
+    fn slide_window_defaults_to_eight_frames_and_must_fit_the_window_where_used() {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/config.json");
         let text = std::fs::read_to_string(path).unwrap();
         let mut c: Config = serde_json::from_str(&text).unwrap();
@@ -260,6 +261,9 @@ mod tests {
         c.validate().unwrap();
         for bad in [0, c.model.window] {
             c.loss.slide_frames = bad;
+            c.loss.slide = 0.0;
+            c.validate().unwrap();
+            c.loss.slide = 1.0;
             let err = c.validate().unwrap_err().to_string();
             assert!(err.contains("slide_frames"), "{err}");
         }

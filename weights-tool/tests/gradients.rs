@@ -4,7 +4,9 @@
 use burn::prelude::*;
 use burn::tensor::DType;
 use tedi_weights::config::ContactLabels;
-use tedi_weights::losses::{heading_velocities, losses, losses_with, root_space_positions, slide_loss, LossContext};
+use tedi_weights::losses::{
+    heading_velocities, losses, losses_with, root_space_positions, slide_loss, LossContext, DEFAULT_SLIDE_FRAMES,
+};
 use tedi_weights::model::film_apply;
 
 fn device() -> Device {
@@ -154,14 +156,18 @@ fn contact_loss_with_target_labels_and_frame_weights_matches_finite_differences(
     let frame_weights = f64_tensor(vec![1.0, 0.9, 0.5, 0.1], [b, k], &dev);
     let unweighted = {
         let p = f64_tensor(pred_v.clone(), [b, c, k], &dev);
-        scalar(losses_with(&ctx, &p, &target, ContactLabels::Target, None, 8).contact)
+        scalar(losses_with(&ctx, &p, &target, ContactLabels::Target, None, DEFAULT_SLIDE_FRAMES).contact)
     };
     let loss_of = |v: &[f64]| {
         let p = f64_tensor(v.to_vec(), [b, c, k], &dev);
-        scalar(losses_with(&ctx, &p, &target, ContactLabels::Target, Some(&frame_weights), 8).contact)
+        scalar(
+            losses_with(&ctx, &p, &target, ContactLabels::Target, Some(&frame_weights), DEFAULT_SLIDE_FRAMES).contact,
+        )
     };
     let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev).require_grad();
-    let grads = losses_with(&ctx, &pred, &target, ContactLabels::Target, Some(&frame_weights), 8).contact.backward();
+    let grads = losses_with(&ctx, &pred, &target, ContactLabels::Target, Some(&frame_weights), DEFAULT_SLIDE_FRAMES)
+        .contact
+        .backward();
     let g = pred.grad(&grads).expect("gradient").into_data().try_to_vec::<f64>().unwrap();
     let weighted = loss_of(&pred_v);
     assert!(weighted < unweighted && weighted > 0.0, "weighted {weighted} vs unweighted {unweighted}");
