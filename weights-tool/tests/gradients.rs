@@ -177,45 +177,37 @@ fn contact_loss_with_target_labels_and_frame_weights_matches_finite_differences(
     assert_eq!(g[ctx.layout.contact_labels() * k + 1], 0.0);
 }
 
-#[test]
-fn contact_velocity_loss_matches_finite_differences() {
+/// Central differences against autodiff for one loss term of `term(pred, target)` over every
+/// channel of frame 2 of a `k`-frame window (pseudo-random prediction and target from the
+/// seeds); asserts agreement and that heading change, displacement and rotations all move the
+/// term, as they all move a contact point's velocity.
+fn check_velocity_term(k: usize, seeds: (u64, u64), term: impl Fn(&LossContext, &Tensor<3>, &Tensor<3>) -> Tensor<1>) {
     let dev = device();
     let ctx = context();
-    let (b, c, k) = (2, ctx.layout.channels(), 5);
-    let pred_v = pseudo_random(b * c * k, 4);
-    let target = f64_tensor(pseudo_random(b * c * k, 5), [b, c, k], &dev);
-    let loss_of = |v: &[f64]| scalar(losses(&ctx, &f64_tensor(v.to_vec(), [b, c, k], &dev), &target).vel);
+    let (b, c) = (2, ctx.layout.channels());
+    let pred_v = pseudo_random(b * c * k, seeds.0);
+    let target = f64_tensor(pseudo_random(b * c * k, seeds.1), [b, c, k], &dev);
+    let loss_of = |v: &[f64]| scalar(term(&ctx, &f64_tensor(v.to_vec(), [b, c, k], &dev), &target));
     let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev).require_grad();
-    let grads = losses(&ctx, &pred, &target).vel.backward();
+    let grads = term(&ctx, &pred, &target).backward();
     let g = pred.grad(&grads).expect("gradient").into_data().try_to_vec::<f64>().unwrap();
     let worst = worst_fd_error(loss_of, &pred_v, &g, c, k, 2);
     println!("{c} channels checked, worst relative error {worst:.2e}");
     assert!(worst < 1e-4, "worst relative error {worst}");
-    // Heading change, displacement and rotations all move a contact point's velocity.
     for ch in [0, 1, 2, ctx.layout.rotations()] {
         assert!(g[ch * k + 2].abs() > 1e-9, "channel {ch} gets no gradient");
     }
 }
 
 #[test]
+fn contact_velocity_loss_matches_finite_differences() {
+    check_velocity_term(5, (4, 5), |ctx, p, t| losses(ctx, p, t).vel);
+}
+
+#[test]
 fn slide_loss_matches_finite_differences() {
-    let dev = device();
-    let ctx = context();
     // 6 frames, 5 velocity steps, runs of 3: frame 2 sits in every run.
-    let (b, c, k) = (2, ctx.layout.channels(), 6);
-    let pred_v = pseudo_random(b * c * k, 6);
-    let target = f64_tensor(pseudo_random(b * c * k, 7), [b, c, k], &dev);
-    let slide_of = |p: &Tensor<3>| losses_with(&ctx, p, &target, ContactLabels::Predicted, None, 3).slide;
-    let loss_of = |v: &[f64]| scalar(slide_of(&f64_tensor(v.to_vec(), [b, c, k], &dev)));
-    let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev).require_grad();
-    let grads = slide_of(&pred).backward();
-    let g = pred.grad(&grads).expect("gradient").into_data().try_to_vec::<f64>().unwrap();
-    let worst = worst_fd_error(loss_of, &pred_v, &g, c, k, 2);
-    println!("{c} channels checked, worst relative error {worst:.2e}");
-    assert!(worst < 1e-4, "worst relative error {worst}");
-    for ch in [0, 1, 2, ctx.layout.rotations()] {
-        assert!(g[ch * k + 2].abs() > 1e-9, "channel {ch} gets no gradient");
-    }
+    check_velocity_term(6, (6, 7), |ctx, p, t| losses_with(ctx, p, t, ContactLabels::Predicted, None, 3).slide);
 }
 
 #[test]
