@@ -37,12 +37,6 @@ impl Schedule {
         let c0 = as_.sqrt() * beta_ts / (1.0 - at);
         let ct = a_ts.sqrt() * (1.0 - as_) / (1.0 - at);
         let var = if s == 0 { 0.0 } else { beta_ts * (1.0 - as_) / (1.0 - at) };
-        let eta: f64 = std::env::var("TEDI_ETA").ok().and_then(|v| v.parse().ok()).unwrap_or(1.0);
-        if eta != 1.0 {
-            let sigma = eta * var.sqrt();
-            let ct2 = (1.0 - as_ - sigma * sigma).max(0.0).sqrt() / (1.0 - at).sqrt();
-            return (as_.sqrt() - ct2 * at.sqrt(), ct2, sigma);
-        }
         (c0, ct, var.sqrt())
     }
 }
