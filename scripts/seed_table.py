@@ -1,0 +1,48 @@
+#!/usr/bin/env python3
+"""Per-seed figures of one schedule across `tedi-weights eval --seeds N` reports, and how many
+eval streams meet the acceptance's two criteria (lowest 500-frame block at least 0.5 of the data's
+mean running variance, network foot skating at most 2x the data's), also counting only those
+whose lowest hip stays at or above the cmu-dance clips' lowest (0.24 m, `scripts/root_height.py`).
+
+    python3 scripts/seed_table.py --schedule 8,56,1 models/default/eval benchmarks/skating/seed2-scratch
+
+Each argument is a folder with a report.json (or the file itself). `--schedule H,SLOTS,B`
+picks the schedule (default 8,56,1, the default model's); `--hip` changes the hip floor.
+"""
+import argparse
+import json
+import os
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("reports", nargs="+")
+    ap.add_argument("--schedule", default="8,56,1")
+    ap.add_argument("--hip", type=float, default=0.24)
+    args = ap.parse_args()
+    want = tuple(int(x) for x in args.schedule.split(","))
+    if len(want) != 3:
+        raise SystemExit(f"--schedule wants H,SLOTS,B, got {args.schedule!r}")
+    print("| report | seeds: lowest block / skating x data / lowest hip m | both criteria | and hip |")
+    print("|---|---|---|---|")
+    for path in args.reports:
+        file = os.path.join(path, "report.json") if os.path.isdir(path) else path
+        report = json.load(open(file))
+        match = [
+            s for s in report["schedules"]
+            if (s["schedule"]["history"], s["schedule"]["slots"], s["schedule"]["block"]) == want
+        ]
+        if not match:
+            raise SystemExit(f"{file}: no schedule H={want[0]} {want[1]}x{want[2]}")
+        seeds = match[0]["seeds"]
+        both = [s for s in seeds if s["min_500_block_ratio_to_data"] >= 0.5 and s["skating_ratio_to_data"] <= 2.0]
+        hip = [s for s in both if s["root_height_min"] >= args.hip]
+        cells = ", ".join(
+            f"{s['min_500_block_ratio_to_data']:.2f} / {s['skating_ratio_to_data']:.2f} / {s['root_height_min']:.2f}"
+            for s in seeds
+        )
+        print(f"| {path} | {cells} | {len(both)} of {len(seeds)} | {len(hip)} of {len(seeds)} |")
+
+
+if __name__ == "__main__":
+    main()
