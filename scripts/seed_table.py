@@ -20,14 +20,20 @@ def main():
     ap.add_argument("--schedule", default="8,56,1")
     ap.add_argument("--hip", type=float, default=0.24)
     args = ap.parse_args()
-    want = tuple(int(x) for x in args.schedule.split(","))
+    try:
+        want = tuple(int(x) for x in args.schedule.split(","))
+    except ValueError:
+        want = ()
     if len(want) != 3:
-        raise SystemExit(f"--schedule wants H,SLOTS,B, got {args.schedule!r}")
+        raise SystemExit(f"--schedule wants three integers H,SLOTS,B, got {args.schedule!r}")
     print("| report | seeds: lowest block / skating x data / lowest hip m | both criteria | and hip |")
     print("|---|---|---|---|")
     for path in args.reports:
         file = os.path.join(path, "report.json") if os.path.isdir(path) else path
-        report = json.load(open(file))
+        try:
+            report = json.load(open(file))
+        except (OSError, ValueError) as e:
+            raise SystemExit(f"{file}: not a readable eval report.json ({e})")
         match = [
             s for s in report["schedules"]
             if (s["schedule"]["history"], s["schedule"]["slots"], s["schedule"]["block"]) == want
