@@ -32,6 +32,9 @@ enum Command {
         block: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// A weight blob (from `tedi-weights quantize`) instead of the bundled model.
+        #[arg(long)]
+        model: Option<PathBuf>,
     },
     /// Stream motion from the fixed-point core (the bundled default model unless --model) to
     /// OUT/stream.bvh, OUT/stream.jsonl, OUT/stream.png and OUT/stream.gif.
@@ -101,8 +104,8 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Demo { out, input, panels } => demo(out, input, panels),
-        Command::Soak { frames, block, seed } => {
-            let r = tedi_sim::soak::run(frames, block, seed, true)?;
+        Command::Soak { frames, block, seed, model } => {
+            let r = tedi_sim::soak::run(model.as_deref(), frames, block, seed, true)?;
             println!(
                 "{} frames (B = {block}, seed {seed}) in {:.1} s: {:.0} frames/s",
                 r.frames,

@@ -5,6 +5,7 @@
 
 use crate::model::BlobBytes;
 use anyhow::Result;
+use std::path::Path;
 use std::time::Instant;
 use tedi_core::decode::Decoder;
 use tedi_core::stream::{Primer, Streamer};
@@ -38,8 +39,9 @@ fn rss_kib() -> u64 {
         .map_or(0, |pages| pages * 4)
 }
 
-pub fn run(frames: u64, block: usize, seed: u64, progress: bool) -> Result<SoakReport> {
-    let blob = BlobBytes::Bundled;
+/// Soaks `model` (a blob file; the bundled default model when `None`).
+pub fn run(model: Option<&Path>, frames: u64, block: usize, seed: u64, progress: bool) -> Result<SoakReport> {
+    let blob = BlobBytes::load(model)?;
     let model = blob.parse()?;
     let schedule = model.schedule_for_block(block).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut arena = vec![0i16; Streamer::arena_len(&model)];

@@ -514,16 +514,18 @@ fn short_soak_is_deterministic_bounded_and_alive() {
     assert!(rss_end <= rss_tenth + 256, "memory grew from {rss_tenth} to {rss_end} KiB");
     assert!(text.contains("in the sampler 0"), "sampler saturations");
     // The same run in this process gives the same frames (hash), another seed others.
-    let a = tedi_sim::soak::run(3000, 4, 1, false).unwrap();
+    let a = tedi_sim::soak::run(None, 3000, 4, 1, false).unwrap();
     assert_eq!(format!("{:016x}", a.hash), field("frame hash "), "same seed, same frames, across processes");
-    assert_ne!(a.hash, tedi_sim::soak::run(300, 4, 6, false).unwrap().hash);
+    assert_ne!(a.hash, tedi_sim::soak::run(None, 300, 4, 6, false).unwrap().hash);
     assert_eq!(a.layer_saturations.iter().sum::<u32>() + a.sampler_saturations, 0, "{a:?}");
     assert!(a.worst_orthonormality < 1e-3, "{}", a.worst_orthonormality);
     assert!(a.root_height.0 > 0.2 && a.root_height.1 < 1.5, "{:?}", a.root_height);
     // Alive: the running variance over the run against the validation data's mean
-    // (3.65e-3 m^2, models/default/eval/report.md). Seed 1 measures 2.91e-3 and seed 5
-    // 2.25e-3; with session 7's default seed 5 went calm after ~1,000 frames (4.97e-4), a
-    // known weakness of B = 4.
+    // (3.65e-3 m^2, models/default/eval/report.md). Seed 1 measures 2.38e-3 and seed 5
+    // 2.25e-3 (session 12's default); with session 7's default seed 5 went calm after ~1,000
+    // frames (4.97e-4), a known weakness of B = 4. No clamp on seed 1 is a property of this
+    // blob (seed 5 clamps 4 times in layer 29; BENCHMARKS.md's million-frame soak gives the
+    // rate), so a quantiser change that loses headroom shows here.
     assert!(a.variance_mean > 0.25 * 3.65e-3, "collapse: {a:?}");
 }
 
@@ -534,7 +536,7 @@ fn the_integer_stream_with_one_frame_per_pass_stays_alive() {
     // block fell to 3% of the data's running variance, where the float model keeps 64%.
     // Rounding the int8 weights shifted some output channels by up to 0.05 (normalised) per
     // pass, and 56 passes per frame accumulate it.
-    let a = tedi_sim::soak::run(1500, 1, 1, false).unwrap();
+    let a = tedi_sim::soak::run(None, 1500, 1, 1, false).unwrap();
     println!("{a:?}");
     assert!(a.variance_lowest_block > 0.3 * 3.65e-3, "the B = 1 stream went calm: {a:?}");
 }

@@ -50,6 +50,15 @@ fn committed_blob_is_what_quantize_writes() {
 }
 
 #[test]
+fn a_margin_below_one_or_not_finite_is_refused() {
+    let b = bundle();
+    for margin in [0.9, 0.0, -1.0, f64::NAN, f64::INFINITY] {
+        let err = quantize(&b, &QuantizeOptions { margin, ..committed_options() }).err().expect("accepted");
+        assert!(err.to_string().contains("margin"), "{err}");
+    }
+}
+
+#[test]
 fn integer_pass_matches_the_float_pass() {
     let b = bundle();
     let q = quantize(&b, &committed_options()).unwrap();

@@ -253,8 +253,12 @@ mod tests {
     #[test]
     fn slide_window_defaults_to_eight_frames_and_must_fit_the_window_where_used() {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/config.json");
-        let text = std::fs::read_to_string(path).unwrap();
-        let mut c: Config = serde_json::from_str(&text).unwrap();
+        // The default config with its slide fields taken out: what an older config reads as.
+        let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        let loss = v["loss"].as_object_mut().unwrap();
+        loss.remove("slide");
+        loss.remove("slide_frames");
+        let mut c: Config = serde_json::from_value(v).unwrap();
         assert_eq!((c.loss.slide, c.loss.slide_frames), (0.0, 8));
         // The defaults are left out when written, so older configs keep their bytes.
         assert!(!serde_json::to_string(&c).unwrap().contains("slide"));

@@ -121,6 +121,10 @@ enum Command {
         /// Float streaming steps per primer and schedule used for calibration.
         #[arg(long, default_value_t = 96)]
         steps: usize,
+        /// Headroom on every calibrated range (at least 1): wider ranges saturate less on
+        /// buffers the calibration did not meet, at a coarser step.
+        #[arg(long, default_value_t = tedi_weights::quantize::QuantizeOptions::default().margin)]
+        margin: f64,
     },
     /// Package a training run as a model folder (weights, config, meta, primers, log, loss plot).
     ExportModel {
@@ -356,12 +360,13 @@ fn run(cli: Cli) -> Result<()> {
             let bytes = std::fs::read(&blob).with_context(|| format!("reading {}", blob.display()))?;
             print!("{}", tedi_weights::quantize::describe_blob(&bytes).with_context(|| blob.display().to_string())?);
         }
-        Command::Quantize { model, out, schedules, primers, steps } => {
+        Command::Quantize { model, out, schedules, primers, steps, margin } => {
             let bundle = tedi_weights::bundle::Bundle::load(&model)?;
             let opts = tedi_weights::quantize::QuantizeOptions {
                 schedules,
                 primers,
                 calibration_steps: steps,
+                margin,
                 ..Default::default()
             };
             let t0 = std::time::Instant::now();

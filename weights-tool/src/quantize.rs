@@ -438,7 +438,7 @@ pub struct QuantizeOptions {
 
 impl Default for QuantizeOptions {
     fn default() -> Self {
-        QuantizeOptions { schedules: Vec::new(), primers: Vec::new(), calibration_steps: 96, margin: 1.25, seed: 1 }
+        QuantizeOptions { schedules: Vec::new(), primers: Vec::new(), calibration_steps: 96, margin: 1.5, seed: 1 }
     }
 }
 
@@ -516,6 +516,9 @@ fn requant(r: f64) -> Result<Requant> {
 }
 
 pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
+    if !(opts.margin.is_finite() && opts.margin >= 1.0) {
+        bail!("calibration margin {} must be a finite number of at least 1", opts.margin);
+    }
     let all: Vec<usize> = (0..b.config.inference.len()).collect();
     let sched_idx = if opts.schedules.is_empty() { all } else { opts.schedules.clone() };
     let mut schedules = Vec::new();
