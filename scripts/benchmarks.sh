@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Regenerates every figure in BENCHMARKS.md into out/benchmarks/.
 #
-#   scripts/benchmarks.sh             about 40 minutes on the 2-core machine (the million-frame
-#                                     soak is 15 of them, the side-by-side comparison 10)
+#   scripts/benchmarks.sh             about 25-40 minutes on the 2-core machine (the million-frame
+#                                     soak is 14-18 of them, the side-by-side comparison 6-10)
 #   scripts/benchmarks.sh --retrain   also retrains the two ablation models from scratch
 #                                     (ramp-only levels, fixed-window baseline; 65 minutes,
 #                                     both at once on the 2 cores) instead of using the

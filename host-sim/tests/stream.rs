@@ -521,12 +521,25 @@ fn short_soak_is_deterministic_bounded_and_alive() {
     assert!(a.worst_orthonormality < 1e-3, "{}", a.worst_orthonormality);
     assert!(a.root_height.0 > 0.2 && a.root_height.1 < 1.5, "{:?}", a.root_height);
     // Alive: the running variance over the run against the validation data's mean
-    // (3.65e-3 m^2, models/default/eval/report.md). Seed 1 measures 2.38e-3 and seed 5
-    // 2.25e-3 (session 12's default); with session 7's default seed 5 went calm after ~1,000
-    // frames (4.97e-4), a known weakness of B = 4. No clamp on seed 1 is a property of this
-    // blob (seed 5 clamps 4 times in layer 29; BENCHMARKS.md's million-frame soak gives the
-    // rate), so a quantiser change that loses headroom shows here.
+    // (3.65e-3 m^2, models/default/eval/report.md). Seed 1 measures 3.21e-3 and seed 5
+    // 2.25e-3 (session 8's model, margin 1.5); with session 7's default seed 5 went calm
+    // after ~1,000 frames (4.97e-4), a known weakness of B = 4. No clamp on seed 1 is a
+    // property of this blob (BENCHMARKS.md's million-frame soak gives the rate), so a
+    // quantiser change that loses headroom shows here.
     assert!(a.variance_mean > 0.25 * 3.65e-3, "collapse: {a:?}");
+}
+
+#[test]
+fn soak_reads_a_blob_file_like_the_bundled_model_and_names_a_missing_one() {
+    let blob = root().join("models/default/model.tedi");
+    let (file, bundled) = (
+        tedi_sim::soak::run(Some(&blob), 200, 4, 3, false).unwrap(),
+        tedi_sim::soak::run(None, 200, 4, 3, false).unwrap(),
+    );
+    assert_eq!(file.hash, bundled.hash, "the committed file is the bundled blob");
+    let missing = root().join("models/default/no-such.tedi");
+    let err = tedi_sim::soak::run(Some(&missing), 200, 4, 3, false).unwrap_err();
+    assert!(format!("{err:#}").contains("no-such.tedi"), "{err:#}");
 }
 
 #[test]
