@@ -34,13 +34,18 @@ def main():
             report = json.load(open(file))
         except (OSError, ValueError) as e:
             raise SystemExit(f"{file}: not a readable eval report.json ({e})")
-        match = [
-            s for s in report["schedules"]
-            if (s["schedule"]["history"], s["schedule"]["slots"], s["schedule"]["block"]) == want
-        ]
+        try:
+            match = [
+                s for s in report["schedules"]
+                if (s["schedule"]["history"], s["schedule"]["slots"], s["schedule"]["block"]) == want
+            ]
+        except (KeyError, TypeError) as e:
+            raise SystemExit(f"{file}: not a tedi-weights eval report (missing {e})")
         if not match:
             raise SystemExit(f"{file}: no schedule H={want[0]} {want[1]}x{want[2]}")
-        seeds = match[0]["seeds"]
+        seeds = match[0].get("seeds")
+        if not seeds:
+            raise SystemExit(f"{file}: no per-seed figures; run eval with --seeds N")
         both = [s for s in seeds if s["min_500_block_ratio_to_data"] >= 0.5 and s["skating_ratio_to_data"] <= 2.0]
         hip = [s for s in both if s["root_height_min"] >= args.hip]
         cells = ", ".join(
