@@ -119,7 +119,7 @@ enum Command {
         #[arg(long, value_delimiter = ',')]
         primers: Vec<String>,
         /// Float streaming steps per primer and schedule used for calibration.
-        #[arg(long, default_value_t = 96)]
+        #[arg(long, default_value_t = tedi_weights::quantize::QuantizeOptions::default().calibration_steps)]
         steps: usize,
         /// Headroom on every calibrated range (at least 1): wider ranges saturate less on
         /// buffers the calibration did not meet, at a coarser step.
