@@ -595,3 +595,18 @@ fn root_locking_moves_only_the_root_and_plants_the_feet() {
     assert!(sa < 0.7 * sb, "locking plants the feet: {sa} vs {sb}");
     let _ = (std::fs::remove_dir_all(&a), std::fs::remove_dir_all(&b));
 }
+
+/// `tedi-sim soak ... | head` with the reader gone before the report: status 0, no panic.
+#[test]
+fn a_closed_stdout_ends_the_simulator_quietly() {
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tedi-sim"))
+        .args(["soak", "--frames", "8", "--block", "4"])
+        .stdout(writer)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "status {:?}, stderr: {stderr}", out.status);
+    assert!(!stderr.contains("panicked"), "stderr: {stderr}");
+}

@@ -11,6 +11,7 @@ pub mod math;
 pub mod render;
 pub mod roundtrip;
 pub mod skeleton;
+pub mod stdout;
 pub mod trajectory;
 
 pub use bvh::{Bvh, BvhError};

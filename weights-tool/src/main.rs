@@ -208,6 +208,7 @@ enum Command {
 }
 
 fn main() {
+    tedi_motion::stdout::exit_quietly_when_stdout_closes();
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {e:#}");
         std::process::exit(1);
