@@ -65,6 +65,13 @@ pub struct DiffusionConfig {
     /// diffusion model that the outpainting baseline of the benchmarks uses.
     #[serde(default)]
     pub levels_per: LevelsPer,
+    /// Input perturbation gamma (Ning et al. 2023, "Input Perturbation Reduces Exposure Bias
+    /// in Diffusion Models"): a training input at level t is `sqrt(ab) x0 + sqrt(1 - ab)
+    /// (e + gamma xi)` with the target still x0, so the network learns to pull back inputs
+    /// that are a little off their level, as its own earlier predictions in the streaming
+    /// buffer are. 0 (the default) is plain DDPM training.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub input_perturbation: f64,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -206,6 +213,9 @@ impl Config {
         }
         if self.diffusion.levels == 0 || !(0.0..=1.0).contains(&self.diffusion.p_random) {
             bail!("diffusion.levels must be positive and p_random in [0, 1]");
+        }
+        if !(0.0..=1.0).contains(&self.diffusion.input_perturbation) {
+            bail!("diffusion.input_perturbation must be in [0, 1], got {}", self.diffusion.input_perturbation);
         }
         let l = &self.loss;
         // Checked only where the term is used, so short-window configs need not set it.

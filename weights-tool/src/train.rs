@@ -164,6 +164,7 @@ pub fn make_batch(config: &Config, sampler: &WindowSampler, schedule: &Schedule,
     let (b, k) = (config.train.batch, config.model.window);
     let c = sampler.dataset.header.channels;
     let f = config.model.level_features;
+    let gamma = config.diffusion.input_perturbation as f32;
     let mut noisy = vec![0f32; b * c * k];
     let mut clean = vec![0f32; b * c * k];
     let mut level_feats = Vec::with_capacity(b * k * f);
@@ -177,7 +178,11 @@ pub fn make_batch(config: &Config, sampler: &WindowSampler, schedule: &Schedule,
             let (sa, sn) = (ab.sqrt() as f32, (1.0 - ab).sqrt() as f32);
             for ch in 0..c {
                 let x0 = w[t * c + ch];
-                let e: f32 = rng.sample(StandardNormal);
+                let mut e: f32 = rng.sample(StandardNormal);
+                // Drawn only when used, so gamma = 0 keeps the batches of earlier runs.
+                if gamma > 0.0 {
+                    e += gamma * rng.sample::<f32, _>(StandardNormal);
+                }
                 clean[(i * c + ch) * k + t] = x0;
                 noisy[(i * c + ch) * k + t] = sa * x0 + sn * e;
             }

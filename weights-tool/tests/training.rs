@@ -30,7 +30,13 @@ fn tiny_config(steps: usize) -> Config {
             out_kernel: 3,
             dropout: 0.0,
         },
-        diffusion: DiffusionConfig { levels: 16, cosine_s: 0.008, p_random: 0.6667, levels_per: Default::default() },
+        diffusion: DiffusionConfig {
+            levels: 16,
+            cosine_s: 0.008,
+            p_random: 0.6667,
+            levels_per: Default::default(),
+            input_perturbation: 0.0,
+        },
         inference: vec![
             InferenceSchedule { history: 0, slots: 16, block: 1 },
             InferenceSchedule { history: 4, slots: 6, block: 2 },
@@ -235,4 +241,45 @@ fn motion_weighting_draws_idle_windows_less_often() {
     let expected = starts[1] / (starts[0] + starts[1]);
     assert!((uniform - expected).abs() < 0.05, "uniform draws: {uniform}, expected {expected}");
     assert!(weighted < uniform / 10.0, "weighted draws: {weighted} vs uniform {uniform}");
+}
+
+#[test]
+fn input_perturbation_widens_the_training_noise_by_gamma() {
+    let ds = fixture_dataset();
+    let sampler = tedi_weights::train::WindowSampler::new(&ds, dataset::Split::Train, 16).unwrap();
+    // The noise each input carries, in units of its level's sqrt(1 - ab): its variance is
+    // 1 + gamma^2 with the perturbation (Ning et al. 2023), 1 without.
+    let noise_variance = |gamma: f64| {
+        let mut cfg = tiny_config(1);
+        cfg.train.batch = 64;
+        cfg.diffusion.input_perturbation = gamma;
+        cfg.validate().unwrap();
+        let schedule = tedi_weights::diffusion::Schedule::cosine(cfg.diffusion.levels, cfg.diffusion.cosine_s);
+        let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(5);
+        let b = tedi_weights::train::make_batch(&cfg, &sampler, &schedule, &mut rng);
+        let (c, k) = (ds.header.channels, cfg.model.window);
+        let (mut sum, mut n) = (0.0, 0usize);
+        for i in 0..cfg.train.batch {
+            for t in 0..k {
+                let ab = schedule.alpha_bar[b.levels[i * k + t]];
+                if ab > 0.99 {
+                    continue; // (nearly) clean frames carry no noise to measure
+                }
+                for ch in 0..c {
+                    let at = (i * c + ch) * k + t;
+                    let e = (b.noisy[at] as f64 - ab.sqrt() * b.clean[at] as f64) / (1.0 - ab).sqrt();
+                    sum += e * e;
+                    n += 1;
+                }
+            }
+        }
+        sum / n as f64
+    };
+    let (plain, perturbed) = (noise_variance(0.0), noise_variance(0.5));
+    println!("noise variance: plain {plain:.4}, gamma 0.5 {perturbed:.4}");
+    assert!((plain - 1.0).abs() < 0.02, "plain DDPM noise variance {plain}");
+    assert!((perturbed - 1.25).abs() < 0.03, "gamma 0.5 noise variance {perturbed}, expected 1.25");
+    let mut bad = tiny_config(1);
+    bad.diffusion.input_perturbation = -0.1;
+    assert!(bad.validate().unwrap_err().to_string().contains("input_perturbation"));
 }
