@@ -22,14 +22,17 @@ S=target/release/tedi-sim
 [ -x $S ] || cargo build --release -p tedi-host-sim >&2
 DATA_MEAN=3.65e-3
 TMP=$(mktemp)
-trap 'rm -f "$TMP"' EXIT
+ERR=$(mktemp)
+trap 'rm -f "$TMP" "$ERR"' EXIT
 echo "seed lowest_block_over_data_mean clamps"
 for seed in $(seq "$FIRST" "$LAST"); do
-  out=$($S soak --frames "$FRAMES" --block "$BLOCK" --seed "$seed" --model "$BLOB" 2>/dev/null)
-  low=$(grep -o "lowest 500-frame block [0-9.e+-]*" <<<"$out" | awk '{print $4}')
-  clamps=$(grep -o "saturations per layer \[[0-9, ]*\], in the sampler [0-9]*" <<<"$out" |
-    grep -o "[0-9]\+" | awk '{s += $1} END {print s}')
-  awk -v s="$seed" -v l="$low" -v m="$DATA_MEAN" -v c="$clamps" 'BEGIN {printf "%d %.3f %d\n", s, l / m, c}' | tee -a "$TMP"
+  out=$($S soak --frames "$FRAMES" --block "$BLOCK" --seed "$seed" --model "$BLOB" --json 2>"$ERR") ||
+    { echo "seed $seed: tedi-sim soak failed:" >&2; grep -v "frames/s" "$ERR" >&2; exit 1; }
+  python3 -c 'import json, sys
+r = json.loads(sys.argv[2])
+clamps = sum(r["layer_saturations"]) + r["sampler_saturations"]
+print("%d %.3f %d" % (r["seed"], r["variance_lowest_block_m2"] / float(sys.argv[1]), clamps))' "$DATA_MEAN" "$out" |
+    tee -a "$TMP"
 done
 sort -g -k2 "$TMP" | awk '
   { n++; v[n] = $2; c += $3; if ($3 > 0) cs++; if ($2 < 0.1) lo1++; if ($2 < 0.5) lo5++ }

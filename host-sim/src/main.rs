@@ -35,6 +35,9 @@ enum Command {
         /// A weight blob (from `tedi-weights quantize`) instead of the bundled model.
         #[arg(long)]
         model: Option<PathBuf>,
+        /// Print the report as one JSON object (for scripts) instead of text.
+        #[arg(long)]
+        json: bool,
     },
     /// Stream motion from the fixed-point core (the bundled default model unless --model) to
     /// OUT/stream.bvh, OUT/stream.jsonl, OUT/stream.png and OUT/stream.gif.
@@ -105,8 +108,12 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Demo { out, input, panels } => demo(out, input, panels),
-        Command::Soak { frames, block, seed, model } => {
+        Command::Soak { frames, block, seed, model, json } => {
             let r = tedi_sim::soak::run(model.as_deref(), frames, block, seed, true)?;
+            if json {
+                println!("{}", r.to_json(block, seed));
+                return Ok(());
+            }
             println!(
                 "{} frames (B = {block}, seed {seed}) in {:.1} s: {:.0} frames/s",
                 r.frames,

@@ -32,6 +32,29 @@ pub struct SoakReport {
     pub hash: u64,
 }
 
+impl SoakReport {
+    /// The report as one JSON object; `block` and `seed` name the run. The hash is the text
+    /// report's hex string, so it compares as printed.
+    pub fn to_json(&self, block: usize, seed: u64) -> serde_json::Value {
+        serde_json::json!({
+            "frames": self.frames,
+            "block": block,
+            "seed": seed,
+            "seconds": self.seconds,
+            "layer_saturations": self.layer_saturations,
+            "sampler_saturations": self.sampler_saturations,
+            "root_height_m": [self.root_height.0, self.root_height.1],
+            "worst_orthonormality": self.worst_orthonormality,
+            "variance_mean_m2": self.variance_mean,
+            "variance_lowest_block_m2": self.variance_lowest_block,
+            "variance_first_tenth_m2": self.variance_first_tenth,
+            "variance_last_tenth_m2": self.variance_last_tenth,
+            "rss_kib": [self.rss_kib.0, self.rss_kib.1],
+            "hash": format!("{:016x}", self.hash),
+        })
+    }
+}
+
 fn rss_kib() -> u64 {
     std::fs::read_to_string("/proc/self/statm")
         .ok()

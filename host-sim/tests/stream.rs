@@ -530,6 +530,32 @@ fn short_soak_is_deterministic_bounded_and_alive() {
 }
 
 #[test]
+fn soak_json_is_the_text_report_as_one_object() {
+    let soak = |json: bool| {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_tedi-sim"));
+        cmd.args(["soak", "--frames", "600", "--block", "4", "--seed", "2"]);
+        if json {
+            cmd.arg("--json");
+        }
+        let out = cmd.output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8(out.stdout).unwrap()
+    };
+    let (text, json) = (soak(false), soak(true));
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap_or_else(|e| panic!("{e}: {json}"));
+    let r = tedi_sim::soak::run(None, 600, 4, 2, false).unwrap();
+    assert_eq!(v["frames"], 600);
+    assert_eq!((v["block"].as_u64(), v["seed"].as_u64()), (Some(4), Some(2)));
+    let hash = v["hash"].as_str().unwrap();
+    assert_eq!(hash, format!("{:016x}", r.hash));
+    assert!(text.contains(&format!("frame hash {hash}")), "{text}");
+    assert_eq!(v["variance_lowest_block_m2"].as_f64(), Some(r.variance_lowest_block));
+    let layers: Vec<u64> = v["layer_saturations"].as_array().unwrap().iter().filter_map(|x| x.as_u64()).collect();
+    assert_eq!(layers, r.layer_saturations.iter().map(|&x| x as u64).collect::<Vec<_>>());
+    assert_eq!(v["sampler_saturations"].as_u64(), Some(r.sampler_saturations as u64));
+}
+
+#[test]
 fn soak_reads_a_blob_file_like_the_bundled_model_and_names_a_missing_one() {
     let blob = root().join("models/default/model.tedi");
     let (file, bundled) = (
