@@ -182,17 +182,7 @@ impl<'a> Sampler<'a> {
         for p in h..k {
             let l = self.level_of[p];
             let prev_level = if p < h + b { 0 } else { self.level_of[p - b] };
-            let (mut c0, mut ct, sigma) = self.schedule.posterior(l, prev_level);
-            // Experiment (benchmarks/skating/README.md, section 15; reverted after): x0 blended
-            // with the input's own estimate x_t / sqrt(ab), weighted by their error variances:
-            // the input's (1 - ab) / ab and the network's floor e^2 (TEDI_BLEND_E).
-            if let Some(e) = std::env::var("TEDI_BLEND_E").ok().and_then(|v| v.parse::<f64>().ok()) {
-                let at = self.schedule.alpha_bar[l];
-                let noise_var = (1.0 - at) / at;
-                let w = noise_var / (noise_var + e * e);
-                ct += c0 * (1.0 - w) / at.sqrt();
-                c0 *= w;
-            }
+            let (c0, ct, sigma) = self.schedule.posterior(l, prev_level);
             for ch in 0..c {
                 let i = p * c + ch;
                 let e: f32 = if sigma > 0.0 { self.rng.sample() } else { 0.0 };
