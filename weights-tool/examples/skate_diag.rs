@@ -15,7 +15,7 @@ use std::path::Path;
 use tedi_core::FeatureLayout;
 use tedi_motion::dataset::{Dataset, Split};
 use tedi_motion::features;
-use tedi_motion::skeleton::Skeleton;
+use tedi_motion::skeleton::{Skeleton, MODEL_FPS};
 use tedi_weights::bundle::Bundle;
 use tedi_weights::report::rollout;
 
@@ -43,7 +43,7 @@ fn main() -> Result<()> {
 fn report(what: &str, skel: &Skeleton, raw: &[f32], l: FeatureLayout) {
     let c = l.channels();
     let n = raw.len() / c;
-    let motion = features::decode(skel, raw, 30.0, Default::default());
+    let motion = features::decode(skel, raw, MODEL_FPS, Default::default());
     let planted = features::contact_flags(l, raw);
     let joints: Vec<usize> = skel.contacts.iter().map(|c| c.joint).collect();
     let pos: Vec<Vec<_>> = (0..n)
@@ -61,18 +61,18 @@ fn report(what: &str, skel: &Skeleton, raw: &[f32], l: FeatureLayout) {
                 continue;
             }
             let d = pos[t][k] - pos[t - 1][k];
-            let speed = d.x.hypot(d.z) * 30.0;
+            let speed = d.x.hypot(d.z) * MODEL_FPS;
             decode += speed;
             let band = BANDS.iter().position(|&e| speed < e).unwrap_or(4);
             count[band] += 1.0;
             label[band] += row[l.contact_labels() + k] as f64;
             let v = |ch: usize| row[l.velocities() + 3 * j + ch] as f64;
-            vel += v(0).hypot(v(2)) * 30.0;
+            vel += v(0).hypot(v(2)) * MODEL_FPS;
             // P(t-1) is in the heading frame of t-1; turned by the heading change w into t's.
             let p = |r: &[f32], ch: usize| r[l.positions() + 3 * j + ch] as f64;
             let (s, co) = (row[0] as f64).sin_cos();
             let (px, pz) = (co * p(prev, 0) - s * p(prev, 2), s * p(prev, 0) + co * p(prev, 2));
-            disp += (row[1] as f64 + p(row, 0) - px).hypot(row[2] as f64 + p(row, 2) - pz) * 30.0;
+            disp += (row[1] as f64 + p(row, 0) - px).hypot(row[2] as f64 + p(row, 2) - pz) * MODEL_FPS;
             pairs += 1;
         }
     }
