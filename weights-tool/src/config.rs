@@ -117,6 +117,30 @@ pub struct LossConfig {
     /// How each frame's noise level weights its L_contact term.
     #[serde(default)]
     pub contact_levels: ContactLevels,
+    /// How L_diff and L_pos score an error.
+    #[serde(default, skip_serializing_if = "ErrorNorm::is_l2")]
+    pub norm: ErrorNorm,
+    /// How L_vel and L_slide score an error.
+    #[serde(default, skip_serializing_if = "ErrorNorm::is_l2")]
+    pub vel_norm: ErrorNorm,
+}
+
+/// `l2` (the default model was trained so) squares each error, so the network predicts the
+/// mean of what the noisy input allows. `l1` takes its absolute value, so it predicts the
+/// median: where a foot is planted in most of the plausible continuations its velocity is
+/// predicted as zero instead of as a fraction of the moving foot's speed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ErrorNorm {
+    #[default]
+    L2,
+    L1,
+}
+
+impl ErrorNorm {
+    fn is_l2(&self) -> bool {
+        *self == ErrorNorm::L2
+    }
 }
 
 /// `uniform` (the default model was trained so) weights every frame alike. `alpha-bar`
@@ -281,5 +305,23 @@ mod tests {
             let err = c.validate().unwrap_err().to_string();
             assert!(err.contains("slide_frames"), "{err}");
         }
+    }
+
+    #[test]
+    fn error_norm_defaults_to_l2_reads_l1_and_refuses_anything_else() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/config.json");
+        let text = std::fs::read_to_string(path).unwrap();
+        let c: Config = serde_json::from_str(&text).unwrap();
+        assert_eq!((c.loss.norm, c.loss.vel_norm), (ErrorNorm::L2, ErrorNorm::L2));
+        // Left out when written, so the configs trained before the field keep their bytes.
+        assert!(!serde_json::to_string(&c).unwrap().contains("norm"));
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["loss"]["norm"] = "l1".into();
+        let c: Config = serde_json::from_value(v.clone()).unwrap();
+        assert_eq!((c.loss.norm, c.loss.vel_norm), (ErrorNorm::L1, ErrorNorm::L2));
+        assert!(serde_json::to_string(&c).unwrap().contains(r#""norm":"l1""#));
+        v["loss"]["norm"] = "l3".into();
+        let err = serde_json::from_value::<Config>(v).unwrap_err().to_string();
+        assert!(err.contains("l3") && err.contains("l1"), "{err}");
     }
 }

@@ -4,7 +4,7 @@
 //! Units: positions are compared in units of 10 cm and contact-point velocities in m/s, so the
 //! three terms have comparable magnitudes with weights near 1.
 
-use crate::config::ContactLabels;
+use crate::config::{ContactLabels, ErrorNorm};
 use burn::prelude::*;
 use tedi_core::FeatureLayout;
 use tedi_motion::Skeleton;
@@ -146,37 +146,70 @@ pub struct Losses {
 pub const DEFAULT_SLIDE_FRAMES: usize = 8;
 
 pub fn losses(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>) -> Losses {
-    losses_with(ctx, pred, target, ContactLabels::Predicted, None, DEFAULT_SLIDE_FRAMES)
+    losses_with(ctx, pred, target, &LossOptions::default())
 }
 
-/// As [`losses`], choosing which labels weight the contact term, optionally a weight per
-/// frame ([B, K], e.g. alpha-bar of each frame's level) on the contact term, and the window
-/// of the slide term.
-pub fn losses_with(
-    ctx: &LossContext,
-    pred: &Tensor<3>,
-    target: &Tensor<3>,
-    labels: ContactLabels,
-    frame_weights: Option<&Tensor<2>>,
-    slide_frames: usize,
-) -> Losses {
-    let diff = (pred.clone() - target.clone()).powi_scalar(2).mean();
+/// The choices [`losses_with`] takes beyond the tensors; the default is how the default
+/// model was trained.
+#[derive(Clone, Copy)]
+pub struct LossOptions<'a> {
+    /// Which labels weight the contact term.
+    pub labels: ContactLabels,
+    /// A weight per frame ([B, K], e.g. alpha-bar of each frame's level) on the contact term.
+    pub frame_weights: Option<&'a Tensor<2>>,
+    /// The window of the slide term.
+    pub slide_frames: usize,
+    /// How L_diff and L_pos score an error.
+    pub norm: ErrorNorm,
+    /// How L_vel and L_slide score an error.
+    pub vel_norm: ErrorNorm,
+}
+
+impl Default for LossOptions<'_> {
+    fn default() -> Self {
+        LossOptions {
+            labels: ContactLabels::Predicted,
+            frame_weights: None,
+            slide_frames: DEFAULT_SLIDE_FRAMES,
+            norm: ErrorNorm::L2,
+            vel_norm: ErrorNorm::L2,
+        }
+    }
+}
+
+/// `e^2` or `|e|`, elementwise.
+fn score<const D: usize>(e: Tensor<D>, norm: ErrorNorm) -> Tensor<D> {
+    match norm {
+        ErrorNorm::L2 => e.powi_scalar(2),
+        ErrorNorm::L1 => e.abs(),
+    }
+}
+
+/// As [`losses`], with the choices of `options`.
+pub fn losses_with(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>, options: &LossOptions) -> Losses {
+    let norm = options.norm;
+    let diff = score(pred.clone() - target.clone(), norm).mean();
     let pp = root_space_positions(ctx, pred);
     let tp = root_space_positions(ctx, target);
-    let pos_err: Vec<Tensor<2>> = pp.iter().zip(&tp).map(|(a, b)| (a.clone() - b.clone()).powi_scalar(2)).collect();
-    let pos = Tensor::cat(pos_err, 1).mean().mul_scalar(100.0); // (m / 0.1 m)^2
-    let label_source = match labels {
+    // In units of 0.1 m: (m / 0.1 m)^2 or m / 0.1 m.
+    let pos_scale = match norm {
+        ErrorNorm::L2 => 100.0,
+        ErrorNorm::L1 => 10.0,
+    };
+    let pos_err: Vec<Tensor<2>> = pp.iter().zip(&tp).map(|(a, b)| score(a.clone() - b.clone(), norm)).collect();
+    let pos = Tensor::cat(pos_err, 1).mean().mul_scalar(pos_scale);
+    let label_source = match options.labels {
         ContactLabels::Predicted => pred,
         ContactLabels::Target => target,
     };
-    let contact = contact_loss(ctx, pred, &pp, label_source, frame_weights);
+    let contact = contact_loss(ctx, pred, &pp, label_source, options.frame_weights);
     let vel_err: Vec<Tensor<3>> = contact_velocities(ctx, pred, &pp)
         .into_iter()
         .zip(contact_velocities(ctx, target, &tp))
         .map(|(a, b)| a - b)
         .collect();
-    let slide = slide_loss(&vel_err, slide_frames);
-    let vel = Tensor::cat(vel_err.into_iter().map(|e| e.powi_scalar(2)).collect(), 2).mean();
+    let slide = slide_loss_with(&vel_err, options.slide_frames, options.vel_norm);
+    let vel = Tensor::cat(vel_err.into_iter().map(|e| score(e, options.vel_norm)).collect(), 2).mean();
     Losses { diff, pos, contact, vel, slide }
 }
 
@@ -187,6 +220,11 @@ pub fn losses_with(
 /// than jitter of the same size; averaging first leaves mostly the drift. `n` is clamped to
 /// the window.
 pub fn slide_loss(vel_err: &[Tensor<3>], n: usize) -> Tensor<1> {
+    slide_loss_with(vel_err, n, ErrorNorm::L2)
+}
+
+/// [`slide_loss`] with the averaged error scored by `norm`.
+pub fn slide_loss_with(vel_err: &[Tensor<3>], n: usize, norm: ErrorNorm) -> Tensor<1> {
     let terms: Vec<Tensor<3>> = vel_err
         .iter()
         .map(|e| {
@@ -196,7 +234,7 @@ pub fn slide_loss(vel_err: &[Tensor<3>], n: usize) -> Tensor<1> {
             let horizontal = Tensor::cat(vec![e.clone().narrow(2, 0, 1), e.clone().narrow(2, 2, 1)], 2);
             let sum = (1..n)
                 .fold(horizontal.clone().narrow(1, 0, runs), |acc, j| acc + horizontal.clone().narrow(1, j, runs));
-            sum.div_scalar(n as f64).powi_scalar(2)
+            score(sum.div_scalar(n as f64), norm)
         })
         .collect();
     Tensor::cat(terms, 2).mean()

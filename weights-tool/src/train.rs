@@ -5,7 +5,7 @@
 
 use crate::config::{Config, ContactLevels};
 use crate::diffusion::{level_features, training_levels, Schedule};
-use crate::losses::{losses_with, LossContext};
+use crate::losses::{losses_with, LossContext, LossOptions};
 use crate::model::Tedi;
 use anyhow::{bail, Context, Result};
 use burn::module::{ModuleMapper, ModuleVisitor, Param, ParamId};
@@ -390,7 +390,14 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
             }
         };
         let w = &config.loss;
-        let l = losses_with(&ctx, &pred, &y, w.contact_labels, frame_weights.as_ref(), w.slide_frames);
+        let options = LossOptions {
+            labels: w.contact_labels,
+            frame_weights: frame_weights.as_ref(),
+            slide_frames: w.slide_frames,
+            norm: w.norm,
+            vel_norm: w.vel_norm,
+        };
+        let l = losses_with(&ctx, &pred, &y, &options);
         let total = l.diff.clone().mul_scalar(w.diff)
             + l.pos.clone().mul_scalar(w.pos)
             + l.contact.clone().mul_scalar(w.contact)

@@ -3,9 +3,9 @@
 
 use burn::prelude::*;
 use burn::tensor::DType;
-use tedi_weights::config::ContactLabels;
+use tedi_weights::config::{ContactLabels, ErrorNorm};
 use tedi_weights::losses::{
-    heading_velocities, losses, losses_with, root_space_positions, slide_loss, LossContext, DEFAULT_SLIDE_FRAMES,
+    heading_velocities, losses, losses_with, root_space_positions, slide_loss, LossContext, LossOptions,
 };
 use tedi_weights::model::film_apply;
 
@@ -156,18 +156,36 @@ fn contact_loss_with_target_labels_and_frame_weights_matches_finite_differences(
     let frame_weights = f64_tensor(vec![1.0, 0.9, 0.5, 0.1], [b, k], &dev);
     let unweighted = {
         let p = f64_tensor(pred_v.clone(), [b, c, k], &dev);
-        scalar(losses_with(&ctx, &p, &target, ContactLabels::Target, None, DEFAULT_SLIDE_FRAMES).contact)
+        scalar(
+            losses_with(&ctx, &p, &target, &LossOptions { labels: ContactLabels::Target, ..Default::default() })
+                .contact,
+        )
     };
     let loss_of = |v: &[f64]| {
         let p = f64_tensor(v.to_vec(), [b, c, k], &dev);
         scalar(
-            losses_with(&ctx, &p, &target, ContactLabels::Target, Some(&frame_weights), DEFAULT_SLIDE_FRAMES).contact,
+            losses_with(
+                &ctx,
+                &p,
+                &target,
+                &LossOptions {
+                    labels: ContactLabels::Target,
+                    frame_weights: Some(&frame_weights),
+                    ..Default::default()
+                },
+            )
+            .contact,
         )
     };
     let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev).require_grad();
-    let grads = losses_with(&ctx, &pred, &target, ContactLabels::Target, Some(&frame_weights), DEFAULT_SLIDE_FRAMES)
-        .contact
-        .backward();
+    let grads = losses_with(
+        &ctx,
+        &pred,
+        &target,
+        &LossOptions { labels: ContactLabels::Target, frame_weights: Some(&frame_weights), ..Default::default() },
+    )
+    .contact
+    .backward();
     let g = pred.grad(&grads).expect("gradient").into_data().try_to_vec::<f64>().unwrap();
     let weighted = loss_of(&pred_v);
     assert!(weighted < unweighted && weighted > 0.0, "weighted {weighted} vs unweighted {unweighted}");
@@ -207,7 +225,53 @@ fn contact_velocity_loss_matches_finite_differences() {
 #[test]
 fn slide_loss_matches_finite_differences() {
     // 6 frames, 5 velocity steps, runs of 3: frame 2 sits in every run.
-    check_velocity_term(6, (6, 7), |ctx, p, t| losses_with(ctx, p, t, ContactLabels::Predicted, None, 3).slide);
+    check_velocity_term(6, (6, 7), |ctx, p, t| {
+        losses_with(ctx, p, t, &LossOptions { slide_frames: 3, ..Default::default() }).slide
+    });
+}
+
+fn l1() -> LossOptions<'static> {
+    LossOptions { norm: ErrorNorm::L1, vel_norm: ErrorNorm::L1, slide_frames: 3, ..Default::default() }
+}
+
+#[test]
+fn l1_velocity_and_slide_terms_match_finite_differences() {
+    // Away from zero error |e| is smooth; pseudo-random data never hits zero exactly.
+    check_velocity_term(5, (10, 11), |ctx, p, t| losses_with(ctx, p, t, &l1()).vel);
+    check_velocity_term(6, (12, 13), |ctx, p, t| losses_with(ctx, p, t, &l1()).slide);
+}
+
+#[test]
+fn l1_diff_and_position_terms_match_finite_differences_and_are_absolute_errors() {
+    let dev = device();
+    let ctx = context();
+    let (b, c, k) = (2, ctx.layout.channels(), 5);
+    let pred_v = pseudo_random(b * c * k, 14);
+    let target_v = pseudo_random(b * c * k, 15);
+    let target = f64_tensor(target_v.clone(), [b, c, k], &dev);
+    let loss_of = |v: &[f64]| {
+        let l = losses_with(&ctx, &f64_tensor(v.to_vec(), [b, c, k], &dev), &target, &l1());
+        scalar(l.diff + l.pos)
+    };
+    let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev).require_grad();
+    let l = losses_with(&ctx, &pred, &target, &l1());
+    let grads = (l.diff + l.pos).backward();
+    let g = pred.grad(&grads).expect("gradient").into_data().try_to_vec::<f64>().unwrap();
+    let worst = worst_fd_error(loss_of, &pred_v, &g, c, k, 2);
+    assert!(worst < 1e-4, "worst relative error {worst}");
+    // The diff term is the mean absolute error, and the L2 default its square.
+    let p = f64_tensor(pred_v.clone(), [b, c, k], &dev);
+    let mae = pred_v.iter().zip(&target_v).map(|(a, b)| (a - b).abs()).sum::<f64>() / pred_v.len() as f64;
+    let mse = pred_v.iter().zip(&target_v).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / pred_v.len() as f64;
+    assert!((scalar(losses_with(&ctx, &p, &target, &l1()).diff) - mae).abs() < 1e-12);
+    assert!((scalar(losses(&ctx, &p, &target).diff) - mse).abs() < 1e-12);
+    // The diff term's gradient is sign(e) / N, whatever the error's size.
+    let n = pred_v.len() as f64;
+    let l = losses_with(&ctx, &pred, &target, &l1());
+    let g = pred.grad(&l.diff.backward()).unwrap().into_data().try_to_vec::<f64>().unwrap();
+    for i in 0..pred_v.len() {
+        assert!((g[i] - (pred_v[i] - target_v[i]).signum() / n).abs() < 1e-12, "element {i}");
+    }
 }
 
 #[test]

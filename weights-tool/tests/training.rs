@@ -50,6 +50,8 @@ fn tiny_config(steps: usize) -> Config {
             slide_frames: 8,
             contact_labels: Default::default(),
             contact_levels: Default::default(),
+            norm: Default::default(),
+            vel_norm: Default::default(),
         },
         train: TrainConfig {
             batch: 8,
