@@ -208,23 +208,18 @@ pub fn losses_with(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>, opti
         .zip(contact_velocities(ctx, target, &tp))
         .map(|(a, b)| a - b)
         .collect();
-    let slide = slide_loss_with(&vel_err, options.slide_frames, options.vel_norm);
+    let slide = slide_loss(&vel_err, options.slide_frames, options.vel_norm);
     let vel = Tensor::cat(vel_err.into_iter().map(|e| score(e, options.vel_norm)).collect(), 2).mean();
     Losses { diff, pos, contact, vel, slide }
 }
 
-/// Squared horizontal velocity error of each contact point averaged over `n` consecutive
-/// frames (`vel_err`: predicted minus data, [B, K - 1, 3] per point), i.e. the error in the
-/// point's displacement over the run divided by its duration. The per-frame term weights a
+/// Horizontal velocity error of each contact point averaged over `n` consecutive frames and
+/// scored by `norm` (`vel_err`: predicted minus data, [B, K - 1, 3] per point), i.e. the error
+/// in the point's displacement over the run divided by its duration. The per-frame term weights a
 /// steady slide (the generated stream's planted feet drift at 3x the data's speed) no more
 /// than jitter of the same size; averaging first leaves mostly the drift. `n` is clamped to
 /// the window.
-pub fn slide_loss(vel_err: &[Tensor<3>], n: usize) -> Tensor<1> {
-    slide_loss_with(vel_err, n, ErrorNorm::L2)
-}
-
-/// [`slide_loss`] with the averaged error scored by `norm`.
-pub fn slide_loss_with(vel_err: &[Tensor<3>], n: usize, norm: ErrorNorm) -> Tensor<1> {
+pub fn slide_loss(vel_err: &[Tensor<3>], n: usize, norm: ErrorNorm) -> Tensor<1> {
     let terms: Vec<Tensor<3>> = vel_err
         .iter()
         .map(|e| {

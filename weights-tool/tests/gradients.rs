@@ -82,26 +82,15 @@ fn worst_fd_error(
 
 #[test]
 fn fk_and_contact_losses_match_finite_differences() {
-    let dev = device();
-    let ctx = context();
-    let (b, c, k) = (2, ctx.layout.channels(), 5);
-    let pred_v = pseudo_random(b * c * k, 1);
-    let target = f64_tensor(pseudo_random(b * c * k, 2), [b, c, k], &dev);
-    let loss_of = |v: &[f64]| {
-        let p = f64_tensor(v.to_vec(), [b, c, k], &dev);
-        let l = losses(&ctx, &p, &target);
-        scalar(l.pos + l.contact)
-    };
-    let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev).require_grad();
-    let l = losses(&ctx, &pred, &target);
-    assert_eq!(l.pos.dtype(), DType::F64);
-    let grads = (l.pos + l.contact).backward();
-    let g = pred.grad(&grads).expect("gradient").into_data().try_to_vec::<f64>().unwrap();
+    let (ctx, k) = (context(), 5);
+    let c = ctx.layout.channels();
+    let x = f64_tensor(pseudo_random(2 * c * k, 1), [2, c, k], &device());
+    assert_eq!(losses(&ctx, &x, &x).pos.dtype(), DType::F64);
     // Every channel of one frame: root, positions (no gradient), rotations, contacts.
-    let worst = worst_fd_error(loss_of, &pred_v, &g, c, k, 2);
-    println!("{c} channels checked, worst relative error {worst:.2e}");
-    // A wrong gradient is off by O(1); rounding and truncation stay below 1e-4.
-    assert!(worst < 1e-4, "worst relative error {worst}");
+    let g = checked_gradient(k, (1, 2), |ctx, p, t| {
+        let l = losses(ctx, p, t);
+        l.pos + l.contact
+    });
     // The rotations and contact labels actually receive gradient.
     let rot = ctx.layout.rotations() * k + 2;
     assert!(g[rot].abs() > 1e-9);
@@ -195,11 +184,14 @@ fn contact_loss_with_target_labels_and_frame_weights_matches_finite_differences(
     assert_eq!(g[ctx.layout.contact_labels() * k + 1], 0.0);
 }
 
-/// Central differences against autodiff for one loss term of `term(pred, target)` over every
-/// channel of frame 2 of a `k`-frame window (pseudo-random prediction and target from the
-/// seeds); asserts agreement and that heading change, displacement and rotations all move the
-/// term, as they all move a contact point's velocity.
-fn check_velocity_term(k: usize, seeds: (u64, u64), term: impl Fn(&LossContext, &Tensor<3>, &Tensor<3>) -> Tensor<1>) {
+/// Central differences against autodiff for the loss `term(pred, target)` over every channel
+/// of frame 2 of a `k`-frame window, batch 2 (pseudo-random prediction and target from the
+/// seeds); asserts agreement and returns the gradient ([B, C, K]).
+fn checked_gradient(
+    k: usize,
+    seeds: (u64, u64),
+    term: impl Fn(&LossContext, &Tensor<3>, &Tensor<3>) -> Tensor<1>,
+) -> Vec<f64> {
     let dev = device();
     let ctx = context();
     let (b, c) = (2, ctx.layout.channels());
@@ -211,8 +203,16 @@ fn check_velocity_term(k: usize, seeds: (u64, u64), term: impl Fn(&LossContext, 
     let g = pred.grad(&grads).expect("gradient").into_data().try_to_vec::<f64>().unwrap();
     let worst = worst_fd_error(loss_of, &pred_v, &g, c, k, 2);
     println!("{c} channels checked, worst relative error {worst:.2e}");
+    // A wrong gradient is off by O(1); rounding and truncation stay below 1e-4.
     assert!(worst < 1e-4, "worst relative error {worst}");
-    for ch in [0, 1, 2, ctx.layout.rotations()] {
+    g
+}
+
+/// [`checked_gradient`] of one velocity term; asserts too that heading change, displacement
+/// and rotations all move the term, as they all move a contact point's velocity.
+fn check_velocity_term(k: usize, seeds: (u64, u64), term: impl Fn(&LossContext, &Tensor<3>, &Tensor<3>) -> Tensor<1>) {
+    let g = checked_gradient(k, seeds, term);
+    for ch in [0, 1, 2, context().layout.rotations()] {
         assert!(g[ch * k + 2].abs() > 1e-9, "channel {ch} gets no gradient");
     }
 }
@@ -243,22 +243,16 @@ fn l1_velocity_and_slide_terms_match_finite_differences() {
 
 #[test]
 fn l1_diff_and_position_terms_match_finite_differences_and_are_absolute_errors() {
-    let dev = device();
-    let ctx = context();
+    let (dev, ctx) = (device(), context());
     let (b, c, k) = (2, ctx.layout.channels(), 5);
+    checked_gradient(k, (14, 15), |ctx, p, t| {
+        let l = losses_with(ctx, p, t, &l1());
+        l.diff + l.pos
+    });
     let pred_v = pseudo_random(b * c * k, 14);
     let target_v = pseudo_random(b * c * k, 15);
     let target = f64_tensor(target_v.clone(), [b, c, k], &dev);
-    let loss_of = |v: &[f64]| {
-        let l = losses_with(&ctx, &f64_tensor(v.to_vec(), [b, c, k], &dev), &target, &l1());
-        scalar(l.diff + l.pos)
-    };
     let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev).require_grad();
-    let l = losses_with(&ctx, &pred, &target, &l1());
-    let grads = (l.diff + l.pos).backward();
-    let g = pred.grad(&grads).expect("gradient").into_data().try_to_vec::<f64>().unwrap();
-    let worst = worst_fd_error(loss_of, &pred_v, &g, c, k, 2);
-    assert!(worst < 1e-4, "worst relative error {worst}");
     // The diff term is the mean absolute error, and the L2 default its square.
     let p = f64_tensor(pred_v.clone(), [b, c, k], &dev);
     let mae = pred_v.iter().zip(&target_v).map(|(a, b)| (a - b).abs()).sum::<f64>() / pred_v.len() as f64;
@@ -282,7 +276,7 @@ fn slide_loss_counts_a_steady_drift_and_averages_out_jitter() {
     let drift = f64_tensor(vec![0.1; b * steps * 3], [b, steps, 3], &dev);
     let jitter: Vec<f64> = (0..steps).flat_map(|t| [if t % 2 == 0 { 0.1 } else { -0.1 }; 3]).collect();
     let jitter = f64_tensor(jitter, [b, steps, 3], &dev);
-    let of = |e: &Tensor<3>, n| scalar(slide_loss(std::slice::from_ref(e), n));
+    let of = |e: &Tensor<3>, n| scalar(slide_loss(std::slice::from_ref(e), n, ErrorNorm::L2));
     // Horizontal only: the mean of x^2 and z^2.
     assert!((of(&drift, 8) - 0.01).abs() < 1e-12, "drift {}", of(&drift, 8));
     assert!(of(&jitter, 8).abs() < 1e-12, "jitter {}", of(&jitter, 8));
