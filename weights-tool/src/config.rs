@@ -48,6 +48,14 @@ fn is_default_slide_frames(v: &usize) -> bool {
     *v == crate::losses::DEFAULT_SLIDE_FRAMES
 }
 
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(v: &f64) -> bool {
+    *v == 1.0
+}
+
 fn is_zero(v: &f64) -> bool {
     *v == 0.0
 }
@@ -123,6 +131,11 @@ pub struct LossConfig {
     /// How L_vel and L_slide score an error.
     #[serde(default, skip_serializing_if = "ErrorNorm::is_l2")]
     pub vel_norm: ErrorNorm,
+    /// How many times the four root channels (heading change, x/z displacement, height) count in
+    /// L_diff's mean over channels (1, the default, counts them like the other 256). They carry
+    /// the whole trajectory, and an error in the displacement slides every planted foot.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub root_weight: f64,
 }
 
 /// `l2` (the default model was trained so) squares each error, so the network predicts the
@@ -250,6 +263,9 @@ impl Config {
                 l.slide_frames
             );
         }
+        if !(l.root_weight.is_finite() && l.root_weight > 0.0) {
+            bail!("loss.root_weight must be a positive number, got {}", l.root_weight);
+        }
         if self.inference.is_empty() {
             bail!("at least one inference schedule is needed");
         }
@@ -323,5 +339,24 @@ mod tests {
         v["loss"]["norm"] = "l3".into();
         let err = serde_json::from_value::<Config>(v).unwrap_err().to_string();
         assert!(err.contains("l3") && err.contains("l1"), "{err}");
+    }
+
+    #[test]
+    fn root_weight_defaults_to_one_and_must_be_positive() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/config.json");
+        let text = std::fs::read_to_string(path).unwrap();
+        let c: Config = serde_json::from_str(&text).unwrap();
+        assert_eq!(c.loss.root_weight, 1.0);
+        assert!(!serde_json::to_string(&c).unwrap().contains("root_weight"));
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["loss"]["root_weight"] = 10.0.into();
+        let c: Config = serde_json::from_value(v.clone()).unwrap();
+        assert_eq!(c.loss.root_weight, 10.0);
+        c.validate().unwrap();
+        for bad in [0.0, -1.0] {
+            v["loss"]["root_weight"] = bad.into();
+            let err = serde_json::from_value::<Config>(v.clone()).unwrap().validate().unwrap_err().to_string();
+            assert!(err.contains("root_weight"), "{err}");
+        }
     }
 }

@@ -6,6 +6,7 @@
 
 use crate::config::{ContactLabels, ErrorNorm};
 use burn::prelude::*;
+use tedi_core::layout::ROOT_CHANNELS;
 use tedi_core::FeatureLayout;
 use tedi_motion::Skeleton;
 
@@ -163,6 +164,8 @@ pub struct LossOptions<'a> {
     pub norm: ErrorNorm,
     /// How L_vel and L_slide score an error.
     pub vel_norm: ErrorNorm,
+    /// How many times the root channels' errors count in L_diff's mean over channels.
+    pub root_weight: f64,
 }
 
 impl Default for LossOptions<'_> {
@@ -173,6 +176,7 @@ impl Default for LossOptions<'_> {
             slide_frames: DEFAULT_SLIDE_FRAMES,
             norm: ErrorNorm::L2,
             vel_norm: ErrorNorm::L2,
+            root_weight: 1.0,
         }
     }
 }
@@ -188,7 +192,17 @@ fn score<const D: usize>(e: Tensor<D>, norm: ErrorNorm) -> Tensor<D> {
 /// As [`losses`], with the choices of `options`.
 pub fn losses_with(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>, options: &LossOptions) -> Losses {
     let norm = options.norm;
-    let diff = score(pred.clone() - target.clone(), norm).mean();
+    let diff_err = score(pred.clone() - target.clone(), norm);
+    let diff = if options.root_weight == 1.0 {
+        diff_err.mean()
+    } else {
+        // Still divided by every channel: the other channels' share of the loss is unchanged.
+        let c = pred.dims()[1];
+        let mut w = vec![1.0f32; c];
+        w[..ROOT_CHANNELS.min(c)].fill(options.root_weight as f32);
+        let w = Tensor::<1>::from_data(TensorData::new(w, [c]), (&pred.device(), pred.dtype()));
+        (diff_err * w.reshape([1, c, 1])).mean()
+    };
     let pp = root_space_positions(ctx, pred);
     let tp = root_space_positions(ctx, target);
     // In units of 0.1 m: (m / 0.1 m)^2 or m / 0.1 m.

@@ -7,6 +7,7 @@ use crate::sampler::{Guide, Sampler, Trajectory};
 use anyhow::{bail, Context, Result};
 use std::fmt::Write as _;
 use std::path::Path;
+use tedi_core::ChannelKind;
 use tedi_motion::dataset::{Dataset, Split};
 use tedi_motion::features::{self, RootStart};
 use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
@@ -212,6 +213,32 @@ pub struct DenoisingGap {
     pub all_slots_mse: [f64; 2],
     /// The same for the noisy input itself (what copying the input would score), nearly clean slots.
     pub input_mse_nearly_clean: [f64; 2],
+    /// The nearly clean slots' errors per kind of channel (root, positions, velocities, rotations,
+    /// contacts): which part of a frame the network fails to reproduce.
+    pub by_kind: Vec<KindGap>,
+}
+
+/// [`DenoisingGap`]'s nearly clean figures over the channels of one [`ChannelKind`].
+#[derive(serde::Serialize)]
+pub struct KindGap {
+    pub kind: &'static str,
+    pub channels: usize,
+    /// Mean squared x0 error per channel of this kind: [train, validation].
+    pub nearly_clean_mse: [f64; 2],
+    pub input_mse_nearly_clean: [f64; 2],
+}
+
+/// Channel kinds as [`DenoisingGap::by_kind`] groups them (the three root kinds as one).
+const KIND_GROUPS: [&str; 5] = ["root", "positions", "velocities", "rotations", "contacts"];
+
+fn kind_group(kind: ChannelKind) -> usize {
+    match kind {
+        ChannelKind::RootAngularVelocity | ChannelKind::RootDisplacement | ChannelKind::RootHeight => 0,
+        ChannelKind::Position => 1,
+        ChannelKind::Velocity => 2,
+        ChannelKind::Rotation6d => 3,
+        ChannelKind::Contact => 4,
+    }
 }
 
 /// [`DenoisingGap`] with the model's first schedule, `windows` windows per split (un-mirrored,
@@ -223,17 +250,33 @@ pub fn denoising_gap(b: &Bundle, ds: &Dataset, windows: usize, seed: u64) -> Res
         cfg.inference.first().copied().ok_or_else(|| anyhow::anyhow!("the model has no inference schedule"))?;
     let (k, c) = (cfg.model.window, b.meta.channels);
     let clean_slots = 8.min(k);
+    let fl = features::layout(&b.meta.skeleton);
+    if fl.channels() != c {
+        bail!("the model has {c} channels, its skeleton's features {}", fl.channels());
+    }
+    let group_of: Vec<usize> = (0..c).map(|ch| fl.kind(ch).map_or(0, kind_group)).collect();
     let mut out = DenoisingGap {
         windows,
         clean_slots,
         nearly_clean_mse: [0.0; 2],
         all_slots_mse: [0.0; 2],
         input_mse_nearly_clean: [0.0; 2],
+        by_kind: KIND_GROUPS
+            .iter()
+            .enumerate()
+            .map(|(g, &kind)| KindGap {
+                kind,
+                channels: group_of.iter().filter(|&&x| x == g).count(),
+                nearly_clean_mse: [0.0; 2],
+                input_mse_nearly_clean: [0.0; 2],
+            })
+            .collect(),
     };
     for (i, split) in [Split::Train, Split::Val].into_iter().enumerate() {
         let sampler = crate::train::WindowSampler::new(ds, split, k)?;
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let (mut near, mut all, mut input) = (0.0, 0.0, 0.0);
+        let mut near_kind = [[0.0f64; 2]; KIND_GROUPS.len()];
         for w in 0..windows as u64 {
             // The model's normalisation, whatever dataset the windows come from.
             let mut clean = sampler.raw_window(&mut rng, false);
@@ -249,6 +292,12 @@ pub fn denoising_gap(b: &Bundle, ds: &Dataset, windows: usize, seed: u64) -> Res
                 if t < clean_slots {
                     near += sq(&x0, t) / clean_slots as f64;
                     input += sq(&s.buffer, t) / clean_slots as f64;
+                    for ch in 0..c {
+                        let truth = clean[t * c + ch] as f64;
+                        let g = &mut near_kind[group_of[ch]];
+                        g[0] += (x0[t * c + ch] as f64 - truth).powi(2);
+                        g[1] += (s.buffer[t * c + ch] as f64 - truth).powi(2);
+                    }
                 }
             }
         }
@@ -256,6 +305,11 @@ pub fn denoising_gap(b: &Bundle, ds: &Dataset, windows: usize, seed: u64) -> Res
         out.nearly_clean_mse[i] = near / n;
         out.all_slots_mse[i] = all / n;
         out.input_mse_nearly_clean[i] = input / n;
+        for (kg, [err, inp]) in out.by_kind.iter_mut().zip(near_kind) {
+            let count = n * clean_slots as f64 * kg.channels.max(1) as f64;
+            kg.nearly_clean_mse[i] = err / count;
+            kg.input_mse_nearly_clean[i] = inp / count;
+        }
     }
     Ok(out)
 }
@@ -511,6 +565,22 @@ pub fn eval(
         gap.all_slots_mse[0],
         gap.all_slots_mse[1]
     );
+    let by_kind: Vec<String> = gap
+        .by_kind
+        .iter()
+        .map(|g| {
+            format!(
+                "{} ({} channels) {:.3} / {:.3} (input {:.3} / {:.3})",
+                g.kind,
+                g.channels,
+                g.nearly_clean_mse[0],
+                g.nearly_clean_mse[1],
+                g.input_mse_nearly_clean[0],
+                g.input_mse_nearly_clean[1]
+            )
+        })
+        .collect();
+    let _ = writeln!(md, "Nearly clean slots by kind of channel, train / validation: {}.", by_kind.join("; "));
     let _ = writeln!(md, "\n- Running variance: mean over root-space joint coordinates of the variance within 50-frame windows (stride 10), on decoded motion; the paper's collapse test (Fig. 6).");
     let _ = writeln!(md, "- Foot skating: mean horizontal speed of contact points in frames labelled in contact (generated: the model's own labels). Sustained slide: the same over {}-frame spans labelled in contact throughout (displacement over the span / its duration), which leaves out frame-to-frame jitter and measures drift; contact fraction: the share of (frame, contact point) pairs labelled in contact. With root locking: the same after `tedi_motion::footlock` re-integrates the root from planted contact points (what `sample` and `tedi-sim stream` write unless a trajectory is given or `--no-root-lock`); limb rotations, and so servo angles, are unchanged.", eval::SLIDE_SPAN);
     let _ = writeln!(md, "- Lowest hip: the lowest world height of the root joint over the rollout, and the share of its frames below the lowest height of the validation data ({:.2} m); a stream can skate less by sinking, which this shows.", data.root_height_min);

@@ -396,6 +396,7 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
             slide_frames: w.slide_frames,
             norm: w.norm,
             vel_norm: w.vel_norm,
+            root_weight: w.root_weight,
         };
         let l = losses_with(&ctx, &pred, &y, &options);
         let total = l.diff.clone().mul_scalar(w.diff)

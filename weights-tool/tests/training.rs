@@ -52,6 +52,7 @@ fn tiny_config(steps: usize) -> Config {
             contact_levels: Default::default(),
             norm: Default::default(),
             vel_norm: Default::default(),
+            root_weight: 1.0,
         },
         train: TrainConfig {
             batch: 8,
@@ -198,6 +199,24 @@ fn default_model_denoises_unseen_clips() {
     let [all_train, all_val] = gap.all_slots_mse;
     assert!(all_val < 0.5, "validation x0 error over all slots {all_val}");
     assert!(all_train < all_val && train < val, "training {train}/{all_train} vs validation {val}/{all_val}");
+    // The per-kind breakdown covers every channel once and averages back to the totals.
+    let kinds: Vec<(&str, usize)> = gap.by_kind.iter().map(|g| (g.kind, g.channels)).collect();
+    assert_eq!(kinds, [("root", 4), ("positions", 63), ("velocities", 63), ("rotations", 126), ("contacts", 4)]);
+    for (split, total) in [(0, train), (1, val)] {
+        let weighted: f64 = gap.by_kind.iter().map(|g| g.nearly_clean_mse[split] * g.channels as f64).sum::<f64>()
+            / bundle.meta.channels as f64;
+        assert!((weighted - total).abs() < 1e-9 * total.max(1.0), "split {split}: {weighted} vs {total}");
+        let input: f64 = gap.by_kind.iter().map(|g| g.input_mse_nearly_clean[split] * g.channels as f64).sum::<f64>()
+            / bundle.meta.channels as f64;
+        let want = gap.input_mse_nearly_clean[split];
+        assert!((input - want).abs() < 1e-9 * want.max(1.0), "split {split}: input {input} vs {want}");
+    }
+    for g in &gap.by_kind {
+        println!(
+            "{} ({} channels): {:?} (input {:?})",
+            g.kind, g.channels, g.nearly_clean_mse, g.input_mse_nearly_clean
+        );
+    }
 }
 
 #[test]
