@@ -275,7 +275,8 @@ pub fn denoising_gap(b: &Bundle, ds: &Dataset, windows: usize, seed: u64) -> Res
     for (i, split) in [Split::Train, Split::Val].into_iter().enumerate() {
         let sampler = crate::train::WindowSampler::new(ds, split, k)?;
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-        let (mut near, mut all, mut input) = (0.0, 0.0, 0.0);
+        let mut all = 0.0;
+        // Squared errors of the nearly clean slots, [x0, noisy input], summed per kind.
         let mut near_kind = [[0.0f64; 2]; KIND_GROUPS.len()];
         for w in 0..windows as u64 {
             // The model's normalisation, whatever dataset the windows come from.
@@ -284,29 +285,25 @@ pub fn denoising_gap(b: &Bundle, ds: &Dataset, windows: usize, seed: u64) -> Res
             // The sampler noises its primer by the ramp: exactly the input wanted here.
             let s = Sampler::new(&b.model, cfg, layout, c, &clean, seed.wrapping_add(w))?;
             let x0 = s.predict();
-            let sq = |a: &[f32], t: usize| -> f64 {
-                (0..c).map(|ch| (a[t * c + ch] as f64 - clean[t * c + ch] as f64).powi(2)).sum::<f64>() / c as f64
-            };
             for t in 0..k {
-                all += sq(&x0, t) / k as f64;
+                let sq = |a: &[f32], ch: usize| (a[t * c + ch] as f64 - clean[t * c + ch] as f64).powi(2);
+                all += (0..c).map(|ch| sq(&x0, ch)).sum::<f64>() / (c * k) as f64;
                 if t < clean_slots {
-                    near += sq(&x0, t) / clean_slots as f64;
-                    input += sq(&s.buffer, t) / clean_slots as f64;
                     for ch in 0..c {
-                        let truth = clean[t * c + ch] as f64;
                         let g = &mut near_kind[group_of[ch]];
-                        g[0] += (x0[t * c + ch] as f64 - truth).powi(2);
-                        g[1] += (s.buffer[t * c + ch] as f64 - truth).powi(2);
+                        g[0] += sq(&x0, ch);
+                        g[1] += sq(&s.buffer, ch);
                     }
                 }
             }
         }
         let n = windows.max(1) as f64;
-        out.nearly_clean_mse[i] = near / n;
+        let slots = n * clean_slots as f64;
         out.all_slots_mse[i] = all / n;
-        out.input_mse_nearly_clean[i] = input / n;
+        out.nearly_clean_mse[i] = near_kind.iter().map(|g| g[0]).sum::<f64>() / (slots * c as f64);
+        out.input_mse_nearly_clean[i] = near_kind.iter().map(|g| g[1]).sum::<f64>() / (slots * c as f64);
         for (kg, [err, inp]) in out.by_kind.iter_mut().zip(near_kind) {
-            let count = n * clean_slots as f64 * kg.channels.max(1) as f64;
+            let count = slots * kg.channels.max(1) as f64;
             kg.nearly_clean_mse[i] = err / count;
             kg.input_mse_nearly_clean[i] = inp / count;
         }
