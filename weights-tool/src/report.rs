@@ -276,7 +276,8 @@ pub fn denoising_gap(b: &Bundle, ds: &Dataset, windows: usize, seed: u64) -> Res
         let sampler = crate::train::WindowSampler::new(ds, split, k)?;
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let mut all = 0.0;
-        // Squared errors of the nearly clean slots, [x0, noisy input], summed per kind.
+        // Squared x0 errors of every slot; those of the nearly clean slots, [x0, noisy input],
+        // also summed per kind.
         let mut near_kind = [[0.0f64; 2]; KIND_GROUPS.len()];
         for w in 0..windows as u64 {
             // The model's normalisation, whatever dataset the windows come from.
@@ -287,11 +288,12 @@ pub fn denoising_gap(b: &Bundle, ds: &Dataset, windows: usize, seed: u64) -> Res
             let x0 = s.predict();
             for t in 0..k {
                 let sq = |a: &[f32], ch: usize| (a[t * c + ch] as f64 - clean[t * c + ch] as f64).powi(2);
-                all += (0..c).map(|ch| sq(&x0, ch)).sum::<f64>() / (c * k) as f64;
-                if t < clean_slots {
-                    for ch in 0..c {
+                for ch in 0..c {
+                    let err = sq(&x0, ch);
+                    all += err;
+                    if t < clean_slots {
                         let g = &mut near_kind[group_of[ch]];
-                        g[0] += sq(&x0, ch);
+                        g[0] += err;
                         g[1] += sq(&s.buffer, ch);
                     }
                 }
@@ -299,7 +301,7 @@ pub fn denoising_gap(b: &Bundle, ds: &Dataset, windows: usize, seed: u64) -> Res
         }
         let n = windows.max(1) as f64;
         let slots = n * clean_slots as f64;
-        out.all_slots_mse[i] = all / n;
+        out.all_slots_mse[i] = all / (n * (k * c) as f64);
         out.nearly_clean_mse[i] = near_kind.iter().map(|g| g[0]).sum::<f64>() / (slots * c as f64);
         out.input_mse_nearly_clean[i] = near_kind.iter().map(|g| g[1]).sum::<f64>() / (slots * c as f64);
         for (kg, [err, inp]) in out.by_kind.iter_mut().zip(near_kind) {

@@ -202,12 +202,14 @@ fn default_model_denoises_unseen_clips() {
     // The per-kind breakdown covers every channel once and averages back to the totals.
     let kinds: Vec<(&str, usize)> = gap.by_kind.iter().map(|g| (g.kind, g.channels)).collect();
     assert_eq!(kinds, [("root", 4), ("positions", 63), ("velocities", 63), ("rotations", 126), ("contacts", 4)]);
+    let channels = bundle.meta.channels as f64;
     for (split, total) in [(0, train), (1, val)] {
-        let weighted: f64 = gap.by_kind.iter().map(|g| g.nearly_clean_mse[split] * g.channels as f64).sum::<f64>()
-            / bundle.meta.channels as f64;
+        // Channel-weighted means of the kinds' [x0, input] errors.
+        let [weighted, input] = gap.by_kind.iter().fold([0.0; 2], |[e, i], g| {
+            let share = g.channels as f64 / channels;
+            [e + g.nearly_clean_mse[split] * share, i + g.input_mse_nearly_clean[split] * share]
+        });
         assert!((weighted - total).abs() < 1e-9 * total.max(1.0), "split {split}: {weighted} vs {total}");
-        let input: f64 = gap.by_kind.iter().map(|g| g.input_mse_nearly_clean[split] * g.channels as f64).sum::<f64>()
-            / bundle.meta.channels as f64;
         let want = gap.input_mse_nearly_clean[split];
         assert!((input - want).abs() < 1e-9 * want.max(1.0), "split {split}: input {input} vs {want}");
     }
