@@ -136,6 +136,15 @@ pub struct LossConfig {
     /// the whole trajectory, and an error in the displacement slides every planted foot.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub root_weight: f64,
+    /// Min-SNR-gamma level weighting (Hang et al. 2023, "Efficient Diffusion Training via
+    /// Min-SNR Weighting Strategy"): every frame's L_diff, L_pos, L_vel and L_contact terms are
+    /// weighted by `min(SNR, gamma)` of its level (for x0 prediction), divided by that weight's
+    /// mean over levels 0..=T so the loss keeps its scale. The noisiest levels, whose x0 cannot
+    /// be known and whose errors dominate a uniform mean, then count less than the nearly clean
+    /// ones that decide the emitted frame's detail (a planted foot). 0 (the default) weights
+    /// every level alike. Not combined with `slide`.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub min_snr: f64,
 }
 
 /// `l2` (the default model was trained so) squares each error, so the network predicts the
@@ -263,6 +272,12 @@ impl Config {
                 l.slide_frames
             );
         }
+        if !(l.min_snr.is_finite() && l.min_snr >= 0.0) {
+            bail!("loss.min_snr must be 0 (off) or a positive gamma, got {}", l.min_snr);
+        }
+        if l.min_snr > 0.0 && l.slide > 0.0 {
+            bail!("loss.min_snr does not weight loss.slide; set one of them to 0");
+        }
         if !(l.root_weight.is_finite() && l.root_weight > 0.0) {
             bail!("loss.root_weight must be a positive number, got {}", l.root_weight);
         }
@@ -358,5 +373,24 @@ mod tests {
             let err = serde_json::from_value::<Config>(v.clone()).unwrap().validate().unwrap_err().to_string();
             assert!(err.contains("root_weight"), "{err}");
         }
+    }
+
+    #[test]
+    fn min_snr_defaults_to_off_and_refuses_negative_values_and_the_slide_term() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/config.json");
+        let text = std::fs::read_to_string(path).unwrap();
+        let c: Config = serde_json::from_str(&text).unwrap();
+        assert_eq!(c.loss.min_snr, 0.0);
+        assert!(!serde_json::to_string(&c).unwrap().contains("min_snr"));
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["loss"]["min_snr"] = 5.0.into();
+        let mut c: Config = serde_json::from_value(v.clone()).unwrap();
+        c.validate().unwrap();
+        c.loss.slide = 0.3;
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.contains("min_snr") && err.contains("slide"), "{err}");
+        v["loss"]["min_snr"] = (-1.0).into();
+        let err = serde_json::from_value::<Config>(v).unwrap().validate().unwrap_err().to_string();
+        assert!(err.contains("min_snr"), "{err}");
     }
 }

@@ -28,6 +28,15 @@ impl Schedule {
         self.alpha_bar.len() - 1
     }
 
+    /// Min-SNR-gamma weight of each level 0..=T for x0 prediction, `min(SNR_t, gamma)` with
+    /// `SNR_t = ab_t / (1 - ab_t)` (infinite at level 0), divided by its mean over the levels.
+    pub fn min_snr_weights(&self, gamma: f64) -> Vec<f64> {
+        let raw: Vec<f64> =
+            self.alpha_bar.iter().map(|&ab| if ab >= 1.0 { gamma } else { (ab / (1.0 - ab)).min(gamma) }).collect();
+        let mean = raw.iter().sum::<f64>() / raw.len() as f64;
+        raw.iter().map(|w| w / mean).collect()
+    }
+
     /// Coefficients of `q(x_s | x_t, x0)` for s < t: mean `c0 * x0 + ct * x_t`, std `sigma`.
     /// With s = t - 1 this is the usual DDPM posterior; larger gaps are the respaced one.
     pub fn posterior(&self, t: usize, s: usize) -> (f64, f64, f64) {
@@ -97,6 +106,21 @@ mod tests {
             assert!((c0 * x0 + ct * xt - s.alpha_bar[u].sqrt() * x0).abs() < 1e-12);
         }
         assert_eq!(s.posterior(5, 0).2, 0.0);
+    }
+
+    #[test]
+    fn min_snr_weights_cap_the_clean_levels_and_fade_the_noisy_ones() {
+        let s = Schedule::cosine(64, 0.008);
+        let w = s.min_snr_weights(5.0);
+        assert_eq!(w.len(), 65);
+        assert!((w.iter().sum::<f64>() / 65.0 - 1.0).abs() < 1e-12);
+        // Levels 0..=16 have SNR above 5 (ab(16) = 0.847): all at the cap.
+        assert!(w[..=16].iter().all(|&x| (x - w[0]).abs() < 1e-12));
+        assert!(w[17] < w[0]);
+        assert!(w[16..].windows(2).all(|p| p[1] < p[0]));
+        let ab = s.alpha_bar[40];
+        assert!((w[40] / w[0] - ab / (1.0 - ab) / 5.0).abs() < 1e-12);
+        assert!(w[64] < 1e-5);
     }
 
     #[test]

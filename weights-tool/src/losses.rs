@@ -166,6 +166,9 @@ pub struct LossOptions<'a> {
     pub vel_norm: ErrorNorm,
     /// How many times the root channels' errors count in L_diff's mean over channels.
     pub root_weight: f64,
+    /// A weight per frame ([B, K], e.g. min-SNR of each frame's level) on L_diff, L_pos, L_vel
+    /// and L_contact; a velocity between two frames takes the mean of their weights.
+    pub level_weights: Option<&'a Tensor<2>>,
 }
 
 impl Default for LossOptions<'_> {
@@ -177,6 +180,7 @@ impl Default for LossOptions<'_> {
             norm: ErrorNorm::L2,
             vel_norm: ErrorNorm::L2,
             root_weight: 1.0,
+            level_weights: None,
         }
     }
 }
@@ -192,12 +196,15 @@ fn score<const D: usize>(e: Tensor<D>, norm: ErrorNorm) -> Tensor<D> {
 /// As [`losses`], with the choices of `options`.
 pub fn losses_with(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>, options: &LossOptions) -> Losses {
     let norm = options.norm;
-    let diff_err = score(pred.clone() - target.clone(), norm);
+    let [b, c, k] = pred.dims();
+    let mut diff_err = score(pred.clone() - target.clone(), norm);
+    if let Some(lw) = options.level_weights {
+        diff_err = diff_err * lw.clone().reshape([b, 1, k]);
+    }
     let diff = if options.root_weight == 1.0 {
         diff_err.mean()
     } else {
         // Still divided by every channel: the other channels' share of the loss is unchanged.
-        let c = pred.dims()[1];
         let mut w = vec![1.0f32; c];
         w[..ROOT_CHANNELS.min(c)].fill(options.root_weight as f32);
         let w = Tensor::<1>::from_data(TensorData::new(w, [c]), (&pred.device(), pred.dtype()));
@@ -211,19 +218,32 @@ pub fn losses_with(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>, opti
         ErrorNorm::L1 => 10.0,
     };
     let pos_err: Vec<Tensor<2>> = pp.iter().zip(&tp).map(|(a, b)| score(a.clone() - b.clone(), norm)).collect();
-    let pos = Tensor::cat(pos_err, 1).mean().mul_scalar(pos_scale);
+    let mut pos_err = Tensor::cat(pos_err, 1); // [B*K, 3 (J + C)]
+    if let Some(lw) = options.level_weights {
+        pos_err = pos_err * lw.clone().reshape([b * k, 1]);
+    }
+    let pos = pos_err.mean().mul_scalar(pos_scale);
     let label_source = match options.labels {
         ContactLabels::Predicted => pred,
         ContactLabels::Target => target,
     };
-    let contact = contact_loss(ctx, pred, &pp, label_source, options.frame_weights);
+    let contact_weights = match (options.frame_weights, options.level_weights) {
+        (Some(f), Some(lw)) => Some(f.clone() * lw.clone()),
+        (f, lw) => f.or(lw).cloned(),
+    };
+    let contact = contact_loss(ctx, pred, &pp, label_source, contact_weights.as_ref());
     let vel_err: Vec<Tensor<3>> = contact_velocities(ctx, pred, &pp)
         .into_iter()
         .zip(contact_velocities(ctx, target, &tp))
         .map(|(a, b)| a - b)
         .collect();
     let slide = slide_loss(&vel_err, options.slide_frames, options.vel_norm);
-    let vel = Tensor::cat(vel_err.into_iter().map(|e| score(e, options.vel_norm)).collect(), 2).mean();
+    let mut vel_score = Tensor::cat(vel_err.into_iter().map(|e| score(e, options.vel_norm)).collect(), 2);
+    if let Some(lw) = options.level_weights {
+        let pair = (lw.clone().narrow(1, 0, k - 1) + lw.clone().narrow(1, 1, k - 1)).mul_scalar(0.5);
+        vel_score = vel_score * pair.reshape([b, k - 1, 1]);
+    }
+    let vel = vel_score.mean();
     Losses { diff, pos, contact, vel, slide }
 }
 

@@ -330,6 +330,8 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
     let sampler =
         WindowSampler::new(dataset, Split::Train, config.model.window)?.weighted_by_motion(config.train.motion_power);
     let schedule = Schedule::cosine(config.diffusion.levels, config.diffusion.cosine_s);
+    let snr_weights =
+        if config.loss.min_snr > 0.0 { schedule.min_snr_weights(config.loss.min_snr) } else { Vec::new() };
     let ctx = LossContext::new(
         &dataset.header.skeleton,
         &dataset.header.normalization.mean,
@@ -389,6 +391,11 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
                 Some(Tensor::<2>::from_data(TensorData::new(w, [b, config.model.window]), &device))
             }
         };
+        let level_weights = (config.loss.min_snr > 0.0).then(|| {
+            let w: Vec<f32> = batch.levels.iter().map(|&l| snr_weights[l] as f32).collect();
+            let b = batch.levels.len() / config.model.window;
+            Tensor::<2>::from_data(TensorData::new(w, [b, config.model.window]), &device)
+        });
         let w = &config.loss;
         let options = LossOptions {
             labels: w.contact_labels,
@@ -397,6 +404,7 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
             norm: w.norm,
             vel_norm: w.vel_norm,
             root_weight: w.root_weight,
+            level_weights: level_weights.as_ref(),
         };
         let l = losses_with(&ctx, &pred, &y, &options);
         let total = l.diff.clone().mul_scalar(w.diff)

@@ -348,3 +348,64 @@ fn heading_velocities_of_real_motion_are_its_joint_velocity_features() {
     println!("worst joint velocity difference {worst:.2e} m/s");
     assert!(worst < 1e-3, "worst {worst} m/s");
 }
+
+#[test]
+fn level_weights_scale_each_frames_terms_and_keep_exact_gradients() {
+    let (dev, ctx) = (device(), context());
+    let (b, c, k) = (1, ctx.layout.channels(), 4);
+    let pred_v = pseudo_random(b * c * k, 18);
+    let target_v = pseudo_random(b * c * k, 19);
+    let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev);
+    let target = f64_tensor(target_v.clone(), [b, c, k], &dev);
+    let with = |w: Vec<f64>| {
+        let lw = f64_tensor(w, [b, k], &dev);
+        let l = losses_with(&ctx, &pred, &target, &LossOptions { level_weights: Some(&lw), ..Default::default() });
+        [l.diff, l.pos, l.vel, l.contact].map(scalar)
+    };
+    // Weight 1 everywhere is the unweighted loss.
+    let plain = losses(&ctx, &pred, &target);
+    let plain = [plain.diff, plain.pos, plain.vel, plain.contact].map(scalar);
+    for (a, p) in with(vec![1.0; k]).iter().zip(&plain) {
+        assert!((a - p).abs() < 1e-12 * p.abs().max(1.0), "{a} vs {p}");
+    }
+    // All the weight on frame 0 ([k, 0, ..]): L_diff and L_pos are frame 0's alone (they are
+    // per frame); L_vel and L_contact are the pair (0, 1)'s at half weight (a pair takes the
+    // mean of its frames' weights), over k - 1 pairs.
+    let one_frame = with({
+        let mut w = vec![0.0; k];
+        w[0] = k as f64;
+        w
+    });
+    let terms = |p: Tensor<3>, t: Tensor<3>| {
+        let l = losses(&ctx, &p, &t);
+        [l.diff, l.pos, l.vel, l.contact].map(scalar)
+    };
+    // Frame 0 twice: the per-frame terms of frame 0 alone.
+    let twice = |x: &Tensor<3>| Tensor::cat(vec![x.clone().narrow(2, 0, 1), x.clone().narrow(2, 0, 1)], 2);
+    let first = terms(twice(&pred), twice(&target));
+    let pair = terms(pred.clone().narrow(2, 0, 2), target.clone().narrow(2, 0, 2));
+    let diff0 = (0..c).map(|ch| (pred_v[ch * k] - target_v[ch * k]).powi(2)).sum::<f64>() / c as f64;
+    assert!((first[0] - diff0).abs() < 1e-12);
+    assert!((one_frame[0] - first[0]).abs() < 1e-12 && first[0] > 0.0, "diff {} vs {}", one_frame[0], first[0]);
+    assert!((one_frame[1] - first[1]).abs() < 1e-10 && first[1] > 0.0, "pos {} vs {}", one_frame[1], first[1]);
+    let scale = k as f64 / 2.0 / (k - 1) as f64;
+    for i in [2, 3] {
+        assert!(pair[i] > 0.0);
+        assert!(
+            (one_frame[i] - scale * pair[i]).abs() < 1e-10 * pair[i],
+            "term {i}: {} vs {}",
+            one_frame[i],
+            scale * pair[i]
+        );
+    }
+    // The weights are constants in the graph: autodiff still matches central differences.
+    let g = checked_gradient(5, (20, 21), |ctx, p, t| {
+        let lw = Tensor::<2>::from_data(
+            TensorData::new(vec![2.5, 2.5, 1.0, 0.2, 0.01, 2.5, 1.5, 0.5, 0.1, 0.0], [2, 5]),
+            (&p.device(), p.dtype()),
+        );
+        let l = losses_with(ctx, p, t, &LossOptions { level_weights: Some(&lw), ..Default::default() });
+        l.diff + l.pos + l.vel + l.contact.mul_scalar(0.1)
+    });
+    assert!(g.iter().any(|v| v.abs() > 1e-6));
+}
