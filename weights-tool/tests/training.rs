@@ -53,6 +53,7 @@ fn tiny_config(steps: usize) -> Config {
             norm: Default::default(),
             vel_norm: Default::default(),
             root_weight: 1.0,
+            min_snr: 0.0,
         },
         train: TrainConfig {
             batch: 8,
@@ -127,6 +128,31 @@ fn resuming_from_a_checkpoint_gives_the_same_weights() {
     let (c, _) = train(&no_dropout, &ds, &opts).unwrap();
     let lc = fixed_batch_loss(&cfg, &ds, &c, 5).unwrap();
     assert!((la - lc).abs() > 1e-4 * la.max(1e-6), "dropout 0.2 gave {la}, none gave {lc}");
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+#[test]
+fn min_snr_weighting_takes_part_in_training() {
+    let ds = fixture_dataset();
+    let base = std::env::temp_dir().join(format!("tedi-minsnr-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let plain = tiny_config(60);
+    let mut weighted = plain.clone();
+    weighted.loss.min_snr = 5.0;
+    weighted.validate().unwrap();
+    let run = |cfg: &Config, name: &str| {
+        let opts = TrainOptions { out: base.join(name), resume: false, max_steps_this_run: None, init: None };
+        let (model, _) = train(cfg, &ds, &opts).unwrap();
+        fixed_batch_loss(&plain, &ds, &model, 5).unwrap()
+    };
+    let device = burn::prelude::Device::flex();
+    device.seed(11);
+    let untrained = tedi_weights::model::Tedi::new(&plain.model, ds.header.channels, &device);
+    let before = fixed_batch_loss(&plain, &ds, &untrained, 5).unwrap();
+    let (lp, lw) = (run(&plain, "plain"), run(&weighted, "weighted"));
+    println!("fixed-batch x0 loss: untrained {before:.4}, uniform {lp:.4}, min-SNR 5 {lw:.4}");
+    assert!(lw.is_finite() && lw < before, "min-SNR run: {before} -> {lw}");
+    assert!((lp - lw).abs() > 1e-4 * lp, "min-SNR 5 gave {lw}, uniform gave {lp}");
     let _ = std::fs::remove_dir_all(&base);
 }
 
