@@ -139,7 +139,7 @@ pub struct LossConfig {
     /// Min-SNR-gamma level weighting (Hang et al. 2023, "Efficient Diffusion Training via
     /// Min-SNR Weighting Strategy"): every frame's L_diff, L_pos, L_vel and L_contact terms are
     /// weighted by `min(SNR, gamma)` of its level (for x0 prediction), divided by that weight's
-    /// mean over levels 0..=T so the loss keeps its scale. The noisiest levels, whose x0 cannot
+    /// mean over levels 0..=T so the loss keeps about its scale. The noisiest levels, whose x0 cannot
     /// be known and whose errors dominate a uniform mean, then count less than the nearly clean
     /// ones that decide the emitted frame's detail (a planted foot). 0 (the default) weights
     /// every level alike. Not combined with `slide`.

@@ -160,6 +160,14 @@ pub struct Batch {
     pub levels: Vec<usize>,
 }
 
+impl Batch {
+    /// `per_level[level]` of every frame of the batch, as [B, window].
+    fn per_frame(&self, per_level: &[f64], window: usize, device: &Device) -> Tensor<2> {
+        let w: Vec<f32> = self.levels.iter().map(|&l| per_level[l] as f32).collect();
+        Tensor::<2>::from_data(TensorData::new(w, [self.levels.len() / window, window]), device)
+    }
+}
+
 pub fn make_batch(config: &Config, sampler: &WindowSampler, schedule: &Schedule, rng: &mut StdRng) -> Batch {
     let (b, k) = (config.train.batch, config.model.window);
     let c = sampler.dataset.header.channels;
@@ -385,17 +393,10 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
         let pred = model.forward_with_dropout(x, lf, config.model.dropout);
         let frame_weights = match config.loss.contact_levels {
             ContactLevels::Uniform => None,
-            ContactLevels::AlphaBar => {
-                let w: Vec<f32> = batch.levels.iter().map(|&l| schedule.alpha_bar[l] as f32).collect();
-                let b = batch.levels.len() / config.model.window;
-                Some(Tensor::<2>::from_data(TensorData::new(w, [b, config.model.window]), &device))
-            }
+            ContactLevels::AlphaBar => Some(batch.per_frame(&schedule.alpha_bar, config.model.window, &device)),
         };
-        let level_weights = (config.loss.min_snr > 0.0).then(|| {
-            let w: Vec<f32> = batch.levels.iter().map(|&l| snr_weights[l] as f32).collect();
-            let b = batch.levels.len() / config.model.window;
-            Tensor::<2>::from_data(TensorData::new(w, [b, config.model.window]), &device)
-        });
+        let level_weights =
+            (config.loss.min_snr > 0.0).then(|| batch.per_frame(&snr_weights, config.model.window, &device));
         let w = &config.loss;
         let options = LossOptions {
             labels: w.contact_labels,
