@@ -338,8 +338,7 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
     let sampler =
         WindowSampler::new(dataset, Split::Train, config.model.window)?.weighted_by_motion(config.train.motion_power);
     let schedule = Schedule::cosine(config.diffusion.levels, config.diffusion.cosine_s);
-    let snr_weights =
-        if config.loss.min_snr > 0.0 { schedule.min_snr_weights(config.loss.min_snr) } else { Vec::new() };
+    let snr_weights = (config.loss.min_snr > 0.0).then(|| schedule.min_snr_weights(config.loss.min_snr));
     let ctx = LossContext::new(
         &dataset.header.skeleton,
         &dataset.header.normalization.mean,
@@ -395,8 +394,7 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
             ContactLevels::Uniform => None,
             ContactLevels::AlphaBar => Some(batch.per_frame(&schedule.alpha_bar, config.model.window, &device)),
         };
-        let level_weights =
-            (config.loss.min_snr > 0.0).then(|| batch.per_frame(&snr_weights, config.model.window, &device));
+        let level_weights = snr_weights.as_ref().map(|w| batch.per_frame(w, config.model.window, &device));
         let w = &config.loss;
         let options = LossOptions {
             labels: w.contact_labels,
