@@ -7,7 +7,8 @@ whose lowest hip stays at or above the cmu-dance clips' lowest (0.24 m, `scripts
     python3 scripts/seed_table.py --schedule 8,56,1 models/default/eval benchmarks/skating/seed2-scratch
 
 Each argument is a folder with a report.json (or the file itself). `--schedule H,SLOTS,B`
-picks the schedule (default 8,56,1, the default model's); `--hip` changes the hip floor.
+picks the schedule (default 8,56,1, the default model's) and `--eta ETA,LEVELS` its sampler
+(default 1,0: DDPM; `0.7,16` is DDIM eta 0.7 at levels 1-16); `--hip` changes the hip floor.
 """
 import argparse
 import json
@@ -18,6 +19,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("reports", nargs="+")
     ap.add_argument("--schedule", default="8,56,1")
+    ap.add_argument("--eta", default="1,0")
     ap.add_argument("--hip", type=float, default=0.24)
     args = ap.parse_args()
     try:
@@ -26,6 +28,11 @@ def main():
         want = ()
     if len(want) != 3:
         raise SystemExit(f"--schedule wants three integers H,SLOTS,B, got {args.schedule!r}")
+    try:
+        eta, eta_levels = args.eta.split(",")
+        want_eta = (float(eta), int(eta_levels))
+    except ValueError:
+        raise SystemExit(f"--eta wants ETA,LEVELS (e.g. 0.7,16), got {args.eta!r}")
     print("| report | seeds: lowest block / skating x data / lowest hip m | both criteria | and hip |")
     print("|---|---|---|---|")
     for path in args.reports:
@@ -38,11 +45,12 @@ def main():
             match = [
                 s for s in report["schedules"]
                 if (s["schedule"]["history"], s["schedule"]["slots"], s["schedule"]["block"]) == want
+                and (s["schedule"].get("eta", 1.0), s["schedule"].get("eta_levels", 0)) == want_eta
             ]
         except (KeyError, TypeError) as e:
             raise SystemExit(f"{file}: not a tedi-weights eval report (missing {e})")
         if not match:
-            raise SystemExit(f"{file}: no schedule H={want[0]} {want[1]}x{want[2]}")
+            raise SystemExit(f"{file}: no schedule H={want[0]} {want[1]}x{want[2]} with eta {want_eta[0]} at levels 1-{want_eta[1]}")
         seeds = match[0].get("seeds")
         if not seeds:
             raise SystemExit(f"{file}: no per-seed figures; run eval with --seeds N")

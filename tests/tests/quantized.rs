@@ -88,7 +88,17 @@ fn integer_stream_follows_the_float_stream_on_the_same_noise() {
     let model = Model::parse(bytemuck::cast_slice(&words)).unwrap();
     let (c, scale) = (model.dims.channels, (1 << model.dims.buffer_frac_bits) as f32);
     let frames = 120;
-    for (blob_schedule, config_schedule) in [(0usize, 1usize), (1, 3)] {
+    let sch = tedi_weights::diffusion::Schedule::cosine(b.config.diffusion.levels, b.config.diffusion.cosine_s);
+    for blob_schedule in 0..model.dims.schedules {
+        // The config schedule the blob's was written from (same layout and eta).
+        let view = model.schedule(blob_schedule).unwrap();
+        let config_schedule = b
+            .config
+            .inference
+            .iter()
+            .position(|l| tedi_weights::quantize::blob_schedule_is(view, l, &sch))
+            .expect("every blob schedule is one of the config's");
+        assert_eq!(config_schedule, committed_options().schedules[blob_schedule]);
         let layout = b.config.inference[config_schedule];
         let primer: Vec<f32> =
             (0..model.dims.window * c).map(|i| model.primers[0].frames.get(i) as f32 / scale).collect();

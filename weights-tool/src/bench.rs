@@ -70,21 +70,23 @@ pub fn run(model_dir: &std::path::Path, blob_path: &std::path::Path, passes: usi
     writeln!(o)?;
     writeln!(o, "| schedule | core (i16/int8), ms per pass | core frames/s | burn f32, ms per pass | burn frames/s | float / core time |")?;
     writeln!(o, "|---|---|---|---|---|---|")?;
+    let sch = crate::diffusion::Schedule::cosine(b.config.diffusion.levels, b.config.diffusion.cosine_s);
     for (bi, s) in model.schedules.iter().enumerate() {
         let ci = b
             .config
             .inference
             .iter()
-            .position(|l| l.history == s.history && l.slots == s.slots && l.block == s.block)
+            .position(|l| crate::quantize::blob_schedule_is(s, l, &sch))
             .context("blob schedule not in the model config")?;
         let core = time_core(&model, bi, passes)?;
         let float = time_float(&b, ci, passes)?;
         writeln!(
             o,
-            "| H={} {}x{} | {:.2} | {:.0} | {:.2} | {:.0} | {:.2} |",
+            "| H={} {}x{}{} | {:.2} | {:.0} | {:.2} | {:.0} | {:.2} |",
             s.history,
             s.slots,
             s.block,
+            b.config.inference[ci].eta_label(),
             core * 1e3,
             s.block as f64 / core,
             float * 1e3,
@@ -98,7 +100,8 @@ pub fn run(model_dir: &std::path::Path, blob_path: &std::path::Path, passes: usi
     writeln!(o, "| method | conv MACs per emitted frame |")?;
     writeln!(o, "|---|---|")?;
     for l in &b.config.inference {
-        writeln!(o, "| TEDi H={} {}x{} | {:.2} M |", l.history, l.slots, l.block, pass as f64 / l.block as f64 / 1e6)?;
+        let macs = pass as f64 / l.block as f64 / 1e6;
+        writeln!(o, "| TEDi H={} {}x{}{} | {macs:.2} M |", l.history, l.slots, l.block, l.eta_label())?;
     }
     // Outpainting baseline (the same network as a fixed-window model): each window of K
     // frames in-paints its first K/2 from the previous window and runs all T levels to emit

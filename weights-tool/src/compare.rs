@@ -219,7 +219,7 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
     let mut variants = Vec::new();
     let schedule_name = |b: &Bundle, i: usize| {
         let s = b.config.inference[i];
-        format!("H={} {}x{}", s.history, s.slots, s.block)
+        format!("H={} {}x{}{}", s.history, s.slots, s.block, s.eta_label())
     };
     for (i, s) in base.config.inference.iter().enumerate() {
         let tag = if i == base.meta.default_schedule { " (default)" } else { "" };
@@ -243,8 +243,8 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
     if let Some(m) = &blob {
         for i in 0..m.dims.schedules {
             let s = m.schedule(i).map_err(|e| anyhow!("{e}"))?;
-            let layout = crate::config::InferenceSchedule { history: s.history, slots: s.slots, block: s.block };
-            if let Some(fi) = base.config.inference.iter().position(|l| *l == layout) {
+            let sch = crate::diffusion::Schedule::cosine(base.config.diffusion.levels, base.config.diffusion.cosine_s);
+            if let Some(fi) = base.config.inference.iter().position(|l| crate::quantize::blob_schedule_is(s, l, &sch)) {
                 variants.push(Variant {
                     name: format!("float network, core noise, H={} {}x{}", s.history, s.slots, s.block),
                     source: Source::Float { bundle: &base, schedule: fi, core_noise: true },

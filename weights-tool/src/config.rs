@@ -100,12 +100,23 @@ pub enum LevelsPer {
 
 /// A motion buffer: `history` clean frames (level 0) followed by `slots` noisy blocks of
 /// `block` frames each; block j (1-based) sits at level round(j * levels / slots).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct InferenceSchedule {
     pub history: usize,
     pub slots: usize,
     pub block: usize,
+    /// DDIM's eta for the posterior step of the slots at levels `1..=eta_levels` (every level
+    /// when `eta_levels` is 0): 1 is DDPM (the paper's sampler), 0 deterministic. Sampling only;
+    /// training is the same for every eta.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub eta: f64,
+    #[serde(default, skip_serializing_if = "is_zero_usize")]
+    pub eta_levels: usize,
+}
+
+fn is_zero_usize(v: &usize) -> bool {
+    *v == 0
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -219,6 +230,35 @@ pub struct TrainConfig {
 }
 
 impl InferenceSchedule {
+    /// A DDPM schedule (eta 1 at every level).
+    pub const fn new(history: usize, slots: usize, block: usize) -> InferenceSchedule {
+        InferenceSchedule { history, slots, block, eta: 1.0, eta_levels: 0 }
+    }
+
+    /// The eta of the posterior step from `level`.
+    pub fn eta_at(&self, level: usize) -> f64 {
+        if self.eta_levels == 0 || level <= self.eta_levels {
+            self.eta
+        } else {
+            1.0
+        }
+    }
+
+    /// How the schedule's sampler differs from DDPM, for labels: empty for DDPM, else e.g.
+    /// " eta 0.7 at levels 1-16".
+    pub fn eta_label(&self) -> String {
+        match (self.eta == 1.0, self.eta_levels) {
+            (true, _) => String::new(),
+            (false, 0) => format!(" eta {}", self.eta),
+            (false, l) => format!(" eta {} at levels 1-{l}", self.eta),
+        }
+    }
+
+    /// Same buffer layout (and so the same levels), whatever the sampler's eta.
+    pub fn same_layout(&self, other: &InferenceSchedule) -> bool {
+        (self.history, self.slots, self.block) == (other.history, other.slots, other.block)
+    }
+
     pub fn frames(&self) -> usize {
         self.history + self.slots * self.block
     }
@@ -305,6 +345,12 @@ impl Config {
                     self.diffusion.levels
                 );
             }
+            if !(0.0..=1.0).contains(&s.eta) || s.eta_levels > self.diffusion.levels {
+                bail!(
+                    "inference schedule {s:?}: eta must be in [0, 1] and eta_levels in 0..={} (0: every level)",
+                    self.diffusion.levels
+                );
+            }
         }
         if !(0.0..=4.0).contains(&self.train.motion_power) {
             bail!("train.motion_power must be in [0, 4], got {}", self.train.motion_power);
@@ -322,9 +368,9 @@ mod tests {
 
     #[test]
     fn schedule_levels() {
-        let s = InferenceSchedule { history: 2, slots: 4, block: 2 };
+        let s = InferenceSchedule::new(2, 4, 2);
         assert_eq!(s.levels(8), vec![0, 0, 2, 2, 4, 4, 6, 6, 8, 8]);
-        let paper = InferenceSchedule { history: 0, slots: 5, block: 1 };
+        let paper = InferenceSchedule::new(0, 5, 1);
         assert_eq!(paper.levels(5), vec![1, 2, 3, 4, 5]);
     }
 
@@ -405,5 +451,30 @@ mod tests {
         v["loss"]["min_snr"] = (-1.0).into();
         let err = serde_json::from_value::<Config>(v).unwrap().validate().unwrap_err().to_string();
         assert!(err.contains("min_snr"), "{err}");
+    }
+    #[test]
+    fn schedule_eta_defaults_to_ddpm_and_must_be_in_range() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/config.json");
+        let text = std::fs::read_to_string(path).unwrap();
+        let c: Config = serde_json::from_str(&text).unwrap();
+        let ddpm = c.inference[0];
+        assert_eq!((ddpm.eta, ddpm.eta_levels, ddpm.eta_at(1), ddpm.eta_label()), (1.0, 0, 1.0, String::new()));
+        // DDPM schedules are written without the fields, so older configs keep their bytes.
+        assert!(!serde_json::to_string(&ddpm).unwrap().contains("eta"));
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["inference"][1]["eta"] = 0.7.into();
+        v["inference"][1]["eta_levels"] = 16.into();
+        let c: Config = serde_json::from_value(v.clone()).unwrap();
+        c.validate().unwrap();
+        let s = c.inference[1];
+        assert_eq!((s.eta_at(1), s.eta_at(16), s.eta_at(17)), (0.7, 0.7, 1.0));
+        assert_eq!(s.eta_label(), " eta 0.7 at levels 1-16");
+        assert!(s.same_layout(&InferenceSchedule::new(8, 56, 1)) && s != InferenceSchedule::new(8, 56, 1));
+        for (eta, levels) in [(1.5, 16), (-0.1, 16), (0.5, 65)] {
+            v["inference"][1]["eta"] = eta.into();
+            v["inference"][1]["eta_levels"] = levels.into();
+            let err = serde_json::from_value::<Config>(v.clone()).unwrap().validate().unwrap_err().to_string();
+            assert!(err.contains("eta"), "{err}");
+        }
     }
 }

@@ -48,6 +48,39 @@ impl Schedule {
         let var = if s == 0 { 0.0 } else { beta_ts * (1.0 - as_) / (1.0 - at) };
         (c0, ct, var.sqrt())
     }
+
+    /// [`Schedule::posterior`] with DDIM's eta (Song et al. 2021, eq. 12): the noise is
+    /// `eta` times the DDPM posterior's and the mean leans on `x_t` by as much as keeps the
+    /// marginal of level s, `sqrt(ab_s) x0 + sqrt(1 - ab_s) e`: `sigma = eta * sigma_ddpm`,
+    /// `ct = sqrt(1 - ab_s - sigma^2) / sqrt(1 - ab_t)`, `c0 = sqrt(ab_s) - ct sqrt(ab_t)`.
+    /// Eta 1 returns the DDPM coefficients themselves (bit for bit).
+    pub fn posterior_eta(&self, t: usize, s: usize, eta: f64) -> (f64, f64, f64) {
+        let ddpm = self.posterior(t, s);
+        if eta == 1.0 {
+            return ddpm;
+        }
+        let (at, as_) = (self.alpha_bar[t], self.alpha_bar[s]);
+        let sigma = eta * ddpm.2;
+        let ct = (1.0 - as_ - sigma * sigma).max(0.0).sqrt() / (1.0 - at).sqrt();
+        (as_.sqrt() - ct * at.sqrt(), ct, sigma)
+    }
+
+    /// Posterior coefficients `(c0, ct, sigma)` of every buffer position of `layout` (zeros
+    /// for the history, which is not stepped): the noisy block at level l_j moves to l_{j-1},
+    /// the front block to 0, each with the schedule's eta at its level.
+    pub fn buffer_posteriors(&self, layout: &InferenceSchedule) -> Vec<(f64, f64, f64)> {
+        let level = layout.levels(self.alpha_bar.len() - 1);
+        let (h, b) = (layout.history, layout.block);
+        (0..level.len())
+            .map(|p| {
+                if p < h {
+                    return (0.0, 0.0, 0.0);
+                }
+                let prev = if p < h + b { 0 } else { level[p - b] };
+                self.posterior_eta(level[p], prev, layout.eta_at(level[p]))
+            })
+            .collect()
+    }
 }
 
 /// The level vector of one training window: i.i.d. uniform levels in 0..=T with probability
@@ -63,8 +96,15 @@ pub fn training_levels<R: Rng>(config: &Config, rng: &mut R) -> Vec<usize> {
     if rng.random::<f64>() < config.diffusion.p_random {
         (0..k).map(|_| rng.random_range(0..=t)).collect()
     } else {
-        let s: &InferenceSchedule = &config.inference[rng.random_range(0..config.inference.len())];
-        s.levels(t)
+        // Schedules that differ only in their sampler's eta have one ramp: count it once, so
+        // adding such a schedule to a config does not change what training draws.
+        let mut ramps: Vec<&InferenceSchedule> = Vec::new();
+        for s in &config.inference {
+            if !ramps.iter().any(|r| r.same_layout(s)) {
+                ramps.push(s);
+            }
+        }
+        ramps[rng.random_range(0..ramps.len())].levels(t)
     }
 }
 
@@ -106,6 +146,63 @@ mod tests {
             assert!((c0 * x0 + ct * xt - s.alpha_bar[u].sqrt() * x0).abs() < 1e-12);
         }
         assert_eq!(s.posterior(5, 0).2, 0.0);
+    }
+
+    #[test]
+    fn ddim_eta_keeps_each_levels_marginal_and_scales_the_noise() {
+        let s = Schedule::cosine(64, 0.008);
+        for (t, u) in [(2, 1), (16, 15), (40, 38), (64, 62)] {
+            let ddpm = s.posterior(t, u);
+            assert_eq!(s.posterior_eta(t, u, 1.0), ddpm);
+            for eta in [0.0, 0.3, 0.7] {
+                let (c0, ct, sigma) = s.posterior_eta(t, u, eta);
+                assert!((sigma - eta * ddpm.2).abs() < 1e-15);
+                // x_t = sqrt(ab_t) x0 + sqrt(1 - ab_t) e gives x_s = (c0 + ct sqrt(ab_t)) x0 +
+                // noise of variance ct^2 (1 - ab_t) + sigma^2: level s's marginal for every eta.
+                let (at, as_) = (s.alpha_bar[t], s.alpha_bar[u]);
+                assert!((c0 + ct * at.sqrt() - as_.sqrt()).abs() < 1e-12, "t {t} eta {eta}");
+                assert!((ct * ct * (1.0 - at) + sigma * sigma - (1.0 - as_)).abs() < 1e-12, "t {t} eta {eta}");
+                // Less fresh noise means more weight on the frame's own noisy value.
+                assert!(ct > ddpm.1 || eta == 1.0);
+            }
+        }
+        // The step to the clean level has no noise and is x0 whatever eta.
+        assert_eq!(s.posterior_eta(1, 0, 0.3), (1.0, 0.0, 0.0));
+    }
+
+    #[test]
+    fn buffer_posteriors_apply_eta_only_up_to_eta_levels() {
+        let s = Schedule::cosine(64, 0.008);
+        let ddpm = InferenceSchedule::new(8, 56, 1);
+        let low = InferenceSchedule { eta: 0.5, eta_levels: 16, ..ddpm };
+        let every = InferenceSchedule { eta: 0.5, eta_levels: 0, ..ddpm };
+        let level = ddpm.levels(64);
+        let (a, b, c) = (s.buffer_posteriors(&ddpm), s.buffer_posteriors(&low), s.buffer_posteriors(&every));
+        assert_eq!(a.len(), 64);
+        for p in 0..64 {
+            if p < 8 {
+                assert_eq!((a[p], b[p], c[p]), ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)));
+                continue;
+            }
+            let prev = if p == 8 { 0 } else { level[p - 1] };
+            assert_eq!(a[p], s.posterior(level[p], prev));
+            assert_eq!(c[p], s.posterior_eta(level[p], prev, 0.5));
+            let want = if level[p] <= 16 { c[p] } else { a[p] };
+            assert_eq!(b[p], want, "position {p} at level {}", level[p]);
+        }
+        assert!((8..64).any(|p| level[p] > 1 && level[p] <= 16 && b[p] != a[p]));
+    }
+
+    #[test]
+    fn a_schedule_that_differs_only_in_eta_does_not_change_training_levels() {
+        use rand::SeedableRng;
+        let config: Config = serde_json::from_str(include_str!("../../models/default/config.json")).expect("config");
+        let mut with_eta = config.clone();
+        with_eta.inference.push(InferenceSchedule { eta: 0.5, eta_levels: 16, ..config.inference[1] });
+        let (mut r1, mut r2) = (rand::rngs::StdRng::seed_from_u64(7), rand::rngs::StdRng::seed_from_u64(7));
+        for _ in 0..500 {
+            assert_eq!(training_levels(&config, &mut r1), training_levels(&with_eta, &mut r2));
+        }
     }
 
     #[test]

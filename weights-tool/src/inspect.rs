@@ -97,10 +97,11 @@ pub fn count(model: &Tedi, config: &Config, channels: usize) -> String {
     for sch in &config.inference {
         let _ = writeln!(
             s,
-            "schedule      history {:2}, {:2} slots x {} frames: {:.2} M conv MACs per emitted frame",
+            "schedule      history {:2}, {:2} slots x {} frames{}: {:.2} M conv MACs per emitted frame",
             sch.history,
             sch.slots,
             sch.block,
+            sch.eta_label(),
             m.conv as f64 / sch.block as f64 / 1e6
         );
     }

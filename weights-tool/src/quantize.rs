@@ -515,6 +515,23 @@ fn requant(r: f64) -> Result<Requant> {
     Requant::from_real(r).with_context(|| format!("scale {r} has no fixed-point representation"))
 }
 
+/// A schedule coefficient in Q30, as the blob stores it.
+pub fn q30(v: f64) -> i32 {
+    (v * 2f64.powi(30)).round() as i32
+}
+
+/// Whether a blob schedule holds the posterior of `layout` (same layout and `ct` at every
+/// noisy position, so the same eta): schedules that differ only in eta share a layout.
+pub fn blob_schedule_is(view: &tedi_core::blob::ScheduleView<'_>, layout: &InferenceSchedule, sch: &Schedule) -> bool {
+    let same = view.history == layout.history && view.slots == layout.slots && view.block == layout.block;
+    same && sch
+        .buffer_posteriors(layout)
+        .iter()
+        .enumerate()
+        .skip(layout.history)
+        .all(|(p, &(_, ct, _))| p < view.post_ct.len() && view.post_ct.get(p) == q30(ct))
+}
+
 pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
     if !(opts.margin.is_finite() && opts.margin >= 1.0) {
         bail!("calibration margin {} must be a finite number of at least 1", opts.margin);
@@ -639,7 +656,6 @@ pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
     // Schedules.
     let sch = Schedule::cosine(t, b.config.diffusion.cosine_s);
     let noise_fold = 2f64.powi(frac as i32 - tedi_core::noise::NOISE_FRAC_BITS as i32);
-    let q30 = |v: f64| (v * 2f64.powi(30)).round() as i32;
     for (si, s) in schedules.iter().enumerate() {
         let level = s.levels(t);
         w.u16(s.history as u16);
@@ -652,13 +668,13 @@ pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
         w.pad4();
         let k = level.len();
         let (mut c0, mut ct, mut sg, mut na, mut ns) = (vec![0; k], vec![0; k], vec![0; k], vec![0; k], vec![0; k]);
+        let posteriors = sch.buffer_posteriors(s);
         for p in 0..k {
             let ab = sch.alpha_bar[level[p]];
             na[p] = q30(ab.sqrt());
             ns[p] = q30((1.0 - ab).sqrt() * noise_fold);
             if p >= s.history {
-                let prev = if p < s.history + s.block { 0 } else { level[p - s.block] };
-                let (a, c, sigma) = sch.posterior(level[p], prev);
+                let (a, c, sigma) = posteriors[p];
                 c0[p] = q30(a);
                 ct[p] = q30(c);
                 // A positive sigma must stay positive: it decides whether noise is drawn.
@@ -988,8 +1004,8 @@ pub fn accuracy_report(b: &Bundle, q: &Quantized) -> Result<String> {
     for (s, e) in q.schedules.iter().zip(&errs) {
         writeln!(
             o,
-            "schedule H={} {}x{}: integer vs float x0 on 4 streaming buffers: relative RMS {:.4}, gain {:.4}, max |err| {:.4}, {} saturations; f64 graph vs burn max |diff| {:.1e}",
-            s.history, s.slots, s.block, e.relative_rms, e.gain, e.max_abs, e.saturations, e.graph_max_abs
+            "schedule H={} {}x{}{}: integer vs float x0 on 4 streaming buffers: relative RMS {:.4}, gain {:.4}, max |err| {:.4}, {} saturations; f64 graph vs burn max |diff| {:.1e}",
+            s.history, s.slots, s.block, s.eta_label(), e.relative_rms, e.gain, e.max_abs, e.saturations, e.graph_max_abs
         )?;
     }
     Ok(o)

@@ -497,10 +497,11 @@ pub fn eval(
         let (s, r_sched, r) = (&r.score.stats, r.schedule, &r.score);
         let _ = writeln!(
             md,
-            "| H={}, {}x{} | {:.2} | {:.2} | {:.3} ({:.2}x) | {:.3} ({:.2}x) | {:.2} | {:.3} ({:.2}x) | {:.2} ({:.2}%) | {:.1} / {:.0} | {:.0} / {:.0} | {:.3} | {:.2} | {:.0} |",
+            "| H={}, {}x{}{} | {:.2} | {:.2} | {:.3} ({:.2}x) | {:.3} ({:.2}x) | {:.2} | {:.3} ({:.2}x) | {:.2} ({:.2}%) | {:.1} / {:.0} | {:.0} / {:.0} | {:.3} | {:.2} | {:.0} |",
             r_sched.history,
             r_sched.slots,
             r_sched.block,
+            r_sched.eta_label(),
             r.min_500_block_ratio_to_data,
             r.min_ratio_to_data,
             s.skating_mps,
@@ -537,10 +538,11 @@ pub fn eval(
             let (sc, v) = (r.schedule, &r.seeds);
             let _ = writeln!(
                 md,
-                "| H={}, {}x{} | {} | {} | {} | {} | {} ({}) | {} | {} |",
+                "| H={}, {}x{}{} | {} | {} | {} | {} | {} ({}) | {} | {} |",
                 sc.history,
                 sc.slots,
                 sc.block,
+                sc.eta_label(),
                 spread(v, |s| s.min_500_block_ratio_to_data, 2),
                 spread(v, |s| s.skating_ratio_to_data, 2),
                 spread(v, |s| s.slide_mps, 3),

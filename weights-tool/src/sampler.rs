@@ -82,6 +82,8 @@ pub struct Sampler<'a> {
     pub layout: InferenceSchedule,
     pub channels: usize,
     level_of: Vec<usize>,
+    /// Posterior `(c0, ct, sigma)` per buffer position (`Schedule::buffer_posteriors`).
+    posteriors: Vec<(f64, f64, f64)>,
     level_feats: Tensor<3>,
     device: Device,
     /// [K * C], frame-major, normalised.
@@ -127,8 +129,11 @@ impl<'a> Sampler<'a> {
         if k != config.model.window {
             bail!("schedule {layout:?} has {k} frames, the model's window is {}", config.model.window);
         }
-        if !config.inference.contains(&layout) {
+        if !config.inference.iter().any(|s| s.same_layout(&layout)) {
             bail!("schedule {layout:?} is not one the model was trained for ({:?})", config.inference);
+        }
+        if !(0.0..=1.0).contains(&layout.eta) {
+            bail!("schedule {layout:?}: eta must be in [0, 1]");
         }
         if primer.len() != k * channels {
             bail!("primer has {} values, expected {k} frames x {channels} channels", primer.len());
@@ -148,12 +153,14 @@ impl<'a> Sampler<'a> {
                 *v = ab.sqrt() as f32 * *v + (1.0 - ab).sqrt() as f32 * e;
             }
         }
+        let posteriors = schedule.buffer_posteriors(&layout);
         Ok(Sampler {
             model,
             schedule,
             layout,
             channels,
             level_of,
+            posteriors,
             level_feats,
             device,
             buffer,
@@ -180,9 +187,7 @@ impl<'a> Sampler<'a> {
         self.last_x0 = x0.clone();
         let mut next = self.buffer.clone();
         for p in h..k {
-            let l = self.level_of[p];
-            let prev_level = if p < h + b { 0 } else { self.level_of[p - b] };
-            let (c0, ct, sigma) = self.schedule.posterior(l, prev_level);
+            let (c0, ct, sigma) = self.posteriors[p];
             for ch in 0..c {
                 let i = p * c + ch;
                 let e: f32 = if sigma > 0.0 { self.rng.sample() } else { 0.0 };

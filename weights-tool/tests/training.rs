@@ -38,10 +38,7 @@ fn tiny_config(steps: usize) -> Config {
             input_perturbation: 0.0,
             dream_power: None,
         },
-        inference: vec![
-            InferenceSchedule { history: 0, slots: 16, block: 1 },
-            InferenceSchedule { history: 4, slots: 6, block: 2 },
-        ],
+        inference: vec![InferenceSchedule::new(0, 16, 1), InferenceSchedule::new(4, 6, 2)],
         loss: LossConfig {
             diff: 1.0,
             pos: 1.0,
