@@ -161,9 +161,32 @@ pub struct PreparedClip {
     pub motion: Motion,
 }
 
+/// A clip played at another speed, added to the training split when the clip it comes from
+/// (`of`, a [`PreparedClip`] name) is a training clip.
+pub struct SpeedVariant {
+    pub of: String,
+    pub speed: f64,
+    pub skeleton: Skeleton,
+    pub motion: Motion,
+}
+
 /// Builds a dataset from prepared clips (all on one skeleton topology). Clips shorter than
 /// `min_frames` are skipped and listed in `header.skipped`.
 pub fn build(clips: Vec<PreparedClip>, val_fraction: f64, min_frames: usize) -> Result<Dataset, DatasetError> {
+    build_with_speeds(clips, Vec::new(), val_fraction, min_frames)
+}
+
+/// [`build`] with speed variants of the training clips (augmentation). The split is decided on
+/// the clips alone, so the validation clips are those [`build`] would choose; a variant of a
+/// validation clip is left out (listed in `header.skipped`), and variants count in the
+/// normalisation statistics like any training clip. Variant entries are named
+/// `NAME@SPEEDx` and share their clip's group.
+pub fn build_with_speeds(
+    clips: Vec<PreparedClip>,
+    variants: Vec<SpeedVariant>,
+    val_fraction: f64,
+    min_frames: usize,
+) -> Result<Dataset, DatasetError> {
     let mut skipped = Vec::new();
     let mut reference: Option<Skeleton> = None;
     let mut entries = Vec::new();
@@ -202,6 +225,35 @@ pub fn build(clips: Vec<PreparedClip>, val_fraction: f64, min_frames: usize) -> 
         return derr("no usable clips");
     };
     assign_splits(&mut entries, val_fraction);
+    let names = |s: &Skeleton| s.joints.iter().map(|j| (j.name.clone(), j.parent)).collect::<Vec<_>>();
+    for v in variants {
+        let name = format!("{}@{}x", v.of, v.speed);
+        let Some(of) = entries.iter().find(|e| e.name == v.of).map(|e| (e.split, e.group.clone())) else {
+            skipped.push((name, format!("its clip '{}' is not in the dataset (skipped or absent)", v.of)));
+            continue;
+        };
+        if of.0 != Split::Train {
+            skipped.push((name, "a variant of a validation clip".to_string()));
+            continue;
+        }
+        if v.motion.num_frames() < min_frames {
+            skipped.push((name, format!("{} frames at 30 fps, fewer than {min_frames}", v.motion.num_frames())));
+            continue;
+        }
+        if names(&skeleton) != names(&v.skeleton) {
+            return derr(format!("{name}: skeleton differs from the first clip's"));
+        }
+        let (f, start): (Vec<f32>, RootStart) = features::encode(&v.skeleton, &v.motion);
+        entries.push(ClipEntry {
+            name,
+            split: Split::Train,
+            group: of.1,
+            start: data.len() / features::layout(&skeleton).channels(),
+            frames: v.motion.num_frames(),
+            root_start: [start.heading, start.x, start.z],
+        });
+        data.extend(f);
+    }
     let layout = features::layout(&skeleton);
     let c = layout.channels();
     let train_rows = entries

@@ -52,10 +52,29 @@ pub fn load_clip(path: &Path) -> Result<Clip, LoadError> {
 
 /// As [`load_clip`] for text already in memory.
 pub fn clip_from_text(text: &str) -> Result<Clip, String> {
+    clip_from_text_at_speed(text, 1.0)
+}
+
+/// As [`load_clip`], with the motion played `speed` times as fast (resampled from the file's
+/// own rate, so no 30 fps frame is interpolated twice): 1.25 takes a quarter less time, 0.8 a
+/// quarter more. For training augmentation (`dataset --speeds`).
+pub fn load_clip_at_speed(path: &Path, speed: f64) -> Result<Clip, LoadError> {
+    let le = |m: String| LoadError { path: path.display().to_string(), message: m };
+    let text = std::fs::read_to_string(path).map_err(|e| le(format!("cannot read: {e}")))?;
+    clip_from_text_at_speed(&text, speed).map_err(le)
+}
+
+/// As [`load_clip_at_speed`] for text already in memory.
+pub fn clip_from_text_at_speed(text: &str, speed: f64) -> Result<Clip, String> {
+    if !(speed.is_finite() && speed > 0.0) {
+        return Err(format!("speed must be a positive number, got {speed}"));
+    }
     let bvh = Bvh::parse(text).map_err(|e| e.to_string())?;
     let profile = Profile::detect(&bvh).map_err(|e| e.to_string())?;
     let (skeleton, motion) = Skeleton::from_bvh(&bvh, profile).map_err(|e| e.to_string())?;
-    let motion = skeleton::resample(&motion, skeleton::MODEL_FPS);
+    // Sampling at MODEL_FPS / speed and calling the result MODEL_FPS plays it `speed` times as fast.
+    let mut motion = skeleton::resample(&motion, skeleton::MODEL_FPS / speed);
+    motion.fps = skeleton::MODEL_FPS;
     Ok(Clip { skeleton, motion, source: bvh })
 }
 

@@ -2,7 +2,7 @@
 //! rendering.
 
 use tedi_motion::bvh::Bvh;
-use tedi_motion::dataset::{self, Dataset, PreparedClip, Split};
+use tedi_motion::dataset::{self, Dataset, PreparedClip, SpeedVariant, Split};
 use tedi_motion::features::{self, FeatureMirror, Normalization};
 use tedi_motion::math::Vec3;
 use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
@@ -230,6 +230,62 @@ fn dataset_round_trips_through_bytes_and_is_deterministic() {
     assert_eq!(tc + vc, 3);
     assert!(vc >= 1 && tc >= 1);
     assert_eq!(tf + vf, ds.data.len() / ds.header.channels);
+}
+
+#[test]
+fn speed_variants_join_the_training_split_only_and_cover_the_same_path_faster() {
+    let files: Vec<_> =
+        dataset::find_bvh_files(&fixtures()).unwrap().into_iter().filter(|(n, _)| n.starts_with("cmu_")).collect();
+    let prepared = || -> Vec<PreparedClip> {
+        files
+            .iter()
+            .map(|(n, p)| {
+                let c = load_clip(p).unwrap();
+                PreparedClip { name: format!("hahne/{n}"), skeleton: c.skeleton, motion: c.motion }
+            })
+            .collect()
+    };
+    let speed = 1.25;
+    let variants: Vec<SpeedVariant> = files
+        .iter()
+        .map(|(n, p)| {
+            let c = tedi_motion::load_clip_at_speed(p, speed).unwrap();
+            SpeedVariant { of: format!("hahne/{n}"), speed, skeleton: c.skeleton, motion: c.motion }
+        })
+        .collect();
+    let plain = dataset::build(prepared(), 0.3, 30).unwrap();
+    let ds = dataset::build_with_speeds(prepared(), variants, 0.3, 30).unwrap();
+    // The split is the plain one: the same validation clips, frame for frame.
+    let val = |d: &Dataset| -> Vec<(String, Vec<f32>)> {
+        d.header
+            .clips
+            .iter()
+            .filter(|c| c.split == Split::Val)
+            .map(|c| (c.name.clone(), d.clip_features(c).to_vec()))
+            .collect()
+    };
+    assert!(!val(&plain).is_empty());
+    assert_eq!(val(&ds).iter().map(|v| &v.0).collect::<Vec<_>>(), val(&plain).iter().map(|v| &v.0).collect::<Vec<_>>());
+    let (train_plain, train_aug) = (plain.split_counts(Split::Train), ds.split_counts(Split::Train));
+    assert_eq!(train_aug.0, 2 * train_plain.0, "one variant per training clip");
+    for v in val(&plain) {
+        let name = format!("{}@1.25x", v.0);
+        assert!(ds.header.skipped.iter().any(|(n, why)| *n == name && why.contains("validation")), "{name}");
+    }
+    // Each variant has 1/1.25 of its clip's frames, and its root travels the same path.
+    let path_length = |d: &Dataset, c: &dataset::ClipEntry| {
+        let m = features::decode(&d.header.skeleton, d.clip_features(c), d.header.fps, Default::default());
+        m.root_pos.windows(2).map(|w| ((w[1].x - w[0].x).powi(2) + (w[1].z - w[0].z).powi(2)).sqrt()).sum::<f64>()
+    };
+    for c in ds.header.clips.iter().filter(|c| c.split == Split::Train && !c.name.contains('@')) {
+        let v = ds.header.clips.iter().find(|v| v.name == format!("{}@1.25x", c.name)).expect("variant");
+        assert_eq!(v.group, c.group);
+        let want = (c.frames - 1) as f64 / speed;
+        assert!(((v.frames - 1) as f64 - want).abs() <= 1.0, "{} frames against {want:.1}", v.frames);
+        let (a, b) = (path_length(&ds, c), path_length(&ds, v));
+        assert!(a > 0.05 && (b / a - 1.0).abs() < 0.1, "{}: path {a:.3} m, at 1.25x {b:.3} m", c.name);
+    }
+    assert!(tedi_motion::load_clip_at_speed(&files[0].1, 0.0).unwrap_err().to_string().contains("speed"));
 }
 
 #[test]

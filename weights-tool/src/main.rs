@@ -4,7 +4,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
-use tedi_motion::dataset::{self, Dataset, PreparedClip, Split};
+use tedi_motion::dataset::{self, Dataset, PreparedClip, SpeedVariant, Split};
 use tedi_motion::features;
 use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
 use tedi_motion::roundtrip;
@@ -35,6 +35,10 @@ enum Command {
         /// Keep leading rest-pose (T-pose) frames instead of dropping them.
         #[arg(long)]
         keep_rest_frames: bool,
+        /// Also add every training clip played at these speeds (augmentation), e.g. 0.9,1.1;
+        /// each in [0.5, 2] and not 1. Validation clips are never varied.
+        #[arg(long, value_delimiter = ',')]
+        speeds: Vec<f64>,
     },
     /// Print the summary of a dataset file.
     Summary { dataset: PathBuf },
@@ -247,16 +251,19 @@ fn progress(n: usize, what: &str) -> ProgressBar {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Dataset { input, output, val_fraction, min_frames, keep_rest_frames } => {
+        Command::Dataset { input, output, val_fraction, min_frames, keep_rest_frames, speeds } => {
             if !(0.0..1.0).contains(&val_fraction) {
                 bail!("--val-fraction must be in [0, 1), got {val_fraction}");
+            }
+            if let Some(bad) = speeds.iter().find(|&&v| !(0.5..=2.0).contains(&v) || v == 1.0) {
+                bail!("--speeds takes speeds in [0.5, 2] other than 1, got {bad}");
             }
             let files = dataset::find_bvh_files(&input)?;
             if files.is_empty() {
                 bail!("no .bvh files under {}", input.display());
             }
             let pb = progress(files.len(), "reading");
-            let mut clips = Vec::new();
+            let (mut clips, mut variants) = (Vec::new(), Vec::new());
             let mut dropped = 0;
             for (name, path) in &files {
                 pb.inc(1);
@@ -269,12 +276,21 @@ fn run(cli: Cli) -> Result<()> {
                     m
                 };
                 clips.push(PreparedClip { name: name.clone(), skeleton: c.skeleton, motion });
+                for &speed in &speeds {
+                    let v = tedi_motion::load_clip_at_speed(path, speed)?;
+                    let motion = if keep_rest_frames {
+                        v.motion
+                    } else {
+                        tedi_motion::skeleton::drop_leading_rest_frames(&v.motion).0
+                    };
+                    variants.push(SpeedVariant { of: name.clone(), speed, skeleton: v.skeleton, motion });
+                }
             }
             if dropped > 0 {
                 println!("dropped {dropped} leading rest-pose frames (--keep-rest-frames keeps them)");
             }
             pb.finish_and_clear();
-            let ds = dataset::build(clips, val_fraction, min_frames)?;
+            let ds = dataset::build_with_speeds(clips, variants, val_fraction, min_frames)?;
             if let Some(parent) = output.parent().filter(|p| !p.as_os_str().is_empty()) {
                 std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
             }
