@@ -241,19 +241,22 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
         }
     }
     if let Some(m) = &blob {
+        let sch = crate::diffusion::Schedule::cosine(base.config.diffusion.levels, base.config.diffusion.cosine_s);
         for i in 0..m.dims.schedules {
             let s = m.schedule(i).map_err(|e| anyhow!("{e}"))?;
-            let sch = crate::diffusion::Schedule::cosine(base.config.diffusion.levels, base.config.diffusion.cosine_s);
-            if let Some(fi) = base.config.inference.iter().position(|l| crate::quantize::blob_schedule_is(s, l, &sch)) {
+            let fi = base.config.inference.iter().position(|l| crate::quantize::blob_schedule_is(s, l, &sch));
+            // The config's eta label tells a blob schedule from its DDPM twin of the same layout.
+            let eta = fi.map(|fi| base.config.inference[fi].eta_label()).unwrap_or_default();
+            if let Some(fi) = fi {
                 variants.push(Variant {
-                    name: format!("float network, core noise, H={} {}x{}", s.history, s.slots, s.block),
+                    name: format!("float network, core noise, H={} {}x{}{eta}", s.history, s.slots, s.block),
                     source: Source::Float { bundle: &base, schedule: fi, core_noise: true },
                     passes_per_frame: 1.0 / s.block as f64,
                     conv_macs_per_pass: pass,
                 });
             }
             variants.push(Variant {
-                name: format!("quantised core, H={} {}x{}", s.history, s.slots, s.block),
+                name: format!("quantised core, H={} {}x{}{eta}", s.history, s.slots, s.block),
                 source: Source::Fixed { model: m, schedule: i },
                 passes_per_frame: 1.0 / s.block as f64,
                 conv_macs_per_pass: pass,

@@ -452,6 +452,7 @@ mod tests {
         let err = serde_json::from_value::<Config>(v).unwrap().validate().unwrap_err().to_string();
         assert!(err.contains("min_snr"), "{err}");
     }
+
     #[test]
     fn schedule_eta_defaults_to_ddpm_and_must_be_in_range() {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/config.json");

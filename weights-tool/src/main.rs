@@ -258,6 +258,9 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(bad) = speeds.iter().find(|&&v| !(0.5..=2.0).contains(&v) || v == 1.0) {
                 bail!("--speeds takes speeds in [0.5, 2] other than 1, got {bad}");
             }
+            if let Some((i, v)) = speeds.iter().enumerate().find(|(i, v)| speeds[..*i].contains(v)) {
+                bail!("--speeds lists {v} twice (position {})", i + 1);
+            }
             let files = dataset::find_bvh_files(&input)?;
             if files.is_empty() {
                 bail!("no .bvh files under {}", input.display());
