@@ -191,6 +191,8 @@ pub fn build_with_speeds(
     let mut reference: Option<Skeleton> = None;
     let mut entries = Vec::new();
     let mut data = Vec::new();
+    // Clips and variants must share one topology: joint names and parents.
+    let names = |s: &Skeleton| s.joints.iter().map(|j| (j.name.clone(), j.parent)).collect::<Vec<_>>();
     for c in clips {
         if c.motion.num_frames() < min_frames {
             skipped
@@ -200,7 +202,6 @@ pub fn build_with_speeds(
         match &reference {
             None => reference = Some(c.skeleton.clone()),
             Some(r) => {
-                let names = |s: &Skeleton| s.joints.iter().map(|j| (j.name.clone(), j.parent)).collect::<Vec<_>>();
                 if names(r) != names(&c.skeleton) {
                     return derr(format!(
                         "{}: skeleton differs from the first clip's ({} vs {})",
@@ -225,7 +226,6 @@ pub fn build_with_speeds(
         return derr("no usable clips");
     };
     assign_splits(&mut entries, val_fraction);
-    let names = |s: &Skeleton| s.joints.iter().map(|j| (j.name.clone(), j.parent)).collect::<Vec<_>>();
     for v in variants {
         let name = format!("{}@{}x", v.of, v.speed);
         let Some(of) = entries.iter().find(|e| e.name == v.of).map(|e| (e.split, e.group.clone())) else {
