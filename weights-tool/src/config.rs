@@ -254,6 +254,14 @@ impl InferenceSchedule {
         }
     }
 
+    /// The sampler fields in range: eta in [0, 1], `eta_levels` in `0..=levels`.
+    pub fn check_eta(&self, levels: usize) -> Result<()> {
+        if !(0.0..=1.0).contains(&self.eta) || self.eta_levels > levels {
+            bail!("inference schedule {self:?}: eta must be in [0, 1] and eta_levels in 0..={levels} (0: every level)");
+        }
+        Ok(())
+    }
+
     /// Same buffer layout (and so the same levels), whatever the sampler's eta.
     pub fn same_layout(&self, other: &InferenceSchedule) -> bool {
         (self.history, self.slots, self.block) == (other.history, other.slots, other.block)
@@ -345,12 +353,7 @@ impl Config {
                     self.diffusion.levels
                 );
             }
-            if !(0.0..=1.0).contains(&s.eta) || s.eta_levels > self.diffusion.levels {
-                bail!(
-                    "inference schedule {s:?}: eta must be in [0, 1] and eta_levels in 0..={} (0: every level)",
-                    self.diffusion.levels
-                );
-            }
+            s.check_eta(self.diffusion.levels)?;
         }
         if !(0.0..=4.0).contains(&self.train.motion_power) {
             bail!("train.motion_power must be in [0, 4], got {}", self.train.motion_power);

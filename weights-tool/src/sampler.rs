@@ -132,9 +132,7 @@ impl<'a> Sampler<'a> {
         if !config.inference.iter().any(|s| s.same_layout(&layout)) {
             bail!("schedule {layout:?} is not one the model was trained for ({:?})", config.inference);
         }
-        if !(0.0..=1.0).contains(&layout.eta) {
-            bail!("schedule {layout:?}: eta must be in [0, 1]");
-        }
+        layout.check_eta(config.diffusion.levels)?;
         if primer.len() != k * channels {
             bail!("primer has {} values, expected {k} frames x {channels} channels", primer.len());
         }
