@@ -267,25 +267,25 @@ fn run(cli: Cli) -> Result<()> {
             }
             let pb = progress(files.len(), "reading");
             let (mut clips, mut variants) = (Vec::new(), Vec::new());
+            // The clip and its speed variants lose the same leading rest pose; only the clip's
+            // frames are counted, so the message reports frames of the source files.
+            let trim = |motion| {
+                if keep_rest_frames {
+                    (motion, 0)
+                } else {
+                    tedi_motion::skeleton::drop_leading_rest_frames(&motion)
+                }
+            };
             let mut dropped = 0;
             for (name, path) in &files {
                 pb.inc(1);
                 let c = tedi_motion::load_clip(path)?;
-                let motion = if keep_rest_frames {
-                    c.motion
-                } else {
-                    let (m, n) = tedi_motion::skeleton::drop_leading_rest_frames(&c.motion);
-                    dropped += n;
-                    m
-                };
+                let (motion, n) = trim(c.motion);
+                dropped += n;
                 clips.push(PreparedClip { name: name.clone(), skeleton: c.skeleton, motion });
                 for &speed in &speeds {
                     let v = tedi_motion::load_clip_at_speed(path, speed)?;
-                    let motion = if keep_rest_frames {
-                        v.motion
-                    } else {
-                        tedi_motion::skeleton::drop_leading_rest_frames(&v.motion).0
-                    };
+                    let motion = trim(v.motion).0;
                     variants.push(SpeedVariant { of: name.clone(), speed, skeleton: v.skeleton, motion });
                 }
             }
