@@ -101,7 +101,7 @@ pub fn run(model_dir: &std::path::Path, blob_path: &std::path::Path, passes: usi
     writeln!(o, "|---|---|")?;
     for l in &b.config.inference {
         let macs = pass as f64 / l.block as f64 / 1e6;
-        writeln!(o, "| TEDi H={} {}x{}{} | {macs:.2} M |", l.history, l.slots, l.block, l.eta_label())?;
+        writeln!(o, "| TEDi {} | {macs:.2} M |", l.label())?;
     }
     // Outpainting baseline (the same network as a fixed-window model): each window of K
     // frames in-paints its first K/2 from the previous window and runs all T levels to emit

@@ -217,10 +217,7 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
     let levels = base.config.diffusion.levels;
 
     let mut variants = Vec::new();
-    let schedule_name = |b: &Bundle, i: usize| {
-        let s = b.config.inference[i];
-        format!("H={} {}x{}{}", s.history, s.slots, s.block, s.eta_label())
-    };
+    let schedule_name = |b: &Bundle, i: usize| b.config.inference[i].label();
     for (i, s) in base.config.inference.iter().enumerate() {
         let tag = if i == base.meta.default_schedule { " (default)" } else { "" };
         variants.push(Variant {

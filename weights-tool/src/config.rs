@@ -244,6 +244,11 @@ impl InferenceSchedule {
         }
     }
 
+    /// The schedule in reports and tables, e.g. "H=8 56x1" or "H=8 56x1 eta 0.7 at levels 1-16".
+    pub fn label(&self) -> String {
+        format!("H={} {}x{}{}", self.history, self.slots, self.block, self.eta_label())
+    }
+
     /// How the schedule's sampler differs from DDPM, for labels: empty for DDPM, else e.g.
     /// " eta 0.7 at levels 1-16".
     pub fn eta_label(&self) -> String {

@@ -205,8 +205,11 @@ pub fn sample(model: &Path, req: &SampleRequest, out: &Path, png: Option<&Path>)
 /// that memorised its training clips reconstructs even nearly clean unseen frames badly.
 #[derive(serde::Serialize)]
 pub struct DenoisingGap {
+    /// The schedule whose ramp noised the windows (the model's first).
+    pub schedule: String,
     pub windows: usize,
-    /// Slots nearest emission (the lowest noise levels) counted as "nearly clean".
+    /// Noisy slots nearest emission (the lowest noise levels, after any clean history) counted
+    /// as "nearly clean".
     pub clean_slots: usize,
     /// Mean squared x0 error in normalised units: [train, validation].
     pub nearly_clean_mse: [f64; 2],
@@ -242,20 +245,25 @@ fn kind_group(kind: ChannelKind) -> usize {
 }
 
 /// [`DenoisingGap`] with the model's first schedule, `windows` windows per split (un-mirrored,
-/// normalised with the model's statistics).
+/// normalised with the model's statistics). The history slots of a schedule with H > 0 hold
+/// clean frames the network's output there is not used for, so the nearly clean slots are the
+/// first noisy ones after them.
 pub fn denoising_gap(b: &Bundle, ds: &Dataset, windows: usize, seed: u64) -> Result<DenoisingGap> {
     use rand::SeedableRng;
     let cfg = &b.config;
     let layout =
         cfg.inference.first().copied().ok_or_else(|| anyhow::anyhow!("the model has no inference schedule"))?;
     let (k, c) = (cfg.model.window, b.meta.channels);
-    let clean_slots = 8.min(k);
+    let first_noisy = layout.history.min(k);
+    let clean_slots = 8.min(k - first_noisy);
+    let nearly_clean = first_noisy..first_noisy + clean_slots;
     let fl = features::layout(&b.meta.skeleton);
     if fl.channels() != c {
         bail!("the model has {c} channels, its skeleton's features {}", fl.channels());
     }
     let group_of: Vec<usize> = (0..c).map(|ch| fl.kind(ch).map_or(0, kind_group)).collect();
     let mut out = DenoisingGap {
+        schedule: layout.label(),
         windows,
         clean_slots,
         nearly_clean_mse: [0.0; 2],
@@ -291,7 +299,7 @@ pub fn denoising_gap(b: &Bundle, ds: &Dataset, windows: usize, seed: u64) -> Res
                 for ch in 0..c {
                     let err = sq(&x0, ch);
                     all += err;
-                    if t < clean_slots {
+                    if nearly_clean.contains(&t) {
                         let g = &mut near_kind[group_of[ch]];
                         g[0] += err;
                         g[1] += sq(&s.buffer, ch);
@@ -556,8 +564,9 @@ pub fn eval(
     }
     let _ = writeln!(
         md,
-        "\nDenoising error (mean squared x0 error, normalised units, {} ramp-noised windows per split, schedule H=0): train {:.3} / validation {:.3} over the {} nearly clean slots (the noisy input itself: {:.3} / {:.3}); train {:.3} / validation {:.3} over all slots. The gap between training and validation shows how much the network relies on having seen a clip (memorisation); errors above the noisy input's mean nearly clean frames come back with less detail than they went in.",
+        "\nDenoising error (mean squared x0 error, normalised units, {} ramp-noised windows per split, schedule {}): train {:.3} / validation {:.3} over the {} nearly clean slots (the noisy input itself: {:.3} / {:.3}); train {:.3} / validation {:.3} over all slots. The gap between training and validation shows how much the network relies on having seen a clip (memorisation); errors above the noisy input's mean nearly clean frames come back with less detail than they went in.",
         gap.windows,
+        gap.schedule,
         gap.nearly_clean_mse[0],
         gap.nearly_clean_mse[1],
         gap.clean_slots,

@@ -250,6 +250,17 @@ fn default_model_denoises_unseen_clips() {
             g.kind, g.channels, g.nearly_clean_mse, g.input_mse_nearly_clean
         );
     }
+    assert_eq!(gap.schedule, "H=0 64x1");
+    // With clean history first, the nearly clean slots are the first noisy ones after it: their
+    // input carries the lowest levels' noise (about 0.02, as at H = 0), not the history's none.
+    let mut bundle = bundle;
+    let h8 = bundle.config.inference[1];
+    assert!(h8.history > 0, "the default's second schedule has history: {}", h8.label());
+    bundle.config.inference = vec![h8];
+    let gap = tedi_weights::report::denoising_gap(&bundle, &ds, 8, 4).unwrap();
+    assert_eq!(gap.schedule, h8.label());
+    let input = gap.input_mse_nearly_clean[0];
+    assert!((0.005..0.1).contains(&input), "H={} nearly clean input error {input}", h8.history);
 }
 
 #[test]
