@@ -242,18 +242,22 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
         for i in 0..m.dims.schedules {
             let s = m.schedule(i).map_err(|e| anyhow!("{e}"))?;
             let fi = base.config.inference.iter().position(|l| crate::quantize::blob_schedule_is(s, l, &sch));
-            // The config's eta label tells a blob schedule from its DDPM twin of the same layout.
-            let eta = fi.map(|fi| base.config.inference[fi].eta_label()).unwrap_or_default();
+            // The config schedule's label (with its eta) tells a blob schedule from its DDPM twin
+            // of the same layout; a blob schedule no config schedule matches is named by layout.
+            let label = fi.map_or_else(
+                || format!("H={} {}x{}", s.history, s.slots, s.block),
+                |fi| base.config.inference[fi].label(),
+            );
             if let Some(fi) = fi {
                 variants.push(Variant {
-                    name: format!("float network, core noise, H={} {}x{}{eta}", s.history, s.slots, s.block),
+                    name: format!("float network, core noise, {label}"),
                     source: Source::Float { bundle: &base, schedule: fi, core_noise: true },
                     passes_per_frame: 1.0 / s.block as f64,
                     conv_macs_per_pass: pass,
                 });
             }
             variants.push(Variant {
-                name: format!("quantised core, H={} {}x{}{eta}", s.history, s.slots, s.block),
+                name: format!("quantised core, {label}"),
                 source: Source::Fixed { model: m, schedule: i },
                 passes_per_frame: 1.0 / s.block as f64,
                 conv_macs_per_pass: pass,
