@@ -366,6 +366,9 @@ impl Config {
         if self.train.batch == 0 || self.train.steps == 0 {
             bail!("train.batch and train.steps must be positive");
         }
+        if self.train.checkpoint_every == 0 || self.train.log_every == 0 {
+            bail!("train.checkpoint_every and train.log_every must be positive (steps between writes)");
+        }
         Ok(())
     }
 }
@@ -373,6 +376,19 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn zero_steps_between_checkpoints_or_log_lines_is_refused() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/config.json");
+        let c: Config = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        c.validate().unwrap();
+        for (checkpoint_every, log_every) in [(0, 25), (250, 0)] {
+            let mut bad = c.clone();
+            (bad.train.checkpoint_every, bad.train.log_every) = (checkpoint_every, log_every);
+            let e = bad.validate().unwrap_err().to_string();
+            assert!(e.contains("checkpoint_every and train.log_every"), "{e}");
+        }
+    }
 
     #[test]
     fn schedule_levels() {

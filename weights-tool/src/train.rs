@@ -474,7 +474,14 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
             .try_to_vec::<f32>()
             .unwrap_or_default();
         if vals.iter().any(|v| !v.is_finite()) {
-            bail!("non-finite loss at step {step}: {vals:?}");
+            // Checkpoints are written every `checkpoint_every` steps and at the step resumed from.
+            let last = (step - step % config.train.checkpoint_every).max(start);
+            let resume = if last > 0 {
+                format!("the last checkpoint (step {last}) is in {}; `train --resume` continues from it", ck.display())
+            } else {
+                "no checkpoint was written yet".to_string()
+            };
+            bail!("non-finite loss at step {step} (total, diff, pos, contact, vel, slide: {vals:?}); {resume}");
         }
         for (a, v) in acc.iter_mut().zip(&vals) {
             *a += *v as f64;

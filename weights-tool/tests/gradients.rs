@@ -409,3 +409,28 @@ fn level_weights_scale_each_frames_terms_and_keep_exact_gradients() {
     });
     assert!(g.iter().any(|v| v.abs() > 1e-6));
 }
+
+/// In f32, as training runs, a predicted contact label far below 0 puts `exp(-12 (x - 0.5))`
+/// past f32's range. The weight `1 / (1 + exp(..))` is still 0, but its gradient was
+/// `-inf / inf = NaN`, and one such frame would make every weight NaN after the update.
+#[test]
+fn contact_loss_gradient_stays_finite_for_extreme_predicted_labels() {
+    let dev = device();
+    let ctx = context();
+    let (b, c, k) = (1, ctx.layout.channels(), 4);
+    let mut v: Vec<f32> = pseudo_random(b * c * k, 10).into_iter().map(|x| x as f32).collect();
+    let labels = ctx.layout.contact_labels();
+    for ch in labels..labels + ctx.contacts.len() {
+        // Normalised -20 and +20: denormalised far past both ends of [0, 1].
+        v[ch * k + 1] = -20.0;
+        v[ch * k + 2] = 20.0;
+    }
+    let pred = Tensor::<3>::from_data(TensorData::new(v, [b, c, k]), (&dev, DType::F32)).require_grad();
+    let target = pred.clone().detach();
+    let loss = losses(&ctx, &pred, &target).contact;
+    let value = loss.clone().into_data().try_to_vec::<f32>().unwrap()[0];
+    assert!(value.is_finite(), "contact loss {value}");
+    let g = pred.grad(&loss.backward()).expect("gradient").into_data().try_to_vec::<f32>().unwrap();
+    let bad: Vec<usize> = (0..g.len()).filter(|&i| !g[i].is_finite()).collect();
+    assert!(bad.is_empty(), "non-finite gradient at {} of {} entries, first {:?}", bad.len(), g.len(), bad.first());
+}
