@@ -328,8 +328,9 @@ pub fn contact_loss(
     let gx = (c.clone() * dx.clone() + s.clone() * dz.clone()).cumsum(1);
     let gz = (c.clone() * dz - s.clone() * dx).cumsum(1);
     let label = channels(ctx, labels, l.contact_labels(), nc); // [B, K, C]
-                                                               // Clamped so that exp stays inside f32's range: past |z| = 30 the weight is within 1e-13
-                                                               // of 0 or 1 either way, but exp(z) = inf made its gradient -inf / inf = NaN.
+
+    // Clamped so that exp stays inside f32's range: past |z| = 30 the weight is within 1e-13
+    // of 0 or 1 either way, but exp(z) = inf made its gradient -inf / inf = NaN.
     let z = label.sub_scalar(0.5).mul_scalar(-12.0).clamp(-30.0, 30.0);
     let weight = z.exp().add_scalar(1.0).recip();
     let pair_weight =
