@@ -380,8 +380,7 @@ mod tests {
     #[test]
     fn zero_steps_between_checkpoints_or_log_lines_is_refused() {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/config.json");
-        let c: Config = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-        c.validate().unwrap();
+        let c = Config::load(Path::new(path)).unwrap();
         for (checkpoint_every, log_every) in [(0, 25), (250, 0)] {
             let mut bad = c.clone();
             (bad.train.checkpoint_every, bad.train.log_every) = (checkpoint_every, log_every);
