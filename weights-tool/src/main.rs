@@ -371,7 +371,13 @@ fn run(cli: Cli) -> Result<()> {
             if !same {
                 std::fs::copy(&config, &dest).context("copying the config")?;
             }
-            let opts = tedi_weights::train::TrainOptions { out, resume, max_steps_this_run: max_steps, init };
+            let opts = tedi_weights::train::TrainOptions {
+                out,
+                resume,
+                max_steps_this_run: max_steps,
+                init,
+                ..Default::default()
+            };
             tedi_weights::train::train(&cfg, &ds, &opts)?;
             println!("training done");
         }

@@ -274,6 +274,31 @@ pub fn learning_rate(config: &Config, step: usize) -> f64 {
     t.lr * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * p.min(1.0)).cos()))
 }
 
+/// Sum of squares of every parameter's gradient: NaN or infinite when any entry is (or when
+/// the sum overflows f32, which gradient clipping could not have handled either).
+struct GradSquares<'a> {
+    grads: &'a GradientsParams,
+    sum: Option<Tensor<1>>,
+}
+impl ModuleVisitor for GradSquares<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.get::<D>(param.id) {
+            let s = g.clone().mul(g).sum();
+            self.sum = Some(match self.sum.take() {
+                Some(acc) => acc + s,
+                None => s,
+            });
+        }
+    }
+}
+
+/// Whether every gradient entry of `model`'s parameters in `grads` is finite.
+pub fn gradients_are_finite<M: Module>(model: &M, grads: &GradientsParams) -> bool {
+    let mut v = GradSquares { grads, sum: None };
+    model.visit(&mut v);
+    v.sum.is_none_or(|t| t.into_data().try_to_vec::<f32>().is_ok_and(|x| x.iter().all(|e| e.is_finite())))
+}
+
 /// Parameters by id, flattened (used for the EMA update).
 struct Collect(HashMap<ParamId, Tensor<1>>);
 impl ModuleVisitor for Collect {
@@ -333,6 +358,7 @@ struct TrainState {
     step: usize,
 }
 
+#[derive(Clone, Debug, Default)]
 pub struct TrainOptions {
     pub out: PathBuf,
     pub resume: bool,
@@ -342,7 +368,14 @@ pub struct TrainOptions {
     /// begin as them, the optimizer and the learning-rate schedule start fresh. Ignored when a
     /// checkpoint is resumed (the checkpoint already holds the fine-tuned state).
     pub init: Option<PathBuf>,
+    /// Fault injection for tests: at these steps the loss is scaled by NaN before the backward
+    /// pass, so its gradients are non-finite while the logged loss stays finite.
+    pub nan_gradients_at: Vec<usize>,
 }
+
+/// A step whose loss or gradients are not finite is skipped (no optimizer or EMA update), so
+/// one bad batch cannot turn every weight into NaN; this many skipped in a row stop the run.
+pub const MAX_CONSECUTIVE_SKIPS: usize = 10;
 
 const LOG_HEADER: &str = "step,lr,loss,diff,pos,contact,vel,slide,seconds";
 
@@ -435,6 +468,7 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
     let t0 = std::time::Instant::now();
     let mut acc = [0f64; 6];
     let mut acc_n = 0usize;
+    let (mut skipped, mut skipped_in_a_row) = (0usize, 0usize);
     for step in start..end {
         let mut rng = StdRng::seed_from_u64(config.train.seed.wrapping_mul(0x9E3779B97F4A7C15) ^ step as u64);
         let mut batch = make_batch(config, &sampler, &schedule, &mut rng);
@@ -473,27 +507,52 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
             .into_data()
             .try_to_vec::<f32>()
             .unwrap_or_default();
-        if vals.iter().any(|v| !v.is_finite()) {
-            // Checkpoints are written every `checkpoint_every` steps and at the step resumed from.
-            let last = (step - step % config.train.checkpoint_every).max(start);
-            let resume = if last > 0 {
-                format!("the last checkpoint (step {last}) is in {}; `train --resume` continues from it", ck.display())
-            } else {
-                "no checkpoint was written yet".to_string()
-            };
-            bail!("non-finite loss at step {step} (total, diff, pos, contact, vel, slide: {vals:?}); {resume}");
-        }
-        for (a, v) in acc.iter_mut().zip(&vals) {
-            *a += *v as f64;
-        }
-        acc_n += 1;
-        let grads = GradientsParams::from_grads(total.backward(), &model);
+        let loss_is_finite = vals.len() == 6 && vals.iter().all(|v| v.is_finite());
         let lr = learning_rate(config, step);
-        model = optim.step(lr, model, grads);
-        ema = ema_update(ema, &model.valid(), config.train.ema);
+        let grads = if loss_is_finite {
+            let total = if opts.nan_gradients_at.contains(&step) { total.mul_scalar(f32::NAN) } else { total };
+            let grads = GradientsParams::from_grads(total.backward(), &model);
+            gradients_are_finite(&model, &grads).then_some(grads)
+        } else {
+            None
+        };
+        match grads {
+            Some(grads) => {
+                skipped_in_a_row = 0;
+                for (a, v) in acc.iter_mut().zip(&vals) {
+                    *a += *v as f64;
+                }
+                acc_n += 1;
+                model = optim.step(lr, model, grads);
+                ema = ema_update(ema, &model.valid(), config.train.ema);
+            }
+            None => {
+                skipped += 1;
+                skipped_in_a_row += 1;
+                let what = if loss_is_finite {
+                    "non-finite gradients".to_string()
+                } else {
+                    format!("non-finite loss (total, diff, pos, contact, vel, slide: {vals:?})")
+                };
+                println!("step {step}: {what}; step skipped (weights, optimizer state and EMA unchanged)");
+                if skipped_in_a_row >= MAX_CONSECUTIVE_SKIPS {
+                    // Checkpoints are written every `checkpoint_every` steps and at the step resumed from.
+                    let last = (step - step % config.train.checkpoint_every).max(start);
+                    let resume = if last > 0 {
+                        format!(
+                            "the last checkpoint (step {last}) is in {}; `train --resume` continues from it",
+                            ck.display()
+                        )
+                    } else {
+                        "no checkpoint was written yet".to_string()
+                    };
+                    bail!("{what} at step {step}, the {skipped_in_a_row}th step in a row skipped for it; {resume}");
+                }
+            }
+        }
         let done = step + 1;
-        if done % config.train.log_every == 0 || done == end {
-            let n = acc_n.max(1) as f64;
+        if (done % config.train.log_every == 0 || done == end) && acc_n > 0 {
+            let n = acc_n as f64;
             let secs = t0.elapsed().as_secs_f64();
             writeln!(
                 log,
@@ -525,6 +584,9 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
             save_safetensors(&ema, &ck.join("ema.safetensors"), &[])?;
             std::fs::write(ck.join("state.json"), serde_json::to_string(&TrainState { step: done })?)?;
         }
+    }
+    if skipped > 0 {
+        println!("{skipped} of {} steps skipped for non-finite losses or gradients", end - start);
     }
     save_safetensors(&ema, &opts.out.join("ema.safetensors"), &[("steps", end.to_string())])?;
     Ok((model.valid(), ema))

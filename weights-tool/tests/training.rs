@@ -2,9 +2,19 @@
 //! the loss, resumes exactly, and the committed default model streams without NaN.
 
 use std::path::PathBuf;
+use std::sync::{Mutex, MutexGuard};
 use tedi_motion::dataset::{self, PreparedClip};
 use tedi_weights::config::{Config, DiffusionConfig, InferenceSchedule, LossConfig, ModelConfig, TrainConfig};
 use tedi_weights::train::{fixed_batch_loss, train, TrainOptions};
+
+/// burn's flex backend draws initial weights and dropout masks from one process-wide seeded
+/// generator, so tests that train or build a model in parallel would change each other's draws
+/// (and a resumed run would no longer match a straight one): each test holds this lock.
+static DEVICE_RNG: Mutex<()> = Mutex::new(());
+
+fn device_rng() -> MutexGuard<'static, ()> {
+    DEVICE_RNG.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
 
 fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -72,6 +82,7 @@ fn tiny_config(steps: usize) -> Config {
 
 #[test]
 fn tiny_training_lowers_the_loss_on_a_fixed_batch() {
+    let _rng = device_rng();
     let ds = fixture_dataset();
     let cfg = tiny_config(400);
     cfg.validate().unwrap();
@@ -81,9 +92,12 @@ fn tiny_training_lowers_the_loss_on_a_fixed_batch() {
     let before = fixed_batch_loss(&cfg, &ds, &untrained, 99).unwrap();
     let dir = std::env::temp_dir().join(format!("tedi-tiny-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let (model, _ema) =
-        train(&cfg, &ds, &TrainOptions { out: dir.clone(), resume: false, max_steps_this_run: None, init: None })
-            .unwrap();
+    let (model, _ema) = train(
+        &cfg,
+        &ds,
+        &TrainOptions { out: dir.clone(), resume: false, max_steps_this_run: None, init: None, ..Default::default() },
+    )
+    .unwrap();
     let after = fixed_batch_loss(&cfg, &ds, &model, 99).unwrap();
     println!("fixed-batch x0 loss {before:.4} -> {after:.4} ({:.1}x lower)", before / after);
     assert!(after * 3.0 < before, "loss {before} -> {after}: expected at least 3x lower");
@@ -93,6 +107,7 @@ fn tiny_training_lowers_the_loss_on_a_fixed_batch() {
 
 #[test]
 fn resuming_from_a_checkpoint_gives_the_same_weights() {
+    let _rng = device_rng();
     let ds = fixture_dataset();
     // With dropout, so the resumed run must also redraw the same masks.
     let mut cfg = tiny_config(60);
@@ -101,20 +116,33 @@ fn resuming_from_a_checkpoint_gives_the_same_weights() {
     let _ = std::fs::remove_dir_all(&base);
     let straight = base.join("straight");
     let split = base.join("split");
-    let (a, _) =
-        train(&cfg, &ds, &TrainOptions { out: straight, resume: false, max_steps_this_run: None, init: None }).unwrap();
+    let (a, _) = train(
+        &cfg,
+        &ds,
+        &TrainOptions { out: straight, resume: false, max_steps_this_run: None, init: None, ..Default::default() },
+    )
+    .unwrap();
     let mut cfg_split = cfg.clone();
     cfg_split.train.checkpoint_every = 30;
     // The checkpoint cadence does not change the result; stop at 30, then resume.
     train(
         &cfg_split,
         &ds,
-        &TrainOptions { out: split.clone(), resume: false, max_steps_this_run: Some(30), init: None },
+        &TrainOptions {
+            out: split.clone(),
+            resume: false,
+            max_steps_this_run: Some(30),
+            init: None,
+            ..Default::default()
+        },
     )
     .unwrap();
-    let (b, _) =
-        train(&cfg_split, &ds, &TrainOptions { out: split, resume: true, max_steps_this_run: None, init: None })
-            .unwrap();
+    let (b, _) = train(
+        &cfg_split,
+        &ds,
+        &TrainOptions { out: split, resume: true, max_steps_this_run: None, init: None, ..Default::default() },
+    )
+    .unwrap();
     let la = fixed_batch_loss(&cfg, &ds, &a, 5).unwrap();
     let lb = fixed_batch_loss(&cfg, &ds, &b, 5).unwrap();
     println!("straight {la:.6}, resumed {lb:.6}");
@@ -122,10 +150,46 @@ fn resuming_from_a_checkpoint_gives_the_same_weights() {
     // Dropout takes part: the same run without it ends elsewhere.
     let mut no_dropout = cfg.clone();
     no_dropout.model.dropout = 0.0;
-    let opts = TrainOptions { out: base.join("plain"), resume: false, max_steps_this_run: None, init: None };
+    let opts = TrainOptions {
+        out: base.join("plain"),
+        resume: false,
+        max_steps_this_run: None,
+        init: None,
+        ..Default::default()
+    };
     let (c, _) = train(&no_dropout, &ds, &opts).unwrap();
     let lc = fixed_batch_loss(&cfg, &ds, &c, 5).unwrap();
     assert!((la - lc).abs() > 1e-4 * la.max(1e-6), "dropout 0.2 gave {la}, none gave {lc}");
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+#[test]
+fn a_step_with_non_finite_gradients_is_skipped_and_ten_in_a_row_stop_the_run() {
+    let _rng = device_rng();
+    let ds = fixture_dataset();
+    let cfg = tiny_config(3);
+    let base = std::env::temp_dir().join(format!("tedi-nan-grad-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let opts = |sub: &str| TrainOptions { out: base.join(sub), ..Default::default() };
+    // NaN gradients at the last of 3 steps: the run ends where a clean run stopped after 2 ends.
+    let poisoned = TrainOptions { nan_gradients_at: vec![2], ..opts("poisoned") };
+    let (pm, pe) = train(&cfg, &ds, &poisoned).unwrap();
+    let (tm, te) = train(&cfg, &ds, &TrainOptions { max_steps_this_run: Some(2), ..opts("two") }).unwrap();
+    let (cm, _) = train(&cfg, &ds, &opts("clean")).unwrap();
+    let loss = |m: &tedi_weights::model::Tedi| fixed_batch_loss(&cfg, &ds, m, 5).unwrap();
+    let (lp, lt, lc) = (loss(&pm), loss(&tm), loss(&cm));
+    println!("skipped step 2: {lp}, two steps: {lt}, three clean steps: {lc}");
+    assert!(lp.is_finite() && loss(&pe).is_finite());
+    assert_eq!(lp, lt, "the skipped step changed the weights");
+    assert_eq!(loss(&pe), loss(&te), "the skipped step changed the EMA");
+    assert_ne!(lp, lc, "step 2 would have changed the weights, so the comparison says nothing");
+    // Every step poisoned: the run stops at the tenth and says why.
+    let mut long = cfg.clone();
+    long.train.steps = 12;
+    let always = TrainOptions { nan_gradients_at: (0..12).collect(), ..opts("always") };
+    let err = train(&long, &ds, &always).expect_err("a run whose every step is skipped must stop").to_string();
+    assert!(err.contains("non-finite gradients at step 9"), "{err}");
+    assert!(err.contains("10th step in a row") && err.contains("no checkpoint was written yet"), "{err}");
     let _ = std::fs::remove_dir_all(&base);
 }
 
@@ -137,7 +201,13 @@ fn losses_untrained_plain_variant(plain: &Config, variant: &Config, name: &str) 
     let base = std::env::temp_dir().join(format!("tedi-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
     let run = |cfg: &Config, sub: &str| {
-        let opts = TrainOptions { out: base.join(sub), resume: false, max_steps_this_run: None, init: None };
+        let opts = TrainOptions {
+            out: base.join(sub),
+            resume: false,
+            max_steps_this_run: None,
+            init: None,
+            ..Default::default()
+        };
         let (model, _) = train(cfg, &ds, &opts).unwrap();
         fixed_batch_loss(plain, &ds, &model, 5).unwrap()
     };
@@ -152,6 +222,7 @@ fn losses_untrained_plain_variant(plain: &Config, variant: &Config, name: &str) 
 
 #[test]
 fn min_snr_weighting_takes_part_in_training() {
+    let _rng = device_rng();
     let plain = tiny_config(60);
     let mut weighted = plain.clone();
     weighted.loss.min_snr = 5.0;
@@ -163,18 +234,31 @@ fn min_snr_weighting_takes_part_in_training() {
 
 #[test]
 fn fine_tuning_starts_from_the_given_weights() {
+    let _rng = device_rng();
     let ds = fixture_dataset();
     let cfg = tiny_config(60);
     let base = std::env::temp_dir().join(format!("tedi-init-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
-    let (_, trained_ema) =
-        train(&cfg, &ds, &TrainOptions { out: base.join("a"), resume: false, max_steps_this_run: None, init: None })
-            .unwrap();
+    let (_, trained_ema) = train(
+        &cfg,
+        &ds,
+        &TrainOptions {
+            out: base.join("a"),
+            resume: false,
+            max_steps_this_run: None,
+            init: None,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     let init = Some(base.join("a/ema.safetensors"));
     // Zero steps of a fine-tune: model and EMA are exactly the initial weights.
-    let (m, e) =
-        train(&cfg, &ds, &TrainOptions { out: base.join("b"), resume: false, max_steps_this_run: Some(0), init })
-            .unwrap();
+    let (m, e) = train(
+        &cfg,
+        &ds,
+        &TrainOptions { out: base.join("b"), resume: false, max_steps_this_run: Some(0), init, ..Default::default() },
+    )
+    .unwrap();
     let want = fixed_batch_loss(&cfg, &ds, &trained_ema, 5).unwrap();
     let (lm, le) = (fixed_batch_loss(&cfg, &ds, &m, 5).unwrap(), fixed_batch_loss(&cfg, &ds, &e, 5).unwrap());
     assert_eq!((lm, le), (want, want), "fine-tune start {lm} / {le} vs trained {want}");
@@ -183,6 +267,7 @@ fn fine_tuning_starts_from_the_given_weights() {
 
 #[test]
 fn default_model_streams_1000_frames_without_nan() {
+    let _rng = device_rng();
     let dir = repo().join("models/default");
     let bundle = tedi_weights::bundle::Bundle::load(&dir).expect("the committed default model loads");
     let primer = bundle.primer(&bundle.primer_names()[0]).unwrap();
@@ -199,6 +284,7 @@ fn default_model_streams_1000_frames_without_nan() {
 
 #[test]
 fn default_model_denoises_unseen_clips() {
+    let _rng = device_rng();
     let dir = repo().join("models/default");
     let bundle = tedi_weights::bundle::Bundle::load(&dir).unwrap();
     // A clip it was trained on (salsa 01) and the bundled primers, validation clips it never saw.
@@ -265,6 +351,7 @@ fn default_model_denoises_unseen_clips() {
 
 #[test]
 fn motion_weighting_draws_idle_windows_less_often() {
+    let _rng = device_rng();
     let clip = tedi_motion::load_clip(&repo().join("data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh")).unwrap();
     // A clip that holds the first pose for 400 frames, beside the dance.
     let still = {
@@ -310,6 +397,7 @@ fn motion_weighting_draws_idle_windows_less_often() {
 
 #[test]
 fn input_perturbation_widens_the_training_noise_by_gamma() {
+    let _rng = device_rng();
     let ds = fixture_dataset();
     let sampler = tedi_weights::train::WindowSampler::new(&ds, dataset::Split::Train, 16).unwrap();
     // The noise each input carries, in units of its level's sqrt(1 - ab): its variance is
@@ -351,6 +439,7 @@ fn input_perturbation_widens_the_training_noise_by_gamma() {
 
 #[test]
 fn dream_rectification_moves_each_input_by_its_levels_share_of_the_prediction_error() {
+    let _rng = device_rng();
     let ds = fixture_dataset();
     let cfg = tiny_config(1);
     let sampler = tedi_weights::train::WindowSampler::new(&ds, dataset::Split::Train, cfg.model.window).unwrap();
@@ -399,6 +488,7 @@ fn dream_rectification_moves_each_input_by_its_levels_share_of_the_prediction_er
 
 #[test]
 fn dream_rectification_takes_part_in_training() {
+    let _rng = device_rng();
     let plain = tiny_config(60);
     let mut dream = plain.clone();
     dream.diffusion.dream_power = Some(1.0);
