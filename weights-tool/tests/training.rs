@@ -92,12 +92,7 @@ fn tiny_training_lowers_the_loss_on_a_fixed_batch() {
     let before = fixed_batch_loss(&cfg, &ds, &untrained, 99).unwrap();
     let dir = std::env::temp_dir().join(format!("tedi-tiny-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let (model, _ema) = train(
-        &cfg,
-        &ds,
-        &TrainOptions { out: dir.clone(), resume: false, max_steps_this_run: None, init: None, ..Default::default() },
-    )
-    .unwrap();
+    let (model, _ema) = train(&cfg, &ds, &TrainOptions { out: dir.clone(), ..Default::default() }).unwrap();
     let after = fixed_batch_loss(&cfg, &ds, &model, 99).unwrap();
     println!("fixed-batch x0 loss {before:.4} -> {after:.4} ({:.1}x lower)", before / after);
     assert!(after * 3.0 < before, "loss {before} -> {after}: expected at least 3x lower");
@@ -116,33 +111,13 @@ fn resuming_from_a_checkpoint_gives_the_same_weights() {
     let _ = std::fs::remove_dir_all(&base);
     let straight = base.join("straight");
     let split = base.join("split");
-    let (a, _) = train(
-        &cfg,
-        &ds,
-        &TrainOptions { out: straight, resume: false, max_steps_this_run: None, init: None, ..Default::default() },
-    )
-    .unwrap();
+    let (a, _) = train(&cfg, &ds, &TrainOptions { out: straight, ..Default::default() }).unwrap();
     let mut cfg_split = cfg.clone();
     cfg_split.train.checkpoint_every = 30;
     // The checkpoint cadence does not change the result; stop at 30, then resume.
-    train(
-        &cfg_split,
-        &ds,
-        &TrainOptions {
-            out: split.clone(),
-            resume: false,
-            max_steps_this_run: Some(30),
-            init: None,
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    let (b, _) = train(
-        &cfg_split,
-        &ds,
-        &TrainOptions { out: split, resume: true, max_steps_this_run: None, init: None, ..Default::default() },
-    )
-    .unwrap();
+    train(&cfg_split, &ds, &TrainOptions { out: split.clone(), max_steps_this_run: Some(30), ..Default::default() })
+        .unwrap();
+    let (b, _) = train(&cfg_split, &ds, &TrainOptions { out: split, resume: true, ..Default::default() }).unwrap();
     let la = fixed_batch_loss(&cfg, &ds, &a, 5).unwrap();
     let lb = fixed_batch_loss(&cfg, &ds, &b, 5).unwrap();
     println!("straight {la:.6}, resumed {lb:.6}");
@@ -150,13 +125,7 @@ fn resuming_from_a_checkpoint_gives_the_same_weights() {
     // Dropout takes part: the same run without it ends elsewhere.
     let mut no_dropout = cfg.clone();
     no_dropout.model.dropout = 0.0;
-    let opts = TrainOptions {
-        out: base.join("plain"),
-        resume: false,
-        max_steps_this_run: None,
-        init: None,
-        ..Default::default()
-    };
+    let opts = TrainOptions { out: base.join("plain"), ..Default::default() };
     let (c, _) = train(&no_dropout, &ds, &opts).unwrap();
     let lc = fixed_batch_loss(&cfg, &ds, &c, 5).unwrap();
     assert!((la - lc).abs() > 1e-4 * la.max(1e-6), "dropout 0.2 gave {la}, none gave {lc}");
@@ -171,7 +140,8 @@ fn a_step_with_non_finite_gradients_is_skipped_and_ten_in_a_row_stop_the_run() {
     let base = std::env::temp_dir().join(format!("tedi-nan-grad-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
     let opts = |sub: &str| TrainOptions { out: base.join(sub), ..Default::default() };
-    // NaN gradients at the last of 3 steps: the run ends where a clean run stopped after 2 ends.
+    // NaN gradients at the last of 3 steps: the run must end with the weights and EMA of a
+    // clean run stopped after 2.
     let poisoned = TrainOptions { nan_gradients_at: vec![2], ..opts("poisoned") };
     let (pm, pe) = train(&cfg, &ds, &poisoned).unwrap();
     let (tm, te) = train(&cfg, &ds, &TrainOptions { max_steps_this_run: Some(2), ..opts("two") }).unwrap();
@@ -201,13 +171,7 @@ fn losses_untrained_plain_variant(plain: &Config, variant: &Config, name: &str) 
     let base = std::env::temp_dir().join(format!("tedi-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
     let run = |cfg: &Config, sub: &str| {
-        let opts = TrainOptions {
-            out: base.join(sub),
-            resume: false,
-            max_steps_this_run: None,
-            init: None,
-            ..Default::default()
-        };
+        let opts = TrainOptions { out: base.join(sub), ..Default::default() };
         let (model, _) = train(cfg, &ds, &opts).unwrap();
         fixed_batch_loss(plain, &ds, &model, 5).unwrap()
     };
@@ -239,24 +203,13 @@ fn fine_tuning_starts_from_the_given_weights() {
     let cfg = tiny_config(60);
     let base = std::env::temp_dir().join(format!("tedi-init-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
-    let (_, trained_ema) = train(
-        &cfg,
-        &ds,
-        &TrainOptions {
-            out: base.join("a"),
-            resume: false,
-            max_steps_this_run: None,
-            init: None,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let (_, trained_ema) = train(&cfg, &ds, &TrainOptions { out: base.join("a"), ..Default::default() }).unwrap();
     let init = Some(base.join("a/ema.safetensors"));
     // Zero steps of a fine-tune: model and EMA are exactly the initial weights.
     let (m, e) = train(
         &cfg,
         &ds,
-        &TrainOptions { out: base.join("b"), resume: false, max_steps_this_run: Some(0), init, ..Default::default() },
+        &TrainOptions { out: base.join("b"), max_steps_this_run: Some(0), init, ..Default::default() },
     )
     .unwrap();
     let want = fixed_batch_loss(&cfg, &ds, &trained_ema, 5).unwrap();
