@@ -155,6 +155,12 @@ pub struct LossConfig {
     /// the whole trajectory, and an error in the displacement slides every planted foot.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub root_weight: f64,
+    /// How many times the contact-label channels count in L_diff's mean over channels (1, the
+    /// default, counts them like the others). Eq. 5 weights a foot's velocity by its predicted
+    /// label, so a network can lower L_contact by labelling a moving foot free; L_diff, where the
+    /// labels are 4 channels of 260, is all that pulls them back to the data's.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub label_weight: f64,
     /// Min-SNR-gamma level weighting (Hang et al. 2023, "Efficient Diffusion Training via
     /// Min-SNR Weighting Strategy"): every frame's L_diff, L_pos, L_vel and L_contact terms are
     /// weighted by `min(SNR, gamma)` of its level (for x0 prediction), divided by that weight's
@@ -347,6 +353,9 @@ impl Config {
         if !(l.root_weight.is_finite() && l.root_weight > 0.0) {
             bail!("loss.root_weight must be a positive number, got {}", l.root_weight);
         }
+        if !(l.label_weight.is_finite() && l.label_weight > 0.0) {
+            bail!("loss.label_weight must be a positive number, got {}", l.label_weight);
+        }
         if self.inference.is_empty() {
             bail!("at least one inference schedule is needed");
         }
@@ -439,21 +448,24 @@ mod tests {
     }
 
     #[test]
-    fn root_weight_defaults_to_one_and_must_be_positive() {
+    fn channel_weights_default_to_one_and_must_be_positive() {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/config.json");
         let text = std::fs::read_to_string(path).unwrap();
         let c: Config = serde_json::from_str(&text).unwrap();
-        assert_eq!(c.loss.root_weight, 1.0);
-        assert!(!serde_json::to_string(&c).unwrap().contains("root_weight"));
-        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
-        v["loss"]["root_weight"] = 10.0.into();
-        let c: Config = serde_json::from_value(v.clone()).unwrap();
-        assert_eq!(c.loss.root_weight, 10.0);
-        c.validate().unwrap();
-        for bad in [0.0, -1.0] {
-            v["loss"]["root_weight"] = bad.into();
-            let err = serde_json::from_value::<Config>(v.clone()).unwrap().validate().unwrap_err().to_string();
-            assert!(err.contains("root_weight"), "{err}");
+        assert_eq!((c.loss.root_weight, c.loss.label_weight), (1.0, 1.0));
+        let written = serde_json::to_string(&c).unwrap();
+        assert!(!written.contains("root_weight") && !written.contains("label_weight"), "{written}");
+        for key in ["root_weight", "label_weight"] {
+            let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+            v["loss"][key] = 10.0.into();
+            let c: Config = serde_json::from_value(v.clone()).unwrap();
+            assert_eq!(c.loss.root_weight + c.loss.label_weight, 11.0, "{key}");
+            c.validate().unwrap();
+            for bad in [0.0, -1.0] {
+                v["loss"][key] = bad.into();
+                let err = serde_json::from_value::<Config>(v.clone()).unwrap().validate().unwrap_err().to_string();
+                assert!(err.contains(key), "{key} = {bad}: {err}");
+            }
         }
     }
 

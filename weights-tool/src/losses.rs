@@ -166,6 +166,8 @@ pub struct LossOptions<'a> {
     pub vel_norm: ErrorNorm,
     /// How many times the root channels' errors count in L_diff's mean over channels.
     pub root_weight: f64,
+    /// How many times the contact-label channels' errors count in L_diff's mean over channels.
+    pub label_weight: f64,
     /// A weight per frame ([B, K], e.g. min-SNR of each frame's level) on L_diff, L_pos, L_vel
     /// and L_contact; a velocity between two frames takes the mean of their weights.
     pub level_weights: Option<&'a Tensor<2>>,
@@ -180,6 +182,7 @@ impl Default for LossOptions<'_> {
             norm: ErrorNorm::L2,
             vel_norm: ErrorNorm::L2,
             root_weight: 1.0,
+            label_weight: 1.0,
             level_weights: None,
         }
     }
@@ -201,12 +204,14 @@ pub fn losses_with(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>, opti
     if let Some(lw) = options.level_weights {
         diff_err = diff_err * lw.clone().reshape([b, 1, k]);
     }
-    let diff = if options.root_weight == 1.0 {
+    let diff = if options.root_weight == 1.0 && options.label_weight == 1.0 {
         diff_err.mean()
     } else {
         // Still divided by every channel: the other channels' share of the loss is unchanged.
         let mut w = vec![1.0f32; c];
         w[..ROOT_CHANNELS.min(c)].fill(options.root_weight as f32);
+        let labels = ctx.layout.contact_labels().min(c)..(ctx.layout.contact_labels() + ctx.contacts.len()).min(c);
+        w[labels].fill(options.label_weight as f32);
         let w = Tensor::<1>::from_data(TensorData::new(w, [c]), (&pred.device(), pred.dtype()));
         (diff_err * w.reshape([1, c, 1])).mean()
     };

@@ -495,6 +495,7 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
             norm: w.norm,
             vel_norm: w.vel_norm,
             root_weight: w.root_weight,
+            label_weight: w.label_weight,
             level_weights: level_weights.as_ref(),
         };
         let l = losses_with(&ctx, &pred, &y, &options);

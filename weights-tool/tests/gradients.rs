@@ -269,28 +269,36 @@ fn l1_diff_and_position_terms_match_finite_differences_and_are_absolute_errors()
 }
 
 #[test]
-fn root_weight_counts_the_root_channels_that_many_times_in_the_diff_term() {
+fn root_and_label_weights_count_their_channels_that_many_times_in_the_diff_term() {
     let (dev, ctx) = (device(), context());
     let (b, c, k) = (2, ctx.layout.channels(), 5);
+    let labels = ctx.layout.contact_labels()..ctx.layout.contact_labels() + ctx.contacts.len();
+    assert!(labels.end <= c && labels.start >= 4, "labels {labels:?} of {c} channels");
     let pred_v = pseudo_random(b * c * k, 16);
     let target_v = pseudo_random(b * c * k, 17);
     let target = f64_tensor(target_v.clone(), [b, c, k], &dev);
-    let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev).require_grad();
-    let options = LossOptions { root_weight: 10.0, ..Default::default() };
-    let l = losses_with(&ctx, &pred, &target, &options);
-    // [B, C, K] order: channel of element i is (i / K) % C.
-    let weight = |i: usize| if (i / k) % c < 4 { 10.0 } else { 1.0 };
-    let n = pred_v.len() as f64;
-    let want = (0..pred_v.len()).map(|i| weight(i) * (pred_v[i] - target_v[i]).powi(2)).sum::<f64>() / n;
-    assert!((scalar(l.diff.clone()) - want).abs() < 1e-12, "{} vs {want}", scalar(l.diff.clone()));
-    let g = pred.grad(&l.diff.backward()).unwrap().into_data().try_to_vec::<f64>().unwrap();
-    for (i, gi) in g.iter().enumerate() {
-        let expected = 2.0 * weight(i) * (pred_v[i] - target_v[i]) / n;
-        assert!((gi - expected).abs() < 1e-12, "element {i}: {gi} vs {expected}");
+    for (root_weight, label_weight) in [(10.0, 1.0), (1.0, 7.0), (3.0, 5.0)] {
+        let pred = f64_tensor(pred_v.clone(), [b, c, k], &dev).require_grad();
+        let options = LossOptions { root_weight, label_weight, ..Default::default() };
+        let l = losses_with(&ctx, &pred, &target, &options);
+        // [B, C, K] order: channel of element i is (i / K) % C.
+        let weight = |i: usize| match (i / k) % c {
+            ch if ch < 4 => root_weight,
+            ch if labels.contains(&ch) => label_weight,
+            _ => 1.0,
+        };
+        let n = pred_v.len() as f64;
+        let want = (0..pred_v.len()).map(|i| weight(i) * (pred_v[i] - target_v[i]).powi(2)).sum::<f64>() / n;
+        assert!((scalar(l.diff.clone()) - want).abs() < 1e-12, "{} vs {want}", scalar(l.diff.clone()));
+        let g = pred.grad(&l.diff.backward()).unwrap().into_data().try_to_vec::<f64>().unwrap();
+        for (i, gi) in g.iter().enumerate() {
+            let expected = 2.0 * weight(i) * (pred_v[i] - target_v[i]) / n;
+            assert!((gi - expected).abs() < 1e-12, "element {i}: {gi} vs {expected}");
+        }
     }
-    // Weight 1 is the plain mean, the default's loss.
+    // Weights 1 are the plain mean, the default's loss.
     let p = f64_tensor(pred_v, [b, c, k], &dev);
-    let one = LossOptions { root_weight: 1.0, ..Default::default() };
+    let one = LossOptions { root_weight: 1.0, label_weight: 1.0, ..Default::default() };
     assert_eq!(scalar(losses_with(&ctx, &p, &target, &one).diff), scalar(losses(&ctx, &p, &target).diff));
 }
 

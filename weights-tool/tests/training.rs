@@ -61,6 +61,7 @@ fn tiny_config(steps: usize) -> Config {
             norm: Default::default(),
             vel_norm: Default::default(),
             root_weight: 1.0,
+            label_weight: 1.0,
             min_snr: 0.0,
         },
         train: TrainConfig {
