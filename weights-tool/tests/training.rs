@@ -91,8 +91,7 @@ fn tiny_training_lowers_the_loss_on_a_fixed_batch() {
     device.seed(11);
     let untrained = tedi_weights::model::Tedi::new(&cfg.model, ds.header.channels, &device);
     let before = fixed_batch_loss(&cfg, &ds, &untrained, 99).unwrap();
-    let dir = std::env::temp_dir().join(format!("tedi-tiny-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = fresh_dir("tiny");
     let (model, _ema) = train(&cfg, &ds, &TrainOptions { out: dir.clone(), ..Default::default() }).unwrap();
     let after = fixed_batch_loss(&cfg, &ds, &model, 99).unwrap();
     println!("fixed-batch x0 loss {before:.4} -> {after:.4} ({:.1}x lower)", before / after);
@@ -108,8 +107,7 @@ fn resuming_from_a_checkpoint_gives_the_same_weights() {
     // With dropout, so the resumed run must also redraw the same masks.
     let mut cfg = tiny_config(60);
     cfg.model.dropout = 0.2;
-    let base = std::env::temp_dir().join(format!("tedi-resume-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
+    let base = fresh_dir("resume");
     let straight = base.join("straight");
     let split = base.join("split");
     let (a, _) = train(&cfg, &ds, &TrainOptions { out: straight, ..Default::default() }).unwrap();
@@ -138,8 +136,7 @@ fn a_step_with_non_finite_gradients_is_skipped_and_ten_in_a_row_stop_the_run() {
     let _rng = device_rng();
     let ds = fixture_dataset();
     let cfg = tiny_config(3);
-    let base = std::env::temp_dir().join(format!("tedi-nan-grad-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
+    let base = fresh_dir("nan-grad");
     let opts = |sub: &str| TrainOptions { out: base.join(sub), ..Default::default() };
     // NaN gradients at the last of 3 steps: the run must end with the weights and EMA of a
     // clean run stopped after 2.
@@ -164,13 +161,19 @@ fn a_step_with_non_finite_gradients_is_skipped_and_ten_in_a_row_stop_the_run() {
     let _ = std::fs::remove_dir_all(&base);
 }
 
+/// An empty folder under the temp dir for this process's run `tag`.
+fn fresh_dir(tag: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("tedi-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
 /// Fixed-batch x0 losses (on `plain`'s batch) of an untrained network, of `plain` trained and of
 /// `variant` trained, for tests that a config field takes part in training.
 fn losses_untrained_plain_variant(plain: &Config, variant: &Config, name: &str) -> (f64, f64, f64) {
     let ds = fixture_dataset();
     variant.validate().unwrap();
-    let base = std::env::temp_dir().join(format!("tedi-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
+    let base = fresh_dir(name);
     let run = |cfg: &Config, sub: &str| {
         let opts = TrainOptions { out: base.join(sub), ..Default::default() };
         let (model, _) = train(cfg, &ds, &opts).unwrap();
@@ -202,8 +205,7 @@ fn fine_tuning_starts_from_the_given_weights() {
     let _rng = device_rng();
     let ds = fixture_dataset();
     let cfg = tiny_config(60);
-    let base = std::env::temp_dir().join(format!("tedi-init-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
+    let base = fresh_dir("init");
     let (_, trained_ema) = train(&cfg, &ds, &TrainOptions { out: base.join("a"), ..Default::default() }).unwrap();
     let init = Some(base.join("a/ema.safetensors"));
     // Zero steps of a fine-tune: model and EMA are exactly the initial weights.
@@ -438,6 +440,18 @@ fn dream_rectification_moves_each_input_by_its_levels_share_of_the_prediction_er
     let mut bad = tiny_config(1);
     bad.diffusion.dream_power = Some(-1.0);
     assert!(bad.validate().unwrap_err().to_string().contains("dream_power"));
+}
+
+#[test]
+fn label_weight_takes_part_in_training() {
+    let _rng = device_rng();
+    let plain = tiny_config(60);
+    let mut weighted = plain.clone();
+    weighted.loss.label_weight = 10.0;
+    let (before, lp, lw) = losses_untrained_plain_variant(&plain, &weighted, "label-weight");
+    println!("fixed-batch x0 loss: untrained {before:.4}, label weight 1 {lp:.4}, label weight 10 {lw:.4}");
+    assert!(lw.is_finite() && lw < before, "label weight 10 run: {before} -> {lw}");
+    assert!((lp - lw).abs() > 1e-4 * lp, "label weight 10 gave {lw}, weight 1 gave {lp}");
 }
 
 #[test]
