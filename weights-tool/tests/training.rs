@@ -168,12 +168,13 @@ fn fresh_dir(tag: &str) -> std::path::PathBuf {
     dir
 }
 
-/// Fixed-batch x0 losses (on `plain`'s batch) of an untrained network, of `plain` trained and of
-/// `variant` trained, for tests that a config field takes part in training.
-fn losses_untrained_plain_variant(plain: &Config, variant: &Config, name: &str) -> (f64, f64, f64) {
+/// Asserts that a config field takes part in training: `variant` (named `what`) trained lowers
+/// the fixed-batch x0 loss (on `plain`'s batch) of an untrained network and ends away from
+/// `plain` trained.
+fn assert_variant_trains_and_differs(plain: &Config, variant: &Config, what: &str) {
     let ds = fixture_dataset();
     variant.validate().unwrap();
-    let base = fresh_dir(name);
+    let base = fresh_dir(&what.replace(' ', "-"));
     let run = |cfg: &Config, sub: &str| {
         let opts = TrainOptions { out: base.join(sub), ..Default::default() };
         let (model, _) = train(cfg, &ds, &opts).unwrap();
@@ -185,7 +186,9 @@ fn losses_untrained_plain_variant(plain: &Config, variant: &Config, name: &str) 
     let before = fixed_batch_loss(plain, &ds, &untrained, 5).unwrap();
     let (lp, lv) = (run(plain, "plain"), run(variant, "variant"));
     let _ = std::fs::remove_dir_all(&base);
-    (before, lp, lv)
+    println!("fixed-batch x0 loss: untrained {before:.4}, plain {lp:.4}, {what} {lv:.4}");
+    assert!(lv.is_finite() && lv < before, "{what} run: {before} -> {lv}");
+    assert!((lp - lv).abs() > 1e-4 * lp, "{what} gave {lv}, plain gave {lp}");
 }
 
 #[test]
@@ -194,10 +197,7 @@ fn min_snr_weighting_takes_part_in_training() {
     let plain = tiny_config(60);
     let mut weighted = plain.clone();
     weighted.loss.min_snr = 5.0;
-    let (before, lp, lw) = losses_untrained_plain_variant(&plain, &weighted, "minsnr");
-    println!("fixed-batch x0 loss: untrained {before:.4}, uniform {lp:.4}, min-SNR 5 {lw:.4}");
-    assert!(lw.is_finite() && lw < before, "min-SNR run: {before} -> {lw}");
-    assert!((lp - lw).abs() > 1e-4 * lp, "min-SNR 5 gave {lw}, uniform gave {lp}");
+    assert_variant_trains_and_differs(&plain, &weighted, "min-SNR 5");
 }
 
 #[test]
@@ -448,10 +448,7 @@ fn label_weight_takes_part_in_training() {
     let plain = tiny_config(60);
     let mut weighted = plain.clone();
     weighted.loss.label_weight = 10.0;
-    let (before, lp, lw) = losses_untrained_plain_variant(&plain, &weighted, "label-weight");
-    println!("fixed-batch x0 loss: untrained {before:.4}, label weight 1 {lp:.4}, label weight 10 {lw:.4}");
-    assert!(lw.is_finite() && lw < before, "label weight 10 run: {before} -> {lw}");
-    assert!((lp - lw).abs() > 1e-4 * lp, "label weight 10 gave {lw}, weight 1 gave {lp}");
+    assert_variant_trains_and_differs(&plain, &weighted, "label weight 10");
 }
 
 #[test]
@@ -460,8 +457,5 @@ fn dream_rectification_takes_part_in_training() {
     let plain = tiny_config(60);
     let mut dream = plain.clone();
     dream.diffusion.dream_power = Some(1.0);
-    let (before, lp, ld) = losses_untrained_plain_variant(&plain, &dream, "dream");
-    println!("fixed-batch x0 loss: untrained {before:.4}, plain {lp:.4}, DREAM {ld:.4}");
-    assert!(ld.is_finite() && ld < before, "DREAM run: {before} -> {ld}");
-    assert!((lp - ld).abs() > 1e-4 * lp, "DREAM gave {ld}, plain gave {lp}");
+    assert_variant_trains_and_differs(&plain, &dream, "DREAM");
 }
