@@ -3,6 +3,8 @@
 eval streams meet the acceptance's two criteria (lowest 500-frame block at least 0.5 of the data's
 mean running variance, network foot skating at most 2x the data's), also counting only those
 whose lowest hip stays at or above the cmu-dance clips' lowest (0.24 m, `scripts/root_height.py`).
+Reports that have it also give the mean support-point skating (the lowest contact point's speed,
+which reads no contact label) over the data's.
 
     python3 scripts/seed_table.py --schedule 8,56,1 models/default/eval benchmarks/skating/seed2-scratch
 
@@ -33,8 +35,8 @@ def main():
         want_eta = (float(eta), int(eta_levels))
     except ValueError:
         raise SystemExit(f"--eta wants ETA,LEVELS (e.g. 0.7,16), got {args.eta!r}")
-    print("| report | seeds: lowest block / skating x data / lowest hip m | both criteria | and hip |")
-    print("|---|---|---|---|")
+    print("| report | seeds: lowest block / skating x data / lowest hip m | both criteria | and hip | support-point skating x data, mean |")
+    print("|---|---|---|---|---|")
     for path in args.reports:
         file = os.path.join(path, "report.json") if os.path.isdir(path) else path
         try:
@@ -60,7 +62,9 @@ def main():
             f"{s['min_500_block_ratio_to_data']:.2f} / {s['skating_ratio_to_data']:.2f} / {s['root_height_min']:.2f}"
             for s in seeds
         )
-        print(f"| {path} | {cells} | {len(both)} of {len(seeds)} | {len(hip)} of {len(seeds)} |")
+        support = [s["support_skating_ratio_to_data"] for s in seeds if "support_skating_ratio_to_data" in s]
+        support_cell = f"{sum(support) / len(support):.2f}" if len(support) == len(seeds) else "-"
+        print(f"| {path} | {cells} | {len(both)} of {len(seeds)} | {len(hip)} of {len(seeds)} | {support_cell} |")
 
 
 if __name__ == "__main__":

@@ -33,6 +33,10 @@ pub struct MotionStats {
     /// contact points labelled in contact throughout, m/s. Unlike `skating_mps` it ignores
     /// frame-to-frame jitter and measures drift.
     pub slide_mps: f64,
+    /// Support-point skating: horizontal speed of the lowest contact point (world height),
+    /// frame to frame while the same point stays the lowest, m/s. It reads no contact label,
+    /// so a stream that labels few or many frames in contact is scored as the data is.
+    pub support_skating_mps: f64,
     pub contact_fraction: f64,
     pub accel_mean: f64,
     pub accel_max: f64,
@@ -135,6 +139,7 @@ pub fn motion_stats(skel: &Skeleton, raw: &[f32], decoded: &Decoded, fps: f64) -
             }
         }
     }
+    let support_skating_mps = support_skating(&contact_pts, fps);
     let mut locked = decoded.motion.clone();
     footlock::lock_root(skel, &mut locked, &planted, footlock::DEFAULT_MAX_SLIDE_MPS);
     let (skating_locked_mps, _) = skating(&world_positions(skel, &locked).1);
@@ -168,12 +173,31 @@ pub fn motion_stats(skel: &Skeleton, raw: &[f32], decoded: &Decoded, fps: f64) -
         skating_mps,
         skating_locked_mps,
         slide_mps: slide / spans.max(1) as f64,
+        support_skating_mps,
         contact_fraction,
         accel_mean: am / na.max(1) as f64,
         accel_max: ax,
         jerk_mean: jm / nj.max(1) as f64,
         jerk_max: jx,
     }
+}
+
+/// `MotionStats::support_skating_mps` of contact-point positions per frame.
+fn support_skating(contact_pts: &[Vec<Vec3>], fps: f64) -> f64 {
+    let lowest = |pts: &[Vec3]| pts.iter().enumerate().min_by(|a, b| a.1.y.total_cmp(&b.1.y)).map(|(k, _)| k);
+    let (mut speed, mut pairs) = (0.0, 0usize);
+    for t in 1..contact_pts.len() {
+        let (before, now) = (&contact_pts[t - 1], &contact_pts[t]);
+        // A change of supporting point is a step, not a slide: only same-point pairs count.
+        if let (Some(k), Some(k0)) = (lowest(now), lowest(before)) {
+            if k == k0 {
+                let d = now[k] - before[k];
+                speed += (d.x * d.x + d.z * d.z).sqrt() * fps;
+                pairs += 1;
+            }
+        }
+    }
+    speed / pairs.max(1) as f64
 }
 
 /// Per window of `FD_WINDOW` frames (stride 8): mean root-space height of each joint, spread
@@ -308,6 +332,7 @@ pub fn pooled(stats: &[(MotionStats, usize)]) -> MotionStats {
         skating_mps: w(&|s| s.skating_mps),
         skating_locked_mps: w(&|s| s.skating_locked_mps),
         slide_mps: w(&|s| s.slide_mps),
+        support_skating_mps: w(&|s| s.support_skating_mps),
         contact_fraction: w(&|s| s.contact_fraction),
         accel_mean: w(&|s| s.accel_mean),
         accel_max: stats.iter().map(|s| s.0.accel_max).fold(0.0, f64::max),
@@ -382,6 +407,8 @@ pub struct Score {
     pub min_500_block_ratio_to_data: f64,
     pub skating_ratio_to_data: f64,
     pub skating_locked_ratio_to_data: f64,
+    /// `MotionStats::support_skating_mps` over the data's.
+    pub support_skating_ratio_to_data: f64,
     /// Share of frames whose root joint (hip) is lower than the data's lowest: a stream that
     /// drops the hip to the floor can skate less without moving like the data.
     pub root_below_data_fraction: f64,
@@ -416,6 +443,7 @@ pub fn score(
         min_500_block_ratio_to_data: lowest_block(&stats.running_variance, 1) / data_mean,
         skating_ratio_to_data: stats.skating_mps / reference.data.skating_mps.max(1e-12),
         skating_locked_ratio_to_data: stats.skating_locked_mps / reference.data.skating_mps.max(1e-12),
+        support_skating_ratio_to_data: stats.support_skating_mps / reference.data.support_skating_mps.max(1e-12),
         root_below_data_fraction: below_fraction(&stats.root_heights, reference.data.root_height_min),
         diversity_m: diversity(skel, diversity_rollouts, 300, 400),
         frechet: frechet(&window_features(skel, decoded, fps), &reference.windows),
@@ -468,6 +496,37 @@ mod tests {
         assert!(d.slide_mps > base.slide_mps + 0.2, "drift shows in the slide");
         assert!(j.skating_mps > base.skating_mps + 0.15, "jitter shows in the frame-to-frame skating");
         assert!(j.slide_mps < base.slide_mps + 0.1, "but hardly in the slide");
+    }
+
+    #[test]
+    fn support_point_skating_reads_no_label_and_sees_drift() {
+        let (skel, raw, c) = salsa_fixture();
+        let l = features::layout(&skel);
+        let stats = |raw: &[f32]| fixture_stats(&skel, raw);
+        let base = stats(&raw);
+        // Every label flipped: the label-based figure changes, the support-point one cannot.
+        let mut relabelled = raw.clone();
+        for row in relabelled.chunks_exact_mut(c) {
+            for k in 0..l.contacts {
+                row[l.contact_labels() + k] = 1.0 - row[l.contact_labels() + k];
+            }
+        }
+        let r = stats(&relabelled);
+        assert_ne!(r.skating_mps, base.skating_mps);
+        assert_eq!(r.support_skating_mps, base.support_skating_mps);
+        // The root drifting 1 cm per frame (0.3 m/s) moves whatever point supports the body.
+        let mut drift = raw.clone();
+        for row in drift.chunks_exact_mut(c) {
+            row[1] += 0.01;
+        }
+        let d = stats(&drift);
+        println!("support-point skating m/s: data {:.3}, drift {:.3}", base.support_skating_mps, d.support_skating_mps);
+        assert!(
+            base.support_skating_mps < 0.3,
+            "a dancer's supporting foot mostly stands: {}",
+            base.support_skating_mps
+        );
+        assert!(d.support_skating_mps > base.support_skating_mps + 0.15, "drift shows: {}", d.support_skating_mps);
     }
 
     #[test]
