@@ -37,6 +37,10 @@ pub struct MotionStats {
     /// frame to frame while the same point stays the lowest, m/s. It reads no contact label,
     /// so a stream that labels few or many frames in contact is scored as the data is.
     pub support_skating_mps: f64,
+    /// Root travel: the root joint's horizontal displacement over `SLIDE_SPAN` frames / their
+    /// duration, mean over spans, m/s. A stream that travels more moves its feet more, planted
+    /// or not, so the skating figures are read beside it.
+    pub root_speed_mps: f64,
     pub contact_fraction: f64,
     pub accel_mean: f64,
     pub accel_max: f64,
@@ -47,6 +51,11 @@ pub struct MotionStats {
     /// The root joint's world height per frame, m (not serialised: one entry per frame).
     #[serde(skip)]
     pub root_heights: Vec<f64>,
+}
+
+/// Length of `d`'s horizontal (x, z) part.
+fn horizontal(d: Vec3) -> f64 {
+    (d.x * d.x + d.z * d.z).sqrt()
 }
 
 /// World joint and contact positions per frame of a decoded motion.
@@ -121,7 +130,7 @@ pub fn motion_stats(skel: &Skeleton, raw: &[f32], decoded: &Decoded, fps: f64) -
                 samples += 1;
                 if planted[t][k] {
                     let d = pts[t][k] - pts[t - 1][k];
-                    skate += (d.x * d.x + d.z * d.z).sqrt() * fps;
+                    skate += horizontal(d) * fps;
                     in_contact += 1;
                 }
             }
@@ -134,12 +143,18 @@ pub fn motion_stats(skel: &Skeleton, raw: &[f32], decoded: &Decoded, fps: f64) -
         for k in 0..l.contacts {
             if (t - SLIDE_SPAN..=t).all(|u| planted[u][k]) {
                 let d = contact_pts[t][k] - contact_pts[t - SLIDE_SPAN][k];
-                slide += (d.x * d.x + d.z * d.z).sqrt() * fps / SLIDE_SPAN as f64;
+                slide += horizontal(d) * fps / SLIDE_SPAN as f64;
                 spans += 1;
             }
         }
     }
     let support_skating_mps = support_skating(&contact_pts, fps);
+    let root_speed_mps = (SLIDE_SPAN..n)
+        .filter_map(|t| Some(horizontal(*world[t].first()? - *world[t - SLIDE_SPAN].first()?)))
+        .sum::<f64>()
+        * fps
+        / SLIDE_SPAN as f64
+        / n.saturating_sub(SLIDE_SPAN).max(1) as f64;
     let mut locked = decoded.motion.clone();
     footlock::lock_root(skel, &mut locked, &planted, footlock::DEFAULT_MAX_SLIDE_MPS);
     let (skating_locked_mps, _) = skating(&world_positions(skel, &locked).1);
@@ -174,6 +189,7 @@ pub fn motion_stats(skel: &Skeleton, raw: &[f32], decoded: &Decoded, fps: f64) -
         skating_locked_mps,
         slide_mps: slide / spans.max(1) as f64,
         support_skating_mps,
+        root_speed_mps,
         contact_fraction,
         accel_mean: am / na.max(1) as f64,
         accel_max: ax,
@@ -192,7 +208,7 @@ fn support_skating(contact_pts: &[Vec<Vec3>], fps: f64) -> f64 {
         if let (Some(k), Some(k0)) = (lowest(now), lowest(before)) {
             if k == k0 {
                 let d = now[k] - before[k];
-                speed += (d.x * d.x + d.z * d.z).sqrt() * fps;
+                speed += horizontal(d) * fps;
                 pairs += 1;
             }
         }
@@ -333,6 +349,7 @@ pub fn pooled(stats: &[(MotionStats, usize)]) -> MotionStats {
         skating_locked_mps: w(&|s| s.skating_locked_mps),
         slide_mps: w(&|s| s.slide_mps),
         support_skating_mps: w(&|s| s.support_skating_mps),
+        root_speed_mps: w(&|s| s.root_speed_mps),
         contact_fraction: w(&|s| s.contact_fraction),
         accel_mean: w(&|s| s.accel_mean),
         accel_max: stats.iter().map(|s| s.0.accel_max).fold(0.0, f64::max),
@@ -527,6 +544,25 @@ mod tests {
             base.support_skating_mps
         );
         assert!(d.support_skating_mps > base.support_skating_mps + 0.15, "drift shows: {}", d.support_skating_mps);
+    }
+
+    #[test]
+    fn root_travel_is_zero_for_a_still_root_and_the_speed_of_a_straight_walk() {
+        let (skel, raw, c) = salsa_fixture();
+        let stats = |raw: &[f32]| fixture_stats(&skel, raw);
+        // A root that neither turns nor moves, then one that walks 1 cm per frame (0.3 m/s).
+        let mut still = raw.clone();
+        for row in still.chunks_exact_mut(c) {
+            row[..3].fill(0.0);
+        }
+        assert!(stats(&still).root_speed_mps < 1e-6);
+        let mut straight = still.clone();
+        for row in straight.chunks_exact_mut(c) {
+            row[1] = 0.01;
+        }
+        let travel = stats(&straight).root_speed_mps;
+        println!("root travel m/s: data {:.3}, straight {travel:.4}", stats(&raw).root_speed_mps);
+        assert!((travel - 0.3).abs() < 1e-3, "{travel}");
     }
 
     #[test]

@@ -339,6 +339,7 @@ struct SeedScore {
     skating_ratio_to_data: f64,
     skating_locked_ratio_to_data: f64,
     support_skating_ratio_to_data: f64,
+    root_speed_mps: f64,
     slide_mps: f64,
     root_height_min: f64,
     root_below_data_fraction: f64,
@@ -354,6 +355,7 @@ impl SeedScore {
             skating_ratio_to_data: s.skating_ratio_to_data,
             skating_locked_ratio_to_data: s.skating_locked_ratio_to_data,
             support_skating_ratio_to_data: s.support_skating_ratio_to_data,
+            root_speed_mps: s.stats.root_speed_mps,
             slide_mps: s.stats.slide_mps,
             root_height_min: s.stats.root_height_min,
             root_below_data_fraction: s.root_below_data_fraction,
@@ -501,13 +503,13 @@ pub fn eval(
         reference.clips,
         data.frames
     );
-    let _ = writeln!(md, "| schedule (history, slots x block) | lowest 500-frame mean of running var. after frame 500 / data mean | min running var. after frame 500 / data mean | foot skating m/s (x data) | sustained slide m/s (x data) | contact fraction | with root locking m/s (x data) | support-point skating m/s (x data) | lowest hip m (frames below the data's lowest) | accel mean / max m/s² | jerk mean / max m/s³ | diversity m | Fréchet | frames/s |");
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "| schedule (history, slots x block) | lowest 500-frame mean of running var. after frame 500 / data mean | min running var. after frame 500 / data mean | foot skating m/s (x data) | sustained slide m/s (x data) | contact fraction | with root locking m/s (x data) | support-point skating m/s (x data) | root travel m/s | lowest hip m (frames below the data's lowest) | accel mean / max m/s² | jerk mean / max m/s³ | diversity m | Fréchet | frames/s |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &reports {
         let (s, r_sched, r) = (&r.score.stats, r.schedule, &r.score);
         let _ = writeln!(
             md,
-            "| H={}, {}x{}{} | {:.2} | {:.2} | {:.3} ({:.2}x) | {:.3} ({:.2}x) | {:.2} | {:.3} ({:.2}x) | {:.3} ({:.2}x) | {:.2} ({:.2}%) | {:.1} / {:.0} | {:.0} / {:.0} | {:.3} | {:.2} | {:.0} |",
+            "| H={}, {}x{}{} | {:.2} | {:.2} | {:.3} ({:.2}x) | {:.3} ({:.2}x) | {:.2} | {:.3} ({:.2}x) | {:.3} ({:.2}x) | {:.3} | {:.2} ({:.2}%) | {:.1} / {:.0} | {:.0} / {:.0} | {:.3} | {:.2} | {:.0} |",
             r_sched.history,
             r_sched.slots,
             r_sched.block,
@@ -523,6 +525,7 @@ pub fn eval(
             r.skating_locked_ratio_to_data,
             s.support_skating_mps,
             r.support_skating_ratio_to_data,
+            s.root_speed_mps,
             s.root_height_min,
             100.0 * r.root_below_data_fraction,
             s.accel_mean,
@@ -536,21 +539,21 @@ pub fn eval(
     }
     let _ = writeln!(
         md,
-        "| data (validation) | {:.2} (mean {:.2e} m²) | {:.3} | {:.3} | {:.3} | {:.2} | {:.3} (the data locked the same way) | {:.3} | {:.2} | {:.1} / {:.0} | {:.0} / {:.0} | - | {:.2} (train vs validation) | - |",
+        "| data (validation) | {:.2} (mean {:.2e} m²) | {:.3} | {:.3} | {:.3} | {:.2} | {:.3} (the data locked the same way) | {:.3} | {:.3} | {:.2} | {:.1} / {:.0} | {:.0} / {:.0} | - | {:.2} (train vs validation) | - |",
         data_block_min / data.mean_running_variance.max(1e-12),
         data.mean_running_variance,
         data_min / data.mean_running_variance.max(1e-12),
-        data.skating_mps, data.slide_mps, data.contact_fraction, data.skating_locked_mps, data.support_skating_mps, data.root_height_min, data.accel_mean, data.accel_max, data.jerk_mean, data.jerk_max, data_fd
+        data.skating_mps, data.slide_mps, data.contact_fraction, data.skating_locked_mps, data.support_skating_mps, data.root_speed_mps, data.root_height_min, data.accel_mean, data.accel_max, data.jerk_mean, data.jerk_max, data_fd
     );
     if seeds > 1 {
         let _ = writeln!(md, "\nOver seeds {seed}-{} (the table above is seed {seed}): mean (min-max) of each seed's {frames}-frame rollout.\n", seed + seeds as u64 - 1);
-        let _ = writeln!(md, "| schedule | lowest 500-frame block / data mean | foot skating x data | sustained slide m/s (data {:.3}) | with root locking x data | support-point skating x data | lowest hip m (% frames below the data's {:.2}) | diversity m | Fréchet |", data.slide_mps, data.root_height_min);
-        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(md, "| schedule | lowest 500-frame block / data mean | foot skating x data | sustained slide m/s (data {:.3}) | with root locking x data | support-point skating x data | root travel m/s (data {:.3}) | lowest hip m (% frames below the data's {:.2}) | diversity m | Fréchet |", data.slide_mps, data.root_speed_mps, data.root_height_min);
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
         for r in &reports {
             let (sc, v) = (r.schedule, &r.seeds);
             let _ = writeln!(
                 md,
-                "| H={}, {}x{}{} | {} | {} | {} | {} | {} | {} ({}) | {} | {} |",
+                "| H={}, {}x{}{} | {} | {} | {} | {} | {} | {} | {} ({}) | {} | {} |",
                 sc.history,
                 sc.slots,
                 sc.block,
@@ -560,6 +563,7 @@ pub fn eval(
                 spread(v, |s| s.slide_mps, 3),
                 spread(v, |s| s.skating_locked_ratio_to_data, 2),
                 spread(v, |s| s.support_skating_ratio_to_data, 2),
+                spread(v, |s| s.root_speed_mps, 3),
                 spread(v, |s| s.root_height_min, 2),
                 spread(v, |s| 100.0 * s.root_below_data_fraction, 2),
                 spread(v, |s| s.diversity_m, 3),
@@ -597,7 +601,7 @@ pub fn eval(
         .collect();
     let _ = writeln!(md, "Nearly clean slots by kind of channel, train / validation: {}.", by_kind.join("; "));
     let _ = writeln!(md, "\n- Running variance: mean over root-space joint coordinates of the variance within 50-frame windows (stride 10), on decoded motion; the paper's collapse test (Fig. 6).");
-    let _ = writeln!(md, "- Foot skating: mean horizontal speed of contact points in frames labelled in contact (generated: the model's own labels). Sustained slide: the same over {}-frame spans labelled in contact throughout (displacement over the span / its duration), which leaves out frame-to-frame jitter and measures drift; contact fraction: the share of (frame, contact point) pairs labelled in contact. With root locking: the same after `tedi_motion::footlock` re-integrates the root from planted contact points (what `sample` and `tedi-sim stream` write unless a trajectory is given or `--no-root-lock`); limb rotations, and so servo angles, are unchanged. Support-point skating: the horizontal speed of the lowest contact point, frame to frame while the same point stays the lowest; it reads no contact label, so it scores a stream that labels few or many contacts the same way as the data.", eval::SLIDE_SPAN);
+    let _ = writeln!(md, "- Foot skating: mean horizontal speed of contact points in frames labelled in contact (generated: the model's own labels). Sustained slide: the same over {0}-frame spans labelled in contact throughout (displacement over the span / its duration), which leaves out frame-to-frame jitter and measures drift; contact fraction: the share of (frame, contact point) pairs labelled in contact. With root locking: the same after `tedi_motion::footlock` re-integrates the root from planted contact points (what `sample` and `tedi-sim stream` write unless a trajectory is given or `--no-root-lock`); limb rotations, and so servo angles, are unchanged. Support-point skating: the horizontal speed of the lowest contact point, frame to frame while the same point stays the lowest; it reads no contact label, so it scores a stream that labels few or many contacts the same way as the data. Root travel: the root's horizontal displacement over {0}-frame spans / their duration; a stream that travels more moves its feet more, planted or not, so read the skating figures beside it.", eval::SLIDE_SPAN);
     let _ = writeln!(md, "- Lowest hip: the lowest world height of the root joint over the rollout, and the share of its frames below the lowest height of the validation data ({:.2} m); a stream can skate less by sinking, which this shows.", data.root_height_min);
     let _ = writeln!(md, "- Diversity: mean pairwise distance of root-space joint positions between {rollouts} rollouts from one primer, frames 300-400.");
     let _ = writeln!(md, "- Fréchet: between Gaussian fits of 32-frame window features (per joint: mean height, positional spread, mean speed) of generated and validation motion.");
@@ -626,6 +630,7 @@ mod tests {
                 skating_ratio_to_data: x,
                 skating_locked_ratio_to_data: 0.0,
                 support_skating_ratio_to_data: 0.0,
+                root_speed_mps: 0.0,
                 slide_mps: 0.0,
                 root_height_min: 0.0,
                 root_below_data_fraction: 0.0,
