@@ -3,8 +3,9 @@
 eval streams meet the acceptance's two criteria (lowest 500-frame block at least 0.5 of the data's
 mean running variance, network foot skating at most 2x the data's), also counting only those
 whose lowest hip stays at or above the cmu-dance clips' lowest (0.24 m, `scripts/root_height.py`).
-Reports that have it also give the mean support-point skating (the lowest contact point's speed,
-which reads no contact label) over the data's.
+Reports that have it also give the support-point skating (the lowest contact point's speed,
+which reads no contact label) over the data's, and the streams that meet both criteria with it
+in place of the label-based figure, and the mean root travel (m/s over 5-frame spans).
 
     python3 scripts/seed_table.py --schedule 8,56,1 models/default/eval benchmarks/skating/seed2-scratch
 
@@ -35,8 +36,8 @@ def main():
         want_eta = (float(eta), int(eta_levels))
     except ValueError:
         raise SystemExit(f"--eta wants ETA,LEVELS (e.g. 0.7,16), got {args.eta!r}")
-    print("| report | seeds: lowest block / skating x data / lowest hip m | both criteria | and hip | support-point skating x data, mean |")
-    print("|---|---|---|---|---|")
+    print("| report | seeds: lowest block / skating x data / lowest hip m | both criteria | and hip | support-point skating x data, mean (min-max) | both, with support-point skating | root travel m/s, mean (data's) |")
+    print("|---|---|---|---|---|---|---|")
     for path in args.reports:
         file = os.path.join(path, "report.json") if os.path.isdir(path) else path
         try:
@@ -62,9 +63,16 @@ def main():
             f"{s['min_500_block_ratio_to_data']:.2f} / {s['skating_ratio_to_data']:.2f} / {s['root_height_min']:.2f}"
             for s in seeds
         )
-        support = [s["support_skating_ratio_to_data"] for s in seeds if "support_skating_ratio_to_data" in s]
-        support_cell = f"{sum(support) / len(support):.2f}" if len(support) == len(seeds) else "-"
-        print(f"| {path} | {cells} | {len(both)} of {len(seeds)} | {len(hip)} of {len(seeds)} | {support_cell} |")
+        support_cell, support_both, travel_cell = "-", "-", "-"
+        if all("support_skating_ratio_to_data" in s for s in seeds):
+            support = [s["support_skating_ratio_to_data"] for s in seeds]
+            support_cell = f"{sum(support) / len(support):.2f} ({min(support):.2f}-{max(support):.2f})"
+            n = sum(1 for s in seeds if s["min_500_block_ratio_to_data"] >= 0.5 and s["support_skating_ratio_to_data"] <= 2.0)
+            support_both = f"{n} of {len(seeds)}"
+        if all("root_speed_mps" in s for s in seeds):
+            travel = sum(s["root_speed_mps"] for s in seeds) / len(seeds)
+            travel_cell = f"{travel:.3f} ({report['data'].get('root_speed_mps', float('nan')):.3f})"
+        print(f"| {path} | {cells} | {len(both)} of {len(seeds)} | {len(hip)} of {len(seeds)} | {support_cell} | {support_both} | {travel_cell} |")
 
 
 if __name__ == "__main__":
