@@ -11,9 +11,8 @@ use anyhow::{bail, Context, Result};
 use std::path::Path;
 use tedi_motion::dataset::{Dataset, Split};
 use tedi_motion::features;
-use tedi_motion::math::Vec3;
 use tedi_weights::bundle::Bundle;
-use tedi_weights::eval::Decoded;
+use tedi_weights::eval::{horizontal, world_positions, Decoded};
 use tedi_weights::report::rollout;
 
 const SHIFTS: [i64; 7] = [-3, -2, -1, 0, 1, 2, 3];
@@ -35,17 +34,14 @@ struct Tally {
 impl Tally {
     fn add(&mut self, skel: &tedi_motion::Skeleton, raw: &[f32], fps: f64) {
         let decoded = Decoded::new(skel, raw, fps);
-        let m = &decoded.motion;
-        let pts: Vec<Vec<Vec3>> =
-            (0..m.num_frames()).map(|f| skel.contact_positions(&skel.forward_kinematics(m, f))).collect();
+        let (_, pts) = world_positions(skel, &decoded.motion);
         let planted = features::contact_flags(features::layout(skel), raw);
         let n = pts.len() as i64;
         for t in 1..n {
             let (now, before) = (&pts[t as usize], &pts[t as usize - 1]);
             let lowest = now.iter().map(|p| p.y).fold(f64::INFINITY, f64::min);
             for k in 0..now.len() {
-                let d = now[k] - before[k];
-                let speed = (d.x * d.x + d.z * d.z).sqrt() * fps;
+                let speed = horizontal(now[k] - before[k]) * fps;
                 for (i, s) in SHIFTS.iter().enumerate() {
                     let u = t + s;
                     if (0..n).contains(&u) && planted[u as usize][k] {

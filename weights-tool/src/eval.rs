@@ -54,12 +54,12 @@ pub struct MotionStats {
 }
 
 /// Length of `d`'s horizontal (x, z) part.
-fn horizontal(d: Vec3) -> f64 {
+pub fn horizontal(d: Vec3) -> f64 {
     (d.x * d.x + d.z * d.z).sqrt()
 }
 
 /// World joint and contact positions per frame of a decoded motion.
-fn world_positions(skel: &Skeleton, m: &tedi_motion::Motion) -> (Vec<Vec<Vec3>>, Vec<Vec<Vec3>>) {
+pub fn world_positions(skel: &Skeleton, m: &tedi_motion::Motion) -> (Vec<Vec<Vec3>>, Vec<Vec<Vec3>>) {
     let mut joints = Vec::with_capacity(m.num_frames());
     let mut contacts = Vec::with_capacity(m.num_frames());
     for f in 0..m.num_frames() {
