@@ -89,6 +89,21 @@ enum Command {
         #[arg(long)]
         init: Option<PathBuf>,
     },
+    /// The element-wise mean of weight files of one network (e.g. fine-tunes of one run with
+    /// different seeds), written as a new safetensors file.
+    Average {
+        /// The config the weights were trained with (its model section is what counts).
+        #[arg(long)]
+        config: PathBuf,
+        /// Weight files (safetensors), at least two.
+        #[arg(long, value_delimiter = ',', required = true)]
+        weights: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        /// Feature channels (260 for the cmu-dance skeleton).
+        #[arg(long, default_value_t = 260)]
+        channels: usize,
+    },
     /// Parameters and multiply-accumulates of a model config, or sizes of a quantised blob.
     Inspect {
         #[arg(long, required_unless_present = "blob")]
@@ -380,6 +395,11 @@ fn run(cli: Cli) -> Result<()> {
             };
             tedi_weights::train::train(&cfg, &ds, &opts)?;
             println!("training done");
+        }
+        Command::Average { config, weights, out, channels } => {
+            let cfg = tedi_weights::config::Config::load(&config)?;
+            tedi_weights::train::average_weights(&cfg.model, channels, &weights, &out)?;
+            println!("wrote {} (mean of {} files)", out.display(), weights.len());
         }
         Command::Bench { model, blob, passes } => print!("{}", tedi_weights::bench::run(&model, &blob, passes)?),
         Command::Inspect { blob: Some(blob), .. } => {

@@ -353,6 +353,36 @@ pub fn load_safetensors(model: &mut Tedi, path: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The element-wise mean of several weight files of one network (a "model soup": fine-tunes
+/// of one starting point tend to stay in one basin, where their mean can beat each of them).
+/// Every file must load into `config`'s network with `channels` feature channels; the mean is
+/// written to `out` with the inputs' paths in its metadata.
+pub fn average_weights(
+    config: &crate::config::ModelConfig,
+    channels: usize,
+    inputs: &[PathBuf],
+    out: &Path,
+) -> Result<()> {
+    if inputs.len() < 2 {
+        bail!("averaging needs at least two weight files, got {}", inputs.len());
+    }
+    if inputs.iter().any(|p| p.canonicalize().ok().is_some_and(|c| out.canonicalize().ok() == Some(c))) {
+        bail!("{} is also an input; give a new output file", out.display());
+    }
+    let device = Device::flex();
+    let mut mean = Tedi::new(config, channels, &device);
+    load_safetensors(&mut mean, &inputs[0])?;
+    for (k, path) in inputs.iter().enumerate().skip(1) {
+        // A clone shares the parameter ids the EMA mapper matches on; loading replaces values only.
+        let mut next = mean.clone();
+        load_safetensors(&mut next, path)?;
+        // Running mean: after k+1 files, mean = mean * k/(k+1) + next / (k+1).
+        mean = ema_update(mean, &next, k as f64 / (k + 1) as f64);
+    }
+    let names: Vec<String> = inputs.iter().map(|p| p.display().to_string()).collect();
+    save_safetensors(&mean, out, &[("averaged_from", names.join(","))])
+}
+
 #[derive(serde::Serialize, serde::Deserialize)]
 struct TrainState {
     step: usize,
@@ -609,6 +639,70 @@ pub fn fixed_batch_loss(config: &Config, dataset: &Dataset, model: &Tedi, seed: 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn averaging_gives_the_element_wise_mean_and_refuses_bad_input() {
+        let dir = std::env::temp_dir().join(format!("tedi-avg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let model = crate::config::ModelConfig {
+            window: 16,
+            widths: vec![16, 32],
+            blocks: 1,
+            mid_blocks: 1,
+            groups: 4,
+            level_features: 8,
+            embed_width: 16,
+            in_kernel: 1,
+            out_kernel: 3,
+            dropout: 0.0,
+        };
+        let device = Device::flex();
+        let channels = 12;
+        let (a, b) = (Tedi::new(&model, channels, &device), Tedi::new(&model, channels, &device));
+        let (pa, pb, pc, pm) = (dir.join("a.st"), dir.join("b.st"), dir.join("c.st"), dir.join("m.st"));
+        save_safetensors(&a, &pa, &[]).unwrap();
+        save_safetensors(&b, &pb, &[]).unwrap();
+        let flat = |m: &Tedi| {
+            let mut c = Collect(HashMap::new());
+            m.visit(&mut c);
+            let mut v: Vec<(String, Vec<f32>)> =
+                c.0.into_iter().map(|(id, t)| (format!("{id}"), t.into_data().try_to_vec::<f32>().unwrap())).collect();
+            v.sort_by(|x, y| x.0.cmp(&y.0));
+            v.into_iter().flat_map(|(_, x)| x).collect::<Vec<f32>>()
+        };
+        // Flattened in one model's parameter order: load every file into clones of one model.
+        let base = Tedi::new(&model, channels, &device);
+        let in_base = |p: &Path| {
+            let mut m = base.clone();
+            load_safetensors(&mut m, p).unwrap();
+            flat(&m)
+        };
+        let (va, vb) = (in_base(&pa), in_base(&pb));
+        assert!(va.iter().zip(&vb).any(|(x, y)| x != y), "two random inits should differ");
+        average_weights(&model, channels, &[pa.clone(), pb.clone()], &pm).unwrap();
+        let vm = in_base(&pm);
+        for ((x, y), m) in va.iter().zip(&vb).zip(&vm) {
+            assert!(
+                (m - (x + y) / 2.0).abs() <= 1e-6 * (1.0 + x.abs() + y.abs()),
+                "{m} is not the mean of {x} and {y}"
+            );
+        }
+        // Three files: a, a, b gives (2a + b) / 3, so the running mean weights every file equally.
+        average_weights(&model, channels, &[pa.clone(), pa.clone(), pb.clone()], &pc).unwrap();
+        for ((x, y), m) in va.iter().zip(&vb).zip(&in_base(&pc)) {
+            assert!((m - (2.0 * x + y) / 3.0).abs() <= 1e-6 * (1.0 + x.abs() + y.abs()));
+        }
+        // One file, the output among the inputs, a missing file, another network: errors, and the
+        // existing files are left as they were.
+        let before = std::fs::read(&pa).unwrap();
+        assert!(average_weights(&model, channels, std::slice::from_ref(&pa), &pm).is_err());
+        let e = average_weights(&model, channels, &[pa.clone(), pb.clone()], &pa).unwrap_err();
+        assert!(format!("{e:#}").contains("also an input"), "{e:#}");
+        assert!(average_weights(&model, channels, &[pa.clone(), dir.join("missing.st")], &pm).is_err());
+        assert!(average_weights(&model, channels + 1, &[pa.clone(), pb.clone()], &pm).is_err());
+        assert_eq!(std::fs::read(&pa).unwrap(), before);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn resuming_tidies_the_log() {
