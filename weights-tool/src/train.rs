@@ -694,13 +694,14 @@ mod tests {
         }
         // One file, the output among the inputs, a missing file, another network: errors, and the
         // existing files are left as they were.
-        let before = std::fs::read(&pa).unwrap();
+        let (before, mean_before) = (std::fs::read(&pa).unwrap(), std::fs::read(&pm).unwrap());
         assert!(average_weights(&model, channels, std::slice::from_ref(&pa), &pm).is_err());
         let e = average_weights(&model, channels, &[pa.clone(), pb.clone()], &pa).unwrap_err();
         assert!(format!("{e:#}").contains("also an input"), "{e:#}");
         assert!(average_weights(&model, channels, &[pa.clone(), dir.join("missing.st")], &pm).is_err());
         assert!(average_weights(&model, channels + 1, &[pa.clone(), pb.clone()], &pm).is_err());
         assert_eq!(std::fs::read(&pa).unwrap(), before);
+        assert_eq!(std::fs::read(&pm).unwrap(), mean_before, "a refused average must not touch its output");
         let _ = std::fs::remove_dir_all(&dir);
     }
 
