@@ -323,24 +323,30 @@ fn a_trajectory_on_the_command_line_moves_the_root_along_it() {
     };
     let r = run(&opts, &AtomicBool::new(false)).unwrap();
     // The decoded root path, relative to frame 40 and rotated so the first step points the
-    // way the CSV's does: compare its shape with the CSV path.
-    let p = |t: usize| (r.root[t][0] - r.root[40][0], r.root[t][2] - r.root[40][2]);
-    let (dx, dz) = (p(41).0, p(41).1);
-    let (cx, cz) = (pts[1].0 - pts[0].0, pts[1].1 - pts[0].1);
-    let rot = cz.atan2(cx) - dz.atan2(dx);
-    let (s, c) = rot.sin_cos();
-    let mut worst = 0f64;
-    for t in 0..200 {
-        let (x, z) = p(40 + t);
-        let (x, z) = (c * x - s * z, s * x + c * z);
-        worst = worst.max((x - (pts[t].0 - pts[0].0)).hypot(z - (pts[t].1 - pts[0].1)));
-    }
+    // way the CSV's does: its worst distance from the CSV path's shape.
+    let distance_from_path = |root: &[[f64; 3]]| {
+        let p = |t: usize| (root[t][0] - root[40][0], root[t][2] - root[40][2]);
+        let (dx, dz) = (p(41).0, p(41).1);
+        let (cx, cz) = (pts[1].0 - pts[0].0, pts[1].1 - pts[0].1);
+        let rot = cz.atan2(cx) - dz.atan2(dx);
+        let (s, c) = rot.sin_cos();
+        let mut worst = 0f64;
+        for t in 0..200 {
+            let (x, z) = p(40 + t);
+            let (x, z) = (c * x - s * z, s * x + c * z);
+            worst = worst.max((x - (pts[t].0 - pts[0].0)).hypot(z - (pts[t].1 - pts[0].1)));
+        }
+        worst
+    };
+    let worst = distance_from_path(&r.root);
     println!("worst distance of the root from the 3.1 m trajectory: {:.3} m", worst);
     assert!(worst < 0.05, "root left the trajectory by {worst} m");
-    // And the free stream does not follow it.
+    // And the free stream, measured the same way (aligned to its own first step), does not
+    // follow it: a dancing root travels too, but not along this arc.
     let free = run(&quiet(dir.join("f"), 260), &AtomicBool::new(false)).unwrap();
-    let end = (free.root[239][0] - free.root[40][0], free.root[239][2] - free.root[40][2]);
-    assert!(end.0.hypot(end.1) < 2.0, "free motion travelled the same arc: {end:?}");
+    let worst_free = distance_from_path(&free.root);
+    println!("the free stream, measured the same way: {worst_free:.3} m");
+    assert!(worst_free > 10.0 * 0.05, "free motion followed the same arc: {worst_free} m");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

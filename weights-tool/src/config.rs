@@ -473,9 +473,9 @@ mod tests {
     fn min_snr_defaults_to_off_and_refuses_negative_values_and_the_slide_term() {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/config.json");
         let text = std::fs::read_to_string(path).unwrap();
-        // The default model is trained with min-SNR 5; without the key the weighting is off.
+        // The default model's fine-tune is trained with min-SNR 20; without the key the weighting is off.
         let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
-        assert_eq!(v["loss"]["min_snr"], 5.0);
+        assert_eq!(v["loss"]["min_snr"], 20.0);
         v["loss"].as_object_mut().unwrap().remove("min_snr");
         let c: Config = serde_json::from_value(v.clone()).unwrap();
         assert_eq!(c.loss.min_snr, 0.0);
