@@ -40,6 +40,24 @@ pub struct ModelConfig {
     pub dropout: f64,
 }
 
+impl ModelConfig {
+    /// A network small enough to train in seconds (window 16, widths 16/32): the tests' model.
+    pub fn tiny() -> ModelConfig {
+        ModelConfig {
+            window: 16,
+            widths: vec![16, 32],
+            blocks: 1,
+            mid_blocks: 1,
+            groups: 4,
+            level_features: 8,
+            embed_width: 16,
+            in_kernel: 1,
+            out_kernel: 3,
+            dropout: 0.0,
+        }
+    }
+}
+
 fn default_slide_frames() -> usize {
     crate::losses::DEFAULT_SLIDE_FRAMES
 }

@@ -644,18 +644,7 @@ mod tests {
     fn averaging_gives_the_element_wise_mean_and_refuses_bad_input() {
         let dir = std::env::temp_dir().join(format!("tedi-avg-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let model = crate::config::ModelConfig {
-            window: 16,
-            widths: vec![16, 32],
-            blocks: 1,
-            mid_blocks: 1,
-            groups: 4,
-            level_features: 8,
-            embed_width: 16,
-            in_kernel: 1,
-            out_kernel: 3,
-            dropout: 0.0,
-        };
+        let model = crate::config::ModelConfig::tiny();
         let device = Device::flex();
         let channels = 12;
         let (a, b) = (Tedi::new(&model, channels, &device), Tedi::new(&model, channels, &device));

@@ -28,18 +28,7 @@ fn fixture_dataset() -> dataset::Dataset {
 
 fn tiny_config(steps: usize) -> Config {
     Config {
-        model: ModelConfig {
-            window: 16,
-            widths: vec![16, 32],
-            blocks: 1,
-            mid_blocks: 1,
-            groups: 4,
-            level_features: 8,
-            embed_width: 16,
-            in_kernel: 1,
-            out_kernel: 3,
-            dropout: 0.0,
-        },
+        model: ModelConfig::tiny(),
         diffusion: DiffusionConfig {
             levels: 16,
             cosine_s: 0.008,
