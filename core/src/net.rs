@@ -14,7 +14,8 @@
 //!   `z = d * R >> s` per value (z in Q10), the affine `z * a` requantised plus `b` (Q10);
 //! - SiLU: [`SILU_Q10`] interpolated linearly in steps of 1/16 (error below 1 LSB + 2.5e-4).
 
-use crate::blob::{Affine, ConvLayer, Dims, Layer, Model, NormLayer, ScheduleView, MAX_CHANNELS, MAX_LAYERS};
+use crate::blob::{Affine, Dims, Layer, Model, NormLayer, ScheduleView, MAX_CHANNELS, MAX_LAYERS};
+use crate::conv::{conv, Skip, Span};
 use crate::fixed::{clamp_i16, isqrt_u64, round_shift};
 use crate::tables::SILU_Q10;
 
@@ -55,7 +56,7 @@ pub struct View {
 
 impl View {
     #[inline]
-    fn row(&self, t: usize) -> usize {
+    pub(crate) fn row(&self, t: usize) -> usize {
         let p = if self.len == 0 { 0 } else { (t + self.rot) % self.len };
         self.base + p * self.stride
     }
@@ -110,91 +111,6 @@ pub fn silu_q10(v: i16) -> i16 {
     let a = SILU_Q10.get(i).copied().unwrap_or(0) as i64;
     let b = SILU_Q10.get(i + 1).copied().unwrap_or(0) as i64;
     (a + round_shift((b - a) * frac, 6)) as i16
-}
-
-/// How a residual block's second conv is combined with its skip path.
-enum Skip<'l, 'a> {
-    None,
-    Rescale(crate::fixed::Requant, View),
-    Conv(&'l ConvLayer<'a>, View),
-}
-
-/// `sum w x` over i16 pairs: written as pairs so LLVM's ARM backend can use the dual 16-bit
-/// multiply-accumulate (SMLAD) on Cortex-M4. No overflow: the parser bounds
-/// `127 * 32768 * fan_in + |bias|` below `i32::MAX`.
-#[inline]
-fn dot16(w: &[i16], x: &[i16]) -> i32 {
-    let (wp, xp) = (w.chunks_exact(2), x.chunks_exact(2));
-    let (wr, xr) = (wp.remainder(), xp.remainder());
-    let mut acc = 0i32;
-    for (a, b) in wp.zip(xp) {
-        if let (&[a0, a1], &[b0, b1]) = (a, b) {
-            acc = acc.wrapping_add((a0 as i32) * (b0 as i32) + (a1 as i32) * (b1 as i32));
-        }
-    }
-    for (a, b) in wr.iter().zip(xr) {
-        acc = acc.wrapping_add((*a as i32) * (*b as i32));
-    }
-    acc
-}
-
-/// Accumulator of output channel `o` at position `t` with the channel's weights already
-/// widened to i16 (`w`, `[kernel][cin]`).
-#[inline]
-fn conv_acc_one(arena: &[i16], x: View, c: &ConvLayer, w: &[i16], o: usize, t: usize) -> i32 {
-    let (k, cin) = (c.kernel, c.cin);
-    let pad = k / 2;
-    let mut acc = c.bias.get(o);
-    for j in 0..k {
-        let u = if c.upsample {
-            (t + j).checked_sub(pad).filter(|&v| v < 2 * x.len).map(|v| v / 2)
-        } else {
-            (t * c.stride + j).checked_sub(pad).filter(|&v| v < x.len)
-        };
-        let Some(u) = u else { continue };
-        let r = x.row(u);
-        if let (Some(xrow), Some(wrow)) = (arena.get(r..r + cin), w.get(j * cin..(j + 1) * cin)) {
-            acc = acc.wrapping_add(dot16(wrow, xrow));
-        }
-    }
-    acc
-}
-
-/// Widens output channel `o`'s int8 weights to i16 (once per channel and pass, so the inner
-/// loop runs on 16-bit pairs).
-fn widen(c: &ConvLayer, o: usize, out: &mut [i16]) {
-    let n = c.kernel * c.cin;
-    if let (Some(src), Some(dst)) = (c.weights.get(o * n..(o + 1) * n), out.get_mut(..n)) {
-        for (d, &s) in dst.iter_mut().zip(src) {
-            *d = s as i8 as i16;
-        }
-    }
-}
-
-/// A conv layer over `x`, written to `y` (output length `y.len`), optionally plus a skip path.
-/// Output channel outer, position inner: each channel's weights are widened once.
-fn conv(arena: &mut [i16], x: View, y: View, c: &ConvLayer, skip: Skip, sat: &mut u32) {
-    let mut w = [0i16; crate::blob::MAX_FAN_IN];
-    let mut ws = [0i16; crate::blob::MAX_FAN_IN];
-    for o in 0..c.cout {
-        widen(c, o, &mut w);
-        if let Skip::Conv(s, _) = &skip {
-            widen(s, o, &mut ws);
-        }
-        let r = c.requant(o);
-        for t in 0..y.len {
-            let mut v = r.apply(conv_acc_one(arena, x, c, &w, o, t));
-            match &skip {
-                Skip::None => {}
-                Skip::Rescale(q, sx) => v += q.apply(arena.get(sx.row(t) + o).copied().unwrap_or(0) as i32),
-                Skip::Conv(s, sx) => v += s.requant(o).apply(conv_acc_one(arena, *sx, s, &ws, o, t)),
-            }
-            let out = clamp_i16(v, sat);
-            if let Some(d) = arena.get_mut(y.row(t) + o) {
-                *d = out;
-            }
-        }
-    }
 }
 
 /// GroupNorm of `x` into `y` (may be the same view), then the affine (per channel, or per
@@ -278,7 +194,7 @@ impl<'m, 'a> Pass<'m, 'a, '_> {
         let (i, layer) = self.next();
         if let Some(Layer::Conv(c)) = layer {
             let mut sat = 0;
-            conv(arena, x, y, c, Skip::None, &mut sat);
+            conv(arena, x, y, c, Skip::None, Span { begin: 0, end: y.len }, &mut sat);
             self.stats.add(i, sat);
         }
     }
@@ -331,7 +247,7 @@ impl<'m, 'a> Pass<'m, 'a, '_> {
                 _ => Skip::None,
             };
             let mut sat = 0;
-            conv(arena, bv, ov, c2, skip, &mut sat);
+            conv(arena, bv, ov, c2, skip, Span { begin: 0, end: ov.len }, &mut sat);
             // Saturation happens once, on the sum: count it against the second conv.
             self.stats.add(i2, sat);
         }
@@ -395,30 +311,33 @@ pub fn forward(
     p.norm_layer(arena, x, y);
     let (i, layer) = p.next();
     if let Some(Layer::Conv(c)) = layer {
-        // Tiles of positions: within a tile, output channel outer (weights widened once per
-        // tile), then the rows go to the sink in position order.
-        const TILE: usize = 8;
-        let mut w = [0i16; crate::blob::MAX_FAN_IN];
-        let mut tile = [0i16; TILE * MAX_CHANNELS];
-        let mut sat = 0;
+        // The output conv writes its rows into dead arena space (the pending area, the concat
+        // buffers and the work buffers other than its input), as many positions per tile as
+        // fit, so its weights are widened once per tile; then the rows go to the sink in
+        // position order. The sink writes only the ring and the x0 root area.
+        let out_idx = (0..3).find(|&i| Loc::Work(i) == out).unwrap_or(0);
+        let work = |i: usize| regions.work.get(i).copied().unwrap_or(regions.total);
+        let work_len = work(1) - work(0);
+        let low = (regions.pending, work(out_idx).saturating_sub(regions.pending));
+        let high = (work(out_idx) + work_len, regions.total.saturating_sub(work(out_idx) + work_len));
+        let (base, room) = if low.1 >= high.1 { low } else { high };
         let cout = c.cout.min(MAX_CHANNELS);
+        let rows = (room / cout.max(1)).clamp(1, d.window);
+        let mut row = [0i16; MAX_CHANNELS];
+        let mut sat = 0;
         let mut t0 = 0;
         while t0 < d.window {
-            let n = TILE.min(d.window - t0);
-            for o in 0..cout {
-                widen(c, o, &mut w);
-                let r = c.requant(o);
-                for dt in 0..n {
-                    let v = clamp_i16(r.apply(conv_acc_one(arena, y, c, &w, o, t0 + dt)), &mut sat);
-                    if let Some(slot) = tile.get_mut(dt * cout + o) {
-                        *slot = v;
-                    }
+            let t1 = (t0 + rows).min(d.window);
+            let tile = View { base, len: t1 - t0, ch: cout, stride: cout, rot: 0 };
+            conv(arena, y, tile, c, Skip::None, Span { begin: t0, end: t1 }, &mut sat);
+            for t in t0..t1 {
+                let src = base + (t - t0) * cout;
+                if let (Some(dst), Some(s)) = (row.get_mut(..cout), arena.get(src..src + cout)) {
+                    dst.copy_from_slice(s);
                 }
+                sink(t, row.get(..cout).unwrap_or(&[]), arena);
             }
-            for dt in 0..n {
-                sink(t0 + dt, tile.get(dt * cout..(dt + 1) * cout).unwrap_or(&[]), arena);
-            }
-            t0 += n;
+            t0 = t1;
         }
         p.stats.add(i, sat);
     }

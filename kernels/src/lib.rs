@@ -1,0 +1,31 @@
+//! `tedi-kernels`: the inner loops of the TEDi core's integer network, one kernel per file,
+//! each as a portable reference and, on Armv7E-M (Cortex-M4/M7, DSP extension), as Thumb-2
+//! assembly built around `SMLAD` (two 16 x 16 multiplies and a 32-bit accumulate in one
+//! instruction).
+//!
+//! The assembly exists because stable Rust has no `core::arch::arm` DSP intrinsics and LLVM
+//! does not block registers across output channels and positions on its own. Every entry
+//! point is safe: it checks lengths and alignment, and takes the portable path where the
+//! assembly's preconditions do not hold, so both paths return the same bits for every input
+//! (tested on the host against naive sums, and on the part by the firmware's kernel
+//! self-test against `tedi-core`'s scalar reference convolution).
+//!
+//! Which path a build uses: [`PATH`]. `TEDI_KERNELS=portable` at build time forces the
+//! portable kernels on the part (to measure what the assembly buys).
+#![no_std]
+#![deny(unsafe_op_in_unsafe_fn)]
+
+pub mod mac3x2;
+
+pub use mac3x2::{mac_3x2, mac_3x2_portable, OUTS};
+
+/// The kernels this build runs: `"armv7e-m dsp"` or `"portable"`.
+pub const PATH: &str = if cfg!(tedi_dsp) { "armv7e-m dsp" } else { "portable" };
+
+/// A kernel's inputs do not have the lengths it needs (a caller bug; nothing was computed).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LengthMismatch {
+    pub x0: usize,
+    pub x1: usize,
+    pub w: usize,
+}
