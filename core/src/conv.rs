@@ -228,48 +228,111 @@ fn accumulate(arena: &[i16], x: &View, cin: usize, tp: &Taps, ua: isize, ub: isi
     }
 }
 
+/// [`Requant::apply`] on the high word of the product, for `s = 31 - shift` in 33..=62
+/// (scales from 2^-31 to 2^-2, where every conv of a calibrated blob lies):
+/// `floor((p + 2^(s-1)) / 2^s) = (floor(p / 2^32) + 2^(s-33)) >> (s - 32)`, since the low word
+/// only adds a fraction below one to the numerator. A multiply-high, an add and a shift.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct HighWord {
+    multiplier: i32,
+    round: i32,
+    shift: u32,
+}
+
+impl HighWord {
+    pub(crate) const NONE: HighWord = HighWord { multiplier: 0, round: 0, shift: 0 };
+
+    pub(crate) fn of(r: Requant) -> Option<HighWord> {
+        let s = 31 - r.shift as i64;
+        (33..=62).contains(&s).then(|| HighWord {
+            multiplier: r.multiplier,
+            round: 1 << (s - 33),
+            shift: (s - 32) as u32,
+        })
+    }
+
+    /// `|result| < 2^30`: the high word is below 2^30 in magnitude and the shift at least 1.
+    #[inline(always)]
+    pub(crate) fn apply(self, acc: i32) -> i32 {
+        ((((acc as i64 * self.multiplier as i64) >> 32) as i32) + self.round) >> self.shift
+    }
+}
+
+/// The requantisers of output channels `o0..o0 + OUTS` (unused channels: zero).
+fn high_words(o0: usize, cout: usize, r: impl Fn(usize) -> Requant) -> Option<[HighWord; OUTS]> {
+    let mut out = [HighWord::NONE; OUTS];
+    for (o, h) in out.iter_mut().enumerate() {
+        if o0 + o < cout {
+            *h = HighWord::of(r(o0 + o))?;
+        }
+    }
+    Some(out)
+}
+
+/// One position's outputs of a channel group: requantised sum plus skip term, clamped.
+#[inline(always)]
+fn store(out: &mut [i16], acc: [i32; OUTS], rq: &[HighWord; OUTS], add: [i64; OUTS], sat: &mut u32) {
+    for ((d, (a, r)), s) in out.iter_mut().zip(acc.iter().zip(rq)).zip(add) {
+        *d = clamp_i16(r.apply(*a) as i64 + s, sat);
+    }
+}
+
 /// The fast path: the same outputs, saturation count included, as [`conv_reference`].
-/// Layers it does not block (odd input channel counts, upsampling with k != 3) run the
-/// reference.
+/// Layers it does not block (odd input channel counts, upsampling with k != 3, conv
+/// requantisation shifts outside [`HighWord`]'s range) run the reference.
 pub(crate) fn conv(arena: &mut [i16], x: View, y: View, c: &ConvLayer, skip: Skip, span: Span, sat: &mut u32) {
-    let skip_ok = match &skip {
+    let shapes_ok = match &skip {
         Skip::Conv(s, _) => s.kernel == 1 && s.stride == 1 && !s.upsample && s.cin % 2 == 0 && s.cout == c.cout,
-        _ => true,
-    };
-    if c.cin % 2 != 0 || (c.upsample && c.kernel != 3) || !skip_ok || c.cin > MAX_CHANNELS {
+        Skip::Rescale(..) => true,
+        Skip::None => true,
+    } && c.cin % 2 == 0
+        && (!c.upsample || c.kernel == 3)
+        && c.cin <= MAX_CHANNELS;
+    let scales_ok = (0..c.cout).all(|o| {
+        HighWord::of(c.requant(o)).is_some()
+            && match &skip {
+                Skip::Conv(s, _) => HighWord::of(s.requant(o)).is_some(),
+                _ => true,
+            }
+    });
+    if !shapes_ok || !scales_ok {
         return conv_reference(arena, x, y, c, skip, span, sat);
     }
     let mut wa = Packed([0; OUTS * MAX_FAN_IN]);
     let mut wb = Packed([0; OUTS * MAX_FAN_IN]);
     let mut ws = Packed([0; OUTS * MAX_FAN_IN]);
-    let pad = (c.kernel / 2) as isize;
+    let (taps, phases) = if c.upsample { (2, 2) } else { (c.kernel, 1) };
     let mut o0 = 0;
     while o0 < c.cout {
         let outs = OUTS.min(c.cout - o0);
-        let (fa, fb) = if c.upsample { (Fold::Even, Fold::Odd) } else { (Fold::None, Fold::None) };
-        let na = pack(c, o0, fa, &mut wa);
-        if c.upsample {
-            pack(c, o0, fb, &mut wb);
-        }
-        if let Skip::Conv(s, _) = &skip {
-            pack(s, o0, Fold::None, &mut ws);
-        }
-        let ch = |o: usize| (o0 + o < c.cout).then_some(o0 + o);
-        let req = [0, 1, 2].map(|o| ch(o).map_or(Requant::ZERO, |oc| c.requant(oc)));
-        let bias = [0, 1, 2].map(|o| ch(o).map_or(0, |oc| c.bias.get(oc)));
-        let (sreq, sbias) = match &skip {
-            Skip::Conv(s, _) => (
-                [0, 1, 2].map(|o| ch(o).map_or(Requant::ZERO, |oc| s.requant(oc))),
-                [0, 1, 2].map(|o| ch(o).map_or(0, |oc| s.bias.get(oc))),
-            ),
-            _ => ([Requant::ZERO; 3], [0; 3]),
+        let na = if c.upsample {
+            pack(c, o0, Fold::Odd, &mut wb);
+            pack(c, o0, Fold::Even, &mut wa)
+        } else {
+            pack(c, o0, Fold::None, &mut wa)
         };
-        let taps = if c.upsample { 2 } else { c.kernel };
-        let phases = if c.upsample { 2 } else { 1 };
+        let (Some(rq), Some(srq)) = (
+            high_words(o0, c.cout, |o| c.requant(o)),
+            match &skip {
+                Skip::Conv(s, _) => high_words(o0, c.cout, |o| s.requant(o)),
+                _ => Some([HighWord::NONE; OUTS]),
+            },
+        ) else {
+            debug_assert!(false, "conv: scales were checked above");
+            return;
+        };
+        let bias = [0, 1, 2].map(|o| if o0 + o < c.cout { c.bias.get(o0 + o) } else { 0 });
+        let sbias = match &skip {
+            Skip::Conv(s, _) => {
+                pack(s, o0, Fold::None, &mut ws);
+                [0, 1, 2].map(|o| if o0 + o < c.cout { s.bias.get(o0 + o) } else { 0 })
+            }
+            _ => [0; OUTS],
+        };
         for phase in 0..phases {
-            let tp = Taps { taps, w: if phase == 0 { &wa.0[..] } else { &wb.0[..] } };
-            let tp = Taps { w: tp.w.get(..OUTS * na).unwrap_or(&[]), ..tp };
-            // First position of this phase at or after span.begin.
+            let w = if phase == 0 { &wa.0 } else { &wb.0 };
+            let tp = Taps { taps, w: w.get(..OUTS * na).unwrap_or(&[]) };
+            // The first position of this phase at or after span.begin.
             let mut t = span.begin + (phases + phase - span.begin % phases) % phases;
             while t < span.end {
                 let second = t + phases < span.end;
@@ -278,34 +341,46 @@ pub(crate) fn conv(arena: &mut [i16], x: View, y: View, c: &ConvLayer, skip: Ski
                     if c.upsample {
                         (t / 2) as isize - 1 + (t % 2) as isize
                     } else {
-                        (t * c.stride) as isize - pad
+                        (t * c.stride) as isize - (c.kernel / 2) as isize
                     }
                 };
-                let mut acc = [bias[0], bias[0], bias[1], bias[1], bias[2], bias[2]];
+                let [b0, b1, b2] = bias;
+                let mut acc = [b0, b0, b1, b1, b2, b2];
                 accumulate(arena, &x, c.cin, &tp, first_row(t), first_row(tb), &mut acc);
-                let mut sacc = [sbias[0], sbias[0], sbias[1], sbias[1], sbias[2], sbias[2]];
-                if let Skip::Conv(s, sx) = &skip {
-                    let n = s.cin;
-                    let w = ws.0.get(..OUTS * n).unwrap_or(&[]);
-                    mac(&mut sacc, run(arena, Some(sx.row(t)), n), run(arena, Some(sx.row(tb)), n), w);
-                }
-                let ([a00, a01, a10, a11, a20, a21], [s00, s01, s10, s11, s20, s21]) = (acc, sacc);
-                let pairs = [(t, [a00, a10, a20], [s00, s10, s20]), (tb, [a01, a11, a21], [s01, s11, s21])];
-                for (tt, a, s) in pairs.into_iter().take(1 + second as usize) {
-                    let out_row = y.row(tt - span.begin) + o0;
-                    for (o, ((r, a), (sr, s))) in req.iter().zip(a).zip(sreq.iter().zip(s)).enumerate().take(outs) {
-                        let mut v = r.apply(a);
-                        match &skip {
-                            Skip::None => {}
-                            Skip::Rescale(q, sx) => {
-                                v += q.apply(arena.get(sx.row(tt) + o0 + o).copied().unwrap_or(0) as i32)
+                let mut add = [[0i64; OUTS]; 2];
+                match &skip {
+                    Skip::None => {}
+                    Skip::Rescale(q, sx) => {
+                        for (p, tt) in [t, tb].into_iter().enumerate() {
+                            let src = arena.get(sx.row(tt) + o0..sx.row(tt) + o0 + outs).unwrap_or(&[]);
+                            if let Some(a) = add.get_mut(p) {
+                                for (a, &v) in a.iter_mut().zip(src) {
+                                    *a = q.apply(v as i32);
+                                }
                             }
-                            Skip::Conv(..) => v += sr.apply(s),
                         }
-                        let out = clamp_i16(v, sat);
-                        if let Some(d) = arena.get_mut(out_row + o) {
-                            *d = out;
-                        }
+                    }
+                    Skip::Conv(s, sx) => {
+                        let [b0, b1, b2] = sbias;
+                        let mut sacc = [b0, b0, b1, b1, b2, b2];
+                        let w = ws.0.get(..OUTS * s.cin).unwrap_or(&[]);
+                        mac(&mut sacc, run(arena, Some(sx.row(t)), s.cin), run(arena, Some(sx.row(tb)), s.cin), w);
+                        let [s00, s01, s10, s11, s20, s21] = sacc;
+                        let [r0, r1, r2] = srq;
+                        let f = |r: HighWord, a: i32| r.apply(a) as i64;
+                        add = [[f(r0, s00), f(r1, s10), f(r2, s20)], [f(r0, s01), f(r1, s11), f(r2, s21)]];
+                    }
+                }
+                let [a00, a01, a10, a11, a20, a21] = acc;
+                let [add0, add1] = add;
+                let row = y.row(t - span.begin) + o0;
+                if let Some(out) = arena.get_mut(row..row + outs) {
+                    store(out, [a00, a10, a20], &rq, add0, sat);
+                }
+                if second {
+                    let row = y.row(tb - span.begin) + o0;
+                    if let Some(out) = arena.get_mut(row..row + outs) {
+                        store(out, [a01, a11, a21], &rq, add1, sat);
                     }
                 }
                 t += 2 * phases;

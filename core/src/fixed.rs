@@ -28,6 +28,11 @@ pub struct Saturating<T> {
 pub const fn round_shift(v: i64, s: u32) -> i64 {
     if s == 0 {
         v
+    } else if s >= 32 {
+        // The same value from the high word: floor(floor(a / 2^32) / 2^(s-32)) = floor(a / 2^s),
+        // and a 32-bit shift is one instruction on a 32-bit core where a variable 64-bit shift
+        // is about twenty (the requantisation of every conv output takes this path).
+        (((v + (1i64 << (s - 1))) >> 32) as i32 >> (s - 32)) as i64
     } else {
         // v + 2^(s-1) cannot overflow for the |v| < 2^62 products formed here.
         (v + (1i64 << (s - 1))) >> s
@@ -155,6 +160,24 @@ mod tests {
         assert_eq!(round_shift(6, 2), 2); // 1.5 -> 2
         assert_eq!(round_shift(-6, 2), -1); // -1.5 -> -1
         assert_eq!(round_shift(-1, 0), -1);
+    }
+
+    #[test]
+    fn the_high_word_shift_is_the_64_bit_shift() {
+        let mut state = 0x0123_4567_89ab_cdefu64;
+        for s in 0..=62u32 {
+            for _ in 0..2000 {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                // Values up to 2^62 in magnitude, and the edges of each shift's rounding.
+                let v = (state as i64) >> (state % 64).max(1);
+                for v in [v, v & !((1i64 << s) - 1), (v | ((1i64 << s) - 1)) >> 1] {
+                    let exact = if s == 0 { v } else { (v + (1i64 << (s - 1))) >> s };
+                    assert_eq!(round_shift(v, s), exact, "v {v} s {s}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -15,6 +15,7 @@ pub mod fixed;
 pub mod layout;
 pub mod net;
 pub mod noise;
+mod norm;
 pub mod rig;
 pub mod stream;
 pub mod tables;

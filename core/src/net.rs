@@ -14,9 +14,10 @@
 //!   `z = d * R >> s` per value (z in Q10), the affine `z * a` requantised plus `b` (Q10);
 //! - SiLU: [`SILU_Q10`] interpolated linearly in steps of 1/16 (error below 1 LSB + 2.5e-4).
 
-use crate::blob::{Affine, Dims, Layer, Model, NormLayer, ScheduleView, MAX_CHANNELS, MAX_LAYERS};
+use crate::blob::{Dims, Layer, Model, ScheduleView, MAX_CHANNELS, MAX_LAYERS};
 use crate::conv::{conv, Skip, Span};
-use crate::fixed::{clamp_i16, isqrt_u64, round_shift};
+use crate::fixed::round_shift;
+use crate::norm::group_norm_silu;
 use crate::tables::SILU_Q10;
 
 /// Per-layer saturation counts (values clamped to i16), indexed like `Model::layers`.
@@ -111,45 +112,6 @@ pub fn silu_q10(v: i16) -> i16 {
     let a = SILU_Q10.get(i).copied().unwrap_or(0) as i64;
     let b = SILU_Q10.get(i + 1).copied().unwrap_or(0) as i64;
     (a + round_shift((b - a) * frac, 6)) as i16
-}
-
-/// GroupNorm of `x` into `y` (may be the same view), then the affine (per channel, or per
-/// (position, channel) for FiLM) and SiLU. Output Q10.
-fn group_norm_silu(arena: &mut [i16], x: View, y: View, n: &NormLayer, affine: &Affine, film: bool, sat: &mut u32) {
-    let cg = n.channels / n.groups.max(1);
-    let count = (cg * x.len) as i64;
-    for g in 0..n.groups {
-        let (c0, c1) = (g * cg, (g + 1) * cg);
-        let (mut s, mut q) = (0i64, 0i64);
-        for t in 0..x.len {
-            let r = x.row(t);
-            for v in arena.get(r + c0..r + c1).unwrap_or(&[]) {
-                s += *v as i64;
-                q += (*v as i64) * (*v as i64);
-            }
-        }
-        // count^2 * variance, exact; plus count^2 * eps (eps in squared input units, Q8).
-        let eps = n.eps_q8.get(g) as u32 as i64;
-        let v = (count * q - s * s).saturating_add((count * count).saturating_mul(eps) >> 8).max(1);
-        let k = (62 - (64 - v.leading_zeros())) / 2;
-        let sq = isqrt_u64((v as u64) << (2 * k)).max(1);
-        let recip = ((1u64 << 62) / sq) as i64; // in (2^31, 2^32]
-        let shift = 52 - k;
-        for t in 0..x.len {
-            let (rx, ry) = (x.row(t), y.row(t));
-            for c in c0..c1 {
-                let xv = arena.get(rx + c).copied().unwrap_or(0) as i64;
-                let z = clamp_i16(round_shift((count * xv - s) * recip, shift), sat);
-                let i = if film { t * n.channels + c } else { c };
-                let a = affine.scale.get(i) as i32;
-                let h = affine.scale_requant.apply(z as i32 * a) + affine.shift.get(i) as i64;
-                let out = silu_q10(clamp_i16(h, sat));
-                if let Some(dst) = arena.get_mut(ry + c) {
-                    *dst = out;
-                }
-            }
-        }
-    }
 }
 
 /// Where a block's tensors live.
