@@ -12,10 +12,10 @@
 //! weights `(w0, w1 + w2)`, odd outputs `2m+1` rows `m, m+1` with `(w0 + w1, w2)` (a third
 //! fewer multiplies there). Integer sums are exact, so folding and reordering change no bit.
 
-use crate::blob::{ConvLayer, MAX_CHANNELS, MAX_FAN_IN};
-use crate::fixed::{clamp_i16, Requant};
+use crate::blob::{ConvLayer, MAX_CHANNELS, MAX_FAN_IN, MAX_WINDOW};
+use crate::fixed::{clamp_i16, clamp_i16_word, HighWord, Requant};
 use crate::net::View;
-use tedi_kernels::{mac_3x2, OUTS};
+use tedi_kernels::{mac_3x2, mac_3x2_rows, Rows, OUTS};
 
 /// How a conv's output is combined with a residual skip path before the clamp.
 #[derive(Clone, Copy)]
@@ -110,10 +110,47 @@ pub(crate) fn conv_reference(
     }
 }
 
+/// The requantisers of output channels `o0..o0 + OUTS` (unused channels: zero).
+fn high_words(o0: usize, cout: usize, r: impl Fn(usize) -> Requant) -> Option<[HighWord; OUTS]> {
+    let mut out = [HighWord::NONE; OUTS];
+    for (o, h) in out.iter_mut().enumerate() {
+        if o0 + o < cout {
+            *h = HighWord::of(r(o0 + o))?;
+        }
+    }
+    Some(out)
+}
+
 /// Widened, interleaved weights of one group of [`OUTS`] output channels (the layout of
 /// [`tedi_kernels::mac3x2`]); 4-byte aligned for the kernel's word loads.
 #[repr(align(4))]
 struct Packed([i16; OUTS * MAX_FAN_IN]);
+
+/// Position pairs of one phase of a layer at most.
+const MAX_PAIRS: usize = MAX_WINDOW / 2 + 1;
+
+/// The fast path's working memory, made once per network pass (about 15 KiB of stack) so no
+/// layer call clears it again: packed weights (main taps, the odd phase of an upsampling
+/// conv, the skip conv) and the raw sums of one phase's position pairs.
+pub(crate) struct Scratch {
+    wa: Packed,
+    wb: Packed,
+    ws: Packed,
+    acc: [i32; 6 * MAX_PAIRS],
+    sacc: [i32; 6 * MAX_PAIRS],
+}
+
+impl Scratch {
+    pub(crate) const fn new() -> Scratch {
+        Scratch {
+            wa: Packed([0; OUTS * MAX_FAN_IN]),
+            wb: Packed([0; OUTS * MAX_FAN_IN]),
+            ws: Packed([0; OUTS * MAX_FAN_IN]),
+            acc: [0; 6 * MAX_PAIRS],
+            sacc: [0; 6 * MAX_PAIRS],
+        }
+    }
+}
 
 /// Zero activations: the rows a tap outside the input reads.
 #[repr(align(4))]
@@ -132,8 +169,24 @@ enum Fold {
     Odd,
 }
 
+/// Writes channel `o`'s values `a[i] (+ b[i])` at fan-in `2 p..` of the interleaved layout,
+/// for the `dst` chunk that starts at pair `p`.
+fn put(dst: &mut [i16], o: usize, a: &[u8], b: Option<&[u8]>) {
+    let w = |v: &u8| *v as i8 as i16;
+    for (i, (d, x)) in dst.chunks_exact_mut(2 * OUTS).zip(a.chunks_exact(2)).enumerate() {
+        let extra = b.and_then(|b| b.get(2 * i..2 * i + 2));
+        if let (Some(d), [x0, x1]) = (d.get_mut(2 * o..2 * o + 2), x) {
+            let (y0, y1) = match extra {
+                Some([y0, y1]) => (w(y0), w(y1)),
+                _ => (0, 0),
+            };
+            d.copy_from_slice(&[w(x0) + y0, w(x1) + y1]);
+        }
+    }
+}
+
 /// Packs output channels `o0..o0 + OUTS` of `c` (zeros past `cout`) into `dst`; returns the
-/// fan-in packed (`kernel x cin`, or `2 x cin` for a fold).
+/// fan-in packed (`kernel x cin`, or `2 x cin` for a fold of a k = 3 conv).
 fn pack(c: &ConvLayer, o0: usize, fold: Fold, dst: &mut Packed) -> usize {
     let (n, cin) = (c.kernel * c.cin, c.cin);
     let src = |o: usize| {
@@ -146,9 +199,7 @@ fn pack(c: &ConvLayer, o0: usize, fold: Fold, dst: &mut Packed) -> usize {
     };
     let (s0, s1, s2) = (src(0), src(1), src(2));
     if fold == Fold::None {
-        for (d, ((a, b), e)) in
-            dst.0.chunks_exact_mut(6).zip(s0.chunks_exact(2).zip(s1.chunks_exact(2)).zip(s2.chunks_exact(2)))
-        {
+        for (d, ((a, b), e)) in dst.0.chunks_exact_mut(6).zip(s0.chunks_exact(2).zip(s1.chunks_exact(2)).zip(s2.chunks_exact(2))) {
             if let ([d0, d1, d2, d3, d4, d5], [a0, a1], [b0, b1], [e0, e1]) = (d, a, b, e) {
                 (*d0, *d1) = (*a0 as i8 as i16, *a1 as i8 as i16);
                 (*d2, *d3) = (*b0 as i8 as i16, *b1 as i8 as i16);
@@ -157,20 +208,15 @@ fn pack(c: &ConvLayer, o0: usize, fold: Fold, dst: &mut Packed) -> usize {
         }
         return n;
     }
-    // Folds exist for k = 3 only (the caller checks): fan-in 2 x cin.
-    let w = |s: &[u8], j: usize, i: usize| s.get(j * cin + i).map_or(0, |&v| v as i8 as i16);
+    let (first, second) = dst.0.split_at_mut(OUTS * cin);
     for (o, s) in [s0, s1, s2].into_iter().enumerate() {
-        for f in 0..2 * cin {
-            let (tap, i) = (f / cin, f % cin);
-            let v = match (fold, tap) {
-                (Fold::Even, 0) => w(s, 0, i),
-                (Fold::Even, _) => w(s, 1, i) + w(s, 2, i),
-                (_, 0) => w(s, 0, i) + w(s, 1, i),
-                _ => w(s, 2, i),
-            };
-            if let Some(d) = dst.0.get_mut((f / 2) * 2 * OUTS + 2 * o + f % 2) {
-                *d = v;
-            }
+        let tap = |j: usize| s.get(j * cin..(j + 1) * cin).unwrap_or(&[]);
+        if fold == Fold::Even {
+            put(first, o, tap(0), None);
+            put(second, o, tap(1), Some(tap(2)));
+        } else {
+            put(first, o, tap(0), Some(tap(1)));
+            put(second, o, tap(2), None);
         }
     }
     2 * cin
@@ -194,97 +240,92 @@ fn mac(acc: &mut [i32; 6], x0: &[i16], x1: &[i16], w: &[i16]) {
     debug_assert!(r.is_ok(), "conv: kernel lengths {r:?}");
 }
 
-/// The taps one position pair reads: `taps` rows from `first` (input row index, may be
-/// negative or past the end), with `w` packed for those taps.
-struct Taps<'w> {
-    taps: usize,
-    w: &'w [i16],
+/// The rows a position reads: `taps` consecutive input rows from `first` (signed: a padding
+/// tap may precede row 0). Returns the arena offset of its whole fan-in when that is one
+/// contiguous run inside the input.
+#[inline]
+fn contiguous(x: &View, cin: usize, taps: usize, first: isize) -> Option<usize> {
+    if first < 0 || first as usize + taps > x.len || x.stride != cin {
+        return None;
+    }
+    let (a, b) = (x.row(first as usize), x.row(first as usize + taps - 1));
+    (b == a + (taps - 1) * cin).then_some(a)
 }
 
-/// Accumulates the conv sums of output positions `ta`, `tb` whose first taps are input rows
-/// `ua`, `ub` (signed: a zero-padding tap may precede row 0).
-fn accumulate(arena: &[i16], x: &View, cin: usize, tp: &Taps, ua: isize, ub: isize, acc: &mut [i32; 6]) {
-    let k = tp.taps as isize;
-    let inside = |u: isize| u >= 0 && u + k <= x.len as isize;
-    let rows = |u: isize| (u as usize, x.row(u as usize), x.row((u + k - 1) as usize));
-    if inside(ua) && inside(ub) && x.stride == cin {
-        let ((_, ra, la), (_, rb, lb)) = (rows(ua), rows(ub));
-        let span = (tp.taps - 1) * cin;
-        if la == ra + span && lb == rb + span {
-            // Interior: the whole fan-in of each position is one contiguous run.
-            let n = tp.taps * cin;
-            mac(acc, run(arena, Some(ra), n), run(arena, Some(rb), n), tp.w.get(..OUTS * n).unwrap_or(&[]));
-            return;
-        }
-    }
+/// The sums of one position pair tap by tap (zero rows for padding): the edges and wraps.
+fn accumulate_taps(arena: &[i16], x: &View, cin: usize, taps: usize, w: &[i16], ua: isize, ub: isize, acc: &mut [i32; 6]) {
     let row = |u: isize| (u >= 0 && u < x.len as isize).then(|| x.row(u as usize));
-    for j in 0..tp.taps {
-        let w = tp.w.get(OUTS * j * cin..OUTS * (j + 1) * cin).unwrap_or(&[]);
+    for j in 0..taps {
+        let wj = w.get(OUTS * j * cin..OUTS * (j + 1) * cin).unwrap_or(&[]);
         let (a, b) = (row(ua + j as isize), row(ub + j as isize));
-        if a.is_none() && b.is_none() {
+        if a.is_some() || b.is_some() {
+            mac(acc, run(arena, a, cin), run(arena, b, cin), wj);
+        }
+    }
+}
+
+/// Raw sums (no bias) of `pairs` position pairs into `acc[6 i..]`: maximal runs of pairs whose
+/// fan-ins are contiguous and evenly spaced go to one [`mac_3x2_rows`] call each; the others
+/// (`None` from `at`) are summed tap by tap by `edge`.
+fn sum_pairs(
+    arena: &[i16],
+    acc: &mut [i32],
+    pairs: usize,
+    len: usize,
+    w: &[i16],
+    at: impl Fn(usize) -> Option<(usize, usize)>,
+    edge: impl Fn(usize, &mut [i32; 6]),
+) {
+    let mut i = 0;
+    while i < pairs {
+        let Some((xa, xb)) = at(i) else {
+            let mut one = [0; 6];
+            edge(i, &mut one);
+            if let Some(a) = acc.get_mut(6 * i..6 * i + 6) {
+                a.copy_from_slice(&one);
+            }
+            i += 1;
             continue;
+        };
+        let off = xb as isize - xa as isize;
+        let mut j = i + 1;
+        let mut step = 0;
+        while j < pairs {
+            let Some((ya, yb)) = at(j) else { break };
+            if yb as isize - ya as isize != off || ya < xa {
+                break;
+            }
+            if j == i + 1 {
+                step = ya - xa;
+            } else if ya != xa + (j - i) * step {
+                break;
+            }
+            j += 1;
         }
-        mac(acc, run(arena, a, cin), run(arena, b, cin), w);
-    }
-}
-
-/// [`Requant::apply`] on the high word of the product, for `s = 31 - shift` in 33..=62
-/// (scales from 2^-31 to 2^-2, where every conv of a calibrated blob lies):
-/// `floor((p + 2^(s-1)) / 2^s) = (floor(p / 2^32) + 2^(s-33)) >> (s - 32)`, since the low word
-/// only adds a fraction below one to the numerator. A multiply-high, an add and a shift.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) struct HighWord {
-    multiplier: i32,
-    round: i32,
-    shift: u32,
-}
-
-impl HighWord {
-    pub(crate) const NONE: HighWord = HighWord { multiplier: 0, round: 0, shift: 0 };
-
-    pub(crate) fn of(r: Requant) -> Option<HighWord> {
-        let s = 31 - r.shift as i64;
-        (33..=62).contains(&s).then(|| HighWord {
-            multiplier: r.multiplier,
-            round: 1 << (s - 33),
-            shift: (s - 32) as u32,
-        })
-    }
-
-    /// `|result| < 2^30`: the high word is below 2^30 in magnitude and the shift at least 1.
-    #[inline(always)]
-    pub(crate) fn apply(self, acc: i32) -> i32 {
-        ((((acc as i64 * self.multiplier as i64) >> 32) as i32) + self.round) >> self.shift
-    }
-}
-
-/// The requantisers of output channels `o0..o0 + OUTS` (unused channels: zero).
-fn high_words(o0: usize, cout: usize, r: impl Fn(usize) -> Requant) -> Option<[HighWord; OUTS]> {
-    let mut out = [HighWord::NONE; OUTS];
-    for (o, h) in out.iter_mut().enumerate() {
-        if o0 + o < cout {
-            *h = HighWord::of(r(o0 + o))?;
-        }
-    }
-    Some(out)
-}
-
-/// One position's outputs of a channel group: requantised sum plus skip term, clamped.
-#[inline(always)]
-fn store(out: &mut [i16], acc: [i32; OUTS], rq: &[HighWord; OUTS], add: [i64; OUTS], sat: &mut u32) {
-    for ((d, (a, r)), s) in out.iter_mut().zip(acc.iter().zip(rq)).zip(add) {
-        *d = clamp_i16(r.apply(*a) as i64 + s, sat);
+        let rows = Rows { start: xa, x1: off, step, count: j - i, len };
+        let r = acc.get_mut(6 * i..6 * j).map(|a| mac_3x2_rows(a, arena, rows, w));
+        debug_assert!(matches!(r, Some(Ok(()))), "conv: run {rows:?} {r:?}");
+        i = j;
     }
 }
 
 /// The fast path: the same outputs, saturation count included, as [`conv_reference`].
 /// Layers it does not block (odd input channel counts, upsampling with k != 3, conv
 /// requantisation shifts outside [`HighWord`]'s range) run the reference.
-pub(crate) fn conv(arena: &mut [i16], x: View, y: View, c: &ConvLayer, skip: Skip, span: Span, sat: &mut u32) {
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn conv(
+    arena: &mut [i16],
+    x: View,
+    y: View,
+    c: &ConvLayer,
+    skip: Skip,
+    span: Span,
+    sat: &mut u32,
+    scratch: &mut Scratch,
+) {
     let shapes_ok = match &skip {
         Skip::Conv(s, _) => s.kernel == 1 && s.stride == 1 && !s.upsample && s.cin % 2 == 0 && s.cout == c.cout,
-        Skip::Rescale(..) => true,
-        Skip::None => true,
+        _ => true,
     } && c.cin % 2 == 0
         && (!c.upsample || c.kernel == 3)
         && c.cin <= MAX_CHANNELS;
@@ -298,18 +339,23 @@ pub(crate) fn conv(arena: &mut [i16], x: View, y: View, c: &ConvLayer, skip: Ski
     if !shapes_ok || !scales_ok {
         return conv_reference(arena, x, y, c, skip, span, sat);
     }
-    let mut wa = Packed([0; OUTS * MAX_FAN_IN]);
-    let mut wb = Packed([0; OUTS * MAX_FAN_IN]);
-    let mut ws = Packed([0; OUTS * MAX_FAN_IN]);
+    let Scratch { wa, wb, ws, acc, sacc } = scratch;
     let (taps, phases) = if c.upsample { (2, 2) } else { (c.kernel, 1) };
+    let first_row = |t: usize| {
+        if c.upsample {
+            (t / 2) as isize - 1 + (t % 2) as isize
+        } else {
+            (t * c.stride) as isize - (c.kernel / 2) as isize
+        }
+    };
     let mut o0 = 0;
     while o0 < c.cout {
         let outs = OUTS.min(c.cout - o0);
-        let na = if c.upsample {
-            pack(c, o0, Fold::Odd, &mut wb);
-            pack(c, o0, Fold::Even, &mut wa)
+        let fan = if c.upsample {
+            pack(c, o0, Fold::Odd, wb);
+            pack(c, o0, Fold::Even, wa)
         } else {
-            pack(c, o0, Fold::None, &mut wa)
+            pack(c, o0, Fold::None, wa)
         };
         let (Some(rq), Some(srq)) = (
             high_words(o0, c.cout, |o| c.requant(o)),
@@ -324,66 +370,83 @@ pub(crate) fn conv(arena: &mut [i16], x: View, y: View, c: &ConvLayer, skip: Ski
         let bias = [0, 1, 2].map(|o| if o0 + o < c.cout { c.bias.get(o0 + o) } else { 0 });
         let sbias = match &skip {
             Skip::Conv(s, _) => {
-                pack(s, o0, Fold::None, &mut ws);
+                pack(s, o0, Fold::None, ws);
                 [0, 1, 2].map(|o| if o0 + o < c.cout { s.bias.get(o0 + o) } else { 0 })
             }
             _ => [0; OUTS],
         };
         for phase in 0..phases {
             let w = if phase == 0 { &wa.0 } else { &wb.0 };
-            let tp = Taps { taps, w: w.get(..OUTS * na).unwrap_or(&[]) };
-            // The first position of this phase at or after span.begin.
-            let mut t = span.begin + (phases + phase - span.begin % phases) % phases;
-            while t < span.end {
-                let second = t + phases < span.end;
-                let tb = if second { t + phases } else { t };
-                let first_row = |t: usize| {
-                    if c.upsample {
-                        (t / 2) as isize - 1 + (t % 2) as isize
-                    } else {
-                        (t * c.stride) as isize - (c.kernel / 2) as isize
-                    }
+            let w = w.get(..OUTS * fan).unwrap_or(&[]);
+            // Positions t0, t0 + phases, ...; pair i is (t0 + 2 i phases, that + phases).
+            let t0 = span.begin + (phases + phase - span.begin % phases) % phases;
+            let npos = span.end.saturating_sub(t0).div_ceil(phases);
+            let pairs = npos.div_ceil(2).min(MAX_PAIRS);
+            let pos = |i: usize| {
+                let ta = t0 + 2 * i * phases;
+                (ta, if ta + phases < span.end { ta + phases } else { ta })
+            };
+            let at = |i: usize| {
+                let (ta, tb) = pos(i);
+                Some((contiguous(&x, c.cin, taps, first_row(ta))?, contiguous(&x, c.cin, taps, first_row(tb))?))
+            };
+            let edge = |i: usize, a: &mut [i32; 6]| {
+                let (ta, tb) = pos(i);
+                accumulate_taps(arena, &x, c.cin, taps, w, first_row(ta), first_row(tb), a);
+            };
+            sum_pairs(arena, &mut acc[..], pairs, taps * c.cin, w, at, edge);
+            if let Skip::Conv(s, sx) = &skip {
+                let sw = ws.0.get(..OUTS * s.cin).unwrap_or(&[]);
+                let sat_ = |i: usize| {
+                    let (ta, tb) = pos(i);
+                    Some((contiguous(sx, s.cin, 1, ta as isize)?, contiguous(sx, s.cin, 1, tb as isize)?))
                 };
-                let [b0, b1, b2] = bias;
-                let mut acc = [b0, b0, b1, b1, b2, b2];
-                accumulate(arena, &x, c.cin, &tp, first_row(t), first_row(tb), &mut acc);
-                let mut add = [[0i64; OUTS]; 2];
-                match &skip {
-                    Skip::None => {}
-                    Skip::Rescale(q, sx) => {
-                        for (p, tt) in [t, tb].into_iter().enumerate() {
-                            let src = arena.get(sx.row(tt) + o0..sx.row(tt) + o0 + outs).unwrap_or(&[]);
-                            if let Some(a) = add.get_mut(p) {
-                                for (a, &v) in a.iter_mut().zip(src) {
-                                    *a = q.apply(v as i32);
-                                }
-                            }
+                let sedge = |i: usize, a: &mut [i32; 6]| {
+                    let (ta, tb) = pos(i);
+                    accumulate_taps(arena, sx, s.cin, 1, sw, ta as isize, tb as isize, a);
+                };
+                sum_pairs(arena, &mut sacc[..], pairs, s.cin, sw, sat_, sedge);
+            }
+            // The skip term of every output into `sacc`, then one store loop.
+            let has_skip = !matches!(skip, Skip::None);
+            match &skip {
+                Skip::None => {}
+                Skip::Conv(..) => {
+                    for s in sacc.chunks_exact_mut(6).take(pairs) {
+                        // Entry k is channel k / 2, position k % 2.
+                        for (o, v) in s.iter_mut().enumerate() {
+                            let (r, b) = (srq.get(o / 2).copied(), sbias.get(o / 2).copied());
+                            *v = r.zip(b).map_or(0, |(r, b)| r.apply(v.wrapping_add(b)));
                         }
                     }
-                    Skip::Conv(s, sx) => {
-                        let [b0, b1, b2] = sbias;
-                        let mut sacc = [b0, b0, b1, b1, b2, b2];
-                        let w = ws.0.get(..OUTS * s.cin).unwrap_or(&[]);
-                        mac(&mut sacc, run(arena, Some(sx.row(t)), s.cin), run(arena, Some(sx.row(tb)), s.cin), w);
-                        let [s00, s01, s10, s11, s20, s21] = sacc;
-                        let [r0, r1, r2] = srq;
-                        let f = |r: HighWord, a: i32| r.apply(a) as i64;
-                        add = [[f(r0, s00), f(r1, s10), f(r2, s20)], [f(r0, s01), f(r1, s11), f(r2, s21)]];
+                }
+                Skip::Rescale(q, sx) => {
+                    for (i, s) in sacc.chunks_exact_mut(6).take(pairs).enumerate() {
+                        let (ta, tb) = pos(i);
+                        for (k, v) in s.iter_mut().enumerate() {
+                            let (o, t) = (k / 2, if k % 2 == 0 { ta } else { tb });
+                            let x = arena.get(sx.row(t) + o0 + o).copied().unwrap_or(0) as i32;
+                            // Beyond +-2^30 the sum clamps the same way and counts the same
+                            // saturation, so the term can be held in an i32.
+                            *v = if o < outs { q.apply(x).clamp(-(1 << 30), 1 << 30) as i32 } else { 0 };
+                        }
                     }
                 }
-                let [a00, a01, a10, a11, a20, a21] = acc;
-                let [add0, add1] = add;
-                let row = y.row(t - span.begin) + o0;
-                if let Some(out) = arena.get_mut(row..row + outs) {
-                    store(out, [a00, a10, a20], &rq, add0, sat);
-                }
-                if second {
-                    let row = y.row(tb - span.begin) + o0;
-                    if let Some(out) = arena.get_mut(row..row + outs) {
-                        store(out, [a01, a11, a21], &rq, add1, sat);
+            }
+            for (i, (a, sa)) in acc.chunks_exact(6).zip(sacc.chunks_exact(6)).take(pairs).enumerate() {
+                let (ta, tb) = pos(i);
+                for p in 0..1 + usize::from(tb != ta) {
+                    let t = if p == 0 { ta } else { tb };
+                    let row = y.row(t - span.begin) + o0;
+                    let Some(out) = arena.get_mut(row..row + outs) else { continue };
+                    for (o, (d, (r, b))) in out.iter_mut().zip(rq.iter().zip(bias)).enumerate() {
+                        let k = 2 * o + p;
+                        let sum = a.get(k).copied().unwrap_or(0).wrapping_add(b);
+                        let extra = if has_skip { sa.get(k).copied().unwrap_or(0) } else { 0 };
+                        // |r(sum)| < 2^30 and |extra| <= 2^30: no overflow.
+                        *d = clamp_i16_word(r.apply(sum) + extra, sat);
                     }
                 }
-                t += 2 * phases;
             }
         }
         o0 += OUTS;

@@ -107,6 +107,36 @@ impl Requant {
     }
 }
 
+/// [`Requant::apply`] on the high word of the product, for `s = 31 - shift` in 33..=62
+/// (scales from 2^-31 to 2^-2, where the convs and norms of a calibrated blob lie):
+/// `floor((p + 2^(s-1)) / 2^s) = (floor(p / 2^32) + 2^(s-33)) >> (s - 32)`, since the low word
+/// only adds a fraction below one to the numerator. A multiply-high, an add and a shift.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct HighWord {
+    multiplier: i32,
+    round: i32,
+    shift: u32,
+}
+
+impl HighWord {
+    pub const NONE: HighWord = HighWord { multiplier: 0, round: 0, shift: 0 };
+
+    pub fn of(r: Requant) -> Option<HighWord> {
+        let s = 31 - r.shift as i64;
+        (33..=62).contains(&s).then(|| HighWord {
+            multiplier: r.multiplier,
+            round: 1 << (s - 33),
+            shift: (s - 32) as u32,
+        })
+    }
+
+    /// `|result| < 2^30`: the high word is below 2^30 in magnitude and the shift at least 1.
+    #[inline(always)]
+    pub fn apply(self, acc: i32) -> i32 {
+        ((((acc as i64 * self.multiplier as i64) >> 32) as i32) + self.round) >> self.shift
+    }
+}
+
 /// `v` clamped to i16; a clamp adds one to `count` (saturating), so callers can report
 /// saturation per layer.
 #[inline]
@@ -115,6 +145,20 @@ pub fn clamp_i16(v: i64, count: &mut u32) -> i16 {
         *count = count.saturating_add(1);
         i16::MAX
     } else if v < i16::MIN as i64 {
+        *count = count.saturating_add(1);
+        i16::MIN
+    } else {
+        v as i16
+    }
+}
+
+/// [`clamp_i16`] for a value already in i32 (compares on one word instead of two).
+#[inline(always)]
+pub fn clamp_i16_word(v: i32, count: &mut u32) -> i16 {
+    if v > i16::MAX as i32 {
+        *count = count.saturating_add(1);
+        i16::MAX
+    } else if v < i16::MIN as i32 {
         *count = count.saturating_add(1);
         i16::MIN
     } else {
@@ -175,6 +219,30 @@ mod tests {
                 for v in [v, v & !((1i64 << s) - 1), (v | ((1i64 << s) - 1)) >> 1] {
                     let exact = if s == 0 { v } else { (v + (1i64 << (s - 1))) >> s };
                     assert_eq!(round_shift(v, s), exact, "v {v} s {s}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_high_word_requantiser_is_apply() {
+        let mut state = 0x5DEE_CE66_D1CE_4E5Bu64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for shift in -40..=10 {
+            let multiplier = (1 << 30) + (next() % (1 << 30)) as i32;
+            let r = Requant { multiplier, shift };
+            let s = 31 - shift;
+            match HighWord::of(r) {
+                None => assert!(!(33..=62).contains(&s), "shift {shift}"),
+                Some(h) => {
+                    for acc in [0, 1, -1, i32::MAX, i32::MIN, i32::MIN + 1].into_iter().chain((0..3000).map(|_| next() as i32)) {
+                        assert_eq!(h.apply(acc) as i64, r.apply(acc), "acc {acc} shift {shift}");
+                    }
                 }
             }
         }

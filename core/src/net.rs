@@ -15,7 +15,7 @@
 //! - SiLU: [`SILU_Q10`] interpolated linearly in steps of 1/16 (error below 1 LSB + 2.5e-4).
 
 use crate::blob::{Dims, Layer, Model, ScheduleView, MAX_CHANNELS, MAX_LAYERS};
-use crate::conv::{conv, Skip, Span};
+use crate::conv::{conv, Scratch, Skip, Span};
 use crate::fixed::round_shift;
 use crate::norm::group_norm_silu;
 use crate::tables::SILU_Q10;
@@ -58,6 +58,9 @@ pub struct View {
 impl View {
     #[inline]
     pub(crate) fn row(&self, t: usize) -> usize {
+        if self.rot == 0 && t < self.len {
+            return self.base + t * self.stride;
+        }
         let p = if self.len == 0 { 0 } else { (t + self.rot) % self.len };
         self.base + p * self.stride
     }
@@ -131,6 +134,7 @@ struct Pass<'m, 'a, 's> {
     stats: &'m mut Stats,
     layer: usize,
     film: usize,
+    scratch: Scratch,
 }
 
 impl<'m, 'a> Pass<'m, 'a, '_> {
@@ -156,7 +160,7 @@ impl<'m, 'a> Pass<'m, 'a, '_> {
         let (i, layer) = self.next();
         if let Some(Layer::Conv(c)) = layer {
             let mut sat = 0;
-            conv(arena, x, y, c, Skip::None, Span { begin: 0, end: y.len }, &mut sat);
+            conv(arena, x, y, c, Skip::None, Span { begin: 0, end: y.len }, &mut sat, &mut self.scratch);
             self.stats.add(i, sat);
         }
     }
@@ -209,7 +213,7 @@ impl<'m, 'a> Pass<'m, 'a, '_> {
                 _ => Skip::None,
             };
             let mut sat = 0;
-            conv(arena, bv, ov, c2, skip, Span { begin: 0, end: ov.len }, &mut sat);
+            conv(arena, bv, ov, c2, skip, Span { begin: 0, end: ov.len }, &mut sat, &mut self.scratch);
             // Saturation happens once, on the sum: count it against the second conv.
             self.stats.add(i2, sat);
         }
@@ -234,7 +238,7 @@ pub fn forward(
     let d = model.dims;
     let n = d.levels;
     let w = |l: usize| d.widths.get(l).copied().unwrap_or(0);
-    let mut p = Pass { model, sched, regions, stats, layer: 0, film: 0 };
+    let mut p = Pass { model, sched, regions, stats, layer: 0, film: 0, scratch: Scratch::new() };
     let ring = View { base: regions.ring, len: d.window, ch: d.channels, stride: d.channels, rot: ring_start };
     let mut cur = Loc::Work(0);
     let v0 = p.view(cur, 0, w(0));
@@ -291,7 +295,7 @@ pub fn forward(
         while t0 < d.window {
             let t1 = (t0 + rows).min(d.window);
             let tile = View { base, len: t1 - t0, ch: cout, stride: cout, rot: 0 };
-            conv(arena, y, tile, c, Skip::None, Span { begin: t0, end: t1 }, &mut sat);
+            conv(arena, y, tile, c, Skip::None, Span { begin: t0, end: t1 }, &mut sat, &mut p.scratch);
             for t in t0..t1 {
                 let src = base + (t - t0) * cout;
                 if let (Some(dst), Some(s)) = (row.get_mut(..cout), arena.get(src..src + cout)) {

@@ -6,11 +6,13 @@
 //! square root and one division per group, then per value `z = (count x - s) R >> shift`
 //! (Q10, clamped), `h = requant(z a) + b` (clamped) and the interpolated SiLU table. The fast
 //! path keeps every operation and only changes how it is computed: the centred value fits an
-//! i32 (`|count x - s| < 2^30` since `count <= 2^14`), the affine is read row by row instead of value by value,
-//! and a row is normalised in a stack copy so `x` and `y` may be the same view.
+//! i32 (`|count x - s| < 2^30` since `count <= 2^14`), both roundings work on the high word of
+//! their products ([`HighWord`]), and the output is written row by row (statistics of all
+//! groups first, then each row copied to the output and normalised in place, so `x` and `y`
+//! may be the same view).
 
 use crate::blob::{Affine, NormLayer, MAX_CHANNELS};
-use crate::fixed::{clamp_i16, isqrt_u64, round_shift};
+use crate::fixed::{clamp_i16, clamp_i16_word, isqrt_u64, round_shift, HighWord, Requant};
 use crate::net::{silu_q10, View};
 
 /// The definition: GroupNorm of `x` into `y` (may be the same view), then the affine (per
@@ -60,80 +62,129 @@ pub(crate) fn group_norm_silu_reference(
     }
 }
 
-/// A group's normaliser: `z = round_shift(d * recip, shift)`.
+/// Groups the fast path handles per layer (more run the reference).
+const MAX_GROUPS: usize = 32;
+
+/// A group's normaliser: `z = round_shift((count x - sum) * recip, shift)`.
+#[derive(Clone, Copy, Default)]
 struct Normaliser {
-    count: i64,
-    sum: i64,
+    count: i32,
+    sum: i32,
     recip: i64,
     shift: u32,
+    /// `recip - 2^32` (in (-2^31, 0]): the high word of `d * recip` is that of `d * low` plus `d`.
+    low: i32,
+    /// `2^(shift - 33)`, for shifts of 33 or more (the usual case: a group's standard
+    /// deviation above a few LSB).
+    round: i32,
 }
 
-/// The per-group statistics and reciprocal square root, exactly as the reference forms them.
-fn normaliser(arena: &[i16], x: &View, c0: usize, c1: usize, eps_q8: i32) -> Normaliser {
-    let count = ((c1 - c0) * x.len) as i64;
-    let (mut s, mut q) = (0i32, 0i64);
-    for t in 0..x.len {
-        let r = x.row(t);
-        for &v in arena.get(r + c0..r + c1).unwrap_or(&[]) {
-            // |s| <= 2^14 x 2^15: no overflow in i32.
-            s += v as i32;
-            q += v as i64 * v as i64;
+impl Normaliser {
+    /// The per-group statistics and reciprocal square root, exactly as the reference forms them.
+    fn of(arena: &[i16], x: &View, c0: usize, c1: usize, eps_q8: i32) -> Normaliser {
+        let count = ((c1 - c0) * x.len) as i64;
+        let (mut s, mut q) = (0i32, 0i64);
+        for t in 0..x.len {
+            let r = x.row(t);
+            for &v in arena.get(r + c0..r + c1).unwrap_or(&[]) {
+                // |s| <= 2^14 x 2^15: no overflow in i32.
+                s += v as i32;
+                q += v as i64 * v as i64;
+            }
+        }
+        let s64 = s as i64;
+        let eps = eps_q8 as u32 as i64;
+        let v = (count * q - s64 * s64).saturating_add((count * count).saturating_mul(eps) >> 8).max(1);
+        let k = (62 - (64 - v.leading_zeros())) / 2;
+        let sq = isqrt_u64((v as u64) << (2 * k)).max(1);
+        let recip = ((1u64 << 62) / sq) as i64; // in (2^31, 2^32]
+        let shift = 52 - k;
+        let round = if shift >= 33 { 1 << (shift - 33) } else { 0 };
+        Normaliser { count: count as i32, sum: s, recip, shift, low: (recip - (1i64 << 32)) as i32, round }
+    }
+
+    /// `round_shift((count x - sum) * recip, shift)`; `count x - sum` fits an i32 since
+    /// `count <= 2^14` and `|sum| <= count 2^15`.
+    #[inline(always)]
+    fn apply(&self, x: i16) -> i64 {
+        let d = self.count * x as i32 - self.sum;
+        if self.shift >= 33 {
+            // |high word| < 2^29 + 2^30: the sums stay in i32.
+            let high = ((d as i64 * self.low as i64) >> 32) as i32 + d;
+            ((high + self.round) >> (self.shift - 32)) as i64
+        } else {
+            round_shift(d as i64 * self.recip, self.shift)
         }
     }
-    let s = s as i64;
-    let eps = eps_q8 as u32 as i64;
-    let v = (count * q - s * s).saturating_add((count * count).saturating_mul(eps) >> 8).max(1);
-    let k = (62 - (64 - v.leading_zeros())) / 2;
-    let sq = isqrt_u64((v as u64) << (2 * k)).max(1);
-    Normaliser { count, sum: s, recip: ((1u64 << 62) / sq) as i64, shift: 52 - k }
 }
 
 /// The fast path: the same outputs and saturation count as [`group_norm_silu_reference`].
-pub(crate) fn group_norm_silu(
-    arena: &mut [i16],
-    x: View,
-    y: View,
-    n: &NormLayer,
-    affine: &Affine,
-    film: bool,
-    sat: &mut u32,
-) {
-    let cg = n.channels / n.groups.max(1);
-    if cg == 0 || cg > MAX_CHANNELS {
+pub(crate) fn group_norm_silu(arena: &mut [i16], x: View, y: View, n: &NormLayer, affine: &Affine, film: bool, sat: &mut u32) {
+    let (groups, ch) = (n.groups, n.channels);
+    let cg = ch / groups.max(1);
+    if groups == 0 || groups > MAX_GROUPS || cg * groups != ch || ch > MAX_CHANNELS || x.len != y.len {
         return group_norm_silu_reference(arena, x, y, n, affine, film, sat);
     }
+    let mut nz = [Normaliser::default(); MAX_GROUPS];
+    for (g, z) in nz.iter_mut().enumerate().take(groups) {
+        *z = Normaliser::of(arena, &x, g * cg, (g + 1) * cg, n.eps_q8.get(g));
+    }
+    let high = HighWord::of(affine.scale_requant);
     let (scale, shift) = (affine.scale.bytes(), affine.shift.bytes());
-    let mut row = [0i16; MAX_CHANNELS];
-    for g in 0..n.groups {
-        let (c0, c1) = (g * cg, (g + 1) * cg);
-        let nz = normaliser(arena, &x, c0, c1, n.eps_q8.get(g));
-        let (count, sum) = (nz.count as i32, nz.sum as i32);
-        for t in 0..x.len {
-            let (rx, ry) = (x.row(t), y.row(t));
-            let a0 = if film { t * n.channels + c0 } else { c0 };
-            let (Some(buf), Some(src), Some(sc), Some(sh)) = (
-                row.get_mut(..cg),
-                arena.get(rx + c0..rx + c1),
-                scale.get(2 * a0..2 * (a0 + cg)),
-                shift.get(2 * a0..2 * (a0 + cg)),
-            ) else {
-                debug_assert!(false, "group norm: a row outside the arena or the affine (validation bug)");
-                continue;
-            };
-            buf.copy_from_slice(src);
-            for (v, (a, b)) in buf.iter_mut().zip(sc.chunks_exact(2).zip(sh.chunks_exact(2))) {
-                let (a, b) = match (a, b) {
-                    (&[a0, a1], &[b0, b1]) => (i16::from_le_bytes([a0, a1]), i16::from_le_bytes([b0, b1])),
-                    _ => (0, 0),
-                };
-                let d = count * *v as i32 - sum;
-                let z = clamp_i16(round_shift(d as i64 * nz.recip, nz.shift), sat);
-                let h = affine.scale_requant.apply(z as i32 * a as i32) + b as i64;
-                *v = silu_q10(clamp_i16(h, sat));
-            }
-            if let Some(dst) = arena.get_mut(ry + c0..ry + c1) {
-                dst.copy_from_slice(buf);
+    for t in 0..x.len {
+        let (rx, ry) = (x.row(t), y.row(t));
+        if rx != ry {
+            // Normalise in place in the output row (x and y may also be one view).
+            if rx + ch <= arena.len() && ry + ch <= arena.len() {
+                arena.copy_within(rx..rx + ch, ry);
             }
         }
+        let a0 = if film { t * ch } else { 0 };
+        let (Some(row), Some(sc), Some(sh)) =
+            (arena.get_mut(ry..ry + ch), scale.get(2 * a0..2 * (a0 + ch)), shift.get(2 * a0..2 * (a0 + ch)))
+        else {
+            debug_assert!(false, "group norm: a row outside the arena or the affine (validation bug)");
+            continue;
+        };
+        let pairs = row.chunks_exact_mut(cg).zip(sc.chunks_exact(2 * cg).zip(sh.chunks_exact(2 * cg)));
+        for (z, (vals, (sc, sh))) in nz.iter().zip(pairs) {
+            match (z.shift >= 33, high) {
+                (true, Some(hw)) => values_high(vals, sc, sh, z, hw, sat),
+                _ => values_general(vals, sc, sh, z, &affine.scale_requant, sat),
+            }
+        }
+    }
+}
+
+/// Affine scale and shift of one value from their little-endian bytes.
+#[inline(always)]
+fn affine_pair(a: &[u8], b: &[u8]) -> (i32, i32) {
+    match (a, b) {
+        (&[a0, a1], &[b0, b1]) => (i16::from_le_bytes([a0, a1]) as i32, i16::from_le_bytes([b0, b1]) as i32),
+        _ => (0, 0),
+    }
+}
+
+/// One group's values of one row, both roundings on the high word: every intermediate fits
+/// an i32 (`|z a| < 2^30`, the requantised value below 2^30, the shift below 2^15).
+fn values_high(vals: &mut [i16], sc: &[u8], sh: &[u8], z: &Normaliser, hw: HighWord, sat: &mut u32) {
+    let (count, sum, low, round, s) = (z.count, z.sum, z.low, z.round, z.shift - 32);
+    for (v, (a, b)) in vals.iter_mut().zip(sc.chunks_exact(2).zip(sh.chunks_exact(2))) {
+        let (a, b) = affine_pair(a, b);
+        let d = count * *v as i32 - sum;
+        let high = ((d as i64 * low as i64) >> 32) as i32 + d;
+        let zq = clamp_i16_word((high + round) >> s, sat);
+        let h = hw.apply(zq as i32 * a) + b;
+        *v = silu_q10(clamp_i16_word(h, sat));
+    }
+}
+
+/// The same for the rare groups (standard deviation of a few LSB) or affine scales outside
+/// [`HighWord`]'s range, in i64.
+fn values_general(vals: &mut [i16], sc: &[u8], sh: &[u8], z: &Normaliser, r: &Requant, sat: &mut u32) {
+    for (v, (a, b)) in vals.iter_mut().zip(sc.chunks_exact(2).zip(sh.chunks_exact(2))) {
+        let (a, b) = affine_pair(a, b);
+        let za = clamp_i16(z.apply(*v), sat) as i32 * a;
+        *v = silu_q10(clamp_i16(r.apply(za) + b as i64, sat));
     }
 }

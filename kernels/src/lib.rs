@@ -17,7 +17,7 @@
 
 pub mod mac3x2;
 
-pub use mac3x2::{mac_3x2, mac_3x2_portable, OUTS};
+pub use mac3x2::{mac_3x2, mac_3x2_portable, mac_3x2_rows, Rows, OUTS};
 
 /// The kernels this build runs: `"armv7e-m dsp"` or `"portable"`.
 pub const PATH: &str = if cfg!(tedi_dsp) { "armv7e-m dsp" } else { "portable" };

@@ -73,11 +73,91 @@ pub fn mac_3x2(acc: &mut [i32; 6], x0: &[i16], x1: &[i16], w: &[i16]) -> Result<
     mac_3x2_portable(acc, x0, x1, w)
 }
 
+/// A run of position pairs at a constant stride, for [`mac_3x2_rows`]: pair `i` reads
+/// `len` activations from `start + i * step` (position 0) and from `start + i * step + x1`
+/// (position 1), all offsets in i16 elements of the activation slice.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Rows {
+    pub start: usize,
+    pub x1: isize,
+    pub step: usize,
+    pub count: usize,
+    pub len: usize,
+}
+
+impl Rows {
+    /// The element range pair `i` reads for one position (offset `extra` from its x0).
+    fn range(&self, i: usize, extra: isize) -> Option<(usize, usize)> {
+        let a = (self.start + i * self.step) as isize + extra;
+        (a >= 0).then(|| (a as usize, a as usize + self.len))
+    }
+
+    /// Every read inside `x` (the reads are linear in `i`: the first and the last pair bound them).
+    fn fits(&self, x: &[i16]) -> bool {
+        let last = self.count.saturating_sub(1);
+        [self.range(0, 0), self.range(0, self.x1), self.range(last, 0), self.range(last, self.x1)]
+            .iter()
+            .all(|r| r.is_some_and(|(_, end)| end <= x.len()))
+    }
+}
+
+/// For each pair `i` of `rows`: `acc[6 i + 2 o + p] = sum_j w_o[j] x_p[j]` (overwritten, not
+/// accumulated: the caller adds the bias), with `w` interleaved as for [`mac_3x2`]. One call
+/// covers a whole row of a layer's positions, so the per-call cost is paid once per row.
+///
+/// # Errors
+/// [`LengthMismatch`] when `acc` is not `6 x count`, `w` not `3 x len`, `len` odd, or a read
+/// would leave `x`; nothing is written then.
+pub fn mac_3x2_rows(acc: &mut [i32], x: &[i16], rows: Rows, w: &[i16]) -> Result<(), LengthMismatch> {
+    if acc.len() != 6 * rows.count || w.len() != OUTS * rows.len || rows.len % 2 != 0 || !rows.fits(x) {
+        return Err(LengthMismatch { x0: rows.len, x1: x.len(), w: w.len() });
+    }
+    if rows.count == 0 {
+        return Ok(());
+    }
+    #[cfg(tedi_dsp)]
+    {
+        let aligned = |p: usize| p % 4 == 0;
+        let base = x.as_ptr() as usize;
+        let even = |v: isize| v % 2 == 0;
+        if rows.len > 0 && aligned(base) && aligned(w.as_ptr() as usize) && even(rows.start as isize) && even(rows.x1) && even(rows.step as isize) {
+            let p = dsp::RowsArgs { pairs: rows.len / 2, x1_bytes: 2 * rows.x1, step_bytes: 2 * rows.step, count: rows.count };
+            // SAFETY: `fits` checked that pair 0 and pair count-1 read inside `x` for both
+            // positions, and the reads of the pairs between lie between those (linear in i);
+            // `start`, `x1` and `step` are even and `x` and `w` 4-byte aligned, so every word
+            // load is aligned; `w` holds 3 x len values and `acc` 6 x count (checked above). The
+            // routine follows the AAPCS and writes nothing but `acc`.
+            unsafe { dsp::tedi_mac_3x2_rows(acc.as_mut_ptr(), x.as_ptr().add(rows.start), w.as_ptr(), &p) };
+            return Ok(());
+        }
+    }
+    for (i, a) in acc.chunks_exact_mut(6).enumerate() {
+        let (Some((a0, e0)), Some((a1, e1))) = (rows.range(i, 0), rows.range(i, rows.x1)) else { continue };
+        let mut sums = [0i32; 6];
+        if let (Some(x0), Some(x1)) = (x.get(a0..e0), x.get(a1..e1)) {
+            mac_3x2_portable(&mut sums, x0, x1, w)?;
+        }
+        a.copy_from_slice(&sums);
+    }
+    Ok(())
+}
+
 #[cfg(tedi_dsp)]
 mod dsp {
+    /// The run's shape, read by `tedi_mac_3x2_rows` (field offsets 0, 4, 8, 12).
+    #[repr(C)]
+    pub struct RowsArgs {
+        pub pairs: usize,
+        pub x1_bytes: isize,
+        pub step_bytes: usize,
+        pub count: usize,
+    }
+
     extern "C" {
         /// r0 = acc (6 x i32), r1 = x0, r2 = x1, r3 = w, [sp] = pairs (> 0).
         pub fn tedi_mac_3x2(acc: *mut i32, x0: *const i16, x1: *const i16, w: *const i16, pairs: usize);
+        /// r0 = acc (6 x count i32), r1 = x0 of pair 0, r2 = w, r3 = the run (pairs, count > 0).
+        pub fn tedi_mac_3x2_rows(acc: *mut i32, x: *const i16, w: *const i16, args: *const RowsArgs);
     }
 
     // Registers: r4-r9 accumulators (o0p0, o0p1, o1p0, o1p1, o2p0, o2p1), r10/r11 the activation
@@ -143,12 +223,110 @@ mod dsp {
         "pop {{r4-r11, pc}}",
         ".size tedi_mac_3x2, . - tedi_mac_3x2",
     );
+
+    // The same inner loop, run for `count` position pairs. Stack: [0] end of the 8-step part,
+    // [4] end of x0, [8] acc, [12] w, [16] x0 of this pair, [20] pairs left, [24] x1 - x0,
+    // [28] step, [32] bytes of one run, [36] bytes of its 8-step part (44 with padding).
+    core::arch::global_asm!(
+        ".section .text.tedi_mac_3x2_rows,\"ax\",%progbits",
+        ".syntax unified",
+        ".thumb",
+        ".global tedi_mac_3x2_rows",
+        ".type tedi_mac_3x2_rows,%function",
+        ".p2align 2",
+        ".thumb_func",
+        "tedi_mac_3x2_rows:",
+        "push {{r4-r11, lr}}",
+        "sub sp, sp, #44",
+        "str r0, [sp, #8]",
+        "str r2, [sp, #12]",
+        "str r1, [sp, #16]",
+        "ldr r4, [r3, #4]",
+        "str r4, [sp, #24]",
+        "ldr r4, [r3, #8]",
+        "str r4, [sp, #28]",
+        "ldr r4, [r3, #12]",
+        "str r4, [sp, #20]",
+        "ldr r4, [r3]",
+        "lsl r5, r4, #2",
+        "str r5, [sp, #32]",
+        "bic r4, r4, #7",
+        "lsl r4, r4, #2",
+        "str r4, [sp, #36]",
+        "1:",
+        "ldr r1, [sp, #16]",
+        "ldr r2, [sp, #24]",
+        "add r2, r1, r2",
+        "ldr r3, [sp, #12]",
+        "ldr r10, [sp, #32]",
+        "add r10, r1, r10",
+        "str r10, [sp, #4]",
+        "ldr r10, [sp, #36]",
+        "add r10, r1, r10",
+        "str r10, [sp]",
+        "movs r4, #0",
+        "movs r5, #0",
+        "movs r6, #0",
+        "movs r7, #0",
+        "mov r8, r4",
+        "mov r9, r4",
+        "cmp r1, r10",
+        "bhs 3f",
+        "2:",
+        ".rept 8",
+        "ldr r10, [r1], #4",
+        "ldr r11, [r2], #4",
+        "ldm r3!, {{r0, r12, lr}}",
+        "smlad r4, r0, r10, r4",
+        "smlad r5, r0, r11, r5",
+        "smlad r6, r12, r10, r6",
+        "smlad r7, r12, r11, r7",
+        "smlad r8, lr, r10, r8",
+        "smlad r9, lr, r11, r9",
+        ".endr",
+        "ldr r10, [sp]",
+        "cmp r1, r10",
+        "blo 2b",
+        "3:",
+        "ldr r10, [sp, #4]",
+        "cmp r1, r10",
+        "bhs 5f",
+        "4:",
+        "ldr r10, [r1], #4",
+        "ldr r11, [r2], #4",
+        "ldm r3!, {{r0, r12, lr}}",
+        "smlad r4, r0, r10, r4",
+        "smlad r5, r0, r11, r5",
+        "smlad r6, r12, r10, r6",
+        "smlad r7, r12, r11, r7",
+        "smlad r8, lr, r10, r8",
+        "smlad r9, lr, r11, r9",
+        "ldr r10, [sp, #4]",
+        "cmp r1, r10",
+        "blo 4b",
+        "5:",
+        "ldr r0, [sp, #8]",
+        "stm r0!, {{r4-r9}}",
+        "str r0, [sp, #8]",
+        "ldr r0, [sp, #16]",
+        "ldr r10, [sp, #28]",
+        "add r0, r0, r10",
+        "str r0, [sp, #16]",
+        "ldr r0, [sp, #20]",
+        "subs r0, r0, #1",
+        "str r0, [sp, #20]",
+        "bne 1b",
+        "add sp, sp, #44",
+        "pop {{r4-r11, pc}}",
+        ".size tedi_mac_3x2_rows, . - tedi_mac_3x2_rows",
+    );
 }
 
 #[cfg(test)]
 mod tests {
     extern crate std;
     use super::*;
+    use std::vec;
     use std::vec::Vec;
 
     fn naive(acc: &mut [i32; 6], x0: &[i16], x1: &[i16], w: &[i16]) {
@@ -190,6 +368,35 @@ mod tests {
         naive(&mut b, &x, &x, &w);
         assert_eq!(a, b);
         assert_eq!(a[0], 8 * 254 * 32768);
+    }
+
+    #[test]
+    fn a_run_of_pairs_equals_one_call_per_pair() {
+        let mut s = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s
+        };
+        let x: Vec<i16> = (0..4096).map(|_| next() as i16).collect();
+        for (len, x1, step, count, start) in [(2, 2, 4, 1, 0), (16, 16, 32, 7, 6), (192, 64, 64, 31, 0), (130, 260, 520, 3, 2), (18, -18, 36, 5, 40)] {
+            let w: Vec<i16> = (0..3 * len).map(|_| (next() % 509) as i16 - 254).collect();
+            let rows = Rows { start, x1, step, count, len };
+            let mut acc = vec![7; 6 * count];
+            mac_3x2_rows(&mut acc, &x, rows, &w).unwrap();
+            for i in 0..count {
+                let a = start + i * step;
+                let b = (a as isize + x1) as usize;
+                let mut one = [0; 6];
+                naive(&mut one, &x[a..a + len], &x[b..b + len], &w);
+                assert_eq!(acc[6 * i..6 * i + 6], one, "len {len} pair {i}");
+            }
+        }
+        let rows = Rows { start: 4092, x1: 2, step: 2, count: 1, len: 4 };
+        assert!(mac_3x2_rows(&mut [0; 6], &x, rows, &[0; 12]).is_err(), "a read past the end");
+        let rows = Rows { start: 0, x1: -2, step: 2, count: 1, len: 4 };
+        assert!(mac_3x2_rows(&mut [0; 6], &x, rows, &[0; 12]).is_err(), "a read before the start");
     }
 
     #[test]
