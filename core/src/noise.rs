@@ -7,7 +7,6 @@
 //! probability is 2^-31, so `|z| <= 6.23`; a Gaussian exceeds that once in ~2 billion draws.
 //! No `ln`/`sqrt` is needed (micromath's `ln` would be off by up to 0.12).
 
-use crate::fixed::round_shift;
 use crate::tables::GAUSS_TAIL_Q16;
 use rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro128PlusPlus;
@@ -31,17 +30,21 @@ impl Gaussian {
     }
 }
 
-/// The sample a given 32-bit uniform word maps to (Q12).
+/// The sample a given 32-bit uniform word maps to (Q12). Word arithmetic throughout (every
+/// intermediate fits 32 bits), so a draw costs a few dozen instructions on a 32-bit core.
 pub fn from_u32(r: u32) -> i16 {
-    let w = (1u64 << 31) - (r >> 1) as u64; // 1..=2^31
-    let e = 63 - w.leading_zeros(); // octave: 2^e <= w < 2^(e+1)
-    let f = ((w - (1u64 << e)) << 16) >> e; // position in the octave, Q16
+    let w = (1u32 << 31) - (r >> 1); // 1..=2^31
+    let e = 31 - w.leading_zeros(); // octave: 2^e <= w < 2^(e+1)
+    let v = w - (1u32 << e); // below 2^e
+    // Position in the octave, Q16: (v << 16) >> e without the 48-bit intermediate.
+    let f = if e >= 16 { v >> (e - 16) } else { v << (16 - e) };
     let idx = (e as usize) * 32 + (f >> 11) as usize;
-    let frac = (f & 2047) as i64;
-    let a = GAUSS_TAIL_Q16.get(idx).copied().unwrap_or(0) as i64;
-    let b = GAUSS_TAIL_Q16.get(idx + 1).copied().unwrap_or(0) as i64;
-    let z16 = a + round_shift((b - a) * frac, 11);
-    let z12 = round_shift(z16, 4) as i16; // |z| < 6.3, far inside i16 Q12
+    let frac = (f & 2047) as i32;
+    let a = GAUSS_TAIL_Q16.get(idx).copied().unwrap_or(0) as i32;
+    let b = GAUSS_TAIL_Q16.get(idx + 1).copied().unwrap_or(0) as i32;
+    // |b - a| < 2^17 and frac < 2^11: the product fits an i32.
+    let z16 = a + (((b - a) * frac + (1 << 10)) >> 11);
+    let z12 = ((z16 + 8) >> 4) as i16; // |z| < 6.3, far inside i16 Q12
     if r & 1 == 1 {
         -z12
     } else {
@@ -73,6 +76,42 @@ mod tests {
             1.0 - 0.5 * y
         } else {
             0.5 * y
+        }
+    }
+
+    /// The draw in 64-bit arithmetic, as first defined: the word version must equal it.
+    fn from_u32_wide(r: u32) -> i16 {
+        let w = (1u64 << 31) - (r >> 1) as u64;
+        let e = 63 - w.leading_zeros();
+        let f = ((w - (1u64 << e)) << 16) >> e;
+        let idx = (e as usize) * 32 + (f >> 11) as usize;
+        let frac = (f & 2047) as i64;
+        let at = |i: usize| GAUSS_TAIL_Q16.get(i).copied().unwrap_or(0) as i64;
+        let (a, b) = (at(idx), at(idx + 1));
+        let z16 = a + crate::fixed::round_shift((b - a) * frac, 11);
+        let z12 = crate::fixed::round_shift(z16, 4) as i16;
+        if r & 1 == 1 {
+            -z12
+        } else {
+            z12
+        }
+    }
+
+    #[test]
+    fn word_arithmetic_equals_the_wide_formula() {
+        assert!(GAUSS_TAIL_Q16.windows(2).all(|p| (p[1] - p[0]).abs() < 1 << 17), "table steps fit the i32 product");
+        // Every octave's edges and a dense sweep: 2^24 words spread over the whole range.
+        for k in 0..(1u32 << 24) {
+            let r = k.wrapping_mul(0x9E37_79B9).rotate_left(k % 32) ^ k;
+            assert_eq!(from_u32(r), from_u32_wide(r), "r {r:#x}");
+        }
+        for e in 0..32 {
+            for d in [0u32, 1, 2, 3] {
+                let w = (1u64 << e) as u32;
+                for r in [((1u32 << 31).wrapping_sub(w)).wrapping_shl(1) | d, u32::MAX - d, d] {
+                    assert_eq!(from_u32(r), from_u32_wide(r), "r {r:#x}");
+                }
+            }
         }
     }
 
