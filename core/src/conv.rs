@@ -199,13 +199,8 @@ fn pack(c: &ConvLayer, o0: usize, fold: Fold, dst: &mut Packed) -> usize {
     };
     let (s0, s1, s2) = (src(0), src(1), src(2));
     if fold == Fold::None {
-        for (d, ((a, b), e)) in dst.0.chunks_exact_mut(6).zip(s0.chunks_exact(2).zip(s1.chunks_exact(2)).zip(s2.chunks_exact(2))) {
-            if let ([d0, d1, d2, d3, d4, d5], [a0, a1], [b0, b1], [e0, e1]) = (d, a, b, e) {
-                (*d0, *d1) = (*a0 as i8 as i16, *a1 as i8 as i16);
-                (*d2, *d3) = (*b0 as i8 as i16, *b1 as i8 as i16);
-                (*d4, *d5) = (*e0 as i8 as i16, *e1 as i8 as i16);
-            }
-        }
+        let r = tedi_kernels::widen_3(&mut dst.0, [s0, s1, s2]);
+        debug_assert!(r.is_ok(), "conv: widening {r:?}");
         return n;
     }
     let (first, second) = dst.0.split_at_mut(OUTS * cin);
@@ -253,7 +248,16 @@ fn contiguous(x: &View, cin: usize, taps: usize, first: isize) -> Option<usize> 
 }
 
 /// The sums of one position pair tap by tap (zero rows for padding): the edges and wraps.
-fn accumulate_taps(arena: &[i16], x: &View, cin: usize, taps: usize, w: &[i16], ua: isize, ub: isize, acc: &mut [i32; 6]) {
+fn accumulate_taps(
+    arena: &[i16],
+    x: &View,
+    cin: usize,
+    taps: usize,
+    w: &[i16],
+    ua: isize,
+    ub: isize,
+    acc: &mut [i32; 6],
+) {
     let row = |u: isize| (u >= 0 && u < x.len as isize).then(|| x.row(u as usize));
     for j in 0..taps {
         let wj = w.get(OUTS * j * cin..OUTS * (j + 1) * cin).unwrap_or(&[]);
@@ -267,6 +271,7 @@ fn accumulate_taps(arena: &[i16], x: &View, cin: usize, taps: usize, w: &[i16], 
 /// Raw sums (no bias) of `pairs` position pairs into `acc[6 i..]`: maximal runs of pairs whose
 /// fan-ins are contiguous and evenly spaced go to one [`mac_3x2_rows`] call each; the others
 /// (`None` from `at`) are summed tap by tap by `edge`.
+#[allow(clippy::too_many_arguments)]
 fn sum_pairs(
     arena: &[i16],
     acc: &mut [i32],
@@ -275,9 +280,19 @@ fn sum_pairs(
     w: &[i16],
     at: impl Fn(usize) -> Option<(usize, usize)>,
     edge: impl Fn(usize, &mut [i32; 6]),
+    regular: Option<(usize, usize)>,
 ) {
     let mut i = 0;
     while i < pairs {
+        // A run known to be regular (interior pairs of an unrotated view) needs no detection.
+        if let (Some((r0, r1)), Some((xa, xb))) = (regular.filter(|&(r0, r1)| r0 == i && r1 > r0), at(i)) {
+            let step = if r1 - r0 > 1 { at(r0 + 1).map_or(0, |(ya, _)| ya.saturating_sub(xa)) } else { 0 };
+            let rows = Rows { start: xa, x1: xb as isize - xa as isize, step, count: r1 - r0, len };
+            let r = acc.get_mut(6 * r0..6 * r1).map(|a| mac_3x2_rows(a, arena, rows, w));
+            debug_assert!(matches!(r, Some(Ok(()))), "conv: run {rows:?} {r:?}");
+            i = r1;
+            continue;
+        }
         let Some((xa, xb)) = at(i) else {
             let mut one = [0; 6];
             edge(i, &mut one);
@@ -394,7 +409,18 @@ pub(crate) fn conv(
                 let (ta, tb) = pos(i);
                 accumulate_taps(arena, &x, c.cin, taps, w, first_row(ta), first_row(tb), a);
             };
-            sum_pairs(arena, &mut acc[..], pairs, taps * c.cin, w, at, edge);
+            // Interior pairs of an unrotated view form one regular run: first rows are linear
+            // in the pair index, and both positions of a pair are a fixed distance apart.
+            let interior = |i: usize| {
+                let (ta, tb) = pos(i);
+                tb != ta && first_row(ta) >= 0 && first_row(tb) + taps as isize <= x.len as isize
+            };
+            let regular = (x.rot == 0 && x.stride == c.cin).then(|| {
+                let r0 = (0..pairs).find(|&i| interior(i)).unwrap_or(pairs);
+                let r1 = (r0..pairs).rev().find(|&i| interior(i)).map_or(r0, |i| i + 1);
+                (r0, r1)
+            });
+            sum_pairs(arena, &mut acc[..], pairs, taps * c.cin, w, at, edge, regular);
             if let Skip::Conv(s, sx) = &skip {
                 let sw = ws.0.get(..OUTS * s.cin).unwrap_or(&[]);
                 let sat_ = |i: usize| {
@@ -405,7 +431,11 @@ pub(crate) fn conv(
                     let (ta, tb) = pos(i);
                     accumulate_taps(arena, sx, s.cin, 1, sw, ta as isize, tb as isize, a);
                 };
-                sum_pairs(arena, &mut sacc[..], pairs, s.cin, sw, sat_, sedge);
+                let regular = (sx.rot == 0 && sx.stride == s.cin).then(|| {
+                    let last_full = (0..pairs).rev().find(|&i| pos(i).0 != pos(i).1).map_or(0, |i| i + 1);
+                    (0, last_full)
+                });
+                sum_pairs(arena, &mut sacc[..], pairs, s.cin, sw, sat_, sedge, regular);
             }
             // The skip term of every output into `sacc`, then one store loop.
             let has_skip = !matches!(skip, Skip::None);

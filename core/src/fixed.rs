@@ -240,7 +240,9 @@ mod tests {
             match HighWord::of(r) {
                 None => assert!(!(33..=62).contains(&s), "shift {shift}"),
                 Some(h) => {
-                    for acc in [0, 1, -1, i32::MAX, i32::MIN, i32::MIN + 1].into_iter().chain((0..3000).map(|_| next() as i32)) {
+                    for acc in
+                        [0, 1, -1, i32::MAX, i32::MIN, i32::MIN + 1].into_iter().chain((0..3000).map(|_| next() as i32))
+                    {
                         assert_eq!(h.apply(acc) as i64, r.apply(acc), "acc {acc} shift {shift}");
                     }
                 }

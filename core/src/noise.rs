@@ -36,7 +36,7 @@ pub fn from_u32(r: u32) -> i16 {
     let w = (1u32 << 31) - (r >> 1); // 1..=2^31
     let e = 31 - w.leading_zeros(); // octave: 2^e <= w < 2^(e+1)
     let v = w - (1u32 << e); // below 2^e
-    // Position in the octave, Q16: (v << 16) >> e without the 48-bit intermediate.
+                             // Position in the octave, Q16: (v << 16) >> e without the 48-bit intermediate.
     let f = if e >= 16 { v >> (e - 16) } else { v << (16 - e) };
     let idx = (e as usize) * 32 + (f >> 11) as usize;
     let frac = (f & 2047) as i32;

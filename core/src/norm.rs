@@ -119,7 +119,15 @@ impl Normaliser {
 }
 
 /// The fast path: the same outputs and saturation count as [`group_norm_silu_reference`].
-pub(crate) fn group_norm_silu(arena: &mut [i16], x: View, y: View, n: &NormLayer, affine: &Affine, film: bool, sat: &mut u32) {
+pub(crate) fn group_norm_silu(
+    arena: &mut [i16],
+    x: View,
+    y: View,
+    n: &NormLayer,
+    affine: &Affine,
+    film: bool,
+    sat: &mut u32,
+) {
     let (groups, ch) = (n.groups, n.channels);
     let cg = ch / groups.max(1);
     if groups == 0 || groups > MAX_GROUPS || cg * groups != ch || ch > MAX_CHANNELS || x.len != y.len {

@@ -16,8 +16,10 @@
 #![deny(unsafe_op_in_unsafe_fn)]
 
 pub mod mac3x2;
+pub mod widen;
 
 pub use mac3x2::{mac_3x2, mac_3x2_portable, mac_3x2_rows, Rows, OUTS};
+pub use widen::{widen_3, widen_3_portable};
 
 /// The kernels this build runs: `"armv7e-m dsp"` or `"portable"`.
 pub const PATH: &str = if cfg!(tedi_dsp) { "armv7e-m dsp" } else { "portable" };

@@ -120,8 +120,19 @@ pub fn mac_3x2_rows(acc: &mut [i32], x: &[i16], rows: Rows, w: &[i16]) -> Result
         let aligned = |p: usize| p % 4 == 0;
         let base = x.as_ptr() as usize;
         let even = |v: isize| v % 2 == 0;
-        if rows.len > 0 && aligned(base) && aligned(w.as_ptr() as usize) && even(rows.start as isize) && even(rows.x1) && even(rows.step as isize) {
-            let p = dsp::RowsArgs { pairs: rows.len / 2, x1_bytes: 2 * rows.x1, step_bytes: 2 * rows.step, count: rows.count };
+        if rows.len > 0
+            && aligned(base)
+            && aligned(w.as_ptr() as usize)
+            && even(rows.start as isize)
+            && even(rows.x1)
+            && even(rows.step as isize)
+        {
+            let p = dsp::RowsArgs {
+                pairs: rows.len / 2,
+                x1_bytes: 2 * rows.x1,
+                step_bytes: 2 * rows.step,
+                count: rows.count,
+            };
             // SAFETY: `fits` checked that pair 0 and pair count-1 read inside `x` for both
             // positions, and the reads of the pairs between lie between those (linear in i);
             // `start`, `x1` and `step` are even and `x` and `w` 4-byte aligned, so every word
@@ -380,7 +391,9 @@ mod tests {
             s
         };
         let x: Vec<i16> = (0..4096).map(|_| next() as i16).collect();
-        for (len, x1, step, count, start) in [(2, 2, 4, 1, 0), (16, 16, 32, 7, 6), (192, 64, 64, 31, 0), (130, 260, 520, 3, 2), (18, -18, 36, 5, 40)] {
+        for (len, x1, step, count, start) in
+            [(2, 2, 4, 1, 0), (16, 16, 32, 7, 6), (192, 64, 64, 31, 0), (130, 260, 520, 3, 2), (18, -18, 36, 5, 40)]
+        {
             let w: Vec<i16> = (0..3 * len).map(|_| (next() % 509) as i16 - 254).collect();
             let rows = Rows { start, x1, step, count, len };
             let mut acc = vec![7; 6 * count];
