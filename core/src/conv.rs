@@ -248,6 +248,7 @@ fn contiguous(x: &View, cin: usize, taps: usize, first: isize) -> Option<usize> 
 }
 
 /// The sums of one position pair tap by tap (zero rows for padding): the edges and wraps.
+#[allow(clippy::too_many_arguments)]
 fn accumulate_taps(
     arena: &[i16],
     x: &View,

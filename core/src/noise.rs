@@ -40,8 +40,8 @@ pub fn from_u32(r: u32) -> i16 {
     let f = if e >= 16 { v >> (e - 16) } else { v << (16 - e) };
     let idx = (e as usize) * 32 + (f >> 11) as usize;
     let frac = (f & 2047) as i32;
-    let a = GAUSS_TAIL_Q16.get(idx).copied().unwrap_or(0) as i32;
-    let b = GAUSS_TAIL_Q16.get(idx + 1).copied().unwrap_or(0) as i32;
+    let a = GAUSS_TAIL_Q16.get(idx).copied().unwrap_or(0);
+    let b = GAUSS_TAIL_Q16.get(idx + 1).copied().unwrap_or(0);
     // |b - a| < 2^17 and frac < 2^11: the product fits an i32.
     let z16 = a + (((b - a) * frac + (1 << 10)) >> 11);
     let z12 = ((z16 + 8) >> 4) as i16; // |z| < 6.3, far inside i16 Q12
