@@ -8,6 +8,7 @@
 #![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used, clippy::panic, clippy::indexing_slicing))]
 
 pub mod blob;
+pub mod check;
 mod conv;
 pub mod decode;
 pub mod error;

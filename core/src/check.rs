@@ -1,0 +1,164 @@
+//! The kernel self-test: every conv and group-norm layer of a blob run by the scalar reference
+//! and by the fast path on the same pseudo-random input, every output and the clamp count
+//! compared. It runs wherever the core runs, so the firmware runs it on the part (the assembly
+//! kernels) and the tests on the host (the portable ones); [`check_layer`] also times both
+//! paths with the caller's clock, which is how the firmware measures instructions per MAC.
+
+use crate::blob::{Expected, Layer, Model, Plan, ScheduleView};
+use crate::conv::{conv, conv_reference, Scratch, Skip, Span};
+use crate::error::Error;
+use crate::net::View;
+use crate::norm::{group_norm_silu, group_norm_silu_reference};
+
+/// What a layer check ran.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LayerKind {
+    Conv,
+    /// A residual block's second conv with its skip path (rescale or 1x1 conv) fused, as the
+    /// forward pass runs it.
+    ConvWithSkip,
+    /// Group norm, affine or FiLM, and SiLU (FiLM ones in place, as the forward pass runs them).
+    Norm,
+}
+
+/// One layer's check: the fast path against the reference on the same input.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LayerCheck {
+    pub layer: usize,
+    pub kind: LayerKind,
+    /// Multiply-accumulates (convs, a fused skip conv's included) or values (norms).
+    pub work: u64,
+    /// Outputs compared, and how many differ.
+    pub values: usize,
+    pub mismatches: usize,
+    /// Clamps counted by the reference and by the fast path.
+    pub saturations: [u32; 2],
+    /// The caller's clock around the reference and around the fast path.
+    pub ticks: [u64; 2],
+    /// CRC-32 of the fast path's outputs (little-endian i16), for comparing machines.
+    pub crc: u32,
+}
+
+/// Deterministic activations: a xorshift stream, mostly within +-4096 with one value in 16 at
+/// full i16 range, so the clamps are exercised too.
+fn fill(dst: &mut [i16], seed: u32) {
+    let mut s = seed | 1;
+    for v in dst.iter_mut() {
+        s ^= s << 13;
+        s ^= s >> 17;
+        s ^= s << 5;
+        *v = if s & 15 == 0 { (s >> 16) as i16 } else { ((s >> 16) as i16) >> 3 };
+    }
+}
+
+fn view(base: usize, len: usize, ch: usize) -> View {
+    View { base, len, ch, stride: ch, rot: 0 }
+}
+
+/// Checks layer `layer` of `model` (FiLM norms take their affine from `sched`). Returns `None`
+/// for layers that are checked as part of another (a rescale skip) or have no work. The arena
+/// holds the input, the skip input and both outputs.
+///
+/// # Errors
+/// [`Error::ArenaTooSmall`] when the arena cannot hold them; [`Error::Inconsistent`] when the
+/// blob's layers do not follow its header's plan (a blob that `Model::parse` accepted always
+/// does).
+pub fn check_layer(
+    model: &Model,
+    sched: &ScheduleView,
+    layer: usize,
+    arena: &mut [i16],
+    seed: u32,
+    clock: &mut impl FnMut() -> u64,
+) -> Result<Option<LayerCheck>, Error> {
+    let d = &model.dims;
+    let plan = Plan::of(d);
+    let bad = |what| Error::Inconsistent { section: crate::Section::Layer(layer as u16), what, found: 0, expected: 1 };
+    let Some(&(expected, level)) = plan.layers.get(layer) else { return Ok(None) };
+    let len = d.window >> level;
+    let films = plan.layers.iter().take(layer).filter(|(e, _)| matches!(e, Expected::Norm { film: true, .. })).count();
+    let mut scratch = Scratch::new();
+    let mut sats = [0u32; 2];
+    let ticks: [u64; 2];
+    let (kind, work, values, out) = match (expected, model.layers.get(layer)) {
+        (Expected::Conv { .. } | Expected::Skip { .. }, Some(Layer::Conv(c))) => {
+            let (cin, cout, stride, upsample, kernel) = (c.cin, c.cout, c.stride, c.upsample, c.kernel);
+            let len_in = if upsample { len / 2 } else { len * stride };
+            // The residual path when the next layer is this conv's skip.
+            let skip = match (plan.layers.get(layer + 1), model.layers.get(layer + 1)) {
+                (Some((Expected::Skip { cin: sc, .. }, _)), Some(Layer::Rescale(q))) if matches!(expected, Expected::Conv { .. }) => {
+                    Some((*sc, Skip::Rescale(*q, View { base: 0, len: 0, ch: 0, stride: 0, rot: 0 })))
+                }
+                (Some((Expected::Skip { cin: sc, .. }, _)), Some(Layer::Conv(s))) if matches!(expected, Expected::Conv { .. }) => {
+                    Some((*sc, Skip::Conv(s, View { base: 0, len: 0, ch: 0, stride: 0, rot: 0 })))
+                }
+                _ => None,
+            };
+            let skip_ch = skip.as_ref().map_or(0, |(sc, _)| *sc);
+            let (xn, sn, yn) = (len_in * cin, len * skip_ch, len * cout);
+            let need = xn + sn + 2 * yn;
+            if arena.len() < need {
+                return Err(Error::ArenaTooSmall { needed: need, provided: arena.len() });
+            }
+            fill(arena.get_mut(..xn + sn).unwrap_or(&mut []), seed);
+            // The first layer reads the ring: check it through a rotated view.
+            let x = View { rot: if layer == 0 { 7 % len_in.max(1) } else { 0 }, ..view(0, len_in, cin) };
+            let sx = view(xn, len, skip_ch);
+            let skip = match skip {
+                Some((_, Skip::Rescale(q, _))) => Skip::Rescale(q, sx),
+                Some((_, Skip::Conv(s, _))) => Skip::Conv(s, sx),
+                _ => Skip::None,
+            };
+            let kind = if matches!(skip, Skip::None) { LayerKind::Conv } else { LayerKind::ConvWithSkip };
+            let (y0, y1) = (xn + sn, xn + sn + yn);
+            let span = Span { begin: 0, end: len };
+            let t0 = clock();
+            conv_reference(arena, x, view(y0, len, cout), c, skip, span, &mut sats[0]);
+            let t1 = clock();
+            conv(arena, x, view(y1, len, cout), c, skip, span, &mut sats[1], &mut scratch);
+            let t2 = clock();
+            ticks = [t1.wrapping_sub(t0), t2.wrapping_sub(t1)];
+            let taps = if upsample { 3 } else { kernel };
+            let skip_macs = if let Skip::Conv(s, _) = skip { (len * s.cin * s.cout) as u64 } else { 0 };
+            (kind, (len * cout * taps * cin) as u64 + skip_macs, yn, (y0, y1))
+        }
+        (Expected::Norm { channels, film }, Some(Layer::Norm(n))) => {
+            let affine = if film { sched.film.get(films).copied() } else { n.affine };
+            let affine = affine.ok_or(bad("norm affine"))?;
+            let vn = len * channels;
+            if arena.len() < 3 * vn {
+                return Err(Error::ArenaTooSmall { needed: 3 * vn, provided: arena.len() });
+            }
+            fill(arena.get_mut(..vn).unwrap_or(&mut []), seed);
+            let (y0, y1) = (vn, 2 * vn);
+            // FiLM norms run in place in the forward pass: copy the input to both outputs.
+            let x = |y: usize| if film { view(y, len, channels) } else { view(0, len, channels) };
+            if film {
+                arena.copy_within(0..vn, y0);
+                arena.copy_within(0..vn, y1);
+            }
+            let t0 = clock();
+            group_norm_silu_reference(arena, x(y0), view(y0, len, channels), n, &affine, film, &mut sats[0]);
+            let t1 = clock();
+            group_norm_silu(arena, x(y1), view(y1, len, channels), n, &affine, film, &mut sats[1]);
+            let t2 = clock();
+            ticks = [t1.wrapping_sub(t0), t2.wrapping_sub(t1)];
+            (LayerKind::Norm, vn as u64, vn, (y0, y1))
+        }
+        (Expected::Skip { .. }, Some(Layer::Rescale(_))) => return Ok(None),
+        _ => return Err(bad("layer kind against the plan")),
+    };
+    let (a, b) = (arena.get(out.0..out.0 + values).unwrap_or(&[]), arena.get(out.1..out.1 + values).unwrap_or(&[]));
+    let mismatches = a.iter().zip(b).filter(|(p, q)| p != q).count() + values.abs_diff(a.len().min(b.len()));
+    let crc = !b.iter().fold(!0u32, |c, v| v.to_le_bytes().iter().fold(c, |c, &byte| crc32_step(c, byte)));
+    Ok(Some(LayerCheck { layer, kind, work, values, mismatches, saturations: sats, ticks, crc }))
+}
+
+/// One byte of the blob's CRC-32 (IEEE, reflected), for checksumming outputs without a buffer.
+fn crc32_step(mut crc: u32, byte: u8) -> u32 {
+    crc ^= byte as u32;
+    for _ in 0..8 {
+        crc = (crc >> 1) ^ (0xEDB8_8320 & (crc & 1).wrapping_neg());
+    }
+    crc
+}
