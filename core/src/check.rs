@@ -86,10 +86,14 @@ pub fn check_layer(
             let len_in = if upsample { len / 2 } else { len * stride };
             // The residual path when the next layer is this conv's skip.
             let skip = match (plan.layers.get(layer + 1), model.layers.get(layer + 1)) {
-                (Some((Expected::Skip { cin: sc, .. }, _)), Some(Layer::Rescale(q))) if matches!(expected, Expected::Conv { .. }) => {
+                (Some((Expected::Skip { cin: sc, .. }, _)), Some(Layer::Rescale(q)))
+                    if matches!(expected, Expected::Conv { .. }) =>
+                {
                     Some((*sc, Skip::Rescale(*q, View { base: 0, len: 0, ch: 0, stride: 0, rot: 0 })))
                 }
-                (Some((Expected::Skip { cin: sc, .. }, _)), Some(Layer::Conv(s))) if matches!(expected, Expected::Conv { .. }) => {
+                (Some((Expected::Skip { cin: sc, .. }, _)), Some(Layer::Conv(s)))
+                    if matches!(expected, Expected::Conv { .. }) =>
+                {
                     Some((*sc, Skip::Conv(s, View { base: 0, len: 0, ch: 0, stride: 0, rot: 0 })))
                 }
                 _ => None,

@@ -219,3 +219,64 @@ const fn parse_env(v: Option<&str>, default: u32) -> u32 {
     }
     n
 }
+
+#[derive(Serialize)]
+struct CheckLine<'a> {
+    layer: usize,
+    kind: &'a str,
+    /// Multiply-accumulates (convs) or values (norms).
+    work: u64,
+    values: usize,
+    mismatches: usize,
+    saturations: [u32; 2],
+    /// CRC-32 of the fast path's outputs: equal on every machine.
+    crc: u32,
+    /// Board clock around the reference and the fast path (0 where the board has none).
+    ticks: [u64; 2],
+}
+
+/// What [`check_kernels`] found over the whole blob.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct CheckReport {
+    pub layers: usize,
+    pub mismatches: usize,
+    pub saturation_differences: usize,
+}
+
+/// The kernel self-test on this machine: every conv and group-norm layer of the blob through
+/// the reference and the fast path (`tedi_core::check`), one JSON line per layer.
+pub fn check_kernels<B: Board, W: core::fmt::Write>(
+    blob: &[u8],
+    arena: &mut [i16],
+    board: &mut B,
+    out: &mut W,
+) -> Result<CheckReport, Error> {
+    use tedi_core::check::{check_layer, LayerKind};
+    let model = Model::parse(blob)?;
+    let sched = model.schedule(model.schedule_for_block(4).unwrap_or(0))?;
+    let mut report = CheckReport::default();
+    for layer in 0..model.layers.len() {
+        let seed = 0x9E37_79B9 ^ (layer as u32).wrapping_mul(7919);
+        let Some(c) = check_layer(&model, sched, layer, arena, seed, &mut || board.now())? else { continue };
+        report.layers += 1;
+        report.mismatches += c.mismatches;
+        report.saturation_differences += usize::from(c.saturations[0] != c.saturations[1]);
+        let kind = match c.kind {
+            LayerKind::Conv => "conv",
+            LayerKind::ConvWithSkip => "conv+skip",
+            LayerKind::Norm => "norm",
+        };
+        let line = CheckLine {
+            layer,
+            kind,
+            work: c.work,
+            values: c.values,
+            mismatches: c.mismatches,
+            saturations: c.saturations,
+            crc: c.crc,
+            ticks: c.ticks,
+        };
+        write_json(out, &line);
+    }
+    Ok(report)
+}

@@ -96,3 +96,89 @@ fn firmware_under_qemu_matches_the_host_bit_for_bit() {
     let summary = out.lines().find(|l| l.starts_with("{\"summary\"")).expect("summary line");
     println!("{frames} frames and {ticks} servo ticks identical on QEMU and the host; {summary}");
 }
+
+/// Runs a firmware ELF under QEMU (icount, semihosting) with a watchdog; `None` (after
+/// `skip_or_fail`) where QEMU or the target is missing.
+fn run_under_qemu(bin: &str) -> Option<(std::process::ExitStatus, String)> {
+    if Command::new("qemu-system-arm").arg("--version").output().is_err() {
+        skip_or_fail("qemu-system-arm is not installed (apt-get install -y qemu-system-arm)");
+        return None;
+    }
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let build = Command::new(cargo)
+        .current_dir(root())
+        .args(["build", "--release", "-p", "tedi-firmware-example", "--target", "thumbv7em-none-eabihf"])
+        .env_remove("TEDI_FW_FRAMES")
+        .env_remove("TEDI_FW_BLOCK")
+        .env_remove("TEDI_KERNELS")
+        .status()
+        .expect("running cargo");
+    if !build.success() {
+        skip_or_fail("the firmware did not build (rustup target add thumbv7em-none-eabihf)");
+        return None;
+    }
+    let elf = root().join("target/thumbv7em-none-eabihf/release").join(bin);
+    let mut child = Command::new("qemu-system-arm")
+        .args(["-cpu", "cortex-m4", "-machine", "mps2-an386", "-nographic"])
+        .args(["-semihosting-config", "enable=on,target=native", "-icount", "shift=0", "-kernel"])
+        .arg(&elf)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("starting QEMU");
+    let pid = child.id();
+    let watchdog = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_secs(300));
+        let _ = Command::new("kill").arg(pid.to_string()).status();
+    });
+    let out = {
+        use std::io::Read;
+        let mut s = String::new();
+        child.stdout.take().unwrap().read_to_string(&mut s).unwrap();
+        s
+    };
+    let status = child.wait().unwrap();
+    drop(watchdog);
+    Some((status, out))
+}
+
+/// A JSON line without its `ticks` field (the one thing that differs between machines).
+fn without_ticks(line: &str) -> String {
+    match line.find(",\"ticks\":") {
+        Some(i) => format!("{}}}", &line[..i]),
+        None => line.to_string(),
+    }
+}
+
+#[test]
+fn kernel_check_under_qemu_matches_the_host() {
+    let Some((status, out)) = run_under_qemu("kernel-check") else { return };
+    assert!(status.success(), "kernel check exited with {status}:\n{}", &out[out.len().saturating_sub(3000)..]);
+    struct NoBoard;
+    impl tedi_firmware_example::Board for NoBoard {
+        type Error = ();
+        fn set_pulses(&mut self, _: &tedi_core::rig::Rig, _: &[u16]) -> Result<(), ()> {
+            Ok(())
+        }
+        fn now(&mut self) -> u64 {
+            0
+        }
+    }
+    let mut arena = vec![0i16; tedi_firmware_example::ARENA_LEN];
+    let mut host = String::new();
+    let r = tedi_firmware_example::check_kernels(&tedi_firmware_example::BLOB.0, &mut arena, &mut NoBoard, &mut host)
+        .unwrap();
+    assert_eq!((r.mismatches, r.saturation_differences), (0, 0), "portable kernels against the reference");
+    let fw: Vec<String> = out.lines().filter(|l| l.starts_with("{\"layer\"")).map(without_ticks).collect();
+    let hl: Vec<String> = host.lines().map(without_ticks).collect();
+    assert_eq!(fw.len(), r.layers, "layers checked on the part");
+    assert_eq!(fw.len(), 33, "every conv and norm of the default blob");
+    for (a, b) in fw.iter().zip(&hl) {
+        assert!(a.contains("\"mismatches\":0,"), "assembly kernels against the reference: {a}");
+        // Same outputs (CRC), same clamp counts, on the part's assembly and the host's portable code.
+        assert_eq!(a, b);
+    }
+    let summary = out.lines().find(|l| l.starts_with("{\"summary\"")).expect("summary line");
+    assert!(summary.contains("\"kernels\":\"armv7e-m dsp\""), "the part ran the assembly kernels: {summary}");
+    println!("{} layers bit-exact on QEMU (assembly) and the host (portable); {summary}", fw.len());
+}
