@@ -4,7 +4,11 @@
 deterministically by QEMU (-icount shift=0: one instruction = 1 ns of virtual time, read with
 the board's 25 MHz CMSDK timer, so one timer tick = 40 instructions).
 
-    python3 firmware-example/measure.py [--frames 48] [--blocks 4,1]
+    python3 firmware-example/measure.py [--frames 48] [--blocks 4,2,1] [--target-mhz 168,180,480]
+
+Also runs the kernel self-test binary (`kernel-check`) for instructions per multiply-accumulate
+of every conv and group-norm layer, fast path against the scalar reference, and estimates
+cycles on a Cortex-M4 (QEMU counts instructions, not cycles; the assumptions are printed).
 
 Needs: rustup target thumbv7em-none-eabihf, qemu-system-arm. Standard library only.
 """
@@ -17,9 +21,18 @@ import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ELF = os.path.join(ROOT, "target", "thumbv7em-none-eabihf", "release", "tedi-firmware-example")
+CHECK_ELF = os.path.join(ROOT, "target", "thumbv7em-none-eabihf", "release", "kernel-check")
 QEMU = ["qemu-system-arm", "-cpu", "cortex-m4", "-machine", "mps2-an386", "-nographic",
         "-semihosting-config", "enable=on,target=native", "-icount", "shift=0", "-kernel"]
-BUDGET = {"flash": 1 << 20, "ram": 192 << 10, "insn": 6_000_000}
+BUDGET = {"flash": 1 << 20, "ram": 192 << 10, "insn": 5_000_000}
+# Cortex-M4 timing assumptions (ARM DDI 0439): LDR 2 cycles, 1 when pipelined after another
+# load; LDM of n registers n + 1; LDRD 3; SMLAD 1; a taken branch 2-4 (3 here). The kernel's
+# step (two LDR, one LDM of three words, six SMLAD) is 2 + 1 + 4 + 6 = 13 cycles per 12 MACs,
+# its loop end (LDR, CMP, taken branch) 6 cycles per 8 steps: 1.146 cycles per MAC, for
+# 0.781 instructions per MAC. Other code: 1.3 cycles per instruction (loads, branches).
+KERNEL_CYCLES_PER_MAC = (13 * 8 + 6) / 96
+KERNEL_INSN_PER_MAC = (9 * 8 + 3) / 96
+OTHER_CPI = 1.3
 
 
 def sections(path):
@@ -46,21 +59,49 @@ def build(frames, block):
                     "thumbv7em-none-eabihf"], cwd=ROOT, env=env, check=True)
 
 
-def run_qemu():
-    p = subprocess.run(QEMU + [ELF], cwd=ROOT, capture_output=True, text=True, timeout=600)
+def run_qemu(elf=ELF):
+    p = subprocess.run(QEMU + [elf], cwd=ROOT, capture_output=True, text=True, timeout=600)
     if p.returncode != 0:
         sys.exit(f"QEMU exited with {p.returncode}:\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}")
-    for line in p.stdout.splitlines():
-        if line.startswith('{"summary"'):
-            return json.loads(line)["summary"]
+    lines = [json.loads(l) for l in p.stdout.splitlines() if l.startswith("{")]
+    for line in lines:
+        if "summary" in line:
+            return line["summary"] if elf == ELF else (line["summary"], [l for l in lines if "layer" in l])
     sys.exit("no summary line in the firmware output")
+
+
+def kernel_table():
+    """Per-layer instructions per MAC (convs) or per value (norms), fast and reference."""
+    summary, layers = run_qemu(CHECK_ELF)
+    print(f"kernel self-test on QEMU ({summary['kernels']} kernels): {summary['layers']} layers, "
+          f"{summary['mismatches']} mismatching outputs, {summary['saturation_differences']} clamp-count differences")
+    print("| layer | kind | MACs or values | fast insn | fast insn/unit | reference insn/unit | speed-up |")
+    print("|---|---|---|---|---|---|---|")
+    conv = [0, 0, 0]
+    norm = [0, 0, 0]
+    for l in layers:
+        ref, fast = (t * 40 for t in l["ticks"])
+        unit = l["work"]
+        acc = conv if l["kind"].startswith("conv") else norm
+        acc[0] += unit
+        acc[1] += fast
+        acc[2] += ref
+        print(f"| {l['layer']} | {l['kind']} | {unit} | {fast} | {fast / unit:.3f} | {ref / unit:.3f} | {ref / max(fast, 1):.1f}x |")
+    print(f"convs: {conv[0]} MACs per pass, {conv[1] / conv[0]:.3f} instructions per MAC "
+          f"(reference {conv[2] / conv[0]:.3f}); norms: {norm[0]} values, {norm[1] / norm[0]:.1f} instructions "
+          f"per value (reference {norm[2] / norm[0]:.1f})")
+    return conv[0]
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=48)
-    ap.add_argument("--blocks", default="4,1")
+    ap.add_argument("--blocks", default="4,2,1")
+    ap.add_argument("--target-mhz", default="168,180,480")
     a = ap.parse_args()
+    mhz_list = [float(m) for m in a.target_mhz.split(",")]
+    build(a.frames, 4)
+    conv_macs = kernel_table()
     for block in [int(b) for b in a.blocks.split(",")]:
         build(a.frames, block)
         s = sections(ELF)
@@ -75,13 +116,19 @@ def main():
         print(f"  static RAM {ram} bytes = {ram / 1024:.1f} KiB (arena {r['arena_bytes']}); stack high-water "
               f"{r['stack_bytes']} bytes; total {(ram + r['stack_bytes']) / 1024:.1f} KiB; budget 192 KiB: "
               f"{'OK' if ram + r['stack_bytes'] <= BUDGET['ram'] else 'OVER'}")
-        verdict = "OK" if insn <= BUDGET["insn"] else "OVER by %.1fx" % (insn / BUDGET["insn"])
+        verdict = "OK" if insn <= BUDGET["insn"] else "OVER by %.2fx" % (insn / BUDGET["insn"])
         print(f"  instructions per emitted frame {insn / 1e6:.2f} M (worst frame {peak / 1e6:.2f} M, the pass of its block); "
-              f"budget 6 M: {verdict}")
-        for mhz in (168, 180, 480):
-            print(f"  at {mhz} MHz, one instruction per cycle: {mhz * 1e6 / insn:.1f} frames/s "
-                  f"({'real time' if mhz * 1e6 / insn >= 30 else 'below 30 fps'})")
-
+              f"budget 5 M at B = 4: {verdict}")
+        macs = conv_macs / block
+        kernel_insn = KERNEL_INSN_PER_MAC * macs
+        cycles = macs * KERNEL_CYCLES_PER_MAC + max(insn - kernel_insn, 0) * OTHER_CPI
+        print(f"  estimated Cortex-M4 cycles per frame {cycles / 1e6:.2f} M ({macs / 1e6:.2f} M conv MACs at "
+              f"{KERNEL_CYCLES_PER_MAC:.3f} cycles each, the other {(insn - kernel_insn) / 1e6:.2f} M instructions at {OTHER_CPI})")
+        for mhz in mhz_list:
+            fps_insn = mhz * 1e6 / insn
+            fps_cyc = mhz * 1e6 / cycles
+            print(f"  at {mhz:.0f} MHz: {fps_insn:.1f} frames/s at one instruction per cycle, {fps_cyc:.1f} by the cycle "
+                  f"estimate ({'real time' if fps_cyc >= 30 else 'below 30 fps'})")
 
 if __name__ == "__main__":
     main()

@@ -452,14 +452,26 @@ pub(crate) fn conv(
                     }
                 }
                 Skip::Rescale(q, sx) => {
+                    // Beyond +-2^30 the sum clamps the same way and counts the same saturation,
+                    // so the term can be held in an i32.
+                    // For an i16 input and a shift of 16..=31 (identity residuals: about 31)
+                    // the rounded product fits an i32: `(v m + 2^(s-1)) >> s` directly.
+                    let s = 31 - q.shift as i64;
+                    let (m, round) = (q.multiplier as i64, if (16..=31).contains(&s) { 1i64 << (s - 1) } else { 0 });
+                    let term = |v: i16| {
+                        if round != 0 {
+                            ((v as i64 * m + round) >> s) as i32
+                        } else {
+                            q.apply(v as i32).clamp(-(1 << 30), 1 << 30) as i32
+                        }
+                    };
                     for (i, s) in sacc.chunks_exact_mut(6).take(pairs).enumerate() {
                         let (ta, tb) = pos(i);
-                        for (k, v) in s.iter_mut().enumerate() {
-                            let (o, t) = (k / 2, if k % 2 == 0 { ta } else { tb });
-                            let x = arena.get(sx.row(t) + o0 + o).copied().unwrap_or(0) as i32;
-                            // Beyond +-2^30 the sum clamps the same way and counts the same
-                            // saturation, so the term can be held in an i32.
-                            *v = if o < outs { q.apply(x).clamp(-(1 << 30), 1 << 30) as i32 } else { 0 };
+                        let (ra, rb) = (sx.row(ta) + o0, sx.row(tb) + o0);
+                        let (xa, xb) =
+                            (arena.get(ra..ra + outs).unwrap_or(&[]), arena.get(rb..rb + outs).unwrap_or(&[]));
+                        for ((v, &a), &b) in s.chunks_exact_mut(2).zip(xa).zip(xb) {
+                            v.copy_from_slice(&[term(a), term(b)]);
                         }
                     }
                 }
