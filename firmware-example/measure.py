@@ -24,7 +24,10 @@ ELF = os.path.join(ROOT, "target", "thumbv7em-none-eabihf", "release", "tedi-fir
 CHECK_ELF = os.path.join(ROOT, "target", "thumbv7em-none-eabihf", "release", "kernel-check")
 QEMU = ["qemu-system-arm", "-cpu", "cortex-m4", "-machine", "mps2-an386", "-nographic",
         "-semihosting-config", "enable=on,target=native", "-icount", "shift=0", "-kernel"]
-BUDGET = {"flash": 1 << 20, "ram": 192 << 10, "insn": 5_000_000}
+BUDGET = {"flash": 1 << 20, "ram": 192 << 10}
+# Instructions per emitted frame: B = 4 at 30 fps on a 180 MHz M4 with room for the servo loop;
+# B = 1 at 30 fps on a 480 MHz M7-class part.
+INSN_BUDGET = {4: 5_000_000, 1: 16_000_000}
 # Cortex-M4 timing assumptions (ARM DDI 0439): LDR 2 cycles, 1 when pipelined after another
 # load; LDM of n registers n + 1; LDRD 3; SMLAD 1; a taken branch 2-4 (3 here). The kernel's
 # step (two LDR, one LDM of three words, six SMLAD) is 2 + 1 + 4 + 6 = 13 cycles per 12 MACs,
@@ -61,6 +64,8 @@ def build(frames, block):
 
 def run_qemu(elf=ELF):
     p = subprocess.run(QEMU + [elf], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    if p.returncode != 0 and "emits" in p.stdout and elf == ELF:
+        return None  # the blob has no schedule for this block size
     if p.returncode != 0:
         sys.exit(f"QEMU exited with {p.returncode}:\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}")
     lines = [json.loads(l) for l in p.stdout.splitlines() if l.startswith("{")]
@@ -108,6 +113,9 @@ def main():
         flash = sum(s.get(k, 0) for k in (".vector_table", ".text", ".rodata")) + s.get(".data", 0)
         ram = sum(s.get(k, 0) for k in (".data", ".bss", ".uninit"))
         r = run_qemu()
+        if r is None:
+            print(f"B = {block}: the blob has no schedule emitting {block} frames per pass")
+            continue
         insn = r["timer_ticks"] * 40 / r["frames"]
         peak = r["max_frame_timer_ticks"] * 40
         print(f"B = {block} ({r['frames']} frames, {r['ticks']} servo ticks, {r['saturations']} saturations):")
@@ -116,9 +124,11 @@ def main():
         print(f"  static RAM {ram} bytes = {ram / 1024:.1f} KiB (arena {r['arena_bytes']}); stack high-water "
               f"{r['stack_bytes']} bytes; total {(ram + r['stack_bytes']) / 1024:.1f} KiB; budget 192 KiB: "
               f"{'OK' if ram + r['stack_bytes'] <= BUDGET['ram'] else 'OVER'}")
-        verdict = "OK" if insn <= BUDGET["insn"] else "OVER by %.2fx" % (insn / BUDGET["insn"])
-        print(f"  instructions per emitted frame {insn / 1e6:.2f} M (worst frame {peak / 1e6:.2f} M, the pass of its block); "
-              f"budget 5 M at B = 4: {verdict}")
+        budget = INSN_BUDGET.get(block)
+        verdict = "" if budget is None else "; budget %.0f M: %s" % (
+            budget / 1e6, "OK" if insn <= budget else "OVER by %.2fx" % (insn / budget))
+        print(f"  instructions per emitted frame {insn / 1e6:.2f} M (worst frame {peak / 1e6:.2f} M, the pass of its block)"
+              f"{verdict}")
         macs = conv_macs / block
         kernel_insn = KERNEL_INSN_PER_MAC * macs
         cycles = macs * KERNEL_CYCLES_PER_MAC + max(insn - kernel_insn, 0) * OTHER_CPI

@@ -4,7 +4,7 @@
 //!
 //! The fast path blocks three output channels x two positions per kernel call
 //! ([`tedi_kernels::mac_3x2`]): the weights of each group of three channels are widened to i16
-//! and interleaved once per layer call, then every position pair reuses them. With the `[t][c]`
+//! and packed once per layer call, then every position pair reuses them. With the `[t][c]`
 //! layout the `k` taps of a position are `k` consecutive rows, so an interior position's whole
 //! fan-in is one contiguous run; positions whose taps fall outside the input read a zero row
 //! (the convolution's zero padding) tap by tap. Nearest-neighbour x2 upsampling followed by a
@@ -15,7 +15,7 @@
 use crate::blob::{ConvLayer, MAX_CHANNELS, MAX_FAN_IN, MAX_WINDOW};
 use crate::fixed::{clamp_i16, clamp_i16_word, HighWord, Requant};
 use crate::net::View;
-use tedi_kernels::{mac_3x2, mac_3x2_rows, Rows, OUTS};
+use tedi_kernels::{mac_3x2, mac_3x2_rows, packed_index, Rows, OUTS};
 
 /// How a conv's output is combined with a residual skip path before the clamp.
 #[derive(Clone, Copy)]
@@ -34,10 +34,20 @@ pub(crate) struct Span {
     pub end: usize,
 }
 
-/// `sum w x` over i16 pairs, for the reference path.
+/// `sum w x` over i16 pairs, for the reference path (written as pairs so compilers vectorise
+/// it). No overflow: the parser bounds `127 * 32768 * fan_in + |bias|` below `i32::MAX`.
 #[inline]
 fn dot16(w: &[i16], x: &[i16]) -> i32 {
-    w.iter().zip(x).fold(0i32, |acc, (&a, &b)| acc.wrapping_add(a as i32 * b as i32))
+    let mut acc = 0i32;
+    for (a, b) in w.chunks_exact(2).zip(x.chunks_exact(2)) {
+        if let (&[a0, a1], &[b0, b1]) = (a, b) {
+            acc = acc.wrapping_add((a0 as i32 * b0 as i32).wrapping_add(a1 as i32 * b1 as i32));
+        }
+    }
+    for (a, b) in w.chunks_exact(2).remainder().iter().zip(x.chunks_exact(2).remainder()) {
+        acc = acc.wrapping_add(*a as i32 * *b as i32);
+    }
+    acc
 }
 
 /// The input row a tap of output position `t` reads, if any (the reference's definition of
@@ -121,7 +131,7 @@ fn high_words(o0: usize, cout: usize, r: impl Fn(usize) -> Requant) -> Option<[H
     Some(out)
 }
 
-/// Widened, interleaved weights of one group of [`OUTS`] output channels (the layout of
+/// Widened, packed weights of one group of [`OUTS`] output channels (the layout of
 /// [`tedi_kernels::mac3x2`]); 4-byte aligned for the kernel's word loads.
 #[repr(align(4))]
 struct Packed([i16; OUTS * MAX_FAN_IN]);
@@ -169,18 +179,13 @@ enum Fold {
     Odd,
 }
 
-/// Writes channel `o`'s values `a[i] (+ b[i])` at fan-in `2 p..` of the interleaved layout,
-/// for the `dst` chunk that starts at pair `p`.
-fn put(dst: &mut [i16], o: usize, a: &[u8], b: Option<&[u8]>) {
-    let w = |v: &u8| *v as i8 as i16;
-    for (i, (d, x)) in dst.chunks_exact_mut(2 * OUTS).zip(a.chunks_exact(2)).enumerate() {
-        let extra = b.and_then(|b| b.get(2 * i..2 * i + 2));
-        if let (Some(d), [x0, x1]) = (d.get_mut(2 * o..2 * o + 2), x) {
-            let (y0, y1) = match extra {
-                Some([y0, y1]) => (w(y0), w(y1)),
-                _ => (0, 0),
-            };
-            d.copy_from_slice(&[w(x0) + y0, w(x1) + y1]);
+/// Writes channel `o`'s values `a[i] (+ b[i])` at fan-in `f0 + i` of a packed fan-in of `fan`.
+fn put(dst: &mut [i16], o: usize, fan: usize, f0: usize, a: &[u8], b: Option<&[u8]>) {
+    let w = |v: u8| v as i8 as i16;
+    for (i, &x) in a.iter().enumerate() {
+        let y = b.and_then(|b| b.get(i)).map_or(0, |&y| w(y));
+        if let Some(d) = dst.get_mut(packed_index(o, f0 + i, fan)) {
+            *d = w(x) + y;
         }
     }
 }
@@ -203,15 +208,15 @@ fn pack(c: &ConvLayer, o0: usize, fold: Fold, dst: &mut Packed) -> usize {
         debug_assert!(r.is_ok(), "conv: widening {r:?}");
         return n;
     }
-    let (first, second) = dst.0.split_at_mut(OUTS * cin);
+    let fan = 2 * cin;
     for (o, s) in [s0, s1, s2].into_iter().enumerate() {
         let tap = |j: usize| s.get(j * cin..(j + 1) * cin).unwrap_or(&[]);
         if fold == Fold::Even {
-            put(first, o, tap(0), None);
-            put(second, o, tap(1), Some(tap(2)));
+            put(&mut dst.0, o, fan, 0, tap(0), None);
+            put(&mut dst.0, o, fan, cin, tap(1), Some(tap(2)));
         } else {
-            put(first, o, tap(0), Some(tap(1)));
-            put(second, o, tap(2), None);
+            put(&mut dst.0, o, fan, 0, tap(0), Some(tap(1)));
+            put(&mut dst.0, o, fan, cin, tap(2), None);
         }
     }
     2 * cin
@@ -228,10 +233,11 @@ fn run(arena: &[i16], start: Option<usize>, len: usize) -> &[i16] {
     got.unwrap_or(&[])
 }
 
-/// Adds one kernel call's sums; a length mismatch is a bug in this module.
+/// Adds one kernel call's sums (taps `offset..` of a packed fan-in of `fan`); a length
+/// mismatch is a bug in this module.
 #[inline]
-fn mac(acc: &mut [i32; 6], x0: &[i16], x1: &[i16], w: &[i16]) {
-    let r = mac_3x2(acc, x0, x1, w);
+fn mac(acc: &mut [i32; 6], x0: &[i16], x1: &[i16], w: &[i16], fan: usize, offset: usize) {
+    let r = mac_3x2(acc, x0, x1, w, fan, offset);
     debug_assert!(r.is_ok(), "conv: kernel lengths {r:?}");
 }
 
@@ -261,10 +267,9 @@ fn accumulate_taps(
 ) {
     let row = |u: isize| (u >= 0 && u < x.len as isize).then(|| x.row(u as usize));
     for j in 0..taps {
-        let wj = w.get(OUTS * j * cin..OUTS * (j + 1) * cin).unwrap_or(&[]);
         let (a, b) = (row(ua + j as isize), row(ub + j as isize));
         if a.is_some() || b.is_some() {
-            mac(acc, run(arena, a, cin), run(arena, b, cin), wj);
+            mac(acc, run(arena, a, cin), run(arena, b, cin), w, taps * cin, j * cin);
         }
     }
 }

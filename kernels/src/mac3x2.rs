@@ -6,9 +6,11 @@
 //! Three channels (not four) because 6 accumulators, 2 activation words, 3 weight words and 3
 //! pointers are the 14 registers Thumb code has; the loop bound lives on the stack.
 //!
-//! Weights are pre-widened to i16 and interleaved by the caller: for input pair `i`, the
-//! words `(w_0[2i], w_0[2i+1])`, `(w_1[2i], w_1[2i+1])`, `(w_2[2i], w_2[2i+1])`, so
-//! `w.len() == 3 * x0.len()`.
+//! Weights are pre-widened to i16 and packed ([`crate::widen`], [`packed_index`]) in the
+//! layout the build's kernel reads: on Armv7E-M interleaved per input pair `i` as the words
+//! `(w_0[2i], w_0[2i+1])`, `(w_1[2i], w_1[2i+1])`, `(w_2[2i], w_2[2i+1])`; in the portable
+//! build channel by channel (`w_0`, then `w_1`, then `w_2`), so each sum is a dot product of
+//! two contiguous slices, which compilers vectorise. Either way a fan-in of `n` takes `3 n`.
 //!
 //! Arithmetic: every product and sum wraps modulo 2^32 (as `SMLAD` does); the core's blob
 //! parser bounds `|bias| + 127 * 32768 * fan_in` below `i32::MAX`, so nothing wraps in use.
@@ -18,50 +20,76 @@ use crate::LengthMismatch;
 /// Output channels per call.
 pub const OUTS: usize = 3;
 
-/// The portable reference: the same sums, in the same wrapping arithmetic.
-pub fn mac_3x2_portable(acc: &mut [i32; 6], x0: &[i16], x1: &[i16], w: &[i16]) -> Result<(), LengthMismatch> {
-    check(x0, x1, w)?;
-    let [mut a00, mut a01, mut a10, mut a11, mut a20, mut a21] = *acc;
-    for ((a, b), wp) in x0.chunks_exact(2).zip(x1.chunks_exact(2)).zip(w.chunks_exact(6)) {
-        if let (&[a0, a1], &[b0, b1], &[w00, w01, w10, w11, w20, w21]) = (a, b, wp) {
-            let (a0, a1, b0, b1) = (a0 as i32, a1 as i32, b0 as i32, b1 as i32);
-            let dot = |p: i32, q: i32, u: i16, v: i16| (u as i32 * p).wrapping_add(v as i32 * q);
-            a00 = a00.wrapping_add(dot(a0, a1, w00, w01));
-            a01 = a01.wrapping_add(dot(b0, b1, w00, w01));
-            a10 = a10.wrapping_add(dot(a0, a1, w10, w11));
-            a11 = a11.wrapping_add(dot(b0, b1, w10, w11));
-            a20 = a20.wrapping_add(dot(a0, a1, w20, w21));
-            a21 = a21.wrapping_add(dot(b0, b1, w20, w21));
+/// Where weight `f` of output channel `o` lives in a packed fan-in of `fan` weights.
+#[inline(always)]
+pub const fn packed_index(o: usize, f: usize, fan: usize) -> usize {
+    if cfg!(tedi_dsp) {
+        (f / 2) * 2 * OUTS + 2 * o + f % 2
+    } else {
+        o * fan + f
+    }
+}
+
+/// `sum w x`, written as pairs so the compiler vectorises it (or uses SMLAD on Cortex-M).
+#[inline]
+fn dot16(w: &[i16], x: &[i16]) -> i32 {
+    let mut acc = 0i32;
+    for (a, b) in w.chunks_exact(2).zip(x.chunks_exact(2)) {
+        if let (&[a0, a1], &[b0, b1]) = (a, b) {
+            acc = acc.wrapping_add((a0 as i32 * b0 as i32).wrapping_add(a1 as i32 * b1 as i32));
         }
     }
-    *acc = [a00, a01, a10, a11, a20, a21];
-    Ok(())
+    acc
 }
 
-fn check(x0: &[i16], x1: &[i16], w: &[i16]) -> Result<(), LengthMismatch> {
-    if x0.len() == x1.len() && x0.len() % 2 == 0 && w.len() == OUTS * x0.len() {
-        Ok(())
-    } else {
-        Err(LengthMismatch { x0: x0.len(), x1: x1.len(), w: w.len() })
+/// The portable path over the portable layout; the same sums, in the same wrapping arithmetic,
+/// as the assembly (tested against naive sums here and against the core's reference conv).
+fn mac_3x2_portable(acc: &mut [i32; 6], x0: &[i16], x1: &[i16], w: &[i16], fan: usize, offset: usize) {
+    let n = x0.len();
+    for (o, pair) in acc.chunks_exact_mut(2).enumerate() {
+        let start = packed_index(o, offset, fan);
+        if let (Some(wo), [a0, a1]) = (w.get(start..start + n), pair) {
+            *a0 = a0.wrapping_add(dot16(wo, x0));
+            *a1 = a1.wrapping_add(dot16(wo, x1));
+        }
     }
 }
 
-/// `acc[2 o + p] += sum_i w_o[i] x_p[i]` for `o` in 0..3, `p` in 0..2, with `x0`, `x1` of
-/// one even length and `w` interleaved as the module describes. The assembly runs where all
-/// three slices are 4-byte aligned; otherwise the portable loop does (same result).
+fn check(x0: &[i16], x1: &[i16], w: &[i16], fan: usize, offset: usize) -> Result<(), LengthMismatch> {
+    let n = x0.len();
+    if x1.len() == n && n % 2 == 0 && offset % 2 == 0 && offset + n <= fan && w.len() == OUTS * fan {
+        Ok(())
+    } else {
+        Err(LengthMismatch { x0: n, x1: x1.len(), w: w.len() })
+    }
+}
+
+/// `acc[2 o + p] += sum_i w_o[offset + i] x_p[i]` for `o` in 0..3, `p` in 0..2: the taps
+/// `offset..offset + len` of a packed fan-in of `fan` weights (`w.len() == 3 fan`), with `x0`,
+/// `x1` of one even length `len`. The assembly runs where the slices are 4-byte aligned;
+/// otherwise the portable loop does (the portable layout then: see [`packed_index`]).
 ///
 /// # Errors
 /// [`LengthMismatch`] when the lengths do not fit together; `acc` is left unchanged.
 #[inline]
-pub fn mac_3x2(acc: &mut [i32; 6], x0: &[i16], x1: &[i16], w: &[i16]) -> Result<(), LengthMismatch> {
+pub fn mac_3x2(
+    acc: &mut [i32; 6],
+    x0: &[i16],
+    x1: &[i16],
+    w: &[i16],
+    fan: usize,
+    offset: usize,
+) -> Result<(), LengthMismatch> {
+    check(x0, x1, w, fan, offset)?;
     #[cfg(tedi_dsp)]
     {
-        check(x0, x1, w)?;
+        let w = w.get(OUTS * offset..OUTS * (offset + x0.len())).unwrap_or(&[]);
         let aligned = |p: *const i16| p as usize % 4 == 0;
-        if aligned(x0.as_ptr()) && aligned(x1.as_ptr()) && aligned(w.as_ptr()) {
+        if aligned(x0.as_ptr()) && aligned(x1.as_ptr()) && aligned(w.as_ptr()) && w.len() == OUTS * x0.len() {
             if !x0.is_empty() {
-                // SAFETY: `check` gave x0.len() == x1.len() == 2 * pairs and w.len() == 6 * pairs,
-                // so the kernel's reads (pairs words from x0 and x1, 3 * pairs words from w) stay
+                // SAFETY: `check` gave x0.len() == x1.len() == 2 * pairs, and `w` is the
+                // 6 * pairs interleaved weights of these taps (length checked just above), so
+                // the kernel's reads (pairs words from x0 and x1, 3 * pairs words from w) stay
                 // inside the slices; all three are 4-byte aligned for its word loads; `acc` is a
                 // valid, exclusive `[i32; 6]`. The routine follows the AAPCS (saves r4-r11, keeps
                 // the stack 8-byte aligned) and touches no other memory.
@@ -69,8 +97,23 @@ pub fn mac_3x2(acc: &mut [i32; 6], x0: &[i16], x1: &[i16], w: &[i16]) -> Result<
             }
             return Ok(());
         }
+        // Misaligned: the interleaved layout summed without the assembly.
+        for (i, (a, b)) in x0.chunks_exact(2).zip(x1.chunks_exact(2)).enumerate() {
+            for (o, pair) in acc.chunks_exact_mut(2).enumerate() {
+                let k = 6 * i + 2 * o;
+                if let (Some(&[u, v]), [p0, p1], &[a0, a1], &[b0, b1]) = (w.get(k..k + 2), pair, a, b) {
+                    *p0 = p0.wrapping_add((u as i32 * a0 as i32).wrapping_add(v as i32 * a1 as i32));
+                    *p1 = p1.wrapping_add((u as i32 * b0 as i32).wrapping_add(v as i32 * b1 as i32));
+                }
+            }
+        }
+        return Ok(());
     }
-    mac_3x2_portable(acc, x0, x1, w)
+    #[allow(unreachable_code)]
+    {
+        mac_3x2_portable(acc, x0, x1, w, fan, offset);
+        Ok(())
+    }
 }
 
 /// A run of position pairs at a constant stride, for [`mac_3x2_rows`]: pair `i` reads
@@ -102,7 +145,7 @@ impl Rows {
 }
 
 /// For each pair `i` of `rows`: `acc[6 i + 2 o + p] = sum_j w_o[j] x_p[j]` (overwritten, not
-/// accumulated: the caller adds the bias), with `w` interleaved as for [`mac_3x2`]. One call
+/// accumulated: the caller adds the bias), with `w` the packed fan-in of `len`. One call
 /// covers a whole row of a layer's positions, so the per-call cost is paid once per row.
 ///
 /// # Errors
@@ -146,7 +189,7 @@ pub fn mac_3x2_rows(acc: &mut [i32], x: &[i16], rows: Rows, w: &[i16]) -> Result
         let (Some((a0, e0)), Some((a1, e1))) = (rows.range(i, 0), rows.range(i, rows.x1)) else { continue };
         let mut sums = [0i32; 6];
         if let (Some(x0), Some(x1)) = (x.get(a0..e0), x.get(a1..e1)) {
-            mac_3x2_portable(&mut sums, x0, x1, w)?;
+            mac_3x2(&mut sums, x0, x1, w, rows.len, 0)?;
         }
         a.copy_from_slice(&sums);
     }
@@ -341,10 +384,10 @@ mod tests {
     use std::vec::Vec;
 
     fn naive(acc: &mut [i32; 6], x0: &[i16], x1: &[i16], w: &[i16]) {
-        for i in 0..x0.len() {
-            let (pair, e) = (i / 2, i % 2);
+        let fan = x0.len();
+        for i in 0..fan {
             for o in 0..3 {
-                let wv = w[pair * 6 + 2 * o + e] as i64;
+                let wv = w[packed_index(o, i, fan)] as i64;
                 acc[2 * o] = (acc[2 * o] as i64 + wv * x0[i] as i64) as i32;
                 acc[2 * o + 1] = (acc[2 * o + 1] as i64 + wv * x1[i] as i64) as i32;
             }
@@ -366,16 +409,23 @@ mod tests {
             let w: Vec<i16> = (0..3 * n).map(|_| (next() % 509) as i16 - 254).collect();
             let start = [next() as i32 >> 8, 1, -7, 0, i32::MAX >> 2, i32::MIN >> 2];
             let (mut a, mut b) = (start, start);
-            mac_3x2(&mut a, &x0, &x1, &w).unwrap();
+            mac_3x2(&mut a, &x0, &x1, &w, n, 0).unwrap();
             naive(&mut b, &x0, &x1, &w);
             assert_eq!(a, b, "n = {n}");
+            // Two halves as taps of one packed fan-in give the same sums.
+            if n >= 4 && n % 4 == 0 {
+                let mut c = start;
+                mac_3x2(&mut c, &x0[..n / 2], &x1[..n / 2], &w, n, 0).unwrap();
+                mac_3x2(&mut c, &x0[n / 2..], &x1[n / 2..], &w, n, n / 2).unwrap();
+                assert_eq!(c, b, "n = {n} in two taps");
+            }
         }
         // Extremes: every product at its largest magnitude.
         let x = [i16::MIN; 8];
         let w = [-254i16; 24];
         let mut a = [0; 6];
         let mut b = [0; 6];
-        mac_3x2(&mut a, &x, &x, &w).unwrap();
+        mac_3x2(&mut a, &x, &x, &w, 8, 0).unwrap();
         naive(&mut b, &x, &x, &w);
         assert_eq!(a, b);
         assert_eq!(a[0], 8 * 254 * 32768);
@@ -403,6 +453,7 @@ mod tests {
                 let b = (a as isize + x1) as usize;
                 let mut one = [0; 6];
                 naive(&mut one, &x[a..a + len], &x[b..b + len], &w);
+                assert_eq!(w.len(), 3 * len);
                 assert_eq!(acc[6 * i..6 * i + 6], one, "len {len} pair {i}");
             }
         }
@@ -415,9 +466,10 @@ mod tests {
     #[test]
     fn mismatched_lengths_are_refused_and_leave_acc_alone() {
         let mut a = [5; 6];
-        assert_eq!(mac_3x2(&mut a, &[1, 2], &[1], &[0; 6]), Err(LengthMismatch { x0: 2, x1: 1, w: 6 }));
-        assert!(mac_3x2(&mut a, &[1, 2, 3], &[1, 2, 3], &[0; 9]).is_err(), "odd length");
-        assert!(mac_3x2(&mut a, &[1, 2], &[1, 2], &[0; 4]).is_err(), "short weights");
+        assert_eq!(mac_3x2(&mut a, &[1, 2], &[1], &[0; 6], 2, 0), Err(LengthMismatch { x0: 2, x1: 1, w: 6 }));
+        assert!(mac_3x2(&mut a, &[1, 2, 3], &[1, 2, 3], &[0; 9], 3, 0).is_err(), "odd length");
+        assert!(mac_3x2(&mut a, &[1, 2], &[1, 2], &[0; 4], 2, 0).is_err(), "short weights");
+        assert!(mac_3x2(&mut a, &[1, 2], &[1, 2], &[0; 12], 4, 4).is_err(), "taps past the fan-in");
         assert_eq!(a, [5; 6]);
     }
 }

@@ -1,5 +1,5 @@
-//! Widens the int8 weights of three output channels to i16, interleaved for
-//! [`crate::mac3x2`]: for input pair `i`, `(s0[2i], s0[2i+1]), (s1[..]), (s2[..])`.
+//! Widens the int8 weights of three output channels to i16 in the packed layout of
+//! [`crate::mac3x2`] (interleaved by input pair on Armv7E-M, channel by channel elsewhere).
 //!
 //! On Armv7E-M one word of four weights becomes two pairs with `SXTB16` (bytes 0 and 2, then
 //! 1 and 3) and two `PKHBT`/`PKHTB`; twelve weights take 19 instructions (three loads, six
@@ -14,14 +14,22 @@ use crate::{LengthMismatch, OUTS};
 /// `3 n` values; nothing is written then.
 pub fn widen_3_portable(dst: &mut [i16], s: [&[u8]; OUTS]) -> Result<(), LengthMismatch> {
     check(dst, s)?;
-    let [s0, s1, s2] = s;
-    for (d, ((a, b), e)) in
-        dst.chunks_exact_mut(6).zip(s0.chunks_exact(2).zip(s1.chunks_exact(2)).zip(s2.chunks_exact(2)))
-    {
-        if let ([d0, d1, d2, d3, d4, d5], [a0, a1], [b0, b1], [e0, e1]) = (d, a, b, e) {
-            (*d0, *d1) = (*a0 as i8 as i16, *a1 as i8 as i16);
-            (*d2, *d3) = (*b0 as i8 as i16, *b1 as i8 as i16);
-            (*d4, *d5) = (*e0 as i8 as i16, *e1 as i8 as i16);
+    let n = s[0].len();
+    if cfg!(tedi_dsp) {
+        let [s0, s1, s2] = s;
+        let pairs = s0.chunks_exact(2).zip(s1.chunks_exact(2)).zip(s2.chunks_exact(2));
+        for (d, ((a, b), e)) in dst.chunks_exact_mut(6).zip(pairs) {
+            if let ([d0, d1, d2, d3, d4, d5], [a0, a1], [b0, b1], [e0, e1]) = (d, a, b, e) {
+                (*d0, *d1) = (*a0 as i8 as i16, *a1 as i8 as i16);
+                (*d2, *d3) = (*b0 as i8 as i16, *b1 as i8 as i16);
+                (*d4, *d5) = (*e0 as i8 as i16, *e1 as i8 as i16);
+            }
+        }
+    } else {
+        for (d, src) in dst.chunks_exact_mut(n.max(1)).zip(s) {
+            for (v, &b) in d.iter_mut().zip(src) {
+                *v = b as i8 as i16;
+            }
         }
     }
     Ok(())
@@ -125,7 +133,11 @@ mod tests {
         widen_3(&mut dst, [&s[0], &s[1], &s[2]]).unwrap();
         for i in 0..n {
             for c in 0..3 {
-                assert_eq!(dst[(i / 2) * 6 + 2 * c + i % 2], s[c][i] as i8 as i16, "weight {i} of channel {c}");
+                assert_eq!(
+                    dst[crate::mac3x2::packed_index(c, i, n)],
+                    s[c][i] as i8 as i16,
+                    "weight {i} of channel {c}"
+                );
             }
         }
         assert_eq!(&dst[3 * n..], &[0; 6], "nothing past 3 n");
