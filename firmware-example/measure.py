@@ -95,7 +95,7 @@ def kernel_table():
     print(f"convs: {conv[0]} MACs per pass, {conv[1] / conv[0]:.3f} instructions per MAC "
           f"(reference {conv[2] / conv[0]:.3f}); norms: {norm[0]} values, {norm[1] / norm[0]:.1f} instructions "
           f"per value (reference {norm[2] / norm[0]:.1f})")
-    return conv[0]
+    return conv[0], summary["kernels"] != "portable"
 
 
 def main():
@@ -106,7 +106,7 @@ def main():
     a = ap.parse_args()
     mhz_list = [float(m) for m in a.target_mhz.split(",")]
     build(a.frames, 4)
-    conv_macs = kernel_table()
+    conv_macs, assembly = kernel_table()
     for block in [int(b) for b in a.blocks.split(",")]:
         build(a.frames, block)
         s = sections(ELF)
@@ -130,10 +130,14 @@ def main():
         print(f"  instructions per emitted frame {insn / 1e6:.2f} M (worst frame {peak / 1e6:.2f} M, the pass of its block)"
               f"{verdict}")
         macs = conv_macs / block
-        kernel_insn = KERNEL_INSN_PER_MAC * macs
-        cycles = macs * KERNEL_CYCLES_PER_MAC + max(insn - kernel_insn, 0) * OTHER_CPI
-        print(f"  estimated Cortex-M4 cycles per frame {cycles / 1e6:.2f} M ({macs / 1e6:.2f} M conv MACs at "
-              f"{KERNEL_CYCLES_PER_MAC:.3f} cycles each, the other {(insn - kernel_insn) / 1e6:.2f} M instructions at {OTHER_CPI})")
+        if assembly:
+            kernel_insn = KERNEL_INSN_PER_MAC * macs
+            cycles = macs * KERNEL_CYCLES_PER_MAC + max(insn - kernel_insn, 0) * OTHER_CPI
+            print(f"  estimated Cortex-M4 cycles per frame {cycles / 1e6:.2f} M ({macs / 1e6:.2f} M conv MACs at "
+                  f"{KERNEL_CYCLES_PER_MAC:.3f} cycles each, the other {(insn - kernel_insn) / 1e6:.2f} M instructions at {OTHER_CPI})")
+        else:
+            cycles = insn * OTHER_CPI
+            print(f"  estimated Cortex-M4 cycles per frame {cycles / 1e6:.2f} M (portable kernels: every instruction at {OTHER_CPI})")
         for mhz in mhz_list:
             fps_insn = mhz * 1e6 / insn
             fps_cyc = mhz * 1e6 / cycles
