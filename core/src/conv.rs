@@ -15,7 +15,7 @@
 use crate::blob::{ConvLayer, MAX_CHANNELS, MAX_FAN_IN, MAX_WINDOW};
 use crate::fixed::{clamp_i16, clamp_i16_word, HighWord, Requant};
 use crate::net::View;
-use tedi_kernels::{mac_3x2, mac_3x2_rows, packed_index, Rows, OUTS};
+use tedi_kernels::{mac_3x2, mac_3x2_rows, mac_3x2_rows_store, packed_index, Rows, Store, OUTS};
 
 /// How a conv's output is combined with a residual skip path before the clamp.
 #[derive(Clone, Copy)]
@@ -287,9 +287,15 @@ fn sum_pairs(
     at: impl Fn(usize) -> Option<(usize, usize)>,
     edge: impl Fn(usize, &mut [i32; 6]),
     regular: Option<(usize, usize)>,
+    done: Option<(usize, usize)>,
 ) {
     let mut i = 0;
     while i < pairs {
+        // Pairs already requantised and stored by the fused kernel.
+        if let Some((d0, d1)) = done.filter(|&(d0, _)| d0 == i) {
+            i = d1.max(d0 + 1);
+            continue;
+        }
         // A run known to be regular (interior pairs of an unrotated view) needs no detection.
         if let (Some((r0, r1)), Some((xa, xb))) = (regular.filter(|&(r0, r1)| r0 == i && r1 > r0), at(i)) {
             let step = if r1 - r0 > 1 { at(r0 + 1).map_or(0, |(ya, _)| ya.saturating_sub(xa)) } else { 0 };
@@ -411,10 +417,6 @@ pub(crate) fn conv(
                 let (ta, tb) = pos(i);
                 Some((contiguous(&x, c.cin, taps, first_row(ta))?, contiguous(&x, c.cin, taps, first_row(tb))?))
             };
-            let edge = |i: usize, a: &mut [i32; 6]| {
-                let (ta, tb) = pos(i);
-                accumulate_taps(arena, &x, c.cin, taps, w, first_row(ta), first_row(tb), a);
-            };
             // Interior pairs of an unrotated view form one regular run: first rows are linear
             // in the pair index, and both positions of a pair are a fixed distance apart.
             let interior = |i: usize| {
@@ -426,7 +428,37 @@ pub(crate) fn conv(
                 let r1 = (r0..pairs).rev().find(|&i| interior(i)).map_or(r0, |i| i + 1);
                 (r0, r1)
             });
-            sum_pairs(arena, &mut acc[..], pairs, taps * c.cin, w, at, edge, regular);
+            // Without a skip path, a full group's regular run is requantised and stored by the
+            // kernel itself (`mac_3x2_rows_store`); the edges and the odd pair go through `acc`.
+            let done = match (&skip, regular) {
+                (Skip::None, Some((r0, r1))) if outs == OUTS && r1 > r0 && y.rot == 0 => {
+                    let (ta, tb) = pos(r0);
+                    let (ya, yb) = (y.row(ta - span.begin), y.row(tb - span.begin));
+                    let step = if r1 - r0 > 1 { y.row(pos(r0 + 1).0 - span.begin) - ya } else { 0 };
+                    let q = [0, 1, 2].map(|o| {
+                        let [m, round, shift] = rq.get(o).map_or([0; 3], |r| r.parts());
+                        [bias.get(o).copied().unwrap_or(0), m, round, shift]
+                    });
+                    let at0 = at(r0);
+                    let done = at0.and_then(|(xa, xb)| {
+                        let xstep = if r1 - r0 > 1 { at(r0 + 1).map_or(0, |(n, _)| n.saturating_sub(xa)) } else { 0 };
+                        let rows = Rows { start: xa, x1: xb as isize - xa as isize, step: xstep, count: r1 - r0, len: taps * c.cin };
+                        let store = Store { out: ya + o0, b: yb - ya, step };
+                        mac_3x2_rows_store(arena, rows, store, w, &q).ok()
+                    });
+                    debug_assert!(done.is_some(), "conv: fused run refused");
+                    done.map(|clamps| {
+                        *sat = sat.saturating_add(clamps);
+                        (r0, r1)
+                    })
+                }
+                _ => None,
+            };
+            let edge = |i: usize, a: &mut [i32; 6]| {
+                let (ta, tb) = pos(i);
+                accumulate_taps(arena, &x, c.cin, taps, w, first_row(ta), first_row(tb), a);
+            };
+            sum_pairs(arena, &mut acc[..], pairs, taps * c.cin, w, at, edge, regular, done);
             if let Skip::Conv(s, sx) = &skip {
                 let sw = ws.0.get(..OUTS * s.cin).unwrap_or(&[]);
                 let sat_ = |i: usize| {
@@ -441,7 +473,7 @@ pub(crate) fn conv(
                     let last_full = (0..pairs).rev().find(|&i| pos(i).0 != pos(i).1).map_or(0, |i| i + 1);
                     (0, last_full)
                 });
-                sum_pairs(arena, &mut sacc[..], pairs, s.cin, sw, sat_, sedge, regular);
+                sum_pairs(arena, &mut sacc[..], pairs, s.cin, sw, sat_, sedge, regular, None);
             }
             // The skip term of every output into `sacc`, then one store loop.
             let has_skip = !matches!(skip, Skip::None);
@@ -482,6 +514,9 @@ pub(crate) fn conv(
                 }
             }
             for (i, (a, sa)) in acc.chunks_exact(6).zip(sacc.chunks_exact(6)).take(pairs).enumerate() {
+                if done.is_some_and(|(d0, d1)| (d0..d1).contains(&i)) {
+                    continue;
+                }
                 let (ta, tb) = pos(i);
                 for p in 0..1 + usize::from(tb != ta) {
                     let t = if p == 0 { ta } else { tb };

@@ -130,6 +130,12 @@ impl HighWord {
         })
     }
 
+    /// `[multiplier, round, shift]`, for kernels that apply it themselves
+    /// (`tedi_kernels::Requant3`).
+    pub fn parts(&self) -> [i32; 3] {
+        [self.multiplier, self.round, self.shift as i32]
+    }
+
     /// `|result| < 2^30`: the high word is below 2^30 in magnitude and the shift at least 1.
     #[inline(always)]
     pub fn apply(self, acc: i32) -> i32 {

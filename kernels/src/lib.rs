@@ -18,7 +18,7 @@
 pub mod mac3x2;
 pub mod widen;
 
-pub use mac3x2::{mac_3x2, mac_3x2_rows, packed_index, Rows, OUTS};
+pub use mac3x2::{mac_3x2, mac_3x2_rows, mac_3x2_rows_store, packed_index, Requant3, Rows, Store, OUTS};
 pub use widen::{widen_3, widen_3_portable};
 
 /// The kernels this build runs: `"armv7e-m dsp"` or `"portable"`.

@@ -196,6 +196,105 @@ pub fn mac_3x2_rows(acc: &mut [i32], x: &[i16], rows: Rows, w: &[i16]) -> Result
     Ok(())
 }
 
+/// Where [`mac_3x2_rows_store`] writes: pair `i`'s outputs for position 0 start at element
+/// `out + i * step` of the arena, those for position 1 `b` elements further; three channels each.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Store {
+    pub out: usize,
+    pub b: usize,
+    pub step: usize,
+}
+
+/// Per output channel `[bias, multiplier, round, shift]`: the output is
+/// `clamp_i16((high_word((acc + bias) * multiplier) + round) >> shift)`, the core's
+/// requantisation on the high word (`tedi_core::fixed::HighWord`); `shift` in 0..=31.
+pub type Requant3 = [[i32; 4]; OUTS];
+
+#[inline(always)]
+fn requant_one(acc: i32, q: &[i32; 4], sat: &mut u32) -> i16 {
+    let [bias, m, round, shift] = *q;
+    let high = ((acc.wrapping_add(bias) as i64 * m as i64) >> 32) as i32;
+    let v = high.wrapping_add(round) >> (shift as u32 & 31);
+    let c = v.clamp(i16::MIN as i32, i16::MAX as i32);
+    *sat += u32::from(c != v);
+    c as i16
+}
+
+/// [`mac_3x2_rows`] with the requantisation and the store fused: each pair's six sums are
+/// requantised by `q`, clamped and written to the arena as [`Store`] says. Returns the number
+/// of clamped outputs. The activations and the outputs live in one arena and must not overlap.
+///
+/// # Errors
+/// [`LengthMismatch`] for the same shape errors as [`mac_3x2_rows`], and when a write would
+/// leave the arena or the written range overlaps the rows read; nothing is written then.
+pub fn mac_3x2_rows_store(arena: &mut [i16], rows: Rows, store: Store, w: &[i16], q: &Requant3) -> Result<u32, LengthMismatch> {
+    let bad = LengthMismatch { x0: rows.len, x1: arena.len(), w: w.len() };
+    if w.len() != OUTS * rows.len || rows.len % 2 != 0 || !rows.fits(arena) {
+        return Err(bad);
+    }
+    if rows.count == 0 {
+        return Ok(0);
+    }
+    let last = rows.count - 1;
+    let (y0, y1) = (store.out, store.out + last * store.step + store.b + OUTS);
+    let (x0, x1) = match (rows.range(0, 0), rows.range(0, rows.x1), rows.range(last, 0), rows.range(last, rows.x1)) {
+        (Some(a), Some(b), Some(c), Some(d)) => (a.0.min(b.0).min(c.0).min(d.0), a.1.max(b.1).max(c.1).max(d.1)),
+        _ => return Err(bad),
+    };
+    if y1 > arena.len() || (y0 < x1 && x0 < y1) {
+        return Err(bad);
+    }
+    #[cfg(tedi_dsp)]
+    {
+        let even = |v: usize| v % 2 == 0;
+        let base = arena.as_mut_ptr() as usize;
+        if base % 4 == 0
+            && w.as_ptr() as usize % 4 == 0
+            && even(rows.start)
+            && rows.x1 % 2 == 0
+            && even(rows.step)
+            && q.iter().all(|c| (0..32).contains(&c[3]))
+        {
+            let p = dsp::RowsStoreArgs {
+                pairs: rows.len / 2,
+                x1_bytes: 2 * rows.x1,
+                step_bytes: 2 * rows.step,
+                count: rows.count,
+                // SAFETY (pointer arithmetic only): `out` is inside the arena (checked: y1 <= len).
+                out: unsafe { arena.as_mut_ptr().add(store.out) },
+                b_bytes: 2 * store.b,
+                out_step_bytes: 2 * store.step,
+                q: q.as_ptr().cast(),
+            };
+            // SAFETY: the reads are those of `mac_3x2_rows` (bounds, alignment and lengths
+            // checked the same way); the writes are 3 halfwords at out + i * step and at
+            // out + i * step + b for every pair, inside the arena (y1 <= len) and disjoint from
+            // every read (checked), so no Rust reference sees them change; `q` is 12 words.
+            // The routine follows the AAPCS and writes nothing else.
+            let x = unsafe { arena.as_ptr().add(rows.start) };
+            return Ok(unsafe { dsp::tedi_mac_3x2_rows_store(x, w.as_ptr(), &p) });
+        }
+    }
+    let mut sat = 0u32;
+    for i in 0..rows.count {
+        let (Some((a0, e0)), Some((a1, e1))) = (rows.range(i, 0), rows.range(i, rows.x1)) else { return Err(bad) };
+        let mut sums = [0i32; 6];
+        if let (Some(xa), Some(xb)) = (arena.get(a0..e0), arena.get(a1..e1)) {
+            mac_3x2(&mut sums, xa, xb, w, rows.len, 0)?;
+        }
+        let [s00, s01, s10, s11, s20, s21] = sums;
+        let o = store.out + i * store.step;
+        for (start, accs) in [(o, [s00, s10, s20]), (o + store.b, [s01, s11, s21])] {
+            if let Some(out) = arena.get_mut(start..start + OUTS) {
+                for ((d, a), c) in out.iter_mut().zip(accs).zip(q) {
+                    *d = requant_one(a, c, &mut sat);
+                }
+            }
+        }
+    }
+    Ok(sat)
+}
+
 #[cfg(tedi_dsp)]
 mod dsp {
     /// The run's shape, read by `tedi_mac_3x2_rows` (field offsets 0, 4, 8, 12).
@@ -207,7 +306,22 @@ mod dsp {
         pub count: usize,
     }
 
+    /// The fused run's shape and output, read by `tedi_mac_3x2_rows_store` (offsets 0..28).
+    #[repr(C)]
+    pub struct RowsStoreArgs {
+        pub pairs: usize,
+        pub x1_bytes: isize,
+        pub step_bytes: usize,
+        pub count: usize,
+        pub out: *mut i16,
+        pub b_bytes: usize,
+        pub out_step_bytes: usize,
+        pub q: *const i32,
+    }
+
     extern "C" {
+        /// r0 = x0 of pair 0, r1 = w, r2 = the run and its output; returns the clamps.
+        pub fn tedi_mac_3x2_rows_store(x: *const i16, w: *const i16, args: *const RowsStoreArgs) -> u32;
         /// r0 = acc (6 x i32), r1 = x0, r2 = x1, r3 = w, [sp] = pairs (> 0).
         pub fn tedi_mac_3x2(acc: *mut i32, x0: *const i16, x1: *const i16, w: *const i16, pairs: usize);
         /// r0 = acc (6 x count i32), r1 = x0 of pair 0, r2 = w, r3 = the run (pairs, count > 0).
@@ -374,6 +488,178 @@ mod dsp {
         "pop {{r4-r11, pc}}",
         ".size tedi_mac_3x2_rows, . - tedi_mac_3x2_rows",
     );
+
+    // The rows loop with the requantisation fused: after a pair's sums, for each channel
+    // `LDM` its [bias, multiplier, round, shift], add, SMMLA (high word plus round), shift,
+    // SSAT to i16 (a changed value counts a clamp) and store. Stack: as `tedi_mac_3x2_rows`
+    // (no acc pointer) plus [40] q, [44] clamps, [48] output of position 0, [52] position 1's
+    // offset, [56] output step (60 bytes).
+    core::arch::global_asm!(
+        ".section .text.tedi_mac_3x2_rows_store,\"ax\",%progbits",
+        ".syntax unified",
+        ".thumb",
+        ".global tedi_mac_3x2_rows_store",
+        ".type tedi_mac_3x2_rows_store,%function",
+        ".p2align 2",
+        ".thumb_func",
+        "tedi_mac_3x2_rows_store:",
+        "push {{r4-r11, lr}}",
+        "sub sp, sp, #60",
+        "str r1, [sp, #12]",
+        "str r0, [sp, #16]",
+        "ldr r4, [r2, #4]",
+        "str r4, [sp, #24]",
+        "ldr r4, [r2, #8]",
+        "str r4, [sp, #28]",
+        "ldr r4, [r2, #12]",
+        "str r4, [sp, #20]",
+        "ldr r4, [r2, #16]",
+        "str r4, [sp, #48]",
+        "ldr r4, [r2, #20]",
+        "str r4, [sp, #52]",
+        "ldr r4, [r2, #24]",
+        "str r4, [sp, #56]",
+        "ldr r4, [r2, #28]",
+        "str r4, [sp, #40]",
+        "movs r4, #0",
+        "str r4, [sp, #44]",
+        "ldr r4, [r2]",
+        "lsl r5, r4, #2",
+        "str r5, [sp, #32]",
+        "bic r4, r4, #7",
+        "lsl r4, r4, #2",
+        "str r4, [sp, #36]",
+        "1:",
+        "ldr r1, [sp, #16]",
+        "ldr r2, [sp, #24]",
+        "add r2, r1, r2",
+        "ldr r3, [sp, #12]",
+        "ldr r10, [sp, #32]",
+        "add r10, r1, r10",
+        "str r10, [sp, #4]",
+        "ldr r10, [sp, #36]",
+        "add r10, r1, r10",
+        "str r10, [sp]",
+        "movs r4, #0",
+        "movs r5, #0",
+        "movs r6, #0",
+        "movs r7, #0",
+        "mov r8, r4",
+        "mov r9, r4",
+        "cmp r1, r10",
+        "bhs 3f",
+        "2:",
+        ".rept 8",
+        "ldr r10, [r1], #4",
+        "ldr r11, [r2], #4",
+        "ldm r3!, {{r0, r12, lr}}",
+        "smlad r4, r0, r10, r4",
+        "smlad r5, r0, r11, r5",
+        "smlad r6, r12, r10, r6",
+        "smlad r7, r12, r11, r7",
+        "smlad r8, lr, r10, r8",
+        "smlad r9, lr, r11, r9",
+        ".endr",
+        "ldr r10, [sp]",
+        "cmp r1, r10",
+        "blo 2b",
+        "3:",
+        "ldr r10, [sp, #4]",
+        "cmp r1, r10",
+        "bhs 5f",
+        "4:",
+        "ldr r10, [r1], #4",
+        "ldr r11, [r2], #4",
+        "ldm r3!, {{r0, r12, lr}}",
+        "smlad r4, r0, r10, r4",
+        "smlad r5, r0, r11, r5",
+        "smlad r6, r12, r10, r6",
+        "smlad r7, r12, r11, r7",
+        "smlad r8, lr, r10, r8",
+        "smlad r9, lr, r11, r9",
+        "ldr r10, [sp, #4]",
+        "cmp r1, r10",
+        "blo 4b",
+        "5:",
+        "ldr r0, [sp, #40]",
+        "ldr r12, [sp, #44]",
+        "ldr lr, [sp, #48]",
+        "ldm r0!, {{r1, r2, r3, r10}}",
+        "add r4, r4, r1",
+        "smmla r4, r4, r2, r3",
+        "asr r4, r4, r10",
+        "ssat r11, #16, r4",
+        "cmp r11, r4",
+        "it ne",
+        "addne r12, r12, #1",
+        "strh r11, [lr], #2",
+        "ldm r0!, {{r1, r2, r3, r10}}",
+        "add r6, r6, r1",
+        "smmla r6, r6, r2, r3",
+        "asr r6, r6, r10",
+        "ssat r11, #16, r6",
+        "cmp r11, r6",
+        "it ne",
+        "addne r12, r12, #1",
+        "strh r11, [lr], #2",
+        "ldm r0!, {{r1, r2, r3, r10}}",
+        "add r8, r8, r1",
+        "smmla r8, r8, r2, r3",
+        "asr r8, r8, r10",
+        "ssat r11, #16, r8",
+        "cmp r11, r8",
+        "it ne",
+        "addne r12, r12, #1",
+        "strh r11, [lr], #2",
+        "ldr r0, [sp, #40]",
+        "ldr lr, [sp, #48]",
+        "ldr r1, [sp, #52]",
+        "add lr, lr, r1",
+        "ldm r0!, {{r1, r2, r3, r10}}",
+        "add r5, r5, r1",
+        "smmla r5, r5, r2, r3",
+        "asr r5, r5, r10",
+        "ssat r11, #16, r5",
+        "cmp r11, r5",
+        "it ne",
+        "addne r12, r12, #1",
+        "strh r11, [lr], #2",
+        "ldm r0!, {{r1, r2, r3, r10}}",
+        "add r7, r7, r1",
+        "smmla r7, r7, r2, r3",
+        "asr r7, r7, r10",
+        "ssat r11, #16, r7",
+        "cmp r11, r7",
+        "it ne",
+        "addne r12, r12, #1",
+        "strh r11, [lr], #2",
+        "ldm r0!, {{r1, r2, r3, r10}}",
+        "add r9, r9, r1",
+        "smmla r9, r9, r2, r3",
+        "asr r9, r9, r10",
+        "ssat r11, #16, r9",
+        "cmp r11, r9",
+        "it ne",
+        "addne r12, r12, #1",
+        "strh r11, [lr], #2",
+        "str r12, [sp, #44]",
+        "ldr r0, [sp, #48]",
+        "ldr r1, [sp, #56]",
+        "add r0, r0, r1",
+        "str r0, [sp, #48]",
+        "ldr r0, [sp, #16]",
+        "ldr r10, [sp, #28]",
+        "add r0, r0, r10",
+        "str r0, [sp, #16]",
+        "ldr r0, [sp, #20]",
+        "subs r0, r0, #1",
+        "str r0, [sp, #20]",
+        "bne 1b",
+        "ldr r0, [sp, #44]",
+        "add sp, sp, #60",
+        "pop {{r4-r11, pc}}",
+        ".size tedi_mac_3x2_rows_store, . - tedi_mac_3x2_rows_store",
+    );
 }
 
 #[cfg(test)]
@@ -461,6 +747,44 @@ mod tests {
         assert!(mac_3x2_rows(&mut [0; 6], &x, rows, &[0; 12]).is_err(), "a read past the end");
         let rows = Rows { start: 0, x1: -2, step: 2, count: 1, len: 4 };
         assert!(mac_3x2_rows(&mut [0; 6], &x, rows, &[0; 12]).is_err(), "a read before the start");
+    }
+
+    #[test]
+    fn the_fused_store_equals_sums_then_requantisation() {
+        let mut s = 0x6A09_E667_F3BC_C909u64;
+        let mut next = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s
+        };
+        let (len, count) = (96, 9);
+        let mut arena: Vec<i16> = (0..8192).map(|_| next() as i16).collect();
+        let w: Vec<i16> = (0..3 * len).map(|_| (next() % 509) as i16 - 254).collect();
+        let rows = Rows { start: 0, x1: 64, step: 128, count, len };
+        let store = Store { out: 4096, b: 70, step: 140 };
+        // Scales that clamp some outputs and not others.
+        let q = [[1000, 1 << 30, 1 << 5, 6], [-5000, (1 << 30) + 12345, 1 << 9, 10], [7, i32::MAX, 0, 0]];
+        let mut sums = vec![0; 6 * count];
+        mac_3x2_rows(&mut sums, &arena, rows, &w).unwrap();
+        let mut want = arena.clone();
+        let mut sat = 0;
+        for i in 0..count {
+            for p in 0..2 {
+                for o in 0..3 {
+                    let at = store.out + i * store.step + p * store.b + o;
+                    want[at] = requant_one(sums[6 * i + 2 * o + p], &q[o], &mut sat);
+                }
+            }
+        }
+        let got = mac_3x2_rows_store(&mut arena, rows, store, &w, &q).unwrap();
+        assert_eq!(arena, want);
+        assert_eq!(got, sat);
+        assert!(sat > 0 && sat < 54, "some outputs clamp, not all: {sat}");
+        let overlapping = Store { out: 100, b: 3, step: 6 };
+        assert!(mac_3x2_rows_store(&mut arena, rows, overlapping, &w, &q).is_err(), "writes over the rows read");
+        let outside = Store { out: 8190, b: 3, step: 6 };
+        assert!(mac_3x2_rows_store(&mut arena, Rows { count: 1, ..rows }, outside, &w, &q).is_err());
     }
 
     #[test]
