@@ -179,13 +179,18 @@ enum Fold {
     Odd,
 }
 
-/// Writes channel `o`'s values `a[i] (+ b[i])` at fan-in `f0 + i` of a packed fan-in of `fan`.
+/// Writes channel `o`'s values `a[i] (+ b[i])` at fan-in `f0 + i` of a packed fan-in of `fan`
+/// (`f0` and the length even: in both layouts fan-in `2k` and `2k + 1` of a channel are
+/// adjacent, so each pair is one two-value write).
 fn put(dst: &mut [i16], o: usize, fan: usize, f0: usize, a: &[u8], b: Option<&[u8]>) {
     let w = |v: u8| v as i8 as i16;
-    for (i, &x) in a.iter().enumerate() {
-        let y = b.and_then(|b| b.get(i)).map_or(0, |&y| w(y));
-        if let Some(d) = dst.get_mut(packed_index(o, f0 + i, fan)) {
-            *d = w(x) + y;
+    let zeros = [0u8; 2];
+    let mut b = b.map(|b| b.chunks_exact(2));
+    for (k, x) in a.chunks_exact(2).enumerate() {
+        let y = b.as_mut().and_then(|it| it.next()).unwrap_or(&zeros);
+        let i = packed_index(o, f0 + 2 * k, fan);
+        if let (Some(d), [x0, x1], [y0, y1]) = (dst.get_mut(i..i + 2), x, y) {
+            d.copy_from_slice(&[w(*x0) + w(*y0), w(*x1) + w(*y1)]);
         }
     }
 }
@@ -442,7 +447,13 @@ pub(crate) fn conv(
                     let at0 = at(r0);
                     let done = at0.and_then(|(xa, xb)| {
                         let xstep = if r1 - r0 > 1 { at(r0 + 1).map_or(0, |(n, _)| n.saturating_sub(xa)) } else { 0 };
-                        let rows = Rows { start: xa, x1: xb as isize - xa as isize, step: xstep, count: r1 - r0, len: taps * c.cin };
+                        let rows = Rows {
+                            start: xa,
+                            x1: xb as isize - xa as isize,
+                            step: xstep,
+                            count: r1 - r0,
+                            len: taps * c.cin,
+                        };
                         let store = Store { out: ya + o0, b: yb - ya, step };
                         mac_3x2_rows_store(arena, rows, store, w, &q).ok()
                     });

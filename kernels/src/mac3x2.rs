@@ -227,7 +227,13 @@ fn requant_one(acc: i32, q: &[i32; 4], sat: &mut u32) -> i16 {
 /// # Errors
 /// [`LengthMismatch`] for the same shape errors as [`mac_3x2_rows`], and when a write would
 /// leave the arena or the written range overlaps the rows read; nothing is written then.
-pub fn mac_3x2_rows_store(arena: &mut [i16], rows: Rows, store: Store, w: &[i16], q: &Requant3) -> Result<u32, LengthMismatch> {
+pub fn mac_3x2_rows_store(
+    arena: &mut [i16],
+    rows: Rows,
+    store: Store,
+    w: &[i16],
+    q: &Requant3,
+) -> Result<u32, LengthMismatch> {
     let bad = LengthMismatch { x0: rows.len, x1: arena.len(), w: w.len() };
     if w.len() != OUTS * rows.len || rows.len % 2 != 0 || !rows.fits(arena) {
         return Err(bad);
