@@ -398,9 +398,10 @@ mod dsp {
         ".size tedi_mac_3x2, . - tedi_mac_3x2",
     );
 
-    // The same inner loop, run for `count` position pairs. Stack: [0] end of the 8-step part,
+    // The same inner loop (unrolled 16 times: rows are long), run for `count` position pairs.
+    // Stack: [0] end of the 16-step part,
     // [4] end of x0, [8] acc, [12] w, [16] x0 of this pair, [20] pairs left, [24] x1 - x0,
-    // [28] step, [32] bytes of one run, [36] bytes of its 8-step part (44 with padding).
+    // [28] step, [32] bytes of one run, [36] bytes of its 16-step part (44 with padding).
     core::arch::global_asm!(
         ".section .text.tedi_mac_3x2_rows,\"ax\",%progbits",
         ".syntax unified",
@@ -424,7 +425,7 @@ mod dsp {
         "ldr r4, [r3]",
         "lsl r5, r4, #2",
         "str r5, [sp, #32]",
-        "bic r4, r4, #7",
+        "bic r4, r4, #15",
         "lsl r4, r4, #2",
         "str r4, [sp, #36]",
         "1:",
@@ -447,7 +448,7 @@ mod dsp {
         "cmp r1, r10",
         "bhs 3f",
         "2:",
-        ".rept 8",
+        ".rept 16",
         "ldr r10, [r1], #4",
         "ldr r11, [r2], #4",
         "ldm r3!, {{r0, r12, lr}}",
@@ -532,7 +533,7 @@ mod dsp {
         "ldr r4, [r2]",
         "lsl r5, r4, #2",
         "str r5, [sp, #32]",
-        "bic r4, r4, #7",
+        "bic r4, r4, #15",
         "lsl r4, r4, #2",
         "str r4, [sp, #36]",
         "1:",
@@ -555,7 +556,7 @@ mod dsp {
         "cmp r1, r10",
         "bhs 3f",
         "2:",
-        ".rept 8",
+        ".rept 16",
         "ldr r10, [r1], #4",
         "ldr r11, [r2], #4",
         "ldm r3!, {{r0, r12, lr}}",
