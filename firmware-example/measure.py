@@ -31,10 +31,10 @@ INSN_BUDGET = {4: 5_000_000, 1: 16_000_000}
 # Cortex-M4 timing assumptions (ARM DDI 0439): LDR 2 cycles, 1 when pipelined after another
 # load; LDM of n registers n + 1; LDRD 3; SMLAD 1; a taken branch 2-4 (3 here). The kernel's
 # step (two LDR, one LDM of three words, six SMLAD) is 2 + 1 + 4 + 6 = 13 cycles per 12 MACs,
-# its loop end (LDR, CMP, taken branch) 6 cycles per 8 steps: 1.146 cycles per MAC, for
-# 0.781 instructions per MAC. Other code: 1.3 cycles per instruction (loads, branches).
-KERNEL_CYCLES_PER_MAC = (13 * 8 + 6) / 96
-KERNEL_INSN_PER_MAC = (9 * 8 + 3) / 96
+# its loop end (LDR, CMP, taken branch) 6 cycles per 16 steps: 1.115 cycles per MAC, for
+# 0.766 instructions per MAC. Other code: 1.3 cycles per instruction (loads, branches).
+KERNEL_CYCLES_PER_MAC = (13 * 16 + 6) / 192
+KERNEL_INSN_PER_MAC = (9 * 16 + 3) / 192
 OTHER_CPI = 1.3
 
 
