@@ -50,6 +50,19 @@ pub trait Board {
     fn now(&mut self) -> u64;
 }
 
+/// A board without servos or clock: the host reference runs and the tests use it.
+pub struct NoBoard;
+
+impl Board for NoBoard {
+    type Error = ();
+    fn set_pulses(&mut self, _: &Rig, _: &[u16]) -> Result<(), ()> {
+        Ok(())
+    }
+    fn now(&mut self) -> u64 {
+        0
+    }
+}
+
 /// Servo outputs as embedded-hal 1.0 PWM channels (`SetDutyCycle`), one per rig channel
 /// number, with a 20 ms period (50 Hz): duty = pulse / period.
 pub struct PwmBank<P, const N: usize> {

@@ -64,19 +64,8 @@ fn main() -> ! {
 
 #[cfg(not(target_os = "none"))]
 fn main() {
-    use tedi_core::rig::Rig;
-    use tedi_firmware_example::{default_config, run, Board, ARENA_LEN, BLOB, RIG_JSON};
+    use tedi_firmware_example::{default_config, run, NoBoard, ARENA_LEN, BLOB, RIG_JSON};
 
-    struct Host;
-    impl Board for Host {
-        type Error = ();
-        fn set_pulses(&mut self, _: &Rig, _: &[u16]) -> Result<(), ()> {
-            Ok(())
-        }
-        fn now(&mut self) -> u64 {
-            0
-        }
-    }
     struct Stdout;
     impl core::fmt::Write for Stdout {
         fn write_str(&mut self, s: &str) -> core::fmt::Result {
@@ -85,7 +74,7 @@ fn main() {
         }
     }
     let mut arena = vec![0i16; ARENA_LEN];
-    match run(&BLOB.0, RIG_JSON, &mut arena, &default_config(), &mut Host, &mut Stdout) {
+    match run(&BLOB.0, RIG_JSON, &mut arena, &default_config(), &mut NoBoard, &mut Stdout) {
         Ok(r) => eprintln!("host reference: {} frames, {} ticks, {} saturations", r.frames, r.ticks, r.saturations),
         Err(e) => {
             eprintln!("error: {e}");

@@ -334,6 +334,22 @@ mod dsp {
         pub fn tedi_mac_3x2_rows(acc: *mut i32, x: *const i16, w: *const i16, args: *const RowsArgs);
     }
 
+    /// One step of the inner loop: two activation pairs, three weight pairs, six SMLAD
+    /// (12 multiply-accumulates in 9 instructions); shared by the three routines.
+    macro_rules! mac_step {
+        () => {
+            "ldr r10, [r1], #4\n\
+             ldr r11, [r2], #4\n\
+             ldm r3!, {{r0, r12, lr}}\n\
+             smlad r4, r0, r10, r4\n\
+             smlad r5, r0, r11, r5\n\
+             smlad r6, r12, r10, r6\n\
+             smlad r7, r12, r11, r7\n\
+             smlad r8, lr, r10, r8\n\
+             smlad r9, lr, r11, r9"
+        };
+    }
+
     // Registers: r4-r9 accumulators (o0p0, o0p1, o1p0, o1p1, o2p0, o2p1), r10/r11 the activation
     // pairs of positions 0/1, r0/r12/lr the weight pairs of channels 0/1/2, r1/r2/r3 the x0/x1/w
     // pointers. The stack holds the end of the 8-step part, the end of x0 and the acc pointer.
@@ -360,15 +376,7 @@ mod dsp {
         "bhs 2f",
         "1:",
         ".rept 8",
-        "ldr r10, [r1], #4",
-        "ldr r11, [r2], #4",
-        "ldm r3!, {{r0, r12, lr}}",
-        "smlad r4, r0, r10, r4",
-        "smlad r5, r0, r11, r5",
-        "smlad r6, r12, r10, r6",
-        "smlad r7, r12, r11, r7",
-        "smlad r8, lr, r10, r8",
-        "smlad r9, lr, r11, r9",
+        mac_step!(),
         ".endr",
         "ldr r10, [sp]",
         "cmp r1, r10",
@@ -378,15 +386,7 @@ mod dsp {
         "cmp r1, r10",
         "bhs 4f",
         "3:",
-        "ldr r10, [r1], #4",
-        "ldr r11, [r2], #4",
-        "ldm r3!, {{r0, r12, lr}}",
-        "smlad r4, r0, r10, r4",
-        "smlad r5, r0, r11, r5",
-        "smlad r6, r12, r10, r6",
-        "smlad r7, r12, r11, r7",
-        "smlad r8, lr, r10, r8",
-        "smlad r9, lr, r11, r9",
+        mac_step!(),
         "ldr r10, [sp, #4]",
         "cmp r1, r10",
         "blo 3b",
@@ -449,15 +449,7 @@ mod dsp {
         "bhs 3f",
         "2:",
         ".rept 16",
-        "ldr r10, [r1], #4",
-        "ldr r11, [r2], #4",
-        "ldm r3!, {{r0, r12, lr}}",
-        "smlad r4, r0, r10, r4",
-        "smlad r5, r0, r11, r5",
-        "smlad r6, r12, r10, r6",
-        "smlad r7, r12, r11, r7",
-        "smlad r8, lr, r10, r8",
-        "smlad r9, lr, r11, r9",
+        mac_step!(),
         ".endr",
         "ldr r10, [sp]",
         "cmp r1, r10",
@@ -467,15 +459,7 @@ mod dsp {
         "cmp r1, r10",
         "bhs 5f",
         "4:",
-        "ldr r10, [r1], #4",
-        "ldr r11, [r2], #4",
-        "ldm r3!, {{r0, r12, lr}}",
-        "smlad r4, r0, r10, r4",
-        "smlad r5, r0, r11, r5",
-        "smlad r6, r12, r10, r6",
-        "smlad r7, r12, r11, r7",
-        "smlad r8, lr, r10, r8",
-        "smlad r9, lr, r11, r9",
+        mac_step!(),
         "ldr r10, [sp, #4]",
         "cmp r1, r10",
         "blo 4b",
@@ -557,15 +541,7 @@ mod dsp {
         "bhs 3f",
         "2:",
         ".rept 16",
-        "ldr r10, [r1], #4",
-        "ldr r11, [r2], #4",
-        "ldm r3!, {{r0, r12, lr}}",
-        "smlad r4, r0, r10, r4",
-        "smlad r5, r0, r11, r5",
-        "smlad r6, r12, r10, r6",
-        "smlad r7, r12, r11, r7",
-        "smlad r8, lr, r10, r8",
-        "smlad r9, lr, r11, r9",
+        mac_step!(),
         ".endr",
         "ldr r10, [sp]",
         "cmp r1, r10",
@@ -575,15 +551,7 @@ mod dsp {
         "cmp r1, r10",
         "bhs 5f",
         "4:",
-        "ldr r10, [r1], #4",
-        "ldr r11, [r2], #4",
-        "ldm r3!, {{r0, r12, lr}}",
-        "smlad r4, r0, r10, r4",
-        "smlad r5, r0, r11, r5",
-        "smlad r6, r12, r10, r6",
-        "smlad r7, r12, r11, r7",
-        "smlad r8, lr, r10, r8",
-        "smlad r9, lr, r11, r9",
+        mac_step!(),
         "ldr r10, [sp, #4]",
         "cmp r1, r10",
         "blo 4b",

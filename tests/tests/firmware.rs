@@ -22,64 +22,18 @@ fn skip_or_fail(why: &str) {
 
 #[test]
 fn firmware_under_qemu_matches_the_host_bit_for_bit() {
-    if Command::new("qemu-system-arm").arg("--version").output().is_err() {
-        return skip_or_fail("qemu-system-arm is not installed (apt-get install -y qemu-system-arm)");
-    }
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let build = Command::new(cargo)
-        .current_dir(root())
-        .args(["build", "--release", "-p", "tedi-firmware-example", "--target", "thumbv7em-none-eabihf"])
-        .env_remove("TEDI_FW_FRAMES")
-        .env_remove("TEDI_FW_BLOCK")
-        .status()
-        .expect("running cargo");
-    if !build.success() {
-        return skip_or_fail("the firmware did not build (rustup target add thumbv7em-none-eabihf)");
-    }
-    let elf = root().join("target/thumbv7em-none-eabihf/release/tedi-firmware-example");
-    let mut child = Command::new("qemu-system-arm")
-        .args(["-cpu", "cortex-m4", "-machine", "mps2-an386", "-nographic"])
-        .args(["-semihosting-config", "enable=on,target=native", "-icount", "shift=0", "-kernel"])
-        .arg(&elf)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("starting QEMU");
-    // A hung emulator must not hang the test suite.
-    let pid = child.id();
-    let watchdog = std::thread::spawn(move || {
-        std::thread::sleep(Duration::from_secs(300));
-        let _ = Command::new("kill").arg(pid.to_string()).status();
-    });
-    let out = {
-        use std::io::Read;
-        let mut s = String::new();
-        child.stdout.take().unwrap().read_to_string(&mut s).unwrap();
-        s
-    };
-    let status = child.wait().unwrap();
-    drop(watchdog);
+    let Some((status, out)) = run_under_qemu("tedi-firmware-example") else { return };
     assert!(status.success(), "firmware exited with {status}:\n{}", &out[out.len().saturating_sub(2000)..]);
 
     let cfg = tedi_firmware_example::default_config();
     let mut arena = vec![0i16; tedi_firmware_example::ARENA_LEN];
     let mut host = String::new();
-    struct NoServos;
-    impl tedi_firmware_example::Board for NoServos {
-        type Error = ();
-        fn set_pulses(&mut self, _: &tedi_core::rig::Rig, _: &[u16]) -> Result<(), ()> {
-            Ok(())
-        }
-        fn now(&mut self) -> u64 {
-            0
-        }
-    }
     let r = tedi_firmware_example::run(
         &tedi_firmware_example::BLOB.0,
         tedi_firmware_example::RIG_JSON,
         &mut arena,
         &cfg,
-        &mut NoServos,
+        &mut tedi_firmware_example::NoBoard,
         &mut host,
     )
     .unwrap();
@@ -154,20 +108,15 @@ fn without_ticks(line: &str) -> String {
 fn kernel_check_under_qemu_matches_the_host() {
     let Some((status, out)) = run_under_qemu("kernel-check") else { return };
     assert!(status.success(), "kernel check exited with {status}:\n{}", &out[out.len().saturating_sub(3000)..]);
-    struct NoBoard;
-    impl tedi_firmware_example::Board for NoBoard {
-        type Error = ();
-        fn set_pulses(&mut self, _: &tedi_core::rig::Rig, _: &[u16]) -> Result<(), ()> {
-            Ok(())
-        }
-        fn now(&mut self) -> u64 {
-            0
-        }
-    }
     let mut arena = vec![0i16; tedi_firmware_example::ARENA_LEN];
     let mut host = String::new();
-    let r = tedi_firmware_example::check_kernels(&tedi_firmware_example::BLOB.0, &mut arena, &mut NoBoard, &mut host)
-        .unwrap();
+    let r = tedi_firmware_example::check_kernels(
+        &tedi_firmware_example::BLOB.0,
+        &mut arena,
+        &mut tedi_firmware_example::NoBoard,
+        &mut host,
+    )
+    .unwrap();
     assert_eq!((r.mismatches, r.saturation_differences), (0, 0), "portable kernels against the reference");
     let fw: Vec<String> = out.lines().filter(|l| l.starts_with("{\"layer\"")).map(without_ticks).collect();
     let hl: Vec<String> = host.lines().map(without_ticks).collect();

@@ -65,17 +65,7 @@ fn main() -> ! {
 
 #[cfg(not(target_os = "none"))]
 fn main() {
-    use tedi_firmware_example::{check_kernels, Board, ARENA_LEN, BLOB};
-    struct Host;
-    impl Board for Host {
-        type Error = ();
-        fn set_pulses(&mut self, _: &tedi_core::rig::Rig, _: &[u16]) -> Result<(), ()> {
-            Ok(())
-        }
-        fn now(&mut self) -> u64 {
-            0
-        }
-    }
+    use tedi_firmware_example::{check_kernels, NoBoard, ARENA_LEN, BLOB};
     struct Stdout;
     impl core::fmt::Write for Stdout {
         fn write_str(&mut self, s: &str) -> core::fmt::Result {
@@ -84,7 +74,7 @@ fn main() {
         }
     }
     let mut arena = vec![0i16; ARENA_LEN];
-    match check_kernels(&BLOB.0, &mut arena, &mut Host, &mut Stdout) {
+    match check_kernels(&BLOB.0, &mut arena, &mut NoBoard, &mut Stdout) {
         Ok(r) if r.mismatches == 0 && r.saturation_differences == 0 => {
             eprintln!("{} layers bit-exact ({} kernels)", r.layers, tedi_kernels::PATH)
         }
