@@ -341,6 +341,47 @@ fn sum_pairs(
     }
 }
 
+/// The position pairs of one phase (positions `t0, t0 + step, ..` below `end`): first the
+/// pairs of consecutive interior positions (every tap inside the input: a regular run for
+/// the rows kernels), then the rest paired in order, two edges in one pair where there are two
+/// and a last one alone as `(t, t)`. Returns the pair count and how many leading pairs are
+/// interior. Pairing changes no sum, only which positions share a kernel call.
+fn pair_table(
+    t0: usize,
+    step: usize,
+    end: usize,
+    inside: impl Fn(usize) -> bool,
+    out: &mut [(usize, usize)],
+) -> (usize, usize) {
+    let npos = end.saturating_sub(t0).div_ceil(step.max(1));
+    let t = |k: usize| t0 + k * step;
+    let lo = (0..npos).find(|&k| inside(t(k))).unwrap_or(npos);
+    let hi = (lo..npos).find(|&k| !inside(t(k))).unwrap_or(npos);
+    let full = (hi - lo) / 2;
+    let mut n = 0;
+    let mut push = |p: (usize, usize)| {
+        if let Some(slot) = out.get_mut(n) {
+            *slot = p;
+            n += 1;
+        }
+    };
+    for j in 0..full {
+        push((t(lo + 2 * j), t(lo + 2 * j + 1)));
+    }
+    let mut waiting = None;
+    for k in (0..lo).chain(lo + 2 * full..npos) {
+        match waiting.take() {
+            None => waiting = Some(t(k)),
+            Some(a) => push((a, t(k))),
+        }
+    }
+    if let Some(a) = waiting {
+        push((a, a));
+    }
+    debug_assert!(n <= MAX_PAIRS, "conv: more pairs than the scratch holds");
+    (n, full)
+}
+
 /// The fast path: the same outputs, saturation count included, as [`conv_reference`].
 /// Layers it does not block (odd input channel counts, upsampling with k != 3, conv
 /// requantisation shifts outside [`HighWord`]'s range) run the reference.
@@ -380,6 +421,14 @@ pub(crate) fn conv(
             (t * c.stride) as isize - (c.kernel / 2) as isize
         }
     };
+    // The position pairs of each phase, the same for every channel group.
+    let mut tables = [[(0usize, 0usize); MAX_PAIRS]; 2];
+    let mut counts = [(0usize, 0usize); 2];
+    for (phase, (table, count)) in tables.iter_mut().zip(counts.iter_mut()).enumerate().take(phases) {
+        let t0 = span.begin + (phases + phase - span.begin % phases) % phases;
+        let inside = |t: usize| first_row(t) >= 0 && first_row(t) + taps as isize <= x.len as isize;
+        *count = pair_table(t0, phases, span.end, inside, table);
+    }
     let mut o0 = 0;
     while o0 < c.cout {
         let outs = OUTS.min(c.cout - o0);
@@ -410,29 +459,18 @@ pub(crate) fn conv(
         for phase in 0..phases {
             let w = if phase == 0 { &wa.0 } else { &wb.0 };
             let w = w.get(..OUTS * fan).unwrap_or(&[]);
-            // Positions t0, t0 + phases, ...; pair i is (t0 + 2 i phases, that + phases).
-            let t0 = span.begin + (phases + phase - span.begin % phases) % phases;
-            let npos = span.end.saturating_sub(t0).div_ceil(phases);
-            let pairs = npos.div_ceil(2).min(MAX_PAIRS);
-            let pos = |i: usize| {
-                let ta = t0 + 2 * i * phases;
-                (ta, if ta + phases < span.end { ta + phases } else { ta })
+            // Pair i of this phase, interior pairs first (see `pair_table`).
+            let (Some(&(pairs, interior_pairs)), Some(table)) = (counts.get(phase), tables.get(phase)) else {
+                continue;
             };
+            let pos = |i: usize| table.get(i).copied().unwrap_or((span.begin, span.begin));
             let at = |i: usize| {
                 let (ta, tb) = pos(i);
                 Some((contiguous(&x, c.cin, taps, first_row(ta))?, contiguous(&x, c.cin, taps, first_row(tb))?))
             };
-            // Interior pairs of an unrotated view form one regular run: first rows are linear
-            // in the pair index, and both positions of a pair are a fixed distance apart.
-            let interior = |i: usize| {
-                let (ta, tb) = pos(i);
-                tb != ta && first_row(ta) >= 0 && first_row(tb) + taps as isize <= x.len as isize
-            };
-            let regular = (x.rot == 0 && x.stride == c.cin).then(|| {
-                let r0 = (0..pairs).find(|&i| interior(i)).unwrap_or(pairs);
-                let r1 = (r0..pairs).rev().find(|&i| interior(i)).map_or(r0, |i| i + 1);
-                (r0, r1)
-            });
+            // The interior pairs of an unrotated view form one regular run: first rows linear
+            // in the pair index, both positions of a pair a fixed distance apart.
+            let regular = (x.rot == 0 && x.stride == c.cin).then_some((0, interior_pairs));
             // Without a skip path, a full group's regular run is requantised and stored by the
             // kernel itself (`mac_3x2_rows_store`); the edges and the odd pair go through `acc`.
             let done = match (&skip, regular) {
@@ -480,10 +518,7 @@ pub(crate) fn conv(
                     let (ta, tb) = pos(i);
                     accumulate_taps(arena, sx, s.cin, 1, sw, ta as isize, tb as isize, a);
                 };
-                let regular = (sx.rot == 0 && sx.stride == s.cin).then(|| {
-                    let last_full = (0..pairs).rev().find(|&i| pos(i).0 != pos(i).1).map_or(0, |i| i + 1);
-                    (0, last_full)
-                });
+                let regular = (sx.rot == 0 && sx.stride == s.cin).then_some((0, interior_pairs));
                 sum_pairs(arena, &mut sacc[..], pairs, s.cin, sw, sat_, sedge, regular, None);
             }
             // The skip term of every output into `sacc`, then one store loop.
