@@ -221,13 +221,16 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
             }
             let (c0, ct, sg) = (sched.post_c0.get(t), sched.post_ct.get(t), sched.post_sigma.get(t));
             let row = regions.ring + ((start + t) % k) * c;
-            for (ch, &x0v) in x0.iter().enumerate().take(c) {
-                let e = if sg != 0 { noise.next_q12() } else { 0 };
-                if let Some(xt) = arena.get_mut(row + ch) {
+            // The generator in a local for the row, so its state stays in registers.
+            let mut g = noise.clone();
+            if let Some(xs) = arena.get_mut(row..row + c) {
+                for (xt, &x0v) in xs.iter_mut().zip(x0) {
+                    let e = if sg != 0 { g.next_q12() } else { 0 };
                     let v = round_shift(q30(c0, x0v as i32) + q30(ct, *xt as i32) + q30(sg, e as i32), 30);
                     *xt = clamp_i16(v, &mut sat);
                 }
             }
+            *noise = g;
         });
         self.has_x0 = true;
         // A trajectory is the specification of the root: emitted frames take it exactly (the
