@@ -12,8 +12,9 @@
 //! may be the same view).
 
 use crate::blob::{Affine, NormLayer, MAX_CHANNELS};
-use crate::fixed::{clamp_i16, clamp_i16_word, isqrt_u64, round_shift, HighWord, Requant};
+use crate::fixed::{clamp_i16, isqrt_u64, round_shift, HighWord, Requant};
 use crate::net::{silu_q10, View};
+use crate::tables::SILU_Q10;
 
 /// The definition: GroupNorm of `x` into `y` (may be the same view), then the affine (per
 /// channel, or per (position, channel) for FiLM) and SiLU. Output Q10.
@@ -139,6 +140,26 @@ pub(crate) fn group_norm_silu(
     }
     let high = HighWord::of(affine.scale_requant);
     let (scale, shift) = (affine.scale.bytes(), affine.shift.bytes());
+    // Where every group and the affine take the high-word path, one kernel call per row.
+    let mut rows = [tedi_kernels::NormRow {
+        count: 0,
+        sum: 0,
+        low: 0,
+        round: 0,
+        shift: 0,
+        multiplier: 0,
+        affine_round: 0,
+        affine_shift: 0,
+    }; MAX_GROUPS];
+    let whole_rows = match high {
+        Some(hw) if nz.iter().take(groups).all(|z| z.shift >= 33) => {
+            for (r, z) in rows.iter_mut().zip(&nz).take(groups) {
+                *r = kernel_row(z, hw);
+            }
+            true
+        }
+        _ => false,
+    };
     for t in 0..x.len {
         let (rx, ry) = (x.row(t), y.row(t));
         if rx != ry {
@@ -154,6 +175,13 @@ pub(crate) fn group_norm_silu(
             debug_assert!(false, "group norm: a row outside the arena or the affine (validation bug)");
             continue;
         };
+        if whole_rows {
+            match tedi_kernels::norm_affine_silu(row, sc, sh, rows.get(..groups).unwrap_or(&[]), &SILU_Q10) {
+                Ok(clamps) => *sat = sat.saturating_add(clamps),
+                Err(e) => debug_assert!(false, "group norm: kernel refused {e:?}"),
+            }
+            continue;
+        }
         let pairs = row.chunks_exact_mut(cg).zip(sc.chunks_exact(2 * cg).zip(sh.chunks_exact(2 * cg)));
         for (z, (vals, (sc, sh))) in nz.iter().zip(pairs) {
             match (z.shift >= 33, high) {
@@ -175,15 +203,25 @@ fn affine_pair(a: &[u8], b: &[u8]) -> (i32, i32) {
 
 /// One group's values of one row, both roundings on the high word: every intermediate fits
 /// an i32 (`|z a| < 2^30`, the requantised value below 2^30, the shift below 2^15).
+/// A group's constants for the kernel (`tedi_kernels::norm`).
+fn kernel_row(z: &Normaliser, hw: HighWord) -> tedi_kernels::NormRow {
+    let [multiplier, affine_round, affine_shift] = hw.parts();
+    tedi_kernels::NormRow {
+        count: z.count,
+        sum: z.sum,
+        low: z.low,
+        round: z.round,
+        shift: z.shift as i32 - 32,
+        multiplier,
+        affine_round,
+        affine_shift,
+    }
+}
+
 fn values_high(vals: &mut [i16], sc: &[u8], sh: &[u8], z: &Normaliser, hw: HighWord, sat: &mut u32) {
-    let (count, sum, low, round, s) = (z.count, z.sum, z.low, z.round, z.shift - 32);
-    for (v, (a, b)) in vals.iter_mut().zip(sc.chunks_exact(2).zip(sh.chunks_exact(2))) {
-        let (a, b) = affine_pair(a, b);
-        let d = count * *v as i32 - sum;
-        let high = ((d as i64 * low as i64) >> 32) as i32 + d;
-        let zq = clamp_i16_word((high + round) >> s, sat);
-        let h = hw.apply(zq as i32 * a) + b;
-        *v = silu_q10(clamp_i16_word(h, sat));
+    match tedi_kernels::norm_affine_silu(vals, sc, sh, &[kernel_row(z, hw)], &SILU_Q10) {
+        Ok(clamps) => *sat = sat.saturating_add(clamps),
+        Err(e) => debug_assert!(false, "group norm: kernel refused {e:?}"),
     }
 }
 
