@@ -1,6 +1,6 @@
 //! The network's convolutions: [`conv_reference`], the scalar definition (one output channel
 //! and position at a time), and [`conv`], the fast path the forward pass runs, which must give
-//! the same bits (checked layer by layer by [`crate::net::check_layer`], also on the part).
+//! the same bits (checked layer by layer by [`crate::check::check_layer`], also on the part).
 //!
 //! The fast path blocks three output channels x two positions per kernel call
 //! ([`tedi_kernels::mac_3x2`]): the weights of each group of three channels are widened to i16

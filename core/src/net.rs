@@ -8,11 +8,14 @@
 //!   halves of a concatenated skip keep their own scales) is folded into its weights;
 //! - accumulators are i32: `|sum w x| <= 127 * 32768 * fan_in`, and the parser rejects any
 //!   layer whose fan-in plus bias could exceed `i32::MAX`, so they cannot overflow;
-//! - requantisation: [`Requant::apply`] (round half up), then a clamp to i16 that is counted
+//! - requantisation: [`crate::fixed::Requant::apply`] (round half up), then a clamp to i16 that is counted
 //!   per layer in [`Stats::saturations`];
 //! - GroupNorm: exact i64 sums, one integer square root and one division per group, then
 //!   `z = d * R >> s` per value (z in Q10), the affine `z * a` requantised plus `b` (Q10);
 //! - SiLU: [`SILU_Q10`] interpolated linearly in steps of 1/16 (error below 1 LSB + 2.5e-4).
+//!
+//! The layers live in `conv.rs` and `norm.rs`, each as a scalar reference (the definition)
+//! and a fast path over `tedi_kernels`; [`crate::check`] proves them bit-identical per layer.
 
 use crate::blob::{Dims, Layer, Model, ScheduleView, MAX_CHANNELS, MAX_LAYERS};
 use crate::conv::{conv, Scratch, Skip, Span};

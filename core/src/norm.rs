@@ -1,6 +1,6 @@
 //! GroupNorm + affine (per channel, or FiLM per position and channel) + SiLU:
 //! [`group_norm_silu_reference`], the definition, and [`group_norm_silu`], the fast path the
-//! forward pass runs, which gives the same bits (checked by [`crate::net::check_layer`]).
+//! forward pass runs, which gives the same bits (checked by [`crate::check::check_layer`]).
 //!
 //! The arithmetic is the module doc's of [`crate::net`]: exact i64 sums per group, one integer
 //! square root and one division per group, then per value `z = (count x - s) R >> shift`
@@ -9,7 +9,7 @@
 //! i32 (`|count x - s| < 2^30` since `count <= 2^14`), both roundings work on the high word of
 //! their products ([`HighWord`]), and the output is written row by row (statistics of all
 //! groups first, then each row copied to the output and normalised in place, so `x` and `y`
-//! may be the same view).
+//! may be the same view) by `tedi_kernels::norm_affine_silu` (assembly on Armv7E-M).
 
 use crate::blob::{Affine, NormLayer, MAX_CHANNELS};
 use crate::fixed::{clamp_i16, isqrt_u64, round_shift, HighWord, Requant};
