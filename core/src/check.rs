@@ -84,21 +84,17 @@ pub fn check_layer(
         (Expected::Conv { .. } | Expected::Skip { .. }, Some(Layer::Conv(c))) => {
             let (cin, cout, stride, upsample, kernel) = (c.cin, c.cout, c.stride, c.upsample, c.kernel);
             let len_in = if upsample { len / 2 } else { len * stride };
-            // The residual path when the next layer is this conv's skip.
-            let skip = match (plan.layers.get(layer + 1), model.layers.get(layer + 1)) {
-                (Some((Expected::Skip { cin: sc, .. }, _)), Some(Layer::Rescale(q)))
-                    if matches!(expected, Expected::Conv { .. }) =>
-                {
-                    Some((*sc, Skip::Rescale(*q, View { base: 0, len: 0, ch: 0, stride: 0, rot: 0 })))
-                }
-                (Some((Expected::Skip { cin: sc, .. }, _)), Some(Layer::Conv(s)))
-                    if matches!(expected, Expected::Conv { .. }) =>
-                {
-                    Some((*sc, Skip::Conv(s, View { base: 0, len: 0, ch: 0, stride: 0, rot: 0 })))
-                }
+            // The residual path when the next layer is this conv's skip: its input channels and
+            // its layer.
+            let skip_of = match (expected, plan.layers.get(layer + 1), model.layers.get(layer + 1)) {
+                (
+                    Expected::Conv { .. },
+                    Some((Expected::Skip { cin, .. }, _)),
+                    Some(l @ (Layer::Rescale(_) | Layer::Conv(_))),
+                ) => Some((*cin, l)),
                 _ => None,
             };
-            let skip_ch = skip.as_ref().map_or(0, |(sc, _)| *sc);
+            let skip_ch = skip_of.map_or(0, |(sc, _)| sc);
             let (xn, sn, yn) = (len_in * cin, len * skip_ch, len * cout);
             let need = xn + sn + 2 * yn;
             if arena.len() < need {
@@ -108,9 +104,9 @@ pub fn check_layer(
             // The first layer reads the ring: check it through a rotated view.
             let x = View { rot: if layer == 0 { 7 % len_in.max(1) } else { 0 }, ..view(0, len_in, cin) };
             let sx = view(xn, len, skip_ch);
-            let skip = match skip {
-                Some((_, Skip::Rescale(q, _))) => Skip::Rescale(q, sx),
-                Some((_, Skip::Conv(s, _))) => Skip::Conv(s, sx),
+            let skip = match skip_of {
+                Some((_, Layer::Rescale(q))) => Skip::Rescale(*q, sx),
+                Some((_, Layer::Conv(s))) => Skip::Conv(s, sx),
                 _ => Skip::None,
             };
             let kind = if matches!(skip, Skip::None) { LayerKind::Conv } else { LayerKind::ConvWithSkip };

@@ -15,7 +15,7 @@
 use crate::blob::{ConvLayer, MAX_CHANNELS, MAX_FAN_IN, MAX_WINDOW};
 use crate::fixed::{clamp_i16, clamp_i16_word, HighWord, Requant};
 use crate::net::View;
-use tedi_kernels::{mac_3x2, mac_3x2_rows, mac_3x2_rows_store, packed_index, Rows, Store, OUTS};
+use tedi_kernels::{dot16, mac_3x2, mac_3x2_rows, mac_3x2_rows_store, packed_index, Rows, Store, OUTS};
 
 /// How a conv's output is combined with a residual skip path before the clamp.
 #[derive(Clone, Copy)]
@@ -34,22 +34,6 @@ pub(crate) struct Span {
     pub end: usize,
 }
 
-/// `sum w x` over i16 pairs, for the reference path (written as pairs so compilers vectorise
-/// it). No overflow: the parser bounds `127 * 32768 * fan_in + |bias|` below `i32::MAX`.
-#[inline]
-fn dot16(w: &[i16], x: &[i16]) -> i32 {
-    let mut acc = 0i32;
-    for (a, b) in w.chunks_exact(2).zip(x.chunks_exact(2)) {
-        if let (&[a0, a1], &[b0, b1]) = (a, b) {
-            acc = acc.wrapping_add((a0 as i32 * b0 as i32).wrapping_add(a1 as i32 * b1 as i32));
-        }
-    }
-    for (a, b) in w.chunks_exact(2).remainder().iter().zip(x.chunks_exact(2).remainder()) {
-        acc = acc.wrapping_add(*a as i32 * *b as i32);
-    }
-    acc
-}
-
 /// The input row a tap of output position `t` reads, if any (the reference's definition of
 /// stride, padding and nearest upsampling).
 #[inline]
@@ -63,7 +47,8 @@ fn tap_row(x: &View, c: &ConvLayer, t: usize, j: usize) -> Option<usize> {
 }
 
 /// Accumulator of output channel `o` at position `t`, with the channel's weights widened to
-/// i16 (`w`, `[kernel][cin]`).
+/// i16 (`w`, `[kernel][cin]`). No overflow: the parser bounds `127 * 32768 * fan_in + |bias|`
+/// below `i32::MAX`.
 fn acc_one(arena: &[i16], x: View, c: &ConvLayer, w: &[i16], o: usize, t: usize) -> i32 {
     let cin = c.cin;
     let mut acc = c.bias.get(o);
@@ -279,6 +264,14 @@ fn accumulate_taps(
     }
 }
 
+/// The run of pairs `r0..r1` whose fan-ins `at` gives, as the rows kernels read it (the
+/// spacing from the first two pairs; a regular run is evenly spaced by construction).
+fn run_of(at: &impl Fn(usize) -> Option<(usize, usize)>, r0: usize, r1: usize, len: usize) -> Option<Rows> {
+    let (xa, xb) = at(r0)?;
+    let step = if r1 - r0 > 1 { at(r0 + 1).map_or(0, |(ya, _)| ya.saturating_sub(xa)) } else { 0 };
+    Some(Rows { start: xa, x1: xb as isize - xa as isize, step, count: r1 - r0, len })
+}
+
 /// Raw sums (no bias) of `pairs` position pairs into `acc[6 i..]`: maximal runs of pairs whose
 /// fan-ins are contiguous and evenly spaced go to one [`mac_3x2_rows`] call each; the others
 /// (`None` from `at`) are summed tap by tap by `edge`.
@@ -302,9 +295,10 @@ fn sum_pairs(
             continue;
         }
         // A run known to be regular (interior pairs of an unrotated view) needs no detection.
-        if let (Some((r0, r1)), Some((xa, xb))) = (regular.filter(|&(r0, r1)| r0 == i && r1 > r0), at(i)) {
-            let step = if r1 - r0 > 1 { at(r0 + 1).map_or(0, |(ya, _)| ya.saturating_sub(xa)) } else { 0 };
-            let rows = Rows { start: xa, x1: xb as isize - xa as isize, step, count: r1 - r0, len };
+        if let Some(((r0, r1), rows)) = regular
+            .filter(|&(r0, r1)| r0 == i && r1 > r0)
+            .and_then(|(r0, r1)| Some(((r0, r1), run_of(&at, r0, r1, len)?)))
+        {
             let r = acc.get_mut(6 * r0..6 * r1).map(|a| mac_3x2_rows(a, arena, rows, w));
             debug_assert!(matches!(r, Some(Ok(()))), "conv: run {rows:?} {r:?}");
             i = r1;
@@ -482,19 +476,9 @@ pub(crate) fn conv(
                         let [m, round, shift] = rq.get(o).map_or([0; 3], |r| r.parts());
                         [bias.get(o).copied().unwrap_or(0), m, round, shift]
                     });
-                    let at0 = at(r0);
-                    let done = at0.and_then(|(xa, xb)| {
-                        let xstep = if r1 - r0 > 1 { at(r0 + 1).map_or(0, |(n, _)| n.saturating_sub(xa)) } else { 0 };
-                        let rows = Rows {
-                            start: xa,
-                            x1: xb as isize - xa as isize,
-                            step: xstep,
-                            count: r1 - r0,
-                            len: taps * c.cin,
-                        };
-                        let store = Store { out: ya + o0, b: yb - ya, step };
-                        mac_3x2_rows_store(arena, rows, store, w, &q).ok()
-                    });
+                    let store = Store { out: ya + o0, b: yb - ya, step };
+                    let done = run_of(&at, r0, r1, taps * c.cin)
+                        .and_then(|rows| mac_3x2_rows_store(arena, rows, store, w, &q).ok());
                     debug_assert!(done.is_some(), "conv: fused run refused");
                     done.map(|clamps| {
                         *sat = sat.saturating_add(clamps);
@@ -535,10 +519,10 @@ pub(crate) fn conv(
                     }
                 }
                 Skip::Rescale(q, sx) => {
-                    // Beyond +-2^30 the sum clamps the same way and counts the same saturation,
-                    // so the term can be held in an i32.
-                    // For an i16 input and a shift of 16..=31 (identity residuals: about 31)
-                    // the rounded product fits an i32: `(v m + 2^(s-1)) >> s` directly.
+                    // The term is held in an i32: for an i16 input and a shift of 16..=31
+                    // (identity residuals: about 31) `(v m + 2^(s-1)) >> s` fits one and is
+                    // computed directly; otherwise `apply`, clamped to +-2^30, beyond which the
+                    // sum clamps the same way and counts the same saturation.
                     let s = 31 - q.shift as i64;
                     let (m, round) = (q.multiplier as i64, if (16..=31).contains(&s) { 1i64 << (s - 1) } else { 0 });
                     let term = |v: i16| {

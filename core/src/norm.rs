@@ -28,24 +28,10 @@ pub(crate) fn group_norm_silu_reference(
     sat: &mut u32,
 ) {
     let cg = n.channels / n.groups.max(1);
-    let count = (cg * x.len) as i64;
     for g in 0..n.groups {
         let (c0, c1) = (g * cg, (g + 1) * cg);
-        let (mut s, mut q) = (0i64, 0i64);
-        for t in 0..x.len {
-            let r = x.row(t);
-            for v in arena.get(r + c0..r + c1).unwrap_or(&[]) {
-                s += *v as i64;
-                q += (*v as i64) * (*v as i64);
-            }
-        }
-        // count^2 * variance, exact; plus count^2 * eps (eps in squared input units, Q8).
-        let eps = n.eps_q8.get(g) as u32 as i64;
-        let v = (count * q - s * s).saturating_add((count * count).saturating_mul(eps) >> 8).max(1);
-        let k = (62 - (64 - v.leading_zeros())) / 2;
-        let sq = isqrt_u64((v as u64) << (2 * k)).max(1);
-        let recip = ((1u64 << 62) / sq) as i64; // in (2^31, 2^32]
-        let shift = 52 - k;
+        let Normaliser { count, sum: s, recip, shift, .. } = Normaliser::of(arena, &x, c0, c1, n.eps_q8.get(g));
+        let (count, s) = (count as i64, s as i64);
         for t in 0..x.len {
             let (rx, ry) = (x.row(t), y.row(t));
             for c in c0..c1 {
@@ -81,7 +67,10 @@ struct Normaliser {
 }
 
 impl Normaliser {
-    /// The per-group statistics and reciprocal square root, exactly as the reference forms them.
+    /// A group's statistics (exact sums) and reciprocal square root: `count^2` times the
+    /// variance plus `count^2` times epsilon (Q8, in squared input units), its integer square
+    /// root normalised to 31 bits, and `2^62` divided by it. The reference and the fast path
+    /// both start from it.
     fn of(arena: &[i16], x: &View, c0: usize, c1: usize, eps_q8: i32) -> Normaliser {
         let count = ((c1 - c0) * x.len) as i64;
         let (mut s, mut q) = (0i32, 0i64);

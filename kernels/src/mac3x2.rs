@@ -30,14 +30,19 @@ pub const fn packed_index(o: usize, f: usize, fan: usize) -> usize {
     }
 }
 
-/// `sum w x`, written as pairs so the compiler vectorises it (or uses SMLAD on Cortex-M).
+/// `sum w x` over the common length, written as pairs so the compiler vectorises it (or uses
+/// SMLAD on Cortex-M), in wrapping arithmetic: the portable kernels' and the core's reference
+/// conv's one dot product.
 #[inline]
-fn dot16(w: &[i16], x: &[i16]) -> i32 {
+pub fn dot16(w: &[i16], x: &[i16]) -> i32 {
     let mut acc = 0i32;
     for (a, b) in w.chunks_exact(2).zip(x.chunks_exact(2)) {
         if let (&[a0, a1], &[b0, b1]) = (a, b) {
             acc = acc.wrapping_add((a0 as i32 * b0 as i32).wrapping_add(a1 as i32 * b1 as i32));
         }
+    }
+    for (a, b) in w.chunks_exact(2).remainder().iter().zip(x.chunks_exact(2).remainder()) {
+        acc = acc.wrapping_add(*a as i32 * *b as i32);
     }
     acc
 }
@@ -283,11 +288,10 @@ pub fn mac_3x2_rows_store(
     }
     let mut sat = 0u32;
     for i in 0..rows.count {
-        let (Some((a0, e0)), Some((a1, e1))) = (rows.range(i, 0), rows.range(i, rows.x1)) else { return Err(bad) };
+        // Pair i alone is a run of one: its sums as `mac_3x2_rows` forms them.
         let mut sums = [0i32; 6];
-        if let (Some(xa), Some(xb)) = (arena.get(a0..e0), arena.get(a1..e1)) {
-            mac_3x2(&mut sums, xa, xb, w, rows.len, 0)?;
-        }
+        let one = Rows { start: rows.start + i * rows.step, count: 1, ..rows };
+        mac_3x2_rows(&mut sums, arena, one, w)?;
         let [s00, s01, s10, s11, s20, s21] = sums;
         let o = store.out + i * store.step;
         for (start, accs) in [(o, [s00, s10, s20]), (o + store.b, [s01, s11, s21])] {
@@ -347,6 +351,87 @@ mod dsp {
              smlad r7, r12, r11, r7\n\
              smlad r8, lr, r10, r8\n\
              smlad r9, lr, r11, r9"
+        };
+    }
+
+    /// One pair's six sums in r4-r9, for the rows routines (their stack: [0] end of the 16-step
+    /// part, [4] end of x0, [12] w, [16] x0 of this pair, [24] x1 - x0, [32] bytes of one
+    /// run, [36] bytes of its 16-step part): set the pointers and ends, clear the sums, run the
+    /// 16-step loop, then the single steps.
+    macro_rules! pair_sums {
+        () => {
+            concat!(
+                "ldr r1, [sp, #16]\n",
+                "ldr r2, [sp, #24]\n",
+                "add r2, r1, r2\n",
+                "ldr r3, [sp, #12]\n",
+                "ldr r10, [sp, #32]\n",
+                "add r10, r1, r10\n",
+                "str r10, [sp, #4]\n",
+                "ldr r10, [sp, #36]\n",
+                "add r10, r1, r10\n",
+                "str r10, [sp]\n",
+                "movs r4, #0\n",
+                "movs r5, #0\n",
+                "movs r6, #0\n",
+                "movs r7, #0\n",
+                "mov r8, r4\n",
+                "mov r9, r4\n",
+                "cmp r1, r10\n",
+                "bhs 3f\n",
+                "2:\n",
+                ".rept 16\n",
+                mac_step!(),
+                "\n.endr\n",
+                "ldr r10, [sp]\n",
+                "cmp r1, r10\n",
+                "blo 2b\n",
+                "3:\n",
+                "ldr r10, [sp, #4]\n",
+                "cmp r1, r10\n",
+                "bhs 5f\n",
+                "4:\n",
+                mac_step!(),
+                "\n",
+                "ldr r10, [sp, #4]\n",
+                "cmp r1, r10\n",
+                "blo 4b"
+            )
+        };
+    }
+
+    /// Requantises, clamps (counted in r12) and stores one sum register, for
+    /// `tedi_mac_3x2_rows_store`: r0 walks the channels' [bias, multiplier, round, shift], lr
+    /// the output.
+    macro_rules! store_sum {
+        ($r:literal) => {
+            concat!(
+                "ldm r0!, {{r1, r2, r3, r10}}\n",
+                "add ",
+                $r,
+                ", ",
+                $r,
+                ", r1\n",
+                "smmla ",
+                $r,
+                ", ",
+                $r,
+                ", r2, r3\n",
+                "asr ",
+                $r,
+                ", ",
+                $r,
+                ", r10\n",
+                "ssat r11, #16, ",
+                $r,
+                "\n",
+                "cmp r11, ",
+                $r,
+                "\n",
+                "it ne\n",
+                "addne r12, r12, #1\n",
+                "strh r11, [lr], #2"
+            )
         };
     }
 
@@ -429,40 +514,7 @@ mod dsp {
         "lsl r4, r4, #2",
         "str r4, [sp, #36]",
         "1:",
-        "ldr r1, [sp, #16]",
-        "ldr r2, [sp, #24]",
-        "add r2, r1, r2",
-        "ldr r3, [sp, #12]",
-        "ldr r10, [sp, #32]",
-        "add r10, r1, r10",
-        "str r10, [sp, #4]",
-        "ldr r10, [sp, #36]",
-        "add r10, r1, r10",
-        "str r10, [sp]",
-        "movs r4, #0",
-        "movs r5, #0",
-        "movs r6, #0",
-        "movs r7, #0",
-        "mov r8, r4",
-        "mov r9, r4",
-        "cmp r1, r10",
-        "bhs 3f",
-        "2:",
-        ".rept 16",
-        mac_step!(),
-        ".endr",
-        "ldr r10, [sp]",
-        "cmp r1, r10",
-        "blo 2b",
-        "3:",
-        "ldr r10, [sp, #4]",
-        "cmp r1, r10",
-        "bhs 5f",
-        "4:",
-        mac_step!(),
-        "ldr r10, [sp, #4]",
-        "cmp r1, r10",
-        "blo 4b",
+        pair_sums!(),
         "5:",
         "ldr r0, [sp, #8]",
         "stm r0!, {{r4-r9}}",
@@ -521,102 +573,21 @@ mod dsp {
         "lsl r4, r4, #2",
         "str r4, [sp, #36]",
         "1:",
-        "ldr r1, [sp, #16]",
-        "ldr r2, [sp, #24]",
-        "add r2, r1, r2",
-        "ldr r3, [sp, #12]",
-        "ldr r10, [sp, #32]",
-        "add r10, r1, r10",
-        "str r10, [sp, #4]",
-        "ldr r10, [sp, #36]",
-        "add r10, r1, r10",
-        "str r10, [sp]",
-        "movs r4, #0",
-        "movs r5, #0",
-        "movs r6, #0",
-        "movs r7, #0",
-        "mov r8, r4",
-        "mov r9, r4",
-        "cmp r1, r10",
-        "bhs 3f",
-        "2:",
-        ".rept 16",
-        mac_step!(),
-        ".endr",
-        "ldr r10, [sp]",
-        "cmp r1, r10",
-        "blo 2b",
-        "3:",
-        "ldr r10, [sp, #4]",
-        "cmp r1, r10",
-        "bhs 5f",
-        "4:",
-        mac_step!(),
-        "ldr r10, [sp, #4]",
-        "cmp r1, r10",
-        "blo 4b",
+        pair_sums!(),
         "5:",
         "ldr r0, [sp, #40]",
         "ldr r12, [sp, #44]",
         "ldr lr, [sp, #48]",
-        "ldm r0!, {{r1, r2, r3, r10}}",
-        "add r4, r4, r1",
-        "smmla r4, r4, r2, r3",
-        "asr r4, r4, r10",
-        "ssat r11, #16, r4",
-        "cmp r11, r4",
-        "it ne",
-        "addne r12, r12, #1",
-        "strh r11, [lr], #2",
-        "ldm r0!, {{r1, r2, r3, r10}}",
-        "add r6, r6, r1",
-        "smmla r6, r6, r2, r3",
-        "asr r6, r6, r10",
-        "ssat r11, #16, r6",
-        "cmp r11, r6",
-        "it ne",
-        "addne r12, r12, #1",
-        "strh r11, [lr], #2",
-        "ldm r0!, {{r1, r2, r3, r10}}",
-        "add r8, r8, r1",
-        "smmla r8, r8, r2, r3",
-        "asr r8, r8, r10",
-        "ssat r11, #16, r8",
-        "cmp r11, r8",
-        "it ne",
-        "addne r12, r12, #1",
-        "strh r11, [lr], #2",
+        store_sum!("r4"),
+        store_sum!("r6"),
+        store_sum!("r8"),
         "ldr r0, [sp, #40]",
         "ldr lr, [sp, #48]",
         "ldr r1, [sp, #52]",
         "add lr, lr, r1",
-        "ldm r0!, {{r1, r2, r3, r10}}",
-        "add r5, r5, r1",
-        "smmla r5, r5, r2, r3",
-        "asr r5, r5, r10",
-        "ssat r11, #16, r5",
-        "cmp r11, r5",
-        "it ne",
-        "addne r12, r12, #1",
-        "strh r11, [lr], #2",
-        "ldm r0!, {{r1, r2, r3, r10}}",
-        "add r7, r7, r1",
-        "smmla r7, r7, r2, r3",
-        "asr r7, r7, r10",
-        "ssat r11, #16, r7",
-        "cmp r11, r7",
-        "it ne",
-        "addne r12, r12, #1",
-        "strh r11, [lr], #2",
-        "ldm r0!, {{r1, r2, r3, r10}}",
-        "add r9, r9, r1",
-        "smmla r9, r9, r2, r3",
-        "asr r9, r9, r10",
-        "ssat r11, #16, r9",
-        "cmp r11, r9",
-        "it ne",
-        "addne r12, r12, #1",
-        "strh r11, [lr], #2",
+        store_sum!("r5"),
+        store_sum!("r7"),
+        store_sum!("r9"),
         "str r12, [sp, #44]",
         "ldr r0, [sp, #48]",
         "ldr r1, [sp, #56]",

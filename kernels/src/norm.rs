@@ -154,6 +154,14 @@ mod dsp {
         pub fn tedi_norm_affine_silu(vals: *mut i16, n: usize, args: *const Args) -> u32;
     }
 
+    /// After `ssat r12, #16, lr; cmp r12, lr`: one more clamp in the count at [sp] when the
+    /// value changed.
+    macro_rules! count_clamp {
+        () => {
+            "ittt ne\nldrne lr, [sp]\naddne lr, lr, #1\nstrne lr, [sp]"
+        };
+    }
+
     // Pass 1, group by group: r0 value pointer, r1 the group's end, r2/r3 scale and shift
     // pointers, r4-r11 the group's constants (count, sum, low, round, shift, multiplier, affine
     // round, affine shift, loaded by one LDM), r12/lr temps. Stack: [0] clamps (a clamp is the
@@ -197,10 +205,7 @@ mod dsp {
         "asr lr, lr, r8",
         "ssat r12, #16, lr",
         "cmp r12, lr",
-        "ittt ne",
-        "ldrne lr, [sp]",
-        "addne lr, lr, #1",
-        "strne lr, [sp]",
+        count_clamp!(),
         "ldrsh lr, [r2], #2",
         "mul r12, r12, lr",
         "smmla r12, r12, r9, r10",
@@ -209,10 +214,7 @@ mod dsp {
         "add lr, r12, lr",
         "ssat r12, #16, lr",
         "cmp r12, lr",
-        "ittt ne",
-        "ldrne lr, [sp]",
-        "addne lr, lr, #1",
-        "strne lr, [sp]",
+        count_clamp!(),
         "strh r12, [r0], #2",
         "cmp r0, r1",
         "blo 1b",
