@@ -63,18 +63,14 @@ fn main() -> ! {
 }
 
 #[cfg(not(target_os = "none"))]
+mod host;
+
+#[cfg(not(target_os = "none"))]
 fn main() {
     use tedi_firmware_example::{default_config, run, NoBoard, ARENA_LEN, BLOB, RIG_JSON};
 
-    struct Stdout;
-    impl core::fmt::Write for Stdout {
-        fn write_str(&mut self, s: &str) -> core::fmt::Result {
-            print!("{s}");
-            Ok(())
-        }
-    }
     let mut arena = vec![0i16; ARENA_LEN];
-    match run(&BLOB.0, RIG_JSON, &mut arena, &default_config(), &mut NoBoard, &mut Stdout) {
+    match run(&BLOB.0, RIG_JSON, &mut arena, &default_config(), &mut NoBoard, &mut host::Stdout) {
         Ok(r) => eprintln!("host reference: {} frames, {} ticks, {} saturations", r.frames, r.ticks, r.saturations),
         Err(e) => {
             eprintln!("error: {e}");

@@ -400,6 +400,23 @@ mod dsp {
         };
     }
 
+    /// From the pair count at `[$args]`: the bytes of one run to [sp, #32] and of its 16-step
+    /// part to [sp, #36], for `pair_sums`.
+    macro_rules! run_bytes {
+        ($args:literal) => {
+            concat!(
+                "ldr r4, [",
+                $args,
+                "]\n",
+                "lsl r5, r4, #2\n",
+                "str r5, [sp, #32]\n",
+                "bic r4, r4, #15\n",
+                "lsl r4, r4, #2\n",
+                "str r4, [sp, #36]"
+            )
+        };
+    }
+
     /// Requantises, clamps (counted in r12) and stores one sum register, for
     /// `tedi_mac_3x2_rows_store`: r0 walks the channels' [bias, multiplier, round, shift], lr
     /// the output.
@@ -507,12 +524,7 @@ mod dsp {
         "str r4, [sp, #28]",
         "ldr r4, [r3, #12]",
         "str r4, [sp, #20]",
-        "ldr r4, [r3]",
-        "lsl r5, r4, #2",
-        "str r5, [sp, #32]",
-        "bic r4, r4, #15",
-        "lsl r4, r4, #2",
-        "str r4, [sp, #36]",
+        run_bytes!("r3"),
         "1:",
         pair_sums!(),
         "5:",
@@ -566,12 +578,7 @@ mod dsp {
         "str r4, [sp, #40]",
         "movs r4, #0",
         "str r4, [sp, #44]",
-        "ldr r4, [r2]",
-        "lsl r5, r4, #2",
-        "str r5, [sp, #32]",
-        "bic r4, r4, #15",
-        "lsl r4, r4, #2",
-        "str r4, [sp, #36]",
+        run_bytes!("r2"),
         "1:",
         pair_sums!(),
         "5:",

@@ -64,17 +64,14 @@ fn main() -> ! {
 }
 
 #[cfg(not(target_os = "none"))]
+#[path = "../host.rs"]
+mod host;
+
+#[cfg(not(target_os = "none"))]
 fn main() {
     use tedi_firmware_example::{check_kernels, NoBoard, ARENA_LEN, BLOB};
-    struct Stdout;
-    impl core::fmt::Write for Stdout {
-        fn write_str(&mut self, s: &str) -> core::fmt::Result {
-            print!("{s}");
-            Ok(())
-        }
-    }
     let mut arena = vec![0i16; ARENA_LEN];
-    match check_kernels(&BLOB.0, &mut arena, &mut NoBoard, &mut Stdout) {
+    match check_kernels(&BLOB.0, &mut arena, &mut NoBoard, &mut host::Stdout) {
         Ok(r) if r.mismatches == 0 && r.saturation_differences == 0 => {
             eprintln!("{} layers bit-exact ({} kernels)", r.layers, tedi_kernels::PATH)
         }
