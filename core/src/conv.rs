@@ -153,37 +153,10 @@ struct ZeroRow([i16; MAX_CHANNELS]);
 static ZERO_ROW: ZeroRow = ZeroRow([0; MAX_CHANNELS]);
 static ZERO_WEIGHTS: [u8; MAX_FAN_IN] = [0; MAX_FAN_IN];
 
-/// Which weights a packed group holds.
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum Fold {
-    /// The layer's own taps.
-    None,
-    /// Upsampled input, even outputs: taps `(w0, w1 + w2)`.
-    Even,
-    /// Upsampled input, odd outputs: taps `(w0 + w1, w2)`.
-    Odd,
-}
-
-/// Writes channel `o`'s values `a[i] (+ b[i])` at fan-in `f0 + i` of a packed fan-in of `fan`
-/// (`f0` and the length even: in both layouts fan-in `2k` and `2k + 1` of a channel are
-/// adjacent, so each pair is one two-value write).
-fn put(dst: &mut [i16], o: usize, fan: usize, f0: usize, a: &[u8], b: Option<&[u8]>) {
-    let w = |v: u8| v as i8 as i16;
-    let zeros = [0u8; 2];
-    let mut b = b.map(|b| b.chunks_exact(2));
-    for (k, x) in a.chunks_exact(2).enumerate() {
-        let y = b.as_mut().and_then(|it| it.next()).unwrap_or(&zeros);
-        let i = packed_index(o, f0 + 2 * k, fan);
-        if let (Some(d), [x0, x1], [y0, y1]) = (dst.get_mut(i..i + 2), x, y) {
-            d.copy_from_slice(&[w(*x0) + w(*y0), w(*x1) + w(*y1)]);
-        }
-    }
-}
-
 /// Packs output channels `o0..o0 + OUTS` of `c` (zeros past `cout`) into `dst`; returns the
-/// fan-in packed (`kernel x cin`, or `2 x cin` for a fold of a k = 3 conv).
-fn pack(c: &ConvLayer, o0: usize, fold: Fold, dst: &mut Packed) -> usize {
-    let (n, cin) = (c.kernel * c.cin, c.cin);
+/// fan-in packed (`kernel x cin`).
+fn pack(c: &ConvLayer, o0: usize, dst: &mut Packed) -> usize {
+    let n = c.kernel * c.cin;
     let src = |o: usize| {
         let oc = o0 + o;
         if oc < c.cout {
@@ -192,24 +165,54 @@ fn pack(c: &ConvLayer, o0: usize, fold: Fold, dst: &mut Packed) -> usize {
             ZERO_WEIGHTS.get(..n).unwrap_or(&[])
         }
     };
-    let (s0, s1, s2) = (src(0), src(1), src(2));
-    if fold == Fold::None {
-        let r = tedi_kernels::widen_3(&mut dst.0, [s0, s1, s2]);
-        debug_assert!(r.is_ok(), "conv: widening {r:?}");
-        return n;
-    }
-    let fan = 2 * cin;
-    for (o, s) in [s0, s1, s2].into_iter().enumerate() {
-        let tap = |j: usize| s.get(j * cin..(j + 1) * cin).unwrap_or(&[]);
-        if fold == Fold::Even {
-            put(&mut dst.0, o, fan, 0, tap(0), None);
-            put(&mut dst.0, o, fan, cin, tap(1), Some(tap(2)));
-        } else {
-            put(&mut dst.0, o, fan, 0, tap(0), Some(tap(1)));
-            put(&mut dst.0, o, fan, cin, tap(2), None);
+    let r = tedi_kernels::widen_3(&mut dst.0, [src(0), src(1), src(2)]);
+    debug_assert!(r.is_ok(), "conv: widening {r:?}");
+    n
+}
+
+/// The two folds of a k = 3 conv over an upsampled input for output channels `o0..o0 + OUTS`:
+/// `even` gets taps `(w0, w1 + w2)`, `odd` `(w0 + w1, w2)`, each a packed fan-in of `2 cin`
+/// (returned). The three taps are widened once into `tmp`, then combined: in the interleaved
+/// layout a tap's weights of all three channels are one block of `3 cin` values, so each fold
+/// is two block copies or sums; otherwise value by value.
+fn pack_folds(c: &ConvLayer, o0: usize, even: &mut Packed, odd: &mut Packed, tmp: &mut Packed) -> usize {
+    let cin = c.cin;
+    let (full, fan) = (pack(c, o0, tmp), 2 * cin);
+    debug_assert!(c.kernel == 3 && full == 3 * cin);
+    let add = |d: &mut [i16], a: &[i16], b: &[i16]| {
+        for (d, (&a, &b)) in d.iter_mut().zip(a.iter().zip(b)) {
+            *d = a + b;
+        }
+    };
+    let b = OUTS * cin;
+    if tedi_kernels::PACKED_BY_PAIR {
+        let t = |j: usize| tmp.0.get(j * b..(j + 1) * b).unwrap_or(&[]);
+        let (ev0, ev1) = even.0.split_at_mut(b);
+        let (od0, od1) = odd.0.split_at_mut(b);
+        ev0.copy_from_slice(t(0));
+        add(ev1, t(1), t(2));
+        add(od0, t(0), t(1));
+        if let Some(d) = od1.get_mut(..b) {
+            d.copy_from_slice(t(2));
+        }
+    } else {
+        let w = |o: usize, j: usize, i: usize| tmp.0.get(packed_index(o, j * cin + i, full)).copied().unwrap_or(0);
+        for o in 0..OUTS {
+            for i in 0..cin {
+                let (lo, hi) = (packed_index(o, i, fan), packed_index(o, cin + i, fan));
+                let (w0, w1, w2) = (w(o, 0, i), w(o, 1, i), w(o, 2, i));
+                for (d, lo_v, hi_v) in [(&mut even.0, w0, w1 + w2), (&mut odd.0, w0 + w1, w2)] {
+                    if let Some(v) = d.get_mut(lo) {
+                        *v = lo_v;
+                    }
+                    if let Some(v) = d.get_mut(hi) {
+                        *v = hi_v;
+                    }
+                }
+            }
         }
     }
-    2 * cin
+    fan
 }
 
 /// `len` activations from `start`, or the zero row where a tap is outside the input.
@@ -407,6 +410,7 @@ pub(crate) fn conv(
         return conv_reference(arena, x, y, c, skip, span, sat);
     }
     let Scratch { wa, wb, ws, acc, sacc } = scratch;
+    let has_skip = !matches!(skip, Skip::None);
     let (taps, phases) = if c.upsample { (2, 2) } else { (c.kernel, 1) };
     let first_row = |t: usize| {
         if c.upsample {
@@ -426,12 +430,8 @@ pub(crate) fn conv(
     let mut o0 = 0;
     while o0 < c.cout {
         let outs = OUTS.min(c.cout - o0);
-        let fan = if c.upsample {
-            pack(c, o0, Fold::Odd, wb);
-            pack(c, o0, Fold::Even, wa)
-        } else {
-            pack(c, o0, Fold::None, wa)
-        };
+        // `ws` is free until the skip conv's weights are packed below.
+        let fan = if c.upsample { pack_folds(c, o0, wa, wb, ws) } else { pack(c, o0, wa) };
         let (Some(rq), Some(srq)) = (
             high_words(o0, c.cout, |o| c.requant(o)),
             match &skip {
@@ -445,7 +445,7 @@ pub(crate) fn conv(
         let bias = [0, 1, 2].map(|o| if o0 + o < c.cout { c.bias.get(o0 + o) } else { 0 });
         let sbias = match &skip {
             Skip::Conv(s, _) => {
-                pack(s, o0, Fold::None, ws);
+                pack(s, o0, ws);
                 [0, 1, 2].map(|o| if o0 + o < c.cout { s.bias.get(o0 + o) } else { 0 })
             }
             _ => [0; OUTS],
@@ -465,33 +465,6 @@ pub(crate) fn conv(
             // The interior pairs of an unrotated view form one regular run: first rows linear
             // in the pair index, both positions of a pair a fixed distance apart.
             let regular = (x.rot == 0 && x.stride == c.cin).then_some((0, interior_pairs));
-            // Without a skip path, a full group's regular run is requantised and stored by the
-            // kernel itself (`mac_3x2_rows_store`); the edges and the odd pair go through `acc`.
-            let done = match (&skip, regular) {
-                (Skip::None, Some((r0, r1))) if outs == OUTS && r1 > r0 && y.rot == 0 => {
-                    let (ta, tb) = pos(r0);
-                    let (ya, yb) = (y.row(ta - span.begin), y.row(tb - span.begin));
-                    let step = if r1 - r0 > 1 { y.row(pos(r0 + 1).0 - span.begin) - ya } else { 0 };
-                    let q = [0, 1, 2].map(|o| {
-                        let [m, round, shift] = rq.get(o).map_or([0; 3], |r| r.parts());
-                        [bias.get(o).copied().unwrap_or(0), m, round, shift]
-                    });
-                    let store = Store { out: ya + o0, b: yb - ya, step };
-                    let done = run_of(&at, r0, r1, taps * c.cin)
-                        .and_then(|rows| mac_3x2_rows_store(arena, rows, store, w, &q).ok());
-                    debug_assert!(done.is_some(), "conv: fused run refused");
-                    done.map(|clamps| {
-                        *sat = sat.saturating_add(clamps);
-                        (r0, r1)
-                    })
-                }
-                _ => None,
-            };
-            let edge = |i: usize, a: &mut [i32; 6]| {
-                let (ta, tb) = pos(i);
-                accumulate_taps(arena, &x, c.cin, taps, w, first_row(ta), first_row(tb), a);
-            };
-            sum_pairs(arena, &mut acc[..], pairs, taps * c.cin, w, at, edge, regular, done);
             if let Skip::Conv(s, sx) = &skip {
                 let sw = ws.0.get(..OUTS * s.cin).unwrap_or(&[]);
                 let sat_ = |i: usize| {
@@ -505,8 +478,8 @@ pub(crate) fn conv(
                 let regular = (sx.rot == 0 && sx.stride == s.cin).then_some((0, interior_pairs));
                 sum_pairs(arena, &mut sacc[..], pairs, s.cin, sw, sat_, sedge, regular, None);
             }
-            // The skip term of every output into `sacc`, then one store loop.
-            let has_skip = !matches!(skip, Skip::None);
+            // The skip term of every output into `sacc`, before the main sums: the fused store
+            // adds it.
             match &skip {
                 Skip::None => {}
                 Skip::Conv(..) => {
@@ -543,6 +516,34 @@ pub(crate) fn conv(
                     }
                 }
             }
+            let terms = |r0: usize, r1: usize| if has_skip { sacc.get(6 * r0..6 * r1) } else { None };
+            // A full group's regular run is requantised, given its skip term and stored by the
+            // kernel itself (`mac_3x2_rows_store`); the edges and the odd pair go through `acc`.
+            let done = match regular {
+                Some((r0, r1)) if outs == OUTS && r1 > r0 && y.rot == 0 => {
+                    let (ta, tb) = pos(r0);
+                    let (ya, yb) = (y.row(ta - span.begin), y.row(tb - span.begin));
+                    let step = if r1 - r0 > 1 { y.row(pos(r0 + 1).0 - span.begin) - ya } else { 0 };
+                    let q = [0, 1, 2].map(|o| {
+                        let [m, round, shift] = rq.get(o).map_or([0; 3], |r| r.parts());
+                        [bias.get(o).copied().unwrap_or(0), m, round, shift]
+                    });
+                    let store = Store { out: ya + o0, b: yb - ya, step };
+                    let done = run_of(&at, r0, r1, taps * c.cin)
+                        .and_then(|rows| mac_3x2_rows_store(arena, rows, store, w, &q, terms(r0, r1)).ok());
+                    debug_assert!(done.is_some(), "conv: fused run refused");
+                    done.map(|clamps| {
+                        *sat = sat.saturating_add(clamps);
+                        (r0, r1)
+                    })
+                }
+                _ => None,
+            };
+            let edge = |i: usize, a: &mut [i32; 6]| {
+                let (ta, tb) = pos(i);
+                accumulate_taps(arena, &x, c.cin, taps, w, first_row(ta), first_row(tb), a);
+            };
+            sum_pairs(arena, &mut acc[..], pairs, taps * c.cin, w, at, edge, regular, done);
             for (i, (a, sa)) in acc.chunks_exact(6).zip(sacc.chunks_exact(6)).take(pairs).enumerate() {
                 if done.is_some_and(|(d0, d1)| (d0..d1).contains(&i)) {
                     continue;

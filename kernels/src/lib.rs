@@ -23,6 +23,11 @@ pub use mac3x2::{dot16, mac_3x2, mac_3x2_rows, mac_3x2_rows_store, packed_index,
 pub use norm::{norm_affine_silu, NormRow, SILU_ENTRIES};
 pub use widen::{widen_3, widen_3_portable};
 
+/// Whether this build's packed weights are interleaved by input pair ([`packed_index`]): then
+/// the weights of the three channels for fan-in `a..b` (`a`, `b` even) are the one block
+/// `3 a..3 b`, whatever the fan-in.
+pub const PACKED_BY_PAIR: bool = cfg!(tedi_dsp);
+
 /// The kernels this build runs: `"armv7e-m dsp"` or `"portable"`.
 pub const PATH: &str = if cfg!(tedi_dsp) { "armv7e-m dsp" } else { "portable" };
 

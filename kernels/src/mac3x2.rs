@@ -23,7 +23,7 @@ pub const OUTS: usize = 3;
 /// Where weight `f` of output channel `o` lives in a packed fan-in of `fan` weights.
 #[inline(always)]
 pub const fn packed_index(o: usize, f: usize, fan: usize) -> usize {
-    if cfg!(tedi_dsp) {
+    if crate::PACKED_BY_PAIR {
         (f / 2) * 2 * OUTS + 2 * o + f % 2
     } else {
         o * fan + f
@@ -216,31 +216,39 @@ pub struct Store {
 pub type Requant3 = [[i32; 4]; OUTS];
 
 #[inline(always)]
-fn requant_one(acc: i32, q: &[i32; 4], sat: &mut u32) -> i16 {
+fn requant_one(acc: i32, extra: i32, q: &[i32; 4], sat: &mut u32) -> i16 {
     let [bias, m, round, shift] = *q;
     let high = ((acc.wrapping_add(bias) as i64 * m as i64) >> 32) as i32;
-    let v = high.wrapping_add(round) >> (shift as u32 & 31);
+    let v = (high.wrapping_add(round) >> (shift as u32 & 31)).wrapping_add(extra);
     let c = v.clamp(i16::MIN as i32, i16::MAX as i32);
     *sat += u32::from(c != v);
     c as i16
 }
 
 /// [`mac_3x2_rows`] with the requantisation and the store fused: each pair's six sums are
-/// requantised by `q`, clamped and written to the arena as [`Store`] says. Returns the number
+/// requantised by `q`, a residual term `extra[6 i + 2 o + p]` is added when given (a skip
+/// path's requantised value; the caller keeps `|term| <= 2^30`, so the i32 sum cannot wrap),
+/// then the value is clamped and written to the arena as [`Store`] says. Returns the number
 /// of clamped outputs. The activations and the outputs live in one arena and must not overlap.
 ///
 /// # Errors
-/// [`LengthMismatch`] for the same shape errors as [`mac_3x2_rows`], and when a write would
-/// leave the arena or the written range overlaps the rows read; nothing is written then.
+/// [`LengthMismatch`] for the same shape errors as [`mac_3x2_rows`], when `extra` is not
+/// `6 x count` long, and when a write would leave the arena or the written range overlaps the
+/// rows read; nothing is written then.
 pub fn mac_3x2_rows_store(
     arena: &mut [i16],
     rows: Rows,
     store: Store,
     w: &[i16],
     q: &Requant3,
+    extra: Option<&[i32]>,
 ) -> Result<u32, LengthMismatch> {
     let bad = LengthMismatch { x0: rows.len, x1: arena.len(), w: w.len() };
-    if w.len() != OUTS * rows.len || rows.len % 2 != 0 || !rows.fits(arena) {
+    if w.len() != OUTS * rows.len
+        || rows.len % 2 != 0
+        || !rows.fits(arena)
+        || extra.is_some_and(|e| e.len() != 6 * rows.count)
+    {
         return Err(bad);
     }
     if rows.count == 0 {
@@ -276,14 +284,23 @@ pub fn mac_3x2_rows_store(
                 b_bytes: 2 * store.b,
                 out_step_bytes: 2 * store.step,
                 q: q.as_ptr().cast(),
+                extra: extra.map_or(core::ptr::null(), |e| e.as_ptr()),
             };
             // SAFETY: the reads are those of `mac_3x2_rows` (bounds, alignment and lengths
-            // checked the same way); the writes are 3 halfwords at out + i * step and at
-            // out + i * step + b for every pair, inside the arena (y1 <= len) and disjoint from
-            // every read (checked), so no Rust reference sees them change; `q` is 12 words.
-            // The routine follows the AAPCS and writes nothing else.
+            // checked the same way), plus 6 x count words of `extra` when given (its length
+            // checked above; an i32 slice is 4-byte aligned); the writes are 3 halfwords at
+            // out + i * step and at out + i * step + b for every pair, inside the arena
+            // (y1 <= len) and disjoint from every read (checked; `extra` is a separate borrow),
+            // so no Rust reference sees them change; `q` is 12 words. The routines follow the
+            // AAPCS and write nothing else.
             let x = unsafe { arena.as_ptr().add(rows.start) };
-            return Ok(unsafe { dsp::tedi_mac_3x2_rows_store(x, w.as_ptr(), &p) });
+            return Ok(unsafe {
+                if extra.is_some() {
+                    dsp::tedi_mac_3x2_rows_store_add(x, w.as_ptr(), &p)
+                } else {
+                    dsp::tedi_mac_3x2_rows_store(x, w.as_ptr(), &p)
+                }
+            });
         }
     }
     let mut sat = 0u32;
@@ -292,12 +309,13 @@ pub fn mac_3x2_rows_store(
         let mut sums = [0i32; 6];
         let one = Rows { start: rows.start + i * rows.step, count: 1, ..rows };
         mac_3x2_rows(&mut sums, arena, one, w)?;
-        let [s00, s01, s10, s11, s20, s21] = sums;
+        let e = extra.and_then(|e| e.get(6 * i..6 * i + 6)).unwrap_or(&[0; 6]);
         let o = store.out + i * store.step;
-        for (start, accs) in [(o, [s00, s10, s20]), (o + store.b, [s01, s11, s21])] {
+        for (p, start) in [o, o + store.b].into_iter().enumerate() {
             if let Some(out) = arena.get_mut(start..start + OUTS) {
-                for ((d, a), c) in out.iter_mut().zip(accs).zip(q) {
-                    *d = requant_one(a, c, &mut sat);
+                for (k, (d, c)) in out.iter_mut().zip(q).enumerate() {
+                    let (s, t) = (sums.get(2 * k + p), e.get(2 * k + p));
+                    *d = requant_one(s.copied().unwrap_or(0), t.copied().unwrap_or(0), c, &mut sat);
                 }
             }
         }
@@ -316,7 +334,8 @@ mod dsp {
         pub count: usize,
     }
 
-    /// The fused run's shape and output, read by `tedi_mac_3x2_rows_store` (offsets 0..28).
+    /// The fused run's shape and output, read by the `tedi_mac_3x2_rows_store` routines
+    /// (offsets 0..32).
     #[repr(C)]
     pub struct RowsStoreArgs {
         pub pairs: usize,
@@ -327,11 +346,15 @@ mod dsp {
         pub b_bytes: usize,
         pub out_step_bytes: usize,
         pub q: *const i32,
+        /// 6 x count residual terms, or null (`tedi_mac_3x2_rows_store` ignores it).
+        pub extra: *const i32,
     }
 
     extern "C" {
         /// r0 = x0 of pair 0, r1 = w, r2 = the run and its output; returns the clamps.
         pub fn tedi_mac_3x2_rows_store(x: *const i16, w: *const i16, args: *const RowsStoreArgs) -> u32;
+        /// The same, adding `extra` (not null) to each requantised value before the clamp.
+        pub fn tedi_mac_3x2_rows_store_add(x: *const i16, w: *const i16, args: *const RowsStoreArgs) -> u32;
         /// r0 = acc (6 x i32), r1 = x0, r2 = x1, r3 = w, [sp] = pairs (> 0).
         pub fn tedi_mac_3x2(acc: *mut i32, x0: *const i16, x1: *const i16, w: *const i16, pairs: usize);
         /// r0 = acc (6 x count i32), r1 = x0 of pair 0, r2 = w, r3 = the run (pairs, count > 0).
@@ -417,11 +440,12 @@ mod dsp {
         };
     }
 
-    /// Requantises, clamps (counted in r12) and stores one sum register, for
-    /// `tedi_mac_3x2_rows_store`: r0 walks the channels' [bias, multiplier, round, shift], lr
-    /// the output.
+    /// Requantises, clamps (counted in r12) and stores one sum register, for the
+    /// `tedi_mac_3x2_rows_store` routines: r0 walks the channels' [bias, multiplier, round,
+    /// shift], lr the output. `add` also adds the pair's residual term at byte `$off` of the
+    /// terms pointer in [sp, #60] (r1 is free once the bias is added).
     macro_rules! store_sum {
-        ($r:literal) => {
+        ($kind:ident, $r:literal, $off:literal) => {
             concat!(
                 "ldm r0!, {{r1, r2, r3, r10}}\n",
                 "add ",
@@ -439,6 +463,7 @@ mod dsp {
                 ", ",
                 $r,
                 ", r10\n",
+                add_extra!($kind, $r, $off),
                 "ssat r11, #16, ",
                 $r,
                 "\n",
@@ -449,6 +474,25 @@ mod dsp {
                 "addne r12, r12, #1\n",
                 "strh r11, [lr], #2"
             )
+        };
+    }
+
+    macro_rules! add_extra {
+        (plain, $r:literal, $off:literal) => {
+            ""
+        };
+        (add, $r:literal, $off:literal) => {
+            concat!("ldr r1, [sp, #60]\n", "ldr r1, [r1, #", $off, "]\n", "add ", $r, ", ", $r, ", r1\n")
+        };
+    }
+
+    /// After a pair's stores, the `add` routine moves its terms pointer to the next pair.
+    macro_rules! next_extra {
+        (plain) => {
+            ""
+        };
+        (add) => {
+            "ldr r1, [sp, #60]\nadd r1, r1, #24\nstr r1, [sp, #60]"
         };
     }
 
@@ -546,73 +590,84 @@ mod dsp {
 
     // The rows loop with the requantisation fused: after a pair's sums, for each channel
     // `LDM` its [bias, multiplier, round, shift], add, SMMLA (high word plus round), shift,
-    // SSAT to i16 (a changed value counts a clamp) and store. Stack: as `tedi_mac_3x2_rows`
-    // (no acc pointer) plus [40] q, [44] clamps, [48] output of position 0, [52] position 1's
-    // offset, [56] output step (60 bytes).
-    core::arch::global_asm!(
-        ".section .text.tedi_mac_3x2_rows_store,\"ax\",%progbits",
-        ".syntax unified",
-        ".thumb",
-        ".global tedi_mac_3x2_rows_store",
-        ".type tedi_mac_3x2_rows_store,%function",
-        ".p2align 2",
-        ".thumb_func",
-        "tedi_mac_3x2_rows_store:",
-        "push {{r4-r11, lr}}",
-        "sub sp, sp, #60",
-        "str r1, [sp, #12]",
-        "str r0, [sp, #16]",
-        "ldr r4, [r2, #4]",
-        "str r4, [sp, #24]",
-        "ldr r4, [r2, #8]",
-        "str r4, [sp, #28]",
-        "ldr r4, [r2, #12]",
-        "str r4, [sp, #20]",
-        "ldr r4, [r2, #16]",
-        "str r4, [sp, #48]",
-        "ldr r4, [r2, #20]",
-        "str r4, [sp, #52]",
-        "ldr r4, [r2, #24]",
-        "str r4, [sp, #56]",
-        "ldr r4, [r2, #28]",
-        "str r4, [sp, #40]",
-        "movs r4, #0",
-        "str r4, [sp, #44]",
-        run_bytes!("r2"),
-        "1:",
-        pair_sums!(),
-        "5:",
-        "ldr r0, [sp, #40]",
-        "ldr r12, [sp, #44]",
-        "ldr lr, [sp, #48]",
-        store_sum!("r4"),
-        store_sum!("r6"),
-        store_sum!("r8"),
-        "ldr r0, [sp, #40]",
-        "ldr lr, [sp, #48]",
-        "ldr r1, [sp, #52]",
-        "add lr, lr, r1",
-        store_sum!("r5"),
-        store_sum!("r7"),
-        store_sum!("r9"),
-        "str r12, [sp, #44]",
-        "ldr r0, [sp, #48]",
-        "ldr r1, [sp, #56]",
-        "add r0, r0, r1",
-        "str r0, [sp, #48]",
-        "ldr r0, [sp, #16]",
-        "ldr r10, [sp, #28]",
-        "add r0, r0, r10",
-        "str r0, [sp, #16]",
-        "ldr r0, [sp, #20]",
-        "subs r0, r0, #1",
-        "str r0, [sp, #20]",
-        "bne 1b",
-        "ldr r0, [sp, #44]",
-        "add sp, sp, #60",
-        "pop {{r4-r11, pc}}",
-        ".size tedi_mac_3x2_rows_store, . - tedi_mac_3x2_rows_store",
-    );
+    // (`add`: plus the residual term), SSAT to i16 (a changed value counts a clamp) and store.
+    // Stack: as `tedi_mac_3x2_rows` (no acc pointer) plus [40] q, [44] clamps, [48] output of
+    // position 0, [52] position 1's offset, [56] output step, [60] terms (68 bytes with
+    // padding).
+    macro_rules! rows_store_routine {
+        ($name:literal, $kind:ident) => {
+            core::arch::global_asm!(
+                concat!(".section .text.", $name, ",\"ax\",%progbits"),
+                ".syntax unified",
+                ".thumb",
+                concat!(".global ", $name),
+                concat!(".type ", $name, ",%function"),
+                ".p2align 2",
+                ".thumb_func",
+                concat!($name, ":"),
+                "push {{r4-r11, lr}}",
+                "sub sp, sp, #68",
+                "str r1, [sp, #12]",
+                "str r0, [sp, #16]",
+                "ldr r4, [r2, #4]",
+                "str r4, [sp, #24]",
+                "ldr r4, [r2, #8]",
+                "str r4, [sp, #28]",
+                "ldr r4, [r2, #12]",
+                "str r4, [sp, #20]",
+                "ldr r4, [r2, #16]",
+                "str r4, [sp, #48]",
+                "ldr r4, [r2, #20]",
+                "str r4, [sp, #52]",
+                "ldr r4, [r2, #24]",
+                "str r4, [sp, #56]",
+                "ldr r4, [r2, #28]",
+                "str r4, [sp, #40]",
+                "ldr r4, [r2, #32]",
+                "str r4, [sp, #60]",
+                "movs r4, #0",
+                "str r4, [sp, #44]",
+                run_bytes!("r2"),
+                "1:",
+                pair_sums!(),
+                "5:",
+                "ldr r0, [sp, #40]",
+                "ldr r12, [sp, #44]",
+                "ldr lr, [sp, #48]",
+                store_sum!($kind, "r4", "0"),
+                store_sum!($kind, "r6", "8"),
+                store_sum!($kind, "r8", "16"),
+                "ldr r0, [sp, #40]",
+                "ldr lr, [sp, #48]",
+                "ldr r1, [sp, #52]",
+                "add lr, lr, r1",
+                store_sum!($kind, "r5", "4"),
+                store_sum!($kind, "r7", "12"),
+                store_sum!($kind, "r9", "20"),
+                next_extra!($kind),
+                "str r12, [sp, #44]",
+                "ldr r0, [sp, #48]",
+                "ldr r1, [sp, #56]",
+                "add r0, r0, r1",
+                "str r0, [sp, #48]",
+                "ldr r0, [sp, #16]",
+                "ldr r10, [sp, #28]",
+                "add r0, r0, r10",
+                "str r0, [sp, #16]",
+                "ldr r0, [sp, #20]",
+                "subs r0, r0, #1",
+                "str r0, [sp, #20]",
+                "bne 1b",
+                "ldr r0, [sp, #44]",
+                "add sp, sp, #68",
+                "pop {{r4-r11, pc}}",
+                concat!(".size ", $name, ", . - ", $name),
+            );
+        };
+    }
+
+    rows_store_routine!("tedi_mac_3x2_rows_store", plain);
+    rows_store_routine!("tedi_mac_3x2_rows_store_add", add);
 }
 
 #[cfg(test)]
@@ -720,24 +775,39 @@ mod tests {
         let q = [[1000, 1 << 30, 1 << 5, 6], [-5000, (1 << 30) + 12345, 1 << 9, 10], [7, i32::MAX, 0, 0]];
         let mut sums = vec![0; 6 * count];
         mac_3x2_rows(&mut sums, &arena, rows, &w).unwrap();
-        let mut want = arena.clone();
-        let mut sat = 0;
-        for i in 0..count {
-            for p in 0..2 {
-                for o in 0..3 {
-                    let at = store.out + i * store.step + p * store.b + o;
-                    want[at] = requant_one(sums[6 * i + 2 * o + p], &q[o], &mut sat);
+        // Residual terms up to the bound of 2^30 in magnitude, some pushing into the clamp.
+        let terms: Vec<i32> = (0..6 * count)
+            .map(|k| match k % 4 {
+                0 => 0,
+                1 => (next() as i32) >> 2,
+                2 => -(1 << 30),
+                _ => (next() % 70_000) as i32 - 35_000,
+            })
+            .collect();
+        for extra in [None, Some(&terms[..])] {
+            let mut arena = arena.clone();
+            let mut want = arena.clone();
+            let mut sat = 0;
+            for i in 0..count {
+                for p in 0..2 {
+                    for o in 0..3 {
+                        let k = 6 * i + 2 * o + p;
+                        let at = store.out + i * store.step + p * store.b + o;
+                        want[at] = requant_one(sums[k], extra.map_or(0, |e| e[k]), &q[o], &mut sat);
+                    }
                 }
             }
+            let got = mac_3x2_rows_store(&mut arena, rows, store, &w, &q, extra).unwrap();
+            assert_eq!(arena, want, "terms {}", extra.is_some());
+            assert_eq!(got, sat);
+            assert!(sat > 0 && sat < 54, "some outputs clamp, not all: {sat}");
         }
-        let got = mac_3x2_rows_store(&mut arena, rows, store, &w, &q).unwrap();
-        assert_eq!(arena, want);
-        assert_eq!(got, sat);
-        assert!(sat > 0 && sat < 54, "some outputs clamp, not all: {sat}");
         let overlapping = Store { out: 100, b: 3, step: 6 };
-        assert!(mac_3x2_rows_store(&mut arena, rows, overlapping, &w, &q).is_err(), "writes over the rows read");
+        assert!(mac_3x2_rows_store(&mut arena, rows, overlapping, &w, &q, None).is_err(), "writes over the rows read");
         let outside = Store { out: 8190, b: 3, step: 6 };
-        assert!(mac_3x2_rows_store(&mut arena, Rows { count: 1, ..rows }, outside, &w, &q).is_err());
+        assert!(mac_3x2_rows_store(&mut arena, Rows { count: 1, ..rows }, outside, &w, &q, None).is_err());
+        let short = &terms[..6 * count - 1];
+        assert!(mac_3x2_rows_store(&mut arena, rows, store, &w, &q, Some(short)).is_err(), "too few terms");
     }
 
     #[test]
