@@ -15,7 +15,7 @@
 use crate::blob::{ConvLayer, MAX_CHANNELS, MAX_FAN_IN, MAX_WINDOW};
 use crate::fixed::{clamp_i16, clamp_i16_word, HighWord, Requant};
 use crate::net::View;
-use tedi_kernels::{dot16, mac_3x2, mac_3x2_rows, mac_3x2_rows_store, packed_index, Rows, Store, OUTS};
+use tedi_kernels::{dot16, mac_3x1, mac_3x2_rows, mac_3x2_rows_store, packed_index, Rows, Store, OUTS};
 
 /// How a conv's output is combined with a residual skip path before the clamp.
 #[derive(Clone, Copy)]
@@ -226,14 +226,6 @@ fn run(arena: &[i16], start: Option<usize>, len: usize) -> &[i16] {
     got.unwrap_or(&[])
 }
 
-/// Adds one kernel call's sums (taps `offset..` of a packed fan-in of `fan`); a length
-/// mismatch is a bug in this module.
-#[inline]
-fn mac(acc: &mut [i32; 6], x0: &[i16], x1: &[i16], w: &[i16], fan: usize, offset: usize) {
-    let r = mac_3x2(acc, x0, x1, w, fan, offset);
-    debug_assert!(r.is_ok(), "conv: kernel lengths {r:?}");
-}
-
 /// The rows a position reads: `taps` consecutive input rows from `first` (signed: a padding
 /// tap may precede row 0). Returns the arena offset of its whole fan-in when that is one
 /// contiguous run inside the input.
@@ -246,7 +238,9 @@ fn contiguous(x: &View, cin: usize, taps: usize, first: isize) -> Option<usize> 
     (b == a + (taps - 1) * cin).then_some(a)
 }
 
-/// The sums of one position pair tap by tap (zero rows for padding): the edges and wraps.
+/// The sums of one position pair that is not a regular pair (an edge, a wrap of a rotated
+/// view, a lone last position): position by position with [`mac_3x1`], skipping the taps that
+/// read the zero padding; the taps inside the input in one call where their rows are one run.
 #[allow(clippy::too_many_arguments)]
 fn accumulate_taps(
     arena: &[i16],
@@ -258,11 +252,25 @@ fn accumulate_taps(
     ub: isize,
     acc: &mut [i32; 6],
 ) {
-    let row = |u: isize| (u >= 0 && u < x.len as isize).then(|| x.row(u as usize));
-    for j in 0..taps {
-        let (a, b) = (row(ua + j as isize), row(ub + j as isize));
-        if a.is_some() || b.is_some() {
-            mac(acc, run(arena, a, cin), run(arena, b, cin), w, taps * cin, j * cin);
+    let fan = taps * cin;
+    let positions = if ua == ub { 1 } else { 2 };
+    for (p, first) in [ua, ub].into_iter().enumerate().take(positions) {
+        // The taps j0..j1 read rows inside the input.
+        let j0 = (-first).clamp(0, taps as isize) as usize;
+        let j1 = (x.len as isize - first).clamp(j0 as isize, taps as isize) as usize;
+        let mut one = [0i32; OUTS];
+        let row = |j: usize| x.row((first + j as isize) as usize);
+        let whole = j1 > j0 && contiguous(x, cin, j1 - j0, first + j0 as isize).is_some();
+        let runs = if whole { j0..j0 + 1 } else { j0..j1 };
+        for j in runs {
+            let len = if whole { (j1 - j0) * cin } else { cin };
+            let r = mac_3x1(&mut one, run(arena, Some(row(j)), len), w, fan, j * cin);
+            debug_assert!(r.is_ok(), "conv: kernel lengths {r:?}");
+        }
+        for (o, v) in one.into_iter().enumerate() {
+            if let Some(a) = acc.get_mut(2 * o + p) {
+                *a = a.wrapping_add(v);
+            }
         }
     }
 }

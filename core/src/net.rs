@@ -120,6 +120,19 @@ pub fn silu_q10(v: i16) -> i16 {
     (a + round_shift((b - a) * frac, 6)) as i16
 }
 
+/// Copies the rows of `from` to `to` (the same length and channels; `to` never overlaps it).
+fn copy_rows(arena: &mut [i16], from: View, to: View) {
+    let ch = from.ch.min(to.ch);
+    for t in 0..from.len.min(to.len) {
+        let (s, d) = (from.row(t), to.row(t));
+        let ok = s + ch <= arena.len() && d + ch <= arena.len();
+        debug_assert!(ok, "net: a copy outside the arena (validation bug)");
+        if ok {
+            arena.copy_within(s..s + ch, d);
+        }
+    }
+}
+
 /// Where a block's tensors live.
 #[derive(Clone, Copy, PartialEq, Eq)]
 enum Loc {
@@ -187,16 +200,9 @@ impl<'m, 'a> Pass<'m, 'a, '_> {
         }
     }
 
-    /// GN, SiLU, conv, GN+FiLM, SiLU, conv, plus the skip path; input at `x`, output at `dest`.
-    fn res_block(
-        &mut self,
-        arena: &mut [i16],
-        x: Loc,
-        cin: usize,
-        cout: usize,
-        level: usize,
-        dest: Option<Loc>,
-    ) -> Loc {
+    /// GN, SiLU, conv, GN+FiLM, SiLU, conv, plus the skip path; input at `x`, output in a free
+    /// work buffer (returned).
+    fn res_block(&mut self, arena: &mut [i16], x: Loc, cin: usize, cout: usize, level: usize) -> Loc {
         let free: heapless::Vec<usize, 3> = (0..3).filter(|&i| Loc::Work(i) != x).collect();
         let (a, b) = (free.first().copied().unwrap_or(0), free.get(1).copied().unwrap_or(1));
         let xv = self.view(x, level, cin);
@@ -205,7 +211,7 @@ impl<'m, 'a> Pass<'m, 'a, '_> {
         let bv = self.view(Loc::Work(b), level, cout);
         self.conv_layer(arena, av, bv);
         self.norm_layer(arena, bv, bv);
-        let out = dest.unwrap_or(Loc::Work(a));
+        let out = Loc::Work(a);
         let ov = self.view(out, level, cout);
         let (i2, conv2) = self.next();
         let (i3, skip) = self.next();
@@ -247,9 +253,14 @@ pub fn forward(
     let v0 = p.view(cur, 0, w(0));
     p.conv_layer(arena, ring, v0);
     for l in 0..n {
-        for b in 0..d.blocks {
-            let dest = (l + 1 < n && b + 1 == d.blocks).then_some(Loc::SkipHalf(l));
-            cur = p.res_block(arena, cur, w(l), w(l), l, dest);
+        for _ in 0..d.blocks {
+            cur = p.res_block(arena, cur, w(l), w(l), l);
+        }
+        if l + 1 < n && d.blocks > 0 {
+            // The level's output is saved for the skip connection by a copy into the concat
+            // buffer's second half, so the down conv below reads it from a contiguous work
+            // buffer (one run of rows per position) instead of from that strided half.
+            copy_rows(arena, p.view(cur, l, w(l)), p.view(Loc::SkipHalf(l), l, w(l)));
         }
         if l + 1 < n {
             let x = p.view(cur, l, w(l));
@@ -260,7 +271,7 @@ pub fn forward(
         }
     }
     for _ in 0..d.mid_blocks {
-        cur = p.res_block(arena, cur, w(n - 1), w(n - 1), n - 1, None);
+        cur = p.res_block(arena, cur, w(n - 1), w(n - 1), n - 1);
     }
     for l in (0..n.saturating_sub(1)).rev() {
         let x = p.view(cur, l + 1, w(l + 1));
@@ -271,7 +282,7 @@ pub fn forward(
         cur = Loc::Concat(l);
         for k in 0..d.blocks.max(1) {
             let cin = if k == 0 { 2 * w(l) } else { w(l) };
-            cur = p.res_block(arena, cur, cin, w(l), l, None);
+            cur = p.res_block(arena, cur, cin, w(l), l);
         }
     }
     let x = p.view(cur, 0, w(0));

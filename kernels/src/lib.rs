@@ -15,10 +15,12 @@
 #![no_std]
 #![deny(unsafe_op_in_unsafe_fn)]
 
+pub mod mac3x1;
 pub mod mac3x2;
 pub mod norm;
 pub mod widen;
 
+pub use mac3x1::mac_3x1;
 pub use mac3x2::{dot16, mac_3x2, mac_3x2_rows, mac_3x2_rows_store, packed_index, Requant3, Rows, Store, OUTS};
 pub use norm::{norm_affine_silu, NormRow, SILU_ENTRIES};
 pub use widen::{widen_3, widen_3_portable};
