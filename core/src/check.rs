@@ -31,7 +31,8 @@ pub struct LayerCheck {
     /// Outputs compared, and how many differ.
     pub values: usize,
     pub mismatches: usize,
-    /// Clamps counted by the reference and by the fast path.
+    /// Clamps counted by the reference and by the fast path (for a norm, over both its runs:
+    /// an input made to clamp, then the timed one).
     pub saturations: [u32; 2],
     /// The caller's clock around the reference and around the fast path.
     pub ticks: [u64; 2],
@@ -80,6 +81,8 @@ pub fn check_layer(
     let mut scratch = Scratch::new();
     let mut sats = [0u32; 2];
     let ticks: [u64; 2];
+    // A norm layer's first, clamping run (see below): its mismatches and the CRC state after it.
+    let (mut pre_mismatches, mut pre_crc) = (0, !0u32);
     let (kind, work, values, out) = match (expected, model.layers.get(layer)) {
         (Expected::Conv { .. } | Expected::Skip { .. }, Some(Layer::Conv(c))) => {
             let (cin, cout, stride, upsample, kernel) = (c.cin, c.cout, c.stride, c.upsample, c.kernel);
@@ -129,29 +132,56 @@ pub fn check_layer(
             if arena.len() < 3 * vn {
                 return Err(Error::ArenaTooSmall { needed: 3 * vn, provided: arena.len() });
             }
-            fill(arena.get_mut(..vn).unwrap_or(&mut []), seed);
             let (y0, y1) = (vn, 2 * vn);
             // FiLM norms run in place in the forward pass: copy the input to both outputs.
             let x = |y: usize| if film { view(y, len, channels) } else { view(0, len, channels) };
-            if film {
-                arena.copy_within(0..vn, y0);
-                arena.copy_within(0..vn, y1);
+            let run = |arena: &mut [i16], sats: &mut [u32; 2], clock: &mut dyn FnMut() -> u64| {
+                if film {
+                    arena.copy_within(0..vn, y0);
+                    arena.copy_within(0..vn, y1);
+                }
+                let t0 = clock();
+                group_norm_silu_reference(arena, x(y0), view(y0, len, channels), n, &affine, film, &mut sats[0]);
+                let t1 = clock();
+                group_norm_silu(arena, x(y1), view(y1, len, channels), n, &affine, film, &mut sats[1]);
+                let t2 = clock();
+                [t1.wrapping_sub(t0), t2.wrapping_sub(t1)]
+            };
+            // First an input whose rows clamp (not timed): small values with one outlier at each
+            // end of the window, so those rows normalise far past the i16 range and the fast
+            // path redoes them with counting (the assembly learns of a clamp from the Q flag).
+            let inp = arena.get_mut(..vn).unwrap_or(&mut []);
+            fill(inp, seed ^ 0x5EED);
+            inp.iter_mut().for_each(|v| *v >>= 5);
+            if let Some(first) = inp.first_mut() {
+                *first = i16::MAX;
             }
-            let t0 = clock();
-            group_norm_silu_reference(arena, x(y0), view(y0, len, channels), n, &affine, film, &mut sats[0]);
-            let t1 = clock();
-            group_norm_silu(arena, x(y1), view(y1, len, channels), n, &affine, film, &mut sats[1]);
-            let t2 = clock();
-            ticks = [t1.wrapping_sub(t0), t2.wrapping_sub(t1)];
+            if let Some(last) = inp.last_mut() {
+                *last = i16::MIN;
+            }
+            let mut spiky = [0u32; 2];
+            run(arena, &mut spiky, &mut || 0);
+            let (a, b) = (arena.get(y0..y0 + vn).unwrap_or(&[]), arena.get(y1..y1 + vn).unwrap_or(&[]));
+            pre_mismatches = a.iter().zip(b).filter(|(p, q)| p != q).count();
+            pre_crc = crc32(!0, b);
+            fill(arena.get_mut(..vn).unwrap_or(&mut []), seed);
+            ticks = run(arena, &mut sats, clock);
+            sats = [sats[0].saturating_add(spiky[0]), sats[1].saturating_add(spiky[1])];
             (LayerKind::Norm, vn as u64, vn, (y0, y1))
         }
         (Expected::Skip { .. }, Some(Layer::Rescale(_))) => return Ok(None),
         _ => return Err(bad("layer kind against the plan")),
     };
     let (a, b) = (arena.get(out.0..out.0 + values).unwrap_or(&[]), arena.get(out.1..out.1 + values).unwrap_or(&[]));
-    let mismatches = a.iter().zip(b).filter(|(p, q)| p != q).count() + values.abs_diff(a.len().min(b.len()));
-    let crc = !b.iter().fold(!0u32, |c, v| v.to_le_bytes().iter().fold(c, |c, &byte| crc32_step(c, byte)));
+    let mismatches =
+        pre_mismatches + a.iter().zip(b).filter(|(p, q)| p != q).count() + values.abs_diff(a.len().min(b.len()));
+    let crc = !crc32(pre_crc, b);
     Ok(Some(LayerCheck { layer, kind, work, values, mismatches, saturations: sats, ticks, crc }))
+}
+
+/// The running CRC-32 state over `vals` as little-endian bytes.
+fn crc32(state: u32, vals: &[i16]) -> u32 {
+    vals.iter().fold(state, |c, v| v.to_le_bytes().iter().fold(c, |c, &byte| crc32_step(c, byte)))
 }
 
 /// One byte of the blob's CRC-32 (IEEE, reflected), for checksumming outputs without a buffer.

@@ -73,15 +73,23 @@ impl Normaliser {
     /// both start from it.
     fn of(arena: &[i16], x: &View, c0: usize, c1: usize, eps_q8: i32) -> Normaliser {
         let count = ((c1 - c0) * x.len) as i64;
-        let (mut s, mut q) = (0i32, 0i64);
-        for t in 0..x.len {
-            let r = x.row(t);
-            for &v in arena.get(r + c0..r + c1).unwrap_or(&[]) {
-                // |s| <= 2^14 x 2^15: no overflow in i32.
-                s += v as i32;
-                q += v as i64 * v as i64;
+        // |s| <= 2^14 x 2^15 (the parser bounds a group's values): no overflow in i32.
+        let rows = tedi_kernels::GroupRows { start: x.base + c0, stride: x.stride, rows: x.len, cg: c1 - c0 };
+        let fast = if x.rot == 0 { tedi_kernels::group_stats(arena, rows).ok() } else { None };
+        let (s, q) = match fast {
+            Some(sums) => sums,
+            None => {
+                let (mut s, mut q) = (0i32, 0i64);
+                for t in 0..x.len {
+                    let r = x.row(t);
+                    for &v in arena.get(r + c0..r + c1).unwrap_or(&[]) {
+                        s += v as i32;
+                        q += v as i64 * v as i64;
+                    }
+                }
+                (s, q)
             }
-        }
+        };
         let s64 = s as i64;
         let eps = eps_q8 as u32 as i64;
         let v = (count * q - s64 * s64).saturating_add((count * count).saturating_mul(eps) >> 8).max(1);
@@ -149,6 +157,8 @@ pub(crate) fn group_norm_silu(
         }
         _ => false,
     };
+    // The kernel's copy of a row, to redo it with counting when it clamped.
+    let mut backup = [0i16; MAX_CHANNELS];
     for t in 0..x.len {
         let (rx, ry) = (x.row(t), y.row(t));
         if rx != ry {
@@ -165,7 +175,8 @@ pub(crate) fn group_norm_silu(
             continue;
         };
         if whole_rows {
-            match tedi_kernels::norm_affine_silu(row, sc, sh, rows.get(..groups).unwrap_or(&[]), &SILU_Q10) {
+            let groups = rows.get(..groups).unwrap_or(&[]);
+            match tedi_kernels::norm_affine_silu(row, sc, sh, groups, &SILU_Q10, &mut backup) {
                 Ok(clamps) => *sat = sat.saturating_add(clamps),
                 Err(e) => debug_assert!(false, "group norm: kernel refused {e:?}"),
             }
@@ -174,7 +185,7 @@ pub(crate) fn group_norm_silu(
         let pairs = row.chunks_exact_mut(cg).zip(sc.chunks_exact(2 * cg).zip(sh.chunks_exact(2 * cg)));
         for (z, (vals, (sc, sh))) in nz.iter().zip(pairs) {
             match (z.shift >= 33, high) {
-                (true, Some(hw)) => values_high(vals, sc, sh, z, hw, sat),
+                (true, Some(hw)) => values_high(vals, sc, sh, z, hw, &mut backup, sat),
                 _ => values_general(vals, sc, sh, z, &affine.scale_requant, sat),
             }
         }
@@ -190,8 +201,6 @@ fn affine_pair(a: &[u8], b: &[u8]) -> (i32, i32) {
     }
 }
 
-/// One group's values of one row, both roundings on the high word: every intermediate fits
-/// an i32 (`|z a| < 2^30`, the requantised value below 2^30, the shift below 2^15).
 /// A group's constants for the kernel (`tedi_kernels::norm`).
 fn kernel_row(z: &Normaliser, hw: HighWord) -> tedi_kernels::NormRow {
     let [multiplier, affine_round, affine_shift] = hw.parts();
@@ -207,8 +216,18 @@ fn kernel_row(z: &Normaliser, hw: HighWord) -> tedi_kernels::NormRow {
     }
 }
 
-fn values_high(vals: &mut [i16], sc: &[u8], sh: &[u8], z: &Normaliser, hw: HighWord, sat: &mut u32) {
-    match tedi_kernels::norm_affine_silu(vals, sc, sh, &[kernel_row(z, hw)], &SILU_Q10) {
+/// One group's values of one row, both roundings on the high word: every intermediate fits
+/// an i32 (`|z a| < 2^30`, the requantised value below 2^30, the shift below 2^15).
+fn values_high(
+    vals: &mut [i16],
+    sc: &[u8],
+    sh: &[u8],
+    z: &Normaliser,
+    hw: HighWord,
+    backup: &mut [i16],
+    sat: &mut u32,
+) {
+    match tedi_kernels::norm_affine_silu(vals, sc, sh, &[kernel_row(z, hw)], &SILU_Q10, backup) {
         Ok(clamps) => *sat = sat.saturating_add(clamps),
         Err(e) => debug_assert!(false, "group norm: kernel refused {e:?}"),
     }

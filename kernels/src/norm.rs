@@ -8,7 +8,8 @@
 //!   `frac = u & 63` (the SiLU table, 1025 entries).
 //!
 //! Every clamp that changes a value is counted. On Armv7E-M two passes (normalise and affine
-//! with SMMLA and SSAT, then the table) keep every constant in a register.
+//! with SMMLA and SSAT, then the table) keep every constant in a register; a clamp is detected
+//! by the Q flag and the row redone by the portable loop, which counts it.
 
 use crate::LengthMismatch;
 
@@ -74,6 +75,11 @@ fn portable(vals: &mut [i16], scale: &[u8], shift: &[u8], p: &NormRow, silu: &[i
 /// (`scale` and `shift`: the affine's little-endian i16 per value; `silu`: the Q10 table).
 /// Returns the clamps counted. One call per row keeps the per-call cost off small groups.
 ///
+/// `backup` (at least `vals.len()` long, its contents irrelevant) is working memory: the
+/// assembly does not count clamps as it goes but learns from the Q flag whether any happened,
+/// and then the row is restored from this copy and redone by the counting portable loop.
+/// With a shorter `backup` the portable loop runs.
+///
 /// # Errors
 /// [`LengthMismatch`] when the row does not split into the groups, the affine does not hold
 /// two bytes per value, the table is shorter than [`SILU_ENTRIES`] or a shift is outside
@@ -84,6 +90,7 @@ pub fn norm_affine_silu(
     shift: &[u8],
     groups: &[NormRow],
     silu: &[i16],
+    backup: &mut [i16],
 ) -> Result<u32, LengthMismatch> {
     let bad = LengthMismatch { x0: vals.len(), x1: groups.len(), w: silu.len() };
     let cg = vals.len().checked_div(groups.len()).ok_or(bad)?;
@@ -103,8 +110,9 @@ pub fn norm_affine_silu(
         return Err(bad);
     }
     #[cfg(tedi_dsp)]
-    {
+    if let Some(backup) = backup.get_mut(..vals.len()) {
         if cg > 0 {
+            backup.copy_from_slice(vals);
             let args = dsp::Args {
                 groups: groups.as_ptr(),
                 group_bytes: 2 * cg,
@@ -117,12 +125,18 @@ pub fn norm_affine_silu(
             // `vals.len()` halfwords from `vals`, `scale` and `shift` (halfword loads, allowed at
             // any address on the M4), one `NormRow` per group, table entries below index 1025
             // (u < 2^16), and writes `vals` in place; every shift is below 32. It follows the
-            // AAPCS and touches no other memory.
-            return Ok(unsafe { dsp::tedi_norm_affine_silu(vals.as_mut_ptr(), vals.len(), &args) });
+            // AAPCS and touches no other memory (the Q flag it clears is not preserved by the
+            // AAPCS, and Rust code does not read it).
+            if unsafe { dsp::tedi_norm_affine_silu(vals.as_mut_ptr(), vals.len(), &args) } == 0 {
+                return Ok(0);
+            }
+            vals.copy_from_slice(backup);
+        } else {
+            return Ok(0);
         }
-        return Ok(0);
     }
-    #[allow(unreachable_code)]
+    #[cfg(not(tedi_dsp))]
+    let _ = backup;
     {
         let mut clamps = 0u32;
         for (((v, a), b), g) in vals
@@ -150,23 +164,18 @@ mod dsp {
     }
 
     extern "C" {
-        /// r0 = values, r1 = count of values (> 0), r2 = the arguments; returns the clamps.
+        /// r0 = values, r1 = count of values (> 0), r2 = the arguments. Returns 0, or 1 when
+        /// an SSAT clamped a value: then the row is left half done (normalised and affine, no
+        /// table) for the caller to redo with counting.
         pub fn tedi_norm_affine_silu(vals: *mut i16, n: usize, args: *const Args) -> u32;
-    }
-
-    /// After `ssat r12, #16, lr; cmp r12, lr`: one more clamp in the count at [sp] when the
-    /// value changed.
-    macro_rules! count_clamp {
-        () => {
-            "ittt ne\nldrne lr, [sp]\naddne lr, lr, #1\nstrne lr, [sp]"
-        };
     }
 
     // Pass 1, group by group: r0 value pointer, r1 the group's end, r2/r3 scale and shift
     // pointers, r4-r11 the group's constants (count, sum, low, round, shift, multiplier, affine
-    // round, affine shift, loaded by one LDM), r12/lr temps. Stack: [0] clamps (a clamp is the
-    // rare case), [4] row start, [8] table, [12] row end, [16] next group's constants,
-    // [20] bytes per group. Pass 2: the table over the whole row.
+    // round, affine shift, loaded by one LDM), r12/lr temps. Stack: [4] row start, [8] table,
+    // [12] row end, [16] next group's constants, [20] bytes per group. Clamps are not counted
+    // value by value: SSAT sets the sticky Q flag when it clamps, which is cleared on entry and
+    // read after pass 1 (a clamp is the rare case). Pass 2: the table over the whole row.
     core::arch::global_asm!(
         ".section .text.tedi_norm_affine_silu,\"ax\",%progbits",
         ".syntax unified",
@@ -179,7 +188,7 @@ mod dsp {
         "push {{r4-r11, lr}}",
         "sub sp, sp, #28",
         "movs r3, #0",
-        "str r3, [sp]",
+        "msr APSR_nzcvq, r3",
         "str r0, [sp, #4]",
         "add r1, r0, r1, lsl #1",
         "str r1, [sp, #12]",
@@ -204,8 +213,6 @@ mod dsp {
         "add lr, lr, r7",
         "asr lr, lr, r8",
         "ssat r12, #16, lr",
-        "cmp r12, lr",
-        count_clamp!(),
         "ldrsh lr, [r2], #2",
         "mul r12, r12, lr",
         "smmla r12, r12, r9, r10",
@@ -213,8 +220,6 @@ mod dsp {
         "ldrsh lr, [r3], #2",
         "add lr, r12, lr",
         "ssat r12, #16, lr",
-        "cmp r12, lr",
-        count_clamp!(),
         "strh r12, [r0], #2",
         "cmp r0, r1",
         "blo 1b",
@@ -222,6 +227,9 @@ mod dsp {
         "ldr r1, [sp, #12]",
         "cmp r0, r1",
         "blo 0b",
+        "mrs r12, APSR",
+        "tst r12, #0x08000000",
+        "bne 9f",
         "ldr r0, [sp, #4]",
         "ldr r2, [sp, #8]",
         "2:",
@@ -239,7 +247,11 @@ mod dsp {
         "strh r5, [r0], #2",
         "cmp r0, r1",
         "blo 2b",
-        "ldr r0, [sp]",
+        "movs r0, #0",
+        "add sp, sp, #28",
+        "pop {{r4-r11, pc}}",
+        "9:",
+        "movs r0, #1",
         "add sp, sp, #28",
         "pop {{r4-r11, pc}}",
         ".size tedi_norm_affine_silu, . - tedi_norm_affine_silu",
@@ -265,10 +277,15 @@ mod tests {
         };
         let silu = [0i16; SILU_ENTRIES];
         let mut v = [1i16, 2, 3, 4];
-        assert!(norm_affine_silu(&mut v, &[0; 8], &[0; 8], &[p, p], &silu).is_ok());
-        assert!(norm_affine_silu(&mut v, &[0; 6], &[0; 8], &[p, p], &silu).is_err());
-        assert!(norm_affine_silu(&mut v, &[0; 8], &[0; 8], &[p, p, p], &silu).is_err(), "4 values in 3 groups");
-        assert!(norm_affine_silu(&mut v, &[0; 8], &[0; 8], &[p, p], &silu[..1024]).is_err());
-        assert!(norm_affine_silu(&mut v, &[0; 8], &[0; 8], &[p, NormRow { shift: 32, ..p }], &silu).is_err());
+        assert!(norm_affine_silu(&mut v, &[0; 8], &[0; 8], &[p, p], &silu, &mut [0; 4]).is_ok());
+        assert!(norm_affine_silu(&mut v, &[0; 6], &[0; 8], &[p, p], &silu, &mut [0; 4]).is_err());
+        assert!(
+            norm_affine_silu(&mut v, &[0; 8], &[0; 8], &[p, p, p], &silu, &mut [0; 4]).is_err(),
+            "4 values in 3 groups"
+        );
+        assert!(norm_affine_silu(&mut v, &[0; 8], &[0; 8], &[p, p], &silu[..1024], &mut [0; 4]).is_err());
+        assert!(
+            norm_affine_silu(&mut v, &[0; 8], &[0; 8], &[p, NormRow { shift: 32, ..p }], &silu, &mut [0; 4]).is_err()
+        );
     }
 }
