@@ -34,14 +34,18 @@ impl Gaussian {
 /// intermediate fits 32 bits), so a draw costs a few dozen instructions on a 32-bit core.
 pub fn from_u32(r: u32) -> i16 {
     let w = (1u32 << 31) - (r >> 1); // 1..=2^31
-    let e = 31 - w.leading_zeros(); // octave: 2^e <= w < 2^(e+1)
-    let v = w - (1u32 << e); // below 2^e
-                             // Position in the octave, Q16: (v << 16) >> e without the 48-bit intermediate.
-    let f = if e >= 16 { v >> (e - 16) } else { v << (16 - e) };
+    let lz = w.leading_zeros();
+    let e = 31 - lz; // octave: 2^e <= w < 2^(e+1)
+                     // Position in the octave, Q16: floor((w - 2^e) 2^16 / 2^e), read from w normalised to
+                     // its top bit (w << lz, exact since w < 2^(e+1)) without that bit.
+    let f = ((w << lz) & 0x7FFF_FFFF) >> 15;
     let idx = (e as usize) * 32 + (f >> 11) as usize;
     let frac = (f & 2047) as i32;
-    let a = GAUSS_TAIL_Q16.get(idx).copied().unwrap_or(0);
-    let b = GAUSS_TAIL_Q16.get(idx + 1).copied().unwrap_or(0);
+    // The last entry (w = 2^31, tail probability 1) has frac 0: its missing successor is 0.
+    let (a, b) = match GAUSS_TAIL_Q16.get(idx..idx + 2) {
+        Some(&[a, b]) => (a, b),
+        _ => (GAUSS_TAIL_Q16.get(idx).copied().unwrap_or(0), 0),
+    };
     // |b - a| < 2^17 and frac < 2^11: the product fits an i32.
     let z16 = a + (((b - a) * frac + (1 << 10)) >> 11);
     let z12 = ((z16 + 8) >> 4) as i16; // |z| < 6.3, far inside i16 Q12
@@ -94,6 +98,37 @@ mod tests {
             -z12
         } else {
             z12
+        }
+    }
+
+    /// The octave position as defined (a shift by the octave), against the normalised word.
+    #[test]
+    fn the_octave_position_is_the_defined_shift() {
+        let defined = |r: u32| {
+            let w = (1u32 << 31) - (r >> 1);
+            let e = 31 - w.leading_zeros();
+            let v = w - (1u32 << e);
+            let f = if e >= 16 { v >> (e - 16) } else { v << (16 - e) };
+            let idx = (e as usize) * 32 + (f >> 11) as usize;
+            let frac = (f & 2047) as i32;
+            let a = GAUSS_TAIL_Q16.get(idx).copied().unwrap_or(0);
+            let b = GAUSS_TAIL_Q16.get(idx + 1).copied().unwrap_or(0);
+            let z12 = ((a + (((b - a) * frac + (1 << 10)) >> 11) + 8) >> 4) as i16;
+            if r & 1 == 1 {
+                -z12
+            } else {
+                z12
+            }
+        };
+        let mut s = 0x9E37_79B9u32;
+        let edges = (0..32).flat_map(|k| [1u32 << k, (1u32 << k).wrapping_sub(1), (1u32 << k) + 1]);
+        for r in edges.chain([0, 1, 2, 3, u32::MAX, u32::MAX - 1]).chain((0..200_000).map(|_| {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            s
+        })) {
+            assert_eq!(from_u32(r), defined(r), "r = {r:#x}");
         }
     }
 

@@ -72,6 +72,40 @@ fn q30(c: i32, v: i32) -> i64 {
     c as i64 * v as i64
 }
 
+/// One slot's DDPM posterior step: `x_t <- clamp_i16(round_shift(c0 x0 + ct x_t + sigma e, 30))`
+/// with `e` a fresh Q12 draw (none when `sigma` is 0), the coefficients Q30.
+fn posterior_row(xs: &mut [i16], x0: &[i16], [c0, ct, sg]: [i32; 3], g: &mut Gaussian, sat: &mut u32) {
+    if [c0, ct, sg].iter().any(|v| v.unsigned_abs() > 1 << 30) {
+        for (xt, &x0v) in xs.iter_mut().zip(x0) {
+            let e = if sg != 0 { g.next_q12() } else { 0 };
+            let v = round_shift(q30(c0, x0v as i32) + q30(ct, *xt as i32) + q30(sg, e as i32), 30);
+            *xt = clamp_i16(v, sat);
+        }
+        return;
+    }
+    // The usual case, the same values: with |coefficients| <= 2^30 the sum is below 2^47 and
+    // the rounded shift below 2^17, so it is taken in an i32 and clamped there; the noise loop
+    // apart from the noiseless one (the last level).
+    let mut clamps = 0u32;
+    let mut one = |xt: &mut i16, x0v: i16, e: i16| {
+        let v = c0 as i64 * x0v as i64 + ct as i64 * *xt as i64 + sg as i64 * e as i64 + (1 << 29);
+        let w = (v >> 30) as i32;
+        let c = w.clamp(i16::MIN as i32, i16::MAX as i32);
+        clamps += u32::from(c != w);
+        *xt = c as i16;
+    };
+    if sg != 0 {
+        for (xt, &x0v) in xs.iter_mut().zip(x0) {
+            one(xt, x0v, g.next_q12());
+        }
+    } else {
+        for (xt, &x0v) in xs.iter_mut().zip(x0) {
+            one(xt, x0v, 0);
+        }
+    }
+    *sat = sat.saturating_add(clamps);
+}
+
 impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
     /// Arena elements (i16) this model needs: also `model.dims.arena_len`.
     pub fn arena_len(model: &Model) -> usize {
@@ -224,11 +258,7 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
             // The generator in a local for the row, so its state stays in registers.
             let mut g = noise.clone();
             if let Some(xs) = arena.get_mut(row..row + c) {
-                for (xt, &x0v) in xs.iter_mut().zip(x0) {
-                    let e = if sg != 0 { g.next_q12() } else { 0 };
-                    let v = round_shift(q30(c0, x0v as i32) + q30(ct, *xt as i32) + q30(sg, e as i32), 30);
-                    *xt = clamp_i16(v, &mut sat);
-                }
+                posterior_row(xs, x0, [c0, ct, sg], &mut g, &mut sat);
             }
             *noise = g;
         });
