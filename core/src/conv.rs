@@ -180,9 +180,8 @@ fn pack_folds(c: &ConvLayer, o0: usize, even: &mut Packed, odd: &mut Packed, tmp
     let (full, fan) = (pack(c, o0, tmp), 2 * cin);
     debug_assert!(c.kernel == 3 && full == 3 * cin);
     let add = |d: &mut [i16], a: &[i16], b: &[i16]| {
-        for (d, (&a, &b)) in d.iter_mut().zip(a.iter().zip(b)) {
-            *d = a + b;
-        }
+        let r = d.get_mut(..a.len()).map(|d| tedi_kernels::add_16(d, a, b));
+        debug_assert!(matches!(r, Some(Ok(()))), "conv: fold lengths {r:?}");
     };
     let b = OUTS * cin;
     if tedi_kernels::PACKED_BY_PAIR {

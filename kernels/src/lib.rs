@@ -25,7 +25,7 @@ pub use mac3x1::mac_3x1;
 pub use mac3x2::{dot16, mac_3x2, mac_3x2_rows, mac_3x2_rows_store, packed_index, Requant3, Rows, Store, OUTS};
 pub use norm::{norm_affine_silu, NormRow, SILU_ENTRIES};
 pub use stats::{group_stats, GroupRows};
-pub use widen::{widen_3, widen_3_portable};
+pub use widen::{add_16, widen_3, widen_3_portable};
 
 /// Whether this build's packed weights are interleaved by input pair ([`packed_index`]): then
 /// the weights of the three channels for fan-in `a..b` (`a`, `b` even) are the one block

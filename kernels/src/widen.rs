@@ -4,6 +4,7 @@
 //! On Armv7E-M one word of four weights becomes two pairs with `SXTB16` (bytes 0 and 2, then
 //! 1 and 3) and two `PKHBT`/`PKHTB`; twelve weights take 19 instructions (three loads, six
 //! extends, six packs, two `STM`, the loop test) against about 29 for the compiled loop.
+//! [`add_16`] sums two widened taps for the upsampling folds.
 
 use crate::{LengthMismatch, OUTS};
 
@@ -71,9 +72,43 @@ pub fn widen_3(dst: &mut [i16], s: [&[u8]; OUTS]) -> Result<(), LengthMismatch> 
     widen_3_portable(dst, s)
 }
 
+/// `dst[i] = a[i] + b[i]` (wrapping) over the common length of three equal slices: the
+/// upsampling folds' tap sums of widened weights. On Armv7E-M two `SADD16` per four values
+/// where the length is a multiple of 4 and the slices are 4-byte aligned.
+///
+/// # Errors
+/// [`LengthMismatch`] when the lengths differ; nothing is written then.
+pub fn add_16(dst: &mut [i16], a: &[i16], b: &[i16]) -> Result<(), LengthMismatch> {
+    let n = dst.len();
+    if a.len() != n || b.len() != n {
+        return Err(LengthMismatch { x0: a.len(), x1: b.len(), w: n });
+    }
+    #[cfg(tedi_dsp)]
+    {
+        let aligned = |p: usize| p % 4 == 0;
+        if n % 4 == 0 && aligned(dst.as_ptr() as usize) && aligned(a.as_ptr() as usize) && aligned(b.as_ptr() as usize)
+        {
+            if n > 0 {
+                // SAFETY: the three slices hold n values each (checked), n a positive multiple of
+                // 4 (the routine's step) and all 4-byte aligned for its LDM/STM; the routine
+                // reads n values of `a` and `b` and writes n of `dst` (an exclusive borrow, so
+                // it overlaps neither). It follows the AAPCS and touches no other memory.
+                unsafe { dsp::tedi_add_16(dst.as_mut_ptr(), a.as_ptr(), b.as_ptr(), n) };
+            }
+            return Ok(());
+        }
+    }
+    for (d, (&a, &b)) in dst.iter_mut().zip(a.iter().zip(b)) {
+        *d = a.wrapping_add(b);
+    }
+    Ok(())
+}
+
 #[cfg(tedi_dsp)]
 mod dsp {
     extern "C" {
+        /// r0 = dst, r1 = a, r2 = b, r3 = values (a positive multiple of 4).
+        pub fn tedi_add_16(dst: *mut i16, a: *const i16, b: *const i16, n: usize);
         /// r0 = dst, r1..r3 = the three sources, [sp] = bytes per source (a positive multiple of 4).
         pub fn tedi_widen_3(dst: *mut i16, s0: *const u8, s1: *const u8, s2: *const u8, n: usize);
     }
@@ -116,6 +151,31 @@ mod dsp {
         "bx lr",
         ".size tedi_widen_3, . - tedi_widen_3",
     );
+
+    // Four values per step: two words of each source, two SADD16 (lane-wise, wrapping).
+    core::arch::global_asm!(
+        ".section .text.tedi_add_16,\"ax\",%progbits",
+        ".syntax unified",
+        ".thumb",
+        ".global tedi_add_16",
+        ".type tedi_add_16,%function",
+        ".p2align 2",
+        ".thumb_func",
+        "tedi_add_16:",
+        "push {{r4-r7}}",
+        "add r3, r1, r3, lsl #1",
+        "1:",
+        "ldm r1!, {{r4, r5}}",
+        "ldm r2!, {{r6, r7}}",
+        "sadd16 r4, r4, r6",
+        "sadd16 r5, r5, r7",
+        "stm r0!, {{r4, r5}}",
+        "cmp r1, r3",
+        "blo 1b",
+        "pop {{r4-r7}}",
+        "bx lr",
+        ".size tedi_add_16, . - tedi_add_16",
+    );
 }
 
 #[cfg(test)]
@@ -142,6 +202,11 @@ mod tests {
         }
         assert_eq!(&dst[3 * n..], &[0; 6], "nothing past 3 n");
         assert!(widen_3(&mut dst, [&s[0], &s[1][..4], &s[2]]).is_err());
+        let (a, b): (Vec<i16>, Vec<i16>) = (0..3 * n).map(|i| (dst[i], dst[3 * n - 1 - i])).unzip();
+        let mut sum = vec![0i16; 3 * n];
+        add_16(&mut sum, &a, &b).unwrap();
+        assert!(sum.iter().zip(a.iter().zip(&b)).all(|(s, (a, b))| *s == a + b));
+        assert!(add_16(&mut sum[1..], &a[1..], &b).is_err());
         assert!(widen_3(&mut [0; 10], [&s[0], &s[1], &s[2]]).is_err());
     }
 }
