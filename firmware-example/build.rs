@@ -8,4 +8,5 @@ fn main() {
     println!("cargo:rerun-if-changed=memory.x");
     println!("cargo:rerun-if-env-changed=TEDI_FW_FRAMES");
     println!("cargo:rerun-if-env-changed=TEDI_FW_BLOCK");
+    println!("cargo:rerun-if-env-changed=TEDI_FW_MHZ");
 }

@@ -5,6 +5,11 @@ deterministically by QEMU (-icount shift=0: one instruction = 1 ns of virtual ti
 the board's 25 MHz CMSDK timer, so one timer tick = 40 instructions).
 
     python3 firmware-example/measure.py [--frames 48] [--blocks 4,2,1] [--target-mhz 168,180,480]
+                                        [--realtime-frames 150] [--no-realtime]
+
+Per block size it also runs the real-time firmware (`realtime`: servo ticks from the SysTick
+interrupt, network passes in thread mode ahead of them) at each target clock and prints its
+late ticks, worst lateness, slack and busy share.
 
 Also runs the kernel self-test binary (`kernel-check`) for instructions per multiply-accumulate
 of every conv and group-norm layer, fast path against the scalar reference, and estimates
@@ -22,6 +27,7 @@ import sys
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ELF = os.path.join(ROOT, "target", "thumbv7em-none-eabihf", "release", "tedi-firmware-example")
 CHECK_ELF = os.path.join(ROOT, "target", "thumbv7em-none-eabihf", "release", "kernel-check")
+REALTIME_ELF = os.path.join(ROOT, "target", "thumbv7em-none-eabihf", "release", "realtime")
 QEMU = ["qemu-system-arm", "-cpu", "cortex-m4", "-machine", "mps2-an386", "-nographic",
         "-semihosting-config", "enable=on,target=native", "-icount", "shift=0", "-kernel"]
 BUDGET = {"flash": 1 << 20, "ram": 192 << 10}
@@ -56,8 +62,11 @@ def sections(path):
     return out
 
 
-def build(frames, block):
+def build(frames, block, mhz=None):
     env = dict(os.environ, TEDI_FW_FRAMES=str(frames), TEDI_FW_BLOCK=str(block))
+    env.pop("TEDI_FW_MHZ", None)
+    if mhz is not None:
+        env["TEDI_FW_MHZ"] = str(mhz)
     subprocess.run(["cargo", "build", "--release", "-p", "tedi-firmware-example", "--target",
                     "thumbv7em-none-eabihf"], cwd=ROOT, env=env, check=True)
 
@@ -73,6 +82,19 @@ def run_qemu(elf=ELF):
         if "summary" in line:
             return line["summary"] if elf == ELF else (line["summary"], [l for l in lines if "layer" in l])
     sys.exit("no summary line in the firmware output")
+
+
+def realtime(frames, block, mhz):
+    """The real-time firmware (servo ticks from SysTick, passes ahead of them) at a modelled
+    clock: its summary line. QEMU runs with icount's default sleep=on: idle time passes in real
+    time up to the next timer deadline (sleep=off warps QEMU 10's clocks inconsistently)."""
+    build(frames, block, mhz)
+    p = subprocess.run(QEMU + [REALTIME_ELF], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
+    for l in p.stdout.splitlines():
+        if l.startswith('{"realtime"'):
+            return json.loads(l)["realtime"]
+    sys.exit(f"real-time firmware: no summary (exit {p.returncode}):\n{p.stdout[-2000:]}")
 
 
 def kernel_table():
@@ -103,6 +125,10 @@ def main():
     ap.add_argument("--frames", type=int, default=48)
     ap.add_argument("--blocks", default="4,2,1")
     ap.add_argument("--target-mhz", default="168,180,480")
+    ap.add_argument("--realtime-frames", type=int, default=150,
+                    help="frames of each real-time run (long enough that the 16-tick queue cannot hide a deficit)")
+    ap.add_argument("--no-realtime", dest="realtime", action="store_false",
+                    help="skip the real-time firmware runs (one build and QEMU run per clock)")
     a = ap.parse_args()
     mhz_list = [float(m) for m in a.target_mhz.split(",")]
     build(a.frames, 4)
@@ -143,6 +169,14 @@ def main():
             fps_cyc = mhz * 1e6 / cycles
             print(f"  at {mhz:.0f} MHz: {fps_insn:.1f} frames/s at one instruction per cycle, {fps_cyc:.1f} by the cycle "
                   f"estimate ({'real time' if fps_cyc >= 30 else 'below 30 fps'})")
+        if a.realtime:
+            for mhz in mhz_list:
+                rt = realtime(a.realtime_frames, block, int(mhz))
+                print(f"  real-time firmware at {mhz:.0f} MHz ({rt['frames']} frames, one instruction per cycle, "
+                      f"{rt['ticks']} servo ticks at {rt['rate_hz']} Hz from SysTick): {rt['late_ticks']} interrupts found no "
+                      f"tick ready (longest stall {rt['worst_late_us'] / 1000:.1f} ms), at least {rt['min_queued']} ticks "
+                      f"queued at each interrupt, thread busy {rt['busy_permille'] / 10:.1f}% of the time")
+    build(a.frames, 4)
 
 if __name__ == "__main__":
     main()

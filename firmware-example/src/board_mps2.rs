@@ -57,10 +57,19 @@ impl Mps2 {
     }
 }
 
+impl Mps2 {
+    /// Writes one tick's pulses from an interrupt, where the rig is not at hand: the virtual
+    /// servos of this board take them as they are (a real board writes its PWM compare
+    /// registers here, in the rig's channel order).
+    pub fn write_pulses(&mut self, _pulses: &[u16]) -> Result<(), core::convert::Infallible> {
+        Ok(())
+    }
+}
+
 impl Board for Mps2 {
     type Error = core::convert::Infallible;
-    fn set_pulses(&mut self, _rig: &Rig, _pulses: &[u16]) -> Result<(), Self::Error> {
-        Ok(())
+    fn set_pulses(&mut self, _rig: &Rig, pulses: &[u16]) -> Result<(), Self::Error> {
+        self.write_pulses(pulses)
     }
     fn now(&mut self) -> u64 {
         // SAFETY: reads the VALUE register of the timer started in `start_timer`.

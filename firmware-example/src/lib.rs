@@ -11,7 +11,7 @@ pub mod pca9685;
 
 use serde::Serialize;
 use tedi_core::blob::{arena_len_of, crc32, Model};
-use tedi_core::decode::Decoder;
+use tedi_core::decode::{Decoder, Pose};
 use tedi_core::rig::{targets, Driver, Rig, MAX_SERVOS};
 use tedi_core::stream::{Primer, Streamer};
 use tedi_core::Error;
@@ -138,16 +138,24 @@ fn write_json<W: core::fmt::Write, T: Serialize>(out: &mut W, v: &T) {
     }
 }
 
-/// Streams `cfg.frames` frames and ticks the servos at the rig's rate, writing one JSON line
-/// per frame and per tick.
-pub fn run<B: Board, W: core::fmt::Write>(
+/// The motion itself, without I/O: streams `cfg.frames` frames and ticks the servos at the
+/// rig's rate, calling `on_frame(index, frame, pose)` for every emitted frame and
+/// `on_tick(tick, rig, pulses)` for every servo tick (its result: whether the pulses reached
+/// the servos). The reference mode ([`run`]) prints both; the real-time firmware hands the
+/// ticks to a timer interrupt. `clock` times each frame's work for the report.
+pub fn stream<F, T>(
     blob: &[u8],
     rig_json: &str,
     arena: &mut [i16],
     cfg: &Config,
-    board: &mut B,
-    out: &mut W,
-) -> Result<Report, Error> {
+    clock: &mut dyn FnMut() -> u64,
+    mut on_frame: F,
+    mut on_tick: T,
+) -> Result<Report, Error>
+where
+    F: FnMut(u64, &[i16], &Pose),
+    T: FnMut(u64, &Rig, &[u16]) -> bool,
+{
     let model = Model::parse(blob)?;
     let rig = Rig::parse(rig_json.as_bytes(), &model)?;
     let schedule = model.schedule_for_block(cfg.block)?;
@@ -161,46 +169,90 @@ pub fn run<B: Board, W: core::fmt::Write>(
     let mut report = Report::default();
     while report.frames < cfg.frames {
         while driver.needs_frame() && report.frames < cfg.frames {
-            let t0 = board.now();
+            let t0 = clock();
             let index = st.next_frame(frame.get_mut(..c).unwrap_or(&mut []))?;
             let row = frame.get(..c).unwrap_or(&[]);
             let pose = dec.decode(&model, row);
             targets(&rig, &pose, &mut tgt);
             driver.push_frame(&rig, tgt.get(..n).unwrap_or(&[]));
-            let dt = board.now().wrapping_sub(t0);
+            let dt = clock().wrapping_sub(t0);
             report.total_frame_time = report.total_frame_time.wrapping_add(dt);
             report.max_frame_time = report.max_frame_time.max(dt);
-            let mut bytes = [0u8; 2 * tedi_core::blob::MAX_CHANNELS];
-            for (b, v) in bytes.chunks_exact_mut(2).zip(row) {
-                b.copy_from_slice(&v.to_le_bytes());
-            }
-            let mut rot = [0u8; 36 * tedi_core::blob::MAX_JOINTS];
-            for (chunk, m) in rot.chunks_exact_mut(36).zip(pose.rotations.iter()) {
-                for (b, v) in chunk.chunks_exact_mut(4).zip(m.iter()) {
-                    b.copy_from_slice(&v.to_bits().to_le_bytes());
-                }
-            }
-            let line = FrameLine {
-                frame: index,
-                crc: crc32(bytes.get(..2 * c).unwrap_or(&[])),
-                root: pose.root.map(|v| v.to_bits()),
-                heading: pose.heading,
-                rotations: crc32(rot.get(..36 * pose.rotations.len()).unwrap_or(&[])),
-                contacts: pose.contacts.iter().enumerate().fold(0u8, |m, (k, &b)| m | (u8::from(b) << k)),
-            };
-            write_json(out, &line);
+            on_frame(index, row, &pose);
             report.frames += 1;
         }
         driver.tick(&rig, false, pulses.get_mut(..n).unwrap_or(&mut []), pos.get_mut(..n).unwrap_or(&mut []));
-        let p = pulses.get(..n).unwrap_or(&[]);
-        if board.set_pulses(&rig, p).is_err() {
+        if !on_tick(driver.ticks() - 1, &rig, pulses.get(..n).unwrap_or(&[])) {
             report.link_errors += 1;
         }
-        write_json(out, &TickLine { tick: driver.ticks() - 1, pulses: p });
         report.ticks += 1;
     }
     report.saturations = st.stats.total_saturations() + st.sampler_saturations as u64;
     Ok(report)
+}
+
+/// The reference mode: [`stream`] with one JSON line per frame (its CRC, root, heading,
+/// rotations, contacts) and per servo tick (the pulses), the servos set at each tick.
+pub fn run<B: Board, W: core::fmt::Write>(
+    blob: &[u8],
+    rig_json: &str,
+    arena: &mut [i16],
+    cfg: &Config,
+    board: &mut B,
+    out: &mut W,
+) -> Result<Report, Error> {
+    // The board serves both the clock and the servos, shared by the callbacks (which `stream`
+    // calls one at a time, so no borrow is refused).
+    let board = core::cell::RefCell::new(board);
+    let out = core::cell::RefCell::new(out);
+    let on_frame = |index: u64, row: &[i16], pose: &Pose| {
+        let mut bytes = [0u8; 2 * tedi_core::blob::MAX_CHANNELS];
+        for (b, v) in bytes.chunks_exact_mut(2).zip(row) {
+            b.copy_from_slice(&v.to_le_bytes());
+        }
+        let mut rot = [0u8; 36 * tedi_core::blob::MAX_JOINTS];
+        for (chunk, m) in rot.chunks_exact_mut(36).zip(pose.rotations.iter()) {
+            for (b, v) in chunk.chunks_exact_mut(4).zip(m.iter()) {
+                b.copy_from_slice(&v.to_bits().to_le_bytes());
+            }
+        }
+        let line = FrameLine {
+            frame: index,
+            crc: crc32(bytes.get(..2 * row.len()).unwrap_or(&[])),
+            root: pose.root.map(|v| v.to_bits()),
+            heading: pose.heading,
+            rotations: crc32(rot.get(..36 * pose.rotations.len()).unwrap_or(&[])),
+            contacts: pose.contacts.iter().enumerate().fold(0u8, |m, (k, &b)| m | (u8::from(b) << k)),
+        };
+        if let Ok(mut o) = out.try_borrow_mut() {
+            write_json(&mut **o, &line);
+        }
+    };
+    let on_tick = |tick: u64, rig: &Rig, p: &[u16]| {
+        let ok = board.try_borrow_mut().is_ok_and(|mut b| b.set_pulses(rig, p).is_ok());
+        if let Ok(mut o) = out.try_borrow_mut() {
+            write_json(&mut **o, &TickLine { tick, pulses: p });
+        }
+        ok
+    };
+    let mut clock = || board.try_borrow_mut().map_or(0, |mut b| b.now());
+    stream(blob, rig_json, arena, cfg, &mut clock, on_frame, on_tick)
+}
+
+/// FNV-1a over the little-endian bytes of one tick's pulses, chained from `state` (start with
+/// [`PULSES_HASH_START`]): the real-time firmware hashes the ticks its timer interrupt plays,
+/// the host the ticks [`stream`] produces, and the two must agree.
+pub fn pulses_hash(state: u64, pulses: &[u16]) -> u64 {
+    pulses.iter().flat_map(|p| p.to_le_bytes()).fold(state, |h, b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01B3))
+}
+
+/// FNV-1a's offset basis.
+pub const PULSES_HASH_START: u64 = 0xCBF2_9CE4_8422_2325;
+
+/// The clock the real-time firmware models (MHz), unless the build sets `TEDI_FW_MHZ`: under
+/// QEMU's instruction counting one instruction is one cycle of this clock.
+pub const fn model_mhz() -> u32 {
+    parse_env(option_env!("TEDI_FW_MHZ"), 180)
 }
 
 /// The configuration both the host reference and the QEMU firmware run, unless the build

@@ -54,24 +54,38 @@ fn firmware_under_qemu_matches_the_host_bit_for_bit() {
 /// Runs a firmware ELF under QEMU (icount, semihosting) with a watchdog; `None` (after
 /// `skip_or_fail`) where QEMU or the target is missing.
 fn run_under_qemu(bin: &str) -> Option<(std::process::ExitStatus, String)> {
+    run_built_with(bin, None)
+}
+
+/// [`run_under_qemu`], the firmware built for a modelled clock of `mhz` (`TEDI_FW_MHZ`) in a
+/// target directory of its own, so the other tests' builds cannot replace the ELF it runs.
+fn run_built_with(bin: &str, mhz: Option<u32>) -> Option<(std::process::ExitStatus, String)> {
     if Command::new("qemu-system-arm").arg("--version").output().is_err() {
         skip_or_fail("qemu-system-arm is not installed (apt-get install -y qemu-system-arm)");
         return None;
     }
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let build = Command::new(cargo)
+    let target_dir = match mhz {
+        Some(m) => root().join(format!("target/firmware-{m}mhz")),
+        None => root().join("target"),
+    };
+    let mut build = Command::new(cargo);
+    build
         .current_dir(root())
         .args(["build", "--release", "-p", "tedi-firmware-example", "--target", "thumbv7em-none-eabihf"])
+        .env("CARGO_TARGET_DIR", &target_dir)
         .env_remove("TEDI_FW_FRAMES")
         .env_remove("TEDI_FW_BLOCK")
-        .env_remove("TEDI_KERNELS")
-        .status()
-        .expect("running cargo");
-    if !build.success() {
+        .env_remove("TEDI_FW_MHZ")
+        .env_remove("TEDI_KERNELS");
+    if let Some(m) = mhz {
+        build.env("TEDI_FW_MHZ", m.to_string());
+    }
+    if !build.status().expect("running cargo").success() {
         skip_or_fail("the firmware did not build (rustup target add thumbv7em-none-eabihf)");
         return None;
     }
-    let elf = root().join("target/thumbv7em-none-eabihf/release").join(bin);
+    let elf = target_dir.join("thumbv7em-none-eabihf/release").join(bin);
     let mut child = Command::new("qemu-system-arm")
         .args(["-cpu", "cortex-m4", "-machine", "mps2-an386", "-nographic"])
         .args(["-semihosting-config", "enable=on,target=native", "-icount", "shift=0", "-kernel"])
@@ -130,4 +144,49 @@ fn kernel_check_under_qemu_matches_the_host() {
     let summary = out.lines().find(|l| l.starts_with("{\"summary\"")).expect("summary line");
     assert!(summary.contains("\"kernels\":\"armv7e-m dsp\""), "the part ran the assembly kernels: {summary}");
     println!("{} layers bit-exact on QEMU (assembly) and the host (portable); {summary}", fw.len());
+}
+
+/// A field of the real-time summary line.
+fn field<'a>(line: &'a str, name: &str) -> &'a str {
+    let at = line.find(&format!("\"{name}\":")).unwrap_or_else(|| panic!("no {name} in {line}")) + name.len() + 3;
+    line[at..].split([',', '}']).next().unwrap().trim_matches('"')
+}
+
+/// The real-time firmware: servo ticks from the SysTick interrupt, passes in thread mode ahead
+/// of them. At the modelled 180 MHz (one instruction per cycle) no tick is late and the ticks
+/// played are the host's, pulse for pulse; at 100 MHz the passes cannot keep up, and the late
+/// ticks are counted (the ticks are delayed, not lost: the same pulses still play).
+#[test]
+fn realtime_firmware_plays_every_tick_on_time_at_180_mhz() {
+    let host = Command::new(env!("CARGO"))
+        .current_dir(root())
+        .args(["run", "--release", "-q", "-p", "tedi-firmware-example", "--bin", "realtime"])
+        .env_remove("TEDI_FW_FRAMES")
+        .env_remove("TEDI_FW_BLOCK")
+        .output()
+        .expect("running the host build");
+    assert!(host.status.success());
+    let host = String::from_utf8(host.stdout).unwrap();
+    let Some((status, out)) = run_built_with("realtime", Some(180)) else { return };
+    assert!(status.success(), "real-time firmware exited with {status}:\n{out}");
+    let line = out.lines().find(|l| l.starts_with("{\"realtime\"")).expect("summary line");
+    let n = |name: &str| field(line, name).parse::<u64>().unwrap();
+    assert_eq!(n("mhz"), 180);
+    assert_eq!(field(line, "pulses_hash"), field(&host, "pulses_hash"), "the ticks played are the host's");
+    assert_eq!(n("ticks"), field(&host, "ticks").parse::<u64>().unwrap());
+    assert_eq!(n("played"), n("ticks"));
+    assert_eq!(n("late_ticks"), 0, "a tick was late at 180 MHz: {line}");
+    assert!(n("min_queued") >= 1, "no slack left while playing: {line}");
+    // The period the interrupt ran at is the rig's (50 Hz), within 1%.
+    assert!((19_800..=20_200).contains(&n("tick_period_us")), "{line}");
+    let busy = n("busy_permille");
+    assert!((500..1000).contains(&busy), "the thread idles part of each period: {line}");
+
+    let Some((status, slow)) = run_built_with("realtime", Some(100)) else { return };
+    assert!(status.success(), "{slow}");
+    let slow = slow.lines().find(|l| l.starts_with("{\"realtime\"")).expect("summary line");
+    let s = |name: &str| field(slow, name).parse::<u64>().unwrap();
+    assert!(s("late_ticks") > 0 && s("worst_late_us") >= 20_000, "100 MHz cannot keep up: {slow}");
+    assert_eq!(field(slow, "pulses_hash"), field(&host, "pulses_hash"), "late ticks are delayed, not lost");
+    println!("180 MHz: {line}\n100 MHz: {slow}");
 }
