@@ -20,6 +20,8 @@ pub mod mac3x2;
 pub mod norm;
 pub mod stats;
 pub mod widen;
+#[cfg(tedi_x86)]
+mod x86;
 
 pub use mac3x1::mac_3x1;
 pub use mac3x2::{dot16, mac_3x2, mac_3x2_rows, mac_3x2_rows_store, packed_index, Requant3, Rows, Store, OUTS};
@@ -32,8 +34,21 @@ pub use widen::{add_16, widen_3, widen_3_portable};
 /// `3 a..3 b`, whatever the fan-in.
 pub const PACKED_BY_PAIR: bool = cfg!(tedi_dsp);
 
-/// The kernels this build runs: `"armv7e-m dsp"` or `"portable"`.
+/// The kernels this build runs: `"armv7e-m dsp"` or `"portable"` (on x86_64 hosts the portable
+/// sums take an AVX2 path where the CPU has it: [`host_simd`]).
 pub const PATH: &str = if cfg!(tedi_dsp) { "armv7e-m dsp" } else { "portable" };
+
+/// Whether the portable kernels run their x86_64 AVX2 path on this machine.
+pub fn host_simd() -> bool {
+    #[cfg(tedi_x86)]
+    {
+        x86::available()
+    }
+    #[cfg(not(tedi_x86))]
+    {
+        false
+    }
+}
 
 /// A kernel's inputs do not have the lengths it needs (a caller bug; nothing was computed).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

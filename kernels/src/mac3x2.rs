@@ -51,6 +51,13 @@ pub fn dot16(w: &[i16], x: &[i16]) -> i32 {
 /// as the assembly (tested against naive sums here and against the core's reference conv).
 fn mac_3x2_portable(acc: &mut [i32; 6], x0: &[i16], x1: &[i16], w: &[i16], fan: usize, offset: usize) {
     let n = x0.len();
+    #[cfg(tedi_x86)]
+    {
+        let wo = |o: usize| w.get(packed_index(o, offset, fan)..packed_index(o, offset, fan) + n).unwrap_or(&[]);
+        if crate::x86::mac_3x2(acc, x0, x1, [wo(0), wo(1), wo(2)]).is_some() {
+            return;
+        }
+    }
     for (o, pair) in acc.chunks_exact_mut(2).enumerate() {
         let start = packed_index(o, offset, fan);
         if let (Some(wo), [a0, a1]) = (w.get(start..start + n), pair) {
@@ -190,6 +197,10 @@ pub fn mac_3x2_rows(acc: &mut [i32], x: &[i16], rows: Rows, w: &[i16]) -> Result
             return Ok(());
         }
     }
+    #[cfg(tedi_x86)]
+    if w.len() == OUTS * rows.len && !crate::PACKED_BY_PAIR && crate::x86::rows_3x2(acc, x, &rows, w) {
+        return Ok(());
+    }
     for (i, a) in acc.chunks_exact_mut(6).enumerate() {
         let (Some((a0, e0)), Some((a1, e1))) = (rows.range(i, 0), rows.range(i, rows.x1)) else { continue };
         let mut sums = [0i32; 6];
@@ -304,11 +315,16 @@ pub fn mac_3x2_rows_store(
         }
     }
     let mut sat = 0u32;
+    // The sums of up to 32 pairs at a time as `mac_3x2_rows` forms them, then their stores.
+    let mut chunk = [0i32; 6 * 32];
     for i in 0..rows.count {
-        // Pair i alone is a run of one: its sums as `mac_3x2_rows` forms them.
+        if i % 32 == 0 {
+            let k = (rows.count - i).min(32);
+            let part = Rows { start: rows.start + i * rows.step, count: k, ..rows };
+            mac_3x2_rows(chunk.get_mut(..6 * k).unwrap_or(&mut []), arena, part, w)?;
+        }
         let mut sums = [0i32; 6];
-        let one = Rows { start: rows.start + i * rows.step, count: 1, ..rows };
-        mac_3x2_rows(&mut sums, arena, one, w)?;
+        sums.copy_from_slice(chunk.get(6 * (i % 32)..6 * (i % 32) + 6).unwrap_or(&[0; 6]));
         let e = extra.and_then(|e| e.get(6 * i..6 * i + 6)).unwrap_or(&[0; 6]);
         let o = store.out + i * store.step;
         for (p, start) in [o, o + store.b].into_iter().enumerate() {
