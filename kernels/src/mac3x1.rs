@@ -36,6 +36,13 @@ pub fn mac_3x1(acc: &mut [i32; OUTS], x: &[i16], w: &[i16], fan: usize, offset: 
             return Ok(());
         }
     }
+    #[cfg(tedi_x86)]
+    if !crate::PACKED_BY_PAIR {
+        let wo = |o: usize| w.get(packed_index(o, offset, fan)..packed_index(o, offset, fan) + n).unwrap_or(&[]);
+        if crate::x86::mac_3x1(acc, x, [wo(0), wo(1), wo(2)]).is_some() {
+            return Ok(());
+        }
+    }
     for (o, a) in acc.iter_mut().enumerate() {
         if crate::PACKED_BY_PAIR {
             for (i, p) in x.chunks_exact(2).enumerate() {

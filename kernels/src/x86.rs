@@ -33,6 +33,41 @@ pub(crate) fn mac_3x2(acc: &mut [i32; 6], x0: &[i16], x1: &[i16], w: [&[i16]; 3]
     Some(())
 }
 
+/// `acc[o] += w[o] . x` for three channels and one position; `None` without AVX2 or with
+/// unequal lengths.
+#[inline]
+pub(crate) fn mac_3x1(acc: &mut [i32; 3], x: &[i16], w: [&[i16]; 3]) -> Option<()> {
+    let n = x.len();
+    if !available() || w.iter().any(|w| w.len() != n) {
+        return None;
+    }
+    // SAFETY: AVX2 is present (checked above); every slice holds n values (checked), and the
+    // routine reads 16-value chunks below n (unaligned loads) and sums the rest by `dot16`.
+    unsafe { mac_3x1_avx2(acc, x, w) };
+    Some(())
+}
+
+#[target_feature(enable = "avx2")]
+unsafe fn mac_3x1_avx2(acc: &mut [i32; 3], x: &[i16], w: [&[i16]; 3]) {
+    let chunks = x.len() / 16;
+    let load = |s: &[i16], c: usize| {
+        // SAFETY: c < chunks, so the 16 values from 16 c lie inside every n-value slice.
+        unsafe { _mm256_loadu_si256(s.as_ptr().add(16 * c).cast::<__m256i>()) }
+    };
+    let mut a = [_mm256_setzero_si256(); 3];
+    for c in 0..chunks {
+        let p = load(x, c);
+        for (o, wo) in w.iter().enumerate() {
+            a[o] = _mm256_add_epi32(a[o], _mm256_madd_epi16(load(wo, c), p));
+        }
+    }
+    let tail = 16 * chunks;
+    let t = x.get(tail..).unwrap_or(&[]);
+    for (o, wo) in w.iter().enumerate() {
+        acc[o] = acc[o].wrapping_add(hsum(a[o])).wrapping_add(crate::dot16(wo.get(tail..).unwrap_or(&[]), t));
+    }
+}
+
 /// [`crate::mac_3x2_rows`] in the portable layout (`w` channel by channel, `3 rows.len`
 /// values): `acc[6 i + 2 o + p]` = pair `i`'s sums, overwritten. `false` without AVX2 (nothing
 /// written then). The caller has checked the shape: `acc` is `6 count`, every read inside `x`.
