@@ -6,8 +6,9 @@
 //! ([`tedi_kernels::mac_3x2`]): the weights of each group of three channels are widened to i16
 //! and packed once per layer call, then every position pair reuses them. With the `[t][c]`
 //! layout the `k` taps of a position are `k` consecutive rows, so an interior position's whole
-//! fan-in is one contiguous run; positions whose taps fall outside the input read a zero row
-//! (the convolution's zero padding) tap by tap. Nearest-neighbour x2 upsampling followed by a
+//! fan-in is one contiguous run. The positions near the edges, whose first or last taps read
+//! the convolution's zero padding, are summed one at a time ([`tedi_kernels::mac_3x1`]) over
+//! their taps inside the input only. Nearest-neighbour x2 upsampling followed by a
 //! k = 3 conv is folded exactly into two k = 2 convs: even outputs `2m` see rows `m-1, m` with
 //! weights `(w0, w1 + w2)`, odd outputs `2m+1` rows `m, m+1` with `(w0 + w1, w2)` (a third
 //! fewer multiplies there). Integer sums are exact, so folding and reordering change no bit.
@@ -147,10 +148,7 @@ impl Scratch {
     }
 }
 
-/// Zero activations: the rows a tap outside the input reads.
-#[repr(align(4))]
-struct ZeroRow([i16; MAX_CHANNELS]);
-static ZERO_ROW: ZeroRow = ZeroRow([0; MAX_CHANNELS]);
+/// The weights of the channels past `cout` in a group's last pack.
 static ZERO_WEIGHTS: [u8; MAX_FAN_IN] = [0; MAX_FAN_IN];
 
 /// Packs output channels `o0..o0 + OUTS` of `c` (zeros past `cout`) into `dst`; returns the
@@ -214,13 +212,10 @@ fn pack_folds(c: &ConvLayer, o0: usize, even: &mut Packed, odd: &mut Packed, tmp
     fan
 }
 
-/// `len` activations from `start`, or the zero row where a tap is outside the input.
+/// `len` activations from `start`.
 #[inline]
-fn run(arena: &[i16], start: Option<usize>, len: usize) -> &[i16] {
-    let got = match start {
-        Some(s) => arena.get(s..s + len),
-        None => ZERO_ROW.0.get(..len),
-    };
+fn run(arena: &[i16], start: usize, len: usize) -> &[i16] {
+    let got = arena.get(start..start + len);
     debug_assert!(got.is_some(), "conv: a run outside the arena (validation bug)");
     got.unwrap_or(&[])
 }
@@ -263,7 +258,7 @@ fn accumulate_taps(
         let runs = if whole { j0..j0 + 1 } else { j0..j1 };
         for j in runs {
             let len = if whole { (j1 - j0) * cin } else { cin };
-            let r = mac_3x1(&mut one, run(arena, Some(row(j)), len), w, fan, j * cin);
+            let r = mac_3x1(&mut one, run(arena, row(j), len), w, fan, j * cin);
             debug_assert!(r.is_ok(), "conv: kernel lengths {r:?}");
         }
         for (o, v) in one.into_iter().enumerate() {
