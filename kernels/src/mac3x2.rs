@@ -439,6 +439,21 @@ mod dsp {
         };
     }
 
+    /// The rows routines' step to the next pair: its x0 (stack [16]) moves by the step ([28]),
+    /// the pairs left ([20]) go down by one, and the loop at `1:` runs again while any are left.
+    macro_rules! next_pair {
+        () => {
+            "ldr r0, [sp, #16]\n\
+             ldr r10, [sp, #28]\n\
+             add r0, r0, r10\n\
+             str r0, [sp, #16]\n\
+             ldr r0, [sp, #20]\n\
+             subs r0, r0, #1\n\
+             str r0, [sp, #20]\n\
+             bne 1b"
+        };
+    }
+
     /// From the pair count at `[$args]`: the bytes of one run to [sp, #32] and of its 16-step
     /// part to [sp, #36], for `pair_sums`.
     macro_rules! run_bytes {
@@ -591,14 +606,7 @@ mod dsp {
         "ldr r0, [sp, #8]",
         "stm r0!, {{r4-r9}}",
         "str r0, [sp, #8]",
-        "ldr r0, [sp, #16]",
-        "ldr r10, [sp, #28]",
-        "add r0, r0, r10",
-        "str r0, [sp, #16]",
-        "ldr r0, [sp, #20]",
-        "subs r0, r0, #1",
-        "str r0, [sp, #20]",
-        "bne 1b",
+        next_pair!(),
         "add sp, sp, #44",
         "pop {{r4-r11, pc}}",
         ".size tedi_mac_3x2_rows, . - tedi_mac_3x2_rows",
@@ -666,14 +674,7 @@ mod dsp {
                 "ldr r1, [sp, #56]",
                 "add r0, r0, r1",
                 "str r0, [sp, #48]",
-                "ldr r0, [sp, #16]",
-                "ldr r10, [sp, #28]",
-                "add r0, r0, r10",
-                "str r0, [sp, #16]",
-                "ldr r0, [sp, #20]",
-                "subs r0, r0, #1",
-                "str r0, [sp, #20]",
-                "bne 1b",
+                next_pair!(),
                 "ldr r0, [sp, #44]",
                 "add sp, sp, #68",
                 "pop {{r4-r11, pc}}",
