@@ -239,6 +239,127 @@ pub fn run<B: Board, W: core::fmt::Write>(
     stream(blob, rig_json, arena, cfg, &mut clock, on_frame, on_tick)
 }
 
+/// The queue between a real-time firmware's two halves: the main loop pushes each servo tick's
+/// pulses as [`stream`] produces them, the timer interrupt takes one per period and writes it
+/// ([`TickQueue::tick`]); an interrupt that finds nothing is a late tick (the servos hold their
+/// pulses; the motion resumes, delayed, never skipped). `N` ticks of room: at least one block's
+/// ticks plus those that play during the next block's pass. Keep it in a critical-section
+/// mutex (both sides touch it briefly); `src/bin/realtime.rs` shows the wiring.
+pub struct TickQueue<const N: usize> {
+    queue: heapless::Deque<[u16; MAX_SERVOS], N>,
+    servos: usize,
+    /// Whether the main loop still produces (the slack is measured only then, not while the
+    /// queue drains at the end).
+    pub producing: bool,
+    stats: TickStats,
+    late_since: Option<u64>,
+}
+
+/// [`TickQueue::push`] found no room.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct QueueFull;
+
+/// What a [`TickQueue`] saw, in the caller's clock units.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TickStats {
+    pub interrupts: u64,
+    pub played: u64,
+    /// Interrupts that found no tick ready.
+    pub late: u64,
+    /// The longest run of such interrupts, from the first to the one that played again.
+    pub worst_late: u64,
+    /// The fewest ticks waiting at an interrupt while producing (`usize::MAX`: none seen).
+    pub min_queued: usize,
+    /// [`pulses_hash`] of every tick played, in order.
+    pub hash: u64,
+    /// Ticks whose write failed.
+    pub write_errors: u32,
+    /// The clock at the first and the last interrupt.
+    pub first: Option<u64>,
+    pub last: u64,
+}
+
+impl<const N: usize> TickQueue<N> {
+    pub const fn new() -> TickQueue<N> {
+        TickQueue {
+            queue: heapless::Deque::new(),
+            servos: 0,
+            producing: true,
+            stats: TickStats {
+                interrupts: 0,
+                played: 0,
+                late: 0,
+                worst_late: 0,
+                min_queued: usize::MAX,
+                hash: PULSES_HASH_START,
+                write_errors: 0,
+                first: None,
+                last: 0,
+            },
+            late_since: None,
+        }
+    }
+
+    /// Queues one tick's pulses (at most [`MAX_SERVOS`]; more are cut).
+    ///
+    /// # Errors
+    /// [`QueueFull`] when the queue is full: nothing was queued (wait for an interrupt and
+    /// push again).
+    pub fn push(&mut self, pulses: &[u16]) -> Result<(), QueueFull> {
+        let mut item = [0u16; MAX_SERVOS];
+        let n = pulses.len().min(MAX_SERVOS);
+        if let (Some(d), Some(s)) = (item.get_mut(..n), pulses.get(..n)) {
+            d.copy_from_slice(s);
+        }
+        self.queue.push_back(item).map_err(|_| QueueFull)?;
+        self.servos = n;
+        Ok(())
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.queue.is_empty()
+    }
+
+    /// One timer interrupt at clock `now`: writes the next tick with `write` (which returns
+    /// whether the servos took it), or counts a late tick when none is queued.
+    pub fn tick(&mut self, now: u64, write: impl FnOnce(&[u16]) -> bool) {
+        let s = &mut self.stats;
+        s.first.get_or_insert(now);
+        s.last = now;
+        s.interrupts += 1;
+        if self.producing {
+            s.min_queued = s.min_queued.min(self.queue.len());
+        }
+        match self.queue.pop_front() {
+            Some(p) => {
+                let p = p.get(..self.servos).unwrap_or(&[]);
+                if !write(p) {
+                    s.write_errors += 1;
+                }
+                s.hash = pulses_hash(s.hash, p);
+                s.played += 1;
+                if let Some(t) = self.late_since.take() {
+                    s.worst_late = s.worst_late.max(now.wrapping_sub(t));
+                }
+            }
+            None => {
+                s.late += 1;
+                self.late_since.get_or_insert(now);
+            }
+        }
+    }
+
+    pub fn stats(&self) -> TickStats {
+        self.stats
+    }
+}
+
+impl<const N: usize> Default for TickQueue<N> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 /// FNV-1a over the little-endian bytes of one tick's pulses, chained from `state` (start with
 /// [`PULSES_HASH_START`]): the real-time firmware hashes the ticks its timer interrupt plays,
 /// the host the ticks [`stream`] produces, and the two must agree.
@@ -344,4 +465,97 @@ pub fn check_kernels<B: Board, W: core::fmt::Write>(
         write_json(out, &line);
     }
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A discrete-time model of the real-time firmware: interrupts every `period` clock units,
+    /// a producer that needs `cost(k)` units for tick `k` (a pass every `block` ticks) and
+    /// sleeps while the queue is full. Returns the queue's statistics after `ticks` ticks.
+    fn simulate<const N: usize>(ticks: u64, period: u64, cost: impl Fn(u64) -> u64) -> TickStats {
+        let mut q = TickQueue::<N>::new();
+        let (mut now, mut next_irq, mut produced, mut started) = (0u64, 0u64, 0u64, false);
+        let mut ready_at = cost(0);
+        while q.stats().played < ticks {
+            // The next event: the producer's next tick is ready (before playback starts there
+            // are no interrupts), or an interrupt.
+            if produced < ticks && (!started || ready_at < next_irq) {
+                now = now.max(ready_at);
+                if q.push(&[produced as u16, 1500]).is_ok() {
+                    produced += 1;
+                    ready_at = now + cost(produced);
+                    continue;
+                }
+                // Full: playback starts (the first time), the producer waits for an interrupt.
+                if !started {
+                    started = true;
+                    next_irq = now + period;
+                }
+                ready_at = next_irq;
+                continue;
+            }
+            if !started {
+                // Everything fit in the queue: playback starts once production is done.
+                started = true;
+                next_irq = now + period;
+            }
+            now = next_irq;
+            q.producing = produced < ticks;
+            q.tick(now, |_| true);
+            next_irq += period;
+            ready_at = ready_at.max(now);
+        }
+        q.stats()
+    }
+
+    #[test]
+    fn a_queue_that_covers_a_pass_plays_every_tick_on_time() {
+        // 50 Hz ticks (period 20), a pass of 110 units every 6 ticks plus 1 unit per tick: the
+        // figures of B = 4 at 180 MHz, one unit = 1 ms.
+        let cost = |k: u64| if k % 6 == 0 { 110 } else { 1 };
+        let s = simulate::<16>(600, 20, cost);
+        assert_eq!((s.played, s.late), (600, 0));
+        assert!(s.min_queued >= 8 && s.min_queued < 16, "the pass drains the queue part way: {s:?}");
+        // The same production with a queue shorter than a pass's worth of ticks stalls.
+        let short = simulate::<4>(600, 20, cost);
+        assert!(short.late > 0 && short.worst_late >= 20, "{short:?}");
+        assert_eq!(short.played, 600, "late ticks are delayed, not lost");
+        assert_eq!(short.hash, s.hash, "the same ticks in the same order");
+    }
+
+    #[test]
+    fn a_producer_slower_than_real_time_stalls_and_counts_it() {
+        // 130 units of work per 6 ticks of 20: 8% slower than real time.
+        let s = simulate::<16>(600, 20, |k| if k % 6 == 0 { 125 } else { 1 });
+        assert!(s.late > 0, "{s:?}");
+        assert_eq!(s.played, 600);
+        assert_eq!(s.min_queued, 0);
+        let fast = simulate::<16>(600, 20, |k| if k % 6 == 0 { 100 } else { 1 });
+        assert_eq!(fast.late, 0, "{fast:?}");
+    }
+
+    #[test]
+    fn a_full_queue_gives_the_pulses_back_and_an_empty_one_counts_a_late_tick() {
+        let mut q = TickQueue::<2>::new();
+        assert!(q.push(&[1, 2, 3]).is_ok() && q.push(&[4, 5, 6]).is_ok());
+        assert_eq!(q.push(&[7, 8, 9]), Err(QueueFull));
+        let mut seen = [0u16; 3];
+        q.tick(10, |p| {
+            seen.copy_from_slice(p);
+            true
+        });
+        assert_eq!(seen, [1, 2, 3]);
+        q.tick(30, |_| false);
+        q.tick(50, |_| true);
+        q.tick(70, |_| true);
+        assert!(q.push(&[7, 8, 9]).is_ok());
+        q.tick(90, |_| true);
+        let s = q.stats();
+        assert_eq!((s.interrupts, s.played, s.late, s.worst_late, s.write_errors), (5, 3, 2, 40, 1));
+        let mut h = pulses_hash(PULSES_HASH_START, &[1, 2, 3]);
+        h = pulses_hash(h, &[4, 5, 6]);
+        assert_eq!(s.hash, pulses_hash(h, &[7, 8, 9]));
+    }
 }

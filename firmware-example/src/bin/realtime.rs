@@ -30,10 +30,8 @@ mod target {
     use cortex_m_semihosting::{debug, hio};
     use static_cell::ConstStaticCell;
     use tedi_core::blob::Model;
-    use tedi_core::rig::{Rig, MAX_SERVOS};
-    use tedi_firmware_example::{
-        default_config, model_mhz, pulses_hash, stream, Board, ARENA_LEN, BLOB, PULSES_HASH_START, RIG_JSON,
-    };
+    use tedi_core::rig::Rig;
+    use tedi_firmware_example::{default_config, model_mhz, stream, Board, TickQueue, ARENA_LEN, BLOB, RIG_JSON};
 
     use panic_semihosting as _;
 
@@ -52,79 +50,12 @@ mod target {
 
     /// What the interrupt and the thread share (in critical sections, a few dozen
     /// instructions each).
-    struct Playback {
-        queue: heapless::Deque<[u16; MAX_SERVOS], QUEUE>,
-        servos: usize,
-        played: u64,
-        late: u64,
-        /// Timer count when the current run of late ticks began.
-        late_since: Option<u64>,
-        worst_late: u64,
-        min_queued: usize,
-        hash: u64,
-        link_errors: u32,
-        /// Whether the thread still produces ticks (the slack is measured only then, not
-        /// while the queue drains at the end).
-        producing: bool,
-        /// Timer counts at the first and the last interrupt, for the period actually run.
-        first: Option<u64>,
-        last: u64,
-        interrupts: u64,
-    }
-
-    impl Playback {
-        const fn new() -> Playback {
-            Playback {
-                queue: heapless::Deque::new(),
-                servos: 0,
-                played: 0,
-                late: 0,
-                late_since: None,
-                worst_late: 0,
-                min_queued: usize::MAX,
-                hash: PULSES_HASH_START,
-                link_errors: 0,
-                producing: true,
-                first: None,
-                last: 0,
-                interrupts: 0,
-            }
-        }
-
-        /// One servo tick (in the interrupt).
-        fn tick(&mut self, now: u64, board: &mut Mps2) {
-            self.first.get_or_insert(now);
-            self.last = now;
-            self.interrupts += 1;
-            if self.producing {
-                self.min_queued = self.min_queued.min(self.queue.len());
-            }
-            match self.queue.pop_front() {
-                Some(p) => {
-                    let p = p.get(..self.servos).unwrap_or(&[]);
-                    if board.write_pulses(p).is_err() {
-                        self.link_errors += 1;
-                    }
-                    self.hash = pulses_hash(self.hash, p);
-                    self.played += 1;
-                    if let Some(t) = self.late_since.take() {
-                        self.worst_late = self.worst_late.max(now.wrapping_sub(t));
-                    }
-                }
-                None => {
-                    self.late += 1;
-                    self.late_since.get_or_insert(now);
-                }
-            }
-        }
-    }
-
-    static PLAY: Mutex<RefCell<Playback>> = Mutex::new(RefCell::new(Playback::new()));
+    static PLAY: Mutex<RefCell<TickQueue<QUEUE>>> = Mutex::new(RefCell::new(TickQueue::new()));
 
     #[exception]
     fn SysTick() {
         let now = Mps2.now();
-        free(|cs| PLAY.borrow(cs).borrow_mut().tick(now, &mut Mps2));
+        free(|cs| PLAY.borrow(cs).borrow_mut().tick(now, |p| Mps2.write_pulses(p).is_ok()));
     }
 
     pub fn main() -> ! {
@@ -164,18 +95,9 @@ mod target {
             syst.enable_counter();
             Mps2.now()
         };
-        let on_tick = |_: u64, rig: &Rig, p: &[u16]| {
-            let mut item = [0u16; MAX_SERVOS];
-            if let Some(d) = item.get_mut(..p.len()) {
-                d.copy_from_slice(p);
-            }
+        let on_tick = |_: u64, _: &Rig, p: &[u16]| {
             loop {
-                let pushed = free(|cs| {
-                    let mut pl = PLAY.borrow(cs).borrow_mut();
-                    pl.servos = rig.servos.len();
-                    pl.queue.push_back(item).is_ok()
-                });
-                if pushed {
+                if free(|cs| PLAY.borrow(cs).borrow_mut().push(p).is_ok()) {
                     return true;
                 }
                 // The queue is full: playback starts (the first time), and the thread sleeps
@@ -204,7 +126,7 @@ mod target {
         // Play out what is queued, then stop the interrupt.
         let busy_until = Mps2.now();
         free(|cs| PLAY.borrow(cs).borrow_mut().producing = false);
-        while free(|cs| !PLAY.borrow(cs).borrow().queue.is_empty()) {
+        while free(|cs| !PLAY.borrow(cs).borrow().is_empty()) {
             cortex_m::asm::wfi();
         }
         cp.SYST.disable_counter();
@@ -213,19 +135,8 @@ mod target {
         let busy_permille = 1000 - (1000 * idle.min(span) / span);
         let us = |counts: u64| counts * INSNS_PER_COUNT / model_mhz() as u64;
         let stack = (cortex_m::register::msp::read() as usize).saturating_sub(stack_low_water(bottom, top)) + 256;
-        let (played, late, worst, min_q, hash, link, period_run) = free(|cs| {
-            let p = PLAY.borrow(cs).borrow();
-            let span = p.last.wrapping_sub(p.first.unwrap_or(p.last));
-            (
-                p.played,
-                p.late,
-                p.worst_late,
-                p.min_queued,
-                p.hash,
-                p.link_errors,
-                span / p.interrupts.saturating_sub(1).max(1),
-            )
-        });
+        let t = free(|cs| PLAY.borrow(cs).borrow().stats());
+        let period_run = t.last.wrapping_sub(t.first.unwrap_or(t.last)) / t.interrupts.saturating_sub(1).max(1);
         let _ = writeln!(
             out,
             "{{\"realtime\":{{\"mhz\":{},\"rate_hz\":{},\"tick_period_us\":{},\"frames\":{},\"ticks\":{},\"played\":{},\"late_ticks\":{},\"worst_late_us\":{},\"min_queued\":{},\"busy_permille\":{},\"link_errors\":{},\"stack_bytes\":{},\"pulses_hash\":\"{:016x}\"}}}}",
@@ -234,16 +145,16 @@ mod target {
             us(period_run),
             report.frames,
             report.ticks,
-            played,
-            late,
-            us(worst),
-            if min_q == usize::MAX { 0 } else { min_q },
+            t.played,
+            t.late,
+            us(t.worst_late),
+            if t.min_queued == usize::MAX { 0 } else { t.min_queued },
             busy_permille,
-            link,
+            t.write_errors,
             stack,
-            hash
+            t.hash
         );
-        halt(if played == report.ticks { debug::EXIT_SUCCESS } else { debug::EXIT_FAILURE })
+        halt(if t.played == report.ticks { debug::EXIT_SUCCESS } else { debug::EXIT_FAILURE })
     }
 }
 
