@@ -55,6 +55,8 @@ pub const MAX_PRIMERS: usize = 8;
 pub const MAX_GROUP_VALUES: usize = 16384;
 /// `in channels x kernel` at most this, so `|sum w x| < 127 * 32768 * 512 = 2^31 - 2^21`.
 pub const MAX_FAN_IN: usize = 512;
+/// The largest `|mean|` and `std` of a channel's normalisation, Q16 (256 raw units).
+pub const NORMALISATION_LIMIT: i32 = 1 << 24;
 
 /// Header dimensions of a blob.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -107,9 +109,13 @@ impl<'a> I16s<'a> {
     }
 }
 
-impl I32s<'_> {
+impl<'a> I32s<'a> {
     pub fn len(&self) -> usize {
         self.0.len() / 4
+    }
+    /// The little-endian bytes (where in the blob a section lies).
+    pub fn bytes(&self) -> &'a [u8] {
+        self.0
     }
     pub fn is_empty(&self) -> bool {
         self.0.is_empty()
@@ -520,6 +526,17 @@ impl<'a> Model<'a> {
         r.section = Section::Normalization;
         let mean = r.i32s(d.channels)?;
         let std = r.i32s(d.channels)?;
+        // Bounded so that a denormalised value (mean + std x, |x| < 2^(15 - frac bits)) is far
+        // from the decoder's i64 limits; real data are within a few units.
+        for c in 0..d.channels {
+            let (m, s) = (mean.get(c), std.get(c));
+            if m.unsigned_abs() > NORMALISATION_LIMIT as u32 {
+                return Err(Error::Normalisation { channel: c, what: "mean", found: m });
+            }
+            if !(0..=NORMALISATION_LIMIT).contains(&s) {
+                return Err(Error::Normalisation { channel: c, what: "std", found: s });
+            }
+        }
         r.section = Section::Coupling;
         let coupling = r.i32s(4 * d.joints)?;
 

@@ -56,9 +56,28 @@ pub fn cos_q30(a: u32) -> i64 {
 }
 
 /// Radians in Q16 to a binary angle: `r * 2^32 / (2 pi)`; 683565276 = round(2^32 / (2 pi)).
+/// The product wraps: only its bits 16..48 make the angle (a turn is 2^32), so any input gives
+/// the right angle modulo a turn, and in-range inputs the same bits as the plain product.
 fn binary_angle(rad_q16: i64) -> u32 {
-    round_shift(rad_q16 * 683_565_276, 16) as u32
+    (rad_q16.wrapping_mul(683_565_276).wrapping_add(1 << 15) >> 16) as u32
 }
+
+/// `v` shifted right until every component is within `2^bits` (direction kept to about
+/// 2^-bits): the 6D inputs' guard against a blob or a stream far outside the data's range.
+/// Values already in range are returned as they are.
+fn within(v: [i64; 3], bits: u32) -> [i64; 3] {
+    let big = v.iter().map(|c| c.unsigned_abs()).max().unwrap_or(0);
+    let excess = (64 - big.leading_zeros()).saturating_sub(bits);
+    if excess == 0 {
+        v
+    } else {
+        v.map(|c| c >> excess)
+    }
+}
+
+/// Root displacements per frame beyond 2^31 in Q16 (32,768 m) are clamped there, which keeps
+/// the heading rotation's products inside i64.
+const MAX_STEP_Q16: i64 = 1 << 31;
 
 /// Unit vector `v / |v|` in Q30 for a Q16 vector, or `None` when |v| is (nearly) zero.
 fn normalise(v: [i64; 3]) -> Option<[i64; 3]> {
@@ -77,8 +96,12 @@ fn dot_q30(a: &[i64; 3], b: &[i64; 3]) -> i64 {
 /// 6D (two columns, Q16) to a rotation matrix (row-major, Q30) by Gram-Schmidt, as
 /// `Mat3::from_6d`: degenerate columns fall back to the identity's axes.
 pub fn rotation_from_6d(six: [i64; 6]) -> [i64; 9] {
-    let c0 = normalise([six[0], six[1], six[2]]).unwrap_or([ONE_Q30, 0, 0]);
-    let b = [six[3] << 14, six[4] << 14, six[5] << 14]; // Q30
+    // Guards (no effect within +-2 in Q16, far beyond a rotation's columns): the first column's
+    // squares and the second's products with the unit first column stay inside i64.
+    let a = within([six[0], six[1], six[2]], 20);
+    let b = within([six[3], six[4], six[5]], 17);
+    let c0 = normalise(a).unwrap_or([ONE_Q30, 0, 0]);
+    let b = [b[0] << 14, b[1] << 14, b[2] << 14]; // Q30
     let orth = |v: &[i64; 3]| {
         let p = dot_q30(&c0, v);
         [v[0] - round_shift(c0[0] * p, 30), v[1] - round_shift(c0[1] * p, 30), v[2] - round_shift(c0[2] * p, 30)]
@@ -124,9 +147,10 @@ impl Decoder {
         if self.frames > 0 {
             self.heading = self.heading.wrapping_add(binary_angle(raw(0)));
             let (s, c) = (sin_q30(self.heading), cos_q30(self.heading));
-            let (dx, dz) = (raw(1), raw(2));
-            self.x_q16 += round_shift(c * dx + s * dz, 30);
-            self.z_q16 += round_shift(-s * dx + c * dz, 30);
+            let step = |ch: usize| raw(ch).clamp(-MAX_STEP_Q16, MAX_STEP_Q16);
+            let (dx, dz) = (step(1), step(2));
+            self.x_q16 = self.x_q16.saturating_add(round_shift(c * dx + s * dz, 30));
+            self.z_q16 = self.z_q16.saturating_add(round_shift(-s * dx + c * dz, 30));
         }
         let layout = crate::layout::FeatureLayout::new(model.dims.joints, model.dims.contacts);
         let mut rotations = heapless::Vec::new();

@@ -36,6 +36,9 @@ pub enum Error {
     Inconsistent { section: Section, what: &'static str, found: u32, expected: u32 },
     /// A dimension is beyond what this build of the core supports.
     TooLarge { what: &'static str, found: u32, max: u32 },
+    /// A channel's normalisation (Q16 raw units) is outside what the decoder takes:
+    /// `|mean| <= 2^24`, `0 <= std <= 2^24`.
+    Normalisation { channel: usize, what: &'static str, found: i32 },
     /// Bytes left over after the last section and before the CRC.
     TrailingBytes { count: usize },
     /// The caller's arena is smaller than the model needs (both in i16 elements).
@@ -103,6 +106,11 @@ impl fmt::Display for Error {
             Error::Inconsistent { section, what, found, expected } => {
                 write!(f, "weight blob {section}: {what} is {found}, expected {expected}")
             }
+            Error::Normalisation { channel, what, found } => write!(
+                f,
+                "weight blob normalisation: channel {channel}'s {what} is {found} (Q16), outside {}",
+                if what.starts_with("mean") { "+-2^24" } else { "0..=2^24" }
+            ),
             Error::TooLarge { what, found, max } => {
                 write!(f, "weight blob: {what} is {found}, this core supports at most {max}")
             }

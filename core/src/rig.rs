@@ -111,6 +111,9 @@ pub struct Rig<'a> {
     pub servos: heapless::Vec<Servo<'a>, MAX_SERVOS>,
 }
 
+/// The largest `|gain|` a rig servo may have (a joint-to-servo gearing factor).
+pub const MAX_GAIN: f32 = 100.0;
+
 fn q16(v: f32) -> i64 {
     // The JSON numbers are f32; the conversion is exact and identical on every target.
     fixed::types::I48F16::saturating_from_num(v).to_bits()
@@ -180,6 +183,14 @@ impl<'a> Rig<'a> {
                 finite(v, i, "a number (not finite)")?;
             }
             // All finite from here, so plain comparisons are total.
+            // |twist| <= 180 degrees, so a target is within 100 x 180 + 360 degrees: its Q16
+            // products stay far inside i64.
+            if s.gain.abs() > MAX_GAIN {
+                return Err(Error::RigValue { servo: i, what: "gain (|gain| <= 100)" });
+            }
+            if s.offset_deg.abs() > 360.0 {
+                return Err(Error::RigValue { servo: i, what: "offset_deg (within +-360)" });
+            }
             if s.min_deg >= s.max_deg || s.min_deg < -360.0 || s.max_deg > 360.0 {
                 return Err(Error::RigValue { servo: i, what: "min_deg < max_deg, within +-360" });
             }

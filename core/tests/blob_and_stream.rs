@@ -233,3 +233,133 @@ fn a_guide_pulls_the_integer_stream_to_its_frames() {
     println!("joint-position RMS to the guide: free {df:.3}, guided {dg:.3}");
     assert!(dg < 0.5 * df, "guide did not pull: free {df}, guided {dg}");
 }
+
+/// Where the normalisation's mean and std lie in the committed blob (byte offsets).
+fn normalisation_offsets() -> (usize, usize, usize) {
+    let a = Aligned::new(BLOB, 0);
+    let m = Model::parse(a.bytes()).unwrap();
+    let base = a.bytes().as_ptr() as usize;
+    (m.mean.bytes().as_ptr() as usize - base, m.std.bytes().as_ptr() as usize - base, m.dims.channels)
+}
+
+#[test]
+fn normalisation_outside_the_decoders_range_is_refused_with_its_channel() {
+    let (mean, std, _) = normalisation_offsets();
+    let limit = tedi_core::blob::NORMALISATION_LIMIT;
+    let parse = |b: Vec<u8>| {
+        let a = Aligned::new(&with_crc(b), 0);
+        Model::parse(a.bytes()).map(|_| ()).unwrap_err()
+    };
+    for (offset, channel, value, what) in [
+        (std, 17, limit + 1, "std"),
+        (std, 3, -1, "std"),
+        (mean, 259, -(limit + 1), "mean"),
+        (mean, 0, i32::MIN, "mean"),
+    ] {
+        let mut b = BLOB.to_vec();
+        b[offset + 4 * channel..offset + 4 * channel + 4].copy_from_slice(&value.to_le_bytes());
+        let e = parse(b);
+        assert_eq!(e, Error::Normalisation { channel, what, found: value });
+        assert!(e.to_string().contains(&format!("channel {channel}'s {what}")), "{e}");
+    }
+}
+
+/// A blob at the normalisation bounds (every mean and std at 2^24) decodes frames of extreme
+/// values for a long run without an arithmetic overflow (this test runs with overflow checks):
+/// the 6D columns are scaled down before Gram-Schmidt, the root steps clamped, the position
+/// saturates.
+#[test]
+fn decoding_at_the_normalisation_bounds_cannot_overflow() {
+    let (mean, std, channels) = normalisation_offsets();
+    let limit = tedi_core::blob::NORMALISATION_LIMIT;
+    for sign in [1i32, -1] {
+        let mut b = BLOB.to_vec();
+        for c in 0..channels {
+            b[mean + 4 * c..mean + 4 * c + 4].copy_from_slice(&(sign * limit).to_le_bytes());
+            b[std + 4 * c..std + 4 * c + 4].copy_from_slice(&limit.to_le_bytes());
+        }
+        let a = Aligned::new(&with_crc(b), 0);
+        let m = Model::parse(a.bytes()).unwrap();
+        let mut dec = tedi_core::decode::Decoder::new();
+        let mut s = 0x9E37_79B9u32;
+        for f in 0..2000 {
+            let frame: Vec<i16> = (0..channels)
+                .map(|_| {
+                    s ^= s << 13;
+                    s ^= s >> 17;
+                    s ^= s << 5;
+                    match f % 3 {
+                        0 => i16::MAX,
+                        1 => i16::MIN,
+                        _ => s as i16,
+                    }
+                })
+                .collect();
+            let pose = dec.decode(&m, &frame);
+            // Unit columns even from extreme inputs: the first column of every joint's matrix.
+            for r in pose.rotations.iter() {
+                let n: f64 = [r[0], r[3], r[6]].iter().map(|v| v.to_num::<f64>().powi(2)).sum();
+                assert!((n - 1.0).abs() < 1e-3, "frame {f}: |c0|^2 = {n}");
+            }
+        }
+    }
+}
+
+/// A one-servo rig on the head's twist about y with the given gain and offset.
+fn one_servo_rig(gain: f64, offset: f64) -> String {
+    format!(
+        r#"{{"name":"t","update_hz":50,"watchdog_ms":200,"servos":[{{"name":"s","channel":0,"joint":"head","axis":"y","gain":{gain},"offset_deg":{offset},"min_deg":-60,"max_deg":60,"home_deg":0,"max_speed_dps":300,"max_accel_dps2":3000,"min_us":600,"max_us":2400,"center_us":1500,"us_per_deg":10.0,"direction":1}}]}}"#
+    )
+}
+
+#[test]
+fn rig_gains_and_offsets_beyond_the_mappings_range_are_refused() {
+    let a = Aligned::new(BLOB, 0);
+    let m = Model::parse(a.bytes()).unwrap();
+    for (gain, offset, what) in [
+        (1e8, 0.0, "gain (|gain| <= 100)"),
+        (-100.5, 0.0, "gain (|gain| <= 100)"),
+        (1.0, 361.0, "offset_deg (within +-360)"),
+    ] {
+        let json = one_servo_rig(gain, offset);
+        let e = tedi_core::rig::Rig::parse(json.as_bytes(), &m).unwrap_err();
+        assert_eq!(e, Error::RigValue { servo: 0, what }, "gain {gain} offset {offset}");
+    }
+}
+
+/// At the extremes the rig accepts (gain +-100, offset +-360), any rotation, however far from
+/// orthonormal, maps to a target and a pulse without an arithmetic overflow (overflow checks are
+/// on in tests) and the pulses stay inside the servo's range.
+#[test]
+fn the_servo_mapping_at_the_rigs_extremes_cannot_overflow() {
+    use fixed::types::I2F30;
+    let a = Aligned::new(BLOB, 0);
+    let m = Model::parse(a.bytes()).unwrap();
+    let mut s = 0x2545_F491u32;
+    let mut next = || {
+        s ^= s << 13;
+        s ^= s >> 17;
+        s ^= s << 5;
+        s
+    };
+    for (gain, offset) in [(100.0, 360.0), (-100.0, -360.0), (100.0, -360.0)] {
+        let json = one_servo_rig(gain, offset);
+        let rig = tedi_core::rig::Rig::parse(json.as_bytes(), &m).unwrap();
+        let mut driver = tedi_core::rig::Driver::new(&rig, 30);
+        let (mut pulses, mut pos, mut tgt) = ([0u16; 1], [0i64; 1], [0i64; 1]);
+        let mut dec = tedi_core::decode::Decoder::new();
+        let mut pose = dec.decode(&m, &vec![0i16; m.dims.channels]);
+        for _ in 0..3000 {
+            for r in pose.rotations.iter_mut() {
+                *r = [0; 9].map(|_: i32| I2F30::from_bits(next() as i32));
+            }
+            tedi_core::rig::targets(&rig, &pose, &mut tgt);
+            assert!(tgt[0].abs() <= ((100 * 180 + 360) << 16) + (1 << 16), "target {}", tgt[0]);
+            if driver.needs_frame() {
+                driver.push_frame(&rig, &tgt);
+            }
+            driver.tick(&rig, false, &mut pulses, &mut pos);
+            assert!((4 * 600..=4 * 2400).contains(&(pulses[0] as i64)), "pulse {}", pulses[0]);
+        }
+    }
+}
