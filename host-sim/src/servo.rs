@@ -113,6 +113,24 @@ impl<L: Link> Link for Faulty<L> {
     }
 }
 
+/// Refuses a rig whose channel numbers the link cannot address, before anything is opened or
+/// written: a Pololu Maestro has at most 24 channels (0..=23; its commands carry the channel
+/// as a 7-bit data byte), an SSC-32 32 (0..=31), a PCA9685 16 (0..=15).
+pub fn check_channels(spec: &LinkSpec, rig: &Rig) -> Result<()> {
+    let (device, last) = match spec {
+        LinkSpec::Sim => return Ok(()),
+        LinkSpec::Maestro { .. } => ("a Pololu Maestro", 23),
+        LinkSpec::Ssc32 { .. } => ("an SSC-32", 31),
+        LinkSpec::Pca9685 { .. } => ("a PCA9685", 15),
+    };
+    for (i, s) in rig.servos.iter().enumerate() {
+        if s.channel > last {
+            bail!("rig servo {i} ({}): channel {} does not exist on {device} (channels 0..={last})", s.name, s.channel);
+        }
+    }
+    Ok(())
+}
+
 /// Servos of a rig sorted by channel, as (channel, pulse).
 fn by_channel(rig: &Rig, pulses: &[u16]) -> Vec<(u8, u16)> {
     let mut v: Vec<(u8, u16)> = rig.servos.iter().zip(pulses).map(|(s, &p)| (s.channel, p)).collect();

@@ -216,10 +216,13 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
     };
     let link_spec = opts.servo.as_deref().map(servo::parse_link).transpose()?;
     let rig_text = rig_json(opts.rig.as_deref())?;
-    let rig = if link_spec.is_some() {
-        Some(Rig::parse(rig_text.as_bytes(), &model).map_err(|e| anyhow::anyhow!("rig: {e}"))?)
-    } else {
-        None
+    let rig = match &link_spec {
+        Some(spec) => {
+            let rig = Rig::parse(rig_text.as_bytes(), &model).map_err(|e| anyhow::anyhow!("rig: {e}"))?;
+            servo::check_channels(spec, &rig)?;
+            Some(rig)
+        }
+        None => None,
     };
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
     let mut report = StreamReport::default();

@@ -74,6 +74,46 @@ fn rig(text: &str, blob: &BlobBytes) -> (Rig<'static>, &'static tedi_core::blob:
 }
 
 #[test]
+fn channels_a_link_cannot_address_are_refused_before_anything_is_sent() {
+    use tedi_sim::servo::{check_channels, LinkSpec};
+    let high = UPPER_BODY_RIG.replace("\"channel\": 11,", "\"channel\": 130,");
+    assert_ne!(high, UPPER_BODY_RIG);
+    let (wide, _) = rig(&high, &BlobBytes::Bundled);
+    let maestro = LinkSpec::Maestro { path: "/dev/null".into(), device: None };
+    let e = check_channels(&maestro, &wide).unwrap_err().to_string();
+    assert!(e.contains("servo 11 (r_elbow): channel 130") && e.contains("Maestro"), "{e}");
+    for spec in
+        [LinkSpec::Ssc32 { path: "/dev/null".into() }, LinkSpec::Pca9685 { path: "/dev/null".into(), address: 0x40 }]
+    {
+        assert!(check_channels(&spec, &wide).is_err());
+    }
+    assert!(check_channels(&LinkSpec::Sim, &wide).is_ok());
+    let (bundled, _) = rig(UPPER_BODY_RIG, &BlobBytes::Bundled);
+    assert!(check_channels(&maestro, &bundled).is_ok(), "channels 0..=11 exist on every link");
+    // Through the command line: refused with the servo named, nothing written to the device.
+    let dir = std::env::temp_dir().join(format!("tedi-channel-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let rig_path = dir.join("rig.json");
+    std::fs::write(&rig_path, &high).unwrap();
+    let device = dir.join("device");
+    std::fs::write(&device, b"").unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tedi-sim"))
+        .args(["stream", "--frames", "8"])
+        .arg(dir.join("out"))
+        .arg("--rig")
+        .arg(&rig_path)
+        .arg("--servo")
+        .arg(format!("maestro:{}", device.display()))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("channel 130"), "{err}");
+    assert_eq!(std::fs::read(&device).unwrap(), b"", "nothing sent");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn maestro_and_ssc32_bytes_through_a_pseudo_terminal() {
     let (rig, _) = rig(UPPER_BODY_RIG, &BlobBytes::Bundled);
     // 1500 us on every servo (6000 quarter-us), channel 4 at 1000 us (4000).
