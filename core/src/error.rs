@@ -67,6 +67,9 @@ pub enum Error {
     RigValue { servo: usize, what: &'static str },
     /// Servo `servo` names a joint the model's skeleton does not have.
     RigUnknownJoint { servo: usize },
+    /// A rig field that is not one, appears twice, or is missing: the servo (`usize::MAX` for
+    /// the rig object itself) and the field's name.
+    RigField { servo: usize, field: FieldName, problem: &'static str },
 }
 
 impl fmt::Display for Section {
@@ -144,6 +147,8 @@ impl fmt::Display for Error {
             Error::RigJson { problem } => write!(f, "rig JSON: {problem}"),
             Error::RigValue { servo: usize::MAX, what } => write!(f, "rig: bad {what}"),
             Error::RigValue { servo, what } => write!(f, "rig servo {servo}: bad {what}"),
+            Error::RigField { servo: usize::MAX, field, problem } => write!(f, "rig: field \"{field}\" {problem}"),
+            Error::RigField { servo, field, problem } => write!(f, "rig servo {servo}: field \"{field}\" {problem}"),
             Error::RigUnknownJoint { servo } => {
                 write!(f, "rig servo {servo}: its joint is not in the model's skeleton")
             }
@@ -152,3 +157,43 @@ impl fmt::Display for Error {
 }
 
 impl core::error::Error for Error {}
+
+/// A field name quoted in an error, up to 24 bytes (longer names are cut, marked by `...`).
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct FieldName {
+    bytes: [u8; 24],
+    len: u8,
+    cut: bool,
+}
+
+impl FieldName {
+    pub fn of(name: &[u8]) -> FieldName {
+        let mut bytes = [0u8; 24];
+        let n = name.len().min(24);
+        if let (Some(d), Some(s)) = (bytes.get_mut(..n), name.get(..n)) {
+            d.copy_from_slice(s);
+        }
+        FieldName { bytes, len: n as u8, cut: name.len() > 24 }
+    }
+
+    pub fn as_str(&self) -> &str {
+        let b = self.bytes.get(..self.len as usize).unwrap_or(&[]);
+        // A cut inside a character keeps the valid prefix.
+        match core::str::from_utf8(b) {
+            Ok(s) => s,
+            Err(e) => core::str::from_utf8(b.get(..e.valid_up_to()).unwrap_or(&[])).unwrap_or(""),
+        }
+    }
+}
+
+impl fmt::Display for FieldName {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}{}", self.as_str(), if self.cut { "..." } else { "" })
+    }
+}
+
+impl fmt::Debug for FieldName {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}

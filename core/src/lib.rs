@@ -18,6 +18,7 @@ pub mod net;
 pub mod noise;
 mod norm;
 pub mod rig;
+mod rig_fields;
 pub mod stream;
 pub mod tables;
 

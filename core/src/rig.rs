@@ -36,6 +36,7 @@ fn default_direction() -> i8 {
 }
 
 #[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
 struct ServoJson<'a> {
     name: &'a str,
     channel: u8,
@@ -60,6 +61,7 @@ struct ServoJson<'a> {
 }
 
 #[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
 struct RigJson<'a> {
     name: &'a str,
     #[serde(default = "default_rate")]
@@ -130,34 +132,45 @@ fn finite(v: f32, servo: usize, what: &'static str) -> Result<f32, Error> {
 impl<'a> Rig<'a> {
     /// Parses a rig and resolves joint names against the model's skeleton.
     pub fn parse(json: &'a [u8], model: &Model) -> Result<Rig<'a>, Error> {
-        let (r, _) = serde_json_core::from_slice::<RigJson<'a>>(json).map_err(|e| Error::RigJson {
-            problem: match e {
-                serde_json_core::de::Error::EofWhileParsingValue
-                | serde_json_core::de::Error::EofWhileParsingObject
-                | serde_json_core::de::Error::EofWhileParsingList
-                | serde_json_core::de::Error::EofWhileParsingString
-                | serde_json_core::de::Error::EofWhileParsingNumber => "ends early",
-                serde_json_core::de::Error::InvalidNumber | serde_json_core::de::Error::InvalidType => {
-                    "a value has the wrong type or is not a valid number"
+        let (r, _) = serde_json_core::from_slice::<RigJson<'a>>(json).map_err(|e| {
+            if e == serde_json_core::de::Error::CustomError {
+                if let Some(named) = crate::rig_fields::diagnose(json) {
+                    return named;
                 }
-                serde_json_core::de::Error::ExpectedColon
-                | serde_json_core::de::Error::ExpectedListCommaOrEnd
-                | serde_json_core::de::Error::ExpectedObjectCommaOrEnd
-                | serde_json_core::de::Error::ExpectedSomeIdent
-                | serde_json_core::de::Error::ExpectedSomeValue
-                | serde_json_core::de::Error::KeyMustBeAString
-                | serde_json_core::de::Error::TrailingComma => "syntax error",
-                serde_json_core::de::Error::TrailingCharacters => "unexpected text after the rig object",
-                serde_json_core::de::Error::EscapedStringIsTooLong
-                | serde_json_core::de::Error::InvalidEscapeSequence => "a string uses escapes (not supported)",
-                serde_json_core::de::Error::CustomError => {
-                    "a required field is missing, a field is unknown or repeated, or more than 32 servos"
-                }
-                _ => "malformed JSON",
-            },
+            }
+            Error::RigJson {
+                problem: match e {
+                    serde_json_core::de::Error::EofWhileParsingValue
+                    | serde_json_core::de::Error::EofWhileParsingObject
+                    | serde_json_core::de::Error::EofWhileParsingList
+                    | serde_json_core::de::Error::EofWhileParsingString
+                    | serde_json_core::de::Error::EofWhileParsingNumber => "ends early",
+                    serde_json_core::de::Error::InvalidNumber | serde_json_core::de::Error::InvalidType => {
+                        "a value has the wrong type or is not a valid number"
+                    }
+                    serde_json_core::de::Error::ExpectedColon
+                    | serde_json_core::de::Error::ExpectedListCommaOrEnd
+                    | serde_json_core::de::Error::ExpectedObjectCommaOrEnd
+                    | serde_json_core::de::Error::ExpectedSomeIdent
+                    | serde_json_core::de::Error::ExpectedSomeValue
+                    | serde_json_core::de::Error::KeyMustBeAString
+                    | serde_json_core::de::Error::TrailingComma => "syntax error",
+                    serde_json_core::de::Error::TrailingCharacters => "unexpected text after the rig object",
+                    serde_json_core::de::Error::EscapedStringIsTooLong
+                    | serde_json_core::de::Error::InvalidEscapeSequence => "a string uses escapes (not supported)",
+                    serde_json_core::de::Error::CustomError => {
+                        "a required field is missing, a field is unknown or repeated, or more than 32 servos"
+                    }
+                    _ => "malformed JSON",
+                },
+            }
         })?;
         if r.update_hz == 0 || r.update_hz > 1000 {
             return Err(Error::RigValue { servo: usize::MAX, what: "update_hz (1..=1000)" });
+        }
+        // 0 would send the servos home at every tick.
+        if r.watchdog_ms == 0 || r.watchdog_ms > 60_000 {
+            return Err(Error::RigValue { servo: usize::MAX, what: "watchdog_ms (1..=60000)" });
         }
         let rate = r.update_hz as f32;
         let mut servos = heapless::Vec::new();

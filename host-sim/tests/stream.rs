@@ -503,6 +503,22 @@ fn bad_rigs_and_arguments_are_named() {
     assert!(err(&good.replacen("\"max_speed_dps\": 300,", "\"max_speed_dps\": 1e40,", 1)).contains("servo 0"));
     assert!(err(&good[..good.len() / 2]).contains("rig JSON"), "truncated");
     assert!(err("{\"name\": \"x\", \"servos\": []}").contains("at least one"));
+    // Field errors name the servo and the field (serde-json-core alone says only "a field is
+    // missing, unknown or repeated").
+    assert_eq!(
+        err(&good.replacen("\"watchdog_ms\"", "\"watchdog_msec\"", 1)),
+        "rig: field \"watchdog_msec\" is not a rig field"
+    );
+    let third = good.match_indices("\"gain\"").nth(2).unwrap().0;
+    let mut typo = good.to_string();
+    typo.replace_range(third..third + 6, "\"gian\"");
+    assert_eq!(err(&typo), "rig servo 2: field \"gian\" is not a rig field");
+    assert_eq!(err(&good.replacen("\"min_us\": 600, ", "", 1)), "rig servo 0: field \"min_us\" is missing");
+    assert_eq!(
+        err(&good.replacen("\"axis\": \"y\",", "\"axis\": \"y\", \"axis\": \"x\",", 1)),
+        "rig servo 0: field \"axis\" is repeated"
+    );
+    assert!(err(&good.replacen("\"watchdog_ms\": 200", "\"watchdog_ms\": 0", 1)).contains("watchdog_ms"));
     let e = run(&StreamOptions { block: Some(3), ..quiet(tmp("bad"), 10) }, &AtomicBool::new(false)).unwrap_err();
     assert!(e.to_string().contains("3 frames per pass"), "{e}");
     let e = run(&StreamOptions { primer: Some("nope".into()), ..quiet(tmp("bad"), 10) }, &AtomicBool::new(false))

@@ -1,0 +1,192 @@
+//! Which rig field is wrong when `serde-json-core` can only say "a field is missing, unknown or
+//! repeated": a small walk over the rig object's keys and each servo object's keys, run only
+//! after such a failure, that names the servo and the field.
+
+use crate::error::{Error, FieldName};
+
+/// The rig object's fields, and those it must have.
+const RIG: &[&str] = &["name", "update_hz", "watchdog_ms", "servos"];
+const RIG_REQUIRED: &[&str] = &["name", "servos"];
+/// A servo's fields, and those it must have (the others have defaults).
+const SERVO: &[&str] = &[
+    "name",
+    "channel",
+    "joint",
+    "axis",
+    "gain",
+    "offset_deg",
+    "min_deg",
+    "max_deg",
+    "home_deg",
+    "max_speed_dps",
+    "max_accel_dps2",
+    "min_us",
+    "max_us",
+    "center_us",
+    "us_per_deg",
+    "direction",
+];
+const SERVO_REQUIRED: &[&str] = &[
+    "name",
+    "channel",
+    "joint",
+    "axis",
+    "min_deg",
+    "max_deg",
+    "max_speed_dps",
+    "max_accel_dps2",
+    "min_us",
+    "max_us",
+    "center_us",
+    "us_per_deg",
+];
+
+struct Cursor<'j> {
+    s: &'j [u8],
+    i: usize,
+}
+
+impl<'j> Cursor<'j> {
+    fn ws(&mut self) {
+        while self.s.get(self.i).is_some_and(|c| c.is_ascii_whitespace()) {
+            self.i += 1;
+        }
+    }
+    fn peek(&mut self) -> Option<u8> {
+        self.ws();
+        self.s.get(self.i).copied()
+    }
+    fn eat(&mut self, c: u8) -> Option<()> {
+        (self.peek()? == c).then(|| self.i += 1)
+    }
+    /// A string's contents (escapes are not supported by the rig reader either).
+    fn string(&mut self) -> Option<&'j [u8]> {
+        self.eat(b'"')?;
+        let start = self.i;
+        while *self.s.get(self.i)? != b'"' {
+            self.i += 1;
+        }
+        self.i += 1;
+        self.s.get(start..self.i - 1)
+    }
+    /// Skips one value of any kind.
+    fn skip(&mut self) -> Option<()> {
+        match self.peek()? {
+            b'"' => self.string().map(|_| ()),
+            b'{' | b'[' => {
+                let mut depth = 0usize;
+                loop {
+                    match *self.s.get(self.i)? {
+                        b'"' => {
+                            self.string()?;
+                            continue;
+                        }
+                        b'{' | b'[' => depth += 1,
+                        b'}' | b']' => {
+                            depth = depth.saturating_sub(1);
+                            if depth == 0 {
+                                self.i += 1;
+                                return Some(());
+                            }
+                        }
+                        _ => {}
+                    }
+                    self.i += 1;
+                }
+            }
+            _ => {
+                while self.s.get(self.i).is_some_and(|c| !matches!(c, b',' | b'}' | b']')) {
+                    self.i += 1;
+                }
+                Some(())
+            }
+        }
+    }
+}
+
+/// What a walk step found: `None` when the JSON could not be read, `Some(None)` when all is
+/// well so far, `Some(Some(e))` at the first field problem.
+type Found = Option<Option<Error>>;
+
+/// Reads one field's value itself (the servos array), given the key and the cursor.
+type Inner<'a, 'j> = &'a mut dyn FnMut(&'j [u8], &mut Cursor<'j>) -> Found;
+
+/// The first field problem of an object whose keys must come from `known`, each at most once,
+/// with every one of `required` present; `inner(key, cursor)` reads a value itself where it
+/// returns `Some` (the servos array), otherwise the value is skipped.
+fn check_object<'j>(
+    c: &mut Cursor<'j>,
+    known: &[&str],
+    required: &[&str],
+    servo: usize,
+    inner: Inner<'_, 'j>,
+) -> Found {
+    c.eat(b'{')?;
+    let mut seen = 0u32;
+    if c.peek()? != b'}' {
+        loop {
+            let key = c.string()?;
+            c.eat(b':')?;
+            let Some(k) = known.iter().position(|f| f.as_bytes() == key) else {
+                return Some(Some(Error::RigField { servo, field: FieldName::of(key), problem: "is not a rig field" }));
+            };
+            if seen & (1 << k) != 0 {
+                return Some(Some(Error::RigField { servo, field: FieldName::of(key), problem: "is repeated" }));
+            }
+            seen |= 1 << k;
+            if let Some(e) = inner(key, c)? {
+                return Some(Some(e));
+            }
+            match c.peek()? {
+                b',' => c.i += 1,
+                b'}' => break,
+                _ => return None,
+            }
+        }
+    }
+    c.eat(b'}')?;
+    for r in required {
+        let k = known.iter().position(|f| f == r)?;
+        if seen & (1 << k) == 0 {
+            return Some(Some(Error::RigField { servo, field: FieldName::of(r.as_bytes()), problem: "is missing" }));
+        }
+    }
+    Some(None)
+}
+
+/// The named field error behind a rig that `serde-json-core` refused with its generic custom
+/// error, if the walk finds one (`None`: no field problem found, or JSON this walk cannot read).
+pub(crate) fn diagnose(json: &[u8]) -> Option<Error> {
+    let mut c = Cursor { s: json, i: 0 };
+    let mut servos = 0usize;
+    let mut walk_servos = |key: &[u8], c: &mut Cursor| -> Found {
+        if key != b"servos" {
+            c.skip()?;
+            return Some(None);
+        }
+        c.eat(b'[')?;
+        if c.peek()? == b']' {
+            c.i += 1;
+            return Some(None);
+        }
+        loop {
+            if let Some(e) = check_object(c, SERVO, SERVO_REQUIRED, servos, &mut |_, c| c.skip().map(|_| None))? {
+                return Some(Some(e));
+            }
+            servos += 1;
+            match c.peek()? {
+                b',' => c.i += 1,
+                b']' => {
+                    c.i += 1;
+                    break;
+                }
+                _ => return None,
+            }
+        }
+        if servos > crate::rig::MAX_SERVOS {
+            return Some(Some(Error::RigValue { servo: usize::MAX, what: "servos (at most 32)" }));
+        }
+        Some(None)
+    };
+    check_object(&mut c, RIG, RIG_REQUIRED, usize::MAX, &mut walk_servos)?
+}
