@@ -148,6 +148,12 @@ fn quat_of(m: &[fixed::types::I2F30; 9]) -> [f64; 4] {
 }
 
 pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
+    if !(opts.gif_seconds.is_finite() && opts.gif_seconds > 0.0 && opts.gif_seconds <= 600.0) {
+        bail!("--gif-seconds must be a number of seconds in (0, 600], got {}", opts.gif_seconds);
+    }
+    if opts.rig.is_some() && opts.servo.is_none() {
+        bail!("--rig chooses the rig that --servo drives: give --servo too (`--servo sim` for virtual servos)");
+    }
     let blob = BlobBytes::load(opts.model.as_deref())?;
     let model = blob.parse()?;
     let skel = skeleton(&model)?;

@@ -519,6 +519,13 @@ fn bad_rigs_and_arguments_are_named() {
         "rig servo 0: field \"axis\" is repeated"
     );
     assert!(err(&good.replacen("\"watchdog_ms\": 200", "\"watchdog_ms\": 0", 1)).contains("watchdog_ms"));
+    for gif_seconds in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        let e = run(&StreamOptions { gif_seconds, ..quiet(tmp("bad"), 10) }, &AtomicBool::new(false)).unwrap_err();
+        assert!(e.to_string().contains("--gif-seconds"), "{e}");
+    }
+    let e = run(&StreamOptions { rig: Some("upper-body".into()), ..quiet(tmp("bad"), 10) }, &AtomicBool::new(false))
+        .unwrap_err();
+    assert!(e.to_string().contains("--servo"), "--rig without --servo: {e}");
     let e = run(&StreamOptions { block: Some(3), ..quiet(tmp("bad"), 10) }, &AtomicBool::new(false)).unwrap_err();
     assert!(e.to_string().contains("3 frames per pass"), "{e}");
     let e = run(&StreamOptions { primer: Some("nope".into()), ..quiet(tmp("bad"), 10) }, &AtomicBool::new(false))
