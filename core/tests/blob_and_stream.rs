@@ -35,8 +35,20 @@ fn with_crc(mut b: Vec<u8>) -> Vec<u8> {
 fn the_committed_blob_parses_and_its_arena_constant_matches() {
     let a = Aligned::new(BLOB, 0);
     let m = Model::parse(a.bytes()).unwrap();
-    assert_eq!(ARENA_LEN, m.dims.arena_len);
+    // The header's arena length (what `arena_len_of` reads at compile time) is the streamer's
+    // computed need, and the parser holds every blob to that: one element off is refused.
     assert_eq!(ARENA_LEN, Streamer::arena_len(&m));
+    for wrong in [ARENA_LEN - 1, ARENA_LEN + 1] {
+        let mut b = BLOB.to_vec();
+        b[16..20].copy_from_slice(&(wrong as u32).to_le_bytes());
+        let c = Aligned::new(&with_crc(b), 0);
+        let e = Model::parse(c.bytes()).unwrap_err();
+        assert!(
+            matches!(e, Error::Inconsistent { section: Section::Header, what: "arena length", found, expected }
+                if found as usize == wrong && expected as usize == ARENA_LEN),
+            "{e:?}"
+        );
+    }
     assert_eq!(m.dims.channels, 260);
     assert_eq!(m.joints.len(), 21);
     assert_eq!(m.joints[0].name(), "hip");

@@ -399,6 +399,9 @@ fn realtime_pacing_holds_the_frame_rate() {
     println!("45 frames in {wall:.2} s, {} missed deadlines", r.missed_deadlines);
     assert!(wall >= 1.45, "45 frames at 30 fps take 1.5 s, took {wall}");
     assert!(wall < 4.0);
+    // A pass takes about a millisecond against 133 ms per block: a deadline is missed only
+    // when the machine stalls the process (two allowed for a loaded CI machine).
+    assert!(r.missed_deadlines <= 2, "{} of 45 deadlines missed", r.missed_deadlines);
 }
 
 #[test]
@@ -590,12 +593,11 @@ fn short_soak_is_deterministic_bounded_and_alive() {
     assert!(a.worst_orthonormality < 1e-3, "{}", a.worst_orthonormality);
     assert!(a.root_height.0 > 0.2 && a.root_height.1 < 1.5, "{:?}", a.root_height);
     // Alive: the running variance over the run against the validation data's mean
-    // (3.65e-3 m^2, models/default/eval/report.md). Seed 1 measures 3.21e-3 and seed 5
-    // 2.25e-3 (session 8's model, margin 1.5); with session 7's default seed 5 went calm
-    // after ~1,000 frames (4.97e-4), a known weakness of B = 4. No clamp on seed 1 is a
-    // property of this blob (BENCHMARKS.md's million-frame soak gives the rate), so a
-    // quantiser change that loses headroom shows here.
-    assert!(a.variance_mean > 0.25 * 3.65e-3, "collapse: {a:?}");
+    // (`data.mean_running_variance` of models/default/eval/report.json); a stream that
+    // settles into a stance falls far below a quarter of it. No clamp on seed 1 is a property
+    // of this blob (BENCHMARKS.md's million-frame soak gives the rate), so a quantiser change
+    // that loses headroom shows here.
+    assert!(a.variance_mean > 0.25 * data_variance(), "collapse: {a:?}");
 }
 
 #[test]
@@ -646,7 +648,7 @@ fn the_integer_stream_with_one_frame_per_pass_stays_alive() {
     // pass, and 56 passes per frame accumulate it.
     let a = tedi_sim::soak::run(None, 1500, 1, 1, false).unwrap();
     println!("{a:?}");
-    assert!(a.variance_lowest_block > 0.3 * 3.65e-3, "the B = 1 stream went calm: {a:?}");
+    assert!(a.variance_lowest_block > 0.3 * data_variance(), "the B = 1 stream went calm: {a:?}");
 }
 
 #[test]
@@ -704,4 +706,14 @@ fn a_closed_stdout_ends_the_simulator_quietly() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "status {:?}, stderr: {stderr}", out.status);
     assert!(!stderr.contains("panicked"), "stderr: {stderr}");
+}
+
+/// The validation data's mean running variance (m^2), as the default model's evaluation
+/// measured it: the reference a stream must stay alive against.
+fn data_variance() -> f64 {
+    let text = std::fs::read_to_string(root().join("models/default/eval/report.json")).unwrap();
+    let report: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let v = report["data"]["mean_running_variance"].as_f64().expect("data.mean_running_variance");
+    assert!(v > 1e-4 && v < 1e-1, "a plausible variance: {v}");
+    v
 }
