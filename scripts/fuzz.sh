@@ -28,6 +28,11 @@ seed guide_and_trajectory
   > fuzz/corpus/guide_and_trajectory/salsa_and_path
 seed rig_json
 cp rigs/*.json fuzz/corpus/rig_json/
+# Rigs followed by frame bytes (0xFF, then i16 values), so the mapping runs from the start.
+for f in rigs/*.json; do
+  { cat "$f"; printf '\377'; head -c 6240 models/default/model.tedi | tail -c 2080; } \
+    > "fuzz/corpus/rig_json/$(basename "$f" .json)_with_frames"
+done
 seed link_spec
 for s in sim maestro:/dev/ttyACM0 maestro:/dev/ttyACM0@115200#12 ssc32:/dev/ttyUSB0@9600 pca9685:/dev/i2c-1@0x40; do
   printf '%s' "$s" > "fuzz/corpus/link_spec/$(echo "$s" | tr -c 'a-z0-9' '_')"
