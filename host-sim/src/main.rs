@@ -171,8 +171,13 @@ fn run(cli: Cli) -> Result<()> {
                 ..Default::default()
             };
             let stop: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));
-            ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed)).context("installing the Ctrl-C handler")?;
+            // SIGINT (Ctrl-C), SIGTERM (`systemctl stop`, `kill`) and SIGHUP (a dropped ssh
+            // session) all end the stream the same way: servos home within their limits, files
+            // finished, then exit status 130.
+            ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
+                .context("installing the SIGINT/SIGTERM/SIGHUP handler")?;
             let r = tedi_sim::stream::run(&opts, stop)?;
+            let interrupted = stop.load(Ordering::Relaxed);
             println!(
                 "streamed {} frames in {:.2} s of generation: {:.0} frames/s ({:.1}x real time at 30 fps); {} saturations",
                 r.frames,
@@ -193,10 +198,21 @@ fn run(cli: Cli) -> Result<()> {
             for f in &r.files {
                 println!("wrote {}", f.display());
             }
+            if interrupted {
+                println!(
+                    "interrupted by a signal after {} of {} frames: servos sent home, files complete",
+                    r.frames, opts.frames
+                );
+                std::process::exit(INTERRUPTED);
+            }
             Ok(())
         }
     }
 }
+
+/// The exit status of a stream ended by SIGINT, SIGTERM or SIGHUP (128 + SIGINT, as shells
+/// report an interrupted command).
+const INTERRUPTED: i32 = 130;
 
 fn demo(out: PathBuf, input: Option<PathBuf>, panels: usize) -> Result<()> {
     let t0 = std::time::Instant::now();

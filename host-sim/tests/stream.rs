@@ -717,3 +717,33 @@ fn data_variance() -> f64 {
     assert!(v > 1e-4 && v < 1e-1, "a plausible variance: {v}");
     v
 }
+
+/// `systemctl stop` sends SIGTERM, a dropped ssh session SIGHUP: both end the stream as Ctrl-C
+/// does (servos home, files complete) and the exit status says it was interrupted.
+#[test]
+fn sigterm_and_sighup_send_the_servos_home_and_finish_the_files() {
+    for signal in ["TERM", "HUP"] {
+        let out = tmp(&format!("signal-{signal}"));
+        let child = std::process::Command::new(env!("CARGO_BIN_EXE_tedi-sim"))
+            .args(["stream", "--frames", "3000", "--servo", "sim", "--realtime", "--block", "4"])
+            .arg(&out)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(2500));
+        let killed = std::process::Command::new("kill").arg(format!("-{signal}")).arg(child.id().to_string()).status();
+        assert!(killed.unwrap().success());
+        let r = child.wait_with_output().unwrap();
+        let stdout = String::from_utf8_lossy(&r.stdout);
+        assert_eq!(r.status.code(), Some(130), "SIG{signal}: {stdout}\n{}", String::from_utf8_lossy(&r.stderr));
+        assert!(stdout.contains("interrupted by a signal"), "{stdout}");
+        assert!(stdout.contains("homed at end: true"), "{stdout}");
+        let frames = std::fs::read_to_string(out.join("stream.jsonl")).unwrap().lines().count();
+        assert!(frames > 20 && frames < 3000, "{frames} frames");
+        let bvh = tedi_motion::bvh::Bvh::parse(&std::fs::read_to_string(out.join("stream.bvh")).unwrap()).unwrap();
+        assert_eq!(bvh.num_frames, frames, "SIG{signal}: the BVH has every frame");
+        assert!(out.join("stream.png").exists() && out.join("servos.csv").exists());
+        let _ = std::fs::remove_dir_all(&out);
+    }
+}
