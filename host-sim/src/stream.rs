@@ -148,6 +148,28 @@ fn quat_of(m: &[fixed::types::I2F30; 9]) -> [f64; 4] {
 }
 
 pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
+    // Every file is written into a staging folder inside OUT and moved into OUT only when the
+    // run succeeds (an interrupted run included), each by one rename: a run that fails, or
+    // produces nothing, leaves OUT as it was.
+    let stage = opts.out.join(format!(".tedi-sim-partial-{}", std::process::id()));
+    match run_staged(opts, stop, &stage) {
+        Ok(mut report) => {
+            for f in report.files.iter_mut() {
+                let dest = opts.out.join(f.file_name().unwrap_or_default());
+                std::fs::rename(&*f, &dest).with_context(|| format!("moving {} into place", dest.display()))?;
+                *f = dest;
+            }
+            let _ = std::fs::remove_dir_all(&stage);
+            Ok(report)
+        }
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&stage);
+            Err(e)
+        }
+    }
+}
+
+fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<StreamReport> {
     if !(opts.gif_seconds.is_finite() && opts.gif_seconds > 0.0 && opts.gif_seconds <= 600.0) {
         bail!("--gif-seconds must be a number of seconds in (0, 600], got {}", opts.gif_seconds);
     }
@@ -230,9 +252,9 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
         }
         None => None,
     };
-    std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
+    std::fs::create_dir_all(stage).with_context(|| format!("creating {}", stage.display()))?;
     let mut report = StreamReport::default();
-    let jsonl_path = opts.out.join("stream.jsonl");
+    let jsonl_path = stage.join("stream.jsonl");
     let mut jsonl = BufWriter::new(
         std::fs::File::create(&jsonl_path).with_context(|| format!("creating {}", jsonl_path.display()))?,
     );
@@ -319,7 +341,7 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
         };
         match (&link_spec, &rig) {
             (Some(spec), Some(rig)) => {
-                let r = drive_servos(spec, rig, opts, fps, &rx, stop, &mut report, &mut consume)?;
+                let r = drive_servos(spec, rig, opts, stage, fps, &rx, stop, &mut report, &mut consume)?;
                 report.servo = Some(r);
             }
             _ => {
@@ -354,18 +376,18 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
     if report.frames == 0 {
         bail!("no frames were produced");
     }
-    let bvh_path = opts.out.join("stream.bvh");
+    let bvh_path = stage.join("stream.bvh");
     std::fs::write(&bvh_path, skel.to_bvh(&motion).write())
         .with_context(|| format!("writing {}", bvh_path.display()))?;
     report.files.push(bvh_path);
     if opts.pictures {
-        let png_path = opts.out.join("stream.png");
+        let png_path = stage.join("stream.png");
         let strip = FilmstripOptions { panels: 10, follow: true, ..Default::default() };
         let png =
             filmstrip_png(&[StripRow { skeleton: &skel, motion: &motion, contacts: Some(contacts.clone()) }], &strip)?;
         std::fs::write(&png_path, png)?;
         report.files.push(png_path);
-        let gif_path = opts.out.join("stream.gif");
+        let gif_path = stage.join("stream.gif");
         std::fs::write(&gif_path, crate::picture::gif(&skel, &motion, Some(contacts), opts.gif_seconds, 10)?)?;
         report.files.push(gif_path);
     }
@@ -378,6 +400,7 @@ fn drive_servos(
     spec: &LinkSpec,
     rig: &Rig,
     opts: &StreamOptions,
+    stage: &Path,
     fps: f64,
     rx: &mpsc::Receiver<Produced>,
     stop: &AtomicBool,
@@ -505,7 +528,7 @@ fn drive_servos(
     out.homed_at_end = driver.at_home(rig);
     out.limit_hits = driver.stats.iter().take(n).map(|s| s.limit_hits).collect();
     out.pulse_clamps = driver.stats.iter().take(n).map(|s| s.pulse_clamps).collect();
-    report.files.extend(link.finish(rig, &opts.out, opts.pictures)?);
+    report.files.extend(link.finish(rig, stage, opts.pictures)?);
     Ok(out)
 }
 

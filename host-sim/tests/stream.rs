@@ -747,3 +747,45 @@ fn sigterm_and_sighup_send_the_servos_home_and_finish_the_files() {
         let _ = std::fs::remove_dir_all(&out);
     }
 }
+
+/// Files are written into a staging folder and moved into OUT only when the run succeeds: each
+/// early failure, and a run that produces no frame, leaves the previous run's files as they
+/// were and no staging folder behind.
+#[test]
+fn a_failed_run_leaves_the_output_folder_as_it_was() {
+    let out = tmp("atomic");
+    let first =
+        run(&StreamOptions { servo: Some("sim".into()), ..quiet(out.clone(), 12) }, &AtomicBool::new(false)).unwrap();
+    assert!(first.files.iter().all(|f| f.parent() == Some(out.as_path()) && f.exists()), "{:?}", first.files);
+    let snapshot = || {
+        let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(&out)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap_or_default()))
+            .collect();
+        v.sort();
+        v
+    };
+    let before = snapshot();
+    assert!(before.iter().any(|(n, b)| n == "stream.jsonl" && b.len() > 100));
+    assert!(before.iter().any(|(n, _)| n == "servos.csv"));
+    let failing = [
+        StreamOptions { servo: Some("maestro:/nonexistent/tty".into()), ..quiet(out.clone(), 12) },
+        quiet(out.clone(), 0),
+        StreamOptions { primer: Some("no-such-primer".into()), ..quiet(out.clone(), 12) },
+        StreamOptions { gif_seconds: f64::NAN, ..quiet(out.clone(), 12) },
+        StreamOptions { block: Some(3), ..quiet(out.clone(), 12) },
+    ];
+    for opts in failing {
+        let e = run(&opts, &AtomicBool::new(false)).unwrap_err();
+        assert_eq!(snapshot(), before, "after the failure {e:#}");
+    }
+    // A later successful run replaces the files.
+    let again = run(&StreamOptions { seed: 9, ..quiet(out.clone(), 12) }, &AtomicBool::new(false)).unwrap();
+    assert_eq!(again.frames, 12);
+    assert_ne!(
+        std::fs::read(out.join("stream.jsonl")).unwrap(),
+        before.iter().find(|(n, _)| n == "stream.jsonl").unwrap().1
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
