@@ -2,6 +2,7 @@
 
 pub mod model;
 pub mod picture;
+pub mod rigtool;
 pub mod servo;
 pub mod soak;
 pub mod stream;

@@ -21,6 +21,21 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
+enum RigAction {
+    /// Parse a rig (a JSON file, or the bundled `upper-body` or `full-body-16`), print every
+    /// servo's joint, axis, gain, limits, pulse range and speeds, then stream the model (B = 4,
+    /// seed 1) through it with virtual servos and count each servo's limit hits and clamps.
+    Check {
+        rig: String,
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Frames to stream (default one minute at 30 fps).
+        #[arg(long, default_value_t = 1800)]
+        frames: usize,
+    },
+}
+
+#[derive(Subcommand)]
 enum Command {
     /// A long fixed-point run with nothing but the core: saturations per layer, pose ranges,
     /// memory, running variance, determinism hash, wall time.
@@ -83,6 +98,18 @@ enum Command {
         #[arg(long)]
         no_root_lock: bool,
     },
+    /// The model's joints (index, name, parent): the names a rig servo's `joint` takes.
+    Joints {
+        /// A weight blob instead of the bundled model.
+        #[arg(long)]
+        model: Option<PathBuf>,
+    },
+    /// Rig tools: `rig check RIG` prints each servo's mapping and how often a minute of the
+    /// model's stream hits its limits.
+    Rig {
+        #[command(subcommand)]
+        action: RigAction,
+    },
     /// Encode a clip (bundled CMU salsa by default) to TEDi features, decode it back, and write
     /// the decoded and mirrored motion as BVH plus a filmstrip PNG (original / decoded / mirrored).
     Demo {
@@ -108,6 +135,14 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Demo { out, input, panels } => demo(out, input, panels),
+        Command::Joints { model } => {
+            print!("{}", tedi_sim::rigtool::joints(model.as_deref())?);
+            Ok(())
+        }
+        Command::Rig { action: RigAction::Check { rig, model, frames } } => {
+            print!("{}", tedi_sim::rigtool::check(Some(&rig), model.as_deref(), frames)?);
+            Ok(())
+        }
         Command::Soak { frames, block, seed, model, json } => {
             let r = tedi_sim::soak::run(model.as_deref(), frames, block, seed, true)?;
             if json {

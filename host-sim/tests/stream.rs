@@ -789,3 +789,26 @@ fn a_failed_run_leaves_the_output_folder_as_it_was() {
     );
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn rig_tools_list_the_joints_and_count_a_rigs_limit_hits() {
+    let j = tedi_sim::rigtool::joints(None).unwrap();
+    assert!(j.starts_with("21 joints") && j.contains("  4  head         parent neck"), "{j}");
+    let wide = tedi_sim::rigtool::check(Some("upper-body"), None, 300).unwrap();
+    assert!(wide.contains("12 servos at 50 Hz") && wide.contains("r_elbow"), "{wide}");
+    // The same rig with the left shoulder's swing limited to +-5 degrees hits that limit more.
+    let dir = tmp("rig-check");
+    std::fs::create_dir_all(&dir).unwrap();
+    let narrow = UPPER_BODY_RIG.replacen("\"min_deg\": -80, \"max_deg\": 80", "\"min_deg\": -5, \"max_deg\": 5", 1);
+    assert_ne!(narrow, UPPER_BODY_RIG);
+    let path = dir.join("narrow.json");
+    std::fs::write(&path, narrow).unwrap();
+    let tight = tedi_sim::rigtool::check(Some(path.to_str().unwrap()), None, 300).unwrap();
+    let hits = |report: &str| -> u32 {
+        let line = report.lines().find(|l| l.contains("l_shoulder_swing")).unwrap();
+        line.split_whitespace().rev().nth(1).unwrap().parse().unwrap()
+    };
+    assert!(hits(&tight) > hits(&wide) + 50, "{wide}\n{tight}");
+    assert!(tedi_sim::rigtool::check(Some("no-such-rig.json"), None, 30).is_err());
+    let _ = std::fs::remove_dir_all(&dir);
+}
