@@ -20,10 +20,18 @@ pub fn trajectory_root_channels(path: &[(f64, f64)]) -> Vec<[f64; 3]> {
     out
 }
 
+/// The farthest a trajectory may move between two 30 fps frames, in metres (15 m/s, faster
+/// than a sprinter; the dance data move under 0.1 m per frame).
+pub const MAX_STEP_M: f64 = 0.5;
+
+/// The largest |x| or |z| of a trajectory point, in metres.
+pub const MAX_COORD_M: f64 = 10_000.0;
+
 /// Reads a trajectory CSV: one `x,z` line (metres) per 30 fps frame; blank lines and lines
-/// starting with `#` are skipped.
+/// starting with `#` are skipped. Points beyond [`MAX_COORD_M`] and steps longer than
+/// [`MAX_STEP_M`] are refused with their line: a figure cannot follow them.
 pub fn read_trajectory_csv(text: &str) -> Result<Vec<(f64, f64)>, String> {
-    let mut out = Vec::new();
+    let mut out: Vec<(f64, f64)> = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let l = line.trim();
         if l.is_empty() || l.starts_with('#') {
@@ -42,6 +50,19 @@ pub fn read_trajectory_csv(text: &str) -> Result<Vec<(f64, f64)>, String> {
         if it.next().is_some() {
             return Err(format!("trajectory line {}: expected 2 values 'x,z'", i + 1));
         }
+        if x.abs() > MAX_COORD_M || z.abs() > MAX_COORD_M {
+            return Err(format!("trajectory line {}: ({x}, {z}) is beyond {MAX_COORD_M} m from the origin", i + 1));
+        }
+        if let Some(&(px, pz)) = out.last() {
+            let step: f64 = (x - px).hypot(z - pz);
+            if step > MAX_STEP_M {
+                return Err(format!(
+                    "trajectory line {}: a step of {step:.2} m from the previous point; at most {MAX_STEP_M} m per 30 fps frame ({} m/s)",
+                    i + 1,
+                    MAX_STEP_M * 30.0
+                ));
+            }
+        }
         out.push((x, z));
     }
     if out.len() < 2 {
@@ -53,6 +74,15 @@ pub fn read_trajectory_csv(text: &str) -> Result<Vec<(f64, f64)>, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn infeasible_trajectories_are_refused_with_their_line() {
+        assert!(read_trajectory_csv("0,0\n0,0.4\n0.3,0.6\n").is_ok());
+        let e = read_trajectory_csv("0,0\n0,0.1\n5,0.1\n").unwrap_err();
+        assert!(e.starts_with("trajectory line 3: a step of 5.00 m"), "{e}");
+        let e = read_trajectory_csv("# path\n0,0\n1e30,0\n").unwrap_err();
+        assert!(e.starts_with("trajectory line 3:") && e.contains("beyond"), "{e}");
+    }
 
     #[test]
     fn trajectory_channels_integrate_back_to_the_path() {
@@ -81,6 +111,6 @@ mod tests {
         assert!(e.contains("finite"), "{e}");
         assert!(read_trajectory_csv("# header\n0,0\n").is_err(), "one point is not a path");
         assert!(read_trajectory_csv("0,0,0\n1,1\n").unwrap_err().contains("2 values"));
-        assert_eq!(read_trajectory_csv("# x,z\n0,0\n\n1,2\n").unwrap(), vec![(0.0, 0.0), (1.0, 2.0)]);
+        assert_eq!(read_trajectory_csv("# x,z\n0,0\n\n0.1,0.2\n").unwrap(), vec![(0.0, 0.0), (0.1, 0.2)]);
     }
 }
