@@ -4,41 +4,26 @@
 
 use crate::error::{Error, FieldName};
 
-/// The rig object's fields, and those it must have.
-const RIG: &[&str] = &["name", "update_hz", "watchdog_ms", "servos"];
-const RIG_REQUIRED: &[&str] = &["name", "servos"];
-/// A servo's fields, and those it must have (the others have defaults).
-const SERVO: &[&str] = &[
-    "name",
-    "channel",
-    "joint",
-    "axis",
-    "gain",
-    "offset_deg",
-    "min_deg",
-    "max_deg",
-    "home_deg",
-    "max_speed_dps",
-    "max_accel_dps2",
-    "min_us",
-    "max_us",
-    "center_us",
-    "us_per_deg",
-    "direction",
-];
-const SERVO_REQUIRED: &[&str] = &[
-    "name",
-    "channel",
-    "joint",
-    "axis",
-    "min_deg",
-    "max_deg",
-    "max_speed_dps",
-    "max_accel_dps2",
-    "min_us",
-    "max_us",
-    "center_us",
-    "us_per_deg",
+/// The rig object's fields, each with whether it must be present.
+const RIG: &[(&str, bool)] = &[("name", true), ("update_hz", false), ("watchdog_ms", false), ("servos", true)];
+/// A servo's fields, each with whether it must be present (the others have defaults).
+const SERVO: &[(&str, bool)] = &[
+    ("name", true),
+    ("channel", true),
+    ("joint", true),
+    ("axis", true),
+    ("gain", false),
+    ("offset_deg", false),
+    ("min_deg", true),
+    ("max_deg", true),
+    ("home_deg", false),
+    ("max_speed_dps", true),
+    ("max_accel_dps2", true),
+    ("min_us", true),
+    ("max_us", true),
+    ("center_us", true),
+    ("us_per_deg", true),
+    ("direction", false),
 ];
 
 struct Cursor<'j> {
@@ -112,22 +97,16 @@ type Found = Option<Option<Error>>;
 type Inner<'a, 'j> = &'a mut dyn FnMut(&'j [u8], &mut Cursor<'j>) -> Found;
 
 /// The first field problem of an object whose keys must come from `known`, each at most once,
-/// with every one of `required` present; `inner(key, cursor)` reads a value itself where it
+/// with every required one present; `inner(key, cursor)` reads a value itself where it
 /// returns `Some` (the servos array), otherwise the value is skipped.
-fn check_object<'j>(
-    c: &mut Cursor<'j>,
-    known: &[&str],
-    required: &[&str],
-    servo: usize,
-    inner: Inner<'_, 'j>,
-) -> Found {
+fn check_object<'j>(c: &mut Cursor<'j>, known: &[(&str, bool)], servo: usize, inner: Inner<'_, 'j>) -> Found {
     c.eat(b'{')?;
     let mut seen = 0u32;
     if c.peek()? != b'}' {
         loop {
             let key = c.string()?;
             c.eat(b':')?;
-            let Some(k) = known.iter().position(|f| f.as_bytes() == key) else {
+            let Some(k) = known.iter().position(|(f, _)| f.as_bytes() == key) else {
                 return Some(Some(Error::RigField { servo, field: FieldName::of(key), problem: "is not a rig field" }));
             };
             if seen & (1 << k) != 0 {
@@ -145,10 +124,9 @@ fn check_object<'j>(
         }
     }
     c.eat(b'}')?;
-    for r in required {
-        let k = known.iter().position(|f| f == r)?;
-        if seen & (1 << k) == 0 {
-            return Some(Some(Error::RigField { servo, field: FieldName::of(r.as_bytes()), problem: "is missing" }));
+    for (k, (name, required)) in known.iter().enumerate() {
+        if *required && seen & (1 << k) == 0 {
+            return Some(Some(Error::RigField { servo, field: FieldName::of(name.as_bytes()), problem: "is missing" }));
         }
     }
     Some(None)
@@ -170,7 +148,7 @@ pub(crate) fn diagnose(json: &[u8]) -> Option<Error> {
             return Some(None);
         }
         loop {
-            if let Some(e) = check_object(c, SERVO, SERVO_REQUIRED, servos, &mut |_, c| c.skip().map(|_| None))? {
+            if let Some(e) = check_object(c, SERVO, servos, &mut |_, c| c.skip().map(|_| None))? {
                 return Some(Some(e));
             }
             servos += 1;
@@ -188,5 +166,5 @@ pub(crate) fn diagnose(json: &[u8]) -> Option<Error> {
         }
         Some(None)
     };
-    check_object(&mut c, RIG, RIG_REQUIRED, usize::MAX, &mut walk_servos)?
+    check_object(&mut c, RIG, usize::MAX, &mut walk_servos)?
 }
