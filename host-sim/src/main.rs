@@ -234,8 +234,9 @@ fn run(cli: Cli) -> Result<()> {
                 println!("wrote {}", f.display());
             }
             if interrupted {
+                let servos = if r.servo.is_some() { "servos sent home, " } else { "" };
                 println!(
-                    "interrupted by a signal after {} of {} frames: servos sent home, files complete",
+                    "interrupted by a signal after {} of {} frames: {servos}files complete",
                     r.frames, opts.frames
                 );
                 std::process::exit(INTERRUPTED);

@@ -134,6 +134,9 @@ pub fn rig_json(spec: Option<&str>) -> Result<String> {
     }
 }
 
+/// The longest wall time between two progress lines of `stream`.
+const STATUS_INTERVAL: Duration = Duration::from_secs(10);
+
 /// Frame messages from the producer.
 struct Produced {
     index: u64,
@@ -303,6 +306,7 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
             Ok((secs, st.stats.total_saturations() + st.sampler_saturations as u64))
         });
         let t_start = Instant::now();
+        let mut last_status = t_start;
         let mut lock = (opts.root_lock && trajectory.is_none()).then(|| RootLock::new(DEFAULT_MAX_SLIDE_MPS));
         let mut consume = |p: Produced, report: &mut StreamReport| -> Result<()> {
             let pose = &p.pose;
@@ -330,7 +334,11 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
             report.root.push(root);
             report.frames_q.push(p.frame);
             report.frames += 1;
-            if opts.progress && report.frames % (frames / 10).max(1) == 0 {
+            // Every tenth of the run, and at least every 10 s of wall time (a long run shows it
+            // is alive between its tenths).
+            let tenth = report.frames % (frames / 10).max(1) == 0;
+            if opts.progress && (tenth || last_status.elapsed() >= STATUS_INTERVAL) {
+                last_status = Instant::now();
                 eprintln!(
                     "  {} / {frames} frames ({:.0} frames/s wall)",
                     report.frames,
