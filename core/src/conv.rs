@@ -236,16 +236,7 @@ fn contiguous(x: &View, cin: usize, taps: usize, first: isize) -> Option<usize> 
 /// view, a lone last position): position by position with [`mac_3x1`], skipping the taps that
 /// read the zero padding; the taps inside the input in one call where their rows are one run.
 #[allow(clippy::too_many_arguments)]
-fn accumulate_taps(
-    arena: &[i16],
-    x: &View,
-    cin: usize,
-    taps: usize,
-    w: &[i16],
-    ua: isize,
-    ub: isize,
-    acc: &mut [i32; 6],
-) {
+fn edge_sums(arena: &[i16], x: &View, cin: usize, taps: usize, w: &[i16], ua: isize, ub: isize, acc: &mut [i32; 6]) {
     let fan = taps * cin;
     let positions = if ua == ub { 1 } else { 2 };
     for (p, first) in [ua, ub].into_iter().enumerate().take(positions) {
@@ -475,7 +466,7 @@ pub(crate) fn conv(
                 };
                 let sedge = |i: usize, a: &mut [i32; 6]| {
                     let (ta, tb) = pos(i);
-                    accumulate_taps(arena, sx, s.cin, 1, sw, ta as isize, tb as isize, a);
+                    edge_sums(arena, sx, s.cin, 1, sw, ta as isize, tb as isize, a);
                 };
                 let regular = (sx.rot == 0 && sx.stride == s.cin).then_some((0, interior_pairs));
                 sum_pairs(arena, &mut sacc[..], pairs, s.cin, sw, sat_, sedge, regular, None);
@@ -543,7 +534,7 @@ pub(crate) fn conv(
             };
             let edge = |i: usize, a: &mut [i32; 6]| {
                 let (ta, tb) = pos(i);
-                accumulate_taps(arena, &x, c.cin, taps, w, first_row(ta), first_row(tb), a);
+                edge_sums(arena, &x, c.cin, taps, w, first_row(ta), first_row(tb), a);
             };
             sum_pairs(arena, &mut acc[..], pairs, taps * c.cin, w, at, edge, regular, done);
             for (i, (a, sa)) in acc.chunks_exact(6).zip(sacc.chunks_exact(6)).take(pairs).enumerate() {

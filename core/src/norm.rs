@@ -73,22 +73,18 @@ impl Normaliser {
     /// both start from it.
     fn of(arena: &[i16], x: &View, c0: usize, c1: usize, eps_q8: i32) -> Normaliser {
         let count = ((c1 - c0) * x.len) as i64;
-        // |s| <= 2^14 x 2^15 (the parser bounds a group's values): no overflow in i32.
-        let rows = tedi_kernels::GroupRows { start: x.base + c0, stride: x.stride, rows: x.len, cg: c1 - c0 };
-        let fast = if x.rot == 0 { tedi_kernels::group_stats(arena, rows).ok() } else { None };
-        let (s, q) = match fast {
-            Some(sums) => sums,
-            None => {
-                let (mut s, mut q) = (0i32, 0i64);
-                for t in 0..x.len {
-                    let r = x.row(t);
-                    for &v in arena.get(r + c0..r + c1).unwrap_or(&[]) {
-                        s += v as i32;
-                        q += v as i64 * v as i64;
-                    }
-                }
-                (s, q)
-            }
+        // |s| <= 2^14 x 2^15 (the parser bounds a group's values): no overflow in i32. An
+        // unrotated view's rows are evenly spaced: one kernel call; a rotated one row by row.
+        let stats = |start: usize, rows: usize| {
+            let g = tedi_kernels::GroupRows { start: start + c0, stride: x.stride, rows, cg: c1 - c0 };
+            let sums = tedi_kernels::group_stats(arena, g);
+            debug_assert!(sums.is_ok(), "group norm: rows outside the arena (validation bug)");
+            sums.unwrap_or((0, 0))
+        };
+        let (s, q) = if x.rot == 0 {
+            stats(x.base, x.len)
+        } else {
+            (0..x.len).map(|t| stats(x.row(t), 1)).fold((0i32, 0i64), |(s, q), (ds, dq)| (s.wrapping_add(ds), q + dq))
         };
         let s64 = s as i64;
         let eps = eps_q8 as u32 as i64;

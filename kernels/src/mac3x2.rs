@@ -323,8 +323,7 @@ pub fn mac_3x2_rows_store(
             let part = Rows { start: rows.start + i * rows.step, count: k, ..rows };
             mac_3x2_rows(chunk.get_mut(..6 * k).unwrap_or(&mut []), arena, part, w)?;
         }
-        let mut sums = [0i32; 6];
-        sums.copy_from_slice(chunk.get(6 * (i % 32)..6 * (i % 32) + 6).unwrap_or(&[0; 6]));
+        let sums = chunk.get(6 * (i % 32)..6 * (i % 32) + 6).unwrap_or(&[0; 6]);
         let e = extra.and_then(|e| e.get(6 * i..6 * i + 6)).unwrap_or(&[0; 6]);
         let o = store.out + i * store.step;
         for (p, start) in [o, o + store.b].into_iter().enumerate() {
