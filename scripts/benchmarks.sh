@@ -34,13 +34,13 @@ fi
 if [ -f data/cmu-dance.tedids ]; then
   if [ $RETRAIN = 1 ]; then
     for n in ramp-only window; do
-      $W train --config experiments/$n.json --dataset data/cmu-dance.tedids --out runs/$n > runs/$n.log 2>&1 &
+      $W train --config research/configs/$n.json --dataset data/cmu-dance.tedids --out runs/$n > runs/$n.log 2>&1 &
     done
     wait
     for n in ramp-only window; do
       $W export-model --run runs/$n --dataset data/cmu-dance.tedids --out models/ablations/$n --default-schedule 1 \
         --licence "$(python3 -c "import json;print(json.load(open('models/default/meta.json'))['licence'])")" \
-        --provenance "tedi-weights train --config experiments/$n.json --dataset data/cmu-dance.tedids --out runs/$n"
+        --provenance "tedi-weights train --config research/configs/$n.json --dataset data/cmu-dance.tedids --out runs/$n"
     done
   fi
   $W compare --model models/default --ramp-only models/ablations/ramp-only --window models/ablations/window \

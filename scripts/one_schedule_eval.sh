@@ -1,7 +1,7 @@
 #!/bin/bash
 # A model folder cut to the H=8 56x1 schedule (its config's other inference schedules dropped,
 # meta.json's default_schedule set to 0), then `tedi-weights eval` on COUNT seeds from FIRST:
-# the per-seed comparisons of benchmarks/skating/ (sections 25-26) use it.
+# the per-seed comparisons of research/skating/ (sections 25-26) use it.
 #
 #     bash scripts/one_schedule_eval.sh MODEL_DIR OUT_DIR FIRST COUNT
 #

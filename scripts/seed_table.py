@@ -7,7 +7,7 @@ Reports that have it also give the support-point skating (the lowest contact poi
 which reads no contact label) over the data's, and the streams that meet both criteria with it
 in place of the label-based figure, and the mean root travel (m/s over 5-frame spans).
 
-    python3 scripts/seed_table.py --schedule 8,56,1 models/default/eval benchmarks/skating/seed2-scratch
+    python3 scripts/seed_table.py --schedule 8,56,1 models/default/eval research/skating/seed2-scratch
 
 Each argument is a folder with a report.json (or the file itself). `--schedule H,SLOTS,B`
 picks the schedule (default 8,56,1, the default model's) and `--eta ETA,LEVELS` its sampler

@@ -312,11 +312,20 @@ impl InferenceSchedule {
 }
 
 impl Config {
+    /// Reads a config file. A file may start from another with `"extends": "other.json"` (a path
+    /// relative to the file) and give only what differs: its other fields are a JSON merge
+    /// patch (RFC 7386) over the base's, objects merged key by key, anything else (arrays
+    /// included) replacing the base's value, `null` removing it. The result is validated whole.
     pub fn load(path: &Path) -> Result<Config> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
-        let c: Config = serde_json::from_str(&text).with_context(|| format!("parsing config {}", path.display()))?;
+        let value = resolve(path, 0)?;
+        let c: Config = serde_json::from_value(value).with_context(|| format!("parsing config {}", path.display()))?;
         c.validate().with_context(|| format!("config {}", path.display()))?;
         Ok(c)
+    }
+
+    /// The config as one complete JSON document (what a run folder keeps, `extends` resolved).
+    pub fn to_json(&self) -> Result<String> {
+        Ok(serde_json::to_string_pretty(self)? + "\n")
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -400,6 +409,53 @@ impl Config {
     }
 }
 
+/// Longest chain of `extends` followed: deeper is taken to be a cycle.
+const MAX_EXTENDS: usize = 8;
+
+/// The JSON of a config file with its `extends` chain applied.
+fn resolve(path: &Path, depth: usize) -> Result<serde_json::Value> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
+    let mut value: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing config {}", path.display()))?;
+    let Some(object) = value.as_object_mut() else {
+        bail!("config {}: the file must hold a JSON object", path.display());
+    };
+    let Some(base) = object.remove("extends") else {
+        return Ok(value);
+    };
+    let Some(base) = base.as_str() else {
+        bail!("config {}: \"extends\" must be a file name (a string), got {base}", path.display());
+    };
+    if depth >= MAX_EXTENDS {
+        bail!("config {}: more than {MAX_EXTENDS} levels of \"extends\" (a cycle?)", path.display());
+    }
+    let base_path = path.parent().unwrap_or(Path::new(".")).join(base);
+    let mut merged =
+        resolve(&base_path, depth + 1).with_context(|| format!("config {} extends {base}", path.display()))?;
+    merge_patch(&mut merged, value);
+    Ok(merged)
+}
+
+/// RFC 7386 JSON merge patch.
+fn merge_patch(target: &mut serde_json::Value, patch: serde_json::Value) {
+    let serde_json::Value::Object(patch) = patch else {
+        *target = patch;
+        return;
+    };
+    if !target.is_object() {
+        *target = serde_json::Value::Object(serde_json::Map::new());
+    }
+    if let serde_json::Value::Object(fields) = target {
+        for (key, value) in patch {
+            if value.is_null() {
+                fields.remove(&key);
+            } else {
+                merge_patch(fields.entry(key).or_insert(serde_json::Value::Null), value);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -414,6 +470,54 @@ mod tests {
             let e = bad.validate().unwrap_err().to_string();
             assert!(e.contains("checkpoint_every and train.log_every"), "{e}");
         }
+    }
+
+    #[test]
+    fn extends_applies_a_merge_patch_over_its_base_and_refuses_cycles() {
+        let dir = std::env::temp_dir().join(format!("tedi-config-extends-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let default = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/config.json");
+        std::fs::copy(default, dir.join("base.json")).unwrap();
+        std::fs::write(
+            dir.join("child.json"),
+            r#"{"extends": "base.json", "loss": {"min_snr": 0, "vel": null}, "inference": [{"history": 8, "slots": 14, "block": 4}]}"#,
+        )
+        .unwrap();
+        std::fs::write(dir.join("grandchild.json"), r#"{"extends": "child.json", "train": {"seed": 9}}"#).unwrap();
+        let base = Config::load(&dir.join("base.json")).unwrap();
+        let c = Config::load(&dir.join("grandchild.json")).unwrap();
+        let mut expected = base.clone();
+        expected.loss.min_snr = 0.0;
+        expected.loss.vel = 0.0;
+        expected.inference = vec![InferenceSchedule::new(8, 14, 4)];
+        expected.train.seed = 9;
+        assert_eq!(c, expected);
+        assert_ne!(base.loss.vel, expected.loss.vel, "the null must remove a value the base sets");
+        // The resolved config is a complete document that loads to the same thing on its own.
+        std::fs::write(dir.join("resolved.json"), c.to_json().unwrap()).unwrap();
+        assert_eq!(Config::load(&dir.join("resolved.json")).unwrap(), c);
+
+        std::fs::write(dir.join("loop.json"), r#"{"extends": "loop.json"}"#).unwrap();
+        let e = format!("{:#}", Config::load(&dir.join("loop.json")).unwrap_err());
+        assert!(e.contains("levels of \"extends\""), "{e}");
+        std::fs::write(dir.join("typo.json"), r#"{"extends": "base.json", "loss": {"min_snrr": 5}}"#).unwrap();
+        let e = format!("{:#}", Config::load(&dir.join("typo.json")).unwrap_err());
+        assert!(e.contains("min_snrr"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn every_research_config_loads() {
+        let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../research/configs"));
+        let mut n = 0;
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "json") {
+                Config::load(&path).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+                n += 1;
+            }
+        }
+        assert!(n >= 60, "only {n} configs in {}", dir.display());
     }
 
     #[test]

@@ -384,7 +384,8 @@ fn run(cli: Cli) -> Result<()> {
             // Copying a file onto itself truncates it: skip when the config already is the copy.
             let same = dest.canonicalize().ok().is_some_and(|d| config.canonicalize().ok() == Some(d));
             if !same {
-                std::fs::copy(&config, &dest).context("copying the config")?;
+                // The resolved config (an `extends` chain applied), so the run folder stands alone.
+                std::fs::write(&dest, cfg.to_json()?).context("writing the run's config.json")?;
             }
             let opts = tedi_weights::train::TrainOptions {
                 out,
