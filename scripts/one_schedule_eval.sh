@@ -1,12 +1,12 @@
 #!/bin/bash
 # A model folder cut to the H=8 56x1 schedule (its config's other inference schedules dropped,
 # meta.json's default_schedule set to 0), then `tedi-weights eval` on COUNT seeds from FIRST:
-# the per-seed comparisons of research/skating/ (sections 25-26) use it.
+# the per-seed comparisons of research/skating/ (the per-seed tables) use it.
 #
 #     bash scripts/one_schedule_eval.sh MODEL_DIR OUT_DIR FIRST COUNT
 #
 # OUT_DIR gets a copy of MODEL_DIR and its report in OUT_DIR/eval; it must not exist yet, so
-# nothing is overwritten. Needs data/cmu-dance.tedids (README, Data tools) and a release build.
+# nothing is overwritten. Needs data/cmu-dance.tedids (weights-tool/README.md, Data preparation) and a release build.
 set -euo pipefail
 if [ $# -ne 4 ]; then
   echo "usage: $0 MODEL_DIR OUT_DIR FIRST COUNT" >&2
@@ -15,7 +15,7 @@ fi
 MODEL=$1; OUT=$2; FIRST=$3; COUNT=$4
 [ -f "$MODEL/config.json" ] && [ -f "$MODEL/meta.json" ] || { echo "$MODEL has no config.json and meta.json" >&2; exit 1; }
 [ ! -e "$OUT" ] || { echo "$OUT exists; give a new folder" >&2; exit 1; }
-[ -f data/cmu-dance.tedids ] || { echo "data/cmu-dance.tedids is missing (README, Data tools)" >&2; exit 1; }
+[ -f data/cmu-dance.tedids ] || { echo "data/cmu-dance.tedids is missing (weights-tool/README.md, Data preparation)" >&2; exit 1; }
 cp -r "$MODEL" "$OUT"
 rm -rf "$OUT/eval"
 python3 - "$OUT" <<'PY'

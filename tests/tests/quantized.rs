@@ -127,7 +127,8 @@ fn integer_stream_follows_the_float_stream_on_the_same_noise() {
              30-{frames} {late:.4}; float vs float on other noise: {d_early:.4}, {d_late:.4}"
         );
         // Shared noise keeps the integer stream on the float stream's path, far closer than
-        // the float model is to itself under other noise (measured for schedule 1: 0.033 vs 0.164 in frames 0-29, 0.114 vs 0.951 after).
+        // the float model is to itself under other noise (the figures: BENCHMARKS.md, *Float
+        // versus quantised*, printed above by this test).
         assert!(early < 0.35 * d_early, "early divergence {early} (other noise {d_early})");
         assert!(late < 0.25 * d_late, "late divergence {late} (other noise {d_late})");
         assert_eq!(st.stats.total_saturations(), 0);

@@ -1,4 +1,4 @@
-//! Which levels make the stream's planted feet slide (research/skating/README.md, section 21):
+//! Which levels make the stream's planted feet slide (research/skating/README.md, "the last pass makes it"):
 //! every validation clip streamed as its own guide (paper Algorithm 1), with the guide kept out
 //! of the P blocks nearest emission. Those P levels are then the network's own work on top of
 //! real motion noised to level l_(P+1) (P = 0: one pass over the clip noised to level 1 gives

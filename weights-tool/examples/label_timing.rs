@@ -1,5 +1,5 @@
 //! Whether a stream's contact labels sit where its feet stand (research/skating/README.md,
-//! section 27): the label-based skating figure with the labels shifted by -3..3 frames against
+//! "the labels pick out low feet"): the label-based skating figure with the labels shifted by -3..3 frames against
 //! the positions, the share of labelled (frame, point) pairs whose point is within 3 cm of the
 //! frame's lowest contact point, and the share whose point moves under 0.1 m/s; the same for the
 //! validation clips with their own labels.

@@ -1,4 +1,4 @@
-//! Where a stream's planted feet move (research/skating/README.md, section 14): for every
+//! Where a stream's planted feet move (research/skating/README.md, "the slide is drift"): for every
 //! contact joint labelled planted in two consecutive frames, its horizontal world speed by
 //! three routes through the features, which agree exactly on real motion:
 //! (a) the decode (rotations + root channels, what the metrics and BVH files use),
