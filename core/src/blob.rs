@@ -33,14 +33,36 @@
 //!    channel) at its resolution and one [`Requant`].
 //! 6. **Primers**: `[u8; 16]` name, then window x channels `i16` frames in the buffer format.
 //! 7. `u32` CRC-32 (IEEE) of every byte before it.
+//!
+//! The writer is [`crate::blob_write`] (feature `write`), beside this reader; the named
+//! offsets and kinds below are used by both.
 
 use crate::error::{Error, Section};
 use crate::fixed::Requant;
+use crate::graph::{ConvShape, Expected, Plan};
 use heapless::Vec;
 
 pub const MAGIC: &[u8; 8] = b"TEDIBLOB";
 pub const VERSION: u32 = 1;
 pub const HEADER_BYTES: usize = 64;
+/// Header byte offsets: the version, the total length, the arena length, the 20 `u16`
+/// dimensions (in [`Dims`] order: channels first, the layer count last).
+pub const VERSION_AT: usize = 8;
+pub const LENGTH_AT: usize = 12;
+pub const ARENA_AT: usize = 16;
+pub const DIMS_AT: usize = 20;
+/// Bytes of a joint or primer name field (NUL-padded).
+pub const NAME_BYTES: usize = 16;
+/// Bytes of one joint record: parent, reserved, name, offset.
+pub const JOINT_BYTES: usize = 4 + NAME_BYTES + 12;
+/// Bytes of a layer header: kind, kernel, stride, flags, two `u16` sizes.
+pub const LAYER_HEADER_BYTES: usize = 8;
+/// Layer kinds and flags (the first and fourth byte of a layer header).
+pub const KIND_CONV: u8 = 1;
+pub const KIND_NORM: u8 = 2;
+pub const KIND_RESCALE: u8 = 3;
+pub const FLAG_UPSAMPLE: u8 = 1;
+pub const FLAG_AFFINE: u8 = 1;
 
 pub const MAX_CHANNELS: usize = 512;
 pub const MAX_JOINTS: usize = 32;
@@ -281,9 +303,9 @@ pub const fn arena_len_of(blob: &[u8]) -> usize {
 }
 
 /// Arena elements needed for these dimensions (the regions are laid out by
-/// [`crate::net::Regions::of`]).
+/// [`crate::arena::Regions::of`]).
 pub fn arena_len(d: &Dims, max_block: usize) -> usize {
-    crate::net::Regions::of(d, max_block).total
+    crate::arena::Regions::of(d, max_block).total
 }
 
 struct Reader<'a> {
@@ -356,80 +378,6 @@ fn at_most(what: &'static str, found: usize, max: usize) -> Result<(), Error> {
     }
 }
 
-/// What the forward pass expects at each layer, derived from the header alone.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Expected {
-    Conv {
-        cin: usize,
-        cout: usize,
-        kernel: usize,
-        stride: usize,
-        upsample: bool,
-    },
-    /// `film`: the affine comes from the schedule (FiLM), else per channel.
-    Norm {
-        channels: usize,
-        film: bool,
-    },
-    /// Residual skip: a 1x1 conv when the channel count changes, else a rescale.
-    Skip {
-        cin: usize,
-        cout: usize,
-    },
-}
-
-/// The layers a header implies, in forward order, each with its resolution level; `count`
-/// keeps counting past the capacity so an oversized network is reported, not truncated.
-#[derive(Clone, Debug, Default)]
-pub struct Plan {
-    pub layers: Vec<(Expected, usize), MAX_LAYERS>,
-    pub count: usize,
-}
-
-impl Plan {
-    fn push(&mut self, e: Expected, level: usize) {
-        let _ = self.layers.push((e, level));
-        self.count += 1;
-    }
-
-    fn res_block(&mut self, cin: usize, cout: usize, level: usize) {
-        self.push(Expected::Norm { channels: cin, film: false }, level);
-        self.push(Expected::Conv { cin, cout, kernel: 3, stride: 1, upsample: false }, level);
-        self.push(Expected::Norm { channels: cout, film: true }, level);
-        self.push(Expected::Conv { cin: cout, cout, kernel: 3, stride: 1, upsample: false }, level);
-        self.push(Expected::Skip { cin, cout }, level);
-    }
-
-    /// The single definition of the layer sequence; [`crate::net`] walks the same loops.
-    pub fn of(d: &Dims) -> Plan {
-        let mut p = Plan::default();
-        let w = |l: usize| d.widths.get(l).copied().unwrap_or(0);
-        let n = d.levels;
-        p.push(Expected::Conv { cin: d.channels, cout: w(0), kernel: d.in_kernel, stride: 1, upsample: false }, 0);
-        for l in 0..n {
-            for _ in 0..d.blocks {
-                p.res_block(w(l), w(l), l);
-            }
-            if l + 1 < n {
-                p.push(Expected::Conv { cin: w(l), cout: w(l + 1), kernel: 3, stride: 2, upsample: false }, l + 1);
-            }
-        }
-        for _ in 0..d.mid_blocks {
-            p.res_block(w(n - 1), w(n - 1), n - 1);
-        }
-        for l in (0..n.saturating_sub(1)).rev() {
-            p.push(Expected::Conv { cin: w(l + 1), cout: w(l), kernel: 3, stride: 1, upsample: true }, l);
-            for k in 0..d.blocks.max(1) {
-                let cin = if k == 0 { 2 * w(l) } else { w(l) };
-                p.res_block(cin, w(l), l);
-            }
-        }
-        p.push(Expected::Norm { channels: w(0), film: false }, 0);
-        p.push(Expected::Conv { cin: w(0), cout: d.channels, kernel: d.out_kernel, stride: 1, upsample: false }, 0);
-        p
-    }
-}
-
 impl<'a> Model<'a> {
     /// Validates a whole blob. Every size is checked here, so the forward pass and the
     /// streamer never meet a short table.
@@ -444,7 +392,7 @@ impl<'a> Model<'a> {
         if address % 4 != 0 {
             return Err(Error::Misaligned { address });
         }
-        let mut r = Reader { bytes, pos: 8, section: Section::Header };
+        let mut r = Reader { bytes, pos: VERSION_AT, section: Section::Header };
         let version = r.u32()?;
         if version != VERSION {
             return Err(Error::UnsupportedVersion { found: version, supported: VERSION });
@@ -464,7 +412,7 @@ impl<'a> Model<'a> {
         }
         // From here on the bytes are the ones the tool wrote; the checks below catch a tool
         // bug or a blob for a different build, never random corruption alone.
-        let mut r = Reader { bytes: body, pos: 16, section: Section::Header };
+        let mut r = Reader { bytes: body, pos: ARENA_AT, section: Section::Header };
         let arena_words = r.u32()? as usize;
         let mut h = [0usize; 20];
         for v in h.iter_mut() {
@@ -497,7 +445,7 @@ impl<'a> Model<'a> {
         for j in 0..d.joints {
             let parent = r.u16()? as i16;
             r.u16()?;
-            let name = r.take(16)?;
+            let name = r.take(NAME_BYTES)?;
             let offset = [r.i32()?, r.i32()?, r.i32()?];
             if parent >= j as i16 || (j == 0) != (parent < 0) {
                 return Err(Error::Inconsistent {
@@ -555,31 +503,31 @@ impl<'a> Model<'a> {
             let a = r.u16()? as usize;
             let b = r.u16()? as usize;
             let layer = match e {
-                Expected::Conv { cin, cout, kernel: k, stride: s, upsample } => {
-                    expect(section, "layer kind", kind as usize, 1)?;
+                Expected::Conv(ConvShape { cin, cout, kernel: k, stride: s, upsample }) => {
+                    expect(section, "layer kind", kind as usize, KIND_CONV as usize)?;
                     expect(section, "input channels", a, cin)?;
                     expect(section, "output channels", b, cout)?;
                     expect(section, "kernel", kernel, k)?;
                     expect(section, "stride", stride, s)?;
-                    expect(section, "upsample flag", (flags & 1) as usize, upsample as usize)?;
+                    expect(section, "upsample flag", (flags & FLAG_UPSAMPLE) as usize, upsample as usize)?;
                     Self::conv(&mut r, cin, cout, k, s, upsample)?
                 }
                 Expected::Skip { cin, cout } if cin != cout => {
-                    expect(section, "layer kind (1x1 skip conv)", kind as usize, 1)?;
+                    expect(section, "layer kind (1x1 skip conv)", kind as usize, KIND_CONV as usize)?;
                     expect(section, "input channels", a, cin)?;
                     expect(section, "output channels", b, cout)?;
                     expect(section, "kernel", kernel, 1)?;
                     Self::conv(&mut r, cin, cout, 1, 1, false)?
                 }
                 Expected::Skip { .. } => {
-                    expect(section, "layer kind (rescale)", kind as usize, 3)?;
+                    expect(section, "layer kind (rescale)", kind as usize, KIND_RESCALE as usize)?;
                     Layer::Rescale(r.requant()?)
                 }
                 Expected::Norm { channels, film } => {
-                    expect(section, "layer kind", kind as usize, 2)?;
+                    expect(section, "layer kind", kind as usize, KIND_NORM as usize)?;
                     expect(section, "channels", a, channels)?;
                     expect(section, "groups", b, d.groups)?;
-                    expect(section, "per-channel affine flag", (flags & 1) as usize, (!film) as usize)?;
+                    expect(section, "per-channel affine flag", (flags & FLAG_AFFINE) as usize, (!film) as usize)?;
                     let len = d.window >> level;
                     at_most("values per group-norm group", channels / d.groups * len, MAX_GROUP_VALUES)?;
                     let eps_q8 = r.i32s(d.groups)?;
@@ -650,7 +598,7 @@ impl<'a> Model<'a> {
         let mut primers = Vec::new();
         for p in 0..d.primers {
             r.section = Section::Primer(p as u16);
-            let name = r.take(16)?;
+            let name = r.take(NAME_BYTES)?;
             let frames = r.i16s(d.window * d.channels)?;
             let _ = primers.push(PrimerView { name, frames });
         }

@@ -4,9 +4,10 @@
 //! kernels) and the tests on the host (the portable ones); [`check_layer`] also times both
 //! paths with the caller's clock, which is how the firmware measures instructions per MAC.
 
-use crate::blob::{Expected, Layer, Model, Plan, ScheduleView};
+use crate::blob::{Layer, Model, ScheduleView};
 use crate::conv::{conv, conv_reference, Scratch, Skip, Span};
 use crate::error::Error;
+use crate::graph::{Expected, Plan};
 use crate::net::View;
 use crate::norm::{group_norm_silu, group_norm_silu_reference};
 
@@ -84,14 +85,14 @@ pub fn check_layer(
     // A norm layer's first, clamping run (see below): its mismatches and the CRC state after it.
     let (mut pre_mismatches, mut pre_crc) = (0, !0u32);
     let (kind, work, values, out) = match (expected, model.layers.get(layer)) {
-        (Expected::Conv { .. } | Expected::Skip { .. }, Some(Layer::Conv(c))) => {
+        (Expected::Conv(_) | Expected::Skip { .. }, Some(Layer::Conv(c))) => {
             let (cin, cout, stride, upsample, kernel) = (c.cin, c.cout, c.stride, c.upsample, c.kernel);
             let len_in = if upsample { len / 2 } else { len * stride };
             // The residual path when the next layer is this conv's skip: its input channels and
             // its layer.
             let skip_of = match (expected, plan.layers.get(layer + 1), model.layers.get(layer + 1)) {
                 (
-                    Expected::Conv { .. },
+                    Expected::Conv(_),
                     Some((Expected::Skip { cin, .. }, _)),
                     Some(l @ (Layer::Rescale(_) | Layer::Conv(_))),
                 ) => Some((*cin, l)),

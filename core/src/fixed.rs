@@ -172,6 +172,32 @@ pub fn clamp_i16_word(v: i32, count: &mut u32) -> i16 {
     }
 }
 
+/// A real value in a format with `frac_bits` fraction bits: `x 2^frac_bits` rounded to the
+/// nearest integer (halves away from zero, as `f64::round`) and saturated to i16, NaN as 0.
+/// How the tools and the host put normalised frames (primers, guides, clips) into the motion
+/// buffer's format; the device itself never converts from a real.
+pub fn real_to_i16(x: f64, frac_bits: u32) -> i16 {
+    let v = x * (1u64 << frac_bits.min(62)) as f64;
+    if v.is_nan() {
+        return 0;
+    }
+    if v.abs() >= 65536.0 {
+        // Far outside i16: saturate without converting a huge value.
+        return if v > 0.0 { i16::MAX } else { i16::MIN };
+    }
+    let t = v as i64;
+    // Exact: |v| < 2^16, so the fraction is representable.
+    let frac = v - t as f64;
+    let r = if frac >= 0.5 {
+        t + 1
+    } else if frac <= -0.5 {
+        t - 1
+    } else {
+        t
+    };
+    r.clamp(i16::MIN as i64, i16::MAX as i64) as i16
+}
+
 /// Integer square root: the largest `r` with `r * r <= n`.
 pub const fn isqrt_u64(n: u64) -> u64 {
     if n < 2 {
@@ -312,5 +338,23 @@ mod tests {
             let r = isqrt_u64(n) as u128;
             assert!(r * r <= n as u128 && (r + 1) * (r + 1) > n as u128, "{n}");
         }
+    }
+
+    #[test]
+    fn real_to_i16_rounds_like_f64_round_and_saturates() {
+        for frac in [0, 6, 10, 14] {
+            for k in -300_000i64..300_000 {
+                let x = k as f64 / 4096.0 + 1e-13 * (k % 7) as f64;
+                let expect = (x * (1u64 << frac) as f64).round().clamp(-32768.0, 32767.0) as i16;
+                assert_eq!(real_to_i16(x, frac), expect, "x {x} frac {frac}");
+            }
+        }
+        assert_eq!(real_to_i16(0.5, 0), 1);
+        assert_eq!(real_to_i16(-0.5, 0), -1);
+        assert_eq!(real_to_i16(0.49999999999999994, 0), 0);
+        assert_eq!(real_to_i16(1e300, 10), i16::MAX);
+        assert_eq!(real_to_i16(-1e300, 10), i16::MIN);
+        assert_eq!(real_to_i16(f64::NAN, 10), 0);
+        assert_eq!(real_to_i16(f64::INFINITY, 10), i16::MAX);
     }
 }

@@ -7,12 +7,16 @@
 // The core must never panic on data: no unwrap, expect, panic or unchecked indexing (tests may).
 #![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used, clippy::panic, clippy::indexing_slicing))]
 
+pub mod arena;
 pub mod blob;
+#[cfg(feature = "write")]
+pub mod blob_write;
 pub mod check;
 mod conv;
 pub mod decode;
 pub mod error;
 pub mod fixed;
+pub mod graph;
 pub mod layout;
 pub mod net;
 pub mod noise;

@@ -17,9 +17,11 @@
 //! The layers live in `conv.rs` and `norm.rs`, each as a scalar reference (the definition)
 //! and a fast path over `tedi_kernels`; [`crate::check`] proves them bit-identical per layer.
 
-use crate::blob::{Dims, Layer, Model, ScheduleView, MAX_CHANNELS, MAX_LAYERS};
+use crate::arena::Regions;
+use crate::blob::{ConvLayer, Layer, Model, NormLayer, ScheduleView, MAX_CHANNELS, MAX_LAYERS};
 use crate::conv::{conv, Scratch, Skip, Span};
 use crate::fixed::round_shift;
+use crate::graph::{walk, Block, ConvShape, Visitor};
 use crate::norm::group_norm_silu;
 use crate::tables::SILU_Q10;
 
@@ -69,47 +71,6 @@ impl View {
     }
 }
 
-/// Arena regions (offsets in i16 elements), fixed for a model; see [`Regions::of`].
-#[derive(Clone, Copy, Debug)]
-pub struct Regions {
-    pub ring: usize,
-    pub x0_root: usize,
-    pub pending: usize,
-    pub concat: [usize; crate::blob::MAX_LEVELS],
-    pub work: [usize; 3],
-    pub total: usize,
-}
-
-impl Regions {
-    pub fn of(d: &Dims, max_block: usize) -> Regions {
-        let (k, c) = (d.window, d.channels);
-        let mut at = 0;
-        let mut take = |n: usize| {
-            let s = at;
-            at += n;
-            s
-        };
-        let ring = take(k * c);
-        let x0_root = take(3 * k);
-        let pending = take(max_block * c);
-        let mut concat = [0; crate::blob::MAX_LEVELS];
-        let mut work_len = 0;
-        for l in 0..d.levels {
-            let w = d.widths.get(l).copied().unwrap_or(0);
-            if l + 1 < d.levels {
-                if let Some(slot) = concat.get_mut(l) {
-                    *slot = take((k >> l) * 2 * w);
-                }
-                work_len = work_len.max((k >> l) * 2 * w);
-            } else {
-                work_len = work_len.max((k >> l) * w);
-            }
-        }
-        let work = [take(work_len), take(work_len), take(work_len)];
-        Regions { ring, x0_root, pending, concat, work, total: at }
-    }
-}
-
 /// SiLU of a Q10 value, Q10.
 #[inline]
 pub fn silu_q10(v: i16) -> i16 {
@@ -133,9 +94,11 @@ fn copy_rows(arena: &mut [i16], from: View, to: View) {
     }
 }
 
-/// Where a block's tensors live.
+/// Where a tensor lives.
 #[derive(Clone, Copy, PartialEq, Eq)]
 enum Loc {
+    /// The motion buffer (the input).
+    Ring,
     Work(usize),
     /// The whole concat buffer of a level (both halves).
     Concat(usize),
@@ -143,90 +106,190 @@ enum Loc {
     SkipHalf(usize),
 }
 
-struct Pass<'m, 'a, 's> {
+/// One pass as a visitor of [`crate::graph::walk`]: each step runs its layers from the arena
+/// into a free buffer.
+struct Pass<'m, 'a, 's, F> {
     model: &'m Model<'a>,
     sched: &'s ScheduleView<'a>,
     regions: &'m Regions,
+    arena: &'m mut [i16],
+    ring_start: usize,
     stats: &'m mut Stats,
-    layer: usize,
-    film: usize,
     scratch: Scratch,
+    sink: F,
 }
 
-impl<'m, 'a> Pass<'m, 'a, '_> {
+/// Blob layer `i` as a conv (the walk and the parser agree on every layer's kind, so a
+/// mismatch is a validation bug: loud in tests, a skipped layer otherwise).
+fn conv_at<'m, 'a>(model: &'m Model<'a>, i: usize) -> Option<&'m ConvLayer<'a>> {
+    let layer = model.layers.get(i);
+    debug_assert!(matches!(layer, Some(Layer::Conv(_))), "net: layer {i} is not a conv (validation bug)");
+    match layer {
+        Some(Layer::Conv(c)) => Some(c),
+        _ => None,
+    }
+}
+
+fn norm_at<'m, 'a>(model: &'m Model<'a>, i: usize) -> Option<&'m NormLayer<'a>> {
+    let layer = model.layers.get(i);
+    debug_assert!(matches!(layer, Some(Layer::Norm(_))), "net: layer {i} is not a group norm (validation bug)");
+    match layer {
+        Some(Layer::Norm(n)) => Some(n),
+        _ => None,
+    }
+}
+
+impl<'m, 'a, F: FnMut(usize, &[i16], &mut [i16])> Pass<'m, 'a, '_, F> {
     fn view(&self, loc: Loc, level: usize, ch: usize) -> View {
         let d = &self.model.dims;
         let len = d.window >> level;
         let w = d.widths.get(level).copied().unwrap_or(0);
         let concat = self.regions.concat.get(level).copied().unwrap_or(0);
         match loc {
+            Loc::Ring => View {
+                base: self.regions.ring,
+                len: d.window,
+                ch: d.channels,
+                stride: d.channels,
+                rot: self.ring_start,
+            },
             Loc::Work(i) => View { base: self.regions.work.get(i).copied().unwrap_or(0), len, ch, stride: ch, rot: 0 },
             Loc::Concat(_) => View { base: concat, len, ch: 2 * w, stride: 2 * w, rot: 0 },
             Loc::SkipHalf(_) => View { base: concat + w, len, ch: w, stride: 2 * w, rot: 0 },
         }
     }
 
-    fn next(&mut self) -> (usize, Option<&'m Layer<'a>>) {
-        let i = self.layer;
-        self.layer += 1;
-        (i, self.model.layers.get(i))
+    /// A work buffer other than `x` (and other than `also`).
+    fn free(x: Loc, also: Option<usize>) -> usize {
+        (0..3).find(|&i| Loc::Work(i) != x && Some(i) != also).unwrap_or(0)
     }
 
-    fn conv_layer(&mut self, arena: &mut [i16], x: View, y: View) {
-        let (i, layer) = self.next();
-        if let Some(Layer::Conv(c)) = layer {
+    fn conv_layer(&mut self, i: usize, x: View, y: View) {
+        if let Some(c) = conv_at(self.model, i) {
             let mut sat = 0;
-            conv(arena, x, y, c, Skip::None, Span { begin: 0, end: y.len }, &mut sat, &mut self.scratch);
+            conv(self.arena, x, y, c, Skip::None, Span { begin: 0, end: y.len }, &mut sat, &mut self.scratch);
             self.stats.add(i, sat);
         }
     }
 
-    fn norm_layer(&mut self, arena: &mut [i16], x: View, y: View) {
-        let (i, layer) = self.next();
-        if let Some(Layer::Norm(n)) = layer {
-            let (affine, film) = match n.affine {
-                Some(a) => (Some(a), false),
-                None => {
-                    let a = self.sched.film.get(self.film).copied();
-                    self.film += 1;
-                    (a, true)
-                }
-            };
-            if let Some(a) = affine {
-                let mut sat = 0;
-                group_norm_silu(arena, x, y, n, &a, film, &mut sat);
-                self.stats.add(i, sat);
-            }
+    /// GroupNorm + affine + SiLU; `film`: the affine is the schedule's FiLM table `film`.
+    fn norm_layer(&mut self, i: usize, film: Option<usize>, x: View, y: View) {
+        let Some(n) = norm_at(self.model, i) else { return };
+        let affine = match film {
+            Some(f) => self.sched.film.get(f).copied(),
+            None => n.affine,
+        };
+        debug_assert!(affine.is_some(), "net: layer {i} has no affine (validation bug)");
+        if let Some(a) = affine {
+            let mut sat = 0;
+            group_norm_silu(self.arena, x, y, n, &a, film.is_some(), &mut sat);
+            self.stats.add(i, sat);
         }
     }
+}
 
-    /// GN, SiLU, conv, GN+FiLM, SiLU, conv, plus the skip path; input at `x`, output in a free
-    /// work buffer (returned).
-    fn res_block(&mut self, arena: &mut [i16], x: Loc, cin: usize, cout: usize, level: usize) -> Loc {
-        let free: heapless::Vec<usize, 3> = (0..3).filter(|&i| Loc::Work(i) != x).collect();
-        let (a, b) = (free.first().copied().unwrap_or(0), free.get(1).copied().unwrap_or(1));
+impl<'m, 'a, F: FnMut(usize, &[i16], &mut [i16])> Visitor for Pass<'m, 'a, '_, F> {
+    type T = Loc;
+
+    fn input(&mut self, index: usize, shape: ConvShape, x: Loc) -> Loc {
+        let out = Loc::Work(0);
+        let (xv, yv) = (self.view(x, 0, shape.cin), self.view(out, 0, shape.cout));
+        self.conv_layer(index, xv, yv);
+        out
+    }
+
+    /// GN, SiLU, conv, GN+FiLM, SiLU, conv, plus the skip path summed into the second conv's
+    /// requantisation; input at `x`, output in a free work buffer.
+    fn block(&mut self, b: Block, x: Loc) -> Loc {
+        let (level, cin, cout, i) = (b.level, b.cin, b.cout, b.first);
+        let a = Self::free(x, None);
+        let c = Self::free(x, Some(a));
         let xv = self.view(x, level, cin);
         let av = self.view(Loc::Work(a), level, cin);
-        self.norm_layer(arena, xv, av);
-        let bv = self.view(Loc::Work(b), level, cout);
-        self.conv_layer(arena, av, bv);
-        self.norm_layer(arena, bv, bv);
+        self.norm_layer(i, None, xv, av);
+        let bv = self.view(Loc::Work(c), level, cout);
+        self.conv_layer(i + 1, av, bv);
+        self.norm_layer(i + 2, Some(b.film), bv, bv);
         let out = Loc::Work(a);
         let ov = self.view(out, level, cout);
-        let (i2, conv2) = self.next();
-        let (i3, skip) = self.next();
-        if let Some(Layer::Conv(c2)) = conv2 {
-            let skip = match skip {
+        if let Some(c2) = conv_at(self.model, i + 3) {
+            let skip = match self.model.layers.get(i + 4) {
                 Some(Layer::Rescale(r)) => Skip::Rescale(*r, xv),
                 Some(Layer::Conv(s)) => Skip::Conv(s, xv),
-                _ => Skip::None,
+                _ => {
+                    debug_assert!(false, "net: layer {} is not a skip (validation bug)", i + 4);
+                    Skip::None
+                }
             };
             let mut sat = 0;
-            conv(arena, bv, ov, c2, skip, Span { begin: 0, end: ov.len }, &mut sat, &mut self.scratch);
+            conv(self.arena, bv, ov, c2, skip, Span { begin: 0, end: ov.len }, &mut sat, &mut self.scratch);
             // Saturation happens once, on the sum: count it against the second conv.
-            self.stats.add(i2, sat);
+            self.stats.add(i + 3, sat);
         }
-        let _ = i3;
+        out
+    }
+
+    /// The level's output is copied into the concat buffer's second half, so the down conv
+    /// reads it from a contiguous work buffer (one run of rows per position) instead of from
+    /// that strided half.
+    fn keep_skip(&mut self, level: usize, x: Loc) -> Loc {
+        let w = self.model.dims.widths.get(level).copied().unwrap_or(0);
+        copy_rows(self.arena, self.view(x, level, w), self.view(Loc::SkipHalf(level), level, w));
+        x
+    }
+
+    fn down(&mut self, index: usize, shape: ConvShape, level: usize, x: Loc) -> Loc {
+        let out = Loc::Work(Self::free(x, None));
+        let (xv, yv) = (self.view(x, level, shape.cin), self.view(out, level + 1, shape.cout));
+        self.conv_layer(index, xv, yv);
+        out
+    }
+
+    /// The up conv writes the first half of the level's concat buffer; its second half still
+    /// holds the skip kept on the way down.
+    fn up(&mut self, index: usize, shape: ConvShape, level: usize, x: Loc) -> Loc {
+        let xv = self.view(x, level + 1, shape.cin);
+        let yv = View { ch: shape.cout, ..self.view(Loc::Concat(level), level, 2 * shape.cout) };
+        self.conv_layer(index, xv, yv);
+        Loc::Concat(level)
+    }
+
+    fn head(&mut self, norm: usize, channels: usize, index: usize, _: ConvShape, x: Loc) -> Loc {
+        let d = self.model.dims;
+        let regions = self.regions;
+        let out_idx = Self::free(x, None);
+        let out = Loc::Work(out_idx);
+        let y = self.view(out, 0, channels);
+        self.norm_layer(norm, None, self.view(x, 0, channels), y);
+        let Some(c) = conv_at(self.model, index) else { return out };
+        // The output conv writes its rows into dead arena space (the pending area, the concat
+        // buffers and the work buffers other than its input), as many positions per tile as
+        // fit, so its weights are widened once per tile; then the rows go to the sink in
+        // position order. The sink writes only the ring and the x0 root area.
+        let work = |i: usize| regions.work.get(i).copied().unwrap_or(regions.total);
+        let work_len = work(1) - work(0);
+        let low = (regions.pending, work(out_idx).saturating_sub(regions.pending));
+        let high = (work(out_idx) + work_len, regions.total.saturating_sub(work(out_idx) + work_len));
+        let (base, room) = if low.1 >= high.1 { low } else { high };
+        let cout = c.cout.min(MAX_CHANNELS);
+        let rows = (room / cout.max(1)).clamp(1, d.window);
+        let mut row = [0i16; MAX_CHANNELS];
+        let mut sat = 0;
+        let mut t0 = 0;
+        while t0 < d.window {
+            let t1 = (t0 + rows).min(d.window);
+            let tile = View { base, len: t1 - t0, ch: cout, stride: cout, rot: 0 };
+            conv(self.arena, y, tile, c, Skip::None, Span { begin: t0, end: t1 }, &mut sat, &mut self.scratch);
+            for t in t0..t1 {
+                let src = base + (t - t0) * cout;
+                if let (Some(dst), Some(s)) = (row.get_mut(..cout), self.arena.get(src..src + cout)) {
+                    dst.copy_from_slice(s);
+                }
+                (self.sink)(t, row.get(..cout).unwrap_or(&[]), self.arena);
+            }
+            t0 = t1;
+        }
+        self.stats.add(index, sat);
         out
     }
 }
@@ -242,85 +305,11 @@ pub fn forward(
     arena: &mut [i16],
     ring_start: usize,
     stats: &mut Stats,
-    mut sink: impl FnMut(usize, &[i16], &mut [i16]),
+    sink: impl FnMut(usize, &[i16], &mut [i16]),
 ) {
     let d = model.dims;
-    let n = d.levels;
-    let w = |l: usize| d.widths.get(l).copied().unwrap_or(0);
-    let mut p = Pass { model, sched, regions, stats, layer: 0, film: 0, scratch: Scratch::new() };
-    let ring = View { base: regions.ring, len: d.window, ch: d.channels, stride: d.channels, rot: ring_start };
-    let mut cur = Loc::Work(0);
-    let v0 = p.view(cur, 0, w(0));
-    p.conv_layer(arena, ring, v0);
-    for l in 0..n {
-        for _ in 0..d.blocks {
-            cur = p.res_block(arena, cur, w(l), w(l), l);
-        }
-        if l + 1 < n && d.blocks > 0 {
-            // The level's output is saved for the skip connection by a copy into the concat
-            // buffer's second half, so the down conv below reads it from a contiguous work
-            // buffer (one run of rows per position) instead of from that strided half.
-            copy_rows(arena, p.view(cur, l, w(l)), p.view(Loc::SkipHalf(l), l, w(l)));
-        }
-        if l + 1 < n {
-            let x = p.view(cur, l, w(l));
-            let next = Loc::Work((0..3).find(|&i| Loc::Work(i) != cur).unwrap_or(0));
-            let y = p.view(next, l + 1, w(l + 1));
-            p.conv_layer(arena, x, y);
-            cur = next;
-        }
-    }
-    for _ in 0..d.mid_blocks {
-        cur = p.res_block(arena, cur, w(n - 1), w(n - 1), n - 1);
-    }
-    for l in (0..n.saturating_sub(1)).rev() {
-        let x = p.view(cur, l + 1, w(l + 1));
-        // The up conv writes the first half of the level's concat buffer; its second half
-        // still holds the skip saved on the way down.
-        let y = View { ch: w(l), ..p.view(Loc::Concat(l), l, 2 * w(l)) };
-        p.conv_layer(arena, x, y);
-        cur = Loc::Concat(l);
-        for k in 0..d.blocks.max(1) {
-            let cin = if k == 0 { 2 * w(l) } else { w(l) };
-            cur = p.res_block(arena, cur, cin, w(l), l);
-        }
-    }
-    let x = p.view(cur, 0, w(0));
-    let out = Loc::Work((0..3).find(|&i| Loc::Work(i) != cur).unwrap_or(0));
-    let y = p.view(out, 0, w(0));
-    p.norm_layer(arena, x, y);
-    let (i, layer) = p.next();
-    if let Some(Layer::Conv(c)) = layer {
-        // The output conv writes its rows into dead arena space (the pending area, the concat
-        // buffers and the work buffers other than its input), as many positions per tile as
-        // fit, so its weights are widened once per tile; then the rows go to the sink in
-        // position order. The sink writes only the ring and the x0 root area.
-        let out_idx = (0..3).find(|&i| Loc::Work(i) == out).unwrap_or(0);
-        let work = |i: usize| regions.work.get(i).copied().unwrap_or(regions.total);
-        let work_len = work(1) - work(0);
-        let low = (regions.pending, work(out_idx).saturating_sub(regions.pending));
-        let high = (work(out_idx) + work_len, regions.total.saturating_sub(work(out_idx) + work_len));
-        let (base, room) = if low.1 >= high.1 { low } else { high };
-        let cout = c.cout.min(MAX_CHANNELS);
-        let rows = (room / cout.max(1)).clamp(1, d.window);
-        let mut row = [0i16; MAX_CHANNELS];
-        let mut sat = 0;
-        let mut t0 = 0;
-        while t0 < d.window {
-            let t1 = (t0 + rows).min(d.window);
-            let tile = View { base, len: t1 - t0, ch: cout, stride: cout, rot: 0 };
-            conv(arena, y, tile, c, Skip::None, Span { begin: t0, end: t1 }, &mut sat, &mut p.scratch);
-            for t in t0..t1 {
-                let src = base + (t - t0) * cout;
-                if let (Some(dst), Some(s)) = (row.get_mut(..cout), arena.get(src..src + cout)) {
-                    dst.copy_from_slice(s);
-                }
-                sink(t, row.get(..cout).unwrap_or(&[]), arena);
-            }
-            t0 = t1;
-        }
-        p.stats.add(i, sat);
-    }
+    let mut p = Pass { model, sched, regions, arena, ring_start, stats, scratch: Scratch::new(), sink };
+    walk(&d, &mut p, Loc::Ring);
     p.stats.passes += 1;
 }
 

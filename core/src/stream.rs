@@ -12,10 +12,11 @@
 //! The order of noise draws is the float sampler's (`tedi-weights`' `Sampler`), so the two can
 //! be run on the same noise and compared.
 
+use crate::arena::Regions;
 use crate::blob::{Model, ScheduleView};
 use crate::error::Error;
 use crate::fixed::{clamp_i16, round_shift, Requant};
-use crate::net::{forward, Regions, Stats};
+use crate::net::{forward, Stats};
 use crate::noise::{Gaussian, NOISE_FRAC_BITS};
 
 pub const MAX_GUIDES: usize = 8;

@@ -1,7 +1,9 @@
 //! The committed default blob through the core's public API: validation errors, misuse
 //! errors, determinism, guides.
 
-use tedi_core::blob::{arena_len_of, crc32, Model};
+use tedi_core::blob::{
+    arena_len_of, crc32, Layer, Model, ARENA_AT, DIMS_AT, LAYER_HEADER_BYTES, LENGTH_AT, VERSION_AT,
+};
 use tedi_core::stream::{Guide, Primer, Streamer, Trajectory};
 use tedi_core::{Error, Section};
 
@@ -40,7 +42,7 @@ fn the_committed_blob_parses_and_its_arena_constant_matches() {
     assert_eq!(ARENA_LEN, Streamer::arena_len(&m));
     for wrong in [ARENA_LEN - 1, ARENA_LEN + 1] {
         let mut b = BLOB.to_vec();
-        b[16..20].copy_from_slice(&(wrong as u32).to_le_bytes());
+        b[ARENA_AT..ARENA_AT + 4].copy_from_slice(&(wrong as u32).to_le_bytes());
         let c = Aligned::new(&with_crc(b), 0);
         let e = Model::parse(c.bytes()).unwrap_err();
         assert!(
@@ -65,7 +67,7 @@ fn each_kind_of_bad_blob_has_its_own_error() {
     b[0] = b'X';
     assert_eq!(parse(&b), Error::BadMagic);
     let mut b = BLOB.to_vec();
-    b[8] = 2;
+    b[VERSION_AT] = 2;
     assert_eq!(parse(&b), Error::UnsupportedVersion { found: 2, supported: 1 });
     let mut b = BLOB.to_vec();
     b[5000] ^= 0x10;
@@ -75,11 +77,11 @@ fn each_kind_of_bad_blob_has_its_own_error() {
     assert!(matches!(Model::parse(shifted.bytes()), Err(Error::Misaligned { .. })));
     // Inconsistent dimensions (CRC fixed up): channels no longer 4 + 12 J + contacts.
     let mut b = BLOB.to_vec();
-    b[20] = b[20].wrapping_add(1);
+    b[DIMS_AT] = b[DIMS_AT].wrapping_add(1);
     assert!(matches!(parse(&with_crc(b)), Error::Inconsistent { section: Section::Header, .. }));
     // A layer record that lies about its shape.
     let mut b = BLOB.to_vec();
-    let first_layer = find_first_layer(&b);
+    let first_layer = first_layer_offset();
     b[first_layer + 4] ^= 1; // input channels
     assert!(matches!(parse(&with_crc(b)), Error::Inconsistent { section: Section::Layer(0), .. }));
     // Cut inside a section, with length and CRC made consistent: truncation is named.
@@ -87,23 +89,24 @@ fn each_kind_of_bad_blob_has_its_own_error() {
     let mut b = BLOB[..cut].to_vec();
     b.extend_from_slice(&[0; 4]);
     let n = b.len() as u32;
-    b[12..16].copy_from_slice(&n.to_le_bytes());
+    b[LENGTH_AT..LENGTH_AT + 4].copy_from_slice(&n.to_le_bytes());
     assert!(matches!(parse(&with_crc(b)), Error::Truncated { section: Section::Layer(0), .. }));
     // Bytes after the last section.
     let mut b = BLOB[..BLOB.len() - 4].to_vec();
     b.extend_from_slice(&[0; 8]);
     let n = b.len() as u32;
-    b[12..16].copy_from_slice(&n.to_le_bytes());
+    b[LENGTH_AT..LENGTH_AT + 4].copy_from_slice(&n.to_le_bytes());
     assert_eq!(parse(&with_crc(b)), Error::TrailingBytes { count: 4 });
     // Every error prints a sentence.
     assert!(Error::BadMagic.to_string().contains("TEDIBLOB"));
 }
 
-/// Offset of layer 0: after the header, skeleton, contacts, normalisation and coupling.
-fn find_first_layer(b: &[u8]) -> usize {
-    let u16_at = |o: usize| u16::from_le_bytes([b[o], b[o + 1]]) as usize;
-    let (channels, joints, contacts) = (u16_at(20), u16_at(22), u16_at(24));
-    64 + joints * 32 + (2 * contacts).div_ceil(4) * 4 + 8 * channels + 16 * joints
+/// Offset of layer 0's header in the blob, from where the parser found its weights.
+fn first_layer_offset() -> usize {
+    let a = Aligned::new(BLOB, 0);
+    let m = Model::parse(a.bytes()).unwrap();
+    let Layer::Conv(c) = &m.layers[0] else { panic!("layer 0 is the input conv") };
+    c.weights.as_ptr() as usize - a.bytes().as_ptr() as usize - LAYER_HEADER_BYTES
 }
 
 #[test]
@@ -123,11 +126,11 @@ fn random_corruptions_never_panic() {
     let (mut header_caught, mut header_tried) = (0, 0);
     for round in 0..200 {
         let mut b = BLOB.to_vec();
-        // Half the rounds flip one bit of the header dimensions (bytes 16..56), half flip
+        // Half the rounds flip one bit of the header dimensions (the arena length and the first 18 dimensions), half flip
         // 1-4 bits anywhere.
         let header = round % 2 == 0;
         for _ in 0..if header { 1 } else { 1 + next() % 4 } {
-            let i = if header { 16 + (next() as usize) % 40 } else { (next() as usize) % (b.len() - 4) };
+            let i = if header { ARENA_AT + (next() as usize) % 40 } else { (next() as usize) % (b.len() - 4) };
             b[i] ^= 1 << (next() % 8);
         }
         let a = Aligned::new(&with_crc(b), 0);

@@ -100,11 +100,10 @@ pub fn to_motion_frame(pose: &tedi_core::decode::Pose, motion: &mut Motion) {
 /// A raw (denormalised) value of channel `ch` in the blob's buffer format: normalised with
 /// the blob's statistics, then i16 with its fraction bits.
 pub fn to_buffer(model: &Model, ch: usize, raw: f64) -> i16 {
-    let scale = (1u32 << model.dims.buffer_frac_bits) as f64;
     let mean = model.mean.get(ch) as f64 / 65536.0;
     let std = model.std.get(ch) as f64 / 65536.0;
     let x = if std > 0.0 { (raw - mean) / std } else { 0.0 };
-    (x * scale).round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
+    tedi_core::fixed::real_to_i16(x, model.dims.buffer_frac_bits)
 }
 
 /// Raw feature frames (a primer, a guide; frame-major) in the blob's buffer format.

@@ -140,8 +140,7 @@ fn generate(v: &Variant, norm_of: &Bundle, primer: &[f32], seed: u64, frames: us
         }
         Source::Fixed { model, schedule } => {
             let (c, scale) = (model.dims.channels, (1u32 << model.dims.buffer_frac_bits) as f32);
-            let q: Vec<i16> =
-                primer.iter().map(|v| (v * scale).round().clamp(i16::MIN as f32, i16::MAX as f32) as i16).collect();
+            let q = crate::quantize::buffer_frames(primer, model.dims.buffer_frac_bits);
             let mut arena = vec![0i16; Streamer::arena_len(model)];
             let mut st = Streamer::new(model, *schedule, &mut arena, Primer::Frames(&q), seed)
                 .map_err(|e| anyhow!("core streamer: {e}"))?;

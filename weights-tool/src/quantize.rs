@@ -1,8 +1,9 @@
 //! Quantisation: the float (burn) model -> the core's weight blob.
 //!
-//! 1. [`FloatNet`] copies the burn weights into plain f64 arrays and runs the same graph as the
-//!    integer core (`tedi_core::net`), layer for layer, position-major; it is the float side of
-//!    the float-vs-fixed comparison and checked against burn in the tests.
+//! 1. [`FloatNet`] copies the burn weights into plain f64 arrays in the order of the core's
+//!    walk (`tedi_core::graph::walk`) and runs that walk in f64, layer for layer,
+//!    position-major; it is the float side of the float-vs-fixed comparison and checked
+//!    against burn in the tests.
 //! 2. Calibration runs it on real primers noised by each schedule's ramp and on buffers met
 //!    along float streaming rollouts; every layer output keeps its largest magnitude. Noise
 //!    levels differ per buffer position, so all positions of real streaming buffers are
@@ -20,8 +21,10 @@ use anyhow::{bail, Context, Result};
 use burn::nn::conv::Conv1d;
 use burn::nn::{GroupNorm, Linear};
 use burn::prelude::*;
-use tedi_core::blob::{self, Dims, Expected, Plan};
+use tedi_core::blob::{self, Dims};
+use tedi_core::blob_write::{name_field, AffineSpec, JointSpec, LayerSpec, PrimerSpec, ScheduleSpec, Spec};
 use tedi_core::fixed::Requant;
+use tedi_core::graph::{walk, Block, ConvShape, Expected, Plan, Visitor};
 use tedi_motion::features;
 
 fn values<const D: usize>(t: Tensor<D>) -> Vec<f64> {
@@ -163,46 +166,118 @@ fn silu(x: f64) -> f64 {
     x / (1.0 + (-x).exp())
 }
 
-impl FloatNet {
-    pub fn from_model(m: &Tedi, dims: Dims, level_features: usize) -> FloatNet {
-        let mut layers = Vec::new();
-        let mut film = Vec::new();
-        let mut block = |b: &ResBlock, layers: &mut Vec<FLayer>| {
-            layers.push(FLayer::Norm(fnorm(&b.norm1)));
-            layers.push(FLayer::Conv(fconv(&b.conv1, false)));
-            layers.push(FLayer::Norm(fnorm(&b.norm2)));
-            layers.push(FLayer::Conv(fconv(&b.conv2, false)));
-            layers.push(b.skip.as_ref().map(|s| FLayer::Conv(fconv(s, false))).unwrap_or(FLayer::Identity));
-            film.push(FLinear::of(&b.film));
+/// Collects the burn model's modules in the order of the core's walk, so the f64 mirror's
+/// layer list is the blob's by construction.
+struct Collect<'m> {
+    model: &'m Tedi,
+    blocks: std::iter::Chain<
+        std::iter::Chain<std::slice::Iter<'m, ResBlock>, std::slice::Iter<'m, ResBlock>>,
+        std::slice::Iter<'m, ResBlock>,
+    >,
+    ups: std::slice::Iter<'m, Conv1d>,
+    layers: Vec<FLayer>,
+    film: Vec<FLinear>,
+    missing: Vec<String>,
+}
+
+impl Collect<'_> {
+    fn conv(&mut self, index: usize, c: Option<&Conv1d>, shape: ConvShape, what: &str) {
+        match c {
+            Some(c) => {
+                let f = fconv(c, shape.upsample);
+                if (f.cin, f.cout, f.k, f.stride) != (shape.cin, shape.cout, shape.kernel, shape.stride) {
+                    self.missing.push(format!(
+                        "layer {index} ({what}): burn has {}x{} k {} stride {}, the network {shape:?}",
+                        f.cin, f.cout, f.k, f.stride
+                    ));
+                }
+                self.layers.push(FLayer::Conv(f));
+            }
+            None => self.missing.push(format!("layer {index} ({what}): no such module in the burn model")),
+        }
+    }
+}
+
+impl Visitor for Collect<'_> {
+    type T = ();
+    fn input(&mut self, index: usize, shape: ConvShape, _: ()) {
+        self.conv(index, Some(&self.model.input), shape, "input conv");
+    }
+    fn block(&mut self, b: Block, _: ()) {
+        let Some(r) = self.blocks.next() else {
+            self.missing.push(format!(
+                "layers {}..{}: the burn model has no residual block {}",
+                b.first,
+                b.first + Block::LAYERS,
+                b.film
+            ));
+            return;
         };
-        let n = dims.levels;
-        layers.push(FLayer::Conv(fconv(&m.input, false)));
-        let mut down = m.down_blocks.iter();
-        for l in 0..n {
-            for _ in 0..dims.blocks {
-                if let Some(b) = down.next() {
-                    block(b, &mut layers);
-                }
-            }
-            if l + 1 < n {
-                layers.push(FLayer::Conv(fconv(&m.downs[l], false)));
-            }
+        let [cout, cin, _] = r.conv1.weight.val().dims();
+        if (cin, cout) != (b.cin, b.cout) {
+            self.missing.push(format!(
+                "layers {}..{}: burn's block is {cin} -> {cout}, the network's {} -> {}",
+                b.first,
+                b.first + Block::LAYERS,
+                b.cin,
+                b.cout
+            ));
         }
-        for b in &m.mid {
-            block(b, &mut layers);
+        self.layers.push(FLayer::Norm(fnorm(&r.norm1)));
+        self.layers.push(FLayer::Conv(fconv(&r.conv1, false)));
+        self.layers.push(FLayer::Norm(fnorm(&r.norm2)));
+        self.layers.push(FLayer::Conv(fconv(&r.conv2, false)));
+        self.layers.push(r.skip.as_ref().map(|s| FLayer::Conv(fconv(s, false))).unwrap_or(FLayer::Identity));
+        self.film.push(FLinear::of(&r.film));
+    }
+    fn keep_skip(&mut self, _: usize, _: ()) {}
+    fn down(&mut self, index: usize, shape: ConvShape, level: usize, _: ()) {
+        self.conv(index, self.model.downs.get(level), shape, "down conv");
+    }
+    fn up(&mut self, index: usize, shape: ConvShape, _: usize, _: ()) {
+        let c = self.ups.next();
+        self.conv(index, c, shape, "up conv");
+    }
+    fn head(&mut self, _: usize, _: usize, index: usize, shape: ConvShape, _: ()) {
+        self.layers.push(FLayer::Norm(fnorm(&self.model.out_norm)));
+        self.conv(index, Some(&self.model.output), shape, "output conv");
+    }
+}
+
+impl FloatNet {
+    /// The burn model's weights as the core's layers, walked by `tedi_core::graph::walk`.
+    ///
+    /// # Errors
+    /// When the burn model's modules do not make the network `dims` describes (a module
+    /// missing, left over, or of another shape).
+    pub fn from_model(m: &Tedi, dims: Dims, level_features: usize) -> Result<FloatNet> {
+        let mut c = Collect {
+            model: m,
+            blocks: m.down_blocks.iter().chain(&m.mid).chain(&m.up_blocks),
+            ups: m.ups.iter(),
+            layers: Vec::new(),
+            film: Vec::new(),
+            missing: Vec::new(),
+        };
+        let (_, count) = walk(&dims, &mut c, ());
+        if c.blocks.next().is_some() || c.ups.next().is_some() {
+            c.missing.push("the burn model has modules the network does not walk".into());
         }
-        let mut up = m.up_blocks.iter();
-        for u in &m.ups {
-            layers.push(FLayer::Conv(fconv(u, true)));
-            for _ in 0..dims.blocks.max(1) {
-                if let Some(b) = up.next() {
-                    block(b, &mut layers);
-                }
-            }
+        if c.layers.len() != count {
+            c.missing.push(format!("{} float layers for {count} blob layers", c.layers.len()));
         }
-        layers.push(FLayer::Norm(fnorm(&m.out_norm)));
-        layers.push(FLayer::Conv(fconv(&m.output, false)));
-        FloatNet { dims, layers, film, embed1: FLinear::of(&m.embed1), embed2: FLinear::of(&m.embed2), level_features }
+        if !c.missing.is_empty() {
+            bail!("the burn model does not match the core's network: {}", c.missing.join("; "));
+        }
+        let (layers, film) = (c.layers, c.film);
+        Ok(FloatNet {
+            dims,
+            layers,
+            film,
+            embed1: FLinear::of(&m.embed1),
+            embed2: FLinear::of(&m.embed2),
+            level_features,
+        })
     }
 
     /// The combined GroupNorm affine x FiLM of every residual block for a schedule's levels:
@@ -245,7 +320,6 @@ impl FloatNet {
     /// One pass over a buffer (`window x channels`, frame-major, normalised): x0, same layout.
     pub fn forward(&self, x: &[f64], film: &[(Vec<f64>, Vec<f64>)], buffer_scale: f64, walk: &mut Walk) -> Vec<f64> {
         let d = self.dims;
-        let n = d.levels;
         let nl = self.layers.len();
         if walk.max.len() != nl {
             walk.max = vec![0.0; nl];
@@ -253,34 +327,9 @@ impl FloatNet {
             walk.in_sum = vec![Vec::new(); nl];
             walk.in_count = vec![0.0; nl];
         }
-        let mut cx = Cx { net: self, walk, film, layer: 0, film_i: 0 };
+        let mut cx = Cx { net: self, walk, film, skips: Vec::new() };
         let input = T { len: d.window, ch: d.channels, v: x.to_vec(), s: vec![buffer_scale; d.channels] };
-        let mut h = cx.conv(&input);
-        let mut skips = Vec::new();
-        for l in 0..n {
-            for _ in 0..d.blocks {
-                h = cx.res_block(&h);
-            }
-            if l + 1 < n {
-                skips.push(h.clone());
-                h = cx.conv(&h);
-            }
-        }
-        for _ in 0..d.mid_blocks {
-            h = cx.res_block(&h);
-        }
-        for _ in (0..n - 1).rev() {
-            let up = cx.conv(&h);
-            let skip = skips.pop().unwrap_or_else(|| up.clone());
-            h = concat(&up, &skip);
-            for _ in 0..d.blocks.max(1) {
-                h = cx.res_block(&h);
-            }
-        }
-        let a = cx.norm(&h);
-        let mut out = cx.conv(&a);
-        // The output is the buffer format.
-        out.s = vec![buffer_scale; d.channels];
+        let (out, _) = tedi_core::graph::walk(&d, &mut cx, input);
         out.v
     }
 }
@@ -295,12 +344,13 @@ fn concat(a: &T, b: &T) -> T {
     T { len: a.len, ch, v, s: a.s.iter().chain(&b.s).copied().collect() }
 }
 
+/// The f64 pass as a visitor of the core's walk (layer indices are the blob's).
 struct Cx<'a> {
     net: &'a FloatNet,
     walk: &'a mut Walk,
     film: &'a [(Vec<f64>, Vec<f64>)],
-    layer: usize,
-    film_i: usize,
+    /// The encoder outputs kept for the decoder, innermost last.
+    skips: Vec<T>,
 }
 
 impl Cx<'_> {
@@ -337,9 +387,7 @@ impl Cx<'_> {
         T { len, ch: c.cout, v, s: Vec::new() }
     }
 
-    fn conv(&mut self, x: &T) -> T {
-        let i = self.layer;
-        self.layer += 1;
+    fn conv(&mut self, i: usize, x: &T) -> T {
         let FLayer::Conv(c) = &self.net.layers[i] else { panic!("layer {i} is not a conv") };
         self.walk.in_scales[i] = x.s.clone();
         self.walk.add_input(i, x);
@@ -349,19 +397,11 @@ impl Cx<'_> {
         y
     }
 
-    /// GroupNorm (affine per channel, or the schedule's FiLM table) + SiLU; output Q10.
-    fn norm(&mut self, x: &T) -> T {
-        let i = self.layer;
-        self.layer += 1;
+    /// GroupNorm (affine per channel, or the schedule's FiLM table `film`) + SiLU; output Q10.
+    fn norm(&mut self, i: usize, film: Option<usize>, x: &T) -> T {
         let FLayer::Norm(n) = &self.net.layers[i] else { panic!("layer {i} is not a norm") };
         self.walk.in_scales[i] = x.s.clone();
-        let film = if n.channels == x.ch && self.is_film(i) {
-            let f = &self.film[self.film_i];
-            self.film_i += 1;
-            Some(f)
-        } else {
-            None
-        };
+        let film = film.map(|f| &self.film[f]);
         let cg = n.channels / n.groups;
         let mut pre = vec![0f64; x.v.len()];
         for g in 0..n.groups {
@@ -385,19 +425,22 @@ impl Cx<'_> {
         self.record(i, &pre);
         T { len: x.len, ch: x.ch, v: pre.into_iter().map(silu).collect(), s: vec![Q10; x.ch] }
     }
+}
 
-    fn is_film(&self, i: usize) -> bool {
-        matches!(Plan::of(&self.net.dims).layers.get(i), Some((Expected::Norm { film: true, .. }, _)))
+impl Visitor for Cx<'_> {
+    type T = T;
+    fn input(&mut self, index: usize, _: ConvShape, x: T) -> T {
+        self.conv(index, &x)
     }
 
-    fn res_block(&mut self, x: &T) -> T {
-        let a = self.norm(x);
-        let h = self.conv(&a);
-        let a2 = self.norm(&h);
-        let i2 = self.layer;
-        let mut y = self.conv(&a2);
-        let is = self.layer;
-        self.layer += 1;
+    fn block(&mut self, b: Block, x: T) -> T {
+        let i = b.first;
+        let a = self.norm(i, None, &x);
+        let h = self.conv(i + 1, &a);
+        let a2 = self.norm(i + 2, Some(b.film), &h);
+        let i2 = i + 3;
+        let mut y = self.conv(i2, &a2);
+        let is = i + 4;
         self.walk.in_scales[is] = x.s.clone();
         match &self.net.layers[is] {
             FLayer::Identity => {
@@ -406,8 +449,8 @@ impl Cx<'_> {
                 }
             }
             FLayer::Conv(c) => {
-                self.walk.add_input(is, x);
-                let s = self.conv_raw(x, c);
+                self.walk.add_input(is, &x);
+                let s = self.conv_raw(&x, c);
                 for (yv, sv) in y.v.iter_mut().zip(&s.v) {
                     *yv += sv;
                 }
@@ -419,6 +462,27 @@ impl Cx<'_> {
         self.walk.max[i2] = self.walk.max[i2].max(m);
         y.s = vec![self.out_scale(i2); y.ch];
         y
+    }
+
+    fn keep_skip(&mut self, _: usize, x: T) -> T {
+        self.skips.push(x.clone());
+        x
+    }
+
+    fn down(&mut self, index: usize, _: ConvShape, _: usize, x: T) -> T {
+        self.conv(index, &x)
+    }
+
+    fn up(&mut self, index: usize, _: ConvShape, _: usize, x: T) -> T {
+        let up = self.conv(index, &x);
+        let skip = self.skips.pop().expect("the walk keeps a skip for every up conv");
+        concat(&up, &skip)
+    }
+
+    fn head(&mut self, norm: usize, _: usize, conv: usize, _: ConvShape, x: T) -> T {
+        let a = self.norm(norm, None, &x);
+        // The output is in the buffer format (the writer gives the last conv its scale).
+        self.conv(conv, &a)
     }
 }
 
@@ -508,7 +572,7 @@ fn q16(v: f64) -> i32 {
 }
 
 fn sat_i16(v: f64) -> i16 {
-    v.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
+    tedi_core::fixed::real_to_i16(v, 0)
 }
 
 fn requant(r: f64) -> Result<Requant> {
@@ -557,7 +621,7 @@ pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
     let primers: Vec<Vec<f32>> = primer_names.iter().map(|n| b.primer(n)).collect::<Result<_>>()?;
     let max_block = schedules.iter().map(|s| s.block).max().unwrap_or(1);
     let mut dims = dims_of(b, schedules.len(), primers.len(), max_block);
-    let net = FloatNet::from_model(&b.model, dims, b.config.model.level_features);
+    let net = FloatNet::from_model(&b.model, dims, b.config.model.level_features)?;
     let t = b.config.diffusion.levels;
     let films: Vec<_> = schedules.iter().map(|s| net.film_tables(&s.levels(t))).collect();
 
@@ -584,88 +648,60 @@ pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
     let probe = primers[0].iter().map(|&v| v as f64).collect::<Vec<_>>();
     net.forward(&probe, &films[0], s_buf, &mut qwalk);
 
-    let mut w = Writer::default();
-    w.header(&dims);
     // Skeleton.
     let skel = &b.meta.skeleton;
-    for (j, joint) in skel.joints.iter().enumerate() {
-        w.u16(joint.parent.map(|p| p as u16).unwrap_or(u16::MAX));
-        w.u16(0);
-        let mut name = [0u8; 16];
-        for (d, s) in name.iter_mut().zip(joint.name.bytes()) {
-            *d = s;
-        }
-        w.bytes(&name);
-        for k in 0..3 {
-            w.i32(q16(joint.offset[k]));
-        }
-        let _ = j;
-    }
-    for c in &skel.contacts {
-        w.u16(c.joint as u16);
-    }
-    w.pad4();
+    let joints = skel
+        .joints
+        .iter()
+        .map(|joint| JointSpec {
+            parent: joint.parent.map_or(-1, |p| p as i16),
+            name: name_field(&joint.name),
+            offset: [0, 1, 2].map(|k| q16(joint.offset[k])),
+        })
+        .collect();
     let norm = &b.meta.normalization;
-    for &m in &norm.mean {
-        w.i32(q16(m as f64));
-    }
-    for &s in &norm.std {
-        w.i32(q16(s as f64));
-    }
     let layout = features::layout(skel);
+    let mut coupling = Vec::new();
     for j in 0..layout.joints {
         let vx = layout.velocities() + 3 * j;
         for (root, v) in [(1, vx), (2, vx + 2)] {
-            let r = requant(norm.std[root] as f64 / norm.std[v] as f64)?;
-            w.i32(r.multiplier);
-            w.i32(r.shift);
+            coupling.push(requant(norm.std[root] as f64 / norm.std[v] as f64)?);
         }
     }
-    // Layers.
+    // Layers, in the walk's order.
     let plan = Plan::of(&dims);
+    let mut layers = Vec::with_capacity(plan.count);
     for (i, (e, _)) in plan.layers.iter().enumerate() {
         let ins = &qwalk.in_scales[i];
-        match (&net.layers[i], e) {
-            (FLayer::Conv(c), Expected::Conv { .. }) => {
+        layers.push(match (&net.layers[i], e) {
+            (FLayer::Conv(c), Expected::Conv(_)) => {
                 // Output scale: the layer's own (for a block's second conv that is the block
                 // sum's, recorded at its index), or the buffer format for the last layer.
                 let s_out = if i + 1 == plan.count { s_buf } else { scales[i] };
-                w.conv(i, c, ins, &walk.input_mean(i), s_out)?;
+                conv_spec(i, c, ins, &walk.input_mean(i), s_out)?
             }
-            (FLayer::Conv(c), Expected::Skip { .. }) => w.conv(i, c, ins, &walk.input_mean(i), scales[i - 1])?,
-            (FLayer::Identity, Expected::Skip { .. }) => {
-                w.layer_header(3, 0, 0, 0, 0, 0);
-                let r = requant(ins[0] / scales[i - 1])?;
-                w.i32(r.multiplier);
-                w.i32(r.shift);
-            }
+            (FLayer::Conv(c), Expected::Skip { .. }) => conv_spec(i, c, ins, &walk.input_mean(i), scales[i - 1])?,
+            (FLayer::Identity, Expected::Skip { .. }) => LayerSpec::Rescale(requant(ins[0] / scales[i - 1])?),
             (FLayer::Norm(n), Expected::Norm { film, .. }) => {
-                w.layer_header(2, 0, 0, u8::from(!film), n.channels, n.groups);
                 let cg = n.channels / n.groups;
-                for g in 0..n.groups {
-                    let s = ins[g * cg];
-                    w.i32((n.eps / (s * s) * 256.0).round().min(i32::MAX as f64) as i32);
-                }
-                if !film {
-                    w.affine(&n.gamma, &n.beta)?;
-                }
+                let eps_q8 = (0..n.groups)
+                    .map(|g| {
+                        let s = ins[g * cg];
+                        (n.eps / (s * s) * 256.0).round().min(i32::MAX as f64) as i32
+                    })
+                    .collect();
+                let affine = if *film { None } else { Some(affine_spec(&n.gamma, &n.beta)?) };
+                LayerSpec::Norm { channels: n.channels, groups: n.groups, eps_q8, affine }
             }
             (l, e) => bail!("layer {i}: float layer {l:?} does not match the plan's {e:?}"),
-        }
+        });
     }
     // Schedules.
     let sch = Schedule::cosine(t, b.config.diffusion.cosine_s);
     let noise_fold = 2f64.powi(frac as i32 - tedi_core::noise::NOISE_FRAC_BITS as i32);
+    let mut blob_schedules = Vec::new();
     for (si, s) in schedules.iter().enumerate() {
         let level = s.levels(t);
-        w.u16(s.history as u16);
-        w.u16(s.slots as u16);
-        w.u16(s.block as u16);
-        w.u16(0);
-        for &l in &level {
-            w.u16(l as u16);
-        }
-        w.pad4();
         let k = level.len();
         let (mut c0, mut ct, mut sg, mut na, mut ns) = (vec![0; k], vec![0; k], vec![0; k], vec![0; k], vec![0; k]);
         let posteriors = sch.buffer_posteriors(s);
@@ -681,162 +717,102 @@ pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
                 sg[p] = if sigma > 0.0 { q30(sigma * noise_fold).max(1) } else { 0 };
             }
         }
-        for v in [&c0, &ct, &sg, &na, &ns] {
-            for &x in v.iter() {
-                w.i32(x);
-            }
-        }
-        for (a, bb) in &films[si] {
-            w.affine(a, bb)?;
-        }
+        blob_schedules.push(ScheduleSpec {
+            history: s.history,
+            slots: s.slots,
+            block: s.block,
+            level: level.iter().map(|&l| l as u16).collect(),
+            post_c0: c0,
+            post_ct: ct,
+            post_sigma: sg,
+            noise_a: na,
+            noise_s: ns,
+            film: films[si].iter().map(|(a, bb)| affine_spec(a, bb)).collect::<Result<_>>()?,
+        });
     }
-    for (name, p) in primer_names.iter().zip(&primers) {
-        let mut n = [0u8; 16];
-        for (d, s) in n.iter_mut().zip(name.bytes()) {
-            *d = s;
-        }
-        w.bytes(&n);
-        for &v in p {
-            w.i16(sat_i16(v as f64 / s_buf));
-        }
-        w.pad4();
-    }
-    let blob = w.finish();
+    let primer_specs = primer_names
+        .iter()
+        .zip(&primers)
+        .map(|(name, p)| PrimerSpec { name: name_field(name), frames: buffer_frames(p, frac) })
+        .collect();
+    let spec = Spec {
+        dims,
+        joints,
+        contact_joints: skel.contacts.iter().map(|c| c.joint as u16).collect(),
+        mean: norm.mean.iter().map(|&m| q16(m as f64)).collect(),
+        std: norm.std.iter().map(|&s| q16(s as f64)).collect(),
+        coupling,
+        layers,
+        schedules: blob_schedules,
+        primers: primer_specs,
+    };
+    let blob = spec.write();
     tedi_core::blob::Model::parse(&blob).map_err(|e| anyhow::anyhow!("the written blob does not parse: {e}"))?;
     Ok(Quantized { blob, buffer_frac_bits: frac, calibration_passes: passes, walk, schedules })
 }
 
-#[derive(Default)]
-struct Writer {
-    b: Vec<u8>,
+/// Frames (normalised f32, frame-major) in the buffer format of `frac_bits` fraction bits,
+/// saturated to i16: how primers go into a blob and guides and clips into a stream.
+pub fn buffer_frames(frames: &[f32], frac_bits: u32) -> Vec<i16> {
+    frames.iter().map(|&v| tedi_core::fixed::real_to_i16(v as f64, frac_bits)).collect()
 }
 
-impl Writer {
-    fn bytes(&mut self, v: &[u8]) {
-        self.b.extend_from_slice(v);
+/// An affine table: i16 scales with one requant (scale = largest magnitude / 32767), i16 Q10
+/// shifts.
+fn affine_spec(a: &[f64], b: &[f64]) -> Result<AffineSpec> {
+    let amax = a.iter().fold(0f64, |m, v| m.max(v.abs())).max(1e-9);
+    let sa = amax / 32767.0;
+    Ok(AffineSpec {
+        scale: a.iter().map(|&v| sat_i16(v / sa)).collect(),
+        shift: b.iter().map(|&v| sat_i16(v / Q10)).collect(),
+        scale_requant: requant(sa)?,
+    })
+}
+
+/// A conv layer: int8 weights per output channel (input scales folded in), i32 biases,
+/// requantisation to `s_out`. Bias correction: rounding the weights changes each output's
+/// mean by `sum (w_q - w) E[x]`, which no later layer undoes and which the streaming buffer
+/// accumulates over its passes (seen as a calmer integer stream); the bias takes it back,
+/// from the calibration walks' input means `in_mean` (empty: no correction).
+fn conv_spec(i: usize, c: &FConv, in_scales: &[f64], in_mean: &[f64], s_out: f64) -> Result<LayerSpec> {
+    if in_scales.len() != c.cin {
+        bail!("layer {i}: {} input scales for {} input channels", in_scales.len(), c.cin);
     }
-    fn u16(&mut self, v: u16) {
-        self.bytes(&v.to_le_bytes());
-    }
-    fn i16(&mut self, v: i16) {
-        self.bytes(&v.to_le_bytes());
-    }
-    fn i32(&mut self, v: i32) {
-        self.bytes(&v.to_le_bytes());
-    }
-    fn pad4(&mut self) {
-        while self.b.len() % 4 != 0 {
-            self.b.push(0);
-        }
-    }
-    fn header(&mut self, d: &Dims) {
-        self.bytes(blob::MAGIC);
-        self.i32(blob::VERSION as i32);
-        self.i32(0); // total length, patched in finish
-        self.i32(d.arena_len as i32);
-        for v in [
-            d.channels,
-            d.joints,
-            d.contacts,
-            d.window,
-            d.levels,
-            d.blocks,
-            d.mid_blocks,
-            d.groups,
-            d.in_kernel,
-            d.out_kernel,
-            d.schedules,
-            d.primers,
-            d.diffusion_levels,
-            d.fps,
-            d.buffer_frac_bits as usize,
-            d.widths[0],
-            d.widths[1],
-            d.widths[2],
-            d.widths[3],
-            d.layers,
-        ] {
-            self.u16(v as u16);
-        }
-        self.i32(0);
-    }
-    fn layer_header(&mut self, kind: u8, kernel: u8, stride: u8, flags: u8, a: usize, b: usize) {
-        self.bytes(&[kind, kernel, stride, flags]);
-        self.u16(a as u16);
-        self.u16(b as u16);
-    }
-    /// i16 scale table with one requant, i16 Q10 shift table.
-    fn affine(&mut self, a: &[f64], b: &[f64]) -> Result<()> {
-        let amax = a.iter().fold(0f64, |m, v| m.max(v.abs())).max(1e-9);
-        let sa = amax / 32767.0;
-        for &v in a {
-            self.i16(sat_i16(v / sa));
-        }
-        self.pad4();
-        for &v in b {
-            self.i16(sat_i16(v / Q10));
-        }
-        self.pad4();
-        let r = requant(sa)?;
-        self.i32(r.multiplier);
-        self.i32(r.shift);
-        Ok(())
-    }
-    /// A conv layer: int8 weights per output channel (input scales folded in), i32 biases,
-    /// requantisation to `s_out`. Bias correction: rounding the weights changes each output's
-    /// mean by `sum (w_q - w) E[x]`, which no later layer undoes and which the streaming
-    /// buffer accumulates over its passes (seen as a calmer integer stream); the bias takes
-    /// it back, from the calibration walks' input means `in_mean` (empty: no correction).
-    fn conv(&mut self, i: usize, c: &FConv, in_scales: &[f64], in_mean: &[f64], s_out: f64) -> Result<()> {
-        if in_scales.len() != c.cin {
-            bail!("layer {i}: {} input scales for {} input channels", in_scales.len(), c.cin);
-        }
-        self.layer_header(1, c.k as u8, c.stride as u8, u8::from(c.upsample), c.cin, c.cout);
-        let mut sw = vec![0f64; c.cout];
-        let mut bias_shift = Vec::with_capacity(c.cout);
-        let mut q = Vec::with_capacity(c.cout * c.k * c.cin);
-        for o in 0..c.cout {
-            let folded = |j: usize, ci: usize| c.w[(o * c.cin + ci) * c.k + j] * in_scales[ci];
-            let m = (0..c.k)
-                .flat_map(|j| (0..c.cin).map(move |ci| (j, ci)))
-                .fold(0f64, |m, (j, ci)| m.max(folded(j, ci).abs()));
-            sw[o] = if m > 0.0 { m / 127.0 } else { 1.0 };
-            let mut shift = 0f64;
-            for j in 0..c.k {
-                for ci in 0..c.cin {
-                    let qv = (folded(j, ci) / sw[o]).round().clamp(-127.0, 127.0);
-                    q.push(qv as i8 as u8);
-                    if let Some(mean) = in_mean.get(ci) {
-                        // In accumulator units of this output: (q - w / sw) x_int, x_int = x / s_in.
-                        shift += (qv - folded(j, ci) / sw[o]) * mean / in_scales[ci];
-                    }
+    let mut sw = vec![0f64; c.cout];
+    let mut bias_shift = Vec::with_capacity(c.cout);
+    let mut q = Vec::with_capacity(c.cout * c.k * c.cin);
+    for o in 0..c.cout {
+        let folded = |j: usize, ci: usize| c.w[(o * c.cin + ci) * c.k + j] * in_scales[ci];
+        let m = (0..c.k)
+            .flat_map(|j| (0..c.cin).map(move |ci| (j, ci)))
+            .fold(0f64, |m, (j, ci)| m.max(folded(j, ci).abs()));
+        sw[o] = if m > 0.0 { m / 127.0 } else { 1.0 };
+        let mut shift = 0f64;
+        for j in 0..c.k {
+            for ci in 0..c.cin {
+                let qv = (folded(j, ci) / sw[o]).round().clamp(-127.0, 127.0);
+                q.push(qv as i8);
+                if let Some(mean) = in_mean.get(ci) {
+                    // In accumulator units of this output: (q - w / sw) x_int, x_int = x / s_in.
+                    shift += (qv - folded(j, ci) / sw[o]) * mean / in_scales[ci];
                 }
             }
-            bias_shift.push(shift);
         }
-        self.bytes(&q);
-        self.pad4();
-        let room = (i32::MAX as i64 - 127 * 32768 * (c.cin * c.k) as i64) as f64;
-        for o in 0..c.cout {
-            self.i32((c.b[o] / sw[o] - bias_shift[o]).round().clamp(-room, room) as i32);
-        }
-        let rq: Vec<Requant> = sw.iter().map(|&s| requant(s / s_out)).collect::<Result<_>>()?;
-        for r in &rq {
-            self.i32(r.multiplier);
-        }
-        for r in &rq {
-            self.i32(r.shift);
-        }
-        Ok(())
+        bias_shift.push(shift);
     }
-    fn finish(mut self) -> Vec<u8> {
-        self.pad4();
-        let total = (self.b.len() + 4) as u32;
-        self.b[12..16].copy_from_slice(&total.to_le_bytes());
-        let crc = blob::crc32(&self.b);
-        self.b.extend_from_slice(&crc.to_le_bytes());
-        self.b
-    }
+    let room = (i32::MAX as i64 - 127 * 32768 * (c.cin * c.k) as i64) as f64;
+    let bias = (0..c.cout).map(|o| (c.b[o] / sw[o] - bias_shift[o]).round().clamp(-room, room) as i32).collect();
+    let requant = sw.iter().map(|&s| requant(s / s_out)).collect::<Result<_>>()?;
+    Ok(LayerSpec::Conv {
+        cin: c.cin,
+        cout: c.cout,
+        kernel: c.k,
+        stride: c.stride,
+        upsample: c.upsample,
+        weights: q,
+        bias,
+        requant,
+    })
 }
 
 /// Runs the core's integer forward pass on one float buffer (quantised to the buffer format);
@@ -944,7 +920,7 @@ pub struct PassError {
 /// float sampler (seeds not used for calibration), per schedule of the blob.
 pub fn pass_errors(b: &Bundle, q: &Quantized, primer: &str, buffers: usize, seed: u64) -> Result<Vec<PassError>> {
     let model = tedi_core::blob::Model::parse(&q.blob).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let net = FloatNet::from_model(&b.model, model.dims, b.config.model.level_features);
+    let net = FloatNet::from_model(&b.model, model.dims, b.config.model.level_features)?;
     let p = b.primer(primer)?;
     let mut out = Vec::new();
     for (si, s) in q.schedules.iter().enumerate() {
@@ -979,7 +955,7 @@ pub fn pass_errors(b: &Bundle, q: &Quantized, primer: &str, buffers: usize, seed
 fn core_predict_stats(model: &tedi_core::blob::Model, schedule: usize, buffer: &[f64]) -> Result<(Vec<f64>, u64)> {
     let d = model.dims;
     let s_buf = 2f64.powi(d.buffer_frac_bits as i32);
-    let regions = tedi_core::net::Regions::of(&d, model.schedules.iter().map(|s| s.block).max().unwrap_or(1));
+    let regions = tedi_core::arena::Regions::of(&d, model.schedules.iter().map(|s| s.block).max().unwrap_or(1));
     let mut arena = vec![0i16; regions.total];
     for (dst, &v) in arena[regions.ring..].iter_mut().zip(buffer) {
         *dst = sat_i16(v * s_buf);
@@ -1009,4 +985,94 @@ pub fn accuracy_report(b: &Bundle, q: &Quantized) -> Result<String> {
         )?;
     }
     Ok(o)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+
+    fn dims_of_config(c: &Config, channels: usize, joints: usize, contacts: usize) -> Dims {
+        let m = &c.model;
+        let mut widths = [0; blob::MAX_LEVELS];
+        widths[..m.widths.len()].copy_from_slice(&m.widths);
+        Dims {
+            channels,
+            joints,
+            contacts,
+            window: m.window,
+            levels: m.widths.len(),
+            blocks: m.blocks,
+            mid_blocks: m.mid_blocks,
+            groups: m.groups,
+            in_kernel: m.in_kernel,
+            out_kernel: m.out_kernel,
+            schedules: 1,
+            primers: 0,
+            diffusion_levels: c.diffusion.levels,
+            fps: 30,
+            buffer_frac_bits: 10,
+            widths,
+            layers: 0,
+            arena_len: 0,
+        }
+    }
+
+    /// The burn model and the core's walk are one network: for the default config and the
+    /// research configs that change its shape, every module lands on the walk's layer of the
+    /// same shape, and the conv MACs the walk counts equal those `inspect` counts from the
+    /// burn modules in the order of `Tedi::forward`.
+    #[test]
+    fn the_burn_model_is_the_network_the_core_walks() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let device = Device::flex();
+        for path in [
+            "models/default/config.json",
+            "research/configs/default-ink3-w56-scratch.json",
+            "research/configs/default-minsnr5-k1-scratch.json",
+        ] {
+            let c = Config::load(&root.join(path)).unwrap();
+            let (joints, contacts) = (21, 4);
+            let channels = 4 + 12 * joints + contacts;
+            let model = Tedi::new(&c.model, channels, &device);
+            let d = dims_of_config(&c, channels, joints, contacts);
+            let net =
+                FloatNet::from_model(&model, d, c.model.level_features).unwrap_or_else(|e| panic!("{path}: {e:#}"));
+            let plan = Plan::of(&d);
+            assert_eq!(net.layers.len(), plan.count, "{path}");
+            assert_eq!(
+                net.film.len(),
+                plan.layers.iter().filter(|(e, _)| matches!(e, Expected::Norm { film: true, .. })).count()
+            );
+            for (i, (l, (e, _))) in net.layers.iter().zip(plan.layers.iter()).enumerate() {
+                let ok = match (l, e) {
+                    (FLayer::Conv(f), Expected::Conv(s)) => {
+                        (f.cin, f.cout, f.k, f.stride, f.upsample) == (s.cin, s.cout, s.kernel, s.stride, s.upsample)
+                    }
+                    (FLayer::Conv(f), Expected::Skip { cin, cout }) => {
+                        (f.cin, f.cout, f.k) == (*cin, *cout, 1) && cin != cout
+                    }
+                    (FLayer::Identity, Expected::Skip { cin, cout }) => cin == cout,
+                    (FLayer::Norm(n), Expected::Norm { channels, .. }) => {
+                        n.channels == *channels && n.groups == d.groups
+                    }
+                    _ => false,
+                };
+                assert!(ok, "{path}: layer {i}: burn {l:?} against the walk's {e:?}");
+            }
+            assert_eq!(plan.conv_macs(d.window), crate::inspect::macs(&model, d.window).conv, "{path}");
+        }
+    }
+
+    #[test]
+    fn a_burn_model_of_another_shape_is_refused_with_the_layer_named() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let c = Config::load(&root.join("models/default/config.json")).unwrap();
+        let channels = 4 + 12 * 21 + 4;
+        let mut narrow = c.model.clone();
+        narrow.widths = vec![56, 80, 112];
+        let model = Tedi::new(&narrow, channels, &Device::flex());
+        let e = FloatNet::from_model(&model, dims_of_config(&c, channels, 21, 4), c.model.level_features).unwrap_err();
+        assert!(format!("{e:#}").contains("layer 0 (input conv)"), "{e:#}");
+    }
 }
