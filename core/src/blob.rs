@@ -34,7 +34,7 @@
 //! 6. **Primers**: `[u8; 16]` name, then window x channels `i16` frames in the buffer format.
 //! 7. `u32` CRC-32 (IEEE) of every byte before it.
 //!
-//! The writer is [`crate::blob_write`] (feature `write`), beside this reader; the named
+//! The writer is `crate::blob_write` (feature `alloc`), beside this reader; the named
 //! offsets and kinds below are used by both.
 
 use crate::error::{Error, Section};
@@ -79,6 +79,11 @@ pub const MAX_GROUP_VALUES: usize = 16384;
 pub const MAX_FAN_IN: usize = 512;
 /// The largest `|mean|` and `std` of a channel's normalisation, Q16 (256 raw units).
 pub const NORMALISATION_LIMIT: i32 = 1 << 24;
+
+/// Storage that starts on a 4-byte boundary, as [`Model::parse`] requires of a blob in flash:
+/// `static BLOB: &Aligned4<[u8]> = &Aligned4(*include_bytes!("model.tedi"));`.
+#[repr(C, align(4))]
+pub struct Aligned4<T: ?Sized>(pub T);
 
 /// Header dimensions of a blob.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

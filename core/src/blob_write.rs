@@ -2,7 +2,8 @@
 //! format): [`Spec`] holds every field of a blob as owned values, [`Spec::write`] lays them out
 //! and [`Spec::of`] reads them back from a parsed [`Model`], so that
 //! `Spec::of(&Model::parse(&spec.write())?) == spec` for every spec the parser accepts.
-//! Behind the `write` feature (it allocates); the device never writes a blob.
+//! Behind the `alloc` feature, with [`AlignedBlob`], an owned copy of a blob's bytes in
+//! 4-byte aligned storage (a file read at run time); the device never needs either.
 
 extern crate alloc;
 
@@ -91,6 +92,39 @@ pub struct Spec {
     pub layers: Vec<LayerSpec>,
     pub schedules: Vec<ScheduleSpec>,
     pub primers: Vec<PrimerSpec>,
+}
+
+/// An owned copy of a blob's bytes starting on a 4-byte boundary, as [`Model::parse`] requires
+/// (a `Vec<u8>` of the bytes alone may start anywhere). Storage never reallocates after
+/// `new`, so the alignment holds for the value's life.
+pub struct AlignedBlob {
+    storage: Vec<u8>,
+    start: usize,
+    len: usize,
+}
+
+impl AlignedBlob {
+    pub fn new(bytes: &[u8]) -> AlignedBlob {
+        let len = bytes.len();
+        let mut storage = alloc::vec![0u8; len + 3];
+        let start = (4 - storage.as_ptr() as usize % 4) % 4;
+        if let Some(dst) = storage.get_mut(start..start + len) {
+            dst.copy_from_slice(bytes);
+        }
+        AlignedBlob { storage, start, len }
+    }
+
+    /// The bytes, 4-byte aligned.
+    pub fn bytes(&self) -> &[u8] {
+        self.storage.get(self.start..self.start + self.len).unwrap_or(&[])
+    }
+}
+
+impl Clone for AlignedBlob {
+    /// A fresh aligned copy (a plain clone of the storage could start elsewhere).
+    fn clone(&self) -> AlignedBlob {
+        AlignedBlob::new(self.bytes())
+    }
 }
 
 /// A fixed-size name field: the bytes of `name`, NUL-padded (longer names are cut).

@@ -9,7 +9,7 @@
 
 pub mod arena;
 pub mod blob;
-#[cfg(feature = "write")]
+#[cfg(feature = "alloc")]
 pub mod blob_write;
 pub mod check;
 mod conv;

@@ -484,16 +484,6 @@ impl Driver {
     }
 }
 
-/// NXP PCA9685 prescale for 50 Hz from its 25 MHz oscillator: round(25e6 / (4096 * 50)) - 1.
-pub const PCA9685_PRESCALE: u8 = 121;
-
-/// PCA9685 off count (of 4096) for a pulse in quarter-microseconds at [`PCA9685_PRESCALE`]:
-/// one count lasts (prescale + 1) / 25 MHz = 4.88 us.
-pub fn pca9685_counts(quarter_us: u16) -> u16 {
-    let (q, p) = (quarter_us as u32, PCA9685_PRESCALE as u32 + 1);
-    ((q * 25 + 2 * p) / (4 * p)).min(4095) as u16
-}
-
 /// One degree in the Q16 angle unit.
 pub const DEGREE: i64 = ONE_DEG;
 

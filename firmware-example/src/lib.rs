@@ -10,7 +10,7 @@
 pub mod pca9685;
 
 use serde::Serialize;
-use tedi_core::blob::{arena_len_of, crc32, Model};
+use tedi_core::blob::{arena_len_of, crc32, Aligned4, Model};
 use tedi_core::decode::{Decoder, Pose};
 use tedi_core::rig::{targets, Driver, Rig, MAX_SERVOS};
 use tedi_core::stream::{Primer, Streamer};
@@ -26,12 +26,8 @@ const _: () = assert!(CMU_DANCE_LAYOUT.channels() == 260);
 const BLOB_BYTES: &[u8] = include_bytes!("../../models/default/model.tedi");
 const BLOB_LEN: usize = BLOB_BYTES.len();
 
-/// Flash placement with the 4-byte alignment the core checks.
-#[repr(C, align(4))]
-pub struct Aligned<T>(pub T);
-
 /// The default model's weight blob (in `.rodata`, i.e. flash).
-pub static BLOB: Aligned<[u8; BLOB_LEN]> = Aligned(*include_bytes!("../../models/default/model.tedi"));
+pub static BLOB: Aligned4<[u8; BLOB_LEN]> = Aligned4(*include_bytes!("../../models/default/model.tedi"));
 
 /// Arena elements the default model needs, known at compile time from the blob header.
 pub const ARENA_LEN: usize = arena_len_of(BLOB_BYTES);

@@ -3,37 +3,33 @@
 
 use anyhow::{bail, Context, Result};
 use std::path::Path;
-use tedi_core::blob::Model;
+use tedi_core::blob::{Aligned4, Model};
+use tedi_core::blob_write::AlignedBlob;
 use tedi_motion::math::Mat3;
 use tedi_motion::skeleton::{ContactPoint, Joint, Motion, Skeleton};
 
 /// Flash-like storage: the blob starts on a 4-byte boundary, as the core requires.
-#[repr(C, align(4))]
-struct Aligned<T: ?Sized>(T);
-
-static DEFAULT_BLOB: &Aligned<[u8]> = &Aligned(*include_bytes!("../../models/default/model.tedi"));
+static DEFAULT_BLOB: &Aligned4<[u8]> = &Aligned4(*include_bytes!("../../models/default/model.tedi"));
 /// The default model's float-side metadata: its skeleton has the End Sites used for drawing.
 const DEFAULT_META: &str = include_str!("../../models/default/meta.json");
 
 /// Blob bytes, 4-byte aligned.
 pub enum BlobBytes {
     Bundled,
-    File(Vec<u32>, usize),
+    File(AlignedBlob),
 }
 
 impl BlobBytes {
     pub fn load(path: Option<&Path>) -> Result<BlobBytes> {
         let Some(path) = path else { return Ok(BlobBytes::Bundled) };
         let bytes = std::fs::read(path).with_context(|| format!("reading model blob {}", path.display()))?;
-        let mut words = vec![0u32; bytes.len().div_ceil(4)];
-        bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(&bytes);
-        Ok(BlobBytes::File(words, bytes.len()))
+        Ok(BlobBytes::File(AlignedBlob::new(&bytes)))
     }
 
     pub fn bytes(&self) -> &[u8] {
         match self {
             BlobBytes::Bundled => &DEFAULT_BLOB.0,
-            BlobBytes::File(w, n) => &bytemuck::cast_slice::<u32, u8>(w)[..*n],
+            BlobBytes::File(b) => b.bytes(),
         }
     }
 

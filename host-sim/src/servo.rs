@@ -218,10 +218,12 @@ pub fn open_serial(path: &str, baud: u32) -> Result<Box<dyn serialport::SerialPo
     serialport::new(path, baud).timeout(Duration::from_millis(100)).open().with_context(|| format!("opening {path}"))
 }
 
-pub use tedi_core::rig::{pca9685_counts, PCA9685_PRESCALE};
+pub use tedi_firmware_example::pca9685::{counts as pca9685_counts, Pca9685Board, PRESCALE as PCA9685_PRESCALE};
+use tedi_firmware_example::Board;
 
+/// The firmware's PCA9685 board on a host I2C bus.
 pub struct Pca9685Link<I2C: embedded_hal::i2c::I2c> {
-    pub dev: pwm_pca9685::Pca9685<I2C>,
+    pub board: Pca9685Board<I2C>,
     pub label: String,
 }
 
@@ -230,10 +232,9 @@ where
     I2C::Error: std::fmt::Debug,
 {
     pub fn new(i2c: I2C, address: u8, label: String) -> Result<Self> {
-        let mut dev = pwm_pca9685::Pca9685::new(i2c, address).map_err(|e| anyhow::anyhow!("PCA9685 address: {e:?}"))?;
-        dev.set_prescale(PCA9685_PRESCALE).map_err(|e| anyhow::anyhow!("PCA9685 prescale: {e:?}"))?;
-        dev.enable().map_err(|e| anyhow::anyhow!("PCA9685 enable: {e:?}"))?;
-        Ok(Pca9685Link { dev, label })
+        let board = Pca9685Board::new(i2c, address)
+            .map_err(|e| anyhow::anyhow!("PCA9685 set-up (address {address:#x}, prescale, wake): {e:?}"))?;
+        Ok(Pca9685Link { board, label })
     }
 }
 
@@ -242,13 +243,7 @@ where
     I2C::Error: std::fmt::Debug,
 {
     fn send(&mut self, rig: &Rig, pulses: &[u16], _positions: &[i64]) -> Result<()> {
-        for (c, p) in by_channel(rig, pulses) {
-            let ch = pwm_pca9685::Channel::try_from(c).map_err(|_| anyhow::anyhow!("PCA9685 has no channel {c}"))?;
-            self.dev
-                .set_channel_on_off(ch, 0, pca9685_counts(p))
-                .map_err(|e| anyhow::anyhow!("PCA9685 write: {e:?}"))?;
-        }
-        Ok(())
+        self.board.set_pulses(rig, pulses).map_err(|e| anyhow::anyhow!("PCA9685 write: {e:?}"))
     }
     fn name(&self) -> String {
         self.label.clone()

@@ -66,7 +66,7 @@ fn stream_writes_bvh_jsonl_png_and_gif() {
 fn rig(text: &str, blob: &BlobBytes) -> (Rig<'static>, &'static tedi_core::blob::Model<'static>) {
     let blob: &'static BlobBytes = Box::leak(Box::new(match blob {
         BlobBytes::Bundled => BlobBytes::Bundled,
-        BlobBytes::File(w, n) => BlobBytes::File(w.clone(), *n),
+        BlobBytes::File(b) => BlobBytes::File(b.clone()),
     }));
     let model: &'static tedi_core::blob::Model<'static> = Box::leak(Box::new(blob.parse().unwrap()));
     let text: &'static str = Box::leak(text.to_string().into_boxed_str());
@@ -224,7 +224,7 @@ fn pca9685_register_writes_on_a_mock_bus() {
     let mut pulses = vec![6000u16; 16];
     pulses[3] = 8000; // 2000 us
     link.send(&rig, &pulses, &[0; 16]).unwrap();
-    let bus = link.dev.destroy();
+    let bus = link.board.dev.destroy();
     assert!(bus.writes.iter().all(|(a, _)| *a == 0x40));
     // Prescale register 0xFE gets 121 (50 Hz) while the chip still sleeps (its power-on state;
     // the prescaler is writable only then), and MODE1 (0x00) clears SLEEP (bit 4) afterwards.
@@ -278,7 +278,7 @@ fn pca9685_naks_are_errors_and_the_link_recovers() {
     assert!(format!("{e:#}").contains("NoAcknowledge"), "{e:#}");
     nak.set(false);
     link.send(&rig, &pulses, &[0; 16]).unwrap();
-    assert_eq!(link.dev.destroy().writes, 3 + 2 * 16, "init writes plus two full updates");
+    assert_eq!(link.board.dev.destroy().writes, 3 + 2 * 16, "init writes plus two full updates");
 }
 
 #[test]

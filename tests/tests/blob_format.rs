@@ -4,23 +4,18 @@
 
 use proptest::prelude::*;
 use tedi_core::blob::{arena_len, Dims, Model, NAME_BYTES};
-use tedi_core::blob_write::{name_field, AffineSpec, JointSpec, LayerSpec, PrimerSpec, ScheduleSpec, Spec};
+use tedi_core::blob_write::{
+    name_field, AffineSpec, AlignedBlob, JointSpec, LayerSpec, PrimerSpec, ScheduleSpec, Spec,
+};
 use tedi_core::fixed::Requant;
 use tedi_core::graph::{Expected, Plan};
 
 const BLOB: &[u8] = include_bytes!("../../models/default/model.tedi");
 
-/// A 4-byte aligned copy (the parser refuses misaligned blobs, as flash would be aligned).
-fn aligned(bytes: &[u8]) -> Vec<u32> {
-    let mut w = vec![0u32; bytes.len().div_ceil(4)];
-    bytemuck::cast_slice_mut::<u32, u8>(&mut w)[..bytes.len()].copy_from_slice(bytes);
-    w
-}
-
 fn parse_spec(bytes: &[u8]) -> Result<Spec, tedi_core::Error> {
-    let words = aligned(bytes);
-    let m = Model::parse(&bytemuck::cast_slice::<u32, u8>(&words)[..bytes.len()])?;
-    Ok(Spec::of(&m))
+    let blob = AlignedBlob::new(bytes);
+    let spec = Spec::of(&Model::parse(blob.bytes())?);
+    Ok(spec)
 }
 
 #[test]

@@ -8,6 +8,7 @@ use proptest::prelude::*;
 use proptest::test_runner::{Config, TestRunner};
 use std::path::Path;
 use tedi_core::blob::{crc32, Model};
+use tedi_core::blob_write::AlignedBlob;
 use tedi_core::rig::Rig;
 
 fn root() -> &'static Path {
@@ -120,10 +121,8 @@ fn bvh_parser_survives_random_and_mutated_files() {
     });
 }
 
-fn aligned(bytes: &[u8]) -> Vec<u32> {
-    let mut w = vec![0u32; bytes.len().div_ceil(4)];
-    bytemuck::cast_slice_mut::<u32, u8>(&mut w)[..bytes.len()].copy_from_slice(bytes);
-    w
+fn aligned(bytes: &[u8]) -> AlignedBlob {
+    AlignedBlob::new(bytes)
 }
 
 #[test]
@@ -132,7 +131,7 @@ fn blob_parser_survives_random_bytes_truncation_and_flips() {
     run("blob random bytes", 2000, |r| {
         r.run(&prop::collection::vec(any::<u8>(), 0..300), |b| {
             let w = aligned(&b);
-            prop_assert!(Model::parse(&bytemuck::cast_slice::<u32, u8>(&w)[..b.len()]).is_err());
+            prop_assert!(Model::parse(w.bytes()).is_err());
             Ok(())
         })
         .map_err(|e| e.to_string())
@@ -140,7 +139,7 @@ fn blob_parser_survives_random_bytes_truncation_and_flips() {
     run("blob truncations", 300, |r| {
         r.run(&(0..blob.len()), |n| {
             let w = aligned(&blob[..n]);
-            prop_assert!(Model::parse(&bytemuck::cast_slice::<u32, u8>(&w)[..n]).is_err());
+            prop_assert!(Model::parse(w.bytes()).is_err());
             Ok(())
         })
         .map_err(|e| e.to_string())
@@ -150,7 +149,7 @@ fn blob_parser_survives_random_bytes_truncation_and_flips() {
             let mut b = blob.clone();
             b[bit / 8] ^= 1 << (bit % 8);
             let w = aligned(&b);
-            prop_assert!(Model::parse(bytemuck::cast_slice::<u32, u8>(&w)).is_err());
+            prop_assert!(Model::parse(w.bytes()).is_err());
             Ok(())
         })
         .map_err(|e| e.to_string())
@@ -163,7 +162,7 @@ fn blob_parser_survives_random_bytes_truncation_and_flips() {
             let crc = crc32(&b[..n - 4]);
             b[n - 4..].copy_from_slice(&crc.to_le_bytes());
             let w = aligned(&b);
-            if let Ok(m) = Model::parse(bytemuck::cast_slice::<u32, u8>(&w)) {
+            if let Ok(m) = Model::parse(w.bytes()) {
                 // Still consistent: a streamer either refuses or runs.
                 let mut arena = vec![0i16; tedi_core::stream::Streamer::arena_len(&m)];
                 if let Ok(mut s) =

@@ -7,6 +7,7 @@
 
 use std::path::Path;
 use tedi_core::blob::Model;
+use tedi_core::blob_write::AlignedBlob;
 use tedi_core::decode::Decoder;
 use tedi_core::noise::Gaussian;
 use tedi_core::stream::{Primer, Streamer};
@@ -19,12 +20,8 @@ fn root() -> &'static Path {
 }
 
 /// The blob in 4-byte aligned storage, as it would sit in flash.
-fn blob_words() -> Vec<u32> {
-    let bytes = std::fs::read(root().join("models/default/model.tedi")).unwrap();
-    let mut words = vec![0u32; bytes.len().div_ceil(4)];
-    bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(&bytes);
-    assert_eq!(bytes.len() % 4, 0);
-    words
+fn blob_words() -> AlignedBlob {
+    AlignedBlob::new(&std::fs::read(root().join("models/default/model.tedi")).unwrap())
 }
 
 fn bundle() -> Bundle {
@@ -40,7 +37,7 @@ fn committed_options() -> QuantizeOptions {
 fn committed_blob_is_what_quantize_writes() {
     let q = quantize(&bundle(), &committed_options()).unwrap();
     let words = blob_words();
-    let committed: &[u8] = bytemuck::cast_slice(&words);
+    let committed: &[u8] = words.bytes();
     assert_eq!(
         q.blob.len(),
         committed.len(),
@@ -85,7 +82,7 @@ fn frame_rms(a: &[f32], b: &[f32], c: usize) -> Vec<f64> {
 fn integer_stream_follows_the_float_stream_on_the_same_noise() {
     let b = bundle();
     let words = blob_words();
-    let model = Model::parse(bytemuck::cast_slice(&words)).unwrap();
+    let model = Model::parse(words.bytes()).unwrap();
     let (c, scale) = (model.dims.channels, (1 << model.dims.buffer_frac_bits) as f32);
     let frames = 120;
     let sch = tedi_weights::diffusion::Schedule::cosine(b.config.diffusion.levels, b.config.diffusion.cosine_s);
@@ -138,7 +135,7 @@ fn integer_stream_follows_the_float_stream_on_the_same_noise() {
 #[test]
 fn integer_stream_of_1000_frames_moves_and_stays_in_range() {
     let words = blob_words();
-    let model = Model::parse(bytemuck::cast_slice(&words)).unwrap();
+    let model = Model::parse(words.bytes()).unwrap();
     let c = model.dims.channels;
     let mut arena = vec![0i16; Streamer::arena_len(&model)];
     let mut st = Streamer::new(&model, 0, &mut arena, Primer::Bundled(1), 11).unwrap();
@@ -166,7 +163,7 @@ fn integer_stream_of_1000_frames_moves_and_stays_in_range() {
 fn fixed_point_decoder_matches_the_float_decoder() {
     let b = bundle();
     let words = blob_words();
-    let model = Model::parse(bytemuck::cast_slice(&words)).unwrap();
+    let model = Model::parse(words.bytes()).unwrap();
     let (c, scale) = (model.dims.channels, (1 << model.dims.buffer_frac_bits) as f32);
     let mut arena = vec![0i16; Streamer::arena_len(&model)];
     let mut st = Streamer::new(&model, 0, &mut arena, Primer::Bundled(3), 2).unwrap();
