@@ -216,6 +216,27 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         Ok(())
     }
 
+    /// The motion buffer as it stands (`window x channels`, buffer format, frame-major, in
+    /// logical order: the history first, then the noisy blocks from the nearest to emission
+    /// on). After a pass it is exactly what the next pass reads (guides and the trajectory
+    /// written); before the first pass, the first pass writes them itself.
+    ///
+    /// # Errors
+    /// [`Error::OutputTooShort`] when `out` holds fewer than `window x channels` values.
+    pub fn buffer(&self, out: &mut [i16]) -> Result<(), Error> {
+        let (k, c) = (self.model.dims.window, self.model.dims.channels);
+        if out.len() < k * c {
+            return Err(Error::OutputTooShort { needed: k * c, provided: out.len() });
+        }
+        for (t, dst) in out.chunks_exact_mut(c).take(k).enumerate() {
+            let row = self.regions.ring + ((self.start + t) % k) * c;
+            if let Some(src) = self.arena.get(row..row + c) {
+                dst.copy_from_slice(src);
+            }
+        }
+        Ok(())
+    }
+
     /// One network pass: emits `block` frames into `out` (buffer format, frame-major) and
     /// returns how many.
     pub fn step(&mut self, out: &mut [i16]) -> Result<usize, Error> {

@@ -188,6 +188,13 @@ fn misuse_is_refused_with_a_clear_error() {
     );
     let mut out = vec![0i16; 10];
     assert!(matches!(st.step(&mut out), Err(Error::OutputTooShort { .. })));
+    assert_eq!(st.buffer(&mut out).unwrap_err(), Error::OutputTooShort { needed: 64 * 260, provided: 10 });
+    // The buffer before any pass is the bundled primer noised by the ramp: its clean history
+    // frames are the primer's own.
+    let mut buf = vec![0i16; 64 * 260];
+    st.buffer(&mut buf).unwrap();
+    assert!((0..8 * 260).all(|i| buf[i] == m.primers[0].frames.get(i)));
+    assert!((8 * 260..64 * 260).any(|i| buf[i] != m.primers[0].frames.get(i)));
     // Guides in the past are refused once frames were emitted.
     let mut frame = vec![0i16; 260];
     for _ in 0..20 {

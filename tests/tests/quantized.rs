@@ -78,6 +78,94 @@ fn frame_rms(a: &[f32], b: &[f32], c: usize) -> Vec<f64> {
         .collect()
 }
 
+/// The float sampler is the streamer's specification. Pass by pass, with the float sampler
+/// handed the integer streamer's buffer before each pass (so differences cannot accumulate),
+/// the same noise draws, a guide and a trajectory: after every pass the two buffers, and the
+/// emitted frames, agree within what one integer pass costs. A difference in the sampler's
+/// semantics (a coefficient, the order of noise draws, where a guide or the trajectory is
+/// written) shows as differences of the noise's size; the control run with the noise one draw
+/// late shows how large.
+#[test]
+fn integer_streamer_agrees_with_the_float_sampler_pass_by_pass() {
+    let b = bundle();
+    let words = blob_words();
+    let model = Model::parse(words.bytes()).unwrap();
+    let (k, c, frac) = (model.dims.window, model.dims.channels, model.dims.buffer_frac_bits);
+    let scale = (1u32 << frac) as f32;
+    let sch = tedi_weights::diffusion::Schedule::cosine(b.config.diffusion.levels, b.config.diffusion.cosine_s);
+    let layout_of_skel = tedi_motion::features::layout(&b.meta.skeleton);
+    let deq = |v: &[i16]| v.iter().map(|&x| x as f32 / scale).collect::<Vec<f32>>();
+    let primer = deq(&(0..k * c).map(|i| model.primers[0].frames.get(i)).collect::<Vec<_>>());
+    // A guide: 24 frames of another primer, due at frame 40; a trajectory from frame 8 on:
+    // a straight walk of 1 cm per frame with no turning (root channels 0..3, normalised).
+    let guide_q: Vec<i16> = (0..24 * c).map(|i| model.primers[2].frames.get(10 * c + i)).collect();
+    let norm = &b.meta.normalization;
+    let root_frame =
+        [(0.0 - norm.mean[0]) / norm.std[0], (0.0 - norm.mean[1]) / norm.std[1], (0.01 - norm.mean[2]) / norm.std[2]];
+    let traj: Vec<f32> = (0..200).flat_map(|_| root_frame).collect();
+    let traj_q = tedi_weights::quantize::buffer_frames(&traj, frac);
+    for blob_schedule in 0..model.dims.schedules {
+        let view = model.schedule(blob_schedule).unwrap();
+        let layout =
+            *b.config.inference.iter().find(|l| tedi_weights::quantize::blob_schedule_is(view, l, &sch)).unwrap();
+        let (h, blk) = (layout.history, layout.block);
+        let passes = 48 / blk + 8;
+        let run = |late_noise: bool, float_controls: bool| {
+            let seed = 11;
+            let mut arena = vec![0i16; Streamer::arena_len(&model)];
+            let mut st = Streamer::new(&model, blob_schedule, &mut arena, Primer::Bundled(0), seed).unwrap();
+            st.add_guide(tedi_core::stream::Guide { at: 40, frames: &guide_q }).unwrap();
+            st.set_trajectory(Some(tedi_core::stream::Trajectory { at: 8, root: &traj_q })).unwrap();
+            let mut g = Gaussian::new(seed);
+            if late_noise {
+                g.next_q12();
+            }
+            let mut fl = Sampler::with_noise(&b.model, &b.config, layout, c, &primer, Noise::Core(g)).unwrap();
+            fl.coupling = Some((norm.clone(), layout_of_skel));
+            if float_controls {
+                fl.guides.push(tedi_weights::sampler::Guide { at: 40, frames: deq(&guide_q) });
+                fl.trajectory = Some(tedi_weights::sampler::Trajectory { at: 8, root: deq(&traj_q) });
+            }
+            fl.apply_controls();
+            let (mut worst_rms, mut worst_max, mut worst_emit) = (0f64, 0f64, 0f64);
+            let mut out = vec![0i16; blk * c];
+            let mut buf = vec![0i16; k * c];
+            for pass in 0..passes {
+                if pass > 0 {
+                    st.buffer(&mut buf).unwrap();
+                    fl.buffer = deq(&buf);
+                }
+                let emitted_f = fl.step();
+                st.step(&mut out).unwrap();
+                st.buffer(&mut buf).unwrap();
+                let int_buf = deq(&buf);
+                // The noisy positions (the fresh noise at the back is the same draws in both).
+                let d: Vec<f64> = (h * c..k * c).map(|i| (int_buf[i] - fl.buffer[i]) as f64).collect();
+                let rms = (d.iter().map(|v| v * v).sum::<f64>() / d.len() as f64).sqrt();
+                worst_rms = worst_rms.max(rms);
+                worst_max = worst_max.max(d.iter().fold(0f64, |m, v| m.max(v.abs())));
+                let e = deq(&out);
+                worst_emit =
+                    worst_emit.max(e.iter().zip(&emitted_f).fold(0f64, |m, (a, b)| m.max((a - b).abs() as f64)));
+            }
+            assert_eq!(st.stats.total_saturations(), 0);
+            (worst_rms, worst_max, worst_emit)
+        };
+        let (rms, max, emit) = run(false, true);
+        let (late_rms, _, _) = run(true, true);
+        let (_, free_max, _) = run(false, false);
+        println!(
+            "schedule {layout:?}: {passes} passes, worst per-pass buffer RMS {rms:.4}, max {max:.3}, emitted max {emit:.3}; \
+             noise one draw late: RMS {late_rms:.3}; float sampler without the guide and trajectory: max {free_max:.3}"
+        );
+        assert!(rms < 0.02, "per-pass buffer RMS {rms}");
+        assert!(max < 0.25, "per-pass buffer max {max}");
+        assert!(emit < 0.3, "emitted frames differ by {emit}");
+        assert!(late_rms > 20.0 * rms, "the control run should be far off: {late_rms} against {rms}");
+        assert!(free_max > 4.0 * max, "the guide and trajectory should be visible: {free_max} against {max}");
+    }
+}
+
 #[test]
 fn integer_stream_follows_the_float_stream_on_the_same_noise() {
     let b = bundle();
