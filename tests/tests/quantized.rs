@@ -60,7 +60,7 @@ fn integer_pass_matches_the_float_pass() {
     let b = bundle();
     let q = quantize(&b, &committed_options()).unwrap();
     // A primer and seed the calibration did not use.
-    let errs = tedi_weights::quantize::pass_errors(&b, &q, "salsa_09", 6, 4242).unwrap();
+    let errs = tedi_weights::quant_report::pass_errors(&b, &q, "salsa_09", 6, 4242).unwrap();
     for (s, e) in q.schedules.iter().zip(&errs) {
         println!("{s:?}: {e:?}");
         assert!(e.graph_max_abs < 1e-4, "the f64 mirror of the graph is not the burn model: {e:?}");

@@ -405,7 +405,10 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench { model, blob, passes } => print!("{}", tedi_weights::bench::run(&model, &blob, passes)?),
         Command::Inspect { blob: Some(blob), .. } => {
             let bytes = std::fs::read(&blob).with_context(|| format!("reading {}", blob.display()))?;
-            print!("{}", tedi_weights::quantize::describe_blob(&bytes).with_context(|| blob.display().to_string())?);
+            print!(
+                "{}",
+                tedi_weights::quant_report::describe_blob(&bytes).with_context(|| blob.display().to_string())?
+            );
         }
         Command::Quantize { model, out, schedules, primers, steps, margin } => {
             let bundle = tedi_weights::bundle::Bundle::load(&model)?;
@@ -427,7 +430,7 @@ fn run(cli: Cli) -> Result<()> {
                 q.calibration_passes,
                 t0.elapsed().as_secs_f64()
             );
-            print!("{}", tedi_weights::quantize::accuracy_report(&bundle, &q)?);
+            print!("{}", tedi_weights::quant_report::accuracy_report(&bundle, &q)?);
         }
         Command::Inspect { config, channels, .. } => {
             let config = config.context("--config or --blob is required")?;
