@@ -476,32 +476,9 @@ impl Visitor for Cx<'_> {
 mod tests {
     use super::*;
     use crate::config::Config;
-    use tedi_core::blob;
 
     fn dims_of_config(c: &Config, channels: usize, joints: usize, contacts: usize) -> Dims {
-        let m = &c.model;
-        let mut widths = [0; blob::MAX_LEVELS];
-        widths[..m.widths.len()].copy_from_slice(&m.widths);
-        Dims {
-            channels,
-            joints,
-            contacts,
-            window: m.window,
-            levels: m.widths.len(),
-            blocks: m.blocks,
-            mid_blocks: m.mid_blocks,
-            groups: m.groups,
-            in_kernel: m.in_kernel,
-            out_kernel: m.out_kernel,
-            schedules: 1,
-            primers: 0,
-            diffusion_levels: c.diffusion.levels,
-            fps: 30,
-            buffer_frac_bits: 10,
-            widths,
-            layers: 0,
-            arena_len: 0,
-        }
+        crate::quantize::network_dims(c, channels, joints, contacts, 30, 1, 0, 1)
     }
 
     /// The burn model and the core's walk are one network: for the default config and the

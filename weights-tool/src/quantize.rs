@@ -50,16 +50,29 @@ pub struct Quantized {
     pub schedules: Vec<InferenceSchedule>,
 }
 
-pub fn dims_of(b: &Bundle, schedules: usize, primers: usize, max_block: usize) -> Dims {
-    let m = &b.config.model;
+/// A blob's dimensions for a network config and a skeleton of `joints` joints and `contacts`
+/// contact points (`channels` = 4 + 12 joints + contacts), with the layer count and the arena
+/// length of `schedules` schedules emitting at most `max_block` frames per pass.
+#[allow(clippy::too_many_arguments)]
+pub fn network_dims(
+    config: &crate::config::Config,
+    channels: usize,
+    joints: usize,
+    contacts: usize,
+    fps: usize,
+    schedules: usize,
+    primers: usize,
+    max_block: usize,
+) -> Dims {
+    let m = &config.model;
     let mut widths = [0; blob::MAX_LEVELS];
     for (w, &v) in widths.iter_mut().zip(&m.widths) {
         *w = v;
     }
     let mut d = Dims {
-        channels: b.meta.channels,
-        joints: b.meta.skeleton.num_joints(),
-        contacts: b.meta.skeleton.contacts.len(),
+        channels,
+        joints,
+        contacts,
         window: m.window,
         levels: m.widths.len(),
         blocks: m.blocks,
@@ -69,8 +82,8 @@ pub fn dims_of(b: &Bundle, schedules: usize, primers: usize, max_block: usize) -
         out_kernel: m.out_kernel,
         schedules,
         primers,
-        diffusion_levels: b.config.diffusion.levels,
-        fps: b.meta.fps.round() as usize,
+        diffusion_levels: config.diffusion.levels,
+        fps,
         buffer_frac_bits: 0,
         widths,
         layers: 0,
@@ -79,6 +92,12 @@ pub fn dims_of(b: &Bundle, schedules: usize, primers: usize, max_block: usize) -
     d.layers = Plan::of(&d).count;
     d.arena_len = blob::arena_len(&d, max_block);
     d
+}
+
+/// The dimensions of a model folder's blob.
+pub fn dims_of(b: &Bundle, schedules: usize, primers: usize, max_block: usize) -> Dims {
+    let (skel, fps) = (&b.meta.skeleton, b.meta.fps.round() as usize);
+    network_dims(&b.config, b.meta.channels, skel.num_joints(), skel.contacts.len(), fps, schedules, primers, max_block)
 }
 
 /// Primer frames noised by a schedule's ramp (the float sampler's rule, own noise).
