@@ -382,3 +382,61 @@ impl Dataset {
         (it.clone().count(), it.map(|c| c.frames).sum())
     }
 }
+
+/// Usable window starts of one split: (the clip's first frame, how many windows of `window`
+/// frames start in it), for the clips at least one window long, in clip order.
+pub fn window_starts(ds: &Dataset, split: Split, window: usize) -> Vec<(usize, usize)> {
+    ds.header
+        .clips
+        .iter()
+        .filter(|c| c.split == split && c.frames >= window)
+        .map(|c| (c.start, c.frames - window + 1))
+        .collect()
+}
+
+/// Mean activity (mean joint speed in root space plus root speed, m/s) of every window of
+/// `window` frames of `split`, in the order of [`window_starts`].
+pub fn window_activity(ds: &Dataset, split: Split, window: usize) -> Vec<f64> {
+    let h = &ds.header;
+    let l = features::layout(&h.skeleton);
+    let c = h.channels;
+    let frame_activity = |f: usize| -> f64 {
+        let row = &ds.data[f * c..(f + 1) * c];
+        let joints: f64 = (0..l.joints)
+            .map(|j| {
+                let v = &row[l.velocities() + 3 * j..l.velocities() + 3 * j + 3];
+                ((v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) as f64).sqrt()
+            })
+            .sum();
+        (joints / l.joints.max(1) as f64 + ((row[1] * row[1] + row[2] * row[2]) as f64).sqrt()) * h.fps
+    };
+    let mut out = Vec::new();
+    for (start, n) in window_starts(ds, split, window) {
+        // Prefix sums over the clip's frames, so each window's mean is one subtraction.
+        let mut prefix = vec![0.0; n + window];
+        for i in 0..n + window - 1 {
+            prefix[i + 1] = prefix[i] + frame_activity(start + i);
+        }
+        out.extend((0..n).map(|s| (prefix[s + window] - prefix[s]) / window as f64));
+    }
+    out
+}
+
+/// Draw weight of a window of mean activity `a` when windows are drawn in proportion to
+/// their motion (`train.motion_power`); a floor of 1 cm/s keeps every window reachable.
+pub fn motion_weight(a: f64, power: f64) -> f64 {
+    a.max(0.01).powf(power)
+}
+
+/// Share of draws, with windows weighted by `power`, whose activity is below `mps`.
+pub fn idle_share(activity: &[f64], power: f64, mps: f64) -> f64 {
+    let (mut idle, mut all) = (0.0, 0.0);
+    for &a in activity {
+        let w = motion_weight(a, power);
+        all += w;
+        if a < mps {
+            idle += w;
+        }
+    }
+    idle / all.max(f64::MIN_POSITIVE)
+}

@@ -8,6 +8,7 @@ pub mod dataset;
 pub mod features;
 pub mod footlock;
 pub mod math;
+pub mod prep;
 pub mod render;
 pub mod roundtrip;
 pub mod skeleton;

@@ -24,6 +24,7 @@ use tedi_motion::dataset::{Dataset, Split};
 /// Windows of normalised features drawn from one split of a dataset.
 pub struct WindowSampler<'a> {
     pub dataset: &'a Dataset,
+    split: Split,
     /// (clip start frame, usable start positions) for clips at least one window long.
     clips: Vec<(usize, usize)>,
     total: usize,
@@ -35,52 +36,23 @@ pub struct WindowSampler<'a> {
 
 impl<'a> WindowSampler<'a> {
     pub fn new(dataset: &'a Dataset, split: Split, window: usize) -> Result<WindowSampler<'a>> {
-        let clips: Vec<(usize, usize)> = dataset
-            .header
-            .clips
-            .iter()
-            .filter(|c| c.split == split && c.frames >= window)
-            .map(|c| (c.start, c.frames - window + 1))
-            .collect();
+        let clips = tedi_motion::dataset::window_starts(dataset, split, window);
         let total = clips.iter().map(|c| c.1).sum();
         if total == 0 {
             bail!("no {split:?} clip is at least {window} frames long");
         }
-        Ok(WindowSampler { dataset, clips, total, window, cumulative: None })
+        Ok(WindowSampler { dataset, split, clips, total, window, cumulative: None })
     }
 
-    /// Mean activity (mean joint speed in root space plus root speed, m/s) of the window at
-    /// every usable start, in draw order.
+    /// Mean activity of the window at every usable start, in draw order
+    /// (`tedi_motion::dataset::window_activity`).
     pub fn window_activity(&self) -> Vec<f64> {
-        let h = &self.dataset.header;
-        let l = tedi_motion::features::layout(&h.skeleton);
-        let c = h.channels;
-        let frame_activity = |f: usize| -> f64 {
-            let row = &self.dataset.data[f * c..(f + 1) * c];
-            let joints: f64 = (0..l.joints)
-                .map(|j| {
-                    let v = &row[l.velocities() + 3 * j..l.velocities() + 3 * j + 3];
-                    ((v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) as f64).sqrt()
-                })
-                .sum();
-            (joints / l.joints.max(1) as f64 + ((row[1] * row[1] + row[2] * row[2]) as f64).sqrt()) * h.fps
-        };
-        let mut out = Vec::with_capacity(self.total);
-        for &(start, n) in &self.clips {
-            // Prefix sums over the clip's frames, so each window's mean is one subtraction.
-            let mut prefix = vec![0.0; n + self.window];
-            for i in 0..n + self.window - 1 {
-                prefix[i + 1] = prefix[i] + frame_activity(start + i);
-            }
-            out.extend((0..n).map(|s| (prefix[s + self.window] - prefix[s]) / self.window as f64));
-        }
-        out
+        tedi_motion::dataset::window_activity(self.dataset, self.split, self.window)
     }
 
-    /// Draw weight of a window of mean activity `a`; a floor of 1 cm/s keeps every window
-    /// reachable.
+    /// Draw weight of a window of mean activity `a` (`tedi_motion::dataset::motion_weight`).
     pub fn motion_weight(a: f64, power: f64) -> f64 {
-        a.max(0.01).powf(power)
+        tedi_motion::dataset::motion_weight(a, power)
     }
 
     /// Draws each window start with probability proportional to `activity ^ power` (see
@@ -104,18 +76,10 @@ impl<'a> WindowSampler<'a> {
         self
     }
 
-    /// Share of draws, with windows weighted by `power`, whose activity (from
-    /// [`WindowSampler::window_activity`]) is below `mps`.
+    /// Share of draws, with windows weighted by `power`, whose activity is below `mps`
+    /// (`tedi_motion::dataset::idle_share`).
     pub fn idle_share(activity: &[f64], power: f64, mps: f64) -> f64 {
-        let (mut idle, mut all) = (0.0, 0.0);
-        for &a in activity {
-            let w = Self::motion_weight(a, power);
-            all += w;
-            if a < mps {
-                idle += w;
-            }
-        }
-        idle / all.max(f64::MIN_POSITIVE)
+        tedi_motion::dataset::idle_share(activity, power, mps)
     }
 
     /// One window, frame-major [K * C], normalised, mirrored when asked.

@@ -1,0 +1,343 @@
+//! Data preparation: the `dataset`, `summary`, `roundtrip`, `render` and `contact-stats`
+//! commands, shared by the `tedi-data` binary (this crate, no training stack) and
+//! `tedi-weights`, which offers the same subcommands.
+
+use crate::dataset::{self, Dataset, PreparedClip, SpeedVariant, Split};
+use crate::features;
+use crate::render::{filmstrip_png, FilmstripOptions, StripRow};
+use crate::roundtrip;
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Subcommand)]
+pub enum DataCommand {
+    /// Build a dataset file from a folder of BVH files (features at 30 fps, split, statistics).
+    Dataset {
+        /// Folder searched recursively for .bvh files.
+        #[arg(long)]
+        input: PathBuf,
+        /// Output dataset file (e.g. data/cmu-dance.tedids).
+        #[arg(long)]
+        output: PathBuf,
+        /// Fraction of frames (per sub-folder) held out for validation.
+        #[arg(long, default_value_t = 0.1)]
+        val_fraction: f64,
+        /// Clips with fewer frames at 30 fps are skipped (and listed).
+        #[arg(long, default_value_t = 30)]
+        min_frames: usize,
+        /// Keep leading rest-pose (T-pose) frames instead of dropping them.
+        #[arg(long)]
+        keep_rest_frames: bool,
+        /// Also add every training clip played at these speeds (augmentation), e.g. 0.9,1.1;
+        /// each in [0.5, 2] and not 1. Validation clips are never varied.
+        #[arg(long, value_delimiter = ',')]
+        speeds: Vec<f64>,
+    },
+    /// Print the summary of a dataset file.
+    Summary { dataset: PathBuf },
+    /// Measure the BVH -> features -> BVH round trip (joint-position error in metres).
+    Roundtrip {
+        /// BVH files or folders.
+        inputs: Vec<PathBuf>,
+        /// Use only every n-th file of each folder (sorted), for a quick sample.
+        #[arg(long, default_value_t = 1)]
+        every: usize,
+        /// Also write the report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Render a BVH as a stick-figure filmstrip PNG; with --roundtrip a second row shows the
+    /// decoded round trip.
+    Render {
+        input: PathBuf,
+        #[arg(long)]
+        output: PathBuf,
+        #[arg(long, default_value_t = 8)]
+        panels: usize,
+        /// First and last 30 fps frame to show (default: the whole clip).
+        #[arg(long)]
+        start: Option<usize>,
+        #[arg(long)]
+        end: Option<usize>,
+        #[arg(long)]
+        roundtrip: bool,
+    },
+    /// Histogram of contact-point speeds at 30 fps (to tune the contact threshold).
+    ContactStats {
+        inputs: Vec<PathBuf>,
+        #[arg(long, default_value_t = 1)]
+        every: usize,
+    },
+}
+
+/// Runs one data-preparation command.
+///
+/// # Errors
+/// Whatever the command meets: unreadable or malformed files (named), bad options.
+pub fn run(cmd: DataCommand) -> Result<()> {
+    match cmd {
+        DataCommand::Dataset { input, output, val_fraction, min_frames, keep_rest_frames, speeds } => {
+            if !(0.0..1.0).contains(&val_fraction) {
+                bail!("--val-fraction must be in [0, 1), got {val_fraction}");
+            }
+            if let Some(bad) = speeds.iter().find(|&&v| !(0.5..=2.0).contains(&v) || v == 1.0) {
+                bail!("--speeds takes speeds in [0.5, 2] other than 1, got {bad}");
+            }
+            if let Some((i, v)) = speeds.iter().enumerate().find(|(i, v)| speeds[..*i].contains(v)) {
+                bail!("--speeds lists {v} twice (position {})", i + 1);
+            }
+            let files = dataset::find_bvh_files(&input)?;
+            if files.is_empty() {
+                bail!("no .bvh files under {}", input.display());
+            }
+            let pb = progress(files.len(), "reading");
+            let (mut clips, mut variants) = (Vec::new(), Vec::new());
+            // The clip and its speed variants lose the same leading rest pose; only the clip's
+            // frames are counted, so the message reports frames of the source files.
+            let trim = |motion| {
+                if keep_rest_frames {
+                    (motion, 0)
+                } else {
+                    crate::skeleton::drop_leading_rest_frames(&motion)
+                }
+            };
+            let mut dropped = 0;
+            for (name, path) in &files {
+                pb.inc(1);
+                let c = crate::load_clip(path)?;
+                let (motion, n) = trim(c.motion);
+                dropped += n;
+                clips.push(PreparedClip { name: name.clone(), skeleton: c.skeleton, motion });
+                for &speed in &speeds {
+                    let v = crate::load_clip_at_speed(path, speed)?;
+                    let motion = trim(v.motion).0;
+                    variants.push(SpeedVariant { of: name.clone(), speed, skeleton: v.skeleton, motion });
+                }
+            }
+            if dropped > 0 {
+                println!("dropped {dropped} leading rest-pose frames (--keep-rest-frames keeps them)");
+            }
+            pb.finish_and_clear();
+            let ds = dataset::build_with_speeds(clips, variants, val_fraction, min_frames)?;
+            if let Some(parent) = output.parent().filter(|p| !p.as_os_str().is_empty()) {
+                std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+            }
+            ds.save(&output)?;
+            print_summary(&ds, &output);
+        }
+        DataCommand::Summary { dataset } => {
+            let ds = Dataset::load(&dataset)?;
+            print_summary(&ds, &dataset);
+        }
+        DataCommand::Roundtrip { inputs, every, json } => {
+            let files = collect_files(&inputs, every)?;
+            let pb = progress(files.len(), "roundtrip");
+            let mut rows = Vec::new();
+            for (name, path) in &files {
+                let clip = crate::load_clip(path)?;
+                let (r, _) = roundtrip::round_trip(&clip).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+                rows.push((name.clone(), r));
+                pb.inc(1);
+            }
+            pb.finish_and_clear();
+            let mut total = 0.0;
+            let mut count = 0usize;
+            let mut worst: f64 = 0.0;
+            for (name, r) in &rows {
+                println!("{name:50} {:5} frames  mean {:.3e} m  max {:.3e} m", r.frames, r.mean_m, r.max_m);
+                total += r.mean_m * (r.frames * r.joints) as f64;
+                count += r.frames * r.joints;
+                worst = worst.max(r.max_m);
+            }
+            let mean = total / count.max(1) as f64;
+            println!(
+                "{} clips: mean {:.3e} m, max {:.3e} m over all 30 fps frames and model joints",
+                rows.len(),
+                mean,
+                worst
+            );
+            if let Some(j) = json {
+                let v = serde_json::json!({
+                    "clips": rows.iter().map(|(n, r)| serde_json::json!({"name": n, "result": r})).collect::<Vec<_>>(),
+                    "mean_m": mean, "max_m": worst,
+                });
+                std::fs::write(&j, serde_json::to_string_pretty(&v)?)
+                    .with_context(|| format!("writing {}", j.display()))?;
+            }
+        }
+        DataCommand::Render { input, output, panels, start, end, roundtrip: with_rt } => {
+            let clip = crate::load_clip(&input)?;
+            let n = clip.motion.num_frames();
+            let (s, e) = (start.unwrap_or(0), end.map_or(n, |e| (e + 1).min(n)));
+            if s >= e {
+                bail!("empty frame range {s}..{e} (clip has {n} frames at 30 fps)");
+            }
+            let skel = &clip.skeleton;
+            let (feat, rs) = features::encode(skel, &clip.motion);
+            let c = features::layout(skel).channels();
+            let contacts = features::contact_flags(features::layout(skel), &feat[s * c..e * c]);
+            let original = clip.motion.slice(s, e);
+            let decoded = features::decode(skel, &feat, clip.motion.fps, rs).slice(s, e);
+            let mut rows = vec![StripRow { skeleton: skel, motion: &original, contacts: Some(contacts.clone()) }];
+            if with_rt {
+                rows.push(StripRow { skeleton: skel, motion: &decoded, contacts: Some(contacts) });
+            }
+            let png = filmstrip_png(&rows, &FilmstripOptions { panels, ..Default::default() })?;
+            std::fs::write(&output, png).with_context(|| format!("writing {}", output.display()))?;
+            println!("wrote {} ({} rows, {panels} panels, frames {s}..{})", output.display(), rows.len(), e - 1);
+        }
+        DataCommand::ContactStats { inputs, every } => {
+            let files = collect_files(&inputs, every)?;
+            contact_stats(&files)?;
+        }
+    }
+    Ok(())
+}
+
+fn collect_files(inputs: &[PathBuf], every: usize) -> Result<Vec<(String, PathBuf)>> {
+    if inputs.is_empty() {
+        bail!("no input files or folders given");
+    }
+    let every = every.max(1);
+    let mut out = Vec::new();
+    for i in inputs {
+        if i.is_dir() {
+            let files = dataset::find_bvh_files(i)?;
+            out.extend(files.into_iter().step_by(every));
+        } else if i.is_file() {
+            out.push((i.display().to_string(), i.clone()));
+        } else {
+            bail!("{} is neither a file nor a folder", i.display());
+        }
+    }
+    Ok(out)
+}
+
+fn progress(n: usize, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(n as u64);
+    pb.set_style(
+        ProgressStyle::with_template("{msg:>10} [{bar:40}] {pos}/{len} {elapsed_precise} eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    pb.set_message(what.to_string());
+    pb
+}
+
+/// Window length and speed below which `summary` counts a training window as idle.
+const IDLE_WINDOW: usize = 64;
+const IDLE_MPS: f64 = 0.15;
+
+fn print_summary(ds: &Dataset, path: &Path) {
+    let h = &ds.header;
+    let frames = ds.data.len() / h.channels.max(1);
+    let (tc, tf) = ds.split_counts(Split::Train);
+    let (vc, vf) = ds.split_counts(Split::Val);
+    let size = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
+    println!("dataset {} ({:.1} MB)", path.display(), size as f64 / 1e6);
+    println!(
+        "  profile     {} ({} joints, {} contact points)",
+        h.profile,
+        h.skeleton.num_joints(),
+        h.skeleton.contacts.len()
+    );
+    println!(
+        "  channels    {} = 4 root + {}x3 positions + {}x3 velocities + {}x6 rotations + {} contacts",
+        h.channels,
+        h.skeleton.num_joints(),
+        h.skeleton.num_joints(),
+        h.skeleton.num_joints(),
+        h.skeleton.contacts.len()
+    );
+    println!("  clips       {} ({} train, {} validation), {} skipped", h.clips.len(), tc, vc, h.skipped.len());
+    println!(
+        "  frames      {} at {} fps = {:.2} min ({} train = {:.2} min, {} validation = {:.2} min)",
+        frames,
+        h.fps,
+        frames as f64 / h.fps / 60.0,
+        tf,
+        tf as f64 / h.fps / 60.0,
+        vf,
+        vf as f64 / h.fps / 60.0
+    );
+    let l = features::layout(&h.skeleton);
+    let c = h.channels;
+    let rate = |k: usize| {
+        let on = (0..frames).filter(|&f| ds.data[f * c + l.contact_labels() + k] > 0.5).count();
+        100.0 * on as f64 / frames.max(1) as f64
+    };
+    let rates: Vec<String> =
+        h.skeleton.contacts.iter().enumerate().map(|(k, p)| format!("{} {:.0}%", p.name, rate(k))).collect();
+    println!("  contacts    below {} m/s: {}", h.contact_speed_threshold, rates.join(", "));
+    // How much of what training draws is idle stance, uniformly and with `train.motion_power`.
+    let activity = dataset::window_activity(ds, Split::Train, IDLE_WINDOW);
+    if !activity.is_empty() {
+        let share = |p: f64| 100.0 * dataset::idle_share(&activity, p, IDLE_MPS);
+        println!(
+            "  idle        {IDLE_WINDOW}-frame training windows slower than {IDLE_MPS} m/s (mean joint + root speed): {:.1}% of uniform draws, {:.1}% with motion_power 0.5, {:.1}% with 1",
+            share(0.0),
+            share(0.5),
+            share(1.0)
+        );
+    }
+    let val: Vec<&str> = h.clips.iter().filter(|c| c.split == Split::Val).map(|c| c.name.as_str()).collect();
+    println!("  validation  {}", val.join(" "));
+    for (n, why) in &h.skipped {
+        println!("  skipped     {n}: {why}");
+    }
+}
+
+/// Speed histogram of the contact points and agreement of speed thresholds with a height proxy
+/// ("near the floor": within 5 cm of that point's 5th-percentile height in the clip).
+fn contact_stats(files: &[(String, PathBuf)]) -> Result<()> {
+    let mut hist = [0usize; 21];
+    let thresholds: Vec<f64> = (1..=20).map(|i| i as f64 * 0.05).collect();
+    // Per threshold: true positives, false positives, false negatives.
+    let mut tally = vec![(0usize, 0usize, 0usize); thresholds.len()];
+    let mut total = 0usize;
+    for (_, path) in files {
+        let clip = crate::load_clip(path)?;
+        let skel = &clip.skeleton;
+        let pts: Vec<Vec<crate::math::Vec3>> = (0..clip.motion.num_frames())
+            .map(|f| skel.contact_positions(&skel.forward_kinematics(&clip.motion, f)))
+            .collect();
+        for k in 0..skel.contacts.len() {
+            let mut heights: Vec<f64> = pts.iter().map(|p| p[k].y).collect();
+            heights.sort_by(f64::total_cmp);
+            let floor = heights.get(heights.len() / 20).copied().unwrap_or(0.0);
+            for f in 1..pts.len() {
+                let v = pts[f][k].distance(pts[f - 1][k]) * clip.motion.fps;
+                hist[((v / 0.05) as usize).min(20)] += 1;
+                total += 1;
+                let near = pts[f][k].y < floor + 0.05;
+                for (t, th) in tally.iter_mut().zip(&thresholds) {
+                    match (v < *th, near) {
+                        (true, true) => t.0 += 1,
+                        (true, false) => t.1 += 1,
+                        (false, true) => t.2 += 1,
+                        _ => {}
+                    }
+                }
+            }
+        }
+    }
+    println!(
+        "contact-point speed at 30 fps over {} files ({total} samples); threshold in use: {} m/s",
+        files.len(),
+        features::CONTACT_SPEED_THRESHOLD
+    );
+    let peak = hist.iter().copied().max().unwrap_or(1).max(1);
+    for (i, h) in hist.iter().enumerate() {
+        let label =
+            if i == 20 { ">=1.00".to_string() } else { format!("{:.2}-{:.2}", i as f64 * 0.05, (i + 1) as f64 * 0.05) };
+        println!("{label:>10} m/s {:6.2}% {}", 100.0 * *h as f64 / total.max(1) as f64, "#".repeat(60 * h / peak));
+    }
+    println!("threshold  precision  recall  F1   (against 'within 5 cm of the floor')");
+    for (t, th) in tally.iter().zip(&thresholds) {
+        let p = t.0 as f64 / (t.0 + t.1).max(1) as f64;
+        let r = t.0 as f64 / (t.0 + t.2).max(1) as f64;
+        println!("{th:9.2}  {p:9.3}  {r:6.3}  {:.3}", 2.0 * p * r / (p + r).max(1e-12));
+    }
+    Ok(())
+}

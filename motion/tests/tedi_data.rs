@@ -1,0 +1,39 @@
+//! `tedi-data`, the data-preparation binary without the training stack: a dataset from the
+//! bundled CMU fixtures, its summary, a round trip, and a bad option refused by name.
+
+use std::path::Path;
+use std::process::Command;
+
+fn tedi_data(args: &[&str]) -> (bool, String) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let out = Command::new(env!("CARGO_BIN_EXE_tedi-data")).args(args).current_dir(&root).output().unwrap();
+    (out.status.success(), String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr))
+}
+
+#[test]
+fn dataset_summary_and_roundtrip_run_without_the_training_stack() {
+    let dir = std::env::temp_dir().join(format!("tedi-data-{}", std::process::id()));
+    let clips = dir.join("clips");
+    std::fs::create_dir_all(&clips).unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    for name in ["a.bvh", "b.bvh", "c.bvh"] {
+        std::fs::copy(root.join("data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh"), clips.join(name)).unwrap();
+    }
+    let ds = dir.join("fixtures.tedids");
+    let ds_arg = ds.to_str().unwrap();
+    let (ok, text) =
+        tedi_data(&["dataset", "--input", clips.to_str().unwrap(), "--output", ds_arg, "--keep-rest-frames"]);
+    assert!(ok, "{text}");
+    assert!(text.contains("clips") && text.contains("channels    260"), "{text}");
+    let (ok, summary) = tedi_data(&["summary", ds_arg]);
+    assert!(ok && summary.contains("profile     cmu-dance"), "{summary}");
+    let (ok, rt) = tedi_data(&["roundtrip", "data/fixtures/cmu"]);
+    assert!(ok && rt.contains("4 clips: mean"), "{rt}");
+    let (ok, bad) =
+        tedi_data(&["dataset", "--input", clips.to_str().unwrap(), "--output", ds_arg, "--val-fraction", "1.5"]);
+    assert!(!ok && bad.contains("--val-fraction"), "{bad}");
+    // Clips of two skeletons cannot make one dataset: the error names the clip.
+    let (ok, mixed) = tedi_data(&["dataset", "--input", "data/fixtures/cmu", "--output", ds_arg]);
+    assert!(!ok && mixed.contains("skeleton differs"), "{mixed}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
