@@ -10,7 +10,7 @@
 //! | 8..12 | `u32` format version (1) |
 //! | 12..16 | `u32` total length in bytes, CRC included |
 //! | 16..20 | `u32` arena length the streamer needs, in i16 elements |
-//! | 20..60 | `u16` x 20: channels, joints, contacts, window, levels, blocks, mid blocks, groups, input kernel, output kernel, schedules, primers, diffusion levels, fps, buffer fraction bits, widths[4], layers |
+//! | 20..60 | `u16` x 20: channels, joints, contacts, window, levels, blocks, mid blocks, groups, input kernel, output kernel, schedules, primers, diffusion levels, fps, buffer fraction bits, widths\[4\], layers |
 //! | 60..64 | reserved (0) |
 //!
 //! Then, in this order:
@@ -123,12 +123,13 @@ impl<'a> I16s<'a> {
     pub fn is_empty(&self) -> bool {
         self.0.is_empty()
     }
-    /// Value `i`, or 0 past the end (never reached after validation).
+    /// Value `i`; past the end (never reached after validation) a debug assertion, else 0.
     #[inline]
+    #[track_caller]
     pub fn get(&self, i: usize) -> i16 {
         match self.0.get(2 * i..2 * i + 2) {
             Some(&[a, b]) => i16::from_le_bytes([a, b]),
-            _ => 0,
+            _ => crate::guaranteed(None, 0),
         }
     }
     pub fn bytes(&self) -> &'a [u8] {
@@ -147,11 +148,13 @@ impl<'a> I32s<'a> {
     pub fn is_empty(&self) -> bool {
         self.0.is_empty()
     }
+    /// Value `i`; past the end (never reached after validation) a debug assertion, else 0.
     #[inline]
+    #[track_caller]
     pub fn get(&self, i: usize) -> i32 {
         match self.0.get(4 * i..4 * i + 4) {
             Some(&[a, b, c, d]) => i32::from_le_bytes([a, b, c, d]),
-            _ => 0,
+            _ => crate::guaranteed(None, 0),
         }
     }
 }
@@ -386,6 +389,14 @@ fn at_most(what: &'static str, found: usize, max: usize) -> Result<(), Error> {
 impl<'a> Model<'a> {
     /// Validates a whole blob. Every size is checked here, so the forward pass and the
     /// streamer never meet a short table.
+    ///
+    /// # Errors
+    /// Each kind of bad blob has its own variant: [`Error::Truncated`] (with the section),
+    /// [`Error::BadMagic`], [`Error::Misaligned`] (the bytes must start on a 4-byte boundary),
+    /// [`Error::UnsupportedVersion`], [`Error::LengthMismatch`], [`Error::BadCrc`],
+    /// [`Error::TooLarge`] (a dimension past this build's capacities), [`Error::Inconsistent`]
+    /// (a section that does not match the header's network), [`Error::Normalisation`] and
+    /// [`Error::TrailingBytes`].
     pub fn parse(bytes: &'a [u8]) -> Result<Model<'a>, Error> {
         if bytes.len() < HEADER_BYTES {
             return Err(Error::Truncated { section: Section::Header, needed: HEADER_BYTES, available: bytes.len() });
@@ -704,11 +715,16 @@ impl<'a> Model<'a> {
         Ok(Layer::Conv(ConvLayer { cin, cout, kernel, stride, upsample, weights, bias, multiplier, shift }))
     }
 
+    /// # Errors
+    /// [`Error::NoSuchSchedule`] when the blob has no schedule `index`.
     pub fn schedule(&self, index: usize) -> Result<&ScheduleView<'a>, Error> {
         self.schedules.get(index).ok_or(Error::NoSuchSchedule { index, available: self.schedules.len() })
     }
 
     /// The first schedule emitting `block` frames per pass.
+    ///
+    /// # Errors
+    /// [`Error::UnsupportedBlock`] when no schedule of the blob emits `block` frames per pass.
     pub fn schedule_for_block(&self, block: usize) -> Result<usize, Error> {
         self.schedules.iter().position(|s| s.block == block).ok_or(Error::UnsupportedBlock { block })
     }

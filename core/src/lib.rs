@@ -27,4 +27,17 @@ pub mod stream;
 pub mod tables;
 
 pub use error::{Error, Section};
+
+/// A value that validation guarantees (a size `Model::parse` checked, a region the arena
+/// layout holds): `None` is a bug in the core, loud in debug builds (every test), while the
+/// fallback keeps release builds free of panics.
+#[inline(always)]
+#[track_caller]
+pub(crate) fn guaranteed<T>(v: Option<T>, fallback: T) -> T {
+    debug_assert!(v.is_some(), "tedi-core: a value that validation guarantees is missing");
+    match v {
+        Some(v) => v,
+        None => fallback,
+    }
+}
 pub use layout::{ChannelKind, FeatureLayout};

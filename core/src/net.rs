@@ -22,6 +22,7 @@ use crate::blob::{ConvLayer, Layer, Model, NormLayer, ScheduleView, MAX_CHANNELS
 use crate::conv::{conv, Scratch, Skip, Span};
 use crate::fixed::round_shift;
 use crate::graph::{walk, Block, ConvShape, Visitor};
+use crate::guaranteed;
 use crate::norm::group_norm_silu;
 use crate::tables::SILU_Q10;
 
@@ -143,8 +144,8 @@ impl<'m, 'a, F: FnMut(usize, &[i16], &mut [i16])> Pass<'m, 'a, '_, F> {
     fn view(&self, loc: Loc, level: usize, ch: usize) -> View {
         let d = &self.model.dims;
         let len = d.window >> level;
-        let w = d.widths.get(level).copied().unwrap_or(0);
-        let concat = self.regions.concat.get(level).copied().unwrap_or(0);
+        let w = guaranteed(d.widths.get(level).copied(), 0);
+        let concat = guaranteed(self.regions.concat.get(level).copied(), 0);
         match loc {
             Loc::Ring => View {
                 base: self.regions.ring,
@@ -153,7 +154,9 @@ impl<'m, 'a, F: FnMut(usize, &[i16], &mut [i16])> Pass<'m, 'a, '_, F> {
                 stride: d.channels,
                 rot: self.ring_start,
             },
-            Loc::Work(i) => View { base: self.regions.work.get(i).copied().unwrap_or(0), len, ch, stride: ch, rot: 0 },
+            Loc::Work(i) => {
+                View { base: guaranteed(self.regions.work.get(i).copied(), 0), len, ch, stride: ch, rot: 0 }
+            }
             Loc::Concat(_) => View { base: concat, len, ch: 2 * w, stride: 2 * w, rot: 0 },
             Loc::SkipHalf(_) => View { base: concat + w, len, ch: w, stride: 2 * w, rot: 0 },
         }
@@ -233,7 +236,7 @@ impl<'m, 'a, F: FnMut(usize, &[i16], &mut [i16])> Visitor for Pass<'m, 'a, '_, F
     /// reads it from a contiguous work buffer (one run of rows per position) instead of from
     /// that strided half.
     fn keep_skip(&mut self, level: usize, x: Loc) -> Loc {
-        let w = self.model.dims.widths.get(level).copied().unwrap_or(0);
+        let w = guaranteed(self.model.dims.widths.get(level).copied(), 0);
         copy_rows(self.arena, self.view(x, level, w), self.view(Loc::SkipHalf(level), level, w));
         x
     }
@@ -285,7 +288,7 @@ impl<'m, 'a, F: FnMut(usize, &[i16], &mut [i16])> Visitor for Pass<'m, 'a, '_, F
                 if let (Some(dst), Some(s)) = (row.get_mut(..cout), self.arena.get(src..src + cout)) {
                     dst.copy_from_slice(s);
                 }
-                (self.sink)(t, row.get(..cout).unwrap_or(&[]), self.arena);
+                (self.sink)(t, guaranteed(row.get(..cout), &[]), self.arena);
             }
             t0 = t1;
         }

@@ -131,6 +131,11 @@ fn finite(v: f32, servo: usize, what: &'static str) -> Result<f32, Error> {
 
 impl<'a> Rig<'a> {
     /// Parses a rig and resolves joint names against the model's skeleton.
+    ///
+    /// # Errors
+    /// [`Error::RigField`] (a field unknown, repeated, missing or of the wrong type, with the
+    /// servo and the field named where the JSON allows), [`Error::RigJson`] (malformed JSON),
+    /// [`Error::RigUnknownJoint`] and [`Error::RigValue`] (a value out of its range).
     pub fn parse(json: &'a [u8], model: &Model) -> Result<Rig<'a>, Error> {
         let (r, _) = serde_json_core::from_slice::<RigJson<'a>>(json).map_err(|e| {
             if e == serde_json_core::de::Error::CustomError {

@@ -113,6 +113,11 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         Regions::of(&model.dims, model.schedules.iter().map(|s| s.block).max().unwrap_or(1)).total
     }
 
+    /// A streamer on `arena`, primed with `primer` noised by the schedule's ramp.
+    ///
+    /// # Errors
+    /// [`Error::NoSuchSchedule`], [`Error::ArenaTooSmall`] (fewer than
+    /// [`Streamer::arena_len`] elements), [`Error::NoSuchPrimer`], [`Error::PrimerLength`].
     pub fn new(
         model: &'m Model<'a>,
         schedule: usize,
@@ -188,6 +193,12 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         self.emitted - self.pending as u64
     }
 
+    /// Adds a guide (Algorithm 1): its frames are written, noised to each slot's level,
+    /// outside the protected blocks from the next pass on.
+    ///
+    /// # Errors
+    /// [`Error::GuideLength`] (not a whole number of frames of the model's channels),
+    /// [`Error::GuideOutOfRange`] (it ends before the next frame), [`Error::TooManyGuides`].
     pub fn add_guide(&mut self, g: Guide<'g>) -> Result<(), Error> {
         let c = self.model.dims.channels;
         if g.frames.is_empty() || g.frames.len() % c != 0 {
@@ -203,6 +214,11 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         self.guides.push(g).map_err(|_| Error::TooManyGuides { max: MAX_GUIDES })
     }
 
+    /// Sets (or clears) the root trajectory.
+    ///
+    /// # Errors
+    /// [`Error::TrajectoryLength`] (not three values per frame), [`Error::GuideOutOfRange`]
+    /// (its frame range overflows).
     pub fn set_trajectory(&mut self, t: Option<Trajectory<'g>>) -> Result<(), Error> {
         if let Some(t) = &t {
             if t.root.is_empty() || t.root.len() % 3 != 0 {
@@ -239,6 +255,9 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
 
     /// One network pass: emits `block` frames into `out` (buffer format, frame-major) and
     /// returns how many.
+    ///
+    /// # Errors
+    /// [`Error::OutputTooShort`] when `out` holds fewer than `block x channels` values.
     pub fn step(&mut self, out: &mut [i16]) -> Result<usize, Error> {
         let (b, c) = (self.sched.block, self.model.dims.channels);
         if out.len() < b * c {
@@ -333,6 +352,9 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
     }
 
     /// The next output frame (a pass runs when the last block is used up); returns its index.
+    ///
+    /// # Errors
+    /// [`Error::OutputTooShort`] when `out` holds fewer than `channels` values.
     pub fn next_frame(&mut self, out: &mut [i16]) -> Result<u64, Error> {
         let c = self.model.dims.channels;
         if out.len() < c {
@@ -372,7 +394,7 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
                     let src = ((frame - g.at) as usize) * c;
                     for ch in 0..c {
                         let e = self.noise.next_q12();
-                        let x = g.frames.get(src + ch).copied().unwrap_or(0);
+                        let x = crate::guaranteed(g.frames.get(src + ch).copied(), 0);
                         if let Some(dst) = self.arena.get_mut(row + ch) {
                             *dst = clamp_i16(round_shift(q30(sa, x as i32) + q30(sn, e as i32), 30), &mut sat);
                         }
@@ -383,14 +405,14 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
                 let n = (t.root.len() / 3) as u64;
                 if frame >= t.at && frame < t.at + n {
                     let i = ((frame - t.at) as usize) * 3;
-                    let target = |ch: usize| t.root.get(i + ch).copied().unwrap_or(0) as i32;
+                    let target = |ch: usize| crate::guaranteed(t.root.get(i + ch).copied(), 0) as i32;
                     // Joint velocities (root space) contain the root's own displacement: shift
                     // them by the change imposed on it, against the last x0 of this frame (one
                     // block further back in that pass), as the float sampler does.
                     let prev = self.regions.x0_root + 3 * (p + b);
                     if self.has_x0 && p + b < k {
-                        let px = self.arena.get(prev + 1).copied().unwrap_or(0) as i32;
-                        let pz = self.arena.get(prev + 2).copied().unwrap_or(0) as i32;
+                        let px = crate::guaranteed(self.arena.get(prev + 1).copied(), 0) as i32;
+                        let pz = crate::guaranteed(self.arena.get(prev + 2).copied(), 0) as i32;
                         for jj in 0..j {
                             let rx = Requant {
                                 multiplier: self.model.coupling.get(4 * jj),
