@@ -15,6 +15,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
+use tedi_core::blob::Model;
 use tedi_core::decode::{Decoder, Pose};
 use tedi_core::rig::{targets, Driver, Rig, MAX_SERVOS};
 use tedi_core::stream::{Guide, Primer, Streamer, Trajectory};
@@ -22,7 +23,7 @@ use tedi_motion::features;
 use tedi_motion::footlock::{RootLock, DEFAULT_MAX_SLIDE_MPS};
 use tedi_motion::math::{Mat3, Quat};
 use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
-use tedi_motion::skeleton::Motion;
+use tedi_motion::skeleton::{Motion, Skeleton};
 
 pub const UPPER_BODY_RIG: &str = include_str!("../../rigs/upper-body.json");
 pub const FULL_BODY_RIG: &str = include_str!("../../rigs/full-body-16.json");
@@ -172,79 +173,189 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
     }
 }
 
-fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<StreamReport> {
+/// The options that need no file to be refused.
+fn check_options(opts: &StreamOptions) -> Result<()> {
     if !(opts.gif_seconds.is_finite() && opts.gif_seconds > 0.0 && opts.gif_seconds <= 600.0) {
         bail!("--gif-seconds must be a number of seconds in (0, 600], got {}", opts.gif_seconds);
     }
     if opts.rig.is_some() && opts.servo.is_none() {
         bail!("--rig chooses the rig that --servo drives: give --servo too (`--servo sim` for virtual servos)");
     }
-    let blob = BlobBytes::load(opts.model.as_deref())?;
-    let model = blob.parse()?;
-    let skel = skeleton(&model)?;
-    let (k, c) = (model.dims.window, model.dims.channels);
-    let schedule = match opts.block {
+    Ok(())
+}
+
+/// The blob schedule for `--block` (the first one without it).
+fn schedule_for(opts: &StreamOptions, model: &Model) -> Result<usize> {
+    match opts.block {
         Some(b) => model.schedule_for_block(b).map_err(|e| {
             let have: Vec<usize> = model.schedules.iter().map(|s| s.block).collect();
             anyhow::anyhow!("{e}; this blob has frames per pass {have:?}")
-        })?,
-        None => 0,
-    };
-    let names: Vec<String> = model.primers.iter().map(|p| p.name().to_string()).collect();
-    let encode_file = |path: &Path| -> Result<Vec<f32>> {
-        let m = tedi_motion::load_clip_on(path, &skel)?;
-        Ok(features::encode(&skel, &m).0)
-    };
-    let primer_frames: Option<Vec<i16>> = match &opts.primer {
-        None => None,
-        Some(p) if model.primer_index(p).is_some() => None,
+        }),
+        None => Ok(0),
+    }
+}
+
+/// A BVH file's features on the model's skeleton.
+fn encode_file(path: &Path, skel: &Skeleton) -> Result<Vec<f32>> {
+    let m = tedi_motion::load_clip_on(path, skel)?;
+    Ok(features::encode(skel, &m).0)
+}
+
+/// `--primer` as buffer frames when it is a file (`None`: a bundled primer).
+fn primer_frames(opts: &StreamOptions, model: &Model, skel: &Skeleton) -> Result<Option<Vec<i16>>> {
+    let (k, c) = (model.dims.window, model.dims.channels);
+    match &opts.primer {
+        None => Ok(None),
+        Some(p) if model.primer_index(p).is_some() => Ok(None),
         Some(p) => {
             let path = Path::new(p);
             if !path.exists() {
+                let names: Vec<&str> = model.primers.iter().map(|p| p.name()).collect();
                 bail!("primer '{p}' is neither a bundled primer ({names:?}) nor a file");
             }
-            let raw = encode_file(path)?;
+            let raw = encode_file(path, skel)?;
             if raw.len() < k * c {
                 bail!("primer '{p}' has {} frames at 30 fps; the model needs {k}", raw.len() / c);
             }
-            Some(quantize_frames(&model, &raw[..k * c]))
+            Ok(Some(quantize_frames(model, &raw[..k * c])))
         }
-    };
+    }
+}
+
+/// `--guide` clips as (first frame, buffer frames).
+fn guide_frames(opts: &StreamOptions, model: &Model, skel: &Skeleton) -> Result<Vec<(u64, Vec<i16>)>> {
+    let mut guides = Vec::new();
+    for g in &opts.guides {
+        let (path, at) = split_at_frame(g, "guide")?;
+        let raw = encode_file(Path::new(&path), skel).with_context(|| format!("guide {g}"))?;
+        if at >= opts.frames as u64 {
+            bail!("guide {g} starts at frame {at}, but the stream has only {} frames", opts.frames);
+        }
+        guides.push((at, quantize_frames(model, &raw)));
+    }
+    Ok(guides)
+}
+
+/// `--trajectory` as (first frame, root channels in the buffer format).
+fn trajectory_frames(opts: &StreamOptions, model: &Model) -> Result<Option<(u64, Vec<i16>)>> {
+    let Some(spec) = &opts.trajectory else { return Ok(None) };
+    let (path, at) = split_at_frame(spec, "trajectory")?;
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading trajectory {path}"))?;
+    let points =
+        tedi_motion::trajectory::read_trajectory_csv(&text).map_err(|e| anyhow::anyhow!("trajectory {path}: {e}"))?;
+    let end = at + points.len() as u64;
+    if end > opts.frames as u64 {
+        bail!(
+            "trajectory {path} covers frames {at}..{end} but the stream has only {} frames (use --frames {end} or a shorter path)",
+            opts.frames
+        );
+    }
+    let root = tedi_motion::trajectory::trajectory_root_channels(&points);
+    Ok(Some((at, root.iter().flat_map(|r| (0..3).map(|ch| to_buffer(model, ch, r[ch]))).collect())))
+}
+
+/// The core's side of the stream: frames from the streamer, decoded, sent to the writer until
+/// `frames` are made, the receiver hangs up or `stop` is set. Returns the seconds spent in the
+/// core and its saturations.
+#[allow(clippy::too_many_arguments)]
+fn produce(
+    model: &Model,
+    schedule: usize,
+    primer: Primer,
+    guides: &[(u64, Vec<i16>)],
+    trajectory: Option<&(u64, Vec<i16>)>,
+    opts: &StreamOptions,
+    stop: &AtomicBool,
+    tx: mpsc::SyncSender<Produced>,
+) -> Result<(f64, u64)> {
+    let c = model.dims.channels;
+    let mut arena = vec![0i16; Streamer::arena_len(model)];
+    let mut st = Streamer::new(model, schedule, &mut arena, primer, opts.seed).map_err(|e| anyhow::anyhow!("{e}"))?;
+    for (at, f) in guides {
+        st.add_guide(Guide { at: *at, frames: f }).map_err(|e| anyhow::anyhow!("guide: {e}"))?;
+    }
+    if let Some((at, root)) = trajectory {
+        st.set_trajectory(Some(Trajectory { at: *at, root })).map_err(|e| anyhow::anyhow!("trajectory: {e}"))?;
+    }
+    let mut dec = Decoder::new();
+    let mut secs = 0f64;
+    for i in 0..opts.frames {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        if let Some((at, d)) = opts.producer_stall {
+            if i == at {
+                std::thread::sleep(d);
+            }
+        }
+        let mut frame = vec![0i16; c];
+        let t0 = Instant::now();
+        let index = st.next_frame(&mut frame).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let pose = dec.decode(model, &frame);
+        secs += t0.elapsed().as_secs_f64();
+        if tx.send(Produced { index, frame, pose }).is_err() {
+            break;
+        }
+    }
+    Ok((secs, st.stats.total_saturations() + st.sampler_saturations as u64))
+}
+
+/// One `stream.jsonl` line.
+fn frame_line(p: &Produced, root: [f64; 3], joint_names: &[String], fps: f64) -> serde_json::Value {
+    let mut joints = serde_json::Map::new();
+    for (name, m) in joint_names.iter().zip(&p.pose.rotations) {
+        joints.insert(name.clone(), serde_json::json!(quat_of(m)));
+    }
+    serde_json::json!({
+        "frame": p.index,
+        "time": p.index as f64 / fps,
+        "root": root,
+        "heading_deg": p.pose.heading as f64 / 4294967296.0 * 360.0,
+        "contacts": p.pose.contacts.iter().collect::<Vec<_>>(),
+        "rotations": joints,
+    })
+}
+
+/// `stream.bvh`, and with pictures on `stream.png` and `stream.gif`, into `stage`.
+fn write_motion_files(
+    opts: &StreamOptions,
+    stage: &Path,
+    skel: &Skeleton,
+    motion: &Motion,
+    contacts: Vec<Vec<bool>>,
+    report: &mut StreamReport,
+) -> Result<()> {
+    let bvh_path = stage.join("stream.bvh");
+    std::fs::write(&bvh_path, skel.to_bvh(motion).write())
+        .with_context(|| format!("writing {}", bvh_path.display()))?;
+    report.files.push(bvh_path);
+    if opts.pictures {
+        let png_path = stage.join("stream.png");
+        let strip = FilmstripOptions { panels: 10, follow: true, ..Default::default() };
+        let png = filmstrip_png(&[StripRow { skeleton: skel, motion, contacts: Some(contacts.clone()) }], &strip)?;
+        std::fs::write(&png_path, png)?;
+        report.files.push(png_path);
+        let gif_path = stage.join("stream.gif");
+        std::fs::write(&gif_path, crate::picture::gif(skel, motion, Some(contacts), opts.gif_seconds, 10)?)?;
+        report.files.push(gif_path);
+    }
+    Ok(())
+}
+
+fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<StreamReport> {
+    check_options(opts)?;
+    let blob = BlobBytes::load(opts.model.as_deref())?;
+    let model = blob.parse()?;
+    let skel = skeleton(&model)?;
+    let schedule = schedule_for(opts, &model)?;
+    let primer_frames = primer_frames(opts, &model, &skel)?;
     let primer = match (&primer_frames, &opts.primer) {
         (Some(f), _) => Primer::Frames(f),
         (None, Some(p)) => Primer::Bundled(model.primer_index(p).unwrap_or(0)),
         (None, None) => Primer::Bundled(0),
     };
-    let mut guides = Vec::new();
-    for g in &opts.guides {
-        let (path, at) = split_at_frame(g, "guide")?;
-        let raw = encode_file(Path::new(&path)).with_context(|| format!("guide {g}"))?;
-        if at >= opts.frames as u64 {
-            bail!("guide {g} starts at frame {at}, but the stream has only {} frames", opts.frames);
-        }
-        guides.push((at, quantize_frames(&model, &raw)));
-    }
-    let trajectory = match &opts.trajectory {
-        None => None,
-        Some(spec) => {
-            let (path, at) = split_at_frame(spec, "trajectory")?;
-            let text = std::fs::read_to_string(&path).with_context(|| format!("reading trajectory {path}"))?;
-            let points = tedi_motion::trajectory::read_trajectory_csv(&text)
-                .map_err(|e| anyhow::anyhow!("trajectory {path}: {e}"))?;
-            if at + points.len() as u64 > opts.frames as u64 {
-                bail!(
-                    "trajectory {path} covers frames {at}..{} but the stream has only {} frames (use --frames {} or a shorter path)",
-                    at + points.len() as u64,
-                    opts.frames,
-                    at + points.len() as u64
-                );
-            }
-            let root = tedi_motion::trajectory::trajectory_root_channels(&points);
-            // The root channels in the buffer format.
-            let q: Vec<i16> = root.iter().flat_map(|r| (0..3).map(|ch| to_buffer(&model, ch, r[ch]))).collect();
-            Some((at, q))
-        }
-    };
+    let guides = guide_frames(opts, &model, &skel)?;
+    let trajectory = trajectory_frames(opts, &model)?;
     let link_spec = opts.servo.as_deref().map(servo::parse_link).transpose()?;
     let rig_text = rig_json(opts.rig.as_deref())?;
     let rig = match &link_spec {
@@ -267,69 +378,21 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     let joint_names: Vec<String> = model.joints.iter().map(|j| j.name().to_string()).collect();
 
     let (tx, rx) = mpsc::sync_channel::<Produced>(if opts.realtime { 4 } else { 64 });
-    let mut gen_seconds = 0f64;
-    let mut saturations = 0u64;
     let frames = opts.frames;
-    std::thread::scope(|scope| -> Result<()> {
-        let producer = scope.spawn(|| -> Result<(f64, u64)> {
-            let mut arena = vec![0i16; Streamer::arena_len(&model)];
-            let mut st =
-                Streamer::new(&model, schedule, &mut arena, primer, opts.seed).map_err(|e| anyhow::anyhow!("{e}"))?;
-            for (at, f) in &guides {
-                st.add_guide(Guide { at: *at, frames: f }).map_err(|e| anyhow::anyhow!("guide: {e}"))?;
-            }
-            if let Some((at, root)) = &trajectory {
-                st.set_trajectory(Some(Trajectory { at: *at, root }))
-                    .map_err(|e| anyhow::anyhow!("trajectory: {e}"))?;
-            }
-            let mut dec = Decoder::new();
-            let mut secs = 0f64;
-            for i in 0..frames {
-                if stop.load(Ordering::Relaxed) {
-                    break;
-                }
-                if let Some((at, d)) = opts.producer_stall {
-                    if i == at {
-                        std::thread::sleep(d);
-                    }
-                }
-                let mut frame = vec![0i16; c];
-                let t0 = Instant::now();
-                let index = st.next_frame(&mut frame).map_err(|e| anyhow::anyhow!("{e}"))?;
-                let pose = dec.decode(&model, &frame);
-                secs += t0.elapsed().as_secs_f64();
-                if tx.send(Produced { index, frame, pose }).is_err() {
-                    break;
-                }
-            }
-            drop(tx);
-            Ok((secs, st.stats.total_saturations() + st.sampler_saturations as u64))
-        });
+    let (gen_seconds, saturations) = std::thread::scope(|scope| -> Result<(f64, u64)> {
+        let producer = scope.spawn(|| produce(&model, schedule, primer, &guides, trajectory.as_ref(), opts, stop, tx));
         let t_start = Instant::now();
         let mut last_status = t_start;
         let mut lock = (opts.root_lock && trajectory.is_none()).then(|| RootLock::new(DEFAULT_MAX_SLIDE_MPS));
         let mut consume = |p: Produced, report: &mut StreamReport| -> Result<()> {
-            let pose = &p.pose;
             let t = motion.num_frames();
-            to_motion_frame(pose, &mut motion);
-            let planted: Vec<bool> = pose.contacts.iter().copied().collect();
+            to_motion_frame(&p.pose, &mut motion);
+            let planted: Vec<bool> = p.pose.contacts.iter().copied().collect();
             if let Some(lock) = &mut lock {
                 lock.apply(&skel, &mut motion, t, &planted);
             }
-            let mut joints = serde_json::Map::new();
-            for (name, m) in joint_names.iter().zip(&pose.rotations) {
-                joints.insert(name.clone(), serde_json::json!(quat_of(m)));
-            }
             let root = motion.root_pos.get(t).map_or([0.0; 3], |r| r.to_array());
-            let line = serde_json::json!({
-                "frame": p.index,
-                "time": p.index as f64 / fps,
-                "root": root,
-                "heading_deg": pose.heading as f64 / 4294967296.0 * 360.0,
-                "contacts": pose.contacts.iter().collect::<Vec<_>>(),
-                "rotations": joints,
-            });
-            writeln!(jsonl, "{line}")?;
+            writeln!(jsonl, "{}", frame_line(&p, root, &joint_names, fps))?;
             contacts.push(planted);
             report.root.push(root);
             report.frames_q.push(p.frame);
@@ -371,10 +434,7 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
             }
         }
         drop(rx);
-        let (secs, sat) = producer.join().map_err(|_| anyhow::anyhow!("the streaming thread panicked"))??;
-        gen_seconds = secs;
-        saturations = sat;
-        Ok(())
+        producer.join().map_err(|_| anyhow::anyhow!("the streaming thread panicked"))?
     })?;
     jsonl.flush()?;
     report.files.push(jsonl_path);
@@ -384,21 +444,7 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     if report.frames == 0 {
         bail!("no frames were produced");
     }
-    let bvh_path = stage.join("stream.bvh");
-    std::fs::write(&bvh_path, skel.to_bvh(&motion).write())
-        .with_context(|| format!("writing {}", bvh_path.display()))?;
-    report.files.push(bvh_path);
-    if opts.pictures {
-        let png_path = stage.join("stream.png");
-        let strip = FilmstripOptions { panels: 10, follow: true, ..Default::default() };
-        let png =
-            filmstrip_png(&[StripRow { skeleton: &skel, motion: &motion, contacts: Some(contacts.clone()) }], &strip)?;
-        std::fs::write(&png_path, png)?;
-        report.files.push(png_path);
-        let gif_path = stage.join("stream.gif");
-        std::fs::write(&gif_path, crate::picture::gif(&skel, &motion, Some(contacts), opts.gif_seconds, 10)?)?;
-        report.files.push(gif_path);
-    }
+    write_motion_files(opts, stage, &skel, &motion, contacts, &mut report)?;
     Ok(report)
 }
 
