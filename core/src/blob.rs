@@ -37,6 +37,10 @@
 //! The writer is `crate::blob_write` (feature `alloc`), beside this reader; the named
 //! offsets and kinds below are used by both.
 
+pub use crate::dims::{
+    Dims, MAX_CHANNELS, MAX_CONTACTS, MAX_FAN_IN, MAX_FILM, MAX_GROUP_VALUES, MAX_JOINTS, MAX_LAYERS, MAX_LEVELS,
+    MAX_PRIMERS, MAX_SCHEDULES, MAX_WINDOW,
+};
 use crate::error::{Error, Section};
 use crate::fixed::Requant;
 use crate::graph::{ConvShape, Expected, Plan};
@@ -64,19 +68,6 @@ pub const KIND_RESCALE: u8 = 3;
 pub const FLAG_UPSAMPLE: u8 = 1;
 pub const FLAG_AFFINE: u8 = 1;
 
-pub const MAX_CHANNELS: usize = 512;
-pub const MAX_JOINTS: usize = 32;
-pub const MAX_CONTACTS: usize = 8;
-pub const MAX_LEVELS: usize = 4;
-pub const MAX_WINDOW: usize = 256;
-pub const MAX_LAYERS: usize = 64;
-pub const MAX_FILM: usize = 24;
-pub const MAX_SCHEDULES: usize = 8;
-pub const MAX_PRIMERS: usize = 8;
-/// Group-norm statistics stay exact in i64 up to this many values per group.
-pub const MAX_GROUP_VALUES: usize = 16384;
-/// `in channels x kernel` at most this, so `|sum w x| < 127 * 32768 * 512 = 2^31 - 2^21`.
-pub const MAX_FAN_IN: usize = 512;
 /// The largest `|mean|` and `std` of a channel's normalisation, Q16 (256 raw units).
 pub const NORMALISATION_LIMIT: i32 = 1 << 24;
 
@@ -84,30 +75,6 @@ pub const NORMALISATION_LIMIT: i32 = 1 << 24;
 /// `static BLOB: &Aligned4<[u8]> = &Aligned4(*include_bytes!("model.tedi"));`.
 #[repr(C, align(4))]
 pub struct Aligned4<T: ?Sized>(pub T);
-
-/// Header dimensions of a blob.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Dims {
-    pub channels: usize,
-    pub joints: usize,
-    pub contacts: usize,
-    pub window: usize,
-    pub levels: usize,
-    pub blocks: usize,
-    pub mid_blocks: usize,
-    pub groups: usize,
-    pub in_kernel: usize,
-    pub out_kernel: usize,
-    pub schedules: usize,
-    pub primers: usize,
-    pub diffusion_levels: usize,
-    pub fps: usize,
-    /// The motion buffer holds normalised values as i16 with this many fraction bits.
-    pub buffer_frac_bits: u32,
-    pub widths: [usize; MAX_LEVELS],
-    pub layers: usize,
-    pub arena_len: usize,
-}
 
 /// Little-endian i16 values in a byte slice.
 #[derive(Clone, Copy, Debug, Default)]

@@ -4,11 +4,11 @@
 //! kernels) and the tests on the host (the portable ones); [`check_layer`] also times both
 //! paths with the caller's clock, which is how the firmware measures instructions per MAC.
 
+use crate::arena::View;
 use crate::blob::{Layer, Model, ScheduleView};
 use crate::conv::{conv, conv_reference, Scratch, Skip, Span};
 use crate::error::Error;
 use crate::graph::{Expected, Plan};
-use crate::net::View;
 use crate::norm::{group_norm_silu, group_norm_silu_reference};
 
 /// What a layer check ran.

@@ -13,9 +13,9 @@
 //! weights `(w0, w1 + w2)`, odd outputs `2m+1` rows `m, m+1` with `(w0 + w1, w2)` (a third
 //! fewer multiplies there). Integer sums are exact, so folding and reordering change no bit.
 
+use crate::arena::View;
 use crate::blob::{ConvLayer, MAX_CHANNELS, MAX_FAN_IN, MAX_WINDOW};
 use crate::fixed::{clamp_i16, clamp_i16_word, HighWord, Requant};
-use crate::net::View;
 use tedi_kernels::{dot16, mac_3x1, mac_3x2_rows, mac_3x2_rows_store, packed_index, Rows, Store, OUTS};
 
 /// How a conv's output is combined with a residual skip path before the clamp.

@@ -15,7 +15,7 @@
 //! GroupNorm + FiLM + SiLU, conv k = 3, and the skip (a 1x1 conv when the channel count
 //! changes, else a rescale), summed into the second conv's output.
 
-use crate::blob::{Dims, MAX_LAYERS};
+use crate::dims::{Dims, MAX_LAYERS};
 use heapless::Vec;
 
 /// The shape of a conv layer.

@@ -14,6 +14,7 @@ pub mod blob_write;
 pub mod check;
 mod conv;
 pub mod decode;
+pub mod dims;
 pub mod error;
 pub mod fixed;
 pub mod graph;

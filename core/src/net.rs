@@ -17,14 +17,12 @@
 //! The layers live in `conv.rs` and `norm.rs`, each as a scalar reference (the definition)
 //! and a fast path over `tedi_kernels`; [`crate::check`] proves them bit-identical per layer.
 
-use crate::arena::Regions;
+use crate::arena::{Regions, View};
 use crate::blob::{ConvLayer, Layer, Model, NormLayer, ScheduleView, MAX_CHANNELS, MAX_LAYERS};
 use crate::conv::{conv, Scratch, Skip, Span};
-use crate::fixed::round_shift;
 use crate::graph::{walk, Block, ConvShape, Visitor};
 use crate::guaranteed;
 use crate::norm::group_norm_silu;
-use crate::tables::SILU_Q10;
 
 /// Per-layer saturation counts (values clamped to i16), indexed like `Model::layers`.
 #[derive(Clone, Debug)]
@@ -48,38 +46,6 @@ impl Stats {
             *s = s.saturating_add(n);
         }
     }
-}
-
-/// Where a tensor lives in the arena: position `t`, channel `c` is at
-/// `base + ((t + rot) % len) * stride + c` (`rot` is the ring offset of the motion buffer).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct View {
-    pub base: usize,
-    pub len: usize,
-    pub ch: usize,
-    pub stride: usize,
-    pub rot: usize,
-}
-
-impl View {
-    #[inline]
-    pub(crate) fn row(&self, t: usize) -> usize {
-        if self.rot == 0 && t < self.len {
-            return self.base + t * self.stride;
-        }
-        let p = if self.len == 0 { 0 } else { (t + self.rot) % self.len };
-        self.base + p * self.stride
-    }
-}
-
-/// SiLU of a Q10 value, Q10.
-#[inline]
-pub fn silu_q10(v: i16) -> i16 {
-    let u = (v as i32 + 32768) as usize;
-    let (i, frac) = (u >> 6, (u & 63) as i64);
-    let a = SILU_Q10.get(i).copied().unwrap_or(0) as i64;
-    let b = SILU_Q10.get(i + 1).copied().unwrap_or(0) as i64;
-    (a + round_shift((b - a) * frac, 6)) as i16
 }
 
 /// Copies the rows of `from` to `to` (the same length and channels; `to` never overlaps it).
@@ -316,25 +282,3 @@ pub fn forward(
     p.stats.passes += 1;
 }
 
-#[cfg(test)]
-mod tests {
-    extern crate std;
-    use super::*;
-
-    #[test]
-    fn silu_table_is_silu() {
-        let mut worst = 0f64;
-        for v in i16::MIN..=i16::MAX {
-            let x = v as f64 / 1024.0;
-            let exact = x / (1.0 + (-x).exp());
-            let got = silu_q10(v) as f64 / 1024.0;
-            // Clamped at the top: silu(32) = 32 does not fit Q10.
-            if exact < 31.99 {
-                worst = worst.max((got - exact).abs());
-            }
-        }
-        // Table rounding (half an LSB) plus linear interpolation (h^2/8 max|f''| = 2.4e-4)
-        // plus the interpolation rounding (half an LSB).
-        assert!(worst < 1.0 / 1024.0 + 2.5e-4, "worst {worst}");
-    }
-}

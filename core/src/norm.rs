@@ -11,10 +11,20 @@
 //! groups first, then each row copied to the output and normalised in place, so `x` and `y`
 //! may be the same view) by `tedi_kernels::norm_affine_silu` (assembly on Armv7E-M).
 
+use crate::arena::View;
 use crate::blob::{Affine, NormLayer, MAX_CHANNELS};
 use crate::fixed::{clamp_i16, isqrt_u64, round_shift, HighWord, Requant};
-use crate::net::{silu_q10, View};
 use crate::tables::SILU_Q10;
+
+/// SiLU of a Q10 value, Q10.
+#[inline]
+pub fn silu_q10(v: i16) -> i16 {
+    let u = (v as i32 + 32768) as usize;
+    let (i, frac) = (u >> 6, (u & 63) as i64);
+    let a = SILU_Q10.get(i).copied().unwrap_or(0) as i64;
+    let b = SILU_Q10.get(i + 1).copied().unwrap_or(0) as i64;
+    (a + round_shift((b - a) * frac, 6)) as i16
+}
 
 /// The definition: GroupNorm of `x` into `y` (may be the same view), then the affine (per
 /// channel, or per (position, channel) for FiLM) and SiLU. Output Q10.
@@ -236,5 +246,28 @@ fn values_general(vals: &mut [i16], sc: &[u8], sh: &[u8], z: &Normaliser, r: &Re
         let (a, b) = affine_pair(a, b);
         let za = clamp_i16(z.apply(*v), sat) as i32 * a;
         *v = silu_q10(clamp_i16(r.apply(za) + b as i64, sat));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+
+    #[test]
+    fn silu_table_is_silu() {
+        let mut worst = 0f64;
+        for v in i16::MIN..=i16::MAX {
+            let x = v as f64 / 1024.0;
+            let exact = x / (1.0 + (-x).exp());
+            let got = silu_q10(v) as f64 / 1024.0;
+            // Clamped at the top: silu(32) = 32 does not fit Q10.
+            if exact < 31.99 {
+                worst = worst.max((got - exact).abs());
+            }
+        }
+        // Table rounding (half an LSB) plus linear interpolation (h^2/8 max|f''| = 2.4e-4)
+        // plus the interpolation rounding (half an LSB).
+        assert!(worst < 1.0 / 1024.0 + 2.5e-4, "worst {worst}");
     }
 }
