@@ -281,4 +281,3 @@ pub fn forward(
     walk(&d, &mut p, Loc::Ring);
     p.stats.passes += 1;
 }
-

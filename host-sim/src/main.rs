@@ -60,7 +60,7 @@ enum Command {
         /// Output folder (created if missing).
         #[arg(default_value = "out")]
         out: PathBuf,
-        /// Frames to stream (30 fps; default one minute).
+        /// Frames to stream (30 fps; default one minute; 0: until interrupted, in constant memory).
         #[arg(long, default_value_t = 1800)]
         frames: usize,
         #[arg(long, default_value_t = 1)]
@@ -235,10 +235,8 @@ fn run(cli: Cli) -> Result<()> {
             }
             if interrupted {
                 let servos = if r.servo.is_some() { "servos sent home, " } else { "" };
-                println!(
-                    "interrupted by a signal after {} of {} frames: {servos}files complete",
-                    r.frames, opts.frames
-                );
+                let of = if opts.frames > 0 { format!(" of {}", opts.frames) } else { String::new() };
+                println!("interrupted by a signal after {}{of} frames: {servos}files complete", r.frames);
                 std::process::exit(INTERRUPTED);
             }
             Ok(())

@@ -25,12 +25,22 @@ use tedi_motion::math::{Mat3, Quat};
 use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
 use tedi_motion::skeleton::{Motion, Skeleton};
 
+/// Frames a [`StreamReport`] keeps of the stream (its root path and emitted frames); a longer
+/// stream is written to its files as it goes and held in memory no further, so a run without
+/// an end (`--frames 0`) stays within constant memory.
+pub const REPORT_FRAMES: usize = 20_000;
+
+/// Frames of the whole run the filmstrip keeps to choose its panels from: every k-th frame,
+/// k doubling whenever the store is full, so ten panels span the run at any length.
+const STRIP_STORE: usize = 2048;
+
 pub const UPPER_BODY_RIG: &str = include_str!("../../rigs/upper-body.json");
 pub const FULL_BODY_RIG: &str = include_str!("../../rigs/full-body-16.json");
 
 #[derive(Clone, Debug)]
 pub struct StreamOptions {
     pub out: PathBuf,
+    /// Frames to stream; 0: until interrupted.
     pub frames: usize,
     pub seed: u64,
     /// Bundled primer name or a BVH file.
@@ -56,6 +66,8 @@ pub struct StreamOptions {
     pub producer_stall: Option<(usize, Duration)>,
     /// Fault injection on the servo link.
     pub link_faults: Option<servo::FaultPlan>,
+    /// Frames the report keeps of the stream ([`REPORT_FRAMES`] by default).
+    pub report_frames: usize,
     /// Re-integrate the root from planted feet in the written files (`tedi_motion::footlock`);
     /// off with a trajectory, whose root is the specification. Servo angles never change.
     pub root_lock: bool,
@@ -80,6 +92,7 @@ impl Default for StreamOptions {
             progress: true,
             producer_stall: None,
             link_faults: None,
+            report_frames: REPORT_FRAMES,
             root_lock: true,
         }
     }
@@ -112,9 +125,9 @@ pub struct StreamReport {
     pub saturations: u64,
     pub files: Vec<PathBuf>,
     pub servo: Option<ServoReport>,
-    /// Decoded root positions (x, y, z) per frame, for tests.
+    /// Decoded root positions (x, y, z) of the first `report_frames` frames, for tests.
     pub root: Vec<[f64; 3]>,
-    /// Joint positions in the buffer format per frame, for tests.
+    /// The first `report_frames` emitted frames in the buffer format, for tests.
     pub frames_q: Vec<Vec<i16>>,
 }
 
@@ -228,7 +241,7 @@ fn guide_frames(opts: &StreamOptions, model: &Model, skel: &Skeleton) -> Result<
     for g in &opts.guides {
         let (path, at) = split_at_frame(g, "guide")?;
         let raw = encode_file(Path::new(&path), skel).with_context(|| format!("guide {g}"))?;
-        if at >= opts.frames as u64 {
+        if opts.frames > 0 && at >= opts.frames as u64 {
             bail!("guide {g} starts at frame {at}, but the stream has only {} frames", opts.frames);
         }
         guides.push((at, quantize_frames(model, &raw)));
@@ -244,7 +257,7 @@ fn trajectory_frames(opts: &StreamOptions, model: &Model) -> Result<Option<(u64,
     let points =
         tedi_motion::trajectory::read_trajectory_csv(&text).map_err(|e| anyhow::anyhow!("trajectory {path}: {e}"))?;
     let end = at + points.len() as u64;
-    if end > opts.frames as u64 {
+    if opts.frames > 0 && end > opts.frames as u64 {
         bail!(
             "trajectory {path} covers frames {at}..{end} but the stream has only {} frames (use --frames {end} or a shorter path)",
             opts.frames
@@ -279,7 +292,8 @@ fn produce(
     }
     let mut dec = Decoder::new();
     let mut secs = 0f64;
-    for i in 0..opts.frames {
+    let frames = if opts.frames == 0 { usize::MAX } else { opts.frames };
+    for i in 0..frames {
         if stop.load(Ordering::Relaxed) {
             break;
         }
@@ -316,29 +330,68 @@ fn frame_line(p: &Produced, root: [f64; 3], joint_names: &[String], fps: f64) ->
     })
 }
 
-/// `stream.bvh`, and with pictures on `stream.png` and `stream.gif`, into `stage`.
-fn write_motion_files(
+/// Every k-th frame of a run of any length (k doubling as the store fills) and their contact
+/// flags, for a filmstrip whose panels span the whole run.
+struct Decimated {
+    step: usize,
+    seen: usize,
+    motion: Motion,
+    contacts: Vec<Vec<bool>>,
+}
+
+impl Decimated {
+    fn new(fps: f64) -> Decimated {
+        Decimated {
+            step: 1,
+            seen: 0,
+            motion: Motion { fps, root_pos: Vec::new(), rotations: Vec::new() },
+            contacts: Vec::new(),
+        }
+    }
+
+    fn push(&mut self, frame: &Motion, planted: &[bool]) {
+        if self.seen % self.step == 0 {
+            append_frame(&mut self.motion, frame);
+            self.contacts.push(planted.to_vec());
+            if self.motion.num_frames() >= STRIP_STORE {
+                // Keep every other frame and take every 2k-th from now on.
+                let keep: Vec<usize> = (0..self.motion.num_frames()).step_by(2).collect();
+                let j = self.motion.num_joints();
+                self.motion.root_pos = keep.iter().map(|&f| self.motion.root_pos[f]).collect();
+                self.motion.rotations =
+                    keep.iter().flat_map(|&f| self.motion.rotations[f * j..(f + 1) * j].to_vec()).collect();
+                self.contacts = keep.iter().map(|&f| self.contacts[f].clone()).collect();
+                self.step *= 2;
+            }
+        }
+        self.seen += 1;
+    }
+}
+
+/// Appends the one frame of `frame` to `to`.
+fn append_frame(to: &mut Motion, frame: &Motion) {
+    to.root_pos.extend_from_slice(&frame.root_pos);
+    to.rotations.extend_from_slice(&frame.rotations);
+}
+
+/// `stream.png` (panels over the whole run) and `stream.gif` (its first seconds), into `stage`.
+fn write_pictures(
     opts: &StreamOptions,
     stage: &Path,
     skel: &Skeleton,
-    motion: &Motion,
-    contacts: Vec<Vec<bool>>,
+    strip: Decimated,
+    gif_motion: &Motion,
+    gif_contacts: Vec<Vec<bool>>,
     report: &mut StreamReport,
 ) -> Result<()> {
-    let bvh_path = stage.join("stream.bvh");
-    std::fs::write(&bvh_path, skel.to_bvh(motion).write())
-        .with_context(|| format!("writing {}", bvh_path.display()))?;
-    report.files.push(bvh_path);
-    if opts.pictures {
-        let png_path = stage.join("stream.png");
-        let strip = FilmstripOptions { panels: 10, follow: true, ..Default::default() };
-        let png = filmstrip_png(&[StripRow { skeleton: skel, motion, contacts: Some(contacts.clone()) }], &strip)?;
-        std::fs::write(&png_path, png)?;
-        report.files.push(png_path);
-        let gif_path = stage.join("stream.gif");
-        std::fs::write(&gif_path, crate::picture::gif(skel, motion, Some(contacts), opts.gif_seconds, 10)?)?;
-        report.files.push(gif_path);
-    }
+    let png_path = stage.join("stream.png");
+    let options = FilmstripOptions { panels: 10, follow: true, ..Default::default() };
+    let row = StripRow { skeleton: skel, motion: &strip.motion, contacts: Some(strip.contacts) };
+    std::fs::write(&png_path, filmstrip_png(&[row], &options)?)?;
+    report.files.push(png_path);
+    let gif_path = stage.join("stream.gif");
+    std::fs::write(&gif_path, crate::picture::gif(skel, gif_motion, Some(gif_contacts), opts.gif_seconds, 10)?)?;
+    report.files.push(gif_path);
     Ok(())
 }
 
@@ -373,8 +426,16 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
         std::fs::File::create(&jsonl_path).with_context(|| format!("creating {}", jsonl_path.display()))?,
     );
     let fps = model.dims.fps.max(1) as f64;
-    let mut motion = Motion { fps, root_pos: Vec::new(), rotations: Vec::new() };
-    let mut contacts: Vec<Vec<bool>> = Vec::new();
+    let empty = || Motion { fps, root_pos: Vec::new(), rotations: Vec::new() };
+    // The frame being written (root locking looks back through its own state, not the motion).
+    let mut motion = empty();
+    let bvh_path = stage.join("stream.bvh");
+    let bvh_file = std::fs::File::create(&bvh_path).with_context(|| format!("creating {}", bvh_path.display()))?;
+    let mut bvh = tedi_motion::bvh::BvhStream::new(BufWriter::new(bvh_file), &skel.to_bvh(&empty()))?;
+    // What the pictures need, bounded: the GIF's first seconds, the filmstrip's decimated run.
+    let gif_frames = (opts.gif_seconds * fps).ceil() as usize;
+    let (mut gif_motion, mut gif_contacts) = (empty(), Vec::new());
+    let mut strip = Decimated::new(fps);
     let joint_names: Vec<String> = model.joints.iter().map(|j| j.name().to_string()).collect();
 
     let (tx, rx) = mpsc::sync_channel::<Produced>(if opts.realtime { 4 } else { 64 });
@@ -385,25 +446,36 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
         let mut last_status = t_start;
         let mut lock = (opts.root_lock && trajectory.is_none()).then(|| RootLock::new(DEFAULT_MAX_SLIDE_MPS));
         let mut consume = |p: Produced, report: &mut StreamReport| -> Result<()> {
-            let t = motion.num_frames();
+            motion.root_pos.clear();
+            motion.rotations.clear();
             to_motion_frame(&p.pose, &mut motion);
             let planted: Vec<bool> = p.pose.contacts.iter().copied().collect();
             if let Some(lock) = &mut lock {
-                lock.apply(&skel, &mut motion, t, &planted);
+                lock.apply(&skel, &mut motion, 0, &planted);
             }
-            let root = motion.root_pos.get(t).map_or([0.0; 3], |r| r.to_array());
+            let root = motion.root_pos.first().map_or([0.0; 3], |r| r.to_array());
             writeln!(jsonl, "{}", frame_line(&p, root, &joint_names, fps))?;
-            contacts.push(planted);
-            report.root.push(root);
-            report.frames_q.push(p.frame);
+            bvh.push(&skel.bvh_frame(&motion, 0))?;
+            if opts.pictures {
+                if gif_motion.num_frames() < gif_frames {
+                    append_frame(&mut gif_motion, &motion);
+                    gif_contacts.push(planted.clone());
+                }
+                strip.push(&motion, &planted);
+            }
+            if report.frames < opts.report_frames {
+                report.root.push(root);
+                report.frames_q.push(p.frame);
+            }
             report.frames += 1;
             // Every tenth of the run, and at least every 10 s of wall time (a long run shows it
             // is alive between its tenths).
-            let tenth = report.frames % (frames / 10).max(1) == 0;
+            let tenth = frames > 0 && report.frames % (frames / 10).max(1) == 0;
             if opts.progress && (tenth || last_status.elapsed() >= STATUS_INTERVAL) {
                 last_status = Instant::now();
+                let of = if frames > 0 { format!(" / {frames}") } else { String::new() };
                 eprintln!(
-                    "  {} / {frames} frames ({:.0} frames/s wall)",
+                    "  {}{of} frames ({:.0} frames/s wall)",
                     report.frames,
                     report.frames as f64 / t_start.elapsed().as_secs_f64()
                 );
@@ -438,13 +510,17 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     })?;
     jsonl.flush()?;
     report.files.push(jsonl_path);
+    bvh.finish()?;
+    report.files.push(bvh_path);
     report.generation_seconds = gen_seconds;
     report.frames_per_second = report.frames as f64 / gen_seconds.max(1e-9);
     report.saturations = saturations;
     if report.frames == 0 {
         bail!("no frames were produced");
     }
-    write_motion_files(opts, stage, &skel, &motion, contacts, &mut report)?;
+    if opts.pictures {
+        write_pictures(opts, stage, &skel, strip, &gif_motion, gif_contacts, &mut report)?;
+    }
     Ok(report)
 }
 
@@ -607,5 +683,33 @@ impl Link for BoxedLink {
     }
     fn finish(&mut self, rig: &Rig, out: &Path, pictures: bool) -> Result<Vec<PathBuf>> {
         self.0.finish(rig, out, pictures)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_filmstrip_store_spans_a_run_of_any_length_in_bounded_memory() {
+        let frame = |f: usize| Motion {
+            fps: 30.0,
+            root_pos: vec![tedi_motion::math::Vec3::new(f as f64, 0.0, 0.0)],
+            rotations: vec![Mat3::IDENTITY; 2],
+        };
+        let mut d = Decimated::new(30.0);
+        for f in 0..100_000 {
+            d.push(&frame(f), &[f % 2 == 0]);
+            assert!(d.motion.num_frames() < STRIP_STORE);
+        }
+        assert_eq!(d.motion.rotations.len(), 2 * d.motion.num_frames());
+        assert_eq!(d.contacts.len(), d.motion.num_frames());
+        assert!(d.step.is_power_of_two() && d.step >= 64, "step {}", d.step);
+        // Every kept frame is a multiple of the step, in order, from the first to near the end.
+        let kept: Vec<usize> = d.motion.root_pos.iter().map(|p| p.x as usize).collect();
+        assert_eq!(kept[0], 0);
+        assert!(kept.windows(2).all(|w| w[1] - w[0] == d.step));
+        assert!(*kept.last().unwrap() >= 100_000 - d.step);
+        assert!(d.contacts.iter().zip(&kept).all(|(c, &f)| c[0] == (f % 2 == 0)));
     }
 }

@@ -404,6 +404,52 @@ fn realtime_pacing_holds_the_frame_rate() {
     assert!(r.missed_deadlines <= 2, "{} of 45 deadlines missed", r.missed_deadlines);
 }
 
+/// A stream longer than what the report keeps is written whole to its files (the BVH frame
+/// by frame), while the report and the pictures keep a bounded part.
+#[test]
+fn a_long_stream_is_written_whole_while_memory_holds_a_bounded_part() {
+    let out = tmp("long");
+    let opts = StreamOptions {
+        block: Some(4),
+        pictures: true,
+        gif_seconds: 1.0,
+        report_frames: 50,
+        ..quiet(out.clone(), 2400)
+    };
+    let r = run(&opts, &AtomicBool::new(false)).unwrap();
+    assert_eq!(r.frames, 2400);
+    assert_eq!((r.root.len(), r.frames_q.len()), (50, 50), "the report keeps report_frames frames");
+    let bvh = tedi_motion::bvh::Bvh::parse(&std::fs::read_to_string(out.join("stream.bvh")).unwrap()).unwrap();
+    assert_eq!(bvh.num_frames, 2400);
+    let lines = std::fs::read_to_string(out.join("stream.jsonl")).unwrap().lines().count();
+    assert_eq!(lines, 2400);
+    // The BVH's root path is the report's for the frames it kept.
+    for (f, root) in r.root.iter().enumerate() {
+        let b = bvh.frame(f);
+        assert!((0..3).all(|k| (b[k] - root[k]).abs() < 1e-5), "frame {f}: {:?} against {root:?}", &b[..3]);
+    }
+    assert!(out.join("stream.png").exists() && out.join("stream.gif").exists());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// `--frames 0` streams until interrupted, then finishes every file as a finite run does.
+#[test]
+fn frames_zero_streams_until_interrupted() {
+    let out = tmp("forever");
+    let stop: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));
+    let opts = StreamOptions { block: Some(4), realtime: true, ..quiet(out.clone(), 0) };
+    let h = std::thread::spawn(move || run(&opts, stop));
+    std::thread::sleep(Duration::from_millis(1500));
+    assert!(!h.is_finished(), "an endless stream ended by itself");
+    stop.store(true, Ordering::Relaxed);
+    let r = h.join().unwrap().unwrap();
+    // Real time: about 45 frames in 1.5 s.
+    assert!(r.frames > 10 && r.frames < 200, "{} frames", r.frames);
+    let bvh = tedi_motion::bvh::Bvh::parse(&std::fs::read_to_string(out.join("stream.bvh")).unwrap()).unwrap();
+    assert_eq!(bvh.num_frames, r.frames);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 #[test]
 fn ctrl_c_sends_the_servos_home_and_leaves_complete_files() {
     let out = tmp("ctrlc");
@@ -771,7 +817,6 @@ fn a_failed_run_leaves_the_output_folder_as_it_was() {
     assert!(before.iter().any(|(n, _)| n == "servos.csv"));
     let failing = [
         StreamOptions { servo: Some("maestro:/nonexistent/tty".into()), ..quiet(out.clone(), 12) },
-        quiet(out.clone(), 0),
         StreamOptions { primer: Some("no-such-primer".into()), ..quiet(out.clone(), 12) },
         StreamOptions { gif_seconds: f64::NAN, ..quiet(out.clone(), 12) },
         StreamOptions { block: Some(3), ..quiet(out.clone(), 12) },
@@ -780,6 +825,10 @@ fn a_failed_run_leaves_the_output_folder_as_it_was() {
         let e = run(&opts, &AtomicBool::new(false)).unwrap_err();
         assert_eq!(snapshot(), before, "after the failure {e:#}");
     }
+    // Interrupted before its first frame: nothing to write, an error, the folder untouched.
+    let e = run(&quiet(out.clone(), 12), &AtomicBool::new(true)).unwrap_err();
+    assert!(format!("{e:#}").contains("no frames"), "{e:#}");
+    assert_eq!(snapshot(), before);
     // A later successful run replaces the files.
     let again = run(&StreamOptions { seed: 9, ..quiet(out.clone(), 12) }, &AtomicBool::new(false)).unwrap();
     assert_eq!(again.frames, 12);

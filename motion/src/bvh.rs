@@ -282,6 +282,16 @@ impl Bvh {
 
     /// Writes the file with tabs, LF line ends and six decimals (1e-6 degrees, 1e-6 units).
     pub fn write(&self) -> String {
+        let mut s = self.header(&self.num_frames.to_string());
+        let c = self.num_channels();
+        for f in 0..self.num_frames {
+            s += &frame_line(&self.motion[f * c..(f + 1) * c]);
+        }
+        s
+    }
+
+    /// The hierarchy and the motion header, with `frames` as the frame count's text.
+    fn header(&self, frames: &str) -> String {
         let mut s = String::from("HIERARCHY\n");
         let children = |p: usize| self.joints.iter().enumerate().filter(move |(_, j)| j.parent == Some(p));
         fn fmt_offset(o: &[f64; 3]) -> String {
@@ -319,14 +329,66 @@ impl Bvh {
                 Step::Close(depth) => s += &format!("{}}}\n", "\t".repeat(depth)),
             }
         }
-        s += &format!("MOTION\nFrames: {}\nFrame Time: {:.8}\n", self.num_frames, self.frame_time);
-        let c = self.num_channels();
-        for f in 0..self.num_frames {
-            let row: Vec<String> = self.motion[f * c..(f + 1) * c].iter().map(|v| format!("{v:.6}")).collect();
-            s += &row.join(" ");
-            s.push('\n');
-        }
+        s += &format!("MOTION\nFrames: {frames}\nFrame Time: {:.8}\n", self.frame_time);
         s
+    }
+}
+
+/// One motion line: the channel values with six decimals.
+fn frame_line(values: &[f64]) -> String {
+    let row: Vec<String> = values.iter().map(|v| format!("{v:.6}")).collect();
+    row.join(" ") + "\n"
+}
+
+/// Width of the frame count field a [`BvhStream`] reserves (any `usize` fits).
+const COUNT_FIELD: usize = 20;
+
+/// A BVH file written frame by frame, for streams of unknown length: the hierarchy and a
+/// `Frames:` field reserved wide enough for any count (the number, then spaces, which BVH
+/// readers skip as white space), one line per frame as it comes, and the count written into
+/// the field by [`BvhStream::finish`]. Memory stays constant however long the stream runs.
+pub struct BvhStream<W: std::io::Write + std::io::Seek> {
+    out: W,
+    count_at: u64,
+    channels: usize,
+    frames: usize,
+}
+
+impl<W: std::io::Write + std::io::Seek> BvhStream<W> {
+    /// Writes the header of `layout` (its joints and frame time; its frames are ignored).
+    pub fn new(mut out: W, layout: &Bvh) -> std::io::Result<Self> {
+        let header = layout.header(&" ".repeat(COUNT_FIELD));
+        out.write_all(header.as_bytes())?;
+        let tail = format!("\nFrame Time: {:.8}\n", layout.frame_time);
+        let count_at = (header.len() - tail.len() - COUNT_FIELD) as u64;
+        Ok(BvhStream { out, count_at, channels: layout.num_channels(), frames: 0 })
+    }
+
+    /// Appends one frame's channel values (as many as the hierarchy has channels).
+    pub fn push(&mut self, values: &[f64]) -> std::io::Result<()> {
+        if values.len() != self.channels {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!("a BVH frame of {} values for {} channels", values.len(), self.channels),
+            ));
+        }
+        self.out.write_all(frame_line(values).as_bytes())?;
+        self.frames += 1;
+        Ok(())
+    }
+
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+
+    /// Writes the frame count into its field and flushes; returns the writer.
+    pub fn finish(mut self) -> std::io::Result<W> {
+        let end = self.out.stream_position()?;
+        self.out.seek(std::io::SeekFrom::Start(self.count_at))?;
+        self.out.write_all(format!("{:<width$}", self.frames, width = COUNT_FIELD).as_bytes())?;
+        self.out.seek(std::io::SeekFrom::Start(end))?;
+        self.out.flush()?;
+        Ok(self.out)
     }
 }
 
@@ -427,6 +489,24 @@ mod tests {
     use super::*;
 
     const SMALL: &str = "HIERARCHY\r\nROOT hip\r\n{\r\n\tOFFSET 0 0 0\r\n\tCHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation\r\n\tJOINT knee\r\n\t{\r\n\t\tOFFSET 0 -1.5e1 0\r\n\t\tCHANNELS 3 Zrotation Xrotation Yrotation\r\n\t\tEnd Site\r\n\t\t{\r\n\t\t\tOFFSET 0 -4 0\r\n\t\t}\r\n\t}\r\n}\r\nMOTION\r\nFrames: 2\r\nFrame Time: 0.0333333\r\n1 2 3 4 5 6 7 8 9\r\n-1 -2 -3 -4 -5 -6 -7 -8 -9\r\n";
+
+    #[test]
+    fn a_bvh_written_frame_by_frame_reads_back_as_the_whole_file() {
+        let b = Bvh::parse(SMALL).unwrap();
+        let mut stream = BvhStream::new(std::io::Cursor::new(Vec::new()), &b).unwrap();
+        for f in 0..b.num_frames {
+            stream.push(b.frame(f)).unwrap();
+        }
+        assert_eq!(stream.frames(), 2);
+        assert!(stream.push(&[0.0; 3]).is_err(), "a frame of the wrong width is refused");
+        let text = String::from_utf8(stream.finish().unwrap().into_inner()).unwrap();
+        assert_eq!(Bvh::parse(&text).unwrap(), Bvh::parse(&b.write()).unwrap());
+        // The same text as the whole-file writer but for the padding of the count field.
+        assert_eq!(text.replace("Frames: 2                   \n", "Frames: 2\n"), b.write());
+        // No frames: a valid empty motion.
+        let empty = BvhStream::new(std::io::Cursor::new(Vec::new()), &b).unwrap().finish().unwrap().into_inner();
+        assert_eq!(Bvh::parse(&String::from_utf8(empty).unwrap()).unwrap().num_frames, 0);
+    }
 
     #[test]
     fn parses_crlf_tabs_exponents() {

@@ -517,12 +517,20 @@ impl Skeleton {
         }
         let mut data = Vec::with_capacity(motion.num_frames() * start);
         for f in 0..motion.num_frames() {
-            data.extend(motion.root_pos[f].to_array());
-            for (j, r) in self.joints.iter().zip(motion.frame_rotations(f)) {
-                data.extend(r.to_euler(j.euler_order).map(f64::to_degrees));
-            }
+            data.extend(self.bvh_frame(motion, f));
         }
         Bvh { joints, frame_time: 1.0 / motion.fps, num_frames: motion.num_frames(), motion: data }
+    }
+
+    /// Frame `f` of `motion` as BVH channel values (root position, then each joint's Euler
+    /// angles in degrees in its own channel order), as [`Skeleton::to_bvh`] writes them.
+    pub fn bvh_frame(&self, motion: &Motion, f: usize) -> Vec<f64> {
+        let mut data = Vec::with_capacity(3 + 3 * self.joints.len());
+        data.extend(motion.root_pos[f].to_array());
+        for (j, r) in self.joints.iter().zip(motion.frame_rotations(f)) {
+            data.extend(r.to_euler(j.euler_order).map(f64::to_degrees));
+        }
+        data
     }
 }
 
