@@ -250,12 +250,16 @@ where
     }
 }
 
+/// Ticks the virtual servos keep for `servos.csv` and `servos.png`: the first 20 minutes at
+/// 50 Hz, so an endless stream with `--servo sim` stays within constant memory.
+pub const SIM_LOG_TICKS: usize = 60_000;
+
 /// Virtual servos: first-order lag behind the command.
 pub struct Sim {
     pub tau_s: f64,
     pub dt_s: f64,
     pub reached: Vec<f64>,
-    /// Per tick: commanded and reached degrees per servo.
+    /// Per tick of the first [`SIM_LOG_TICKS`]: commanded and reached degrees per servo.
     pub log: Vec<(Vec<f64>, Vec<f64>)>,
 }
 
@@ -307,7 +311,9 @@ impl Link for Sim {
         for (r, c) in self.reached.iter_mut().zip(&cmd) {
             *r += (c - *r) * k;
         }
-        self.log.push((cmd, self.reached.clone()));
+        if self.log.len() < SIM_LOG_TICKS {
+            self.log.push((cmd, self.reached.clone()));
+        }
         Ok(())
     }
     fn name(&self) -> String {
