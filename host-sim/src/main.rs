@@ -90,6 +90,10 @@ enum Command {
         /// `pca9685:/dev/i2c-1[@0x40]`. Real links run in real time.
         #[arg(long)]
         servo: Option<String>,
+        /// Baud rate of a serial servo link (maestro, ssc32; default 115200). Refused when one
+        /// update of the rig's servos at its rate would not fit.
+        #[arg(long)]
+        baud: Option<u32>,
         /// Seconds of motion in the GIF.
         #[arg(long, default_value_t = 10.0)]
         gif_seconds: f64,
@@ -186,6 +190,7 @@ fn run(cli: Cli) -> Result<()> {
             realtime,
             rig,
             servo,
+            baud,
             gif_seconds,
             no_root_lock,
         } => {
@@ -201,6 +206,7 @@ fn run(cli: Cli) -> Result<()> {
                 realtime,
                 rig,
                 servo,
+                baud,
                 gif_seconds,
                 root_lock: !no_root_lock,
                 ..Default::default()

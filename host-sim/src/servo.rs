@@ -116,6 +116,41 @@ impl<L: Link> Link for Faulty<L> {
 /// Refuses a rig whose channel numbers the link cannot address, before anything is opened or
 /// written: a Pololu Maestro has at most 24 channels (0..=23; its commands carry the channel
 /// as a 7-bit data byte), an SSC-32 32 (0..=31), a PCA9685 16 (0..=15).
+/// The serial links' default rate (the Maestro's and the SSC-32's usual setting).
+pub const DEFAULT_BAUD: u32 = 115_200;
+
+/// The baud rate a serial link runs at: `baud` or [`DEFAULT_BAUD`], refused when the link is
+/// not serial, the rate is outside 1,200-1,000,000, or one update of the rig's servos at its
+/// rate does not fit (10 bits per byte; the widest update, every pulse at 4 digits, counted).
+pub fn link_baud(spec: &LinkSpec, rig: &Rig, baud: Option<u32>) -> Result<u32> {
+    let widest: Vec<u16> = rig.servos.iter().map(|_| 9999 * 4).collect();
+    let bytes = match spec {
+        LinkSpec::Maestro { device, .. } => maestro_bytes(rig, &widest, *device).len(),
+        LinkSpec::Ssc32 { .. } => ssc32_bytes(rig, &widest, 1000 / rig.update_hz.max(1)).len(),
+        LinkSpec::Sim | LinkSpec::Pca9685 { .. } => {
+            if let Some(b) = baud {
+                bail!("--baud {b} applies to the serial links (maestro, ssc32), not to {}", spec.kind());
+            }
+            return Ok(DEFAULT_BAUD);
+        }
+    };
+    let baud = baud.unwrap_or(DEFAULT_BAUD);
+    if !(1_200..=1_000_000).contains(&baud) {
+        bail!("--baud {baud} is outside 1200..=1000000");
+    }
+    let needed = bytes as u64 * 10 * rig.update_hz as u64;
+    if needed > baud as u64 {
+        bail!(
+            "{}: one update of {} servos is {bytes} bytes, {needed} baud at the rig's {} Hz; --baud {baud} is too slow \
+             (raise the link's rate, or lower update_hz or the servo count)",
+            spec.kind(),
+            rig.servos.len(),
+            rig.update_hz
+        );
+    }
+    Ok(baud)
+}
+
 pub fn check_channels(spec: &LinkSpec, rig: &Rig) -> Result<()> {
     let (device, last) = match spec {
         LinkSpec::Sim => return Ok(()),
@@ -329,6 +364,18 @@ pub enum LinkSpec {
     Maestro { path: String, device: Option<u8> },
     Ssc32 { path: String },
     Pca9685 { path: String, address: u8 },
+}
+
+impl LinkSpec {
+    /// The link's name as `--servo` spells it.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            LinkSpec::Sim => "sim",
+            LinkSpec::Maestro { .. } => "maestro",
+            LinkSpec::Ssc32 { .. } => "ssc32",
+            LinkSpec::Pca9685 { .. } => "pca9685",
+        }
+    }
 }
 
 pub fn parse_link(spec: &str) -> Result<LinkSpec> {

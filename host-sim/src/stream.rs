@@ -58,6 +58,8 @@ pub struct StreamOptions {
     pub rig: Option<String>,
     /// A servo link (see [`servo::parse_link`]).
     pub servo: Option<String>,
+    /// The serial links' baud rate ([`servo::DEFAULT_BAUD`] when `None`).
+    pub baud: Option<u32>,
     /// Seconds of motion in the GIF.
     pub gif_seconds: f64,
     pub pictures: bool,
@@ -87,6 +89,7 @@ impl Default for StreamOptions {
             realtime: false,
             rig: None,
             servo: None,
+            baud: None,
             gif_seconds: 10.0,
             pictures: true,
             progress: true,
@@ -415,7 +418,11 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
         Some(spec) => {
             let rig = Rig::parse(rig_text.as_bytes(), &model).map_err(|e| anyhow::anyhow!("rig: {e}"))?;
             servo::check_channels(spec, &rig)?;
+            servo::link_baud(spec, &rig, opts.baud)?;
             Some(rig)
+        }
+        None if opts.baud.is_some() => {
+            bail!("--baud sets a serial servo link's rate: give --servo maestro:DEV or ssc32:DEV")
         }
         None => None,
     };
@@ -537,19 +544,20 @@ fn drive_servos(
     report: &mut StreamReport,
     consume: &mut dyn FnMut(Produced, &mut StreamReport) -> Result<()>,
 ) -> Result<ServoReport> {
+    let baud = servo::link_baud(spec, rig, opts.baud)?;
     let link: Box<dyn Link> = match spec {
         LinkSpec::Sim => Box::new(servo::Sim::new(rig)),
         LinkSpec::Maestro { path, device } => Box::new(servo::Serial {
-            port: servo::open_serial(path, 115_200)?,
+            port: servo::open_serial(path, baud)?,
             protocol: servo::SerialProtocol::Maestro { device: *device },
-            label: format!("maestro {path}"),
-            reopen: Some(reopen(path)),
+            label: format!("maestro {path} at {baud} baud"),
+            reopen: Some(reopen(path, baud)),
         }),
         LinkSpec::Ssc32 { path } => Box::new(servo::Serial {
-            port: servo::open_serial(path, 115_200)?,
+            port: servo::open_serial(path, baud)?,
             protocol: servo::SerialProtocol::Ssc32 { time_ms: 1000 / rig.update_hz },
-            label: format!("ssc32 {path}"),
-            reopen: Some(reopen(path)),
+            label: format!("ssc32 {path} at {baud} baud"),
+            reopen: Some(reopen(path, baud)),
         }),
         LinkSpec::Pca9685 { path, address } => {
             let i2c = linux_embedded_hal::I2cdev::new(path).with_context(|| format!("opening {path}"))?;
@@ -664,9 +672,9 @@ fn drive_servos(
 
 type SerialBox = Box<dyn serialport::SerialPort>;
 
-fn reopen(path: &str) -> Box<dyn FnMut() -> Result<SerialBox> + Send> {
+fn reopen(path: &str, baud: u32) -> Box<dyn FnMut() -> Result<SerialBox> + Send> {
     let path = path.to_string();
-    Box::new(move || servo::open_serial(&path, 115_200))
+    Box::new(move || servo::open_serial(&path, baud))
 }
 
 /// A boxed link as a `Link` value (for wrapping in `Faulty`).

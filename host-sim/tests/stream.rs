@@ -73,6 +73,33 @@ fn rig(text: &str, blob: &BlobBytes) -> (Rig<'static>, &'static tedi_core::blob:
     (Rig::parse(text.as_bytes(), model).unwrap(), model)
 }
 
+/// A serial link's rate must carry one update of the rig per tick: an SSC-32 at 9600 baud
+/// cannot move 16 servos at 50 Hz, and the run says so before opening the device.
+#[test]
+fn a_baud_rate_too_slow_for_the_rig_is_refused_with_the_numbers() {
+    use tedi_sim::servo::{link_baud, LinkSpec, DEFAULT_BAUD};
+    let (full, _) = rig(FULL_BODY_RIG, &BlobBytes::Bundled);
+    let ssc32 = LinkSpec::Ssc32 { path: "/dev/null".into() };
+    let maestro = LinkSpec::Maestro { path: "/dev/null".into(), device: Some(12) };
+    assert_eq!(link_baud(&ssc32, &full, None).unwrap(), DEFAULT_BAUD);
+    assert_eq!(link_baud(&maestro, &full, Some(57_600)).unwrap(), 57_600);
+    let e = link_baud(&ssc32, &full, Some(9_600)).unwrap_err().to_string();
+    assert!(e.contains("16 servos") && e.contains("--baud 9600 is too slow") && e.contains("50 Hz"), "{e}");
+    // The Maestro's Pololu protocol for 16 servos at 50 Hz fits 19,200 baud, not 9,600.
+    assert!(link_baud(&maestro, &full, Some(19_200)).is_ok());
+    assert!(link_baud(&maestro, &full, Some(9_600)).is_err());
+    assert!(link_baud(&maestro, &full, Some(300)).unwrap_err().to_string().contains("outside"));
+    assert!(link_baud(&LinkSpec::Sim, &full, Some(9_600)).unwrap_err().to_string().contains("serial links"));
+    // Through the options: refused before any file or device is touched.
+    let out = tmp("baud");
+    let opts = StreamOptions { servo: Some("sim".into()), baud: Some(57_600), ..quiet(out.clone(), 12) };
+    assert!(format!("{:#}", run(&opts, &AtomicBool::new(false)).unwrap_err()).contains("serial links"));
+    let opts = StreamOptions { baud: Some(57_600), ..quiet(out.clone(), 12) };
+    assert!(format!("{:#}", run(&opts, &AtomicBool::new(false)).unwrap_err()).contains("give --servo"));
+    assert!(!out.join("stream.jsonl").exists());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 #[test]
 fn channels_a_link_cannot_address_are_refused_before_anything_is_sent() {
     use tedi_sim::servo::{check_channels, LinkSpec};
