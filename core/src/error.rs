@@ -98,7 +98,7 @@ impl fmt::Display for Error {
                 write!(f, "weight blob format version {found}; this core reads version {supported}")
             }
             Error::LengthMismatch { header, actual } => {
-                write!(f, "weight blob header says {header} bytes, the slice has {actual}")
+                write!(f, "weight blob header says {header} bytes, the blob has {actual}")
             }
             Error::Misaligned { address } => {
                 write!(f, "weight blob at address {address:#x} is not 4-byte aligned")

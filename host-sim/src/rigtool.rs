@@ -37,7 +37,7 @@ pub fn check(rig: Option<&str>, model: Option<&Path>, frames: usize) -> Result<S
     let text = rig_json(rig)?;
     let blob = BlobBytes::load(model)?;
     let m = blob.parse()?;
-    let r = Rig::parse(text.as_bytes(), &m).map_err(|e| anyhow::anyhow!("rig: {e}"))?;
+    let r = Rig::parse(text.as_bytes(), &m).map_err(|e| anyhow::anyhow!("{e}"))?;
     let out = std::env::temp_dir().join(format!("tedi-sim-rig-check-{}", std::process::id()));
     let opts = StreamOptions {
         out: out.clone(),

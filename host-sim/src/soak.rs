@@ -64,6 +64,9 @@ fn rss_kib() -> u64 {
 
 /// Soaks `model` (a blob file; the bundled default model when `None`).
 pub fn run(model: Option<&Path>, frames: u64, block: usize, seed: u64, progress: bool) -> Result<SoakReport> {
+    if frames == 0 {
+        anyhow::bail!("--frames must be at least 1 (a soak of no frames measures nothing)");
+    }
     let blob = BlobBytes::load(model)?;
     let model = blob.parse()?;
     let schedule = model.schedule_for_block(block).map_err(|e| anyhow::anyhow!("{e}"))?;

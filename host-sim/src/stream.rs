@@ -416,7 +416,7 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     let rig_text = rig_json(opts.rig.as_deref())?;
     let rig = match &link_spec {
         Some(spec) => {
-            let rig = Rig::parse(rig_text.as_bytes(), &model).map_err(|e| anyhow::anyhow!("rig: {e}"))?;
+            let rig = Rig::parse(rig_text.as_bytes(), &model).map_err(|e| anyhow::anyhow!("{e}"))?;
             servo::check_channels(spec, &rig)?;
             servo::link_baud(spec, &rig, opts.baud)?;
             Some(rig)

@@ -171,7 +171,8 @@ pub fn run(cmd: DataCommand) -> Result<()> {
             let n = clip.motion.num_frames();
             let (s, e) = (start.unwrap_or(0), end.map_or(n, |e| (e + 1).min(n)));
             if s >= e {
-                bail!("empty frame range {s}..{e} (clip has {n} frames at 30 fps)");
+                let last = end.map_or(String::from("the last frame"), |e| format!("--end {e}"));
+                bail!("--start {s} is after {last}: no frame to draw (the clip has frames 0..{n} at 30 fps)");
             }
             let skel = &clip.skeleton;
             let (feat, rs) = features::encode(skel, &clip.motion);

@@ -35,5 +35,26 @@ fn dataset_summary_and_roundtrip_run_without_the_training_stack() {
     // Clips of two skeletons cannot make one dataset: the error names the clip.
     let (ok, mixed) = tedi_data(&["dataset", "--input", "data/fixtures/cmu", "--output", ds_arg]);
     assert!(!ok && mixed.contains("skeleton differs"), "{mixed}");
+    // Every other bad input: refused, named, no panic.
+    let empty = dir.join("empty");
+    std::fs::write(&empty, b"").unwrap();
+    let fixture = "data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh";
+    let png = dir.join("x.png");
+    for (args, says) in [
+        (vec!["dataset", "--input", "/nonexistent", "--output", ds_arg], "/nonexistent"),
+        (vec!["dataset", "--input", clips.to_str().unwrap(), "--output", ds_arg, "--speeds", "3"], "--speeds"),
+        (vec!["summary", empty.to_str().unwrap()], "truncated"),
+        (vec!["roundtrip", "nope"], "neither a file nor a folder"),
+        (
+            vec!["render", fixture, "--output", png.to_str().unwrap(), "--start", "10", "--end", "5"],
+            "--start 10 is after --end 5",
+        ),
+        (vec!["render", "nope.bvh", "--output", png.to_str().unwrap()], "nope.bvh"),
+        (vec!["contact-stats"], "no input"),
+    ] {
+        let (ok, text) = tedi_data(&args);
+        assert!(!ok && text.contains(says) && !text.contains("panicked"), "{args:?}: {text}");
+    }
+    assert!(!png.exists());
     std::fs::remove_dir_all(&dir).unwrap();
 }
