@@ -138,7 +138,12 @@ impl<'a> Rig<'a> {
     /// [`Error::RigUnknownJoint`] and [`Error::RigValue`] (a value out of its range).
     pub fn parse(json: &'a [u8], model: &Model) -> Result<Rig<'a>, Error> {
         let (r, _) = serde_json_core::from_slice::<RigJson<'a>>(json).map_err(|e| {
-            if e == serde_json_core::de::Error::CustomError {
+            if matches!(
+                e,
+                serde_json_core::de::Error::CustomError
+                    | serde_json_core::de::Error::InvalidNumber
+                    | serde_json_core::de::Error::InvalidType
+            ) {
                 if let Some(named) = crate::rig_fields::diagnose(json) {
                     return named;
                 }

@@ -26,6 +26,43 @@ const SERVO: &[(&str, bool)] = &[
     ("direction", false),
 ];
 
+/// Fields whose value is a string; every other field's is a number.
+const STRINGS: &[&str] = &["name", "joint", "axis"];
+
+/// Whether `t` is a JSON number: `-? digits (. digits)? ([eE] [+-]? digits)?`.
+fn is_number(t: &[u8]) -> bool {
+    let mut i = 0;
+    let digits = |i: &mut usize| {
+        let start = *i;
+        while t.get(*i).is_some_and(u8::is_ascii_digit) {
+            *i += 1;
+        }
+        *i > start
+    };
+    if t.get(i) == Some(&b'-') {
+        i += 1;
+    }
+    if !digits(&mut i) {
+        return false;
+    }
+    if t.get(i) == Some(&b'.') {
+        i += 1;
+        if !digits(&mut i) {
+            return false;
+        }
+    }
+    if matches!(t.get(i), Some(b'e' | b'E')) {
+        i += 1;
+        if matches!(t.get(i), Some(b'+' | b'-')) {
+            i += 1;
+        }
+        if !digits(&mut i) {
+            return false;
+        }
+    }
+    i == t.len()
+}
+
 struct Cursor<'j> {
     s: &'j [u8],
     i: usize,
@@ -54,6 +91,29 @@ impl<'j> Cursor<'j> {
         self.i += 1;
         self.s.get(start..self.i - 1)
     }
+    /// Checks that field `key`'s value (at the cursor) has the field's kind, and skips it.
+    fn typed_value(&mut self, key: &[u8], servo: usize) -> Found {
+        let wants_string = STRINGS.iter().any(|f| f.as_bytes() == key);
+        let problem = match self.peek()? {
+            b'"' if wants_string => None,
+            b'"' => Some("must be a number, not a string"),
+            _ if wants_string => Some("must be a string"),
+            b'-' | b'0'..=b'9' => {
+                let start = self.i;
+                self.skip()?;
+                let token = self.s.get(start..self.i)?;
+                let end = token.iter().rposition(|c| !c.is_ascii_whitespace()).map_or(0, |p| p + 1);
+                (!is_number(token.get(..end)?)).then_some("is not a valid number")
+            }
+            _ => Some("must be a number"),
+        };
+        if let Some(problem) = problem {
+            return Some(Some(Error::RigField { servo, field: FieldName::of(key), problem }));
+        }
+        self.skip()?;
+        Some(None)
+    }
+
     /// Skips one value of any kind.
     fn skip(&mut self) -> Option<()> {
         match self.peek()? {
@@ -132,15 +192,15 @@ fn check_object<'j>(c: &mut Cursor<'j>, known: &[(&str, bool)], servo: usize, in
     Some(None)
 }
 
-/// The named field error behind a rig that `serde-json-core` refused with its generic custom
-/// error, if the walk finds one (`None`: no field problem found, or JSON this walk cannot read).
+/// The named field error behind a rig that `serde-json-core` refused with one of its generic
+/// errors (a custom error, a bad number or type, which carry no position), if the walk finds
+/// one (`None`: no field problem found, or JSON this walk cannot read).
 pub(crate) fn diagnose(json: &[u8]) -> Option<Error> {
     let mut c = Cursor { s: json, i: 0 };
     let mut servos = 0usize;
     let mut walk_servos = |key: &[u8], c: &mut Cursor| -> Found {
         if key != b"servos" {
-            c.skip()?;
-            return Some(None);
+            return c.typed_value(key, usize::MAX);
         }
         c.eat(b'[')?;
         if c.peek()? == b']' {
@@ -148,7 +208,8 @@ pub(crate) fn diagnose(json: &[u8]) -> Option<Error> {
             return Some(None);
         }
         loop {
-            if let Some(e) = check_object(c, SERVO, servos, &mut |_, c| c.skip().map(|_| None))? {
+            let servo = servos;
+            if let Some(e) = check_object(c, SERVO, servo, &mut |key, c| c.typed_value(key, servo))? {
                 return Some(Some(e));
             }
             servos += 1;

@@ -44,6 +44,8 @@ fn every_bad_input_is_refused_with_a_named_error_and_nothing_written() {
     let watchdog_rig = w("watchdog.json", rig.replace("\"watchdog_ms\": 200", "\"watchdog_ms\": 0").as_bytes());
     let gain_rig = w("gain.json", rig.replacen("\"gain\": 1.0", "\"gain\": 1e9", 1).as_bytes());
     let number_rig = w("number.json", rig.replacen("\"gain\": 1.0", "\"gain\": 1.0.0", 1).as_bytes());
+    let string_rig = w("string.json", rig.replacen("\"channel\": 1,", "\"channel\": \"1\",", 1).as_bytes());
+    let axis_rig = w("axis.json", rig.replacen("\"axis\": \"y\"", "\"axis\": 2", 1).as_bytes());
     let joint_rig = w("joint.json", rig.replacen("\"joint\": \"", "\"joint\": \"no_such_", 1).as_bytes());
     let broken_rig = w("broken.json", &rig.as_bytes()[..rig.len() / 2]);
     let not_a_dir = w("a-file", b"");
@@ -85,9 +87,9 @@ fn every_bad_input_is_refused_with_a_named_error_and_nothing_written() {
         case(&s(&["--servo", "sim", "--rig", &gain_rig]), "servo 0: bad gain"),
         case(&s(&["--servo", "sim", "--rig", &joint_rig]), "servo 0"),
         case(&s(&["--servo", "sim", "--rig", &broken_rig]), "rig"),
-        // A malformed number: serde-json-core reports no position, so the error names the
-        // rig's JSON, not the servo.
-        case(&s(&["--servo", "sim", "--rig", &number_rig]), "rig JSON"),
+        case(&s(&["--servo", "sim", "--rig", &number_rig]), "servo 0: field \"gain\" is not a valid number"),
+        case(&s(&["--servo", "sim", "--rig", &string_rig]), "servo 1: field \"channel\" must be a number"),
+        case(&s(&["--servo", "sim", "--rig", &axis_rig]), "servo 0: field \"axis\" must be a string"),
         case(&s(&["--rig", "upper-body"]), "give --servo"),
         case(&s(&["--gif-seconds", "0"]), "--gif-seconds"),
         case(&s(&["--gif-seconds", "nan"]), "--gif-seconds"),
