@@ -209,6 +209,8 @@ fn run(cli: Cli) -> Result<()> {
                 baud,
                 gif_seconds,
                 root_lock: !no_root_lock,
+                // The report's frames are for tests; the command line needs none of them.
+                report_frames: 0,
                 ..Default::default()
             };
             let stop: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));

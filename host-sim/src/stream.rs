@@ -12,7 +12,7 @@ use crate::servo::{self, Link, LinkSpec};
 use anyhow::{bail, Context, Result};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 use tedi_core::blob::Model;
@@ -282,6 +282,7 @@ fn produce(
     trajectory: Option<&(u64, Vec<i16>)>,
     opts: &StreamOptions,
     stop: &AtomicBool,
+    saturations: &AtomicU64,
     tx: mpsc::SyncSender<Produced>,
 ) -> Result<(f64, u64)> {
     let c = model.dims.channels;
@@ -310,6 +311,7 @@ fn produce(
         let index = st.next_frame(&mut frame).map_err(|e| anyhow::anyhow!("{e}"))?;
         let pose = dec.decode(model, &frame);
         secs += t0.elapsed().as_secs_f64();
+        saturations.store(st.stats.total_saturations() + st.sampler_saturations as u64, Ordering::Relaxed);
         if tx.send(Produced { index, frame, pose }).is_err() {
             break;
         }
@@ -377,7 +379,7 @@ fn append_frame(to: &mut Motion, frame: &Motion) {
     to.rotations.extend_from_slice(&frame.rotations);
 }
 
-/// `stream.png` (panels over the whole run) and `stream.gif` (its first seconds), into `stage`.
+/// `stream.png` (panels over the whole run) and `stream.gif` (its last seconds), into `stage`.
 fn write_pictures(
     opts: &StreamOptions,
     stage: &Path,
@@ -393,7 +395,11 @@ fn write_pictures(
     std::fs::write(&png_path, filmstrip_png(&[row], &options)?)?;
     report.files.push(png_path);
     let gif_path = stage.join("stream.gif");
-    std::fs::write(&gif_path, crate::picture::gif(skel, gif_motion, Some(gif_contacts), opts.gif_seconds, 10)?)?;
+    let keep = ((opts.gif_seconds * gif_motion.fps).ceil() as usize).min(gif_motion.num_frames());
+    let first = gif_motion.num_frames() - keep;
+    let last = gif_motion.slice(first, gif_motion.num_frames());
+    let contacts = gif_contacts.get(first..).unwrap_or(&[]).to_vec();
+    std::fs::write(&gif_path, crate::picture::gif(skel, &last, Some(contacts), opts.gif_seconds, 10)?)?;
     report.files.push(gif_path);
     Ok(())
 }
@@ -439,16 +445,19 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     let bvh_path = stage.join("stream.bvh");
     let bvh_file = std::fs::File::create(&bvh_path).with_context(|| format!("creating {}", bvh_path.display()))?;
     let mut bvh = tedi_motion::bvh::BvhStream::new(BufWriter::new(bvh_file), &skel.to_bvh(&empty()))?;
-    // What the pictures need, bounded: the GIF's first seconds, the filmstrip's decimated run.
+    // What the pictures need, bounded: the GIF's last seconds, the filmstrip's decimated run.
     let gif_frames = (opts.gif_seconds * fps).ceil() as usize;
     let (mut gif_motion, mut gif_contacts) = (empty(), Vec::new());
     let mut strip = Decimated::new(fps);
     let joint_names: Vec<String> = model.joints.iter().map(|j| j.name().to_string()).collect();
 
     let (tx, rx) = mpsc::sync_channel::<Produced>(if opts.realtime { 4 } else { 64 });
+    // The core's saturations so far, for the status line.
+    let saturated = AtomicU64::new(0);
     let frames = opts.frames;
     let (gen_seconds, saturations) = std::thread::scope(|scope| -> Result<(f64, u64)> {
-        let producer = scope.spawn(|| produce(&model, schedule, primer, &guides, trajectory.as_ref(), opts, stop, tx));
+        let producer =
+            scope.spawn(|| produce(&model, schedule, primer, &guides, trajectory.as_ref(), opts, stop, &saturated, tx));
         let t_start = Instant::now();
         let mut last_status = t_start;
         let mut lock = (opts.root_lock && trajectory.is_none()).then(|| RootLock::new(DEFAULT_MAX_SLIDE_MPS));
@@ -464,9 +473,16 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
             writeln!(jsonl, "{}", frame_line(&p, root, &joint_names, fps))?;
             bvh.push(&skel.bvh_frame(&motion, 0))?;
             if opts.pictures {
-                if gif_motion.num_frames() < gif_frames {
-                    append_frame(&mut gif_motion, &motion);
-                    gif_contacts.push(planted.clone());
+                append_frame(&mut gif_motion, &motion);
+                gif_contacts.push(planted.clone());
+                // The last `gif_frames`: dropped from the front in batches, so each frame is
+                // moved a bounded number of times.
+                if gif_motion.num_frames() >= 2 * gif_frames.max(1) {
+                    let drop = gif_motion.num_frames() - gif_frames;
+                    let j = gif_motion.num_joints();
+                    gif_motion.root_pos.drain(..drop);
+                    gif_motion.rotations.drain(..drop * j);
+                    gif_contacts.drain(..drop);
                 }
                 strip.push(&motion, &planted);
             }
@@ -482,9 +498,10 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
                 last_status = Instant::now();
                 let of = if frames > 0 { format!(" / {frames}") } else { String::new() };
                 eprintln!(
-                    "  {}{of} frames ({:.0} frames/s wall)",
+                    "  {}{of} frames ({:.0} frames/s wall, {} saturations)",
                     report.frames,
-                    report.frames as f64 / t_start.elapsed().as_secs_f64()
+                    report.frames as f64 / t_start.elapsed().as_secs_f64(),
+                    saturated.load(Ordering::Relaxed)
                 );
             }
             Ok(())

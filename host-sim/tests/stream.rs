@@ -888,3 +888,46 @@ fn rig_tools_list_the_joints_and_count_a_rigs_limit_hits() {
     assert!(tedi_sim::rigtool::check(Some("no-such-rig.json"), None, 30).is_err());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// An endless stream's resident memory stays flat once its bounded stores are full: from
+/// frame 2,500 (the filmstrip store holds its most) to frame 6,000 it grows by less than
+/// 300 bytes a frame, where keeping the motion, its contacts and the report's frames grew by
+/// about 2.2 KB a frame. Linux (`/proc`) only.
+#[cfg(target_os = "linux")]
+#[test]
+fn an_endless_stream_holds_its_memory_flat() {
+    let out = tmp("rss");
+    std::fs::create_dir_all(&out).unwrap();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_tedi-sim"))
+        .args(["stream", out.to_str().unwrap(), "--frames", "0", "--block", "4"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let jsonl = out.join(format!(".tedi-sim-partial-{}", child.id())).join("stream.jsonl");
+    let frames = || std::fs::read(&jsonl).map(|b| b.iter().filter(|&&c| c == b'\n').count()).unwrap_or(0);
+    let rss_kib = || {
+        let status = std::fs::read_to_string(format!("/proc/{}/status", child.id())).unwrap();
+        let line = status.lines().find(|l| l.starts_with("VmRSS:")).unwrap().to_string();
+        line.split_whitespace().nth(1).unwrap().parse::<i64>().unwrap()
+    };
+    let wait_for = |n: usize| {
+        let t0 = Instant::now();
+        while frames() < n {
+            assert!(t0.elapsed() < Duration::from_secs(300), "the stream stopped before frame {n}");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        (frames(), rss_kib())
+    };
+    let (f1, r1) = wait_for(2_500);
+    let (f2, r2) = wait_for(6_000);
+    let per_frame = (r2 - r1) as f64 * 1024.0 / (f2 - f1) as f64;
+    println!("resident {r1} KiB at frame {f1}, {r2} KiB at frame {f2}: {per_frame:.0} bytes a frame");
+    let _ = std::process::Command::new("kill").arg("-TERM").arg(child.id().to_string()).status();
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "an interrupted stream exits with 130");
+    assert!(per_frame < 300.0, "memory grows by {per_frame:.0} bytes a frame");
+    let bvh = tedi_motion::bvh::Bvh::parse(&std::fs::read_to_string(out.join("stream.bvh")).unwrap()).unwrap();
+    assert!(bvh.num_frames >= f2);
+    let _ = std::fs::remove_dir_all(&out);
+}
