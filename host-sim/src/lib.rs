@@ -1,5 +1,7 @@
 //! Library side of `tedi-sim`, so integration tests drive the same code as the binary.
 
+pub mod bottango;
+pub mod bus;
 pub mod model;
 pub mod picture;
 pub mod rigtool;

@@ -87,13 +87,20 @@ enum Command {
         #[arg(long)]
         rig: Option<String>,
         /// Drive servos: `sim`, `maestro:/dev/ttyACM0[@DEVICE]`, `ssc32:/dev/ttyUSB0`,
-        /// `pca9685:/dev/i2c-1[@0x40]`. Real links run in real time.
+        /// `pca9685:/dev/i2c-1[@0x40]`, `bottango:/dev/ttyUSB0` (Bottango's firmware),
+        /// `bottango-tcp:HOST:PORT` (listen for Bottango's networked driver),
+        /// `dynamixel:/dev/ttyUSB0[@BAUD][+release]`, `feetech:/dev/ttyUSB0[@BAUD][+release]`.
+        /// Real links run in real time.
         #[arg(long)]
         servo: Option<String>,
-        /// Baud rate of a serial servo link (maestro, ssc32; default 115200). Refused when one
-        /// update of the rig's servos at its rate would not fit.
+        /// Baud rate of a serial servo link (maestro, ssc32, bottango: default 115200;
+        /// dynamixel 57600, feetech 1000000). Refused when one update of the rig's servos at
+        /// its rate would not fit.
         #[arg(long)]
         baud: Option<u32>,
+        /// Write pulses.csv: every servo tick's pulses in microseconds, as sent.
+        #[arg(long)]
+        pulse_log: bool,
         /// Seconds of motion in the GIF.
         #[arg(long, default_value_t = 10.0)]
         gif_seconds: f64,
@@ -191,6 +198,7 @@ fn run(cli: Cli) -> Result<()> {
             rig,
             servo,
             baud,
+            pulse_log,
             gif_seconds,
             no_root_lock,
         } => {
@@ -207,6 +215,7 @@ fn run(cli: Cli) -> Result<()> {
                 rig,
                 servo,
                 baud,
+                pulse_log,
                 gif_seconds,
                 root_lock: !no_root_lock,
                 // The report's frames are for tests; the command line needs none of them.

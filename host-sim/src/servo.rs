@@ -7,6 +7,8 @@
 //! - `ssc32`: Lynxmotion SSC-32 group move, `#<ch>P<us>...T<ms>\r`.
 //! - `pca9685`: NXP PCA9685 over Linux I2C (`linux-embedded-hal`, `pwm-pca9685`), prescale 121
 //!   (25 MHz / (4096 x 122) = 50.03 Hz), pulses as 12-bit off counts.
+//! - `bottango`, `bottango-tcp`: Bottango's firmware or networked driver (`crate::bottango`).
+//! - `dynamixel`, `feetech`: serial bus servos by ID, one Sync Write per tick (`crate::bus`).
 
 use anyhow::{bail, Context, Result};
 use std::io::Write;
@@ -18,7 +20,7 @@ pub trait Link {
     fn send(&mut self, rig: &Rig, pulses: &[u16], positions: &[i64]) -> Result<()>;
     fn name(&self) -> String;
     /// Called after consecutive failed sends (an unplugged device): reopen if possible.
-    fn reconnect(&mut self) -> Result<()> {
+    fn reconnect(&mut self, _rig: &Rig) -> Result<()> {
         Ok(())
     }
     /// Writes whatever the link recorded (the sim's CSV and plot) into `out`.
@@ -99,12 +101,12 @@ impl<L: Link> Link for Faulty<L> {
     fn name(&self) -> String {
         format!("{} with injected faults", self.inner.name())
     }
-    fn reconnect(&mut self) -> Result<()> {
+    fn reconnect(&mut self, rig: &Rig) -> Result<()> {
         self.injected[3] += 1;
         if self.unplugged() {
             bail!("still unplugged");
         }
-        self.inner.reconnect()?;
+        self.inner.reconnect(rig)?;
         self.dead = false;
         Ok(())
     }
@@ -113,35 +115,57 @@ impl<L: Link> Link for Faulty<L> {
     }
 }
 
-/// Refuses a rig whose channel numbers the link cannot address, before anything is opened or
-/// written: a Pololu Maestro has at most 24 channels (0..=23; its commands carry the channel
-/// as a 7-bit data byte), an SSC-32 32 (0..=31), a PCA9685 16 (0..=15).
-/// The serial links' default rate (the Maestro's and the SSC-32's usual setting).
+/// The serial links' default rate (the Maestro's and the SSC-32's usual setting, and the rate
+/// Bottango's firmware opens its USB serial port at).
 pub const DEFAULT_BAUD: u32 = 115_200;
 
-/// The baud rate a serial link runs at: `baud` or [`DEFAULT_BAUD`], refused when the link is
-/// not serial, the rate is outside 1,200-1,000,000, or one update of the rig's servos at its
-/// rate does not fit (10 bits per byte; the widest update, every pulse at 4 digits, counted).
+/// The baud rate a serial link runs at: `baud`, the rate in a bus link's spec, or the link's
+/// default ([`DEFAULT_BAUD`]; a bus's factory rate), refused when the link is not serial, the
+/// rate is outside 1,200 up to the link's maximum (1,000,000; Dynamixel 4,500,000), or one
+/// update of the rig's servos at its rate does not fit (10 bits per byte; the widest update
+/// counted: every pulse at 4 digits, every Bottango servo changing).
 pub fn link_baud(spec: &LinkSpec, rig: &Rig, baud: Option<u32>) -> Result<u32> {
     let widest: Vec<u16> = rig.servos.iter().map(|_| 9999 * 4).collect();
-    let bytes = match spec {
-        LinkSpec::Maestro { device, .. } => maestro_bytes(rig, &widest, *device).len(),
-        LinkSpec::Ssc32 { .. } => ssc32_bytes(rig, &widest, 1000 / rig.update_hz.max(1)).len(),
-        LinkSpec::Sim | LinkSpec::Pca9685 { .. } => {
+    let (bytes, default, max) = match spec {
+        LinkSpec::Maestro { device, .. } => (maestro_bytes(rig, &widest, *device).len(), DEFAULT_BAUD, 1_000_000),
+        LinkSpec::Ssc32 { .. } => {
+            (ssc32_bytes(rig, &widest, 1000 / rig.update_hz.max(1)).len(), DEFAULT_BAUD, 1_000_000)
+        }
+        // Every servo changing in one tick, each `sCI,<pin>,<movement>,h<sum>`.
+        LinkSpec::Bottango { .. } => (rig.servos.len() * "sCI,69,8192,h9999\n".len(), DEFAULT_BAUD, 1_000_000),
+        LinkSpec::Bus { bus, baud: in_spec, .. } => {
+            if let (Some(a), Some(b)) = (in_spec, baud) {
+                if *a != b {
+                    bail!("{}: the link gives {a} baud and --baud {b}; give one", spec.kind());
+                }
+            }
+            let (address, len) = bus.goal();
+            let items: Vec<(u8, u32)> = rig.servos.iter().map(|s| (s.channel, u32::MAX)).collect();
+            let bytes = bus.sync_write(address, len, &items).len();
+            return check_rate(spec, rig, bytes, baud.or(*in_spec).unwrap_or(bus.factory_baud()), bus.max_baud());
+        }
+        LinkSpec::Sim | LinkSpec::Pca9685 { .. } | LinkSpec::BottangoTcp { .. } => {
             if let Some(b) = baud {
-                bail!("--baud {b} applies to the serial links (maestro, ssc32), not to {}", spec.kind());
+                bail!(
+                    "--baud {b} applies to the serial links (maestro, ssc32, bottango, dynamixel, feetech), not to {}",
+                    spec.kind()
+                );
             }
             return Ok(DEFAULT_BAUD);
         }
     };
-    let baud = baud.unwrap_or(DEFAULT_BAUD);
-    if !(1_200..=1_000_000).contains(&baud) {
-        bail!("--baud {baud} is outside 1200..=1000000");
+    check_rate(spec, rig, bytes, baud.unwrap_or(default), max)
+}
+
+/// Refuses a rate outside 1,200..=`max` or too slow for `bytes` per update at the rig's rate.
+fn check_rate(spec: &LinkSpec, rig: &Rig, bytes: usize, baud: u32, max: u32) -> Result<u32> {
+    if !(1_200..=max).contains(&baud) {
+        bail!("{}: {baud} baud is outside 1200..={max}", spec.kind());
     }
     let needed = bytes as u64 * 10 * rig.update_hz as u64;
     if needed > baud as u64 {
         bail!(
-            "{}: one update of {} servos is {bytes} bytes, {needed} baud at the rig's {} Hz; --baud {baud} is too slow \
+            "{}: one update of {} servos is {bytes} bytes, {needed} baud at the rig's {} Hz; {baud} baud is too slow \
              (raise the link's rate, or lower update_hz or the servo count)",
             spec.kind(),
             rig.servos.len(),
@@ -151,13 +175,34 @@ pub fn link_baud(spec: &LinkSpec, rig: &Rig, baud: Option<u32>) -> Result<u32> {
     Ok(baud)
 }
 
+/// Refuses a rig whose channel numbers the link cannot address, before anything is opened or
+/// written: a Pololu Maestro has at most 24 channels (0..=23; its commands carry the channel
+/// as a 7-bit data byte), an SSC-32 32 (0..=31), a PCA9685 16 (0..=15), a bus its IDs (each
+/// servo its own); a Bottango rig must fit the curves' resolution.
 pub fn check_channels(spec: &LinkSpec, rig: &Rig) -> Result<()> {
     let (device, last) = match spec {
         LinkSpec::Sim => return Ok(()),
         LinkSpec::Maestro { .. } => ("a Pololu Maestro", 23),
         LinkSpec::Ssc32 { .. } => ("an SSC-32", 31),
         LinkSpec::Pca9685 { .. } => ("a PCA9685", 15),
+        // Bottango pins: the firmware's boards have at most 70 (an Arduino Mega); the networked
+        // driver takes any identifier.
+        LinkSpec::Bottango { .. } => ("a Bottango board", 69),
+        LinkSpec::BottangoTcp { .. } => ("a Bottango driver", u8::MAX),
+        LinkSpec::Bus { bus: crate::bus::Bus::Dynamixel, .. } => ("a Dynamixel bus (IDs)", 252),
+        LinkSpec::Bus { bus: crate::bus::Bus::Feetech, .. } => ("a Feetech bus (IDs)", 253),
     };
+    if let LinkSpec::Bottango { .. } | LinkSpec::BottangoTcp { .. } = spec {
+        crate::bottango::check_rig(rig)?;
+    }
+    if let LinkSpec::Bus { .. } = spec {
+        let mut seen = [false; 256];
+        for (i, s) in rig.servos.iter().enumerate() {
+            if std::mem::replace(&mut seen[s.channel as usize], true) {
+                bail!("rig servo {i} ({}): bus ID {} is used by another servo", s.name, s.channel);
+            }
+        }
+    }
     for (i, s) in rig.servos.iter().enumerate() {
         if s.channel > last {
             bail!("rig servo {i} ({}): channel {} does not exist on {device} (channels 0..={last})", s.name, s.channel);
@@ -237,7 +282,7 @@ impl<W: Write> Link for Serial<W> {
     fn name(&self) -> String {
         self.label.clone()
     }
-    fn reconnect(&mut self) -> Result<()> {
+    fn reconnect(&mut self, _rig: &Rig) -> Result<()> {
         match &mut self.reopen {
             Some(f) => {
                 self.port = f()?;
@@ -357,13 +402,39 @@ impl Link for Sim {
 }
 
 /// `kind[:path][@option]`, e.g. `sim`, `maestro:/dev/ttyACM0`, `maestro:/dev/ttyACM0@12`
-/// (device number), `ssc32:/dev/ttyUSB0`, `pca9685:/dev/i2c-1@0x40`.
+/// (device number), `ssc32:/dev/ttyUSB0`, `pca9685:/dev/i2c-1@0x40`, `bottango:/dev/ttyUSB0`,
+/// `bottango-tcp:127.0.0.1:59225` (where TEDi listens for the networked driver),
+/// `dynamixel:/dev/ttyUSB0@1000000`, `feetech:/dev/ttyACM0+release` (baud rate optional;
+/// `+release`: torque off once home at the end).
 #[derive(Clone, Debug, PartialEq)]
 pub enum LinkSpec {
     Sim,
-    Maestro { path: String, device: Option<u8> },
-    Ssc32 { path: String },
-    Pca9685 { path: String, address: u8 },
+    Maestro {
+        path: String,
+        device: Option<u8>,
+    },
+    Ssc32 {
+        path: String,
+    },
+    Pca9685 {
+        path: String,
+        address: u8,
+    },
+    /// Bottango's Arduino/ESP32 firmware over serial (hashed commands).
+    Bottango {
+        path: String,
+    },
+    /// Bottango's networked driver, which connects to `addr` (TEDi listens there).
+    BottangoTcp {
+        addr: String,
+    },
+    /// Dynamixel Protocol 2.0 or Feetech STS bus servos; `release`: torque off at the end.
+    Bus {
+        bus: crate::bus::Bus,
+        path: String,
+        baud: Option<u32>,
+        release: bool,
+    },
 }
 
 impl LinkSpec {
@@ -374,6 +445,9 @@ impl LinkSpec {
             LinkSpec::Maestro { .. } => "maestro",
             LinkSpec::Ssc32 { .. } => "ssc32",
             LinkSpec::Pca9685 { .. } => "pca9685",
+            LinkSpec::Bottango { .. } => "bottango",
+            LinkSpec::BottangoTcp { .. } => "bottango-tcp",
+            LinkSpec::Bus { bus, .. } => bus.name(),
         }
     }
 }
@@ -406,6 +480,39 @@ pub fn parse_link(spec: &str) -> Result<LinkSpec> {
             };
             LinkSpec::Pca9685 { path: need_path("pca9685")?, address }
         }
-        _ => bail!("unknown servo link '{kind}' (sim, maestro, ssc32 or pca9685)"),
+        "bottango" => LinkSpec::Bottango { path: need_path("bottango")? },
+        "bottango-tcp" => {
+            if rest.rsplit_once(':').is_none_or(|(h, p)| h.is_empty() || p.parse::<u16>().is_err()) {
+                bail!(
+                    "servo link '{spec}': bottango-tcp needs HOST:PORT to listen on, e.g. bottango-tcp:127.0.0.1:59225"
+                );
+            }
+            LinkSpec::BottangoTcp { addr: rest.to_string() }
+        }
+        "dynamixel" | "feetech" => {
+            let bus = if kind == "dynamixel" { crate::bus::Bus::Dynamixel } else { crate::bus::Bus::Feetech };
+            let (opt, release) = match opt.map(|o| o.strip_suffix("+release").map_or((o, false), |b| (b, true))) {
+                Some((o, r)) => (Some(o).filter(|o| !o.is_empty()), r),
+                None => (None, false),
+            };
+            let (path, release) = match path.strip_suffix("+release") {
+                Some(p) => (p, true),
+                None => (path, release),
+            };
+            if path.is_empty() {
+                bail!("servo link '{spec}': {kind} needs a device path, e.g. {kind}:/dev/ttyUSB0@1000000");
+            }
+            let baud = opt
+                .map(|o| {
+                    o.parse::<u32>()
+                        .ok()
+                        .with_context(|| format!("servo link '{spec}': baud rate '{o}' is not a number"))
+                })
+                .transpose()?;
+            LinkSpec::Bus { bus, path: path.to_string(), baud, release }
+        }
+        _ => bail!(
+            "unknown servo link '{kind}' (sim, maestro, ssc32, pca9685, bottango, bottango-tcp, dynamixel or feetech)"
+        ),
     })
 }

@@ -7,6 +7,7 @@
 //! rig's update rate. A stalled producer (no frame within the rig's watchdog time) sends the
 //! servos home; on Ctrl-C the servos move home within their limits before the program exits.
 
+use crate::bottango;
 use crate::model::{quantize_frames, skeleton, to_buffer, to_motion_frame, BlobBytes};
 use crate::servo::{self, Link, LinkSpec};
 use anyhow::{bail, Context, Result};
@@ -68,6 +69,8 @@ pub struct StreamOptions {
     pub producer_stall: Option<(usize, Duration)>,
     /// Fault injection on the servo link.
     pub link_faults: Option<servo::FaultPlan>,
+    /// Write `pulses.csv`: every servo tick's pulses in microseconds, as sent to the link.
+    pub pulse_log: bool,
     /// Frames the report keeps of the stream ([`REPORT_FRAMES`] by default).
     pub report_frames: usize,
     /// Re-integrate the root from planted feet in the written files (`tedi_motion::footlock`);
@@ -95,6 +98,7 @@ impl Default for StreamOptions {
             progress: true,
             producer_stall: None,
             link_faults: None,
+            pulse_log: false,
             report_frames: REPORT_FRAMES,
             root_lock: true,
         }
@@ -451,7 +455,9 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     let mut strip = Decimated::new(fps);
     let joint_names: Vec<String> = model.joints.iter().map(|j| j.name().to_string()).collect();
 
-    let (tx, rx) = mpsc::sync_channel::<Produced>(if opts.realtime { 4 } else { 64 });
+    // Paced runs (`--realtime`, every real servo link) buffer a few frames only.
+    let paced = opts.realtime || link_spec.as_ref().is_some_and(|l| *l != LinkSpec::Sim);
+    let (tx, rx) = mpsc::sync_channel::<Produced>(if paced { 4 } else { 64 });
     // The core's saturations so far, for the status line.
     let saturated = AtomicU64::new(0);
     let frames = opts.frames;
@@ -580,6 +586,26 @@ fn drive_servos(
             let i2c = linux_embedded_hal::I2cdev::new(path).with_context(|| format!("opening {path}"))?;
             Box::new(servo::Pca9685Link::new(i2c, *address, format!("pca9685 {path}@{address:#x}"))?)
         }
+        LinkSpec::Bottango { path } => {
+            let (path, label) = (path.clone(), format!("bottango {path} at {baud} baud"));
+            let open: bottango::Opener =
+                Box::new(move || Ok(Box::new(servo::open_serial(&path, baud)?) as Box<dyn bottango::Conn>));
+            Box::new(bottango::Bottango::start(rig, open, true, label)?)
+        }
+        LinkSpec::BottangoTcp { addr } => {
+            if opts.progress {
+                eprintln!("waiting for a Bottango networked driver to connect to {addr}");
+            }
+            let open = bottango::tcp_opener(addr)?;
+            Box::new(bottango::Bottango::start(rig, open, false, format!("bottango-tcp {addr}"))?)
+        }
+        LinkSpec::Bus { bus, path, release, .. } => Box::new(crate::bus::BusLink::new(
+            servo::open_serial(path, baud)?,
+            *bus,
+            format!("{} {path} at {baud} baud", bus.name()),
+            *release,
+            Some(reopen(path, baud)),
+        )),
     };
     let mut link: Box<dyn Link> = match &opts.link_faults {
         Some(plan) => Box::new(servo::Faulty::new(BoxedLink(link), plan.clone())),
@@ -607,6 +633,17 @@ fn drive_servos(
     let mut tick: u64 = 0;
     let mut homing_ticks = 0u64;
     let mut consecutive_errors = 0u32;
+    let pulse_path = stage.join("pulses.csv");
+    let mut pulse_log = match opts.pulse_log {
+        true => {
+            let f = std::fs::File::create(&pulse_path).with_context(|| format!("creating {}", pulse_path.display()))?;
+            let mut w = BufWriter::new(f);
+            let names: Vec<String> = rig.servos.iter().map(|s| format!("{}_us", s.name)).collect();
+            writeln!(w, "tick,home,{}", names.join(","))?;
+            Some(w)
+        }
+        false => None,
+    };
     loop {
         let stopping = stop.load(Ordering::Relaxed) || stream_done;
         let mut home = tick < soft_start || stopping;
@@ -639,6 +676,11 @@ fn drive_servos(
             }
         }
         driver.tick(rig, home, &mut pulses[..n], &mut pos[..n]);
+        if let Some(w) = &mut pulse_log {
+            // Quarter-microseconds as exact decimals.
+            let us: Vec<String> = pulses[..n].iter().map(|&p| format!("{}.{:02}", p / 4, (p % 4) * 25)).collect();
+            writeln!(w, "{tick},{},{}", home as u8, us.join(","))?;
+        }
         match link.send(rig, &pulses[..n], &pos[..n]) {
             Ok(()) => consecutive_errors = 0,
             Err(_) => {
@@ -646,7 +688,7 @@ fn drive_servos(
                 consecutive_errors += 1;
                 // Absolute targets: the next tick re-sends everything, so a lost write costs
                 // one tick. After 5 in a row (100 ms at 50 Hz) try to reopen the device.
-                if consecutive_errors >= 5 && link.reconnect().is_ok() {
+                if consecutive_errors >= 5 && link.reconnect(rig).is_ok() {
                     out.reconnects += 1;
                     consecutive_errors = 0;
                 }
@@ -681,6 +723,10 @@ fn drive_servos(
     }
     out.ticks = tick;
     out.homed_at_end = driver.at_home(rig);
+    if let Some(mut w) = pulse_log {
+        w.flush()?;
+        report.files.push(pulse_path);
+    }
     out.limit_hits = driver.stats.iter().take(n).map(|s| s.limit_hits).collect();
     out.pulse_clamps = driver.stats.iter().take(n).map(|s| s.pulse_clamps).collect();
     report.files.extend(link.finish(rig, stage, opts.pictures)?);
@@ -703,8 +749,8 @@ impl Link for BoxedLink {
     fn name(&self) -> String {
         self.0.name()
     }
-    fn reconnect(&mut self) -> Result<()> {
-        self.0.reconnect()
+    fn reconnect(&mut self, rig: &Rig) -> Result<()> {
+        self.0.reconnect(rig)
     }
     fn finish(&mut self, rig: &Rig, out: &Path, pictures: bool) -> Result<Vec<PathBuf>> {
         self.0.finish(rig, out, pictures)

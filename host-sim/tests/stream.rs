@@ -84,7 +84,7 @@ fn a_baud_rate_too_slow_for_the_rig_is_refused_with_the_numbers() {
     assert_eq!(link_baud(&ssc32, &full, None).unwrap(), DEFAULT_BAUD);
     assert_eq!(link_baud(&maestro, &full, Some(57_600)).unwrap(), 57_600);
     let e = link_baud(&ssc32, &full, Some(9_600)).unwrap_err().to_string();
-    assert!(e.contains("16 servos") && e.contains("--baud 9600 is too slow") && e.contains("50 Hz"), "{e}");
+    assert!(e.contains("16 servos") && e.contains("9600 baud is too slow") && e.contains("50 Hz"), "{e}");
     // The Maestro's Pololu protocol for 16 servos at 50 Hz fits 19,200 baud, not 9,600.
     assert!(link_baud(&maestro, &full, Some(19_200)).is_ok());
     assert!(link_baud(&maestro, &full, Some(9_600)).is_err());
