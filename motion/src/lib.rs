@@ -72,7 +72,8 @@ pub fn clip_from_text_at_speed(text: &str, speed: f64) -> Result<Clip, String> {
     }
     let bvh = Bvh::parse(text).map_err(|e| e.to_string())?;
     let profile = Profile::detect(&bvh).map_err(|e| e.to_string())?;
-    let (skeleton, motion) = Skeleton::from_bvh(&bvh, profile).map_err(|e| e.to_string())?;
+    let profile = Profile { unit_m: profile.file_unit_m(&bvh), ..profile.clone() };
+    let (skeleton, motion) = Skeleton::from_bvh(&bvh, &profile).map_err(|e| e.to_string())?;
     // Sampling at MODEL_FPS / speed and calling the result MODEL_FPS plays it `speed` times as fast.
     let mut motion = skeleton::resample(&motion, skeleton::MODEL_FPS / speed);
     motion.fps = skeleton::MODEL_FPS;

@@ -202,6 +202,25 @@ impl Profile {
         )
     }
 
+    /// Metres per unit of this file: the profile's unit, or 1 when the file is in metres already
+    /// (the project's own BVH files: `stream.bvh`, rollouts, primers, decoded clips). Told by
+    /// the leg, root to the first contact joint (a heel): 0.3 m to 3 m in one of the two units.
+    pub fn file_unit_m(&self, bvh: &Bvh) -> f64 {
+        let Some(mut j) = bvh.joint_index(self.contacts[0].joint) else { return self.unit_m };
+        let mut leg = 0.0;
+        while let Some(p) = bvh.joints[j].parent {
+            let o = bvh.joints[j].offset;
+            leg += (o[0] * o[0] + o[1] * o[1] + o[2] * o[2]).sqrt();
+            j = p;
+        }
+        let plausible = |m: f64| (0.3..=3.0).contains(&m);
+        if !plausible(leg * self.unit_m) && plausible(leg) {
+            1.0
+        } else {
+            self.unit_m
+        }
+    }
+
     fn keeps(&self, name: &str) -> bool {
         !self.drop_containing.iter().any(|d| name.contains(d))
     }
