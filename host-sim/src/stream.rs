@@ -158,6 +158,15 @@ pub fn rig_json(spec: Option<&str>) -> Result<String> {
 /// The longest wall time between two progress lines of `stream`.
 const STATUS_INTERVAL: Duration = Duration::from_secs(10);
 
+/// The servo loop's running counts, read by the status line.
+#[derive(Default)]
+struct ServoCounters {
+    ticks: AtomicU64,
+    limit_hits: AtomicU64,
+    watchdog_ticks: AtomicU64,
+    link_errors: AtomicU64,
+}
+
 /// Frame messages from the producer.
 struct Produced {
     index: u64,
@@ -458,8 +467,9 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     // Paced runs (`--realtime`, every real servo link) buffer a few frames only.
     let paced = opts.realtime || link_spec.as_ref().is_some_and(|l| *l != LinkSpec::Sim);
     let (tx, rx) = mpsc::sync_channel::<Produced>(if paced { 4 } else { 64 });
-    // The core's saturations so far, for the status line.
+    // The core's saturations so far, and the servo loop's counters, for the status line.
     let saturated = AtomicU64::new(0);
+    let counters = ServoCounters::default();
     let frames = opts.frames;
     let (gen_seconds, saturations) = std::thread::scope(|scope| -> Result<(f64, u64)> {
         let producer =
@@ -503,8 +513,21 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
             if opts.progress && (tenth || last_status.elapsed() >= STATUS_INTERVAL) {
                 last_status = Instant::now();
                 let of = if frames > 0 { format!(" / {frames}") } else { String::new() };
+                let servos = match &rig {
+                    Some(_) => {
+                        let c = |a: &AtomicU64| a.load(Ordering::Relaxed);
+                        format!(
+                            "; servos: {} ticks, {} limit hits, {} watchdog ticks, {} link errors",
+                            c(&counters.ticks),
+                            c(&counters.limit_hits),
+                            c(&counters.watchdog_ticks),
+                            c(&counters.link_errors)
+                        )
+                    }
+                    None => String::new(),
+                };
                 eprintln!(
-                    "  {}{of} frames ({:.0} frames/s wall, {} saturations)",
+                    "  {}{of} frames ({:.0} frames/s wall, {} saturations{servos})",
                     report.frames,
                     report.frames as f64 / t_start.elapsed().as_secs_f64(),
                     saturated.load(Ordering::Relaxed)
@@ -514,7 +537,7 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
         };
         match (&link_spec, &rig) {
             (Some(spec), Some(rig)) => {
-                let r = drive_servos(spec, rig, opts, stage, fps, &rx, stop, &mut report, &mut consume)?;
+                let r = drive_servos(spec, rig, opts, stage, fps, &rx, stop, &counters, &mut report, &mut consume)?;
                 report.servo = Some(r);
             }
             _ => {
@@ -564,6 +587,7 @@ fn drive_servos(
     fps: f64,
     rx: &mpsc::Receiver<Produced>,
     stop: &AtomicBool,
+    counters: &ServoCounters,
     report: &mut StreamReport,
     consume: &mut dyn FnMut(Produced, &mut StreamReport) -> Result<()>,
 ) -> Result<ServoReport> {
@@ -706,6 +730,10 @@ fn drive_servos(
             prev[i] = pos[i];
         }
         tick += 1;
+        counters.ticks.store(tick, Ordering::Relaxed);
+        counters.link_errors.store(out.link_errors, Ordering::Relaxed);
+        counters.watchdog_ticks.store(out.watchdog_ticks, Ordering::Relaxed);
+        counters.limit_hits.store(driver.stats.iter().take(n).map(|s| s.limit_hits as u64).sum(), Ordering::Relaxed);
         if stopping {
             homing_ticks += 1;
             // Home reached (or give up after 10 s of homing).

@@ -931,3 +931,41 @@ fn an_endless_stream_holds_its_memory_flat() {
     assert!(bvh.num_frames >= f2);
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn the_status_line_counts_the_servo_loop() {
+    let out = tmp("status");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_tedi-sim"))
+        .args(["stream", out.to_str().unwrap(), "--frames", "600", "--servo", "sim", "--rig", "full-body-16"])
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let err = String::from_utf8_lossy(&run.stderr);
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    // Every tenth: frames, rate, saturations, and the servo loop's ticks, limit hits, watchdog
+    // ticks and link errors so far.
+    let lines: Vec<&str> = err.lines().filter(|l| l.contains(" / 600 frames")).collect();
+    assert_eq!(lines.len(), 10, "{err}");
+    let field = |l: &str, name: &str| -> u64 {
+        let before = l.split(&format!(" {name}")).next().unwrap();
+        before.rsplit(' ').next().unwrap().parse().unwrap_or_else(|_| panic!("no count before '{name}' in {l}"))
+    };
+    let ticks: Vec<u64> = lines.iter().map(|l| field(l, "ticks,")).collect();
+    assert!(ticks.windows(2).all(|w| w[1] > w[0]), "ticks do not grow: {ticks:?}");
+    let hits: Vec<u64> = lines.iter().map(|l| field(l, "limit hits")).collect();
+    assert!(hits.windows(2).all(|w| w[1] >= w[0]), "{hits:?}");
+    for l in &lines {
+        assert_eq!(field(l, "link errors"), 0, "{l}");
+        assert!(l.contains("watchdog ticks"), "{l}");
+    }
+    // The last status line's limit hits are at most the summary's (which adds the homing).
+    let total: u64 = stdout
+        .lines()
+        .find(|l| l.contains("limit hits ["))
+        .and_then(|l| l.split("limit hits [").nth(1))
+        .and_then(|r| r.split(']').next())
+        .map(|v| v.split(", ").map(|x| x.parse::<u64>().unwrap()).sum())
+        .expect("the summary's limit hits");
+    assert!(*hits.last().unwrap() <= total && total > 0, "status {hits:?}, summary {total}");
+    let _ = std::fs::remove_dir_all(&out);
+}
