@@ -98,6 +98,10 @@ enum Command {
         /// its rate would not fit.
         #[arg(long)]
         baud: Option<u32>,
+        /// Rotate stream.bvh / stream.jsonl every N frames into stream-NNNNNN.bvh / .jsonl,
+        /// each moved into OUT as soon as it is complete.
+        #[arg(long)]
+        max_file_frames: Option<usize>,
         /// Write pulses.csv: every servo tick's pulses in microseconds, as sent.
         #[arg(long)]
         pulse_log: bool,
@@ -198,6 +202,7 @@ fn run(cli: Cli) -> Result<()> {
             rig,
             servo,
             baud,
+            max_file_frames,
             pulse_log,
             gif_seconds,
             no_root_lock,
@@ -215,6 +220,7 @@ fn run(cli: Cli) -> Result<()> {
                 rig,
                 servo,
                 baud,
+                max_file_frames,
                 pulse_log,
                 gif_seconds,
                 root_lock: !no_root_lock,

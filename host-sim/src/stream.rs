@@ -69,6 +69,9 @@ pub struct StreamOptions {
     pub producer_stall: Option<(usize, Duration)>,
     /// Fault injection on the servo link.
     pub link_faults: Option<servo::FaultPlan>,
+    /// Rotate the BVH and JSON Lines every this many frames: `stream-000000.bvh`, ... each
+    /// moved into `out` as soon as it is complete (an endless run's files stay bounded).
+    pub max_file_frames: Option<usize>,
     /// Write `pulses.csv`: every servo tick's pulses in microseconds, as sent to the link.
     pub pulse_log: bool,
     /// Frames the report keeps of the stream ([`REPORT_FRAMES`] by default).
@@ -99,6 +102,7 @@ impl Default for StreamOptions {
             producer_stall: None,
             link_faults: None,
             pulse_log: false,
+            max_file_frames: None,
             report_frames: REPORT_FRAMES,
             root_lock: true,
         }
@@ -158,6 +162,34 @@ pub fn rig_json(spec: Option<&str>) -> Result<String> {
 /// The longest wall time between two progress lines of `stream`.
 const STATUS_INTERVAL: Duration = Duration::from_secs(10);
 
+/// The BVH and JSON Lines files being written: `stream.*`, or with `--max-file-frames` the
+/// numbered segment `stream-NNNNNN.*`.
+struct Segment {
+    index: Option<u64>,
+    frames: usize,
+    jsonl: BufWriter<std::fs::File>,
+    bvh: tedi_motion::bvh::BvhStream<BufWriter<std::fs::File>>,
+    paths: [PathBuf; 2],
+}
+
+impl Segment {
+    fn open(stage: &Path, index: Option<u64>, layout: &tedi_motion::bvh::Bvh) -> Result<Segment> {
+        let stem = index.map_or("stream".to_string(), |i| format!("stream-{i:06}"));
+        let (jp, bp) = (stage.join(format!("{stem}.jsonl")), stage.join(format!("{stem}.bvh")));
+        let create = |p: &Path| std::fs::File::create(p).with_context(|| format!("creating {}", p.display()));
+        let jsonl = BufWriter::new(create(&jp)?);
+        let bvh = tedi_motion::bvh::BvhStream::new(BufWriter::new(create(&bp)?), layout)?;
+        Ok(Segment { index, frames: 0, jsonl, bvh, paths: [jp, bp] })
+    }
+
+    /// Completes both files (the BVH's frame count written) and returns their paths.
+    fn finish(mut self) -> Result<[PathBuf; 2]> {
+        self.jsonl.flush()?;
+        self.bvh.finish()?;
+        Ok(self.paths)
+    }
+}
+
 /// The servo loop's running counts, read by the status line.
 #[derive(Default)]
 struct ServoCounters {
@@ -206,6 +238,9 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
 fn check_options(opts: &StreamOptions) -> Result<()> {
     if !(opts.gif_seconds.is_finite() && opts.gif_seconds > 0.0 && opts.gif_seconds <= 600.0) {
         bail!("--gif-seconds must be a number of seconds in (0, 600], got {}", opts.gif_seconds);
+    }
+    if opts.max_file_frames == Some(0) {
+        bail!("--max-file-frames must be at least 1 (leave it out for one file of each kind)");
     }
     if opts.rig.is_some() && opts.servo.is_none() {
         bail!("--rig chooses the rig that --servo drives: give --servo too (`--servo sim` for virtual servos)");
@@ -447,17 +482,12 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     };
     std::fs::create_dir_all(stage).with_context(|| format!("creating {}", stage.display()))?;
     let mut report = StreamReport::default();
-    let jsonl_path = stage.join("stream.jsonl");
-    let mut jsonl = BufWriter::new(
-        std::fs::File::create(&jsonl_path).with_context(|| format!("creating {}", jsonl_path.display()))?,
-    );
     let fps = model.dims.fps.max(1) as f64;
     let empty = || Motion { fps, root_pos: Vec::new(), rotations: Vec::new() };
     // The frame being written (root locking looks back through its own state, not the motion).
     let mut motion = empty();
-    let bvh_path = stage.join("stream.bvh");
-    let bvh_file = std::fs::File::create(&bvh_path).with_context(|| format!("creating {}", bvh_path.display()))?;
-    let mut bvh = tedi_motion::bvh::BvhStream::new(BufWriter::new(bvh_file), &skel.to_bvh(&empty()))?;
+    let layout = skel.to_bvh(&empty());
+    let mut segment = Segment::open(stage, opts.max_file_frames.map(|_| 0), &layout)?;
     // What the pictures need, bounded: the GIF's last seconds, the filmstrip's decimated run.
     let gif_frames = (opts.gif_seconds * fps).ceil() as usize;
     let (mut gif_motion, mut gif_contacts) = (empty(), Vec::new());
@@ -486,8 +516,20 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
                 lock.apply(&skel, &mut motion, 0, &planted);
             }
             let root = motion.root_pos.first().map_or([0.0; 3], |r| r.to_array());
-            writeln!(jsonl, "{}", frame_line(&p, root, &joint_names, fps))?;
-            bvh.push(&skel.bvh_frame(&motion, 0))?;
+            writeln!(segment.jsonl, "{}", frame_line(&p, root, &joint_names, fps))?;
+            segment.bvh.push(&skel.bvh_frame(&motion, 0))?;
+            segment.frames += 1;
+            if let Some(max) = opts.max_file_frames {
+                if segment.frames >= max {
+                    // A full segment goes into OUT at once, by rename; the next one starts.
+                    let next = Segment::open(stage, segment.index.map(|i| i + 1), &layout)?;
+                    for f in std::mem::replace(&mut segment, next).finish()? {
+                        let dest = opts.out.join(f.file_name().unwrap_or_default());
+                        std::fs::rename(&f, &dest).with_context(|| format!("moving {} into place", dest.display()))?;
+                        report.files.push(dest);
+                    }
+                }
+            }
             if opts.pictures {
                 append_frame(&mut gif_motion, &motion);
                 gif_contacts.push(planted.clone());
@@ -561,10 +603,9 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
         drop(rx);
         producer.join().map_err(|_| anyhow::anyhow!("the streaming thread panicked"))?
     })?;
-    jsonl.flush()?;
-    report.files.push(jsonl_path);
-    bvh.finish()?;
-    report.files.push(bvh_path);
+    if segment.frames > 0 || opts.max_file_frames.is_none() {
+        report.files.extend(segment.finish()?);
+    }
     report.generation_seconds = gen_seconds;
     report.frames_per_second = report.frames as f64 / gen_seconds.max(1e-9);
     report.saturations = saturations;

@@ -969,3 +969,27 @@ fn the_status_line_counts_the_servo_loop() {
     assert!(*hits.last().unwrap() <= total && total > 0, "status {hits:?}, summary {total}");
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn max_file_frames_rotates_complete_segments_into_the_output_folder() {
+    let out = tmp("rotate");
+    let opts = StreamOptions { max_file_frames: Some(100), ..quiet(out.clone(), 250) };
+    let r = run(&opts, &AtomicBool::new(false)).unwrap();
+    assert!(!out.join("stream.bvh").exists() && !out.join("stream.jsonl").exists());
+    let mut frames = Vec::new();
+    for (i, n) in [100, 100, 50].into_iter().enumerate() {
+        let bvh = out.join(format!("stream-{i:06}.bvh"));
+        let jsonl = out.join(format!("stream-{i:06}.jsonl"));
+        assert!(r.files.contains(&bvh) && r.files.contains(&jsonl), "{:?}", r.files);
+        let parsed = tedi_motion::bvh::Bvh::parse(&std::fs::read_to_string(&bvh).unwrap()).unwrap();
+        assert_eq!(parsed.num_frames, n, "{}", bvh.display());
+        let text = std::fs::read_to_string(&jsonl).unwrap();
+        assert_eq!(text.lines().count(), n);
+        for l in text.lines() {
+            frames.push(serde_json::from_str::<serde_json::Value>(l).unwrap()["frame"].as_u64().unwrap());
+        }
+    }
+    assert!(!out.join("stream-000003.bvh").exists());
+    assert_eq!(frames, (0..250).collect::<Vec<u64>>(), "segments lose or repeat frames");
+    let _ = std::fs::remove_dir_all(&out);
+}
