@@ -15,6 +15,9 @@ const DOCUMENTS: &[&str] = &[
     "research/README.md",
     "research/skating/README.md",
     "models/default/README.md",
+    "boards/nucleo-f429zi/README.md",
+    "boards/pico2/README.md",
+    "tests/clients/README.md",
 ];
 
 /// Paths outside the repository or made by running something (`out/`, `runs/`, the shared
