@@ -90,9 +90,10 @@ enum Command {
         /// `pca9685:/dev/i2c-1[@0x40]`, `bottango:/dev/ttyUSB0` (Bottango's firmware),
         /// `bottango-tcp:HOST:PORT` (listen for Bottango's networked driver),
         /// `dynamixel:/dev/ttyUSB0[@BAUD][+release]`, `feetech:/dev/ttyUSB0[@BAUD][+release]`.
-        /// Real links run in real time.
+        /// Real links run in real time. Several links share a rig when each names its servos:
+        /// `--servo dynamixel:/dev/ttyUSB0=0-5 --servo maestro:/dev/ttyACM0=head_pan,6-11`.
         #[arg(long)]
-        servo: Option<String>,
+        servo: Vec<String>,
         /// Baud rate of a serial servo link (maestro, ssc32, bottango: default 115200;
         /// dynamixel 57600, feetech 1000000). Refused when one update of the rig's servos at
         /// its rate would not fit.
@@ -218,7 +219,8 @@ fn run(cli: Cli) -> Result<()> {
                 trajectory,
                 realtime,
                 rig,
-                servo,
+                // Several --servo: groups of the rig's servos, each LINK=SERVOS.
+                servo: (!servo.is_empty()).then(|| servo.join(";")),
                 baud,
                 max_file_frames,
                 pulse_log,

@@ -452,6 +452,123 @@ impl LinkSpec {
     }
 }
 
+impl LinkSpec {
+    /// Whether `--baud` applies to it.
+    pub fn is_serial(&self) -> bool {
+        matches!(
+            self,
+            LinkSpec::Maestro { .. } | LinkSpec::Ssc32 { .. } | LinkSpec::Bottango { .. } | LinkSpec::Bus { .. }
+        )
+    }
+}
+
+/// One link and the rig servos (indices, in rig order) it drives.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LinkGroup {
+    pub spec: LinkSpec,
+    pub servos: Vec<usize>,
+}
+
+/// `--servo`: one link for the whole rig, or groups `LINK=SERVOS;LINK=SERVOS...` (the command
+/// line's repeated `--servo` joined by `;`), SERVOS a comma list of servo names, indices and
+/// index ranges (`0-5`), every rig servo in exactly one group.
+pub fn parse_links(text: &str, rig: &Rig) -> Result<Vec<LinkGroup>> {
+    let parts: Vec<&str> = text.split(';').collect();
+    let n = rig.servos.len();
+    if parts.len() == 1 && !parts[0].contains('=') {
+        return Ok(vec![LinkGroup { spec: parse_link(parts[0])?, servos: (0..n).collect() }]);
+    }
+    let mut owner: Vec<Option<usize>> = vec![None; n];
+    let mut groups = Vec::new();
+    for (g, part) in parts.iter().enumerate() {
+        let (link, list) = part.rsplit_once('=').with_context(|| {
+            format!("servo link '{part}': with several links each names its servos, LINK=SERVOS (e.g. dynamixel:/dev/ttyUSB0=0-5)")
+        })?;
+        let mut servos = Vec::new();
+        for item in list.split(',').map(str::trim) {
+            let range = match item.split_once('-').map(|(a, b)| (a.parse::<usize>(), b.parse::<usize>())) {
+                Some((Ok(a), Ok(b))) if a <= b => a..=b,
+                _ => {
+                    match item.parse::<usize>() {
+                        Ok(i) => i..=i,
+                        Err(_) => match rig.servos.iter().position(|s| s.name == item) {
+                            Some(i) => i..=i,
+                            None => {
+                                let names: Vec<&str> = rig.servos.iter().map(|s| s.name).collect();
+                                bail!("servo link '{part}': '{item}' is not a servo of the rig (0..={}, or one of {names:?})", n - 1)
+                            }
+                        },
+                    }
+                }
+            };
+            for i in range {
+                if i >= n {
+                    bail!("servo link '{part}': the rig has servos 0..={}, not {i}", n - 1);
+                }
+                if let Some(other) = owner[i].replace(g) {
+                    bail!("rig servo {i} ({}) is in two links: '{}' and '{part}'", rig.servos[i].name, parts[other]);
+                }
+                servos.push(i);
+            }
+        }
+        servos.sort_unstable();
+        groups.push(LinkGroup { spec: parse_link(link)?, servos });
+    }
+    if let Some(i) = owner.iter().position(Option::is_none) {
+        bail!("rig servo {i} ({}) is in no link: name it in one of the --servo groups", rig.servos[i].name);
+    }
+    Ok(groups)
+}
+
+/// The rig restricted to these servos (in this order).
+pub fn sub_rig<'a>(rig: &Rig<'a>, servos: &[usize]) -> Rig<'a> {
+    let mut r = rig.clone();
+    r.servos.clear();
+    for &i in servos {
+        if let Some(s) = rig.servos.get(i) {
+            let _ = r.servos.push(*s);
+        }
+    }
+    r
+}
+
+/// Several links, each driving its group of the rig's servos.
+pub struct Multi<'a> {
+    pub parts: Vec<(Box<dyn Link + 'a>, Vec<usize>, Rig<'a>)>,
+}
+
+impl Link for Multi<'_> {
+    fn send(&mut self, _rig: &Rig, pulses: &[u16], positions: &[i64]) -> Result<()> {
+        let mut first_error = None;
+        for (link, servos, sub) in &mut self.parts {
+            let p: Vec<u16> = servos.iter().map(|&i| pulses[i]).collect();
+            let q: Vec<i64> = servos.iter().map(|&i| positions[i]).collect();
+            // Every group gets its tick even when another's link fails.
+            if let Err(e) = link.send(sub, &p, &q) {
+                first_error.get_or_insert(e.context(link.name()));
+            }
+        }
+        first_error.map_or(Ok(()), Err)
+    }
+    fn name(&self) -> String {
+        let names: Vec<String> = self.parts.iter().map(|(l, s, _)| format!("{} (servos {s:?})", l.name())).collect();
+        names.join(" + ")
+    }
+    fn reconnect(&mut self, _rig: &Rig) -> Result<()> {
+        for (link, _, sub) in &mut self.parts {
+            link.reconnect(sub)?;
+        }
+        Ok(())
+    }
+    fn finish(&mut self, _rig: &Rig, out: &std::path::Path, pictures: bool) -> Result<Vec<std::path::PathBuf>> {
+        let mut files = Vec::new();
+        for (link, _, sub) in &mut self.parts {
+            files.extend(link.finish(sub, out, pictures)?);
+        }
+        Ok(files)
+    }
+}
+
 pub fn parse_link(spec: &str) -> Result<LinkSpec> {
     let (kind, rest) = spec.split_once(':').unwrap_or((spec, ""));
     let (path, opt) = rest.split_once('@').map_or((rest, None), |(p, o)| (p, Some(o)));

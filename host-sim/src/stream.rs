@@ -466,19 +466,18 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     };
     let guides = guide_frames(opts, &model, &skel)?;
     let trajectory = trajectory_frames(opts, &model)?;
-    let link_spec = opts.servo.as_deref().map(servo::parse_link).transpose()?;
     let rig_text = rig_json(opts.rig.as_deref())?;
-    let rig = match &link_spec {
-        Some(spec) => {
+    let (rig, groups) = match &opts.servo {
+        Some(text) => {
             let rig = Rig::parse(rig_text.as_bytes(), &model).map_err(|e| anyhow::anyhow!("{e}"))?;
-            servo::check_channels(spec, &rig)?;
-            servo::link_baud(spec, &rig, opts.baud)?;
-            Some(rig)
+            let groups = servo::parse_links(text, &rig)?;
+            check_groups(&groups, &rig, opts.baud)?;
+            (Some(rig), groups)
         }
         None if opts.baud.is_some() => {
             bail!("--baud sets a serial servo link's rate: give --servo maestro:DEV or ssc32:DEV")
         }
-        None => None,
+        None => (None, Vec::new()),
     };
     std::fs::create_dir_all(stage).with_context(|| format!("creating {}", stage.display()))?;
     let mut report = StreamReport::default();
@@ -495,7 +494,7 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     let joint_names: Vec<String> = model.joints.iter().map(|j| j.name().to_string()).collect();
 
     // Paced runs (`--realtime`, every real servo link) buffer a few frames only.
-    let paced = opts.realtime || link_spec.as_ref().is_some_and(|l| *l != LinkSpec::Sim);
+    let paced = opts.realtime || groups.iter().any(|g| g.spec != LinkSpec::Sim);
     let (tx, rx) = mpsc::sync_channel::<Produced>(if paced { 4 } else { 64 });
     // The core's saturations so far, and the servo loop's counters, for the status line.
     let saturated = AtomicU64::new(0);
@@ -577,12 +576,12 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
             }
             Ok(())
         };
-        match (&link_spec, &rig) {
-            (Some(spec), Some(rig)) => {
-                let r = drive_servos(spec, rig, opts, stage, fps, &rx, stop, &counters, &mut report, &mut consume)?;
+        match &rig {
+            Some(rig) => {
+                let r = drive_servos(&groups, rig, opts, stage, fps, &rx, stop, &counters, &mut report, &mut consume)?;
                 report.servo = Some(r);
             }
-            _ => {
+            None => {
                 for p in rx.iter() {
                     if opts.realtime {
                         let deadline = t_start + Duration::from_secs_f64((p.index + 1) as f64 / fps);
@@ -618,22 +617,30 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     Ok(report)
 }
 
-/// The servo loop: ticks at the rig's rate, pulling frames as the resampler needs them.
-#[allow(clippy::too_many_arguments)]
-fn drive_servos(
+/// Every group's channels and rate checked on its part of the rig, before anything is opened;
+/// `--baud` applies to the serial groups.
+fn check_groups(groups: &[servo::LinkGroup], rig: &Rig, baud: Option<u32>) -> Result<()> {
+    let several = groups.len() > 1;
+    if several && baud.is_some() && !groups.iter().any(|g| g.spec.is_serial()) {
+        bail!("--baud applies to the serial links (maestro, ssc32, bottango, dynamixel, feetech): none is given");
+    }
+    for g in groups {
+        let sub = servo::sub_rig(rig, &g.servos);
+        servo::check_channels(&g.spec, &sub)?;
+        servo::link_baud(&g.spec, &sub, if several && !g.spec.is_serial() { None } else { baud })?;
+    }
+    Ok(())
+}
+
+/// Opens one group's link on its part of the rig.
+fn open_link<'a>(
     spec: &LinkSpec,
-    rig: &Rig,
+    rig: &Rig<'a>,
     opts: &StreamOptions,
-    stage: &Path,
-    fps: f64,
-    rx: &mpsc::Receiver<Produced>,
-    stop: &AtomicBool,
-    counters: &ServoCounters,
-    report: &mut StreamReport,
-    consume: &mut dyn FnMut(Produced, &mut StreamReport) -> Result<()>,
-) -> Result<ServoReport> {
-    let baud = servo::link_baud(spec, rig, opts.baud)?;
-    let link: Box<dyn Link> = match spec {
+    baud: Option<u32>,
+) -> Result<Box<dyn Link + 'a>> {
+    let baud = servo::link_baud(spec, rig, baud)?;
+    Ok(match spec {
         LinkSpec::Sim => Box::new(servo::Sim::new(rig)),
         LinkSpec::Maestro { path, device } => Box::new(servo::Serial {
             port: servo::open_serial(path, baud)?,
@@ -671,12 +678,40 @@ fn drive_servos(
             *release,
             Some(reopen(path, baud)),
         )),
+    })
+}
+
+/// The servo loop: ticks at the rig's rate, pulling frames as the resampler needs them.
+#[allow(clippy::too_many_arguments)]
+fn drive_servos(
+    groups: &[servo::LinkGroup],
+    rig: &Rig,
+    opts: &StreamOptions,
+    stage: &Path,
+    fps: f64,
+    rx: &mpsc::Receiver<Produced>,
+    stop: &AtomicBool,
+    counters: &ServoCounters,
+    report: &mut StreamReport,
+    consume: &mut dyn FnMut(Produced, &mut StreamReport) -> Result<()>,
+) -> Result<ServoReport> {
+    let link: Box<dyn Link + '_> = match groups {
+        [one] => open_link(&one.spec, rig, opts, opts.baud)?,
+        _ => {
+            let mut parts = Vec::new();
+            for g in groups {
+                let sub = servo::sub_rig(rig, &g.servos);
+                let baud = if g.spec.is_serial() { opts.baud } else { None };
+                parts.push((open_link(&g.spec, &sub, opts, baud)?, g.servos.clone(), sub));
+            }
+            Box::new(servo::Multi { parts })
+        }
     };
-    let mut link: Box<dyn Link> = match &opts.link_faults {
+    let mut link: Box<dyn Link + '_> = match &opts.link_faults {
         Some(plan) => Box::new(servo::Faulty::new(BoxedLink(link), plan.clone())),
         None => link,
     };
-    let realtime = opts.realtime || !matches!(spec, LinkSpec::Sim);
+    let realtime = opts.realtime || groups.iter().any(|g| g.spec != LinkSpec::Sim);
     let n = rig.servos.len();
     let mut out = ServoReport { link: link.name(), positions_in_limits: true, ..Default::default() };
     out.max_step_deg = vec![0.0; n];
@@ -810,8 +845,8 @@ fn reopen(path: &str, baud: u32) -> Box<dyn FnMut() -> Result<SerialBox> + Send>
 }
 
 /// A boxed link as a `Link` value (for wrapping in `Faulty`).
-struct BoxedLink(Box<dyn Link>);
-impl Link for BoxedLink {
+struct BoxedLink<'a>(Box<dyn Link + 'a>);
+impl Link for BoxedLink<'_> {
     fn send(&mut self, rig: &Rig, pulses: &[u16], positions: &[i64]) -> Result<()> {
         self.0.send(rig, pulses, positions)
     }

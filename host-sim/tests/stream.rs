@@ -993,3 +993,91 @@ fn max_file_frames_rotates_complete_segments_into_the_output_folder() {
     assert_eq!(frames, (0..250).collect::<Vec<u64>>(), "segments lose or repeat frames");
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// Reads a pseudo-terminal's master side until `stop`, into a buffer.
+fn drain_pty(mut master: serialport::TTYPort, stop: std::sync::Arc<AtomicBool>) -> std::thread::JoinHandle<Vec<u8>> {
+    std::thread::spawn(move || {
+        let _ = master.set_timeout(Duration::from_millis(50));
+        let mut got = Vec::new();
+        let mut buf = [0u8; 4096];
+        while !stop.load(Ordering::Relaxed) {
+            if let Ok(k) = master.read(&mut buf) {
+                got.extend_from_slice(&buf[..k]);
+            }
+        }
+        got
+    })
+}
+
+#[test]
+fn one_rig_drives_a_dynamixel_bus_and_a_maestro_at_once() {
+    let out = tmp("mixed");
+    let (m1, s1) = serialport::TTYPort::pair().expect("pseudo-terminal");
+    let (m2, s2) = serialport::TTYPort::pair().expect("pseudo-terminal");
+    let (p1, p2) = (s1.name().unwrap(), s2.name().unwrap());
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let (r1, r2) = (drain_pty(m1, stop.clone()), drain_pty(m2, stop.clone()));
+    let opts = StreamOptions {
+        servo: Some(format!("dynamixel:{p1}@1000000=0-5;maestro:{p2}=head_pan,6-11,1-5")),
+        ..quiet(out.clone(), 60)
+    };
+    // head_pan (servo 0) and 1-5 are in both groups: refused, nothing opened.
+    let Err(e) = run(&opts, &AtomicBool::new(false)) else { panic!("a servo in two links was accepted") };
+    assert!(format!("{e:#}").contains("in two links"), "{e:#}");
+    let opts = StreamOptions {
+        servo: Some(format!("dynamixel:{p1}@1000000=0-5;maestro:{p2}=r_elbow,6-10")),
+        rig: Some("upper-body".into()),
+        pulse_log: true,
+        ..quiet(out.clone(), 60)
+    };
+    let r = run(&opts, &AtomicBool::new(false)).unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    stop.store(true, Ordering::Relaxed);
+    let (dxl, maestro) = (r1.join().unwrap(), r2.join().unwrap());
+    drop((s1, s2));
+    let s = r.servo.unwrap();
+    assert_eq!(s.link_errors, 0);
+    let log = std::fs::read_to_string(out.join("pulses.csv")).unwrap();
+    let ticks: Vec<Vec<u16>> = log
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').skip(2).map(|v| (v.parse::<f64>().unwrap() * 4.0).round() as u16).collect())
+        .collect();
+    assert_eq!(ticks.len() as u64, s.ticks);
+    // The Maestro got servos 6..=11 every tick, as one compact Set Multiple Targets each.
+    let per = 3 + 2 * 6;
+    assert_eq!(maestro.len(), per * ticks.len(), "maestro bytes");
+    for (t, chunk) in maestro.chunks(per).enumerate() {
+        assert_eq!(&chunk[..3], &[0x9F, 6, 6], "tick {t}");
+        for k in 0..6 {
+            let q = chunk[3 + 2 * k] as u16 | (chunk[4 + 2 * k] as u16) << 7;
+            assert_eq!(q, ticks[t][6 + k], "tick {t}, servo {}", 6 + k);
+        }
+    }
+    // The Dynamixel bus got torque on for IDs 0..=5, then one Sync Write of Goal Position per
+    // tick, each with a valid CRC; the soft start holds the centre step.
+    let mut packets = Vec::new();
+    let mut i = 0;
+    while i + 7 <= dxl.len() {
+        assert_eq!(&dxl[i..i + 5], &[0xFF, 0xFF, 0xFD, 0x00, 0xFE], "packet at byte {i}");
+        let len = u16::from_le_bytes([dxl[i + 5], dxl[i + 6]]) as usize;
+        let p = &dxl[i..i + 7 + len];
+        let crc = u16::from_le_bytes([p[p.len() - 2], p[p.len() - 1]]);
+        assert_eq!(crc, tedi_sim::bus::dynamixel_crc(&p[..p.len() - 2]), "CRC of packet at byte {i}");
+        packets.push(p.to_vec());
+        i += 7 + len;
+    }
+    assert_eq!(i, dxl.len());
+    assert_eq!(packets.len(), 1 + ticks.len());
+    assert_eq!(&packets[0][7..12], &[0x83, 64, 0, 1, 0], "torque enable first");
+    for p in &packets[1..] {
+        assert_eq!(&p[7..12], &[0x83, 116, 0, 4, 0]);
+        let ids: Vec<u8> = p[12..p.len() - 2].chunks(5).map(|c| c[0]).collect();
+        assert_eq!(ids, [0, 1, 2, 3, 4, 5]);
+    }
+    let first = &packets[1][12..packets[1].len() - 2];
+    assert!(first.chunks(5).all(|c| u32::from_le_bytes([c[1], c[2], c[3], c[4]]) == 2048), "home is the centre step");
+    let moved = packets[1..].iter().any(|p| p[12..p.len() - 2].chunks(5).any(|c| c[1..3] != [0x00, 0x08]));
+    assert!(moved, "the bus servos never moved");
+    let _ = std::fs::remove_dir_all(&out);
+}
