@@ -34,7 +34,9 @@ for f in rigs/*.json; do
     > "fuzz/corpus/rig_json/$(basename "$f" .json)_with_frames"
 done
 seed link_spec
-for s in sim maestro:/dev/ttyACM0 maestro:/dev/ttyACM0@115200#12 ssc32:/dev/ttyUSB0@9600 pca9685:/dev/i2c-1@0x40; do
+for s in sim maestro:/dev/ttyACM0 maestro:/dev/ttyACM0@115200#12 ssc32:/dev/ttyUSB0@9600 pca9685:/dev/i2c-1@0x40 \
+  bottango:/dev/ttyUSB0 bottango-tcp:127.0.0.1:59225 dynamixel:/dev/ttyUSB0@1000000+release feetech:/dev/ttyACM0 \
+  'dynamixel:/dev/ttyUSB0=0-5;maestro:/dev/ttyACM0=head_pan,6-11'; do
   printf '%s' "$s" > "fuzz/corpus/link_spec/$(echo "$s" | tr -c 'a-z0-9' '_')"
 done
 seed blob_bytes

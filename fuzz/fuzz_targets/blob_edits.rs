@@ -1,7 +1,8 @@
 //! The committed blob with byte edits (offset, value pairs from the input; the first byte may
 //! truncate), its CRC and length fields recomputed so validation goes past the checksum; a
 //! blob that still parses must stream without panicking (streamed for inputs whose first byte
-//! has bit 6 set: a pass is the slow part, and parsing is where the edits bite).
+//! has bits 6 and 5 and 4 set, one in eight: a pass is the slow part, and parsing is where the
+//! edits bite).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use tedi_core::stream::{Primer, Streamer};
@@ -31,7 +32,7 @@ fuzz_target!(|data: &[u8]| {
     }
     // Vec<u8> of this size comes from the system allocator 16-byte aligned.
     let Ok(model) = tedi_core::blob::Model::parse(&blob) else { return };
-    if mode & 0x40 == 0 {
+    if mode & 0x70 != 0x70 {
         return;
     }
     let len = Streamer::arena_len(&model);

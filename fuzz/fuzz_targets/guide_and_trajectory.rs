@@ -1,5 +1,7 @@
 //! A guide clip (BVH text on the model's skeleton) and a trajectory CSV, split from one
-//! input at the first NUL byte; whatever parses goes into the fixed-point streamer.
+//! input at the first NUL byte; whatever parses goes into the fixed-point streamer, and one
+//! input in eight (the CSV's length a multiple of 8) streams a frame with them: a pass is
+//! the slow part, and parsing and the streamer's checks are where the inputs bite.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use tedi_core::stream::{Guide, Primer, Streamer, Trajectory};
@@ -29,6 +31,8 @@ fuzz_target!(|data: &[u8]| {
     if let Some(r) = &root {
         let _ = st.set_trajectory(Some(Trajectory { at: 0, root: r }));
     }
-    let mut frame = vec![0i16; model.dims.channels];
-    let _ = st.next_frame(&mut frame);
+    if csv.len() % 8 == 0 {
+        let mut frame = vec![0i16; model.dims.channels];
+        let _ = st.next_frame(&mut frame);
+    }
 });
