@@ -1,15 +1,18 @@
-//! The committed blob with byte edits (offset, value pairs from the input; the first byte may
-//! truncate), its CRC and length fields recomputed so validation goes past the checksum; a
-//! blob that still parses must stream without panicking (streamed for inputs whose first byte
-//! has bits 6 and 5 and 4 set, one in eight: a pass is the slow part, and parsing is where the
-//! edits bite).
+//! A blob with byte edits (offset, value pairs from the input; the first byte may truncate),
+//! its CRC and length fields recomputed so validation goes past the checksum; a blob that
+//! still parses must stream without panicking (for inputs whose first byte has bit 6 set).
+//! The blob is `fuzz/small.tedi` (16 KiB, `random_spec(82)` of `tests/tests/blob_format.rs`):
+//! every section of the format, three levels, two schedules, two primers, and small enough to
+//! edit, checksum and parse thousands of times a second (the bundled 780 KiB blob managed 22
+//! inputs a second, its two bitwise CRCs the cost).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use tedi_core::stream::{Primer, Streamer};
-use tedi_sim::model::BlobBytes;
+
+const SMALL: &[u8] = include_bytes!("../small.tedi");
 
 fuzz_target!(|data: &[u8]| {
-    let mut blob = BlobBytes::Bundled.bytes().to_vec();
+    let mut blob = SMALL.to_vec();
     let (mode, edits) = match data.split_first() {
         Some((m, rest)) => (*m, rest),
         None => return,
@@ -32,7 +35,7 @@ fuzz_target!(|data: &[u8]| {
     }
     // Vec<u8> of this size comes from the system allocator 16-byte aligned.
     let Ok(model) = tedi_core::blob::Model::parse(&blob) else { return };
-    if mode & 0x70 != 0x70 {
+    if mode & 0x40 == 0 {
         return;
     }
     let len = Streamer::arena_len(&model);

@@ -13,10 +13,12 @@ fuzz_target!(|data: &[u8]| {
     let text = String::from_utf8_lossy(data);
     let (guide_text, csv) = text.split_once('\0').unwrap_or((&text, ""));
     let model = tedi_fuzz::model();
-    let Ok(skel) = skeleton(model) else { return };
-    let guide = tedi_motion::clip_text_on(guide_text, &skel)
+    // Built once: the skeleton comes from the model's metadata JSON.
+    static SKELETON: std::sync::OnceLock<Option<tedi_motion::skeleton::Skeleton>> = std::sync::OnceLock::new();
+    let Some(skel) = SKELETON.get_or_init(|| skeleton(model).ok()) else { return };
+    let guide = tedi_motion::clip_text_on(guide_text, skel)
         .ok()
-        .map(|m| quantize_frames(model, &features::encode(&skel, &m).0));
+        .map(|m| quantize_frames(model, &features::encode(skel, &m).0));
     let root: Option<Vec<i16>> = read_trajectory_csv(csv).ok().map(|pts| {
         trajectory_root_channels(&pts).iter().flat_map(|r| (0..3).map(move |k| to_buffer(model, k, r[k]))).collect()
     });

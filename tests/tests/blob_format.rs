@@ -203,3 +203,23 @@ fn a_name_field_is_nul_padded_and_cut_at_its_size() {
     let long = "a".repeat(NAME_BYTES + 5);
     assert_eq!(name_field(&long), [b'a'; NAME_BYTES]);
 }
+
+/// The seed of `fuzz/small.tedi`: a random network with three levels, two blocks a level and
+/// a middle block, two schedules and two primers (every section of the format), small enough
+/// (16 KiB) that a fuzzer edits and parses it thousands of times a second.
+const SMALL_SEED: u64 = 82;
+
+#[test]
+fn the_fuzzers_small_blob_is_the_seeded_random_network() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fuzz/small.tedi");
+    let spec = random_spec(SMALL_SEED);
+    assert_eq!((spec.dims.levels, spec.dims.schedules, spec.dims.primers), (3, 2, 2));
+    let bytes = spec.write();
+    // `TEDI_WRITE_SMALL_BLOB=1` writes it (after a change of the format or the generator).
+    if std::env::var_os("TEDI_WRITE_SMALL_BLOB").is_some() {
+        std::fs::write(&path, &bytes).unwrap();
+    }
+    let committed = std::fs::read(&path).unwrap_or_default();
+    assert!(committed == bytes, "fuzz/small.tedi is not random_spec({SMALL_SEED}).write() ({} bytes)", bytes.len());
+    parse_spec(&committed).unwrap();
+}
