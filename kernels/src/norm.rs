@@ -145,6 +145,11 @@ pub fn norm_affine_silu(
             .zip(shift.chunks_exact(2 * cg.max(1)))
             .zip(groups)
         {
+            #[cfg(tedi_x86)]
+            if let Some(c) = crate::x86::norm_group(v, a, b, g, silu, |v, a, b| portable(v, a, b, g, silu)) {
+                clamps = clamps.saturating_add(c);
+                continue;
+            }
             clamps = clamps.saturating_add(portable(v, a, b, g, silu));
         }
         Ok(clamps)
@@ -287,5 +292,56 @@ mod tests {
         assert!(
             norm_affine_silu(&mut v, &[0; 8], &[0; 8], &[p, NormRow { shift: 32, ..p }], &silu, &mut [0; 4]).is_err()
         );
+    }
+
+    /// The entry point (AVX2 on an x86_64 host that has it, the assembly on the part) against
+    /// the portable loop: random rows of group sizes 1 to 40 (whole eights and tails), random
+    /// parameters across their ranges with clamps on both sides, a random table.
+    #[test]
+    fn the_fast_paths_equal_the_portable_loop_value_for_value_and_clamp_for_clamp() {
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let silu: std::vec::Vec<i16> = (0..SILU_ENTRIES).map(|_| next() as i16).collect();
+        let (mut total, mut clamped) = (0u64, 0u64);
+        for case in 0..3000 {
+            let cg = 1 + (next() % 40) as usize;
+            let ng = 1 + (next() % 4) as usize;
+            let n = cg * ng;
+            let mut vals: std::vec::Vec<i16> = (0..n).map(|_| next() as i16).collect();
+            let scale: std::vec::Vec<u8> = (0..2 * n).map(|_| next() as u8).collect();
+            let shift: std::vec::Vec<u8> = (0..2 * n).map(|_| next() as u8).collect();
+            let groups: std::vec::Vec<NormRow> = (0..ng)
+                .map(|_| NormRow {
+                    count: (next() % 4096) as i32,
+                    sum: next() as i32,
+                    low: -((next() % (1 << 31)) as i32),
+                    round: (next() % 1024) as i32,
+                    shift: (next() % 32) as i32,
+                    multiplier: next() as i32,
+                    affine_round: (next() % 1024) as i32,
+                    affine_shift: (next() % 32) as i32,
+                })
+                .collect();
+            let mut want = vals.clone();
+            let mut want_clamps = 0u32;
+            for (((v, a), b), g) in
+                want.chunks_exact_mut(cg).zip(scale.chunks_exact(2 * cg)).zip(shift.chunks_exact(2 * cg)).zip(&groups)
+            {
+                want_clamps += portable(v, a, b, g, &silu);
+            }
+            let mut backup = std::vec![0i16; n];
+            let got = norm_affine_silu(&mut vals, &scale, &shift, &groups, &silu, &mut backup).unwrap();
+            assert_eq!(vals, want, "case {case}: {cg} x {ng}");
+            assert_eq!(got, want_clamps, "case {case}: clamps");
+            total += n as u64;
+            clamped += u64::from(got);
+        }
+        // Both the clamping and the unclamped arithmetic were exercised.
+        assert!(clamped > total / 20 && clamped < total, "{clamped} clamps of {total} values");
     }
 }

@@ -134,3 +134,106 @@ unsafe fn mac_3x2_avx2(acc: &mut [i32; 6], x0: &[i16], x1: &[i16], w: [&[i16]; 3
         }
     }
 }
+
+/// [`crate::norm_affine_silu`]'s portable loop for one group, eight values a step: returns the
+/// clamps counted, or `None` without AVX2 (nothing written then). The caller has checked the
+/// group (`scale` and `shift` two bytes per value, the table at least
+/// [`crate::SILU_ENTRIES`] long, both shifts in 0..=31); the values past the last whole
+/// eight go through `tail`, the portable loop.
+#[inline]
+pub(crate) fn norm_group(
+    vals: &mut [i16],
+    scale: &[u8],
+    shift: &[u8],
+    p: &crate::NormRow,
+    silu: &[i16],
+    tail: impl FnOnce(&mut [i16], &[u8], &[u8]) -> u32,
+) -> Option<u32> {
+    let n = vals.len();
+    let ok = scale.len() == 2 * n
+        && shift.len() == 2 * n
+        && silu.len() >= crate::SILU_ENTRIES
+        && (0..32).contains(&p.shift)
+        && (0..32).contains(&p.affine_shift);
+    if !available() || !ok {
+        return None;
+    }
+    let whole = n / 8 * 8;
+    // SAFETY: AVX2 is present (checked above); the routine reads and writes the first `whole`
+    // values of `vals` and 2 `whole` bytes of `scale` and `shift` (unaligned loads and stores
+    // of whole eights, all inside the checked lengths), and gathers four bytes at table index
+    // `u >> 6` for `u` in 0..=65535, entries 0..=1024 of a table of at least 1025.
+    let clamps = unsafe { norm_avx2(vals, scale, shift, p, silu, whole) };
+    let (v, a, b) = (vals.get_mut(whole..)?, scale.get(2 * whole..)?, shift.get(2 * whole..)?);
+    Some(clamps.saturating_add(tail(v, a, b)))
+}
+
+/// The high 32 bits of each lane's signed 64-bit product `a x b` (the portable
+/// `((a as i64 * b as i64) >> 32) as i32`).
+#[target_feature(enable = "avx2")]
+fn mulhi_epi32(a: __m256i, b: __m256i) -> __m256i {
+    use core::arch::x86_64::{_mm256_blend_epi32, _mm256_mul_epi32, _mm256_srli_epi64};
+    let even = _mm256_srli_epi64::<32>(_mm256_mul_epi32(a, b));
+    let odd = _mm256_mul_epi32(_mm256_srli_epi64::<32>(a), _mm256_srli_epi64::<32>(b));
+    _mm256_blend_epi32::<0b1010_1010>(even, odd)
+}
+
+#[target_feature(enable = "avx2")]
+unsafe fn norm_avx2(
+    vals: &mut [i16],
+    scale: &[u8],
+    shift: &[u8],
+    p: &crate::NormRow,
+    silu: &[i16],
+    whole: usize,
+) -> u32 {
+    use core::arch::x86_64::{
+        __m128i, _mm256_add_epi32, _mm256_and_si256, _mm256_castsi256_ps, _mm256_cmpeq_epi32, _mm256_cvtepi16_epi32,
+        _mm256_extracti128_si256, _mm256_i32gather_epi32, _mm256_max_epi32, _mm256_min_epi32, _mm256_movemask_ps,
+        _mm256_mullo_epi32, _mm256_set1_epi32, _mm256_slli_epi32, _mm256_sra_epi32, _mm256_srai_epi32,
+        _mm256_sub_epi32, _mm_cvtsi32_si128, _mm_loadu_si128, _mm_packs_epi32, _mm_storeu_si128,
+    };
+    let (lo, hi) = (_mm256_set1_epi32(i16::MIN as i32), _mm256_set1_epi32(i16::MAX as i32));
+    let (count, sum, low) = (_mm256_set1_epi32(p.count), _mm256_set1_epi32(p.sum), _mm256_set1_epi32(p.low));
+    let (round, mult, around) =
+        (_mm256_set1_epi32(p.round), _mm256_set1_epi32(p.multiplier), _mm256_set1_epi32(p.affine_round));
+    let (sh, ash) = (_mm_cvtsi32_si128(p.shift), _mm_cvtsi32_si128(p.affine_shift));
+    let (bias, mask63, half) = (_mm256_set1_epi32(32768), _mm256_set1_epi32(63), _mm256_set1_epi32(32));
+    let mut clamps = 0u32;
+    // Clamps to i16, counting the lanes it changed.
+    let mut clamp = |v: __m256i| {
+        let c = _mm256_min_epi32(_mm256_max_epi32(v, lo), hi);
+        let same = _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpeq_epi32(c, v))) as u32;
+        clamps += 8 - same.count_ones();
+        c
+    };
+    let mut i = 0;
+    while i < whole {
+        // SAFETY: i + 8 <= whole <= vals.len(), and scale and shift hold 2 vals.len() bytes:
+        // the 16 bytes from byte 2 i lie inside each.
+        let load = |s: *const u8| unsafe { _mm256_cvtepi16_epi32(_mm_loadu_si128(s.add(2 * i).cast::<__m128i>())) };
+        let v = load(vals.as_ptr().cast::<u8>());
+        let (a, b) = (load(scale.as_ptr()), load(shift.as_ptr()));
+        let d = _mm256_sub_epi32(_mm256_mullo_epi32(count, v), sum);
+        let high = _mm256_add_epi32(mulhi_epi32(d, low), d);
+        let z = clamp(_mm256_sra_epi32(_mm256_add_epi32(high, round), sh));
+        let za = _mm256_mullo_epi32(z, a);
+        let h = _mm256_add_epi32(_mm256_sra_epi32(_mm256_add_epi32(mulhi_epi32(za, mult), around), ash), b);
+        let u = _mm256_add_epi32(clamp(h), bias);
+        let (idx, frac) = (_mm256_srai_epi32::<6>(u), _mm256_and_si256(u, mask63));
+        // Entries idx and idx + 1 in one four-byte gather (little-endian: idx in the low half).
+        // SAFETY: idx <= 1023, so the four bytes lie inside the table's first 1025 entries.
+        let pair = unsafe { _mm256_i32gather_epi32::<2>(silu.as_ptr().cast::<i32>(), idx) };
+        let t0 = _mm256_srai_epi32::<16>(_mm256_slli_epi32::<16>(pair));
+        let t1 = _mm256_srai_epi32::<16>(pair);
+        let step = _mm256_srai_epi32::<6>(_mm256_add_epi32(_mm256_mullo_epi32(_mm256_sub_epi32(t1, t0), frac), half));
+        let r = _mm256_add_epi32(t0, step);
+        // The portable loop's `as i16` keeps the low half; packs saturates, the same for the
+        // table's values (between two i16 entries).
+        let packed = _mm_packs_epi32(_mm256_castsi256_si128(r), _mm256_extracti128_si256::<1>(r));
+        // SAFETY: the eight values i..i + 8 lie inside vals.
+        unsafe { _mm_storeu_si128(vals.as_mut_ptr().add(i).cast::<__m128i>(), packed) };
+        i += 8;
+    }
+    clamps
+}
