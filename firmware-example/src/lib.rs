@@ -356,6 +356,47 @@ impl<const N: usize> Default for TickQueue<N> {
     }
 }
 
+/// What a real board's thread mode runs (`boards/`): the default model and rig streamed by
+/// [`stream`] into the tick queue that its timer interrupt plays. `push` queues one tick's
+/// pulses (false when the queue is full), `start` starts the interrupt the first time the
+/// queue fills, `wait` sleeps until an interrupt has taken a tick (`cortex_m::asm::wfi`), and
+/// every 30 frames `out` gets a status line from the queue's `stats`.
+///
+/// # Errors
+/// What [`stream`] returns.
+pub fn stream_to_queue<W: core::fmt::Write>(
+    cfg: &Config,
+    arena: &mut [i16],
+    mut push: impl FnMut(&[u16]) -> bool,
+    mut stats: impl FnMut() -> TickStats,
+    mut start: impl FnMut(),
+    mut wait: impl FnMut(),
+    out: &mut W,
+) -> Result<Report, Error> {
+    let mut started = false;
+    let on_tick = |_: u64, _: &Rig, p: &[u16]| loop {
+        if push(p) {
+            return true;
+        }
+        if !started {
+            start();
+            started = true;
+        }
+        wait();
+    };
+    let on_frame = |index: u64, _: &[i16], _: &Pose| {
+        if index % 30 == 29 {
+            let t = stats();
+            let _ = writeln!(
+                out,
+                "{{\"frame\":{index},\"ticks\":{},\"late_ticks\":{},\"write_errors\":{}}}\r",
+                t.played, t.late, t.write_errors
+            );
+        }
+    };
+    stream(&BLOB.0, RIG_JSON, arena, cfg, &mut || 0, on_frame, on_tick)
+}
+
 /// FNV-1a over the little-endian bytes of one tick's pulses, chained from `state` (start with
 /// [`PULSES_HASH_START`]): the real-time firmware hashes the ticks its timer interrupt plays,
 /// the host the ticks [`stream`] produces, and the two must agree.

@@ -162,18 +162,12 @@ pub struct BusLink<W: Write> {
     pub label: String,
     /// Turn the torque off at the end (the figure goes limp at home instead of holding it).
     pub release: bool,
-    pub reopen: Option<Box<dyn FnMut() -> Result<W> + Send>>,
+    pub reopen: crate::servo::Reopen<W>,
     torque_on: bool,
 }
 
 impl<W: Write> BusLink<W> {
-    pub fn new(
-        port: W,
-        bus: Bus,
-        label: String,
-        release: bool,
-        reopen: Option<Box<dyn FnMut() -> Result<W> + Send>>,
-    ) -> Self {
+    pub fn new(port: W, bus: Bus, label: String, release: bool, reopen: crate::servo::Reopen<W>) -> Self {
         BusLink { port, bus, label, release, reopen, torque_on: false }
     }
     fn write(&mut self, bytes: &[u8]) -> Result<()> {
@@ -195,14 +189,10 @@ impl<W: Write> crate::servo::Link for BusLink<W> {
         self.label.clone()
     }
     fn reconnect(&mut self, _rig: &Rig) -> Result<()> {
-        match &mut self.reopen {
-            Some(f) => {
-                self.port = f()?;
-                self.torque_on = false;
-                Ok(())
-            }
-            None => anyhow::bail!("{} cannot be reopened", self.label),
-        }
+        crate::servo::reopen_port(&mut self.port, &mut self.reopen, &self.label)?;
+        // A servo that lost power comes back with its torque off.
+        self.torque_on = false;
+        Ok(())
     }
     fn finish(&mut self, rig: &Rig, _out: &std::path::Path, _pictures: bool) -> Result<Vec<std::path::PathBuf>> {
         if self.release {

@@ -260,7 +260,7 @@ pub struct Serial<W: Write> {
     pub protocol: SerialProtocol,
     pub label: String,
     /// Reopens the device after it was unplugged (`None`: the port cannot be reopened).
-    pub reopen: Option<Box<dyn FnMut() -> Result<W> + Send>>,
+    pub reopen: Reopen<W>,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -283,13 +283,21 @@ impl<W: Write> Link for Serial<W> {
         self.label.clone()
     }
     fn reconnect(&mut self, _rig: &Rig) -> Result<()> {
-        match &mut self.reopen {
-            Some(f) => {
-                self.port = f()?;
-                Ok(())
-            }
-            None => bail!("{} cannot be reopened", self.label),
+        reopen_port(&mut self.port, &mut self.reopen, &self.label)
+    }
+}
+
+/// How a serial link reopens its device after it was unplugged (`None`: it cannot).
+pub type Reopen<W> = Option<Box<dyn FnMut() -> Result<W> + Send>>;
+
+/// Replaces `port` by a freshly opened one, or says that `label` cannot be reopened.
+pub fn reopen_port<W>(port: &mut W, reopen: &mut Reopen<W>, label: &str) -> Result<()> {
+    match reopen {
+        Some(f) => {
+            *port = f()?;
+            Ok(())
         }
+        None => bail!("{label} cannot be reopened"),
     }
 }
 

@@ -24,7 +24,7 @@ use stm32f4xx_hal::prelude::*;
 use tedi_core::blob::Model;
 use tedi_core::rig::Rig;
 use tedi_firmware_example::pca9685::Pca9685Board;
-use tedi_firmware_example::{stream, Board, Config, TickQueue, ARENA_LEN, BLOB, RIG_JSON};
+use tedi_firmware_example::{stream_to_queue, Board, Config, TickQueue, ARENA_LEN, BLOB, RIG_JSON};
 
 /// The core clock: the top of the range the firmware's real-time runs were measured at
 /// without the F429's over-drive mode (`python3 firmware-example/measure.py`: no late tick at
@@ -101,32 +101,17 @@ fn main() -> ! {
     );
 
     let arena: &'static mut [i16; ARENA_LEN] = ARENA.take();
-    let mut started = false;
-    let on_tick = |_: u64, _: &Rig, p: &[u16]| loop {
-        if free(|cs| PLAY.borrow(cs).borrow_mut().push(p).is_ok()) {
-            return true;
-        }
-        // The queue is full: playback starts (the first time), the thread sleeps until the
-        // interrupt has taken a tick.
-        if !started {
-            cp.SYST.enable_counter();
-            started = true;
-        }
-        cortex_m::asm::wfi();
-    };
-    let on_frame = |index: u64, _: &[i16], _: &tedi_core::decode::Pose| {
-        if index % 30 == 29 {
-            let t = free(|cs| PLAY.borrow(cs).borrow().stats());
-            let _ = writeln!(
-                out,
-                "{{\"frame\":{index},\"ticks\":{},\"late_ticks\":{},\"write_errors\":{}}}\r",
-                t.played, t.late, t.write_errors
-            );
-        }
-    };
     // Forever, four frames per pass (the schedule the real-time figures were measured at).
     let cfg = Config { frames: u32::MAX, block: 4, primer: 0, seed: 1 };
-    let r = stream(&BLOB.0, RIG_JSON, arena, &cfg, &mut || 0, on_frame, on_tick);
+    let r = stream_to_queue(
+        &cfg,
+        arena,
+        |p| free(|cs| PLAY.borrow(cs).borrow_mut().push(p).is_ok()),
+        || free(|cs| PLAY.borrow(cs).borrow().stats()),
+        || cp.SYST.enable_counter(),
+        cortex_m::asm::wfi,
+        &mut out,
+    );
     match r {
         Ok(_) => halt(&mut out, &"the stream ended"),
         Err(e) => halt(&mut out, &e),

@@ -26,7 +26,7 @@ use rp235x_hal as hal;
 use static_cell::ConstStaticCell;
 use tedi_core::blob::Model;
 use tedi_core::rig::Rig;
-use tedi_firmware_example::{stream, Board, Config, TickQueue, ARENA_LEN, BLOB, RIG_JSON};
+use tedi_firmware_example::{stream_to_queue, Board, Config, TickQueue, ARENA_LEN, BLOB, RIG_JSON};
 
 /// The boot ROM looks for this block in the first 4 KiB of flash to start the image.
 #[link_section = ".start_block"]
@@ -179,31 +179,18 @@ fn main() -> ! {
     let _ = writeln!(out, "{{\"board\":\"pico2\",\"mhz\":{},\"rate_hz\":{rate}}}\r", sys_hz / 1_000_000);
 
     let arena: &'static mut [i16; ARENA_LEN] = ARENA.take();
-    let mut started = false;
-    let on_tick = |_: u64, _: &Rig, p: &[u16]| loop {
-        if free(|cs| PLAY.borrow(cs).borrow_mut().push(p).is_ok()) {
-            return true;
-        }
-        // The queue is full: playback starts (the first time), the thread sleeps until the
-        // interrupt has taken a tick.
-        if !started {
-            cp.SYST.enable_counter();
-            started = true;
-        }
-        cortex_m::asm::wfi();
-    };
-    let on_frame = |index: u64, _: &[i16], _: &tedi_core::decode::Pose| {
-        if index % 30 == 29 {
-            let t = free(|cs| PLAY.borrow(cs).borrow().stats());
-            let _ = writeln!(
-                out,
-                "{{\"frame\":{index},\"ticks\":{},\"late_ticks\":{},\"write_errors\":{}}}\r",
-                t.played, t.late, t.write_errors
-            );
-        }
-    };
+    // Forever, four frames per pass (the schedule the real-time figures were measured at).
     let cfg = Config { frames: u32::MAX, block: 4, primer: 0, seed: 1 };
-    match stream(&BLOB.0, RIG_JSON, arena, &cfg, &mut || 0, on_frame, on_tick) {
+    let r = stream_to_queue(
+        &cfg,
+        arena,
+        |p| free(|cs| PLAY.borrow(cs).borrow_mut().push(p).is_ok()),
+        || free(|cs| PLAY.borrow(cs).borrow().stats()),
+        || cp.SYST.enable_counter(),
+        cortex_m::asm::wfi,
+        &mut out,
+    );
+    match r {
         Ok(_) => halt(&mut out, &"the stream ended"),
         Err(e) => halt(&mut out, &e),
     }
