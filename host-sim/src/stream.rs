@@ -406,14 +406,20 @@ impl Decimated {
         if self.seen % self.step == 0 {
             append_frame(&mut self.motion, frame);
             self.contacts.push(planted.to_vec());
-            if self.motion.num_frames() >= STRIP_STORE {
-                // Keep every other frame and take every 2k-th from now on.
-                let keep: Vec<usize> = (0..self.motion.num_frames()).step_by(2).collect();
+            let n = self.motion.num_frames();
+            if n >= STRIP_STORE {
+                // Keep every other frame and take every 2k-th from now on; compacted in place,
+                // so the store keeps its allocation and the process its resident size.
                 let j = self.motion.num_joints();
-                self.motion.root_pos = keep.iter().map(|&f| self.motion.root_pos[f]).collect();
-                self.motion.rotations =
-                    keep.iter().flat_map(|&f| self.motion.rotations[f * j..(f + 1) * j].to_vec()).collect();
-                self.contacts = keep.iter().map(|&f| self.contacts[f].clone()).collect();
+                for (dst, src) in (0..n).step_by(2).enumerate() {
+                    self.motion.root_pos[dst] = self.motion.root_pos[src];
+                    self.motion.rotations.copy_within(src * j..(src + 1) * j, dst * j);
+                    self.contacts.swap(dst, src);
+                }
+                let half = n.div_ceil(2);
+                self.motion.root_pos.truncate(half);
+                self.motion.rotations.truncate(half * j);
+                self.contacts.truncate(half);
                 self.step *= 2;
             }
         }
