@@ -19,6 +19,7 @@ pub mod error;
 pub mod fixed;
 pub mod graph;
 pub mod layout;
+pub mod limits;
 pub mod net;
 pub mod noise;
 mod norm;

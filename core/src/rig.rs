@@ -309,14 +309,25 @@ pub fn atan2_binary(y: i64, x: i64) -> i64 {
     angle
 }
 
-/// Twist of a rotation matrix (row-major, `I2F30`) about a local axis, Q16 degrees.
-pub fn twist_deg(r: &[fixed::types::I2F30; 9], axis: Axis) -> i64 {
-    let m = |i: usize| r.get(i).map_or(0, |v| v.to_bits() as i64);
-    let (y, x) = match axis {
+/// `(y, x)` whose angle is the twist of `r` (row-major, Q30) about `axis`: twice the angle
+/// of the quaternion's `(w, axis component)`, so `(2wq, w^2 - q^2)` up to scale.
+pub fn twist_vector(r: &[i64; 9], axis: Axis) -> (i64, i64) {
+    let m = |i: usize| r.get(i).copied().unwrap_or(0);
+    match axis {
         Axis::X => (m(7) - m(5), m(4) + m(8)),
         Axis::Y => (m(2) - m(6), m(0) + m(8)),
         Axis::Z => (m(3) - m(1), m(0) + m(4)),
-    };
+    }
+}
+
+/// Twist of a rotation matrix (row-major, `I2F30`) about a local axis, Q16 degrees.
+pub fn twist_deg(r: &[fixed::types::I2F30; 9], axis: Axis) -> i64 {
+    twist_deg_q30(&r.map(|v| v.to_bits() as i64), axis)
+}
+
+/// [`twist_deg`] of a matrix held as Q30 values in i64.
+pub fn twist_deg_q30(r: &[i64; 9], axis: Axis) -> i64 {
+    let (y, x) = twist_vector(r, axis);
     // Binary angle -> Q16 degrees: a * 360 * 2^16 / 2^32 = a * 45 / 2^13.
     round_shift(atan2_binary(y, x) * 45, 13)
 }

@@ -9,6 +9,9 @@
 //! 4. guides and the trajectory are written, noised to each frame's level, outside the
 //!    `protect` blocks nearest emission (Algorithm 1).
 //!
+//! With joint limits set ([`Streamer::set_limits`], rig-aware sampling), step 1's clean frames
+//! are projected into them ([`crate::limits`]) before step 2.
+//!
 //! The order of noise draws is the float sampler's (`tedi-weights`' `Sampler`), so the two can
 //! be run on the same noise and compared.
 
@@ -16,6 +19,7 @@ use crate::arena::Regions;
 use crate::blob::{Model, ScheduleView};
 use crate::error::Error;
 use crate::fixed::{clamp_i16, round_shift, Requant};
+use crate::limits::JointLimits;
 use crate::net::{forward, Stats};
 use crate::noise::{Gaussian, NOISE_FRAC_BITS};
 
@@ -60,6 +64,7 @@ pub struct Streamer<'m, 'a, 'r, 'g> {
     noise: Gaussian,
     guides: heapless::Vec<Guide<'g>, MAX_GUIDES>,
     trajectory: Option<Trajectory<'g>>,
+    limits: JointLimits,
     pub protect: usize,
     controls_due: bool,
     has_x0: bool,
@@ -142,6 +147,7 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
             noise: Gaussian::new(seed),
             guides: heapless::Vec::new(),
             trajectory: None,
+            limits: JointLimits::new(),
             protect: DEFAULT_PROTECT,
             controls_due: true,
             has_x0: false,
@@ -232,6 +238,15 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         Ok(())
     }
 
+    /// Sets the joint limits every pass projects its clean frames into (an empty set: none).
+    pub fn set_limits(&mut self, limits: JointLimits) {
+        self.limits = limits;
+    }
+
+    pub fn limits(&self) -> &JointLimits {
+        &self.limits
+    }
+
     /// The motion buffer as it stands (`window x channels`, buffer format, frame-major, in
     /// logical order: the history first, then the noisy blocks from the nearest to emission
     /// on). After a pass it is exactly what the next pass reads (guides and the trajectory
@@ -284,7 +299,10 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         let regions = self.regions;
         let start = self.start;
         let noise = &mut self.noise;
+        let limits = &self.limits;
+        let model = self.model;
         let mut sat = 0u32;
+        let mut projected = [0i16; crate::blob::MAX_CHANNELS];
         forward(self.model, sched, &regions, self.arena, start, &mut self.stats, |t, x0, arena| {
             if let (Some(dst), Some(src)) =
                 (arena.get_mut(regions.x0_root + 3 * t..regions.x0_root + 3 * t + 3), x0.get(..3))
@@ -298,6 +316,14 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
             let row = regions.ring + ((start + t) % k) * c;
             // The generator in a local for the row, so its state stays in registers.
             let mut g = noise.clone();
+            let x0 = match projected.get_mut(..x0.len()) {
+                Some(p) if !limits.is_empty() => {
+                    p.copy_from_slice(x0);
+                    limits.project(model, p, &mut sat);
+                    &*p
+                }
+                _ => x0,
+            };
             if let Some(xs) = arena.get_mut(row..row + c) {
                 posterior_row(xs, x0, [c0, ct, sg], &mut g, &mut sat);
             }

@@ -113,6 +113,10 @@ enum Command {
         /// files get by default unless a trajectory is given; servo angles are the same).
         #[arg(long)]
         no_root_lock: bool,
+        /// Stream as the model would without the rig: no projection of the clean frames into
+        /// the rig's soft limits (the servos clamp instead).
+        #[arg(long)]
+        no_rig_limits: bool,
     },
     /// The model's joints (index, name, parent): the names a rig servo's `joint` takes.
     Joints {
@@ -207,6 +211,7 @@ fn run(cli: Cli) -> Result<()> {
             pulse_log,
             gif_seconds,
             no_root_lock,
+            no_rig_limits,
         } => {
             let opts = tedi_sim::stream::StreamOptions {
                 out,
@@ -226,6 +231,7 @@ fn run(cli: Cli) -> Result<()> {
                 pulse_log,
                 gif_seconds,
                 root_lock: !no_root_lock,
+                rig_limits: !no_rig_limits,
                 // The report's frames are for tests; the command line needs none of them.
                 report_frames: 0,
                 ..Default::default()

@@ -18,6 +18,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 use tedi_core::blob::Model;
 use tedi_core::decode::{Decoder, Pose};
+use tedi_core::limits::JointLimits;
 use tedi_core::rig::{targets, Driver, Rig, MAX_SERVOS};
 use tedi_core::stream::{Guide, Primer, Streamer, Trajectory};
 use tedi_motion::features;
@@ -79,6 +80,9 @@ pub struct StreamOptions {
     /// Re-integrate the root from planted feet in the written files (`tedi_motion::footlock`);
     /// off with a trajectory, whose root is the specification. Servo angles never change.
     pub root_lock: bool,
+    /// Rig-aware sampling: with a rig, every pass projects its clean frames into the rig's
+    /// soft limits (`tedi_core::limits`), so the servos are seldom clamped.
+    pub rig_limits: bool,
 }
 
 impl Default for StreamOptions {
@@ -98,6 +102,7 @@ impl Default for StreamOptions {
             baud: None,
             gif_seconds: 10.0,
             pictures: true,
+            rig_limits: true,
             progress: true,
             producer_stall: None,
             link_faults: None,
@@ -328,6 +333,7 @@ fn produce(
     primer: Primer,
     guides: &[(u64, Vec<i16>)],
     trajectory: Option<&(u64, Vec<i16>)>,
+    limits: &JointLimits,
     opts: &StreamOptions,
     stop: &AtomicBool,
     saturations: &AtomicU64,
@@ -336,6 +342,7 @@ fn produce(
     let c = model.dims.channels;
     let mut arena = vec![0i16; Streamer::arena_len(model)];
     let mut st = Streamer::new(model, schedule, &mut arena, primer, opts.seed).map_err(|e| anyhow::anyhow!("{e}"))?;
+    st.set_limits(limits.clone());
     for (at, f) in guides {
         st.add_guide(Guide { at: *at, frames: f }).map_err(|e| anyhow::anyhow!("guide: {e}"))?;
     }
@@ -485,6 +492,10 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
         }
         None => (None, Vec::new()),
     };
+    let limits = match &rig {
+        Some(r) if opts.rig_limits => JointLimits::from_rig(r, tedi_core::limits::DEFAULT_MARGIN),
+        _ => JointLimits::new(),
+    };
     std::fs::create_dir_all(stage).with_context(|| format!("creating {}", stage.display()))?;
     let mut report = StreamReport::default();
     let fps = model.dims.fps.max(1) as f64;
@@ -507,8 +518,9 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     let counters = ServoCounters::default();
     let frames = opts.frames;
     let (gen_seconds, saturations) = std::thread::scope(|scope| -> Result<(f64, u64)> {
-        let producer =
-            scope.spawn(|| produce(&model, schedule, primer, &guides, trajectory.as_ref(), opts, stop, &saturated, tx));
+        let producer = scope.spawn(|| {
+            produce(&model, schedule, primer, &guides, trajectory.as_ref(), &limits, opts, stop, &saturated, tx)
+        });
         let t_start = Instant::now();
         let mut last_status = t_start;
         let mut lock = (opts.root_lock && trajectory.is_none()).then(|| RootLock::new(DEFAULT_MAX_SLIDE_MPS));
