@@ -23,10 +23,10 @@
 //! which the stream integrates and a frame cannot project.
 
 use crate::blob::Model;
-use crate::decode::{cos_q30, rotation_from_6d, sin_q30, Decoder};
+use crate::decode::{cos_q30, rotation_from_6d, sin_q30};
 use crate::fixed::round_shift;
 use crate::layout::FeatureLayout;
-use crate::rig::{twist_deg_q30, twist_vector, Axis, Rig, DEGREE, MAX_SERVOS};
+use crate::rig::{twist_deg_q30, Axis, Rig, DEGREE, MAX_SERVOS};
 
 /// Passes over one joint's limits (two coupled axes settle in two; the third only checks).
 pub const ROUNDS: usize = 3;
@@ -50,31 +50,129 @@ pub struct TwistLimit {
     pub hi: i64,
 }
 
-/// A limit with its bounds as unit vectors `(cos, sin)`, Q30: most twists are inside, which
-/// two cross products tell without an arctangent.
+/// A limit with its bounds as unit vectors `(cos, sin)`, Q14: most twists are inside, which
+/// two cross products on a coarse frame tell without an arctangent ([`coarse_frame`]).
 #[derive(Clone, Copy, Debug)]
 struct Entry {
     limit: TwistLimit,
-    lo_v: [i64; 2],
-    hi_v: [i64; 2],
+    lo_v: [i32; 2],
+    hi_v: [i32; 2],
+    /// Whether the inset range is not empty.
+    coarse: bool,
+}
+
+/// The coarse test's error bound and inset (Q16 degrees): the coarse frame's twist is within
+/// 0.06 degrees of the exact one where its vector is at least a quarter of full length
+/// (`the_coarse_frame_gives_the_exact_twist_within_its_inset`).
+const COARSE_INSET: i64 = DEGREE / 10;
+
+/// `floor(sqrt(n))` by Newton's method from above (hardware division on the Cortex-M4).
+fn isqrt_u32(n: u32) -> u32 {
+    if n < 2 {
+        return n;
+    }
+    let bits = 32 - n.leading_zeros();
+    let mut x = 1u32 << bits.div_ceil(2);
+    loop {
+        let y = (x + n / x) / 2;
+        if y >= x {
+            return x;
+        }
+        x = y;
+    }
+}
+
+/// `[x, y, z]` shifted right (all by one amount) until every component is below `2^14`.
+fn below_2_14([x, y, z]: [i64; 3]) -> [i32; 3] {
+    // The OR of the magnitudes has the largest one's leading bit.
+    let big = x.unsigned_abs() | y.unsigned_abs() | z.unsigned_abs();
+    let excess = (64 - big.leading_zeros()).saturating_sub(14);
+    [(x >> excess) as i32, (y >> excess) as i32, (z >> excess) as i32]
+}
+
+/// `round(c 2^14 / n)` for `|c| < 2^14`, `n > 0`.
+#[inline]
+fn div_q14(c: i32, n: i32) -> i32 {
+    if c >= 0 {
+        ((c << 14) + n / 2) / n
+    } else {
+        -(((-c) << 14) + n / 2) / n
+    }
+}
+
+/// `v / |v|` in Q14 for components below `2^14`, or `None` when |v| < 2^12 (too short for
+/// the coarse precision: the exact path decides).
+fn unit_q14([x, y, z]: [i32; 3]) -> Option<[i32; 3]> {
+    let n = isqrt_u32((x * x + y * y + z * z) as u32) as i32;
+    if n < 1 << 12 {
+        return None;
+    }
+    Some([div_q14(x, n), div_q14(y, n), div_q14(z, n)])
+}
+
+/// The rotation of raw 6D channels (Q16) as Q14 columns `[c0, c1, c2]` to about 2^-12, in
+/// 32-bit arithmetic but for the projection of the second column (SMULL on the Cortex-M4):
+/// the in-range test's frame. `None` (the exact path decides) when a component is beyond 4.0
+/// or a column is too short or the two nearly parallel.
+fn coarse_frame(six: &[i64; 6]) -> Option<[[i32; 3]; 3]> {
+    let [a0, a1, a2, b0, b1, b2] = *six;
+    if (a0.unsigned_abs()
+        | a1.unsigned_abs()
+        | a2.unsigned_abs()
+        | b0.unsigned_abs()
+        | b1.unsigned_abs()
+        | b2.unsigned_abs())
+        >= 1 << 18
+    {
+        return None;
+    }
+    let [u0, u1, u2] = unit_q14(below_2_14([a0, a1, a2]))?;
+    // Q14 x Q16 products below 2^33; the projection p in Q16.
+    let p = (u0 as i64 * b0 + u1 as i64 * b1 + u2 as i64 * b2 + (1 << 13)) >> 14;
+    let off = |u: i32| (u as i64 * p + (1 << 13)) >> 14;
+    let (w0, w1, w2) = (b0 - off(u0), b1 - off(u1), b2 - off(u2));
+    // u's rounding moves w by about |b| 2^-14: a w shorter than |b| / 4 (the columns within
+    // 15 degrees of parallel) is left to the exact path.
+    if 16 * (w0 * w0 + w1 * w1 + w2 * w2) < b0 * b0 + b1 * b1 + b2 * b2 {
+        return None;
+    }
+    let [v0, v1, v2] = unit_q14(below_2_14([w0, w1, w2]))?;
+    let cross = |a: i32, b: i32, c: i32, d: i32| (a * b - c * d + (1 << 13)) >> 14;
+    Some([[u0, u1, u2], [v0, v1, v2], [cross(u1, v2, u2, v1), cross(u2, v0, u0, v2), cross(u0, v1, u1, v0)]])
+}
+
+/// The twist vector `(y, x)` of a coarse frame ([`crate::rig::twist_vector`]'s, by columns).
+fn coarse_twist([c0, c1, c2]: &[[i32; 3]; 3], axis: Axis) -> [i32; 2] {
+    match axis {
+        Axis::X => [c1[2] - c2[1], c1[1] + c2[2]],
+        Axis::Y => [c2[0] - c0[2], c0[0] + c2[2]],
+        Axis::Z => [c0[1] - c1[0], c0[0] + c1[1]],
+    }
 }
 
 impl Entry {
     fn new(limit: TwistLimit) -> Entry {
         let unit = |a: i64| {
             let b = div_round(a << 16, 360) as u32;
-            [cos_q30(b), sin_q30(b)]
+            [round_shift(cos_q30(b), 16) as i32, round_shift(sin_q30(b), 16) as i32]
         };
-        Entry { limit, lo_v: unit(limit.lo), hi_v: unit(limit.hi) }
+        // The coarse test's bounds, inset by its error: what it passes is inside.
+        let (lo, hi) = (limit.lo + COARSE_INSET, limit.hi - COARSE_INSET);
+        Entry { limit, lo_v: unit(lo), hi_v: unit(hi), coarse: lo < hi }
     }
 
-    /// Whether the twist whose vector is `(y, x)` lies in `[lo, hi]` (the arc from `lo`
-    /// counter-clockwise to `hi`).
-    fn contains(&self, (y, x): (i64, i64)) -> bool {
-        // a x b with |a| <= 2^30 (Q30 units) and |b| < 2^31: products below 2^61.
-        let cross = |a: [i64; 2], b: [i64; 2]| a[0] * b[1] - a[1] * b[0];
+    /// Whether the twist whose coarse vector is `[y, x]` (components below 2^15) is surely
+    /// in `[lo, hi]` (the arc from `lo` counter-clockwise to `hi`): inside the bounds inset by
+    /// [`COARSE_INSET`], away from the twist's singularity (a swing near half a turn, where
+    /// the vector is short). `false` leaves the answer to the exact path.
+    fn surely_contains(&self, [y, x]: [i32; 2]) -> bool {
+        if !self.coarse || x * x + y * y < 1 << 26 {
+            return false;
+        }
+        // a x b with |a| <= 2^14 and |b| < 2^15: below 2^30.
+        let cross = |a: [i32; 2], b: [i32; 2]| a[0] * b[1] - a[1] * b[0];
         let v = [x, y];
-        if self.limit.hi - self.limit.lo <= HALF_TURN {
+        if self.limit.hi - self.limit.lo - 2 * COARSE_INSET <= HALF_TURN {
             cross(self.lo_v, v) >= 0 && cross(v, self.hi_v) >= 0
         } else {
             // Outside only strictly within the complement, an arc under half a turn.
@@ -83,10 +181,26 @@ impl Entry {
     }
 }
 
-/// The constraints of one rig (at most one per joint and axis).
+/// One limited joint: its entries and its rotation channels' normalisation, read from the
+/// model once.
+#[derive(Clone, Copy, Debug, Default)]
+struct Group {
+    /// First rotation channel.
+    base: usize,
+    /// Its entries, `list[start..end]`.
+    start: usize,
+    end: usize,
+    mean: [i32; 6],
+    std: [i32; 6],
+}
+
+/// The constraints of one rig on one model (at most one per joint and axis).
 #[derive(Clone, Debug, Default)]
 pub struct JointLimits {
+    /// Sorted by joint.
     list: heapless::Vec<Entry, MAX_SERVOS>,
+    groups: heapless::Vec<Group, MAX_SERVOS>,
+    frac: u32,
 }
 
 /// `n / d` rounded to nearest (halves away from zero), `d > 0`.
@@ -138,7 +252,7 @@ fn rotate_about(r: &mut [i64; 9], axis: Axis, delta: i64) {
 impl JointLimits {
     /// No constraints.
     pub const fn new() -> JointLimits {
-        JointLimits { list: heapless::Vec::new() }
+        JointLimits { list: heapless::Vec::new(), groups: heapless::Vec::new(), frac: 0 }
     }
 
     pub fn is_empty(&self) -> bool {
@@ -149,12 +263,13 @@ impl JointLimits {
         self.list.iter().map(|e| &e.limit)
     }
 
-    /// The twist ranges that keep every servo of `rig` at least `margin` (Q16 degrees of servo
+    /// The twist ranges that keep every servo of `rig` (parsed for `model`, whose frames
+    /// [`JointLimits::project`] then takes) at least `margin` (Q16 degrees of servo
     /// angle, clamped to `0..=10` degrees) inside its soft limits. A servo with gain 0 (its
     /// target does not depend on the joint) and servos on the root joint give no constraint;
     /// two servos on one joint and axis give the intersection (its middle where they do not
     /// overlap). A range that reaches round the whole circle is no constraint.
-    pub fn from_rig(rig: &Rig, margin: i64) -> JointLimits {
+    pub fn from_rig(rig: &Rig, model: &Model, margin: i64) -> JointLimits {
         let margin = margin.clamp(0, 10 * DEGREE);
         let mut out = JointLimits::new();
         for s in rig.servos.iter().filter(|s| s.gain != 0 && s.joint != 0) {
@@ -180,7 +295,32 @@ impl JointLimits {
             };
             out.add(TwistLimit { joint: s.joint, axis: s.axis, lo, hi });
         }
+        out.group(model);
         out
+    }
+
+    /// Groups the sorted entries by joint, with each joint's channel constants.
+    fn group(&mut self, model: &Model) {
+        let layout = FeatureLayout::new(model.dims.joints, model.dims.contacts);
+        self.frac = model.dims.buffer_frac_bits;
+        self.groups.clear();
+        let mut start = 0;
+        while let Some(joint) = self.list.get(start).map(|e| e.limit.joint) {
+            let end = start + self.list.iter().skip(start).take_while(|e| e.limit.joint == joint).count();
+            // Joints past the model's (a rig parsed for another model) are left out.
+            if joint < model.dims.joints {
+                let base = layout.rotations() + 6 * joint;
+                let mut g = Group { base, start, end, ..Group::default() };
+                for k in 0..6 {
+                    if let (Some(m), Some(s)) = (g.mean.get_mut(k), g.std.get_mut(k)) {
+                        (*m, *s) = (model.mean.get(base + k), model.std.get(base + k));
+                    }
+                }
+                // At most one group per entry.
+                let _ = self.groups.push(g);
+            }
+            start = end.max(start + 1);
+        }
     }
 
     /// Adds a constraint, intersected with one already on the same joint and axis.
@@ -190,8 +330,10 @@ impl JointLimits {
             let (lo, hi) = if lo <= hi { (lo, hi) } else { ((lo + hi) / 2, (lo + hi) / 2) };
             *e = Entry::new(TwistLimit { lo, hi, ..l });
         } else {
-            // At most one entry per servo, and a rig has at most MAX_SERVOS.
-            let _ = self.list.push(Entry::new(l));
+            // Sorted by joint, a rig's order within one; at most one entry per servo, and a
+            // rig has at most MAX_SERVOS.
+            let at = self.list.iter().position(|e| e.limit.joint > l.joint).unwrap_or(self.list.len());
+            let _ = self.list.insert(at, Entry::new(l));
         }
     }
 
@@ -214,30 +356,30 @@ impl JointLimits {
     /// Moves the limited joints of one frame (`row`, buffer format, the model's channels) into
     /// their twist ranges; returns how many joints changed. Channels written back that do not
     /// fit an i16 saturate and are counted in `saturations`.
-    pub fn project(&self, model: &Model, row: &mut [i16], saturations: &mut u32) -> u32 {
-        let layout = FeatureLayout::new(model.dims.joints, model.dims.contacts);
-        let frac = model.dims.buffer_frac_bits;
+    pub fn project(&self, row: &mut [i16], saturations: &mut u32) -> u32 {
+        let frac = self.frac;
         let mut changed = 0;
-        for (i, first) in self.list.iter().map(|e| &e.limit).enumerate() {
-            // Each joint once, at its first limit.
-            if self.list.iter().take(i).any(|e| e.limit.joint == first.joint) || first.joint >= model.dims.joints {
+        for g in &self.groups {
+            let (Some(group), Some(x)) = (self.list.get(g.start..g.end), row.get(g.base..g.base + 6)) else {
                 continue;
-            }
-            let base = layout.rotations() + 6 * first.joint;
+            };
+            // Raw channels, Q16, as `Decoder::raw_q16`.
             let mut six = [0i64; 6];
-            for (k, v) in six.iter_mut().enumerate() {
-                *v = Decoder::raw_q16(model, row, base + k);
+            for ((v, &x), (&m, &s)) in six.iter_mut().zip(x).zip(g.mean.iter().zip(&g.std)) {
+                *v = m as i64 + round_shift(x as i64 * s as i64, frac);
+            }
+            // Most frames are inside, which the coarse frame tells; the exact path checks the
+            // rest and projects those outside.
+            if let Some(f) = coarse_frame(&six) {
+                if group.iter().all(|e| e.surely_contains(coarse_twist(&f, e.limit.axis))) {
+                    continue;
+                }
             }
             let mut r = rotation_from_6d(six);
             let mut moved = false;
             for _ in 0..ROUNDS {
                 let mut this_round = false;
-                for e in self.list.iter().skip(i).filter(|e| e.limit.joint == first.joint) {
-                    let v = twist_vector(&r, e.limit.axis);
-                    if e.contains(v) {
-                        continue;
-                    }
-                    let l = &e.limit;
+                for l in group.iter().map(|e| &e.limit) {
                     let d = Self::correction(l, twist_deg_q30(&r, l.axis));
                     if d != 0 {
                         rotate_about(&mut r, l.axis, d);
@@ -254,16 +396,13 @@ impl JointLimits {
             }
             changed += 1;
             // Columns 0 and 1 (Q30) back to normalised channels.
-            for (k, &m) in [r[0], r[3], r[6], r[1], r[4], r[7]].iter().enumerate() {
-                let ch = base + k;
-                let (mean, std) = (model.mean.get(ch) as i64, model.std.get(ch) as i64);
-                let raw = round_shift(m, 14);
-                let x = div_round((raw - mean) << frac, std);
+            let [r0, r1, _, r3, r4, _, r6, r7, _] = r;
+            let Some(out) = row.get_mut(g.base..g.base + 6) else { continue };
+            for ((v, m), (&mean, &std)) in out.iter_mut().zip([r0, r3, r6, r1, r4, r7]).zip(g.mean.iter().zip(&g.std)) {
+                let x = div_round((round_shift(m, 14) - mean as i64) << frac, std as i64);
                 let c = x.clamp(i16::MIN as i64, i16::MAX as i64);
                 *saturations = saturations.saturating_add(u32::from(c != x));
-                if let Some(v) = row.get_mut(ch) {
-                    *v = c as i16;
-                }
+                *v = c as i16;
             }
         }
         changed
@@ -287,22 +426,62 @@ mod tests {
         assert_eq!(JointLimits::correction(&l, -179 * DEGREE), 79 * DEGREE);
     }
 
+    /// A deterministic spread of 6D inputs: near-unit and non-unit columns, every octant.
+    fn spread(n: usize) -> std::vec::Vec<[i64; 6]> {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            ((state >> 40) as i64 % 150_000) - 75_000
+        };
+        (0..n).map(|_| [next(), next(), next(), next(), next(), next()]).collect()
+    }
+
     #[test]
-    fn the_cross_product_test_agrees_with_the_arctangent() {
-        for (lo, hi) in [(-100, 100), (-5, 130), (-120, 20), (-179, 179), (10, 10), (-180, 180), (30, 200)] {
-            let (lo, hi) = (lo * DEGREE, (hi as i64).min(180) * DEGREE);
-            let e = Entry::new(TwistLimit { joint: 1, axis: Axis::X, lo, hi });
-            for k in 0..3600 {
-                let a = (k as f64 * 0.1 - 179.95).to_radians();
-                let v = ((a.sin() * 1.9e9) as i64, (a.cos() * 1.9e9) as i64);
-                let t = crate::rig::atan2_binary(v.0, v.1) * 45 / (1 << 13);
-                let inside = t >= lo && t <= hi;
-                // Within a hundredth of a degree of a bound either answer is right.
-                if (t - lo).abs() > DEGREE / 100 && (t - hi).abs() > DEGREE / 100 {
-                    assert_eq!(e.contains(v), inside, "[{lo}, {hi}] at {t}");
+    fn the_coarse_frame_gives_the_exact_twist_within_its_inset() {
+        let mut worst = 0f64;
+        for six in spread(20_000) {
+            let Some(f) = coarse_frame(&six) else { continue };
+            let r = rotation_from_6d(six);
+            for axis in [Axis::X, Axis::Y, Axis::Z] {
+                let [y, x] = coarse_twist(&f, axis);
+                if x * x + y * y < 1 << 26 {
+                    continue;
+                }
+                let coarse = crate::rig::atan2_binary(y as i64, x as i64) * 45 / (1 << 13);
+                worst = worst.max(wrap(coarse - twist_deg_q30(&r, axis)).abs() as f64 / DEGREE as f64);
+            }
+        }
+        assert!(worst < 0.06, "worst {worst} degrees");
+    }
+
+    #[test]
+    fn what_the_coarse_test_passes_is_inside_and_it_passes_most() {
+        let (mut passed, mut tried) = (0, 0);
+        for (lo, hi) in [(-100, 100), (-5, 130), (-120, 20), (-179, 179), (-30, 30), (30, 180), (-150, 80)] {
+            for axis in [Axis::X, Axis::Y, Axis::Z] {
+                let e = Entry::new(TwistLimit { joint: 1, axis, lo: lo * DEGREE, hi: hi * DEGREE });
+                for six in spread(3_000) {
+                    let exact = twist_deg_q30(&rotation_from_6d(six), axis);
+                    let inside = exact >= e.limit.lo && exact <= e.limit.hi;
+                    tried += u32::from(inside);
+                    if coarse_frame(&six).is_some_and(|f| e.surely_contains(coarse_twist(&f, axis))) {
+                        assert!(inside, "[{lo}, {hi}] {axis:?}: passed {six:?}, twist {exact}");
+                        passed += 1;
+                    }
                 }
             }
         }
+        // Random columns are often near parallel or near the singularity; real frames less so.
+        assert!(passed * 2 > tried, "the coarse test passed {passed} of {tried} inside");
+    }
+
+    #[test]
+    fn a_narrow_range_is_left_to_the_exact_path() {
+        let e = Entry::new(TwistLimit { joint: 1, axis: Axis::X, lo: 10 * DEGREE, hi: 10 * DEGREE });
+        assert!(!e.surely_contains([0, 30_000]));
+        assert!(!e.surely_contains([5_000, 28_000]));
     }
 
     #[test]

@@ -71,6 +71,8 @@ pub struct Streamer<'m, 'a, 'r, 'g> {
     pub stats: Stats,
     /// Saturations in the posterior update and control writes (outside the network).
     pub sampler_saturations: u32,
+    /// Joints of clean frames moved into the limits ([`Streamer::set_limits`]).
+    pub projected_joints: u32,
 }
 
 #[inline]
@@ -153,6 +155,7 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
             has_x0: false,
             stats: Stats::default(),
             sampler_saturations: 0,
+            projected_joints: 0,
         };
         let frames = match primer {
             Primer::Bundled(i) => {
@@ -300,8 +303,8 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         let start = self.start;
         let noise = &mut self.noise;
         let limits = &self.limits;
-        let model = self.model;
         let mut sat = 0u32;
+        let mut moved = 0u32;
         let mut projected = [0i16; crate::blob::MAX_CHANNELS];
         forward(self.model, sched, &regions, self.arena, start, &mut self.stats, |t, x0, arena| {
             if let (Some(dst), Some(src)) =
@@ -319,7 +322,7 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
             let x0 = match projected.get_mut(..x0.len()) {
                 Some(p) if !limits.is_empty() => {
                     p.copy_from_slice(x0);
-                    limits.project(model, p, &mut sat);
+                    moved = moved.saturating_add(limits.project(p, &mut sat));
                     &*p
                 }
                 _ => x0,
@@ -330,6 +333,7 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
             *noise = g;
         });
         self.has_x0 = true;
+        self.projected_joints = self.projected_joints.saturating_add(moved);
         // A trajectory is the specification of the root: emitted frames take it exactly (the
         // level-0 case of writing targets noised to each frame's level).
         if let Some(t) = &self.trajectory {

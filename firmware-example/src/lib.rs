@@ -91,6 +91,9 @@ pub struct Config {
     pub block: usize,
     pub primer: usize,
     pub seed: u64,
+    /// Rig-aware sampling: every pass projects its clean frames into the rig's soft limits
+    /// (`tedi_core::limits`).
+    pub limits: bool,
 }
 
 #[derive(Clone, Copy, Debug, Default)]
@@ -102,6 +105,8 @@ pub struct Report {
     pub total_frame_time: u64,
     pub max_frame_time: u64,
     pub link_errors: u32,
+    /// Joints of predicted clean frames moved into the rig's limits.
+    pub projected_joints: u32,
 }
 
 #[derive(Serialize)]
@@ -156,6 +161,9 @@ where
     let rig = Rig::parse(rig_json.as_bytes(), &model)?;
     let schedule = model.schedule_for_block(cfg.block)?;
     let mut st = Streamer::new(&model, schedule, arena, Primer::Bundled(cfg.primer), cfg.seed)?;
+    if cfg.limits {
+        st.set_limits(tedi_core::limits::JointLimits::from_rig(&rig, &model, tedi_core::limits::DEFAULT_MARGIN));
+    }
     let mut dec = Decoder::new();
     let mut driver = Driver::new(&rig, model.dims.fps as u32);
     let n = rig.servos.len();
@@ -184,6 +192,7 @@ where
         report.ticks += 1;
     }
     report.saturations = st.stats.total_saturations() + st.sampler_saturations as u64;
+    report.projected_joints = st.projected_joints;
     Ok(report)
 }
 
@@ -419,8 +428,11 @@ pub const fn default_config() -> Config {
     Config {
         frames: parse_env(option_env!("TEDI_FW_FRAMES"), 48),
         block: parse_env(option_env!("TEDI_FW_BLOCK"), 4) as usize,
-        primer: 0,
+        // salsa_09: its arms reach past the upper-body rig's limits within the 48 frames, so
+        // the host-versus-firmware comparison covers rig-aware sampling.
+        primer: 3,
         seed: 7,
+        limits: parse_env(option_env!("TEDI_FW_LIMITS"), 1) != 0,
     }
 }
 

@@ -35,10 +35,11 @@ mod target {
                 let stack_top = cortex_m::register::msp::read() as usize;
                 let _ = writeln!(
                     out,
-                    "{{\"summary\":{{\"frames\":{},\"ticks\":{},\"saturations\":{},\"timer_ticks\":{},\"max_frame_timer_ticks\":{},\"stack_bytes\":{},\"arena_bytes\":{}}}}}",
+                    "{{\"summary\":{{\"frames\":{},\"ticks\":{},\"saturations\":{},\"projected_joints\":{},\"timer_ticks\":{},\"max_frame_timer_ticks\":{},\"stack_bytes\":{},\"arena_bytes\":{}}}}}",
                     r.frames,
                     r.ticks,
                     r.saturations,
+                    r.projected_joints,
                     r.total_frame_time,
                     r.max_frame_time,
                     // Used stack: from the top of the painted range (plus the 256 bytes above
@@ -71,7 +72,10 @@ fn main() {
 
     let mut arena = vec![0i16; ARENA_LEN];
     match run(&BLOB.0, RIG_JSON, &mut arena, &default_config(), &mut NoBoard, &mut host::Stdout) {
-        Ok(r) => eprintln!("host reference: {} frames, {} ticks, {} saturations", r.frames, r.ticks, r.saturations),
+        Ok(r) => eprintln!(
+            "host reference: {} frames, {} ticks, {} saturations, {} projected joints",
+            r.frames, r.ticks, r.saturations, r.projected_joints
+        ),
         Err(e) => {
             eprintln!("error: {e}");
             std::process::exit(1);

@@ -24,7 +24,7 @@ struct Cli {
 enum RigAction {
     /// Parse a rig (a JSON file, or the bundled `upper-body` or `full-body-16`), print every
     /// servo's joint, axis, gain, limits, pulse range and speeds, then stream the model (B = 4,
-    /// seed 1) through it with virtual servos and count each servo's limit hits and clamps.
+    /// seed 1) through it with virtual servos and count each servo's limit hits and clamps, as the model streams unaware of the rig and with rig-aware sampling.
     Check {
         rig: String,
         #[arg(long)]
@@ -252,6 +252,12 @@ fn run(cli: Cli) -> Result<()> {
                 r.frames_per_second / 30.0,
                 r.saturations
             );
+            if opts.servo.is_some() && opts.rig_limits {
+                println!(
+                    "rig-aware sampling: {} joints of predicted clean frames moved into the rig's limits",
+                    r.projected_joints
+                );
+            }
             if opts.realtime {
                 println!("real time: {} missed frame deadlines", r.missed_deadlines);
             }

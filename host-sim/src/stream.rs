@@ -139,6 +139,8 @@ pub struct StreamReport {
     pub frames_per_second: f64,
     pub missed_deadlines: usize,
     pub saturations: u64,
+    /// Joints of predicted clean frames the rig's limits moved (`StreamOptions::rig_limits`).
+    pub projected_joints: u64,
     pub files: Vec<PathBuf>,
     pub servo: Option<ServoReport>,
     /// Decoded root positions (x, y, z) of the first `report_frames` frames, for tests.
@@ -325,7 +327,7 @@ fn trajectory_frames(opts: &StreamOptions, model: &Model) -> Result<Option<(u64,
 
 /// The core's side of the stream: frames from the streamer, decoded, sent to the writer until
 /// `frames` are made, the receiver hangs up or `stop` is set. Returns the seconds spent in the
-/// core and its saturations.
+/// core, its saturations and the joints its limits projected.
 #[allow(clippy::too_many_arguments)]
 fn produce(
     model: &Model,
@@ -338,7 +340,7 @@ fn produce(
     stop: &AtomicBool,
     saturations: &AtomicU64,
     tx: mpsc::SyncSender<Produced>,
-) -> Result<(f64, u64)> {
+) -> Result<(f64, u64, u64)> {
     let c = model.dims.channels;
     let mut arena = vec![0i16; Streamer::arena_len(model)];
     let mut st = Streamer::new(model, schedule, &mut arena, primer, opts.seed).map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -371,7 +373,7 @@ fn produce(
             break;
         }
     }
-    Ok((secs, st.stats.total_saturations() + st.sampler_saturations as u64))
+    Ok((secs, st.stats.total_saturations() + st.sampler_saturations as u64, st.projected_joints as u64))
 }
 
 /// One `stream.jsonl` line.
@@ -493,7 +495,7 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
         None => (None, Vec::new()),
     };
     let limits = match &rig {
-        Some(r) if opts.rig_limits => JointLimits::from_rig(r, tedi_core::limits::DEFAULT_MARGIN),
+        Some(r) if opts.rig_limits => JointLimits::from_rig(r, &model, tedi_core::limits::DEFAULT_MARGIN),
         _ => JointLimits::new(),
     };
     std::fs::create_dir_all(stage).with_context(|| format!("creating {}", stage.display()))?;
@@ -517,7 +519,7 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     let saturated = AtomicU64::new(0);
     let counters = ServoCounters::default();
     let frames = opts.frames;
-    let (gen_seconds, saturations) = std::thread::scope(|scope| -> Result<(f64, u64)> {
+    let (gen_seconds, saturations, projected) = std::thread::scope(|scope| -> Result<(f64, u64, u64)> {
         let producer = scope.spawn(|| {
             produce(&model, schedule, primer, &guides, trajectory.as_ref(), &limits, opts, stop, &saturated, tx)
         });
@@ -626,6 +628,7 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     report.generation_seconds = gen_seconds;
     report.frames_per_second = report.frames as f64 / gen_seconds.max(1e-9);
     report.saturations = saturations;
+    report.projected_joints = projected;
     if report.frames == 0 {
         bail!("no frames were produced");
     }

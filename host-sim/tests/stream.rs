@@ -337,6 +337,10 @@ fn ten_simulated_minutes_at_50_hz_stay_inside_every_limit() {
         assert!(s.max_accel_step_deg[i] <= a + 1e-9, "{}: {} > {a} deg/tick^2", sv.name, s.max_accel_step_deg[i]);
     }
     assert!(s.pulse_clamps.iter().all(|&c| c == 0), "pulses outside their range: {:?}", s.pulse_clamps);
+    // Rig-aware sampling (the default with a rig): no target reaches past a soft limit, where
+    // the same stream unaware of the rig hits them about 4,300 times (`--no-rig-limits`).
+    assert!(s.limit_hits.iter().all(|&c| c == 0), "limit hits with rig-aware sampling: {:?}", s.limit_hits);
+    assert!(r.projected_joints > 1000, "{} joints projected", r.projected_joints);
     assert!(s.homed_at_end);
     // The CSV has one row per tick.
     let csv = std::fs::read_to_string(out.join("servos.csv")).unwrap();
@@ -882,9 +886,16 @@ fn rig_tools_list_the_joints_and_count_a_rigs_limit_hits() {
     let tight = tedi_sim::rigtool::check(Some(path.to_str().unwrap()), None, 300).unwrap();
     let hits = |report: &str| -> u32 {
         let line = report.lines().find(|l| l.contains("l_shoulder_swing")).unwrap();
-        line.split_whitespace().rev().nth(1).unwrap().parse().unwrap()
+        line.split_whitespace().rev().nth(2).unwrap().parse().unwrap()
+    };
+    let aware = |report: &str| -> u32 {
+        let line = report.lines().find(|l| l.contains("l_shoulder_swing")).unwrap();
+        line.split_whitespace().next_back().unwrap().parse().unwrap()
     };
     assert!(hits(&tight) > hits(&wide) + 50, "{wide}\n{tight}");
+    // Rig-aware sampling keeps even the narrow swing inside its limits.
+    assert_eq!(aware(&tight), 0, "{tight}");
+    assert!(tight.contains("rig-aware sampling (`tedi-sim stream`'s default with a rig): 0 limit hits"), "{tight}");
     assert!(tedi_sim::rigtool::check(Some("no-such-rig.json"), None, 30).is_err());
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -936,7 +947,18 @@ fn an_endless_stream_holds_its_memory_flat() {
 fn the_status_line_counts_the_servo_loop() {
     let out = tmp("status");
     let run = std::process::Command::new(env!("CARGO_BIN_EXE_tedi-sim"))
-        .args(["stream", out.to_str().unwrap(), "--frames", "600", "--servo", "sim", "--rig", "full-body-16"])
+        // The model unaware of the rig, so that there are limit hits to count.
+        .args([
+            "stream",
+            out.to_str().unwrap(),
+            "--frames",
+            "600",
+            "--servo",
+            "sim",
+            "--rig",
+            "full-body-16",
+            "--no-rig-limits",
+        ])
         .output()
         .unwrap();
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));

@@ -48,6 +48,10 @@ fn firmware_under_qemu_matches_the_host_bit_for_bit() {
     assert_eq!(frames as u32, cfg.frames);
     assert_eq!(ticks as u64, r.ticks);
     let summary = out.lines().find(|l| l.starts_with("{\"summary\"")).expect("summary line");
+    // The comparison covers rig-aware sampling: the projection moved joints on both sides.
+    assert!(cfg.limits, "the firmware streams with the rig's limits");
+    assert!(r.projected_joints > 0, "no clean frame needed projecting: the comparison does not cover it");
+    assert_eq!(field(summary, "projected_joints"), r.projected_joints.to_string());
     println!("{frames} frames and {ticks} servo ticks identical on QEMU and the host; {summary}");
 }
 

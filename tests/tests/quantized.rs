@@ -287,3 +287,93 @@ fn fixed_point_decoder_matches_the_float_decoder() {
     assert!(rot_err < 2e-3, "rotation error {rot_err}");
     assert!(pos_err < 5e-3, "root position error {pos_err} m after 300 frames");
 }
+
+/// Rig-aware sampling on both sides: with the `full-body-16` rig's limits, the integer
+/// streamer's projection of its clean frames follows the float sampler's (f64) one pass by pass
+/// (buffers re-synchronised before each pass, as above), the projection visibly changes the
+/// stream (the float sampler without it is far off), and every emitted frame's servo targets
+/// are inside the soft limits.
+#[test]
+fn integer_and_float_rig_limits_agree_pass_by_pass() {
+    use tedi_core::limits::{JointLimits, DEFAULT_MARGIN};
+    use tedi_core::rig::{targets, Rig, DEGREE};
+    let b = bundle();
+    let words = blob_words();
+    let model = Model::parse(words.bytes()).unwrap();
+    let rig_text = std::fs::read_to_string(root().join("rigs/full-body-16.json")).unwrap();
+    let rig = Rig::parse(rig_text.as_bytes(), &model).unwrap();
+    let limits = JointLimits::from_rig(&rig, &model, DEFAULT_MARGIN);
+    assert_eq!(limits.iter().count(), 16, "one twist range per servo of full-body-16");
+    let (k, c, frac) = (model.dims.window, model.dims.channels, model.dims.buffer_frac_bits);
+    let scale = (1u32 << frac) as f32;
+    let sch = tedi_weights::diffusion::Schedule::cosine(b.config.diffusion.levels, b.config.diffusion.cosine_s);
+    let layout_of_skel = tedi_motion::features::layout(&b.meta.skeleton);
+    let float_limits = tedi_weights::sampler::FloatLimits::new(&limits, b.meta.normalization.clone(), layout_of_skel);
+    let deq = |v: &[i16]| v.iter().map(|&x| x as f32 / scale).collect::<Vec<f32>>();
+    // Primer 1 (martial_04) reaches past the shoulder limits within a few passes.
+    let primer = deq(&(0..k * c).map(|i| model.primers[1].frames.get(i)).collect::<Vec<_>>());
+    for blob_schedule in 0..model.dims.schedules {
+        let view = model.schedule(blob_schedule).unwrap();
+        let layout =
+            *b.config.inference.iter().find(|l| tedi_weights::quantize::blob_schedule_is(view, l, &sch)).unwrap();
+        let (h, blk) = (layout.history, layout.block);
+        let passes = 240 / blk;
+        let run = |float_limited: bool| {
+            let seed = 3;
+            let mut arena = vec![0i16; Streamer::arena_len(&model)];
+            let mut st = Streamer::new(&model, blob_schedule, &mut arena, Primer::Bundled(1), seed).unwrap();
+            st.set_limits(limits.clone());
+            let mut fl =
+                Sampler::with_noise(&b.model, &b.config, layout, c, &primer, Noise::Core(Gaussian::new(seed))).unwrap();
+            if float_limited {
+                fl.limits = Some(float_limits.clone());
+            }
+            let (mut worst_rms, mut worst_max, mut worst_target) = (0f64, 0f64, i64::MIN);
+            let (mut far, mut values) = (0usize, 0usize);
+            let mut out = vec![0i16; blk * c];
+            let mut buf = vec![0i16; k * c];
+            let mut dec = Decoder::new();
+            let mut tgt = [0i64; 32];
+            for pass in 0..passes {
+                if pass > 0 {
+                    st.buffer(&mut buf).unwrap();
+                    fl.buffer = deq(&buf);
+                }
+                fl.step();
+                st.step(&mut out).unwrap();
+                st.buffer(&mut buf).unwrap();
+                let int_buf = deq(&buf);
+                let d: Vec<f64> = (h * c..k * c).map(|i| (int_buf[i] - fl.buffer[i]) as f64).collect();
+                worst_rms = worst_rms.max((d.iter().map(|v| v * v).sum::<f64>() / d.len() as f64).sqrt());
+                worst_max = worst_max.max(d.iter().fold(0f64, |m, v| m.max(v.abs())));
+                far += d.iter().filter(|v| v.abs() > 0.25).count();
+                values += d.len();
+                for f in out.chunks_exact(c) {
+                    let pose = dec.decode(&model, f);
+                    targets(&rig, &pose, &mut tgt);
+                    for (s, &t) in rig.servos.iter().zip(&tgt) {
+                        worst_target = worst_target.max(t - s.max).max(s.min - t);
+                    }
+                }
+            }
+            assert_eq!(st.stats.total_saturations(), 0);
+            (worst_rms, worst_max, far as f64 / values as f64, worst_target)
+        };
+        let (rms, max, far, beyond) = run(true);
+        let (free_rms, free_max, free_far, _) = run(false);
+        println!(
+            "schedule {layout:?}: {passes} passes with limits, worst per-pass buffer RMS {rms:.4}, max {max:.3}; \
+             {far:.1e} of values off by more than 0.25; float sampler without limits: RMS {free_rms:.4}, max {free_max:.3}, \
+             {free_far:.1e} off by 0.25; emitted targets at most {:.3} degrees past a limit",
+            beyond as f64 / DEGREE as f64
+        );
+        // Near a twist's singularity (a swing near half a turn) the two sides' small
+        // differences in x0 can project differently: a few values in a million, not the
+        // stream.
+        assert!(rms < 0.02, "per-pass buffer RMS {rms}");
+        assert!(far < 2e-5, "{far} of the values off by more than 0.25");
+        assert!(free_far > 5.0 * far.max(1e-7), "the projection should be visible: {free_far} against {far}");
+        // Inside by the margin less the rounding of the channels.
+        assert!(beyond <= 0, "an emitted target {beyond} (Q16 degrees) past a soft limit");
+    }
+}

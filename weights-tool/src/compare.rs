@@ -53,6 +53,10 @@ pub struct CompareRequest {
     /// Frames per further rollout.
     #[arg(long, default_value_t = 2000)]
     pub alive_frames: usize,
+    /// Rig JSON files: the quantised core's schedules also stream with rig-aware sampling
+    /// (each rig's soft limits projected into every pass, as `tedi-sim stream` with that rig).
+    #[arg(long)]
+    pub rig: Vec<PathBuf>,
 }
 
 /// How many of a variant's rollouts kept their lowest 500-frame block after frame 500 at
@@ -95,6 +99,8 @@ enum Source<'a> {
     Fixed {
         model: &'a Model<'a>,
         schedule: usize,
+        /// Rig-aware sampling with these limits.
+        limits: Option<tedi_core::limits::JointLimits>,
     },
     Outpaint {
         bundle: &'a Bundle,
@@ -138,12 +144,15 @@ fn generate(v: &Variant, norm_of: &Bundle, primer: &[f32], seed: u64, frames: us
                 ready.extend(std::iter::repeat_n(t, layout.block));
             }
         }
-        Source::Fixed { model, schedule } => {
+        Source::Fixed { model, schedule, limits } => {
             let (c, scale) = (model.dims.channels, (1u32 << model.dims.buffer_frac_bits) as f32);
             let q = crate::quantize::buffer_frames(primer, model.dims.buffer_frac_bits);
             let mut arena = vec![0i16; Streamer::arena_len(model)];
             let mut st = Streamer::new(model, *schedule, &mut arena, Primer::Frames(&q), seed)
                 .map_err(|e| anyhow!("core streamer: {e}"))?;
+            if let Some(l) = limits {
+                st.set_limits(l.clone());
+            }
             let mut out = vec![0i16; st.block() * c];
             while ready.len() < frames {
                 let n = st.step(&mut out).map_err(|e| anyhow!("core step: {e}"))?;
@@ -193,6 +202,9 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
     if req.frames < min_frames || (req.alive_seeds > 0 && req.alive_frames < min_frames) {
         return Err(anyhow!("rollouts need at least {min_frames} frames for a 500-frame block after frame 500"));
     }
+    if !req.rig.is_empty() && req.blob.is_none() {
+        return Err(anyhow!("--rig streams the quantised core with a rig's limits: give --blob too"));
+    }
     let base = Bundle::load(&req.model)?;
     let ramp = req.ramp_only.as_deref().map(Bundle::load).transpose()?;
     let window = req.window.as_deref().map(Bundle::load).transpose()?;
@@ -238,6 +250,15 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
     }
     if let Some(m) = &blob {
         let sch = crate::diffusion::Schedule::cosine(base.config.diffusion.levels, base.config.diffusion.cosine_s);
+        let rigs = req
+            .rig
+            .iter()
+            .map(|p| {
+                let text = std::fs::read_to_string(p).with_context(|| format!("reading rig {}", p.display()))?;
+                let name = p.file_stem().map_or_else(|| p.display().to_string(), |s| s.to_string_lossy().into_owned());
+                Ok((name, text))
+            })
+            .collect::<Result<Vec<_>>>()?;
         for i in 0..m.dims.schedules {
             let s = m.schedule(i).map_err(|e| anyhow!("{e}"))?;
             let fi = base.config.inference.iter().position(|l| crate::quantize::blob_schedule_is(s, l, &sch));
@@ -257,10 +278,20 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
             }
             variants.push(Variant {
                 name: format!("quantised core, {label}"),
-                source: Source::Fixed { model: m, schedule: i },
+                source: Source::Fixed { model: m, schedule: i, limits: None },
                 passes_per_frame: 1.0 / s.block as f64,
                 conv_macs_per_pass: pass,
             });
+            for (name, text) in &rigs {
+                let rig = tedi_core::rig::Rig::parse(text.as_bytes(), m).map_err(|e| anyhow!("rig {name}: {e}"))?;
+                let limits = tedi_core::limits::JointLimits::from_rig(&rig, m, tedi_core::limits::DEFAULT_MARGIN);
+                variants.push(Variant {
+                    name: format!("quantised core, {label}, rig-aware ({name})"),
+                    source: Source::Fixed { model: m, schedule: i, limits: Some(limits) },
+                    passes_per_frame: 1.0 / s.block as f64,
+                    conv_macs_per_pass: pass,
+                });
+            }
         }
     }
     if let Some(w) = &window {

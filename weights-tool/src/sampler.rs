@@ -11,6 +11,9 @@
 //!    frame's level; guides skip the `protect` blocks nearest emission (paper Algorithm 1), so
 //!    the network smooths the join; the trajectory (root channels only) is the specification
 //!    of the root, so it is written everywhere and emitted frames take it exactly.
+//!
+//! With [`Sampler::limits`] (rig-aware sampling), step 1's clean frames are projected into the
+//! rig's twist ranges first, as the core does ([`tedi_core::limits`]).
 
 use crate::config::{Config, InferenceSchedule};
 use crate::diffusion::{level_features, Schedule};
@@ -99,8 +102,93 @@ pub struct Sampler<'a> {
     /// root trajectory (see [`Sampler::apply_controls`]); without it only the root channels
     /// are written.
     pub coupling: Option<(tedi_motion::features::Normalization, tedi_core::FeatureLayout)>,
+    /// Joint limits every pass projects its clean frames into.
+    pub limits: Option<FloatLimits>,
     /// The last x0 prediction, frame-major, in buffer positions of that pass.
     last_x0: Vec<f32>,
+}
+
+/// The float side of [`tedi_core::limits::JointLimits`]: the same twist ranges, projected in
+/// f64 (the reference the integer projection is held to).
+#[derive(Clone, Debug)]
+pub struct FloatLimits {
+    pub norm: tedi_motion::features::Normalization,
+    pub layout: tedi_core::FeatureLayout,
+    /// (joint, axis, lo, hi), degrees.
+    pub list: Vec<(usize, tedi_core::rig::Axis, f64, f64)>,
+}
+
+impl FloatLimits {
+    pub fn new(
+        limits: &tedi_core::limits::JointLimits,
+        norm: tedi_motion::features::Normalization,
+        layout: tedi_core::FeatureLayout,
+    ) -> FloatLimits {
+        let deg = |v: i64| v as f64 / tedi_core::rig::DEGREE as f64;
+        let list = limits.iter().map(|l| (l.joint, l.axis, deg(l.lo), deg(l.hi))).collect();
+        FloatLimits { norm, layout, list }
+    }
+
+    /// Moves one frame's limited joints into their ranges (normalised channels).
+    pub fn project(&self, row: &mut [f32]) {
+        use tedi_core::rig::Axis;
+        use tedi_motion::math::Mat3;
+        let slack = tedi_core::limits::SLACK as f64 / tedi_core::rig::DEGREE as f64;
+        let twist = |m: &Mat3, a: Axis| {
+            let m = &m.m;
+            let (y, x) = match a {
+                Axis::X => (m[2][1] - m[1][2], m[1][1] + m[2][2]),
+                Axis::Y => (m[0][2] - m[2][0], m[0][0] + m[2][2]),
+                Axis::Z => (m[1][0] - m[0][1], m[0][0] + m[1][1]),
+            };
+            y.atan2(x).to_degrees()
+        };
+        let wrap = |a: f64| (a + 180.0).rem_euclid(360.0) - 180.0;
+        for (i, &(joint, ..)) in self.list.iter().enumerate() {
+            if self.list[..i].iter().any(|l| l.0 == joint) {
+                continue;
+            }
+            let base = self.layout.rotations() + 6 * joint;
+            let raw =
+                |k: usize| row[base + k] as f64 * self.norm.std[base + k] as f64 + self.norm.mean[base + k] as f64;
+            let six: Vec<f64> = (0..6).map(raw).collect();
+            let mut r = Mat3::from_6d(&six);
+            let mut moved = false;
+            for _ in 0..tedi_core::limits::ROUNDS {
+                let mut this_round = false;
+                for &(_, axis, lo, hi) in self.list[i..].iter().filter(|l| l.0 == joint) {
+                    let t = twist(&r, axis);
+                    if t >= lo - slack && t <= hi + slack {
+                        continue;
+                    }
+                    let (up, down) = (wrap(t - hi).rem_euclid(360.0), wrap(lo - t).rem_euclid(360.0));
+                    let d = if up <= down { -up } else { down }.to_radians();
+                    let (sn, cs) = d.sin_cos();
+                    let (p, q) = match axis {
+                        Axis::X => (1, 2),
+                        Axis::Y => (2, 0),
+                        Axis::Z => (0, 1),
+                    };
+                    for row in r.m.iter_mut() {
+                        let (vp, vq) = (row[p], row[q]);
+                        row[p] = vp * cs + vq * sn;
+                        row[q] = vq * cs - vp * sn;
+                    }
+                    this_round = true;
+                }
+                moved |= this_round;
+                if !this_round {
+                    break;
+                }
+            }
+            if moved {
+                for (k, v) in r.to_6d().iter().enumerate() {
+                    let ch = base + k;
+                    row[ch] = ((v - self.norm.mean[ch] as f64) / self.norm.std[ch] as f64) as f32;
+                }
+            }
+        }
+    }
 }
 
 impl<'a> Sampler<'a> {
@@ -168,6 +256,7 @@ impl<'a> Sampler<'a> {
             trajectory: None,
             protect: 4,
             coupling: None,
+            limits: None,
             last_x0: Vec::new(),
         })
     }
@@ -181,7 +270,12 @@ impl<'a> Sampler<'a> {
     pub fn step(&mut self) -> Vec<f32> {
         let (c, h, b) = (self.channels, self.layout.history, self.layout.block);
         let k = self.layout.frames();
-        let x0 = self.predict();
+        let mut x0 = self.predict();
+        if let Some(l) = &self.limits {
+            for row in x0[h * c..].chunks_exact_mut(c) {
+                l.project(row);
+            }
+        }
         self.last_x0 = x0.clone();
         let mut next = self.buffer.clone();
         for p in h..k {
