@@ -100,7 +100,7 @@ enum Source<'a> {
         model: &'a Model<'a>,
         schedule: usize,
         /// Rig-aware sampling with these limits.
-        limits: Option<tedi_core::limits::JointLimits>,
+        limits: Option<Box<tedi_core::limits::JointLimits>>,
     },
     Outpaint {
         bundle: &'a Bundle,
@@ -151,7 +151,7 @@ fn generate(v: &Variant, norm_of: &Bundle, primer: &[f32], seed: u64, frames: us
             let mut st = Streamer::new(model, *schedule, &mut arena, Primer::Frames(&q), seed)
                 .map_err(|e| anyhow!("core streamer: {e}"))?;
             if let Some(l) = limits {
-                st.set_limits(l.clone());
+                st.set_limits((**l).clone());
             }
             let mut out = vec![0i16; st.block() * c];
             while ready.len() < frames {
@@ -287,7 +287,7 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
                 let limits = tedi_core::limits::JointLimits::from_rig(&rig, m, tedi_core::limits::DEFAULT_MARGIN);
                 variants.push(Variant {
                     name: format!("quantised core, {label}, rig-aware ({name})"),
-                    source: Source::Fixed { model: m, schedule: i, limits: Some(limits) },
+                    source: Source::Fixed { model: m, schedule: i, limits: Some(Box::new(limits)) },
                     passes_per_frame: 1.0 / s.block as f64,
                     conv_macs_per_pass: pass,
                 });
