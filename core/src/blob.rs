@@ -102,6 +102,10 @@ impl<'a> I16s<'a> {
     pub fn bytes(&self) -> &'a [u8] {
         self.0
     }
+    /// The values from `n` on (none past the end).
+    pub fn skip(&self, n: usize) -> I16s<'a> {
+        I16s(self.0.get(2 * n..).unwrap_or(&[]))
+    }
 }
 
 impl<'a> I32s<'a> {

@@ -129,6 +129,24 @@ fn to_i16f16(v: i64) -> I16F16 {
     I16F16::from_bits(v.clamp(i32::MIN as i64, i32::MAX as i64) as i32)
 }
 
+/// A raw channel value (Q16) back in the buffer format: `round((raw - mean) 2^frac / std)`,
+/// saturated to i16 (counted in `sat`); 0 where the channel's deviation is not positive.
+pub fn channel_of(raw_q16: i64, mean: i32, std: i32, frac: u32, sat: &mut u32) -> i16 {
+    if std <= 0 {
+        return 0;
+    }
+    let (n, d) = ((raw_q16 - mean as i64) << frac, std as i64);
+    let x = if n >= 0 { (n + d / 2) / d } else { -((-n + d / 2) / d) };
+    let c = x.clamp(i16::MIN as i64, i16::MAX as i64);
+    *sat = sat.saturating_add(u32::from(c != x));
+    c as i16
+}
+
+/// [`channel_of`] with channel `ch`'s normalisation from the model.
+pub fn to_channel(model: &Model, ch: usize, raw_q16: i64, sat: &mut u32) -> i16 {
+    channel_of(raw_q16, model.mean.get(ch), model.std.get(ch), model.dims.buffer_frac_bits, sat)
+}
+
 impl Decoder {
     /// Starts at the origin, heading 0 (as `RootStart::default()` on the float side).
     pub fn new() -> Decoder {

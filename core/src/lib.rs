@@ -20,6 +20,7 @@ pub mod fixed;
 pub mod graph;
 pub mod layout;
 pub mod limits;
+pub mod live;
 pub mod net;
 pub mod noise;
 mod norm;

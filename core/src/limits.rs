@@ -399,10 +399,7 @@ impl JointLimits {
             let [r0, r1, _, r3, r4, _, r6, r7, _] = r;
             let Some(out) = row.get_mut(g.base..g.base + 6) else { continue };
             for ((v, m), (&mean, &std)) in out.iter_mut().zip([r0, r3, r6, r1, r4, r7]).zip(g.mean.iter().zip(&g.std)) {
-                let x = div_round((round_shift(m, 14) - mean as i64) << frac, std as i64);
-                let c = x.clamp(i16::MIN as i64, i16::MAX as i64);
-                *saturations = saturations.saturating_add(u32::from(c != x));
-                *v = c as i16;
+                *v = crate::decode::channel_of(round_shift(m, 14), mean, std, frac, saturations);
             }
         }
         changed

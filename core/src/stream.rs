@@ -42,6 +42,84 @@ pub struct Trajectory<'g> {
     pub root: &'g [i16],
 }
 
+/// Where a live guide's frames come from.
+#[derive(Clone, Copy, Debug)]
+pub enum GuideFrames<'c> {
+    /// One frame (the model's channels), held for the guide's length.
+    Held(&'c [i16]),
+    /// The guide's length of frames, frame-major.
+    Clip(&'c [i16]),
+    /// Frames of the blob (a bundled primer), frame-major, from the first.
+    Blob(crate::blob::I16s<'c>),
+    /// From one frame to another over `over` frames (linearly, per channel), then held.
+    Ramp { from: &'c [i16], to: &'c [i16], over: u32 },
+}
+
+/// A guide given for one pass ([`Controls`]): `len` frames from output frame `at`.
+///
+/// - `joints: None`: whole frames, written noised to each slot's level outside the protected
+///   blocks (paper Algorithm 1, as [`Streamer::add_guide`]): the motion plans toward them.
+/// - `joints: Some(mask)`: only the rotation channels of the joints in `mask` (bit j for
+///   joint j), imposed on the predicted clean frames of every noisy slot before the posterior
+///   step (as the rig's limits are, which still apply after them): the emitted frames take
+///   them exactly, so their first frames should start from the figure's pose
+///   ([`GuideFrames::Ramp`]), and they fade out over `release` frames.
+#[derive(Clone, Copy, Debug)]
+pub struct LiveGuide<'c> {
+    pub at: u64,
+    pub len: u32,
+    pub frames: GuideFrames<'c>,
+    pub joints: Option<u32>,
+    /// Joint guides: frames after the last over which the imposition fades out linearly, so
+    /// the motion leaves the pose smoothly.
+    pub release: u32,
+}
+
+impl LiveGuide<'_> {
+    /// The frame after its last effect (its release included).
+    pub fn end(&self) -> u64 {
+        self.at + self.len as u64 + if self.joints.is_some() { self.release as u64 } else { 0 }
+    }
+
+    /// Value of channel `ch` of guide frame `f` (`f < len`).
+    fn value(&self, f: usize, c: usize, ch: usize) -> i16 {
+        let v = match self.frames {
+            GuideFrames::Held(x) => x.get(ch).copied(),
+            GuideFrames::Clip(x) => x.get(f * c + ch).copied(),
+            GuideFrames::Blob(x) => (f * c + ch < x.len()).then(|| x.get(f * c + ch)),
+            GuideFrames::Ramp { from, to, over } => match (from.get(ch), to.get(ch)) {
+                (Some(&a), Some(&b)) => {
+                    let (k, n) = ((f as i64 + 1).min(over as i64), (over as i64).max(1));
+                    Some((a as i64 + (b as i64 - a as i64) * k / n) as i16)
+                }
+                _ => None,
+            },
+        };
+        crate::guaranteed(v, 0)
+    }
+
+    /// Whether the guide has values for its whole length.
+    fn fits(&self, c: usize) -> bool {
+        let n = self.len as usize;
+        match self.frames {
+            GuideFrames::Held(x) => x.len() == c,
+            GuideFrames::Clip(x) => x.len() == n * c,
+            GuideFrames::Blob(x) => x.len() >= n * c,
+            GuideFrames::Ramp { from, to, .. } => from.len() == c && to.len() == c,
+        }
+    }
+}
+
+/// Controls that hold for one call ([`Streamer::next_frame_with`]): a controller's own guides
+/// and trajectory, which change while the stream runs (`crate::live`). They are written with
+/// the streamer's own ([`Streamer::add_guide`]), after them; a trajectory here replaces the
+/// streamer's.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Controls<'c> {
+    pub guides: &'c [LiveGuide<'c>],
+    pub trajectory: Option<Trajectory<'c>>,
+}
+
 /// What primes the buffer.
 #[derive(Clone, Copy, Debug)]
 pub enum Primer<'p> {
@@ -73,6 +151,28 @@ pub struct Streamer<'m, 'a, 'r, 'g> {
     pub sampler_saturations: u32,
     /// Joints of clean frames moved into the limits ([`Streamer::set_limits`]).
     pub projected_joints: u32,
+}
+
+/// Writes the joint guides covering output frame `frame` into a clean frame `x0`: the rotation
+/// channels (from `rot`, six a joint) of the joints in each guide's mask.
+fn impose(guides: &[LiveGuide], frame: u64, rot: usize, joints: usize, c: usize, x0: &mut [i16]) {
+    for g in guides.iter().filter(|g| frame >= g.at && frame < g.end()) {
+        let Some(mask) = g.joints else { continue };
+        let f = (frame - g.at) as usize;
+        let len = g.len.max(1) as usize;
+        // Inside the guide the value itself; in the release the last value's weight falls
+        // from release/(release+1) to 1/(release+1).
+        let (src, w, n) =
+            if f < len { (f, 1, 1) } else { (len - 1, (len + g.release as usize - f) as i64, g.release as i64 + 1) };
+        for j in (0..joints.min(32)).filter(|j| mask & (1 << j) != 0) {
+            for ch in rot + 6 * j..rot + 6 * j + 6 {
+                if let Some(v) = x0.get_mut(ch) {
+                    let t = g.value(src, c, ch) as i64;
+                    *v = (*v as i64 + (t - *v as i64) * w / n) as i16;
+                }
+            }
+        }
+    }
 }
 
 #[inline]
@@ -281,7 +381,7 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         if out.len() < b * c {
             return Err(Error::OutputTooShort { needed: b * c, provided: out.len() });
         }
-        self.pass();
+        self.pass(&Controls::default());
         let src = self.regions.pending;
         if let (Some(o), Some(p)) = (out.get_mut(..b * c), self.arena.get(src..src + b * c)) {
             o.copy_from_slice(p);
@@ -291,18 +391,21 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
     }
 
     /// The pass itself; the emitted block goes to the arena's pending area.
-    fn pass(&mut self) {
+    fn pass(&mut self, extra: &Controls) {
         let (k, c) = (self.model.dims.window, self.model.dims.channels);
         let sched = self.sched;
         let (h, b) = (sched.history, sched.block);
         if self.controls_due {
-            self.apply_controls();
+            self.apply_controls(extra);
             self.controls_due = false;
         }
         let regions = self.regions;
         let start = self.start;
         let noise = &mut self.noise;
         let limits = &self.limits;
+        let emitted = self.emitted;
+        let joints = self.model.dims.joints;
+        let rot = crate::layout::FeatureLayout::new(joints, self.model.dims.contacts).rotations();
         let mut sat = 0u32;
         let mut moved = 0u32;
         let mut projected = [0i16; crate::blob::MAX_CHANNELS];
@@ -319,9 +422,14 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
             let row = regions.ring + ((start + t) % k) * c;
             // The generator in a local for the row, so its state stays in registers.
             let mut g = noise.clone();
+            let frame = emitted + (t - h) as u64;
+            let imposed = extra.guides.iter().any(|g| g.joints.is_some() && frame >= g.at && frame < g.end());
             let x0 = match projected.get_mut(..x0.len()) {
-                Some(p) if !limits.is_empty() => {
+                Some(p) if imposed || !limits.is_empty() => {
                     p.copy_from_slice(x0);
+                    if imposed {
+                        impose(extra.guides, frame, rot, joints, c, p);
+                    }
                     moved = moved.saturating_add(limits.project(p, &mut sat));
                     &*p
                 }
@@ -336,7 +444,7 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         self.projected_joints = self.projected_joints.saturating_add(moved);
         // A trajectory is the specification of the root: emitted frames take it exactly (the
         // level-0 case of writing targets noised to each frame's level).
-        if let Some(t) = &self.trajectory {
+        if let Some(t) = extra.trajectory.as_ref().or(self.trajectory.as_ref()) {
             for f in 0..b {
                 let frame = self.emitted + f as u64;
                 let n = (t.root.len() / 3) as u64;
@@ -378,7 +486,7 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         self.emitted += b as u64;
         self.pending = b;
         self.sampler_saturations = self.sampler_saturations.saturating_add(sat);
-        self.apply_controls();
+        self.apply_controls(extra);
     }
 
     /// The next output frame (a pass runs when the last block is used up); returns its index.
@@ -386,12 +494,31 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
     /// # Errors
     /// [`Error::OutputTooShort`] when `out` holds fewer than `channels` values.
     pub fn next_frame(&mut self, out: &mut [i16]) -> Result<u64, Error> {
+        self.next_frame_with(&Controls::default(), out)
+    }
+
+    /// [`Streamer::next_frame`] with `controls` for the pass it may run.
+    ///
+    /// # Errors
+    /// [`Error::OutputTooShort`] when `out` holds fewer than `channels` values;
+    /// [`Error::GuideLength`] when a live guide's frames do not cover its length,
+    /// [`Error::TrajectoryLength`] when the trajectory is not three values a frame (nothing is
+    /// run then).
+    pub fn next_frame_with(&mut self, controls: &Controls, out: &mut [i16]) -> Result<u64, Error> {
         let c = self.model.dims.channels;
         if out.len() < c {
             return Err(Error::OutputTooShort { needed: c, provided: out.len() });
         }
         if self.pending == 0 {
-            self.pass();
+            if let Some(g) = controls.guides.iter().find(|g| !g.fits(c)) {
+                return Err(Error::GuideLength { values: g.len as usize * c, channels: c });
+            }
+            if let Some(t) = &controls.trajectory {
+                if t.root.is_empty() || t.root.len() % 3 != 0 {
+                    return Err(Error::TrajectoryLength { values: t.root.len() });
+                }
+            }
+            self.pass(controls);
         }
         let b = self.block();
         let f = b - self.pending;
@@ -403,8 +530,23 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         Ok(self.emitted - self.pending as u64 - 1)
     }
 
+    /// The first output frame a guide may still change: guides are written outside the
+    /// protected blocks (the `protect` blocks nearest emission), from the next pass on.
+    pub fn earliest_guide_frame(&self) -> u64 {
+        // Written at the end of the next pass, after its emission moved the buffer on by one
+        // block (before the first pass, by the first pass itself first).
+        let b = self.block() as u64;
+        let written_at = if self.controls_due { self.emitted } else { self.emitted + b };
+        written_at + self.protect as u64 * b
+    }
+
+    /// Restarts the noise generator from `seed` (the next draws are `Gaussian::new(seed)`'s).
+    pub fn reseed(&mut self, seed: u64) {
+        self.noise = Gaussian::new(seed);
+    }
+
     /// Writes guides and trajectory targets into the noisy frames outside the protected blocks.
-    fn apply_controls(&mut self) {
+    fn apply_controls(&mut self, extra: &Controls) {
         let (k, c) = (self.model.dims.window, self.model.dims.channels);
         let sched = self.sched;
         let (h, b) = (sched.history, sched.block);
@@ -431,7 +573,21 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
                     }
                 }
             }
-            if let Some(t) = &self.trajectory {
+            // Joint guides are imposed on the clean frames instead (see `pass`).
+            for g in extra.guides.iter().filter(|g| p >= first && g.joints.is_none()) {
+                if frame < g.at || frame >= g.at + g.len as u64 {
+                    continue;
+                }
+                let f = (frame - g.at) as usize;
+                for ch in 0..c {
+                    let e = self.noise.next_q12();
+                    let x = g.value(f, c, ch);
+                    if let Some(dst) = self.arena.get_mut(row + ch) {
+                        *dst = clamp_i16(round_shift(q30(sa, x as i32) + q30(sn, e as i32), 30), &mut sat);
+                    }
+                }
+            }
+            if let Some(t) = extra.trajectory.as_ref().or(self.trajectory.as_ref()) {
                 let n = (t.root.len() / 3) as u64;
                 if frame >= t.at && frame < t.at + n {
                     let i = ((frame - t.at) as usize) * 3;

@@ -2,6 +2,7 @@
 
 pub mod bottango;
 pub mod bus;
+pub mod commands;
 pub mod model;
 pub mod picture;
 pub mod rigtool;

@@ -35,6 +35,8 @@ enum RigAction {
     },
 }
 
+// Parsed once per run: the size of `Stream`'s options costs nothing worth a box.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum Command {
     /// A long fixed-point run with nothing but the core: saturations per layer, pose ranges,
@@ -117,6 +119,12 @@ enum Command {
         /// the rig's soft limits (the servos clamp instead).
         #[arg(long)]
         no_rig_limits: bool,
+        /// Live commands, one JSON object a line (guide, look, path, home, rest, resume, seed,
+        /// status; see tedi_core::live): a script file (a line's "frame" is when it is
+        /// issued), `-` for stdin, or `tcp:127.0.0.1:PORT` to listen on. Each gets an answer
+        /// line on stdout (the client's socket for TCP)
+        #[arg(long)]
+        commands: Option<String>,
     },
     /// The model's joints (index, name, parent): the names a rig servo's `joint` takes.
     Joints {
@@ -212,6 +220,7 @@ fn run(cli: Cli) -> Result<()> {
             gif_seconds,
             no_root_lock,
             no_rig_limits,
+            commands,
         } => {
             let opts = tedi_sim::stream::StreamOptions {
                 out,
@@ -232,6 +241,7 @@ fn run(cli: Cli) -> Result<()> {
                 gif_seconds,
                 root_lock: !no_root_lock,
                 rig_limits: !no_rig_limits,
+                commands,
                 // The report's frames are for tests; the command line needs none of them.
                 report_frames: 0,
                 ..Default::default()

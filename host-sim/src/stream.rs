@@ -8,6 +8,7 @@
 //! servos home; on Ctrl-C the servos move home within their limits before the program exits.
 
 use crate::bottango;
+use crate::commands::Commands;
 use crate::model::{quantize_frames, skeleton, to_buffer, to_motion_frame, BlobBytes};
 use crate::servo::{self, Link, LinkSpec};
 use anyhow::{bail, Context, Result};
@@ -19,6 +20,7 @@ use std::time::{Duration, Instant};
 use tedi_core::blob::Model;
 use tedi_core::decode::{Decoder, Pose};
 use tedi_core::limits::JointLimits;
+use tedi_core::live::Live;
 use tedi_core::rig::{targets, Driver, Rig, MAX_SERVOS};
 use tedi_core::stream::{Guide, Primer, Streamer, Trajectory};
 use tedi_motion::features;
@@ -83,6 +85,9 @@ pub struct StreamOptions {
     /// Rig-aware sampling: with a rig, every pass projects its clean frames into the rig's
     /// soft limits (`tedi_core::limits`), so the servos are seldom clamped.
     pub rig_limits: bool,
+    /// Live commands (`crate::commands::open`): a script file, `-` (stdin) or
+    /// `tcp:HOST:PORT`.
+    pub commands: Option<String>,
 }
 
 impl Default for StreamOptions {
@@ -103,6 +108,7 @@ impl Default for StreamOptions {
             gif_seconds: 10.0,
             pictures: true,
             rig_limits: true,
+            commands: None,
             progress: true,
             producer_stall: None,
             link_faults: None,
@@ -141,6 +147,8 @@ pub struct StreamReport {
     pub saturations: u64,
     /// Joints of predicted clean frames the rig's limits moved (`StreamOptions::rig_limits`).
     pub projected_joints: u64,
+    /// The answers to the commands (the first `commands::MAX_KEPT_ANSWERS`), as written.
+    pub answers: Vec<String>,
     pub files: Vec<PathBuf>,
     pub servo: Option<ServoReport>,
     /// Decoded root positions (x, y, z) of the first `report_frames` frames, for tests.
@@ -211,6 +219,8 @@ struct Produced {
     index: u64,
     frame: Vec<i16>,
     pose: Pose,
+    /// The `home` command: the servos go home and hold.
+    home: bool,
 }
 
 fn quat_of(m: &[fixed::types::I2F30; 9]) -> [f64; 4] {
@@ -326,8 +336,8 @@ fn trajectory_frames(opts: &StreamOptions, model: &Model) -> Result<Option<(u64,
 }
 
 /// The core's side of the stream: frames from the streamer, decoded, sent to the writer until
-/// `frames` are made, the receiver hangs up or `stop` is set. Returns the seconds spent in the
-/// core, its saturations and the joints its limits projected.
+/// `frames` are made, the receiver hangs up or `stop` is set, issuing the commands due before
+/// each frame to the live controller (`tedi_core::live`).
 #[allow(clippy::too_many_arguments)]
 fn produce(
     model: &Model,
@@ -336,11 +346,12 @@ fn produce(
     guides: &[(u64, Vec<i16>)],
     trajectory: Option<&(u64, Vec<i16>)>,
     limits: &JointLimits,
+    mut commands: Option<Commands>,
     opts: &StreamOptions,
     stop: &AtomicBool,
     saturations: &AtomicU64,
     tx: mpsc::SyncSender<Produced>,
-) -> Result<(f64, u64, u64)> {
+) -> Result<Production> {
     let c = model.dims.channels;
     let mut arena = vec![0i16; Streamer::arena_len(model)];
     let mut st = Streamer::new(model, schedule, &mut arena, primer, opts.seed).map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -353,6 +364,8 @@ fn produce(
     }
     let mut dec = Decoder::new();
     let mut secs = 0f64;
+    let mut live = Box::new(Live::new());
+    let mut answers = Vec::new();
     let frames = if opts.frames == 0 { usize::MAX } else { opts.frames };
     for i in 0..frames {
         if stop.load(Ordering::Relaxed) {
@@ -363,17 +376,47 @@ fn produce(
                 std::thread::sleep(d);
             }
         }
+        if let Some(cmds) = &mut commands {
+            cmds.due(
+                i as u64,
+                |line| {
+                    let mut a = String::new();
+                    match tedi_core::live::parse(line) {
+                        Ok(p) => {
+                            live.handle(&p.command, &mut st, model, &mut a);
+                        }
+                        Err(r) => Live::refuse(&r, &mut a),
+                    }
+                    a
+                },
+                &mut answers,
+            );
+        }
         let mut frame = vec![0i16; c];
         let t0 = Instant::now();
-        let index = st.next_frame(&mut frame).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let f = live.next_frame(&mut st, model, &mut frame).map_err(|e| anyhow::anyhow!("{e}"))?;
         let pose = dec.decode(model, &frame);
         secs += t0.elapsed().as_secs_f64();
         saturations.store(st.stats.total_saturations() + st.sampler_saturations as u64, Ordering::Relaxed);
-        if tx.send(Produced { index, frame, pose }).is_err() {
+        if tx.send(Produced { index: f.index, frame, pose, home: f.home }).is_err() {
             break;
         }
     }
-    Ok((secs, st.stats.total_saturations() + st.sampler_saturations as u64, st.projected_joints as u64))
+    Ok(Production {
+        seconds: secs,
+        saturations: st.stats.total_saturations() + st.sampler_saturations as u64,
+        projected_joints: st.projected_joints as u64,
+        answers,
+    })
+}
+
+/// What the producer reports.
+struct Production {
+    /// Spent in the core.
+    seconds: f64,
+    saturations: u64,
+    projected_joints: u64,
+    answers: Vec<String>,
 }
 
 /// One `stream.jsonl` line.
@@ -494,6 +537,7 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
         }
         None => (None, Vec::new()),
     };
+    let commands = opts.commands.as_deref().map(crate::commands::open).transpose()?;
     let limits = match &rig {
         Some(r) if opts.rig_limits => JointLimits::from_rig(r, &model, tedi_core::limits::DEFAULT_MARGIN),
         _ => JointLimits::new(),
@@ -519,13 +563,27 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     let saturated = AtomicU64::new(0);
     let counters = ServoCounters::default();
     let frames = opts.frames;
-    let (gen_seconds, saturations, projected) = std::thread::scope(|scope| -> Result<(f64, u64, u64)> {
+    let production = std::thread::scope(|scope| -> Result<Production> {
         let producer = scope.spawn(|| {
-            produce(&model, schedule, primer, &guides, trajectory.as_ref(), &limits, opts, stop, &saturated, tx)
+            produce(
+                &model,
+                schedule,
+                primer,
+                &guides,
+                trajectory.as_ref(),
+                &limits,
+                commands,
+                opts,
+                stop,
+                &saturated,
+                tx,
+            )
         });
         let t_start = Instant::now();
         let mut last_status = t_start;
-        let mut lock = (opts.root_lock && trajectory.is_none()).then(|| RootLock::new(DEFAULT_MAX_SLIDE_MPS));
+        // Commands may give a path, whose root is the specification: no root locking then.
+        let mut lock = (opts.root_lock && trajectory.is_none() && opts.commands.is_none())
+            .then(|| RootLock::new(DEFAULT_MAX_SLIDE_MPS));
         let mut consume = |p: Produced, report: &mut StreamReport| -> Result<()> {
             motion.root_pos.clear();
             motion.rotations.clear();
@@ -625,10 +683,11 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     if segment.frames > 0 || opts.max_file_frames.is_none() {
         report.files.extend(segment.finish()?);
     }
-    report.generation_seconds = gen_seconds;
-    report.frames_per_second = report.frames as f64 / gen_seconds.max(1e-9);
-    report.saturations = saturations;
-    report.projected_joints = projected;
+    report.generation_seconds = production.seconds;
+    report.frames_per_second = report.frames as f64 / production.seconds.max(1e-9);
+    report.saturations = production.saturations;
+    report.projected_joints = production.projected_joints;
+    report.answers = production.answers;
     if report.frames == 0 {
         bail!("no frames were produced");
     }
@@ -765,6 +824,8 @@ fn drive_servos(
         }
         false => None,
     };
+    // The `home` command's flag of the newest frame.
+    let mut commanded_home = false;
     loop {
         let stopping = stop.load(Ordering::Relaxed) || stream_done;
         let mut home = tick < soft_start || stopping;
@@ -777,6 +838,7 @@ fn drive_servos(
                 };
                 match next {
                     Ok(p) => {
+                        commanded_home = p.home;
                         targets(rig, &p.pose, &mut targets_buf);
                         driver.push_frame(rig, &targets_buf[..n]);
                         consume(p, report)?;
@@ -795,6 +857,8 @@ fn drive_servos(
                     out.watchdog_ticks += 1;
                 }
             }
+            // Frames keep coming while home (held ones), so the stream takes the next command.
+            home |= commanded_home;
         }
         driver.tick(rig, home, &mut pulses[..n], &mut pos[..n]);
         if let Some(w) = &mut pulse_log {

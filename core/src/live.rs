@@ -1,0 +1,924 @@
+//! Live commands: one JSON object a line, read while the stream runs (stdin, a TCP port, a
+//! UART), each answered with one line, `{"ok":...}` or `{"error":"..."}` naming what was wrong.
+//! A command that cannot be met is refused whole: nothing of it is applied.
+//!
+//! | command | fields | effect |
+//! |---|---|---|
+//! | `guide` | `clip` (a bundled primer), `from` (its first frame, 0), `frames` (24); or `joints`: `[{"joint": "lShldr", "z": -80, "y": 10, "x": 0}, ...]` (degrees, `R = Rz Ry Rx` from the joint's rest), held `hold` frames (60); `at` frames from now (the earliest) | the motion plans toward it (paper Algorithm 1); a `joints` guide writes only those joints' rotations |
+//! | `look` | `yaw`, `pitch` (degrees, the head's local `Rx(pitch) Ry(yaw)`), `hold` (60), `at` | a guide on the head's rotation |
+//! | `path` | `points`: `[[x, z], ...]` metres from where the figure stands, in its own frame (z ahead), `speed` (0.8 m/s, at most 2) | the root follows the polyline from the earliest guide frame on, facing along it |
+//! | `home` | | the servos go home within their limits and hold; the stream waits |
+//! | `rest` | | the motion streams into a calm pose (the data's mean pose, standing still) over 30 frames, then holds |
+//! | `resume` | | streaming again (after `home` or `rest`) |
+//! | `seed` | `value` | the noise restarts from this seed |
+//! | `status` | | the frame, the mode, the guides and path frames pending |
+//!
+//! Scripts may give any command a `frame`: the output frame at which the caller issues it
+//! ([`Parsed::frame`]; `tedi-sim stream --commands`).
+//!
+//! Guides can only be written outside the protected blocks nearest emission
+//! ([`Streamer::earliest_guide_frame`]): that bounds the latency of every command but `home`,
+//! `seed` and `status`. An `at` that falls inside them is refused with the earliest frame.
+
+use crate::blob::{Model, MAX_CHANNELS};
+use crate::decode::{cos_q30, sin_q30};
+use crate::error::Error;
+use crate::fixed::{isqrt_u64, round_shift};
+use crate::layout::FeatureLayout;
+use crate::rig::atan2_binary;
+use crate::stream::{Controls, GuideFrames, LiveGuide, Streamer, Trajectory};
+use core::fmt::Write;
+use serde::Deserialize;
+
+/// Live guides at once (`guide`, `look` and `rest` share them).
+pub const MAX_LIVE_GUIDES: usize = 4;
+/// Frames of one path (20 s at 30 fps).
+pub const MAX_PATH_FRAMES: usize = 600;
+pub const MAX_WAYPOINTS: usize = 16;
+pub const MAX_INLINE_JOINTS: usize = 8;
+/// The fastest path, metres per second (the dance data stay under 3).
+pub const MAX_SPEED_MPS: f32 = 2.0;
+pub const DEFAULT_SPEED_MPS: f32 = 0.8;
+/// Frames a pose, `joints` or `look` guide is held unless `hold` says.
+pub const DEFAULT_HOLD: u32 = 60;
+pub const MAX_HOLD: u32 = 900;
+/// Frames of a clip guide unless `frames` says.
+pub const DEFAULT_CLIP_FRAMES: u32 = 24;
+/// How far ahead `at` may reach (a minute at 30 fps).
+pub const MAX_AHEAD: u32 = 1800;
+/// Frames `rest` takes to reach its pose before holding.
+pub const REST_FRAMES: u32 = 30;
+/// Frames a `joints` or `look` guide takes from the figure's pose to its own (half a second).
+pub const RAMP_FRAMES: u32 = 15;
+/// The longest line read (longer ones are refused whole).
+pub const MAX_LINE: usize = 1024;
+
+#[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+struct JointJson<'a> {
+    joint: &'a str,
+    x: Option<f32>,
+    y: Option<f32>,
+    z: Option<f32>,
+}
+
+#[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+struct CommandJson<'a> {
+    cmd: &'a str,
+    frame: Option<u64>,
+    at: Option<u32>,
+    hold: Option<u32>,
+    clip: Option<&'a str>,
+    from: Option<u32>,
+    frames: Option<u32>,
+    #[serde(borrow)]
+    joints: Option<heapless::Vec<JointJson<'a>, MAX_INLINE_JOINTS>>,
+    yaw: Option<f32>,
+    pitch: Option<f32>,
+    points: Option<heapless::Vec<[f32; 2], MAX_WAYPOINTS>>,
+    speed: Option<f32>,
+    value: Option<u64>,
+}
+
+/// One joint's rotation of a `joints` guide, degrees.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JointRotation<'a> {
+    pub joint: &'a str,
+    pub x: f32,
+    pub y: f32,
+    pub z: f32,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum Command<'a> {
+    Clip { clip: &'a str, from: u32, frames: u32, at: Option<u32> },
+    Joints { joints: heapless::Vec<JointRotation<'a>, MAX_INLINE_JOINTS>, hold: u32, at: Option<u32> },
+    Look { yaw: f32, pitch: f32, hold: u32, at: Option<u32> },
+    Path { points: heapless::Vec<[f32; 2], MAX_WAYPOINTS>, speed: f32 },
+    Home,
+    Rest,
+    Resume,
+    Seed(u64),
+    Status,
+}
+
+impl Command<'_> {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Command::Clip { .. } | Command::Joints { .. } => "guide",
+            Command::Look { .. } => "look",
+            Command::Path { .. } => "path",
+            Command::Home => "home",
+            Command::Rest => "rest",
+            Command::Resume => "resume",
+            Command::Seed(_) => "seed",
+            Command::Status => "status",
+        }
+    }
+}
+
+/// A parsed line: the command, and the output frame a script issues it at.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Parsed<'a> {
+    pub frame: Option<u64>,
+    pub command: Command<'a>,
+}
+
+/// Why a line was refused: `command` (when known) and the problem, with the offending name
+/// where there is one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Refusal<'a> {
+    pub command: &'a str,
+    pub problem: &'static str,
+    pub name: Option<&'a str>,
+}
+
+impl core::fmt::Display for Refusal<'_> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        if !self.command.is_empty() {
+            write!(f, "{}: ", self.command)?;
+        }
+        f.write_str(self.problem)?;
+        if let Some(n) = self.name {
+            // Names come from the line: only plain characters are echoed.
+            f.write_str(" '")?;
+            for c in n.chars().take(40) {
+                f.write_char(if c.is_ascii_alphanumeric() || "_-.".contains(c) { c } else { '?' })?;
+            }
+            f.write_str("'")?;
+        }
+        Ok(())
+    }
+}
+
+fn refuse<'a>(command: &'a str, problem: &'static str) -> Refusal<'a> {
+    Refusal { command, problem, name: None }
+}
+
+/// The first top-level key of a flat JSON object that `known` does not list (serde-json-core
+/// says only that a field is unknown, not which).
+fn unknown_key<'a>(line: &'a str, known: &[&str]) -> Option<&'a str> {
+    let b = line.as_bytes();
+    let (mut depth, mut i) = (0i32, 0usize);
+    let mut expect_key = false;
+    while let Some(&c) = b.get(i) {
+        match c {
+            b'{' | b'[' => {
+                depth += 1;
+                expect_key = c == b'{' && depth == 1;
+            }
+            b'}' | b']' => depth -= 1,
+            b',' if depth == 1 => expect_key = true,
+            b'"' => {
+                let start = i + 1;
+                let mut j = start;
+                while let Some(&d) = b.get(j) {
+                    if d == b'"' {
+                        break;
+                    }
+                    j += if d == b'\\' { 2 } else { 1 };
+                }
+                let s = line.get(start..j.min(line.len())).unwrap_or("");
+                if depth == 1 && expect_key && !known.contains(&s) {
+                    return Some(s);
+                }
+                expect_key = false;
+                i = j;
+            }
+            _ => {}
+        }
+        i += 1;
+    }
+    None
+}
+
+const KEYS: [&str; 13] =
+    ["cmd", "frame", "at", "hold", "clip", "from", "frames", "joints", "yaw", "pitch", "points", "speed", "value"];
+
+/// Parses one command line (without its newline).
+///
+/// # Errors
+/// A [`Refusal`] naming the command (when it could be read) and the field or value.
+pub fn parse(line: &str) -> Result<Parsed<'_>, Refusal<'_>> {
+    if line.len() > MAX_LINE {
+        return Err(refuse("", "line longer than 1024 bytes"));
+    }
+    if !line.trim_start().starts_with('{') && !line.trim().is_empty() {
+        return Err(refuse("", "not a JSON object of a command"));
+    }
+    let j = match serde_json_core::from_str::<CommandJson>(line) {
+        Ok((j, _)) => j,
+        Err(e) => {
+            let name = command_name(line);
+            if let Some(k) = unknown_key(line, &KEYS) {
+                return Err(Refusal { command: name, problem: "unknown field", name: Some(k) });
+            }
+            let problem = match e {
+                serde_json_core::de::Error::CustomError => {
+                    "a field is missing or repeated, a joint entry has an unknown field, or a list is too long"
+                }
+                serde_json_core::de::Error::InvalidNumber | serde_json_core::de::Error::InvalidType => {
+                    "a value has the wrong type or is not a valid number"
+                }
+                serde_json_core::de::Error::TrailingCharacters => "unexpected text after the command object",
+                serde_json_core::de::Error::EofWhileParsingObject
+                | serde_json_core::de::Error::EofWhileParsingList
+                | serde_json_core::de::Error::EofWhileParsingString
+                | serde_json_core::de::Error::EofWhileParsingNumber
+                | serde_json_core::de::Error::EofWhileParsingValue => "the line ends inside the object",
+                _ => "not a JSON object of a command",
+            };
+            return Err(refuse(name, problem));
+        }
+    };
+    let cmd = j.cmd;
+    let finite = |v: f32, lo: f32, hi: f32, what: &'static str| {
+        if v.is_finite() && v >= lo && v <= hi {
+            Ok(v)
+        } else {
+            Err(refuse(cmd, what))
+        }
+    };
+    let hold = match j.hold {
+        Some(h) if h == 0 || h > MAX_HOLD => return Err(refuse(cmd, "hold must be 1..=900 frames")),
+        Some(h) => h,
+        None => DEFAULT_HOLD,
+    };
+    if j.at.is_some_and(|a| a > MAX_AHEAD) {
+        return Err(refuse(cmd, "at must be at most 1800 frames from now"));
+    }
+    // Fields another command takes are refused, not ignored.
+    let only = |allowed: &[&str]| -> Result<(), Refusal<'_>> {
+        let given = [
+            ("at", j.at.is_some()),
+            ("hold", j.hold.is_some()),
+            ("clip", j.clip.is_some()),
+            ("from", j.from.is_some()),
+            ("frames", j.frames.is_some()),
+            ("joints", j.joints.is_some()),
+            ("yaw", j.yaw.is_some()),
+            ("pitch", j.pitch.is_some()),
+            ("points", j.points.is_some()),
+            ("speed", j.speed.is_some()),
+            ("value", j.value.is_some()),
+        ];
+        match given.iter().find(|(k, set)| *set && !allowed.contains(k)) {
+            Some((k, _)) => Err(Refusal { command: cmd, problem: "does not take the field", name: Some(k) }),
+            None => Ok(()),
+        }
+    };
+    let command = match cmd {
+        "guide" => match (j.clip, &j.joints) {
+            (Some(clip), None) => {
+                only(&["at", "clip", "from", "frames"])?;
+                let frames = j.frames.unwrap_or(DEFAULT_CLIP_FRAMES);
+                if frames == 0 {
+                    return Err(refuse(cmd, "frames must be at least 1"));
+                }
+                Command::Clip { clip, from: j.from.unwrap_or(0), frames, at: j.at }
+            }
+            (None, Some(list)) => {
+                only(&["at", "hold", "joints"])?;
+                if list.is_empty() {
+                    return Err(refuse(cmd, "joints is empty"));
+                }
+                let mut joints = heapless::Vec::new();
+                for r in list {
+                    let deg = |v: Option<f32>| {
+                        finite(v.unwrap_or(0.0), -180.0, 180.0, "joint angles must be within -180..180 degrees")
+                    };
+                    let _ = joints.push(JointRotation { joint: r.joint, x: deg(r.x)?, y: deg(r.y)?, z: deg(r.z)? });
+                }
+                Command::Joints { joints, hold, at: j.at }
+            }
+            _ => return Err(refuse(cmd, "give either clip or joints")),
+        },
+        "look" => {
+            only(&["at", "hold", "yaw", "pitch"])?;
+            let yaw = finite(j.yaw.unwrap_or(0.0), -180.0, 180.0, "yaw must be within -180..180 degrees")?;
+            let pitch = finite(j.pitch.unwrap_or(0.0), -90.0, 90.0, "pitch must be within -90..90 degrees")?;
+            if j.yaw.is_none() && j.pitch.is_none() {
+                return Err(refuse(cmd, "give yaw, pitch or both"));
+            }
+            Command::Look { yaw, pitch, hold, at: j.at }
+        }
+        "path" => {
+            only(&["points", "speed"])?;
+            let Some(points) = j.points else { return Err(refuse(cmd, "points is missing")) };
+            if points.is_empty() {
+                return Err(refuse(cmd, "points is empty"));
+            }
+            for p in &points {
+                for v in p {
+                    finite(*v, -100.0, 100.0, "points must be within 100 m of the figure")?;
+                }
+            }
+            let speed = j.speed.unwrap_or(DEFAULT_SPEED_MPS);
+            if !(speed.is_finite() && speed > 0.0) {
+                return Err(refuse(cmd, "speed must be above 0 m/s"));
+            }
+            if speed > MAX_SPEED_MPS {
+                return Err(refuse(cmd, "too fast: speed must be at most 2 m/s"));
+            }
+            Command::Path { points, speed }
+        }
+        "home" | "rest" | "resume" | "status" => {
+            only(&[])?;
+            match cmd {
+                "home" => Command::Home,
+                "rest" => Command::Rest,
+                "resume" => Command::Resume,
+                _ => Command::Status,
+            }
+        }
+        "seed" => {
+            only(&["value"])?;
+            Command::Seed(j.value.ok_or(refuse(cmd, "value is missing"))?)
+        }
+        other => return Err(Refusal { command: "", problem: "unknown command", name: Some(other) }),
+    };
+    Ok(Parsed { frame: j.frame, command })
+}
+
+/// The `cmd` value of a line that did not parse, for its refusal ("" when there is none).
+fn command_name(line: &str) -> &str {
+    let Some(at) = line.find("\"cmd\"") else { return "" };
+    let rest = line.get(at + 5..).unwrap_or("");
+    let rest = rest.trim_start().strip_prefix(':').unwrap_or("").trim_start();
+    let Some(rest) = rest.strip_prefix('"') else { return "" };
+    let name = rest.split('"').next().unwrap_or("");
+    if matches!(name, "guide" | "look" | "path" | "home" | "rest" | "resume" | "seed" | "status") {
+        name
+    } else {
+        ""
+    }
+}
+
+/// What the figure does.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    Streaming,
+    /// Streaming into the rest pose; held from this output frame on.
+    Resting {
+        hold_from: u64,
+    },
+    /// The last frame held, the stream waiting.
+    Held,
+    /// The servos at home, the stream waiting.
+    Home,
+}
+
+impl Mode {
+    fn name(&self) -> &'static str {
+        match self {
+            Mode::Streaming => "streaming",
+            Mode::Resting { .. } => "resting",
+            Mode::Held => "held",
+            Mode::Home => "home",
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+enum Source {
+    /// `poses[slot]`, the rotation channels of the joints in the mask (`None`: all).
+    Pose { slot: usize, joints: Option<u32> },
+    /// A bundled primer's frames from `from`.
+    Clip { primer: usize, from: usize },
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Slot {
+    at: u64,
+    len: u32,
+    source: Source,
+    /// The `rest` command's guide.
+    rest: bool,
+}
+
+/// One output frame of [`Live::next_frame`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Frame {
+    /// Output frames so far (holds count: the index is the figure's clock).
+    pub index: u64,
+    /// The stream's frame index (held frames repeat it).
+    pub stream_index: u64,
+    /// Whether the servos should be home (the `home` command).
+    pub home: bool,
+}
+
+/// The controller: the live guides, the path and the mode, in fixed storage (no heap), so a
+/// `static` can hold it on a microcontroller.
+pub struct Live {
+    slots: heapless::Vec<Slot, MAX_LIVE_GUIDES>,
+    /// Per slot, its pose and (joint guides) the figure's pose it starts from.
+    poses: [[i16; MAX_CHANNELS]; 2 * MAX_LIVE_GUIDES],
+    path: [i16; 3 * MAX_PATH_FRAMES],
+    path_frames: usize,
+    path_at: u64,
+    mode: Mode,
+    held: [i16; MAX_CHANNELS],
+    has_held: bool,
+    out_frames: u64,
+    stream_index: u64,
+}
+
+impl Default for Live {
+    fn default() -> Self {
+        Live::new()
+    }
+}
+
+/// Degrees (f32 from the JSON) to a binary angle; exact conversions only, so every target
+/// gets the same bits.
+fn binary_deg(d: f32) -> u32 {
+    let q16 = fixed::types::I48F16::saturating_from_num(d).to_bits();
+    // q16 * 2^32 / (360 * 2^16) = q16 * 2^16 / 360.
+    ((q16 << 16) / 360) as u32
+}
+
+/// Q30 rotation matrices (row-major).
+fn mat_mul(a: &[i64; 9], b: &[i64; 9]) -> [i64; 9] {
+    let mut out = [0i64; 9];
+    for (i, o) in out.iter_mut().enumerate() {
+        let (r, c) = (i / 3, i % 3);
+        let s: i64 =
+            (0..3).map(|k| a.get(3 * r + k).copied().unwrap_or(0) * b.get(3 * k + c).copied().unwrap_or(0)).sum();
+        *o = round_shift(s, 30);
+    }
+    out
+}
+
+fn rot(axis: u8, a: u32) -> [i64; 9] {
+    let (s, c) = (sin_q30(a), cos_q30(a));
+    let one = 1i64 << 30;
+    match axis {
+        b'x' => [one, 0, 0, 0, c, -s, 0, s, c],
+        b'y' => [c, 0, s, 0, one, 0, -s, 0, c],
+        _ => [c, -s, 0, s, c, 0, 0, 0, one],
+    }
+}
+
+/// Writes rotation `r` (Q30) as joint `joint`'s 6D channels of `pose` (buffer format).
+fn write_rotation(model: &Model, pose: &mut [i16], joint: usize, r: &[i64; 9]) {
+    let base = FeatureLayout::new(model.dims.joints, model.dims.contacts).rotations() + 6 * joint;
+    let cols = [r[0], r[3], r[6], r[1], r[4], r[7]];
+    let mut sat = 0;
+    for (k, v) in cols.iter().enumerate() {
+        let ch = base + k;
+        if let Some(x) = pose.get_mut(ch) {
+            *x = crate::decode::to_channel(model, ch, round_shift(*v, 14), &mut sat);
+        }
+    }
+}
+
+impl Live {
+    pub const fn new() -> Live {
+        Live {
+            slots: heapless::Vec::new(),
+            poses: [[0; MAX_CHANNELS]; 2 * MAX_LIVE_GUIDES],
+            path: [0; 3 * MAX_PATH_FRAMES],
+            path_frames: 0,
+            path_at: 0,
+            mode: Mode::Streaming,
+            held: [0; MAX_CHANNELS],
+            has_held: false,
+            out_frames: 0,
+            stream_index: 0,
+        }
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// Live guides pending (not yet past).
+    pub fn guides(&self) -> usize {
+        self.slots.len()
+    }
+
+    /// A free pose slot, or the refusal.
+    fn free_slot(&self) -> Result<usize, &'static str> {
+        if self.slots.is_full() {
+            return Err("too many guides pending (at most 4)");
+        }
+        (0..MAX_LIVE_GUIDES)
+            .find(|i| !self.slots.iter().any(|s| matches!(s.source, Source::Pose { slot, .. } if slot == *i)))
+            .ok_or("too many guides pending (at most 4)")
+    }
+
+    /// A joint guide in `slot` starts from the figure's latest pose (its own pose, written
+    /// next, where there is none yet: no ramp then).
+    fn begin_ramp(&mut self, slot: usize) {
+        if let (true, Some(from)) = (self.has_held, self.poses.get_mut(2 * slot + 1)) {
+            from.copy_from_slice(&self.held);
+        }
+    }
+
+    /// Where there is no latest pose, the ramp starts at the guide's own pose.
+    fn finish_ramp(&mut self, slot: usize) {
+        if !self.has_held {
+            if let Some(&to) = self.poses.get(2 * slot) {
+                if let Some(f) = self.poses.get_mut(2 * slot + 1) {
+                    *f = to;
+                }
+            }
+        }
+    }
+
+    /// The guide's first frame: `at` frames from now, refused inside the protected blocks.
+    fn start(st: &Streamer, at: Option<u32>) -> Result<u64, u64> {
+        let earliest = st.earliest_guide_frame();
+        match at {
+            None => Ok(earliest),
+            Some(a) => {
+                let f = st.next_index() + a as u64;
+                if f < earliest {
+                    Err(earliest)
+                } else {
+                    Ok(f)
+                }
+            }
+        }
+    }
+
+    /// Applies one command and writes its answer line (with its newline) to `answer`.
+    /// Returns whether it was applied.
+    pub fn handle<W: Write>(&mut self, cmd: &Command, st: &mut Streamer, model: &Model, answer: &mut W) -> bool {
+        let name = cmd.name();
+        let r = self.apply(cmd, st, model);
+        let _ = match r {
+            Ok((at, until)) => {
+                if name == "status" {
+                    self.write_status(st, answer)
+                } else if at == u64::MAX {
+                    writeln!(answer, "{{\"ok\":\"{name}\",\"mode\":\"{}\"}}", self.mode.name())
+                } else {
+                    writeln!(answer, "{{\"ok\":\"{name}\",\"from\":{at},\"until\":{until}}}")
+                }
+            }
+            Err(Problem::Text(p)) => writeln!(answer, "{{\"error\":\"{name}: {p}\"}}"),
+            Err(Problem::Protected(e)) => writeln!(
+                answer,
+                "{{\"error\":\"{name}: at falls inside the protected blocks; the earliest frame is {e}\",\"earliest\":{e}}}"
+            ),
+            Err(Problem::Name(p, n)) => {
+                writeln!(answer, "{{\"error\":\"{}\"}}", Refusal { command: name, problem: p, name: Some(n) })
+            }
+        };
+        r.is_ok()
+    }
+
+    /// Writes a refusal of a line that did not parse.
+    pub fn refuse<W: Write>(refusal: &Refusal, answer: &mut W) {
+        let _ = writeln!(answer, "{{\"error\":\"{refusal}\"}}");
+    }
+
+    fn write_status<W: Write>(&self, st: &Streamer, w: &mut W) -> core::fmt::Result {
+        let left = (self.path_at + self.path_frames as u64).saturating_sub(st.next_index().max(self.path_at));
+        writeln!(
+            w,
+            "{{\"ok\":\"status\",\"frame\":{},\"stream_frame\":{},\"mode\":\"{}\",\"guides\":{},\"path_frames_left\":{},\"earliest_guide\":{}}}",
+            self.out_frames,
+            st.next_index(),
+            self.mode.name(),
+            self.slots.len(),
+            if self.path_frames > 0 { left } else { 0 },
+            st.earliest_guide_frame()
+        )
+    }
+
+    /// `Ok((from, until))` of the frames it acts on (`u64::MAX` for a mode change).
+    fn apply<'c>(&mut self, cmd: &Command<'c>, st: &mut Streamer, model: &Model) -> Result<(u64, u64), Problem<'c>> {
+        let c = model.dims.channels;
+        match cmd {
+            Command::Clip { clip, from, frames, at } => {
+                let primer = model.primer_index(clip).ok_or(Problem::Name("no bundled clip named", clip))?;
+                let len = model.primers.get(primer).map_or(0, |p| p.frames.len() / c.max(1));
+                if *from as usize + *frames as usize > len {
+                    return Err(Problem::Text("from + frames reaches past the clip (64 frames)"));
+                }
+                if self.slots.is_full() {
+                    return Err(Problem::Text("too many guides pending (at most 4)"));
+                }
+                let start = Self::start(st, *at).map_err(Problem::Protected)?;
+                let _ = self.slots.push(Slot {
+                    at: start,
+                    len: *frames,
+                    source: Source::Clip { primer, from: *from as usize },
+                    rest: false,
+                });
+                Ok((start, start + *frames as u64))
+            }
+            Command::Joints { joints, hold, at } => {
+                // Everything checked before anything is written.
+                let mut mask = 0u32;
+                for r in joints {
+                    let j = model.joints.iter().position(|m| m.name() == r.joint);
+                    let j = j.filter(|&j| j > 0 && j < 32).ok_or(Problem::Name("no joint to guide named", r.joint))?;
+                    mask |= 1 << j;
+                }
+                let slot = self.free_slot().map_err(Problem::Text)?;
+                let start = Self::start(st, *at).map_err(Problem::Protected)?;
+                self.begin_ramp(slot);
+                let pose = self.poses.get_mut(2 * slot).ok_or(Problem::Text("no slot"))?;
+                for r in joints {
+                    let j = model.joints.iter().position(|m| m.name() == r.joint).unwrap_or(0);
+                    let m = mat_mul(
+                        &mat_mul(&rot(b'z', binary_deg(r.z)), &rot(b'y', binary_deg(r.y))),
+                        &rot(b'x', binary_deg(r.x)),
+                    );
+                    write_rotation(model, pose, j, &m);
+                }
+                self.finish_ramp(slot);
+                let _ = self.slots.push(Slot {
+                    at: start,
+                    len: *hold,
+                    source: Source::Pose { slot, joints: Some(mask) },
+                    rest: false,
+                });
+                Ok((start, start + *hold as u64))
+            }
+            Command::Look { yaw, pitch, hold, at } => {
+                let head = model.joints.iter().position(|m| m.name() == "head").filter(|&j| j > 0 && j < 32);
+                let head = head.ok_or(Problem::Text("the model has no joint named head"))?;
+                let slot = self.free_slot().map_err(Problem::Text)?;
+                let start = Self::start(st, *at).map_err(Problem::Protected)?;
+                self.begin_ramp(slot);
+                let pose = self.poses.get_mut(2 * slot).ok_or(Problem::Text("no slot"))?;
+                // Rx(pitch) Ry(yaw): its twist about y is the yaw exactly (the head_pan servo's).
+                let m = mat_mul(&rot(b'x', binary_deg(*pitch)), &rot(b'y', binary_deg(*yaw)));
+                write_rotation(model, pose, head, &m);
+                self.finish_ramp(slot);
+                let _ = self.slots.push(Slot {
+                    at: start,
+                    len: *hold,
+                    source: Source::Pose { slot, joints: Some(1 << head) },
+                    rest: false,
+                });
+                Ok((start, start + *hold as u64))
+            }
+            Command::Path { points, speed } => {
+                let start = st.earliest_guide_frame();
+                let n = self.plan_path(model, points, *speed)?;
+                self.path_at = start;
+                self.path_frames = n;
+                Ok((start, start + n as u64))
+            }
+            Command::Rest => {
+                let slot = self.free_slot().map_err(Problem::Text)?;
+                let start = st.earliest_guide_frame();
+                let pose = self.poses.get_mut(2 * slot).ok_or(Problem::Text("no slot"))?;
+                // The data's mean pose (normalised zeros), standing still (zero root motion).
+                pose.fill(0);
+                let mut sat = 0;
+                for ch in 0..3 {
+                    if let Some(x) = pose.get_mut(ch) {
+                        *x = crate::decode::to_channel(model, ch, 0, &mut sat);
+                    }
+                }
+                let _ = self.slots.push(Slot {
+                    at: start,
+                    len: REST_FRAMES,
+                    source: Source::Pose { slot, joints: None },
+                    rest: true,
+                });
+                let hold_from = self.out_frames + (start + REST_FRAMES as u64).saturating_sub(st.next_index());
+                self.mode = Mode::Resting { hold_from };
+                Ok((start, start + REST_FRAMES as u64))
+            }
+            Command::Home => {
+                self.mode = Mode::Home;
+                Ok((u64::MAX, 0))
+            }
+            Command::Resume => {
+                if self.mode == Mode::Streaming {
+                    return Err(Problem::Text("already streaming"));
+                }
+                if matches!(self.mode, Mode::Resting { .. }) {
+                    // The rest guide goes: the stream carries on as it was.
+                    self.slots.retain(|s| !s.rest);
+                }
+                self.mode = Mode::Streaming;
+                Ok((u64::MAX, 0))
+            }
+            Command::Seed(v) => {
+                st.reseed(*v);
+                Ok((st.next_index(), st.next_index()))
+            }
+            Command::Status => Ok((0, 0)),
+        }
+    }
+
+    /// Resamples the polyline from the figure (0, 0, facing +z) through `points` at `speed`
+    /// into root channels (`tedi_motion::trajectory::trajectory_root_channels`'s, in integers);
+    /// returns the frames.
+    fn plan_path<'c>(&mut self, model: &Model, points: &[[f32; 2]], speed: f32) -> Result<usize, Problem<'c>> {
+        let q16 = |v: f32| fixed::types::I48F16::saturating_from_num(v).to_bits();
+        let fps = model.dims.fps.max(1) as i64;
+        let step = (q16(speed) / fps).max(1); // Q16 metres per frame
+        let mut pts: heapless::Vec<(i64, i64), { MAX_WAYPOINTS + 1 }> = heapless::Vec::new();
+        let _ = pts.push((0, 0));
+        for p in points {
+            let _ = pts.push((q16(p[0]), q16(p[1])));
+        }
+        let seg_len = |a: (i64, i64), b: (i64, i64)| isqrt_u64(((b.0 - a.0).pow(2) + (b.1 - a.1).pow(2)) as u64) as i64;
+        let segments = || pts.windows(2).filter_map(|w| if let [a, b] = *w { Some((a, b)) } else { None });
+        let total: i64 = segments().map(|(a, b)| seg_len(a, b)).sum();
+        let n = (total / step + 2) as usize;
+        if n > MAX_PATH_FRAMES {
+            return Err(Problem::Text("too long: at this speed the path needs more than 600 frames (20 s)"));
+        }
+        // Positions along the polyline at k * step.
+        let at = |s: i64| -> (i64, i64) {
+            let mut left = s;
+            for (a, b) in segments() {
+                let l = seg_len(a, b);
+                if left <= l && l > 0 {
+                    return (a.0 + (b.0 - a.0) * left / l, a.1 + (b.1 - a.1) * left / l);
+                }
+                left -= l;
+            }
+            pts.last().copied().unwrap_or((0, 0))
+        };
+        let mut sat = 0;
+        let (mut heading, mut prev) = (0u32, (0i64, 0i64));
+        for k in 0..n {
+            let p = at(k as i64 * step);
+            let (dx, dz) = if k == 0 { (0, 0) } else { (p.0 - prev.0, p.1 - prev.1) };
+            prev = p;
+            // atan2(dx, dz): the heading from +z towards +x; held through stops (< 0.1 mm).
+            let h = if dx.abs() + dz.abs() > 7 { atan2_binary(dx, dz) as u32 } else { heading };
+            let w = if k == 0 { 0 } else { h.wrapping_sub(heading) as i32 };
+            heading = h;
+            let (s, c) = (sin_q30(h), cos_q30(h));
+            // Binary angle to Q16 radians: w 2 pi 2^16 / 2^32, 2 pi 2^16 = 411775.
+            let raw = [
+                round_shift(w as i64 * 411_775, 32),
+                round_shift(c * dx - s * dz, 30),
+                round_shift(s * dx + c * dz, 30),
+            ];
+            for (ch, v) in raw.iter().enumerate() {
+                if let Some(x) = self.path.get_mut(3 * k + ch) {
+                    *x = crate::decode::to_channel(model, ch, *v, &mut sat);
+                }
+            }
+        }
+        Ok(n)
+    }
+
+    /// The next output frame: streamed with the live guides and path, or the held frame.
+    ///
+    /// # Errors
+    /// The streamer's ([`Streamer::next_frame_with`]).
+    pub fn next_frame(&mut self, st: &mut Streamer, model: &Model, out: &mut [i16]) -> Result<Frame, Error> {
+        let c = model.dims.channels;
+        let index = self.out_frames;
+        if let Mode::Resting { hold_from } = self.mode {
+            if index >= hold_from {
+                self.mode = Mode::Held;
+            }
+        }
+        let holding = matches!(self.mode, Mode::Held | Mode::Home);
+        if holding && self.has_held {
+            if let (Some(o), Some(h)) = (out.get_mut(..c), self.held.get(..c)) {
+                o.copy_from_slice(h);
+            }
+            // Held still: no turning, no steps (the root channels' raw value 0).
+            let mut sat = 0;
+            for (ch, v) in out.iter_mut().enumerate().take(3) {
+                *v = crate::decode::to_channel(model, ch, 0, &mut sat);
+            }
+        } else {
+            let mut guides: heapless::Vec<LiveGuide, MAX_LIVE_GUIDES> = heapless::Vec::new();
+            for s in &self.slots {
+                let pose = |i: usize| self.poses.get(i).and_then(|p| p.get(..c)).unwrap_or(&[]);
+                let frames = match s.source {
+                    Source::Pose { slot, joints: None } => GuideFrames::Held(pose(2 * slot)),
+                    Source::Pose { slot, joints: Some(_) } => {
+                        GuideFrames::Ramp { from: pose(2 * slot + 1), to: pose(2 * slot), over: RAMP_FRAMES }
+                    }
+                    Source::Clip { primer, from } => GuideFrames::Blob(
+                        model.primers.get(primer).map(|p| p.frames.skip(from * c)).unwrap_or_default(),
+                    ),
+                };
+                let joints = match s.source {
+                    Source::Pose { joints, .. } => joints,
+                    Source::Clip { .. } => None,
+                };
+                let _ = guides.push(LiveGuide { at: s.at, len: s.len, frames, joints, release: RAMP_FRAMES });
+            }
+            let trajectory = (self.path_frames > 0)
+                .then(|| Trajectory { at: self.path_at, root: self.path.get(..3 * self.path_frames).unwrap_or(&[]) });
+            let controls = Controls { guides: &guides, trajectory };
+            self.stream_index = st.next_frame_with(&controls, out)?;
+            if let (Some(h), Some(o)) = (self.held.get_mut(..c), out.get(..c)) {
+                h.copy_from_slice(o);
+                self.has_held = true;
+            }
+            // Guides and a path wholly in the past free their storage.
+            let next = st.next_index();
+            self.slots.retain(|s| s.at + s.len as u64 + RAMP_FRAMES as u64 > next);
+            if self.path_frames > 0 && self.path_at + self.path_frames as u64 <= next {
+                self.path_frames = 0;
+            }
+        }
+        self.out_frames += 1;
+        Ok(Frame { index, stream_index: self.stream_index, home: self.mode == Mode::Home })
+    }
+}
+
+/// Why [`Live::handle`] refused a command.
+enum Problem<'c> {
+    Text(&'static str),
+    /// `at` inside the protected blocks; the earliest frame allowed.
+    Protected(u64),
+    Name(&'static str, &'c str),
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use std::string::ToString;
+
+    #[test]
+    fn every_command_parses() {
+        let ok = [
+            (r#"{"cmd":"guide","clip":"salsa_09","from":10,"frames":20,"at":40}"#, "guide"),
+            (
+                r#"{"cmd":"guide","joints":[{"joint":"rShldr","z":80},{"joint":"head","y":-20,"x":5}],"hold":30}"#,
+                "guide",
+            ),
+            (r#"{"cmd":"look","yaw":30}"#, "look"),
+            (r#"{"frame":90,"cmd":"look","pitch":-10,"yaw":-45,"hold":120,"at":30}"#, "look"),
+            (r#"{"cmd":"path","points":[[0,1],[1,2.5]],"speed":1.2}"#, "path"),
+            (r#"{"cmd":"home"}"#, "home"),
+            (r#" {"cmd":"rest"} "#, "rest"),
+            (r#"{"cmd":"resume"}"#, "resume"),
+            (r#"{"cmd":"seed","value":12345678901}"#, "seed"),
+            (r#"{"cmd":"status"}"#, "status"),
+        ];
+        for (line, name) in ok {
+            let p = parse(line).unwrap_or_else(|e| panic!("{line}: {e}"));
+            assert_eq!(p.command.name(), name, "{line}");
+        }
+        assert_eq!(parse(r#"{"frame":90,"cmd":"home"}"#).unwrap().frame, Some(90));
+        assert_eq!(parse(r#"{"cmd":"seed","value":7}"#).unwrap().command, Command::Seed(7));
+        match parse(r#"{"cmd":"guide","joints":[{"joint":"rShldr","z":80}]}"#).unwrap().command {
+            Command::Joints { joints, hold, at } => {
+                assert_eq!((joints.len(), hold, at), (1, DEFAULT_HOLD, None));
+                assert_eq!(joints[0], JointRotation { joint: "rShldr", x: 0.0, y: 0.0, z: 80.0 });
+            }
+            c => panic!("{c:?}"),
+        }
+    }
+
+    #[test]
+    fn every_malformed_command_is_refused_with_what_was_wrong() {
+        let bad = [
+            (r#"{"cmd":"look","yw":30}"#, "look: unknown field 'yw'"),
+            (r#"{"cmd":"dance"}"#, "unknown command 'dance'"),
+            (r#"{"cmd":"look","yaw":200}"#, "look: yaw must be within -180..180 degrees"),
+            (r#"{"cmd":"look","pitch":-95}"#, "look: pitch must be within -90..90 degrees"),
+            (r#"{"cmd":"look"}"#, "look: give yaw, pitch or both"),
+            (r#"{"cmd":"look","yaw":"left"}"#, "look: a value has the wrong type or is not a valid number"),
+            (r#"{"cmd":"look","yaw":10,"points":[[0,1]]}"#, "look: does not take the field 'points'"),
+            (r#"{"cmd":"path","points":[[0,1]],"speed":3}"#, "path: too fast: speed must be at most 2 m/s"),
+            (r#"{"cmd":"path","points":[[0,1]],"speed":0}"#, "path: speed must be above 0 m/s"),
+            (r#"{"cmd":"path"}"#, "path: points is missing"),
+            (r#"{"cmd":"path","points":[]}"#, "path: points is empty"),
+            (r#"{"cmd":"path","points":[[0,500]]}"#, "path: points must be within 100 m of the figure"),
+            (r#"{"cmd":"guide"}"#, "guide: give either clip or joints"),
+            (r#"{"cmd":"guide","clip":"a","joints":[{"joint":"head"}]}"#, "guide: give either clip or joints"),
+            (r#"{"cmd":"guide","clip":"salsa_09","frames":0}"#, "guide: frames must be at least 1"),
+            (r#"{"cmd":"guide","joints":[{"joint":"head","w":1}]}"#, "guide: a field is missing or repeated"),
+            (
+                r#"{"cmd":"guide","joints":[{"joint":"head","x":400}]}"#,
+                "guide: joint angles must be within -180..180 degrees",
+            ),
+            (r#"{"cmd":"look","yaw":10,"hold":0}"#, "look: hold must be 1..=900 frames"),
+            (r#"{"cmd":"look","yaw":10,"at":5000}"#, "look: at must be at most 1800 frames from now"),
+            (r#"{"cmd":"seed"}"#, "seed: value is missing"),
+            (r#"{"cmd":"home","yaw":3}"#, "home: does not take the field 'yaw'"),
+            (r#"{"cmd":"look","yaw":10"#, "look: the line ends inside the object"),
+            (r#"{"cmd":"look","yaw":10} x"#, "look: unexpected text after the command object"),
+            (r#"[1,2]"#, "not a JSON object of a command"),
+            ("", "the line ends inside the object"),
+        ];
+        for (line, want) in bad {
+            let e = parse(line).err().unwrap_or_else(|| panic!("accepted {line}")).to_string();
+            assert!(e.starts_with(want), "{line}: {e}");
+        }
+        let long = std::format!(r#"{{"cmd":"status","pad":"{}"}}"#, "x".repeat(2000));
+        assert!(parse(&long).unwrap_err().to_string().contains("longer than 1024"));
+    }
+
+    #[test]
+    fn unknown_keys_are_found_at_the_top_level_only() {
+        assert_eq!(unknown_key(r#"{"cmd":"a","joints":[{"joint":"x","q":1}],"zz":2}"#, &KEYS), Some("zz"));
+        assert_eq!(unknown_key(r#"{"cmd":"a","joints":[{"joint":"x","q":1}]}"#, &KEYS), None);
+        assert_eq!(unknown_key(r#"{"cmd":"a\"b","x":1}"#, &KEYS), Some("x"));
+    }
+}

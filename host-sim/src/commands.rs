@@ -1,0 +1,138 @@
+//! `tedi-sim stream --commands`: live commands (`tedi_core::live`, one JSON object a line)
+//! from a timed script, stdin or a loopback TCP port, each answered with one line.
+//!
+//! - `FILE`: a script; a line's `frame` is the output frame it is issued at (lines without
+//!   one go at frame 0, in order). Every line is parsed before the stream starts: a script
+//!   with a bad line is refused, naming the line. Answers go to stdout.
+//! - `-`: stdin, issued as read; answers to stdout.
+//! - `tcp:HOST:PORT`: a loopback address to listen on (one client at a time, more queue);
+//!   answers go back to the client.
+
+use anyhow::{bail, Context, Result};
+use std::io::{BufRead, BufReader, Write};
+use std::net::{TcpListener, TcpStream};
+use std::sync::mpsc;
+use std::time::Duration;
+
+/// Where an answer goes.
+pub enum Reply {
+    Stdout,
+    Socket(TcpStream),
+}
+
+impl Reply {
+    fn send(&mut self, line: &str) {
+        match self {
+            Reply::Stdout => {
+                let mut o = std::io::stdout().lock();
+                let _ = o.write_all(line.as_bytes());
+                let _ = o.flush();
+            }
+            // A client that stopped reading loses its answers, not the stream.
+            Reply::Socket(s) => {
+                let _ = s.write_all(line.as_bytes());
+            }
+        }
+    }
+}
+
+/// A line read live, and where its answer goes.
+pub struct LiveLine {
+    pub line: String,
+    pub reply: Reply,
+}
+
+/// The commands of a stream: the script's timed lines, and the live ones' channel.
+pub struct Commands {
+    /// `(frame, line)` in issue order.
+    pub script: Vec<(u64, String)>,
+    pub live: Option<mpsc::Receiver<LiveLine>>,
+}
+
+/// Opens `--commands SPEC`.
+pub fn open(spec: &str) -> Result<Commands> {
+    if spec == "-" {
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in std::io::stdin().lock().lines() {
+                let Ok(line) = line else { break };
+                if tx.send(LiveLine { line, reply: Reply::Stdout }).is_err() {
+                    break;
+                }
+            }
+        });
+        return Ok(Commands { script: Vec::new(), live: Some(rx) });
+    }
+    if let Some(addr) = spec.strip_prefix("tcp:") {
+        let (host, _) =
+            addr.rsplit_once(':').with_context(|| format!("--commands tcp:{addr}: expected tcp:HOST:PORT"))?;
+        let host = host.trim_start_matches('[').trim_end_matches(']');
+        if !matches!(host, "127.0.0.1" | "localhost" | "::1") {
+            bail!("--commands tcp:{addr}: commands are taken on a loopback address only (127.0.0.1, ::1 or localhost)");
+        }
+        let listener = TcpListener::bind(addr).with_context(|| format!("--commands: listening on {addr}"))?;
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            for conn in listener.incoming() {
+                let Ok(conn) = conn else { continue };
+                let _ = conn.set_write_timeout(Some(Duration::from_millis(200)));
+                let Ok(reader) = conn.try_clone() else { continue };
+                for line in BufReader::new(reader).lines() {
+                    let Ok(line) = line else { break };
+                    let Ok(w) = conn.try_clone() else { break };
+                    if tx.send(LiveLine { line, reply: Reply::Socket(w) }).is_err() {
+                        return;
+                    }
+                }
+            }
+        });
+        return Ok(Commands { script: Vec::new(), live: Some(rx) });
+    }
+    let text = std::fs::read_to_string(spec).with_context(|| format!("reading command script {spec}"))?;
+    Ok(Commands { script: script(&text, spec)?, live: None })
+}
+
+/// A script's lines with their frames, each parsed (blank lines and `#` comments skipped).
+pub fn script(text: &str, name: &str) -> Result<Vec<(u64, String)>> {
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let l = line.trim();
+        if l.is_empty() || l.starts_with('#') {
+            continue;
+        }
+        let p = tedi_core::live::parse(l).map_err(|r| anyhow::anyhow!("{name} line {}: {r}", i + 1))?;
+        out.push((p.frame.unwrap_or(0), l.to_string()));
+    }
+    // Issued in frame order; lines of one frame in file order.
+    out.sort_by_key(|(f, _)| *f);
+    Ok(out)
+}
+
+impl Commands {
+    /// Issues every command due before output frame `frame`: the script's, then those read
+    /// live; `answer` receives each answer line.
+    pub fn due(&mut self, frame: u64, mut issue: impl FnMut(&str) -> String, answers: &mut Vec<String>) {
+        let n = self.script.iter().take_while(|(f, _)| *f <= frame).count();
+        for (_, line) in self.script.drain(..n) {
+            let a = issue(&line);
+            Reply::Stdout.send(&a);
+            keep(answers, a);
+        }
+        if let Some(rx) = &self.live {
+            while let Ok(mut l) = rx.try_recv() {
+                let a = issue(l.line.trim());
+                l.reply.send(&a);
+                keep(answers, a);
+            }
+        }
+    }
+}
+
+/// Answers a report keeps (a long live session's are on stdout or the socket only).
+pub const MAX_KEPT_ANSWERS: usize = 1000;
+
+fn keep(answers: &mut Vec<String>, a: String) {
+    if answers.len() < MAX_KEPT_ANSWERS {
+        answers.push(a);
+    }
+}
