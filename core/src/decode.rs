@@ -58,7 +58,7 @@ pub fn cos_q30(a: u32) -> i64 {
 /// Radians in Q16 to a binary angle: `r * 2^32 / (2 pi)`; 683565276 = round(2^32 / (2 pi)).
 /// The product wraps: only its bits 16..48 make the angle (a turn is 2^32), so any input gives
 /// the right angle modulo a turn, and in-range inputs the same bits as the plain product.
-fn binary_angle(rad_q16: i64) -> u32 {
+pub fn binary_angle(rad_q16: i64) -> u32 {
     (rad_q16.wrapping_mul(683_565_276).wrapping_add(1 << 15) >> 16) as u32
 }
 
@@ -155,8 +155,12 @@ impl Decoder {
 
     /// Raw (denormalised) value of channel `ch` of a buffer-format frame, Q16.
     pub fn raw_q16(model: &Model, frame: &[i16], ch: usize) -> i64 {
-        let x = frame.get(ch).copied().unwrap_or(0) as i64;
-        model.mean.get(ch) as i64 + round_shift(x * model.std.get(ch) as i64, model.dims.buffer_frac_bits)
+        Decoder::raw_q16_of(model, ch, frame.get(ch).copied().unwrap_or(0))
+    }
+
+    /// Raw value (Q16) of buffer value `x` of channel `ch`.
+    pub fn raw_q16_of(model: &Model, ch: usize, x: i16) -> i64 {
+        model.mean.get(ch) as i64 + round_shift(x as i64 * model.std.get(ch) as i64, model.dims.buffer_frac_bits)
     }
 
     /// Decodes the next frame of the stream.

@@ -48,8 +48,8 @@ pub const DEFAULT_CLIP_FRAMES: u32 = 24;
 pub const MAX_AHEAD: u32 = 1800;
 /// Frames `rest` takes to reach its pose before holding.
 pub const REST_FRAMES: u32 = 30;
-/// Frames a `joints` or `look` guide takes from the figure's pose to its own (half a second).
-pub const RAMP_FRAMES: u32 = 15;
+/// Frames a `joints` or `look` guide fades in and out over (half a second).
+pub const RAMP_FRAMES: u32 = 24;
 /// The longest line read (longer ones are refused whole).
 pub const MAX_LINE: usize = 1024;
 
@@ -412,8 +412,7 @@ pub struct Frame {
 /// `static` can hold it on a microcontroller.
 pub struct Live {
     slots: heapless::Vec<Slot, MAX_LIVE_GUIDES>,
-    /// Per slot, its pose and (joint guides) the figure's pose it starts from.
-    poses: [[i16; MAX_CHANNELS]; 2 * MAX_LIVE_GUIDES],
+    poses: [[i16; MAX_CHANNELS]; MAX_LIVE_GUIDES],
     path: [i16; 3 * MAX_PATH_FRAMES],
     path_frames: usize,
     path_at: u64,
@@ -477,7 +476,7 @@ impl Live {
     pub const fn new() -> Live {
         Live {
             slots: heapless::Vec::new(),
-            poses: [[0; MAX_CHANNELS]; 2 * MAX_LIVE_GUIDES],
+            poses: [[0; MAX_CHANNELS]; MAX_LIVE_GUIDES],
             path: [0; 3 * MAX_PATH_FRAMES],
             path_frames: 0,
             path_at: 0,
@@ -506,25 +505,6 @@ impl Live {
         (0..MAX_LIVE_GUIDES)
             .find(|i| !self.slots.iter().any(|s| matches!(s.source, Source::Pose { slot, .. } if slot == *i)))
             .ok_or("too many guides pending (at most 4)")
-    }
-
-    /// A joint guide in `slot` starts from the figure's latest pose (its own pose, written
-    /// next, where there is none yet: no ramp then).
-    fn begin_ramp(&mut self, slot: usize) {
-        if let (true, Some(from)) = (self.has_held, self.poses.get_mut(2 * slot + 1)) {
-            from.copy_from_slice(&self.held);
-        }
-    }
-
-    /// Where there is no latest pose, the ramp starts at the guide's own pose.
-    fn finish_ramp(&mut self, slot: usize) {
-        if !self.has_held {
-            if let Some(&to) = self.poses.get(2 * slot) {
-                if let Some(f) = self.poses.get_mut(2 * slot + 1) {
-                    *f = to;
-                }
-            }
-        }
     }
 
     /// The guide's first frame: `at` frames from now, refused inside the protected blocks.
@@ -621,8 +601,7 @@ impl Live {
                 }
                 let slot = self.free_slot().map_err(Problem::Text)?;
                 let start = Self::start(st, *at).map_err(Problem::Protected)?;
-                self.begin_ramp(slot);
-                let pose = self.poses.get_mut(2 * slot).ok_or(Problem::Text("no slot"))?;
+                let pose = self.poses.get_mut(slot).ok_or(Problem::Text("no slot"))?;
                 for r in joints {
                     let j = model.joints.iter().position(|m| m.name() == r.joint).unwrap_or(0);
                     let m = mat_mul(
@@ -631,7 +610,6 @@ impl Live {
                     );
                     write_rotation(model, pose, j, &m);
                 }
-                self.finish_ramp(slot);
                 let _ = self.slots.push(Slot {
                     at: start,
                     len: *hold,
@@ -645,12 +623,10 @@ impl Live {
                 let head = head.ok_or(Problem::Text("the model has no joint named head"))?;
                 let slot = self.free_slot().map_err(Problem::Text)?;
                 let start = Self::start(st, *at).map_err(Problem::Protected)?;
-                self.begin_ramp(slot);
-                let pose = self.poses.get_mut(2 * slot).ok_or(Problem::Text("no slot"))?;
+                let pose = self.poses.get_mut(slot).ok_or(Problem::Text("no slot"))?;
                 // Rx(pitch) Ry(yaw): its twist about y is the yaw exactly (the head_pan servo's).
                 let m = mat_mul(&rot(b'x', binary_deg(*pitch)), &rot(b'y', binary_deg(*yaw)));
                 write_rotation(model, pose, head, &m);
-                self.finish_ramp(slot);
                 let _ = self.slots.push(Slot {
                     at: start,
                     len: *hold,
@@ -669,7 +645,7 @@ impl Live {
             Command::Rest => {
                 let slot = self.free_slot().map_err(Problem::Text)?;
                 let start = st.earliest_guide_frame();
-                let pose = self.poses.get_mut(2 * slot).ok_or(Problem::Text("no slot"))?;
+                let pose = self.poses.get_mut(slot).ok_or(Problem::Text("no slot"))?;
                 // The data's mean pose (normalised zeros), standing still (zero root motion).
                 pose.fill(0);
                 let mut sat = 0;
@@ -743,27 +719,40 @@ impl Live {
             pts.last().copied().unwrap_or((0, 0))
         };
         let mut sat = 0;
+        // The turn per frame the angular-velocity channel holds (nine tenths of its i16 range,
+        // within half a turn): a corner is turned over several frames at that rate, while the
+        // position follows the polyline exactly (the figure side-steps through the turn).
+        let turn = |x: i16| {
+            let raw = crate::decode::Decoder::raw_q16_of(model, 0, x).clamp(-205_887, 205_887) * 9 / 10;
+            crate::decode::binary_angle(raw) as i32
+        };
+        let (max_left, max_right) = (turn(i16::MIN), turn(i16::MAX));
         let (mut heading, mut prev) = (0u32, (0i64, 0i64));
         for k in 0..n {
             let p = at(k as i64 * step);
             let (dx, dz) = if k == 0 { (0, 0) } else { (p.0 - prev.0, p.1 - prev.1) };
             prev = p;
             // atan2(dx, dz): the heading from +z towards +x; held through stops (< 0.1 mm).
-            let h = if dx.abs() + dz.abs() > 7 { atan2_binary(dx, dz) as u32 } else { heading };
-            let w = if k == 0 { 0 } else { h.wrapping_sub(heading) as i32 };
-            heading = h;
-            let (s, c) = (sin_q30(h), cos_q30(h));
-            // Binary angle to Q16 radians: w 2 pi 2^16 / 2^32, 2 pi 2^16 = 411775.
-            let raw = [
-                round_shift(w as i64 * 411_775, 32),
-                round_shift(c * dx - s * dz, 30),
-                round_shift(s * dx + c * dz, 30),
-            ];
+            let want = if dx.abs() + dz.abs() > 7 { atan2_binary(dx, dz) as u32 } else { heading };
+            let w = if k == 0 { 0 } else { (want.wrapping_sub(heading) as i32).clamp(max_left, max_right) };
+            // Binary angle to Q16 radians: w 2 pi 2^16 / 2^32, 2 pi 2^16 = 411775; the heading
+            // then advances by what the decoder will read back from the channel.
+            let w_ch = crate::decode::to_channel(model, 0, round_shift(w as i64 * 411_775, 32), &mut sat);
+            heading =
+                heading.wrapping_add(crate::decode::binary_angle(crate::decode::Decoder::raw_q16_of(model, 0, w_ch)));
+            let (s, c) = (sin_q30(heading), cos_q30(heading));
+            let raw = [round_shift(c * dx - s * dz, 30), round_shift(s * dx + c * dz, 30)];
+            if let Some(x) = self.path.get_mut(3 * k) {
+                *x = w_ch;
+            }
             for (ch, v) in raw.iter().enumerate() {
-                if let Some(x) = self.path.get_mut(3 * k + ch) {
-                    *x = crate::decode::to_channel(model, ch, *v, &mut sat);
+                if let Some(x) = self.path.get_mut(3 * k + 1 + ch) {
+                    *x = crate::decode::to_channel(model, 1 + ch, *v, &mut sat);
                 }
             }
+        }
+        if sat > 0 {
+            return Err(Problem::Text("too fast: a step does not fit the root channels"));
         }
         Ok(n)
     }
@@ -795,10 +784,7 @@ impl Live {
             for s in &self.slots {
                 let pose = |i: usize| self.poses.get(i).and_then(|p| p.get(..c)).unwrap_or(&[]);
                 let frames = match s.source {
-                    Source::Pose { slot, joints: None } => GuideFrames::Held(pose(2 * slot)),
-                    Source::Pose { slot, joints: Some(_) } => {
-                        GuideFrames::Ramp { from: pose(2 * slot + 1), to: pose(2 * slot), over: RAMP_FRAMES }
-                    }
+                    Source::Pose { slot, .. } => GuideFrames::Held(pose(slot)),
                     Source::Clip { primer, from } => GuideFrames::Blob(
                         model.primers.get(primer).map(|p| p.frames.skip(from * c)).unwrap_or_default(),
                     ),
@@ -807,7 +793,7 @@ impl Live {
                     Source::Pose { joints, .. } => joints,
                     Source::Clip { .. } => None,
                 };
-                let _ = guides.push(LiveGuide { at: s.at, len: s.len, frames, joints, release: RAMP_FRAMES });
+                let _ = guides.push(LiveGuide { at: s.at, len: s.len, frames, joints, fade: RAMP_FRAMES });
             }
             let trajectory = (self.path_frames > 0)
                 .then(|| Trajectory { at: self.path_at, root: self.path.get(..3 * self.path_frames).unwrap_or(&[]) });

@@ -51,8 +51,6 @@ pub enum GuideFrames<'c> {
     Clip(&'c [i16]),
     /// Frames of the blob (a bundled primer), frame-major, from the first.
     Blob(crate::blob::I16s<'c>),
-    /// From one frame to another over `over` frames (linearly, per channel), then held.
-    Ramp { from: &'c [i16], to: &'c [i16], over: u32 },
 }
 
 /// A guide given for one pass ([`Controls`]): `len` frames from output frame `at`.
@@ -62,23 +60,23 @@ pub enum GuideFrames<'c> {
 /// - `joints: Some(mask)`: only the rotation channels of the joints in `mask` (bit j for
 ///   joint j), imposed on the predicted clean frames of every noisy slot before the posterior
 ///   step (as the rig's limits are, which still apply after them): the emitted frames take
-///   them exactly, so their first frames should start from the figure's pose
-///   ([`GuideFrames::Ramp`]), and they fade out over `release` frames.
+///   them exactly, but for `fade` frames at each end, where they blend with the network's.
 #[derive(Clone, Copy, Debug)]
 pub struct LiveGuide<'c> {
     pub at: u64,
     pub len: u32,
     pub frames: GuideFrames<'c>,
     pub joints: Option<u32>,
-    /// Joint guides: frames after the last over which the imposition fades out linearly, so
-    /// the motion leaves the pose smoothly.
-    pub release: u32,
+    /// Joint guides: frames at each end over which the imposition fades in and out
+    /// linearly, so the motion enters and leaves the pose smoothly (the fade out follows the
+    /// last frame).
+    pub fade: u32,
 }
 
 impl LiveGuide<'_> {
     /// The frame after its last effect (its release included).
     pub fn end(&self) -> u64 {
-        self.at + self.len as u64 + if self.joints.is_some() { self.release as u64 } else { 0 }
+        self.at + self.len as u64 + if self.joints.is_some() { self.fade as u64 } else { 0 }
     }
 
     /// Value of channel `ch` of guide frame `f` (`f < len`).
@@ -87,13 +85,6 @@ impl LiveGuide<'_> {
             GuideFrames::Held(x) => x.get(ch).copied(),
             GuideFrames::Clip(x) => x.get(f * c + ch).copied(),
             GuideFrames::Blob(x) => (f * c + ch < x.len()).then(|| x.get(f * c + ch)),
-            GuideFrames::Ramp { from, to, over } => match (from.get(ch), to.get(ch)) {
-                (Some(&a), Some(&b)) => {
-                    let (k, n) = ((f as i64 + 1).min(over as i64), (over as i64).max(1));
-                    Some((a as i64 + (b as i64 - a as i64) * k / n) as i16)
-                }
-                _ => None,
-            },
         };
         crate::guaranteed(v, 0)
     }
@@ -105,7 +96,6 @@ impl LiveGuide<'_> {
             GuideFrames::Held(x) => x.len() == c,
             GuideFrames::Clip(x) => x.len() == n * c,
             GuideFrames::Blob(x) => x.len() >= n * c,
-            GuideFrames::Ramp { from, to, .. } => from.len() == c && to.len() == c,
         }
     }
 }
@@ -159,11 +149,16 @@ fn impose(guides: &[LiveGuide], frame: u64, rot: usize, joints: usize, c: usize,
     for g in guides.iter().filter(|g| frame >= g.at && frame < g.end()) {
         let Some(mask) = g.joints else { continue };
         let f = (frame - g.at) as usize;
-        let len = g.len.max(1) as usize;
-        // Inside the guide the value itself; in the release the last value's weight falls
-        // from release/(release+1) to 1/(release+1).
-        let (src, w, n) =
-            if f < len { (f, 1, 1) } else { (len - 1, (len + g.release as usize - f) as i64, g.release as i64 + 1) };
+        let (len, fade) = (g.len.max(1) as usize, g.fade as usize);
+        // The guide's weight rises by 1/(fade+1) a frame to 1, and after its last frame falls
+        // the same way (the last frame's values).
+        let (src, w, n) = if f >= len {
+            (len - 1, (len + fade - f) as i64, fade as i64 + 1)
+        } else if f < fade {
+            (f, f as i64 + 1, fade as i64 + 1)
+        } else {
+            (f, 1, 1)
+        };
         for j in (0..joints.min(32)).filter(|j| mask & (1 << j) != 0) {
             for ch in rot + 6 * j..rot + 6 * j + 6 {
                 if let Some(v) = x0.get_mut(ch) {
