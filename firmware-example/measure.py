@@ -63,7 +63,9 @@ def sections(path):
 
 
 def build(frames, block, mhz=None):
-    env = dict(os.environ, TEDI_FW_FRAMES=str(frames), TEDI_FW_BLOCK=str(block))
+    # No command polling (QEMU's UART needs tens of thousands of reads a frame to deliver a
+    # byte; a real board reads its commands in the receive interrupt).
+    env = dict(os.environ, TEDI_FW_FRAMES=str(frames), TEDI_FW_BLOCK=str(block), TEDI_FW_COMMANDS="0")
     env.pop("TEDI_FW_MHZ", None)
     if mhz is not None:
         env["TEDI_FW_MHZ"] = str(mhz)

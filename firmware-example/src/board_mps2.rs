@@ -44,6 +44,13 @@ pub fn stack_low_water(bottom: usize, top: usize) -> usize {
 pub struct Mps2;
 
 const TIMER0: usize = 0x4000_0000;
+/// CMSDK APB UART 0 (QEMU's first serial port): DATA +0, STATE +4 (bit 1: a byte received),
+/// CTRL +8 (bit 1: receive enable), BAUDDIV +16.
+const UART0: usize = 0x4000_4000;
+/// Reads of the UART's state before [`Board::read_byte`] gives up: between lines, and inside
+/// one (about a million instructions).
+const UART_POLLS: u32 = 25_000;
+const UART_POLLS_IN_LINE: u32 = 200_000;
 
 impl Mps2 {
     pub fn start_timer() {
@@ -53,6 +60,17 @@ impl Mps2 {
             core::ptr::write_volatile((TIMER0 + 8) as *mut u32, u32::MAX);
             core::ptr::write_volatile((TIMER0 + 4) as *mut u32, u32::MAX);
             core::ptr::write_volatile(TIMER0 as *mut u32, 1);
+        }
+    }
+
+    /// Enables UART 0's receiver: the command line input.
+    #[allow(dead_code)] // the real-time binary reads no commands
+    pub fn start_uart() {
+        // SAFETY: UART0 is the CMSDK APB UART's register block on mps2-an386; nothing else
+        // uses it. A divisor of 16 is the smallest the UART accepts.
+        unsafe {
+            core::ptr::write_volatile((UART0 + 16) as *mut u32, 16);
+            core::ptr::write_volatile((UART0 + 8) as *mut u32, 0b11);
         }
     }
 }
@@ -76,6 +94,26 @@ impl Board for Mps2 {
         let v = unsafe { core::ptr::read_volatile((TIMER0 + 4) as *const u32) };
         // Counting down from 2^32 - 1: elapsed ticks (wraps after 171 s of 25 MHz).
         (u32::MAX - v) as u64
+    }
+    fn read_byte(&mut self, in_line: bool) -> Option<u8> {
+        // QEMU hands the UART its next byte only after many device reads (about 18,000
+        // polls, 90,000 instructions), so a frame polls that long for a line to begin and
+        // longer inside one (a real board takes its bytes in the receive interrupt into a
+        // ring buffer instead). Built with TEDI_FW_COMMANDS=0 (the measurements) it does
+        // not look at all.
+        if !tedi_firmware_example::commands_enabled() {
+            return None;
+        }
+        for _ in 0..if in_line { UART_POLLS_IN_LINE } else { UART_POLLS } {
+            // SAFETY: reads the STATE and DATA registers of the UART enabled in `start_uart`;
+            // reading DATA takes the byte and clears the received flag.
+            unsafe {
+                if core::ptr::read_volatile((UART0 + 4) as *const u32) & 2 != 0 {
+                    return Some(core::ptr::read_volatile(UART0 as *const u32) as u8);
+                }
+            }
+        }
+        None
     }
 }
 

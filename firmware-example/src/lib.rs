@@ -44,6 +44,122 @@ pub trait Board {
     fn set_pulses(&mut self, rig: &Rig, pulses: &[u16]) -> Result<(), Self::Error>;
     /// A monotonic counter (any unit) for timing frames; return 0 where there is none.
     fn now(&mut self) -> u64;
+    /// The next byte of the command line input (the UART), if one has arrived. With
+    /// `in_line` (a line has begun) it may wait briefly for the rest of the line; otherwise
+    /// it never waits. A board without input keeps the default.
+    fn read_byte(&mut self, in_line: bool) -> Option<u8> {
+        let _ = in_line;
+        None
+    }
+}
+
+/// Where [`stream`] reads live commands (`tedi_core::live`, one JSON object a line) and
+/// writes their answers.
+pub trait CommandPort {
+    /// The next byte received, if any ([`Board::read_byte`]).
+    fn read_byte(&mut self, in_line: bool) -> Option<u8>;
+    /// One answer line, newline included.
+    fn answer(&mut self, line: &str);
+}
+
+/// Commands a stream keeps waiting for their `frame`.
+pub const MAX_QUEUED_COMMANDS: usize = 8;
+/// The longest command line kept whole while it waits for its frame.
+pub const MAX_QUEUED_LINE: usize = 256;
+/// Empty reads [`stream`] waits at start for a command script to begin ([`Board::read_byte`]
+/// of the QEMU board: about 50,000 instructions each, so about 100 M in all).
+pub const BOOT_WAIT_READS: u32 = 2000;
+/// Empty reads in a row that end the script read at start.
+pub const QUIET_READS: u32 = 50;
+
+/// The command side of [`stream`]: assembles lines from the port, issues each at once or,
+/// with a `frame` still to come, when that output frame comes.
+struct CommandReader {
+    line: heapless::Vec<u8, { tedi_core::live::MAX_LINE }>,
+    overflow: bool,
+    queued: heapless::Vec<(u64, heapless::Vec<u8, MAX_QUEUED_LINE>), MAX_QUEUED_COMMANDS>,
+}
+
+impl CommandReader {
+    fn new() -> Self {
+        CommandReader { line: heapless::Vec::new(), overflow: false, queued: heapless::Vec::new() }
+    }
+
+    /// At start: waits up to [`BOOT_WAIT_READS`] empty reads for input, then takes lines
+    /// until [`QUIET_READS`] empty reads in a row, so a script sent before the stream starts
+    /// is all in before frame 0 (the frames its lines name are then met wherever it runs).
+    fn preload(&mut self, port: &mut dyn CommandPort, mut issue: impl FnMut(&str, &mut dyn CommandPort)) {
+        let (mut empty, mut seen) = (0u32, false);
+        while empty < if seen { QUIET_READS } else { BOOT_WAIT_READS } {
+            match port.read_byte(!self.line.is_empty()) {
+                Some(b) => {
+                    self.take(b, 0, port, &mut issue);
+                    (empty, seen) = (0, true);
+                }
+                None => empty += 1,
+            }
+        }
+    }
+
+    /// One byte: a complete line is issued, or kept until its frame.
+    fn take(
+        &mut self,
+        b: u8,
+        frame: u64,
+        port: &mut dyn CommandPort,
+        issue: &mut impl FnMut(&str, &mut dyn CommandPort),
+    ) {
+        match b {
+            b'\n' => {
+                if self.overflow {
+                    port.answer("{\"error\":\"line longer than 1024 bytes\"}\n");
+                } else if let Ok(text) = core::str::from_utf8(&self.line) {
+                    let text = text.trim();
+                    match tedi_core::live::parse(text).map(|p| p.frame) {
+                        Ok(Some(f)) if f > frame => {
+                            let mut kept = heapless::Vec::new();
+                            let full = kept.extend_from_slice(text.as_bytes()).is_err()
+                                || self.queued.push((f, kept)).is_err();
+                            if full {
+                                port.answer(
+                                    "{\"error\":\"too many commands waiting for their frame (8 of 256 bytes at most)\"}\n",
+                                );
+                            }
+                        }
+                        _ if !text.is_empty() => issue(text, port),
+                        _ => {}
+                    }
+                } else {
+                    port.answer("{\"error\":\"the line is not UTF-8\"}\n");
+                }
+                self.line.clear();
+                self.overflow = false;
+            }
+            b'\r' => {}
+            _ => self.overflow |= self.line.push(b).is_err(),
+        }
+    }
+
+    /// Reads what has arrived and issues what is due before output frame `frame`.
+    fn poll(&mut self, frame: u64, port: &mut dyn CommandPort, mut issue: impl FnMut(&str, &mut dyn CommandPort)) {
+        while let Some(b) = port.read_byte(!self.line.is_empty()) {
+            self.take(b, frame, port, &mut issue);
+        }
+        // Due ones in frame order, those of one frame in arrival order.
+        while let Some(i) = self
+            .queued
+            .iter()
+            .enumerate()
+            .filter(|(_, (f, _))| *f <= frame)
+            .min_by_key(|(_, (f, _))| *f)
+            .map(|(i, _)| i)
+        {
+            let (_, text) = self.queued.remove(i);
+            if let Ok(t) = core::str::from_utf8(&text) {
+                issue(t, port);
+            }
+        }
+    }
 }
 
 /// A board without servos or clock: the host reference runs and the tests use it.
@@ -143,13 +259,18 @@ fn write_json<W: core::fmt::Write, T: Serialize>(out: &mut W, v: &T) {
 /// rig's rate, calling `on_frame(index, frame, pose)` for every emitted frame and
 /// `on_tick(tick, rig, pulses)` for every servo tick (its result: whether the pulses reached
 /// the servos). The reference mode ([`run`]) prints both; the real-time firmware hands the
-/// ticks to a timer interrupt. `clock` times each frame's work for the report.
+/// ticks to a timer interrupt. `clock` times each frame's work for the report. With a `port`,
+/// live commands (`tedi_core::live`) are read before every frame and answered there; a
+/// command with a `frame` waits for that output frame, so a timed script gives the same
+/// stream wherever it runs.
+#[allow(clippy::too_many_arguments)]
 pub fn stream<F, T>(
     blob: &[u8],
     rig_json: &str,
     arena: &mut [i16],
     cfg: &Config,
     clock: &mut dyn FnMut() -> u64,
+    mut port: Option<&mut dyn CommandPort>,
     mut on_frame: F,
     mut on_tick: T,
 ) -> Result<Report, Error>
@@ -165,16 +286,28 @@ where
         st.set_limits(tedi_core::limits::JointLimits::from_rig(&rig, &model, tedi_core::limits::DEFAULT_MARGIN));
     }
     let mut dec = Decoder::new();
+    let mut live = tedi_core::live::Live::new();
+    let mut reader = CommandReader::new();
     let mut driver = Driver::new(&rig, model.dims.fps as u32);
     let n = rig.servos.len();
     let (mut pulses, mut pos, mut tgt) = ([0u16; MAX_SERVOS], [0i64; MAX_SERVOS], [0i64; MAX_SERVOS]);
     let mut frame = [0i16; tedi_core::blob::MAX_CHANNELS];
     let c = model.dims.channels;
     let mut report = Report::default();
+    // The `home` command's flag of the newest frame.
+    let mut home = false;
+    if let Some(p) = port.as_deref_mut() {
+        reader.preload(p, |text, p| issue(text, &mut live, &mut st, &model, p));
+    }
     while report.frames < cfg.frames {
         while driver.needs_frame() && report.frames < cfg.frames {
+            if let Some(p) = port.as_deref_mut() {
+                reader.poll(report.frames as u64, p, |text, p| issue(text, &mut live, &mut st, &model, p));
+            }
             let t0 = clock();
-            let index = st.next_frame(frame.get_mut(..c).unwrap_or(&mut []))?;
+            let f = live.next_frame(&mut st, &model, frame.get_mut(..c).unwrap_or(&mut []))?;
+            let index = f.index;
+            home = f.home;
             let row = frame.get(..c).unwrap_or(&[]);
             let pose = dec.decode(&model, row);
             targets(&rig, &pose, &mut tgt);
@@ -185,7 +318,7 @@ where
             on_frame(index, row, &pose);
             report.frames += 1;
         }
-        driver.tick(&rig, false, pulses.get_mut(..n).unwrap_or(&mut []), pos.get_mut(..n).unwrap_or(&mut []));
+        driver.tick(&rig, home, pulses.get_mut(..n).unwrap_or(&mut []), pos.get_mut(..n).unwrap_or(&mut []));
         if !on_tick(driver.ticks() - 1, &rig, pulses.get(..n).unwrap_or(&[])) {
             report.link_errors += 1;
         }
@@ -194,6 +327,35 @@ where
     report.saturations = st.stats.total_saturations() + st.sampler_saturations as u64;
     report.projected_joints = st.projected_joints;
     Ok(report)
+}
+
+/// Parses and applies one command line, answering on `port`.
+fn issue(text: &str, live: &mut tedi_core::live::Live, st: &mut Streamer, model: &Model, port: &mut dyn CommandPort) {
+    let mut a: heapless::String<256> = heapless::String::new();
+    match tedi_core::live::parse(text) {
+        Ok(parsed) => {
+            live.handle(&parsed.command, st, model, &mut a);
+        }
+        Err(r) => tedi_core::live::Live::refuse(&r, &mut a),
+    }
+    port.answer(&a);
+}
+
+/// [`run`]'s command port: the board's input, answers among the output lines.
+struct BoardPort<'b, B, W> {
+    board: &'b core::cell::RefCell<&'b mut B>,
+    out: &'b core::cell::RefCell<&'b mut W>,
+}
+
+impl<B: Board, W: core::fmt::Write> CommandPort for BoardPort<'_, B, W> {
+    fn read_byte(&mut self, in_line: bool) -> Option<u8> {
+        self.board.try_borrow_mut().ok().and_then(|mut b| b.read_byte(in_line))
+    }
+    fn answer(&mut self, line: &str) {
+        if let Ok(mut o) = self.out.try_borrow_mut() {
+            let _ = o.write_str(line);
+        }
+    }
 }
 
 /// The reference mode: [`stream`] with one JSON line per frame (its CRC, root, heading,
@@ -241,7 +403,8 @@ pub fn run<B: Board, W: core::fmt::Write>(
         ok
     };
     let mut clock = || board.try_borrow_mut().map_or(0, |mut b| b.now());
-    stream(blob, rig_json, arena, cfg, &mut clock, on_frame, on_tick)
+    let mut port = BoardPort { board: &board, out: &out };
+    stream(blob, rig_json, arena, cfg, &mut clock, Some(&mut port), on_frame, on_tick)
 }
 
 /// The queue between a real-time firmware's two halves: the main loop pushes each servo tick's
@@ -403,7 +566,7 @@ pub fn stream_to_queue<W: core::fmt::Write>(
             );
         }
     };
-    stream(&BLOB.0, RIG_JSON, arena, cfg, &mut || 0, on_frame, on_tick)
+    stream(&BLOB.0, RIG_JSON, arena, cfg, &mut || 0, None, on_frame, on_tick)
 }
 
 /// FNV-1a over the little-endian bytes of one tick's pulses, chained from `state` (start with
@@ -420,6 +583,12 @@ pub const PULSES_HASH_START: u64 = 0xCBF2_9CE4_8422_2325;
 /// QEMU's instruction counting one instruction is one cycle of this clock.
 pub const fn model_mhz() -> u32 {
     parse_env(option_env!("TEDI_FW_MHZ"), 180)
+}
+
+/// Whether the firmware reads live commands from its UART (`TEDI_FW_COMMANDS`, default 1;
+/// the measurement script builds with 0, so the polling QEMU's UART needs is not counted).
+pub const fn commands_enabled() -> bool {
+    parse_env(option_env!("TEDI_FW_COMMANDS"), 1) != 0
 }
 
 /// The configuration both the host reference and the QEMU firmware run, unless the build

@@ -22,6 +22,7 @@ mod target {
     pub fn main() -> ! {
         let (bottom, top) = paint_stack();
         Mps2::start_timer();
+        Mps2::start_uart();
         let arena: &'static mut [i16; ARENA_LEN] = ARENA.take();
         let mut out = match hio::hstdout() {
             Ok(o) => o,

@@ -64,15 +64,25 @@ fn run_under_qemu(bin: &str) -> Option<(std::process::ExitStatus, String)> {
 /// [`run_under_qemu`], the firmware built for a modelled clock of `mhz` (`TEDI_FW_MHZ`) in a
 /// target directory of its own, so the other tests' builds cannot replace the ELF it runs.
 fn run_built_with(bin: &str, mhz: Option<u32>) -> Option<(std::process::ExitStatus, String)> {
+    let dir = mhz.map(|m| format!("target/firmware-{m}mhz"));
+    let env: Vec<(&str, String)> = mhz.map(|m| ("TEDI_FW_MHZ", m.to_string())).into_iter().collect();
+    run_firmware(bin, dir.as_deref(), &env, None)
+}
+
+/// Builds `bin` with `env` (in `target_dir`, the workspace's target folder when `None`) and
+/// runs it under QEMU, `input` written to its first serial port (UART 0, QEMU's stdin).
+fn run_firmware(
+    bin: &str,
+    target_dir: Option<&str>,
+    env: &[(&str, String)],
+    input: Option<&[u8]>,
+) -> Option<(std::process::ExitStatus, String)> {
     if Command::new("qemu-system-arm").arg("--version").output().is_err() {
         skip_or_fail("qemu-system-arm is not installed (apt-get install -y qemu-system-arm)");
         return None;
     }
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let target_dir = match mhz {
-        Some(m) => root().join(format!("target/firmware-{m}mhz")),
-        None => root().join("target"),
-    };
+    let target_dir = root().join(target_dir.unwrap_or("target"));
     let mut build = Command::new(cargo);
     build
         .current_dir(root())
@@ -81,9 +91,10 @@ fn run_built_with(bin: &str, mhz: Option<u32>) -> Option<(std::process::ExitStat
         .env_remove("TEDI_FW_FRAMES")
         .env_remove("TEDI_FW_BLOCK")
         .env_remove("TEDI_FW_MHZ")
+        .env_remove("TEDI_FW_COMMANDS")
         .env_remove("TEDI_KERNELS");
-    if let Some(m) = mhz {
-        build.env("TEDI_FW_MHZ", m.to_string());
+    for (k, v) in env {
+        build.env(k, v);
     }
     if !build.status().expect("running cargo").success() {
         skip_or_fail("the firmware did not build (rustup target add thumbv7em-none-eabihf)");
@@ -94,10 +105,17 @@ fn run_built_with(bin: &str, mhz: Option<u32>) -> Option<(std::process::ExitStat
         .args(["-cpu", "cortex-m4", "-machine", "mps2-an386", "-nographic"])
         .args(["-semihosting-config", "enable=on,target=native", "-icount", "shift=0", "-kernel"])
         .arg(&elf)
+        .stdin(if input.is_some() { std::process::Stdio::piped() } else { std::process::Stdio::null() })
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("starting QEMU");
+    if let (Some(bytes), Some(mut stdin)) = (input, child.stdin.take()) {
+        use std::io::Write;
+        stdin.write_all(bytes).expect("writing to QEMU's serial port");
+        // Kept open: QEMU reads it as the firmware takes the bytes.
+        std::mem::forget(stdin);
+    }
     let pid = child.id();
     let watchdog = std::thread::spawn(move || {
         std::thread::sleep(Duration::from_secs(300));
@@ -193,4 +211,75 @@ fn realtime_firmware_plays_every_tick_on_time_at_180_mhz() {
     assert!(s("late_ticks") > 0 && s("worst_late_us") >= 20_000, "100 MHz cannot keep up: {slow}");
     assert_eq!(field(slow, "pulses_hash"), field(&host, "pulses_hash"), "late ticks are delayed, not lost");
     println!("180 MHz: {line}\n100 MHz: {slow}");
+}
+
+/// Live commands over the firmware's UART: a timed script (each line's `frame` is when it is
+/// issued) written to QEMU's first serial port; the firmware's frame, tick and answer lines
+/// equal the host's, given the same script, line for line (a look, a joints guide, a path,
+/// home and resume, a refused command, a malformed line).
+#[test]
+fn firmware_takes_timed_commands_over_its_uart_like_the_host() {
+    let script = concat!(
+        "{\"frame\":4,\"cmd\":\"look\",\"yaw\":35,\"pitch\":-10,\"hold\":30}\n",
+        "{\"frame\":5,\"cmd\":\"look\",\"yaw\":10,\"at\":1}\n",
+        "{\"frame\":6,\"cmd\":\"guide\",\"joints\":[{\"joint\":\"rShldr\",\"z\":60}],\"hold\":20}\n",
+        "{\"frame\":8,\"cmd\":\"path\",\"points\":[[0,0.6],[0.4,1]],\"speed\":0.8}\n",
+        "not a command\n",
+        "{\"frame\":70,\"cmd\":\"home\"}\n",
+        "{\"frame\":80,\"cmd\":\"resume\"}\n",
+        "{\"frame\":82,\"cmd\":\"status\"}\n",
+    );
+    let frames = 96;
+    let env = [("TEDI_FW_FRAMES", frames.to_string())];
+    let Some((status, out)) =
+        run_firmware("tedi-firmware-example", Some("target/firmware-commands"), &env, Some(script.as_bytes()))
+    else {
+        return;
+    };
+    assert!(status.success(), "firmware exited with {status}:\n{}", &out[out.len().saturating_sub(2000)..]);
+    // The host, the same script as its board's input.
+    struct ScriptBoard<'a>(std::slice::Iter<'a, u8>);
+    impl tedi_firmware_example::Board for ScriptBoard<'_> {
+        type Error = ();
+        fn set_pulses(&mut self, _: &tedi_core::rig::Rig, _: &[u16]) -> Result<(), ()> {
+            Ok(())
+        }
+        fn now(&mut self) -> u64 {
+            0
+        }
+        fn read_byte(&mut self, _: bool) -> Option<u8> {
+            self.0.next().copied()
+        }
+    }
+    let cfg = tedi_firmware_example::Config { frames, ..tedi_firmware_example::default_config() };
+    let mut arena = vec![0i16; tedi_firmware_example::ARENA_LEN];
+    let mut host = String::new();
+    let r = tedi_firmware_example::run(
+        &tedi_firmware_example::BLOB.0,
+        tedi_firmware_example::RIG_JSON,
+        &mut arena,
+        &cfg,
+        &mut ScriptBoard(script.as_bytes().iter()),
+        &mut host,
+    )
+    .unwrap();
+    let fw: Vec<&str> = out.lines().filter(|l| !l.starts_with("{\"summary\"")).collect();
+    let hl: Vec<&str> = host.lines().collect();
+    let answers: Vec<&&str> = fw.iter().filter(|l| l.starts_with("{\"ok\"") || l.starts_with("{\"error\"")).collect();
+    println!("firmware answers: {answers:#?}");
+    assert_eq!(answers.len(), 8, "one answer a line");
+    // The line without a frame is answered before frame 0, the others at their frames.
+    assert_eq!(*answers[0], "{\"error\":\"not a JSON object of a command\"}");
+    assert!(answers[1].starts_with("{\"ok\":\"look\""), "{}", answers[1]);
+    assert!(answers[2].contains("protected blocks"), "{}", answers[2]);
+    assert!(answers[3].starts_with("{\"ok\":\"guide\""), "{}", answers[3]);
+    assert!(answers[4].starts_with("{\"ok\":\"path\""), "{}", answers[4]);
+    assert!(answers[5].starts_with("{\"ok\":\"home\""), "{}", answers[5]);
+    assert!(answers[7].contains("\"mode\":\"streaming\""), "{}", answers[7]);
+    assert_eq!(fw.len(), hl.len(), "line count: firmware {} host {}", fw.len(), hl.len());
+    for (i, (a, b)) in fw.iter().zip(&hl).enumerate() {
+        assert_eq!(a, b, "line {i} differs");
+    }
+    assert_eq!(r.frames, frames);
+    println!("{} lines identical on QEMU and the host with 8 commands", fw.len());
 }

@@ -112,7 +112,7 @@ mod target {
             }
         };
         let cfg = default_config();
-        let report = stream(&BLOB.0, RIG_JSON, arena, &cfg, &mut || 0, |_, _, _| {}, on_tick);
+        let report = stream(&BLOB.0, RIG_JSON, arena, &cfg, &mut || 0, None, |_, _, _| {}, on_tick);
         let report = match report {
             Ok(r) => r,
             Err(e) => {
@@ -173,7 +173,7 @@ fn main() {
         hash = pulses_hash(hash, p);
         true
     };
-    match stream(&BLOB.0, RIG_JSON, &mut arena, &default_config(), &mut || 0, |_, _, _| {}, on_tick) {
+    match stream(&BLOB.0, RIG_JSON, &mut arena, &default_config(), &mut || 0, None, |_, _, _| {}, on_tick) {
         Ok(r) => println!(
             "{{\"realtime\":{{\"frames\":{},\"ticks\":{},\"pulses_hash\":\"{:016x}\"}}}}",
             r.frames, r.ticks, hash
