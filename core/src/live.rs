@@ -4,8 +4,8 @@
 //!
 //! | command | fields | effect |
 //! |---|---|---|
-//! | `guide` | `clip` (a bundled primer), `from` (its first frame, 0), `frames` (24); or `joints`: `[{"joint": "lShldr", "z": -80, "y": 10, "x": 0}, ...]` (degrees, `R = Rz Ry Rx` from the joint's rest), held `hold` frames (60); `at` frames from now (the earliest) | the motion plans toward it (paper Algorithm 1); a `joints` guide writes only those joints' rotations |
-//! | `look` | `yaw`, `pitch` (degrees, the head's local `Rx(pitch) Ry(yaw)`), `hold` (60), `at` | a guide on the head's rotation |
+//! | `guide` | `clip` (a bundled primer), `from` (its first frame, 0), `frames` (24); or `joints`: `[{"joint": "lShldr", "z": -80, "y": 10, "x": 0}, ...]` (degrees, `R = Rz Ry Rx` from the joint's rest), held `hold` frames (60), faded in and out over `fade` (24); `at` frames from now (the earliest) | a clip: the motion plans toward it (paper Algorithm 1, outside the protected blocks); `joints`: those joints' rotations are imposed on the clean frames of every slot, so the emitted frames take them |
+//! | `look` | `yaw`, `pitch` (degrees, the head's local `Rx(pitch) Ry(yaw)`), `hold` (60), `fade` (24), `at` | the head's rotation, imposed |
 //! | `path` | `points`: `[[x, z], ...]` metres from where the figure stands, in its own frame (z ahead), `speed` (0.8 m/s, at most 2) | the root follows the polyline from the earliest guide frame on, facing along it |
 //! | `home` | | the servos go home within their limits and hold; the stream waits |
 //! | `rest` | | the motion streams into a calm pose (the data's mean pose, standing still) over 30 frames, then holds |
@@ -48,8 +48,9 @@ pub const DEFAULT_CLIP_FRAMES: u32 = 24;
 pub const MAX_AHEAD: u32 = 1800;
 /// Frames `rest` takes to reach its pose before holding.
 pub const REST_FRAMES: u32 = 30;
-/// Frames a `joints` or `look` guide fades in and out over (half a second).
+/// Frames a `joints` or `look` guide fades in and out over unless `fade` says.
 pub const RAMP_FRAMES: u32 = 24;
+pub const MAX_FADE: u32 = 120;
 /// The longest line read (longer ones are refused whole).
 pub const MAX_LINE: usize = 1024;
 
@@ -69,6 +70,7 @@ struct CommandJson<'a> {
     frame: Option<u64>,
     at: Option<u32>,
     hold: Option<u32>,
+    fade: Option<u32>,
     clip: Option<&'a str>,
     from: Option<u32>,
     frames: Option<u32>,
@@ -93,8 +95,8 @@ pub struct JointRotation<'a> {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Command<'a> {
     Clip { clip: &'a str, from: u32, frames: u32, at: Option<u32> },
-    Joints { joints: heapless::Vec<JointRotation<'a>, MAX_INLINE_JOINTS>, hold: u32, at: Option<u32> },
-    Look { yaw: f32, pitch: f32, hold: u32, at: Option<u32> },
+    Joints { joints: heapless::Vec<JointRotation<'a>, MAX_INLINE_JOINTS>, hold: u32, fade: u32, at: Option<u32> },
+    Look { yaw: f32, pitch: f32, hold: u32, fade: u32, at: Option<u32> },
     Path { points: heapless::Vec<[f32; 2], MAX_WAYPOINTS>, speed: f32 },
     Home,
     Rest,
@@ -193,8 +195,10 @@ fn unknown_key<'a>(line: &'a str, known: &[&str]) -> Option<&'a str> {
     None
 }
 
-const KEYS: [&str; 13] =
-    ["cmd", "frame", "at", "hold", "clip", "from", "frames", "joints", "yaw", "pitch", "points", "speed", "value"];
+const KEYS: [&str; 14] = [
+    "cmd", "frame", "at", "hold", "fade", "clip", "from", "frames", "joints", "yaw", "pitch", "points", "speed",
+    "value",
+];
 
 /// Parses one command line (without its newline).
 ///
@@ -245,6 +249,11 @@ pub fn parse(line: &str) -> Result<Parsed<'_>, Refusal<'_>> {
         Some(h) => h,
         None => DEFAULT_HOLD,
     };
+    let fade = match j.fade {
+        Some(f) if f > MAX_FADE => return Err(refuse(cmd, "fade must be 0..=120 frames")),
+        Some(f) => f,
+        None => RAMP_FRAMES,
+    };
     if j.at.is_some_and(|a| a > MAX_AHEAD) {
         return Err(refuse(cmd, "at must be at most 1800 frames from now"));
     }
@@ -253,6 +262,7 @@ pub fn parse(line: &str) -> Result<Parsed<'_>, Refusal<'_>> {
         let given = [
             ("at", j.at.is_some()),
             ("hold", j.hold.is_some()),
+            ("fade", j.fade.is_some()),
             ("clip", j.clip.is_some()),
             ("from", j.from.is_some()),
             ("frames", j.frames.is_some()),
@@ -279,7 +289,7 @@ pub fn parse(line: &str) -> Result<Parsed<'_>, Refusal<'_>> {
                 Command::Clip { clip, from: j.from.unwrap_or(0), frames, at: j.at }
             }
             (None, Some(list)) => {
-                only(&["at", "hold", "joints"])?;
+                only(&["at", "hold", "fade", "joints"])?;
                 if list.is_empty() {
                     return Err(refuse(cmd, "joints is empty"));
                 }
@@ -290,18 +300,18 @@ pub fn parse(line: &str) -> Result<Parsed<'_>, Refusal<'_>> {
                     };
                     let _ = joints.push(JointRotation { joint: r.joint, x: deg(r.x)?, y: deg(r.y)?, z: deg(r.z)? });
                 }
-                Command::Joints { joints, hold, at: j.at }
+                Command::Joints { joints, hold, fade, at: j.at }
             }
             _ => return Err(refuse(cmd, "give either clip or joints")),
         },
         "look" => {
-            only(&["at", "hold", "yaw", "pitch"])?;
+            only(&["at", "hold", "fade", "yaw", "pitch"])?;
             let yaw = finite(j.yaw.unwrap_or(0.0), -180.0, 180.0, "yaw must be within -180..180 degrees")?;
             let pitch = finite(j.pitch.unwrap_or(0.0), -90.0, 90.0, "pitch must be within -90..90 degrees")?;
             if j.yaw.is_none() && j.pitch.is_none() {
                 return Err(refuse(cmd, "give yaw, pitch or both"));
             }
-            Command::Look { yaw, pitch, hold, at: j.at }
+            Command::Look { yaw, pitch, hold, fade, at: j.at }
         }
         "path" => {
             only(&["points", "speed"])?;
@@ -395,6 +405,8 @@ struct Slot {
     source: Source,
     /// The `rest` command's guide.
     rest: bool,
+    /// Joint guides: frames of fade in and out.
+    fade: u32,
 }
 
 /// One output frame of [`Live::next_frame`].
@@ -457,6 +469,15 @@ fn rot(axis: u8, a: u32) -> [i64; 9] {
         b'y' => [c, 0, s, 0, one, 0, -s, 0, c],
         _ => [c, -s, 0, s, c, 0, 0, 0, one],
     }
+}
+
+/// The buffer value of channel `ch` whose raw value is nearest 0 (a root channel of a figure
+/// standing still: what remains turns or moves it by less than half the channel's step).
+fn still(model: &Model, ch: usize) -> i16 {
+    let mut sat = 0;
+    let x = crate::decode::to_channel(model, ch, 0, &mut sat);
+    let raw = |v: i16| crate::decode::Decoder::raw_q16_of(model, ch, v).abs();
+    [x.saturating_sub(1), x, x.saturating_add(1)].into_iter().min_by_key(|&v| raw(v)).unwrap_or(x)
 }
 
 /// Writes rotation `r` (Q30) as joint `joint`'s 6D channels of `pose` (buffer format).
@@ -588,10 +609,11 @@ impl Live {
                     len: *frames,
                     source: Source::Clip { primer, from: *from as usize },
                     rest: false,
+                    fade: 0,
                 });
                 Ok((start, start + *frames as u64))
             }
-            Command::Joints { joints, hold, at } => {
+            Command::Joints { joints, hold, fade, at } => {
                 // Everything checked before anything is written.
                 let mut mask = 0u32;
                 for r in joints {
@@ -615,10 +637,11 @@ impl Live {
                     len: *hold,
                     source: Source::Pose { slot, joints: Some(mask) },
                     rest: false,
+                    fade: *fade,
                 });
                 Ok((start, start + *hold as u64))
             }
-            Command::Look { yaw, pitch, hold, at } => {
+            Command::Look { yaw, pitch, hold, fade, at } => {
                 let head = model.joints.iter().position(|m| m.name() == "head").filter(|&j| j > 0 && j < 32);
                 let head = head.ok_or(Problem::Text("the model has no joint named head"))?;
                 let slot = self.free_slot().map_err(Problem::Text)?;
@@ -632,6 +655,7 @@ impl Live {
                     len: *hold,
                     source: Source::Pose { slot, joints: Some(1 << head) },
                     rest: false,
+                    fade: *fade,
                 });
                 Ok((start, start + *hold as u64))
             }
@@ -648,17 +672,15 @@ impl Live {
                 let pose = self.poses.get_mut(slot).ok_or(Problem::Text("no slot"))?;
                 // The data's mean pose (normalised zeros), standing still (zero root motion).
                 pose.fill(0);
-                let mut sat = 0;
-                for ch in 0..3 {
-                    if let Some(x) = pose.get_mut(ch) {
-                        *x = crate::decode::to_channel(model, ch, 0, &mut sat);
-                    }
+                for (ch, x) in pose.iter_mut().enumerate().take(3) {
+                    *x = still(model, ch);
                 }
                 let _ = self.slots.push(Slot {
                     at: start,
                     len: REST_FRAMES,
                     source: Source::Pose { slot, joints: None },
                     rest: true,
+                    fade: 0,
                 });
                 let hold_from = self.out_frames + (start + REST_FRAMES as u64).saturating_sub(st.next_index());
                 self.mode = Mode::Resting { hold_from };
@@ -774,10 +796,9 @@ impl Live {
             if let (Some(o), Some(h)) = (out.get_mut(..c), self.held.get(..c)) {
                 o.copy_from_slice(h);
             }
-            // Held still: no turning, no steps (the root channels' raw value 0).
-            let mut sat = 0;
+            // Held still: no turning, no steps (the root channels' values nearest raw 0).
             for (ch, v) in out.iter_mut().enumerate().take(3) {
-                *v = crate::decode::to_channel(model, ch, 0, &mut sat);
+                *v = still(model, ch);
             }
         } else {
             let mut guides: heapless::Vec<LiveGuide, MAX_LIVE_GUIDES> = heapless::Vec::new();
@@ -793,7 +814,7 @@ impl Live {
                     Source::Pose { joints, .. } => joints,
                     Source::Clip { .. } => None,
                 };
-                let _ = guides.push(LiveGuide { at: s.at, len: s.len, frames, joints, fade: RAMP_FRAMES });
+                let _ = guides.push(LiveGuide { at: s.at, len: s.len, frames, joints, fade: s.fade });
             }
             let trajectory = (self.path_frames > 0)
                 .then(|| Trajectory { at: self.path_at, root: self.path.get(..3 * self.path_frames).unwrap_or(&[]) });
@@ -805,7 +826,7 @@ impl Live {
             }
             // Guides and a path wholly in the past free their storage.
             let next = st.next_index();
-            self.slots.retain(|s| s.at + s.len as u64 + RAMP_FRAMES as u64 > next);
+            self.slots.retain(|s| s.at + s.len as u64 + s.fade as u64 > next);
             if self.path_frames > 0 && self.path_at + self.path_frames as u64 <= next {
                 self.path_frames = 0;
             }
@@ -853,8 +874,8 @@ mod tests {
         assert_eq!(parse(r#"{"frame":90,"cmd":"home"}"#).unwrap().frame, Some(90));
         assert_eq!(parse(r#"{"cmd":"seed","value":7}"#).unwrap().command, Command::Seed(7));
         match parse(r#"{"cmd":"guide","joints":[{"joint":"rShldr","z":80}]}"#).unwrap().command {
-            Command::Joints { joints, hold, at } => {
-                assert_eq!((joints.len(), hold, at), (1, DEFAULT_HOLD, None));
+            Command::Joints { joints, hold, fade, at } => {
+                assert_eq!((joints.len(), hold, fade, at), (1, DEFAULT_HOLD, RAMP_FRAMES, None));
                 assert_eq!(joints[0], JointRotation { joint: "rShldr", x: 0.0, y: 0.0, z: 80.0 });
             }
             c => panic!("{c:?}"),
@@ -885,6 +906,8 @@ mod tests {
                 "guide: joint angles must be within -180..180 degrees",
             ),
             (r#"{"cmd":"look","yaw":10,"hold":0}"#, "look: hold must be 1..=900 frames"),
+            (r#"{"cmd":"look","yaw":10,"fade":500}"#, "look: fade must be 0..=120 frames"),
+            (r#"{"cmd":"path","points":[[0,1]],"fade":5}"#, "path: does not take the field 'fade'"),
             (r#"{"cmd":"look","yaw":10,"at":5000}"#, "look: at must be at most 1800 frames from now"),
             (r#"{"cmd":"seed"}"#, "seed: value is missing"),
             (r#"{"cmd":"home","yaw":3}"#, "home: does not take the field 'yaw'"),

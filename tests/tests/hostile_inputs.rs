@@ -1,6 +1,6 @@
 //! Hostile inputs (property tests): random bytes, truncations, bit flips, huge numbers, NaN and
 //! infinities in text, for every parser a user can feed: BVH, weight blobs, rig JSON,
-//! trajectory CSV, servo-link and guide specs. Each must return a value or a specific error,
+//! trajectory CSV, servo-link and guide specs, live command lines. Each must return a value or a specific error,
 //! never panic; memory stays bounded by the input (no parser trusts a declared count).
 //! Every property prints how many inputs it tried.
 
@@ -218,4 +218,70 @@ fn trajectory_csv_and_specs_survive_random_text() {
         })
         .map_err(|e| e.to_string())
     });
+}
+
+/// Live command lines: mutations of every kind of command, each parsed and, where it parses,
+/// applied to a running streamer, whose next frames still come; a refusal always names what
+/// was wrong, and an applied command is answered with one `ok` line.
+#[test]
+fn live_commands_survive_mutations() {
+    use tedi_core::live::{parse, Live};
+    use tedi_core::stream::{Primer, Streamer};
+    let good = [
+        r#"{"frame": 3, "cmd": "look", "yaw": 40, "pitch": -10, "hold": 30, "fade": 5, "at": 30}"#,
+        r#"{"cmd": "guide", "joints": [{"joint": "rShldr", "z": -75}, {"joint": "rForeArm", "y": 40}], "hold": 20}"#,
+        r#"{"cmd": "guide", "clip": "salsa_09", "from": 10, "frames": 20, "at": 40}"#,
+        r#"{"cmd": "path", "points": [[0.3, 0.8], [0.9, 1.35]], "speed": 1.2}"#,
+        r#"{"cmd": "seed", "value": 99}"#,
+        r#"{"cmd": "rest"}"#,
+    ];
+    let blob = aligned(&std::fs::read(root().join("models/default/model.tedi")).unwrap());
+    let model = Model::parse(blob.bytes()).unwrap();
+    let mut arena = vec![0i16; Streamer::arena_len(&model)];
+    // The closure proptest runs is `Fn`: the running state in a cell.
+    let st = std::cell::RefCell::new(Streamer::new(&model, 1, &mut arena, Primer::Bundled(0), 1).unwrap());
+    let live = std::cell::RefCell::new(Box::new(Live::new()));
+    let frame = std::cell::RefCell::new(vec![0i16; model.dims.channels]);
+    let counts = std::cell::Cell::new((0u32, 0u32));
+    let parsed = std::cell::Cell::new(0u32);
+    run("live command mutations", 1500, |r| {
+        // One case in three unedited: the controller fills its slots, replaces paths, rests.
+        r.run(&(0..good.len(), edits(), 0..3u8), |(i, e, keep)| {
+            let line = if keep == 0 { good[i].to_string() } else { apply(good[i], &e) };
+            let (mut st, mut live) = (st.borrow_mut(), live.borrow_mut());
+            let (mut applied, mut refused) = counts.get();
+            let mut answer = String::new();
+            match parse(&line) {
+                Ok(p) => {
+                    parsed.set(parsed.get() + 1);
+                    if live.handle(&p.command, &mut st, &model, &mut answer) {
+                        prop_assert!(answer.starts_with("{\"ok\""), "{answer}");
+                        applied += 1;
+                    } else {
+                        prop_assert!(answer.starts_with("{\"error\":\"") && answer.len() > 14, "{answer}");
+                        refused += 1;
+                    }
+                    // Out of rest and home again, so the stream keeps moving.
+                    if live.mode() != tedi_core::live::Mode::Streaming {
+                        let _ = live.handle(&tedi_core::live::Command::Resume, &mut st, &model, &mut String::new());
+                    }
+                }
+                Err(refusal) => {
+                    prop_assert!(!refusal.problem.is_empty());
+                    Live::refuse(&refusal, &mut answer);
+                    prop_assert!(answer.starts_with("{\"error\":\"") && answer.ends_with("\"}\n"), "{answer}");
+                    refused += 1;
+                }
+            }
+            counts.set((applied, refused));
+            prop_assert!(live.next_frame(&mut st, &model, &mut frame.borrow_mut()).is_ok());
+            Ok(())
+        })
+        .map_err(|e| e.to_string())
+    });
+    let (applied, refused) = counts.get();
+    let parsed = parsed.get();
+    println!("{parsed} parsed, {applied} applied, {refused} refused");
+    // Both paths taken: lines that parse (and some applied), lines refused.
+    assert!(parsed > 300 && applied > 100 && refused > 300, "{parsed} parsed, {applied} applied, {refused} refused");
 }
