@@ -26,17 +26,7 @@ fn firmware_under_qemu_matches_the_host_bit_for_bit() {
     assert!(status.success(), "firmware exited with {status}:\n{}", &out[out.len().saturating_sub(2000)..]);
 
     let cfg = tedi_firmware_example::default_config();
-    let mut arena = vec![0i16; tedi_firmware_example::ARENA_LEN];
-    let mut host = String::new();
-    let r = tedi_firmware_example::run(
-        &tedi_firmware_example::BLOB.0,
-        tedi_firmware_example::RIG_JSON,
-        &mut arena,
-        &cfg,
-        &mut tedi_firmware_example::NoBoard,
-        &mut host,
-    )
-    .unwrap();
+    let (r, host) = host_reference(&cfg, &mut tedi_firmware_example::NoBoard);
     let fw: Vec<&str> = out.lines().filter(|l| !l.starts_with("{\"summary\"")).collect();
     let hl: Vec<&str> = host.lines().collect();
     assert_eq!(fw.len(), hl.len(), "line count: firmware {} host {}", fw.len(), hl.len());
@@ -53,6 +43,25 @@ fn firmware_under_qemu_matches_the_host_bit_for_bit() {
     assert!(r.projected_joints > 0, "no clean frame needed projecting: the comparison does not cover it");
     assert_eq!(field(summary, "projected_joints"), r.projected_joints.to_string());
     println!("{frames} frames and {ticks} servo ticks identical on QEMU and the host; {summary}");
+}
+
+/// The host build's lines for `cfg` on `board`: what the firmware's must equal.
+fn host_reference<B: tedi_firmware_example::Board>(
+    cfg: &tedi_firmware_example::Config,
+    board: &mut B,
+) -> (tedi_firmware_example::Report, String) {
+    let mut arena = vec![0i16; tedi_firmware_example::ARENA_LEN];
+    let mut host = String::new();
+    let r = tedi_firmware_example::run(
+        &tedi_firmware_example::BLOB.0,
+        tedi_firmware_example::RIG_JSON,
+        &mut arena,
+        cfg,
+        board,
+        &mut host,
+    )
+    .unwrap();
+    (r, host)
 }
 
 /// Runs a firmware ELF under QEMU (icount, semihosting) with a watchdog; `None` (after
@@ -252,17 +261,7 @@ fn firmware_takes_timed_commands_over_its_uart_like_the_host() {
         }
     }
     let cfg = tedi_firmware_example::Config { frames, ..tedi_firmware_example::default_config() };
-    let mut arena = vec![0i16; tedi_firmware_example::ARENA_LEN];
-    let mut host = String::new();
-    let r = tedi_firmware_example::run(
-        &tedi_firmware_example::BLOB.0,
-        tedi_firmware_example::RIG_JSON,
-        &mut arena,
-        &cfg,
-        &mut ScriptBoard(script.as_bytes().iter()),
-        &mut host,
-    )
-    .unwrap();
+    let (r, host) = host_reference(&cfg, &mut ScriptBoard(script.as_bytes().iter()));
     let fw: Vec<&str> = out.lines().filter(|l| !l.starts_with("{\"summary\"")).collect();
     let hl: Vec<&str> = host.lines().collect();
     let answers: Vec<&&str> = fw.iter().filter(|l| l.starts_with("{\"ok\"") || l.starts_with("{\"error\"")).collect();
