@@ -37,6 +37,10 @@ enum Command {
         /// optimizer; the config must describe the same network.
         #[arg(long)]
         init: Option<PathBuf>,
+        /// cpu (burn's flex backend, the reference), cuda, cuda:N or wgpu (the GPU ones need a
+        /// build with `--features cuda` or `--features wgpu`).
+        #[arg(long, default_value = "cpu")]
+        device: tedi_weights::train::TrainDevice,
     },
     /// The element-wise mean of weight files of one network (e.g. fine-tunes of one run with
     /// different seeds), written as a new safetensors file.
@@ -180,7 +184,9 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Data(cmd) => tedi_motion::prep::run(cmd)?,
-        Command::Train { config, dataset, out, resume, max_steps, init } => {
+        Command::Train { config, dataset, out, resume, max_steps, init, device } => {
+            // Refused before anything is written.
+            device.device()?;
             let cfg = tedi_weights::config::Config::load(&config)?;
             let ds = Dataset::load(&dataset)?;
             std::fs::create_dir_all(&out)?;
@@ -196,6 +202,7 @@ fn run(cli: Cli) -> Result<()> {
                 resume,
                 max_steps_this_run: max_steps,
                 init,
+                device,
                 ..Default::default()
             };
             tedi_weights::train::train(&cfg, &ds, &opts)?;

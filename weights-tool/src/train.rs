@@ -355,6 +355,8 @@ struct TrainState {
 #[derive(Clone, Debug, Default)]
 pub struct TrainOptions {
     pub out: PathBuf,
+    /// Where the network trains.
+    pub device: TrainDevice,
     pub resume: bool,
     /// Stop after this many steps in this run (the schedule still follows `train.steps`).
     pub max_steps_this_run: Option<usize>,
@@ -365,6 +367,55 @@ pub struct TrainOptions {
     /// Fault injection for tests: at these steps the loss is scaled by NaN before the backward
     /// pass, so its gradients are non-finite while the logged loss stays finite.
     pub nan_gradients_at: Vec<usize>,
+}
+
+/// Where `train` runs: burn's CPU backend (flex: the default and the reference), or a GPU
+/// backend where the binary was built with its feature (`--features cuda`, `--features wgpu`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum TrainDevice {
+    #[default]
+    Cpu,
+    /// A CUDA device by index.
+    Cuda(usize),
+    /// wgpu's default adapter (Vulkan, Metal or DX12, whichever the machine has).
+    Wgpu,
+}
+
+impl std::str::FromStr for TrainDevice {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "cpu" => Ok(TrainDevice::Cpu),
+            "cuda" => Ok(TrainDevice::Cuda(0)),
+            "wgpu" => Ok(TrainDevice::Wgpu),
+            _ => match s.strip_prefix("cuda:").map(str::parse::<usize>) {
+                Some(Ok(i)) => Ok(TrainDevice::Cuda(i)),
+                _ => Err(format!("device '{s}': expected cpu, cuda, cuda:N or wgpu")),
+            },
+        }
+    }
+}
+
+impl TrainDevice {
+    /// The burn device, or why this build cannot give it.
+    pub fn device(self) -> Result<Device> {
+        match self {
+            TrainDevice::Cpu => Ok(Device::flex()),
+            #[cfg(feature = "cuda")]
+            TrainDevice::Cuda(i) => Ok(Device::cuda(i)),
+            #[cfg(feature = "wgpu")]
+            TrainDevice::Wgpu => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
+            #[allow(unreachable_patterns)]
+            other => bail!(
+                "--device {}: this tedi-weights was built without its backend (cargo build --release -p tedi-weights --features {})",
+                match other {
+                    TrainDevice::Cuda(i) => format!("cuda:{i}"),
+                    _ => "wgpu".into(),
+                },
+                if matches!(other, TrainDevice::Cuda(_)) { "cuda" } else { "wgpu" }
+            ),
+        }
+    }
 }
 
 /// A step whose loss or gradients are not finite is skipped (no optimizer or EMA update), so
@@ -413,7 +464,7 @@ fn tidy_log(path: &Path, start: usize) -> Result<()> {
 /// Returns the trained model (without autodiff) and its EMA.
 pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<(Tedi, Tedi)> {
     std::fs::create_dir_all(opts.out.join("checkpoint")).context("creating the output folder")?;
-    let device = Device::flex().autodiff();
+    let device = opts.device.device()?.autodiff();
     device.seed(config.train.seed);
     let channels = dataset.header.channels;
     let sampler =
