@@ -154,6 +154,31 @@ pub fn find_bvh_files(dir: &Path) -> Result<Vec<(String, std::path::PathBuf)>, D
     Ok(out)
 }
 
+/// [`find_bvh_files`] over several folders. One folder: its clips' names as there. Several:
+/// each name prefixed with its folder's name (`cmu-dance/salsa/01.bvh`), so clips of two sources
+/// stay apart and the split groups them by source; two folders of one name are refused, as is
+/// a folder without BVH files.
+pub fn find_bvh_files_in(dirs: &[std::path::PathBuf]) -> Result<Vec<(String, std::path::PathBuf)>, DatasetError> {
+    let mut out = Vec::new();
+    let mut seen: Vec<String> = Vec::new();
+    for dir in dirs {
+        let files = find_bvh_files(dir)?;
+        if files.is_empty() {
+            return derr(format!("no .bvh files under {}", dir.display()));
+        }
+        if dirs.len() == 1 {
+            return Ok(files);
+        }
+        let base = dir.file_name().map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into_owned());
+        if seen.contains(&base) {
+            return derr(format!("two --input folders are named '{base}': give folders of different names"));
+        }
+        seen.push(base.clone());
+        out.extend(files.into_iter().map(|(rel, p)| (format!("{base}/{rel}"), p)));
+    }
+    Ok(out)
+}
+
 /// A clip ready to go into a dataset.
 pub struct PreparedClip {
     pub name: String,
@@ -203,8 +228,21 @@ pub fn build_with_speeds(
             None => reference = Some(c.skeleton.clone()),
             Some(r) => {
                 if names(r) != names(&c.skeleton) {
+                    let (a, b) = (names(r), names(&c.skeleton));
+                    let missing: Vec<&str> =
+                        a.iter().filter(|j| !b.iter().any(|k| k.0 == j.0)).map(|j| j.0.as_str()).collect();
+                    let extra: Vec<&str> =
+                        b.iter().filter(|j| !a.iter().any(|k| k.0 == j.0)).map(|j| j.0.as_str()).collect();
+                    let what = match (missing.is_empty(), extra.is_empty()) {
+                        (true, true) => "the same joints, other parents or order".to_string(),
+                        _ => format!(
+                            "lacks {}; has {} the first has not",
+                            if missing.is_empty() { "nothing".to_string() } else { missing.join(", ") },
+                            if extra.is_empty() { "nothing".to_string() } else { extra.join(", ") }
+                        ),
+                    };
                     return derr(format!(
-                        "{}: skeleton differs from the first clip's ({} vs {})",
+                        "{}: skeleton differs from the first clip's ({} vs {}): {what}",
                         c.name, c.skeleton.profile, r.profile
                     ));
                 }

@@ -14,9 +14,10 @@ use std::path::{Path, PathBuf};
 pub enum DataCommand {
     /// Build a dataset file from a folder of BVH files (features at 30 fps, split, statistics).
     Dataset {
-        /// Folder searched recursively for .bvh files.
-        #[arg(long)]
-        input: PathBuf,
+        /// Folder searched recursively for .bvh files; several `--input` make one dataset of
+        /// one skeleton (each clip named after its folder: `FOLDER/clip.bvh`).
+        #[arg(long, required = true)]
+        input: Vec<PathBuf>,
         /// Output dataset file (e.g. data/cmu-dance.tedids).
         #[arg(long)]
         output: PathBuf,
@@ -87,10 +88,7 @@ pub fn run(cmd: DataCommand) -> Result<()> {
             if let Some((i, v)) = speeds.iter().enumerate().find(|(i, v)| speeds[..*i].contains(v)) {
                 bail!("--speeds lists {v} twice (position {})", i + 1);
             }
-            let files = dataset::find_bvh_files(&input)?;
-            if files.is_empty() {
-                bail!("no .bvh files under {}", input.display());
-            }
+            let files = dataset::find_bvh_files_in(&input)?;
             let pb = progress(files.len(), "reading");
             let (mut clips, mut variants) = (Vec::new(), Vec::new());
             // The clip and its speed variants lose the same leading rest pose; only the clip's

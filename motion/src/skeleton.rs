@@ -191,11 +191,19 @@ impl Profile {
     pub fn detect(bvh: &Bvh) -> Result<&'static Profile, SkeletonError> {
         PROFILES.iter().find(|p| p.signature.iter().all(|n| bvh.joint_index(n).is_some())).map_or_else(
             || {
-                let names: Vec<&str> = PROFILES.iter().map(|p| p.name).collect();
+                // Per known profile, the joints of its signature this file lacks.
+                let lacks: Vec<String> = PROFILES
+                    .iter()
+                    .map(|p| {
+                        let missing: Vec<&str> =
+                            p.signature.iter().copied().filter(|n| bvh.joint_index(n).is_none()).collect();
+                        format!("{} needs {}", p.name, missing.join(", "))
+                    })
+                    .collect();
                 serr(format!(
-                    "no skeleton profile matches this hierarchy (root '{}'); known profiles: {}",
+                    "no skeleton profile matches this hierarchy (root '{}'): {}",
                     bvh.joints.first().map_or("", |j| j.name.as_str()),
-                    names.join(", ")
+                    lacks.join("; ")
                 ))
             },
             Ok,

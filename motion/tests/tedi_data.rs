@@ -4,6 +4,10 @@
 use std::path::Path;
 use std::process::Command;
 
+fn fixture_path() -> &'static str {
+    "data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh"
+}
+
 fn tedi_data(args: &[&str]) -> (bool, String) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let out = Command::new(env!("CARGO_BIN_EXE_tedi-data")).args(args).current_dir(&root).output().unwrap();
@@ -32,9 +36,45 @@ fn dataset_summary_and_roundtrip_run_without_the_training_stack() {
     let (ok, bad) =
         tedi_data(&["dataset", "--input", clips.to_str().unwrap(), "--output", ds_arg, "--val-fraction", "1.5"]);
     assert!(!ok && bad.contains("--val-fraction"), "{bad}");
-    // Clips of two skeletons cannot make one dataset: the error names the clip.
+    // Clips of two skeletons cannot make one dataset: the error names the clip and the joints.
     let (ok, mixed) = tedi_data(&["dataset", "--input", "data/fixtures/cmu", "--output", ds_arg]);
-    assert!(!ok && mixed.contains("skeleton differs"), "{mixed}");
+    assert!(!ok && mixed.contains("skeleton differs") && mixed.contains("lacks"), "{mixed}");
+    // Several folders of one skeleton make one dataset, each clip named after its folder.
+    let more = dir.join("more");
+    std::fs::create_dir_all(&more).unwrap();
+    std::fs::copy(root.join("data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh"), more.join("a.bvh")).unwrap();
+    let two = dir.join("two.tedids");
+    let (ok, text) = tedi_data(&[
+        "dataset",
+        "--input",
+        clips.to_str().unwrap(),
+        "--input",
+        more.to_str().unwrap(),
+        "--output",
+        two.to_str().unwrap(),
+        "--keep-rest-frames",
+    ]);
+    assert!(ok, "{text}");
+    let ds2 = tedi_motion::dataset::Dataset::load(&two).unwrap();
+    let mut names: Vec<&str> = ds2.header.clips.iter().map(|c| c.name.as_str()).collect();
+    names.sort();
+    assert_eq!(names, ["clips/a.bvh", "clips/b.bvh", "clips/c.bvh", "more/a.bvh"]);
+    let (ok, same) = tedi_data(&[
+        "dataset",
+        "--input",
+        clips.to_str().unwrap(),
+        "--input",
+        clips.to_str().unwrap(),
+        "--output",
+        ds_arg,
+    ]);
+    assert!(!ok && same.contains("two --input folders are named 'clips'"), "{same}");
+    // A hierarchy no profile knows: each profile's missing joints named.
+    let alien = dir.join("alien.bvh");
+    let text = std::fs::read_to_string(root.join(fixture_path())).unwrap().replace("hip", "pelvis");
+    std::fs::write(&alien, text).unwrap();
+    let (ok, unknown) = tedi_data(&["roundtrip", alien.to_str().unwrap()]);
+    assert!(!ok && unknown.contains("cmu-dance needs hip"), "{unknown}");
     // Every other bad input: refused, named, no panic.
     let empty = dir.join("empty");
     std::fs::write(&empty, b"").unwrap();
