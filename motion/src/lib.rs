@@ -51,6 +51,13 @@ pub fn load_clip(path: &Path) -> Result<Clip, LoadError> {
     clip_from_text(&text).map_err(le)
 }
 
+/// As [`load_clip_at_speed`], read with `profile` where one is given.
+pub fn load_clip_with(path: &Path, speed: f64, profile: Option<&Profile>) -> Result<Clip, LoadError> {
+    let le = |m: String| LoadError { path: path.display().to_string(), message: m };
+    let text = std::fs::read_to_string(path).map_err(|e| le(format!("cannot read: {e}")))?;
+    clip_from_text_with(&text, speed, profile).map_err(le)
+}
+
 /// As [`load_clip`] for text already in memory.
 pub fn clip_from_text(text: &str) -> Result<Clip, String> {
     clip_from_text_at_speed(text, 1.0)
@@ -67,11 +74,23 @@ pub fn load_clip_at_speed(path: &Path, speed: f64) -> Result<Clip, LoadError> {
 
 /// As [`load_clip_at_speed`] for text already in memory.
 pub fn clip_from_text_at_speed(text: &str, speed: f64) -> Result<Clip, String> {
+    clip_from_text_with(text, speed, None)
+}
+
+/// As [`clip_from_text_at_speed`] read with `profile` (a profile file's) instead of the
+/// detected one.
+pub fn clip_from_text_with(text: &str, speed: f64, profile: Option<&Profile>) -> Result<Clip, String> {
     if !(speed.is_finite() && speed > 0.0) {
         return Err(format!("speed must be a positive number, got {speed}"));
     }
     let bvh = Bvh::parse(text).map_err(|e| e.to_string())?;
-    let profile = Profile::detect(&bvh).map_err(|e| e.to_string())?;
+    let profile = match profile {
+        Some(p) => {
+            p.check_joints(&bvh).map_err(|e| e.to_string())?;
+            p
+        }
+        None => Profile::detect(&bvh).map_err(|e| e.to_string())?,
+    };
     let profile = Profile { unit_m: profile.file_unit_m(&bvh), ..profile.clone() };
     let (skeleton, motion) = Skeleton::from_bvh(&bvh, &profile).map_err(|e| e.to_string())?;
     // Sampling at MODEL_FPS / speed and calling the result MODEL_FPS plays it `speed` times as fast.

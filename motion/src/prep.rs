@@ -34,6 +34,10 @@ pub enum DataCommand {
         /// each in [0.5, 2] and not 1. Validation clips are never varied.
         #[arg(long, value_delimiter = ',')]
         speeds: Vec<f64>,
+        /// A skeleton profile file (JSON: unit, root, contacts, heading joints, mirror naming,
+        /// and a renaming to the model skeleton's joints) for files no built-in profile knows.
+        #[arg(long)]
+        profile: Option<PathBuf>,
     },
     /// Print the summary of a dataset file.
     Summary { dataset: PathBuf },
@@ -78,7 +82,8 @@ pub enum DataCommand {
 /// Whatever the command meets: unreadable or malformed files (named), bad options.
 pub fn run(cmd: DataCommand) -> Result<()> {
     match cmd {
-        DataCommand::Dataset { input, output, val_fraction, min_frames, keep_rest_frames, speeds } => {
+        DataCommand::Dataset { input, output, val_fraction, min_frames, keep_rest_frames, speeds, profile } => {
+            let profile = profile.as_deref().map(crate::skeleton::Profile::from_file).transpose()?;
             if !(0.0..1.0).contains(&val_fraction) {
                 bail!("--val-fraction must be in [0, 1), got {val_fraction}");
             }
@@ -103,12 +108,12 @@ pub fn run(cmd: DataCommand) -> Result<()> {
             let mut dropped = 0;
             for (name, path) in &files {
                 pb.inc(1);
-                let c = crate::load_clip(path)?;
+                let c = crate::load_clip_with(path, 1.0, profile)?;
                 let (motion, n) = trim(c.motion);
                 dropped += n;
                 clips.push(PreparedClip { name: name.clone(), skeleton: c.skeleton, motion });
                 for &speed in &speeds {
-                    let v = crate::load_clip_at_speed(path, speed)?;
+                    let v = crate::load_clip_with(path, speed, profile)?;
                     let motion = trim(v.motion).0;
                     variants.push(SpeedVariant { of: name.clone(), speed, skeleton: v.skeleton, motion });
                 }

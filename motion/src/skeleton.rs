@@ -127,6 +127,39 @@ pub struct Profile {
     /// Left and right hip joints and a spine joint: they define the facing direction.
     pub heading: [&'static str; 3],
     pub naming: MirrorNaming,
+    /// File joint name -> the name it takes in the model skeleton (a profile file's `rename`),
+    /// so a new source's clips join a dataset of the model's skeleton.
+    pub rename: &'static [(&'static str, &'static str)],
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ProfileFile {
+    name: String,
+    unit_m: f64,
+    root: String,
+    #[serde(default)]
+    drop_containing: Vec<String>,
+    /// left_heel, left_toe, right_heel, right_toe: a joint, or `JOINT:end` for its first End Site.
+    contacts: ContactsFile,
+    heading: [String; 3],
+    mirror: String,
+    #[serde(default)]
+    rename: std::collections::BTreeMap<String, String>,
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ContactsFile {
+    left_heel: String,
+    left_toe: String,
+    right_heel: String,
+    right_toe: String,
+}
+
+/// A `'static` string for a profile read once per run (the built-in profiles are constants).
+fn leak(s: String) -> &'static str {
+    Box::leak(s.into_boxed_str())
 }
 
 const fn contact(name: &'static str, joint: &'static str, end_site: bool) -> ContactSpec {
@@ -149,6 +182,7 @@ pub const PROFILES: [Profile; 3] = [
         ],
         heading: ["lThigh", "rThigh", "abdomen"],
         naming: MirrorNaming::LowerPrefix,
+        rename: &[],
     },
     Profile {
         name: "cmu-hahne",
@@ -165,6 +199,7 @@ pub const PROFILES: [Profile; 3] = [
         ],
         heading: ["LeftUpLeg", "RightUpLeg", "Spine1"],
         naming: MirrorNaming::LeftRightPrefix,
+        rename: &[],
     },
     Profile {
         name: "bandai-namco",
@@ -180,10 +215,92 @@ pub const PROFILES: [Profile; 3] = [
         ],
         heading: ["UpperLeg_L", "UpperLeg_R", "Spine"],
         naming: MirrorNaming::Suffix,
+        rename: &[],
     },
 ];
 
 impl Profile {
+    /// A skeleton profile from a JSON file, so a new BVH family needs no code:
+    ///
+    /// ```json
+    /// {"name": "studio", "unit_m": 0.01, "root": "Hips", "drop_containing": ["Finger"],
+    ///  "contacts": {"left_heel": "LeftFoot", "left_toe": "LeftFoot:end",
+    ///               "right_heel": "RightFoot", "right_toe": "RightFoot:end"},
+    ///  "heading": ["LeftUpLeg", "RightUpLeg", "Spine"], "mirror": "left-right-prefix",
+    ///  "rename": {"Hips": "hip", "Spine": "abdomen"}}
+    /// ```
+    ///
+    /// `mirror` is `lower-prefix` (`lShldr`), `left-right-prefix` (`LeftArm`, `LHip`) or
+    /// `suffix` (`Hand_L`). Read once per run: its strings live for the process.
+    ///
+    /// # Errors
+    /// The file unreadable, malformed (serde names the field and the line), or a value out of
+    /// range, named.
+    pub fn from_file(path: &std::path::Path) -> Result<&'static Profile, SkeletonError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| SkeletonError(format!("profile {}: cannot read: {e}", path.display())))?;
+        let f: ProfileFile =
+            serde_json::from_str(&text).map_err(|e| SkeletonError(format!("profile {}: {e}", path.display())))?;
+        let bad = |what: &str| SkeletonError(format!("profile {}: {what}", path.display()));
+        if !(f.unit_m.is_finite() && f.unit_m > 0.0) {
+            return Err(bad("unit_m must be a positive number of metres per file unit"));
+        }
+        let naming = match f.mirror.as_str() {
+            "lower-prefix" => MirrorNaming::LowerPrefix,
+            "left-right-prefix" => MirrorNaming::LeftRightPrefix,
+            "suffix" => MirrorNaming::Suffix,
+            _ => return Err(bad("mirror must be lower-prefix, left-right-prefix or suffix")),
+        };
+        if f.name.is_empty() || f.root.is_empty() {
+            return Err(bad("name and root must not be empty"));
+        }
+        let contact = |name: &'static str, spec: String| {
+            let (joint, end_site) = match spec.strip_suffix(":end") {
+                Some(j) => (j.to_string(), true),
+                None => (spec, false),
+            };
+            ContactSpec { name, joint: leak(joint), end_site }
+        };
+        let c = f.contacts;
+        let [h0, h1, h2] = f.heading;
+        let rename: Vec<(&'static str, &'static str)> = f.rename.into_iter().map(|(a, b)| (leak(a), leak(b))).collect();
+        let root = leak(f.root);
+        let profile = Profile {
+            name: leak(f.name),
+            signature: Box::leak(vec![root].into_boxed_slice()),
+            unit_m: f.unit_m,
+            root,
+            drop_containing: Box::leak(f.drop_containing.into_iter().map(leak).collect::<Vec<_>>().into_boxed_slice()),
+            contacts: [
+                contact("left_heel", c.left_heel),
+                contact("left_toe", c.left_toe),
+                contact("right_heel", c.right_heel),
+                contact("right_toe", c.right_toe),
+            ],
+            heading: [leak(h0), leak(h1), leak(h2)],
+            naming,
+            rename: Box::leak(rename.into_boxed_slice()),
+        };
+        Ok(Box::leak(Box::new(profile)))
+    }
+
+    /// Before a file is read with this profile: every joint it names, the file must have
+    /// (all missing ones named at once).
+    pub fn check_joints(&self, bvh: &Bvh) -> Result<(), SkeletonError> {
+        let mut named: Vec<&str> = vec![self.root];
+        named.extend(self.contacts.iter().map(|c| c.joint));
+        named.extend(self.heading);
+        named.extend(self.rename.iter().map(|r| r.0));
+        let mut missing: Vec<&str> = named.into_iter().filter(|n| bvh.joint_index(n).is_none()).collect();
+        missing.sort_unstable();
+        missing.dedup();
+        if missing.is_empty() {
+            Ok(())
+        } else {
+            serr(format!("profile '{}' names joints this file lacks: {}", self.name, missing.join(", ")))
+        }
+    }
+
     pub fn by_name(name: &str) -> Option<&'static Profile> {
         PROFILES.iter().find(|p| p.name == name)
     }
@@ -454,6 +571,12 @@ impl Skeleton {
             forward_local,
         };
         skel.mirror_signs = mirror_signs(&skel);
+        // The model's names last: mirroring and the profile's own names are the file's.
+        for j in &mut skel.joints {
+            if let Some((_, to)) = profile.rename.iter().find(|(from, _)| *from == j.name) {
+                j.name = to.to_string();
+            }
+        }
 
         // The motion: global root transform (folding in any ancestors), local rotations from
         // the channels of every other kept joint.

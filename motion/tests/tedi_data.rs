@@ -98,3 +98,75 @@ fn dataset_summary_and_roundtrip_run_without_the_training_stack() {
     assert!(!png.exists());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A skeleton described by a profile file instead of code: the file that restates the built-in
+/// cmu-hahne profile makes the same dataset (features bit for bit), its `rename` gives the
+/// joints the model's names, and a bad profile is refused by field or by joint.
+#[test]
+fn a_profile_file_describes_a_skeleton_without_code() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let dir = std::env::temp_dir().join(format!("tedi-profile-{}", std::process::id()));
+    let clips = dir.join("walk");
+    std::fs::create_dir_all(&clips).unwrap();
+    std::fs::copy(root.join("data/fixtures/cmu/cmu_02_01_walk.bvh"), clips.join("walk.bvh")).unwrap();
+    let profile = |extra: &str| {
+        format!(
+            r#"{{"name": "cmu-hahne", "unit_m": {}, "root": "Hips",
+                "drop_containing": ["FingerBase", "HandIndex", "Fingers", "Thumb"],
+                "contacts": {{"left_heel": "LeftFoot", "left_toe": "LeftToeBase",
+                              "right_heel": "RightFoot", "right_toe": "RightToeBase"}},
+                "heading": ["LeftUpLeg", "RightUpLeg", "Spine1"], "mirror": "left-right-prefix"{extra}}}"#,
+            (1.0 / 0.45) * 2.54 / 100.0
+        )
+    };
+    let write = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p.to_str().unwrap().to_string()
+    };
+    let build = |out: &str, profile: Option<&str>| {
+        let out = dir.join(out);
+        let mut args = vec!["dataset", "--input", clips.to_str().unwrap(), "--output", out.to_str().unwrap()];
+        if let Some(p) = profile {
+            args.extend(["--profile", p]);
+        }
+        let (ok, text) = tedi_data(&args);
+        (ok, text, out)
+    };
+    let (ok, text, detected) = build("detected.tedids", None);
+    assert!(ok, "{text}");
+    let same = write("same.json", &profile(""));
+    let (ok, text, from_file) = build("file.tedids", Some(&same));
+    assert!(ok, "{text}");
+    let (a, b) = (
+        tedi_motion::dataset::Dataset::load(&detected).unwrap(),
+        tedi_motion::dataset::Dataset::load(&from_file).unwrap(),
+    );
+    assert_eq!(a.data, b.data, "the profile file reads the clip as the built-in profile does");
+    assert_eq!(a.header.skeleton, b.header.skeleton);
+    // Renamed joints keep their place in the skeleton under the model's names.
+    let renamed = write("renamed.json", &profile(r#", "rename": {"Hips": "hip", "LeftUpLeg": "lThigh"}"#));
+    let (ok, text, out) = build("renamed.tedids", Some(&renamed));
+    assert!(ok, "{text}");
+    let r = tedi_motion::dataset::Dataset::load(&out).unwrap();
+    let names: Vec<&str> = r.header.skeleton.joints.iter().map(|j| j.name.as_str()).collect();
+    assert_eq!(names[0], "hip");
+    assert!(names.contains(&"lThigh") && !names.contains(&"LeftUpLeg"), "{names:?}");
+    assert_eq!(r.data, a.data);
+    // Refusals: an unknown field, a bad value, joints the file lacks (all of them named).
+    for (name, text, says) in [
+        ("typo.json", profile(r#", "renam": {}"#), "unknown field `renam`"),
+        ("mirror.json", profile("").replace("left-right-prefix", "sideways"), "mirror must be"),
+        ("unit.json", profile("").replace("\"unit_m\": 0.0", "\"unit_m\": -1.0"), "unit_m"),
+        (
+            "joints.json",
+            profile("").replace("LeftFoot\"", "LeftFut\"").replace("Spine1", "Spine9"),
+            "lacks: LeftFut, Spine9",
+        ),
+    ] {
+        let p = write(name, &text);
+        let (ok, out, _) = build("bad.tedids", Some(&p));
+        assert!(!ok && out.contains(says) && !out.contains("panicked"), "{name}: {out}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
