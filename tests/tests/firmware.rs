@@ -234,17 +234,15 @@ fn firmware_takes_timed_commands_over_its_uart_like_the_host() {
         "{\"frame\":6,\"cmd\":\"guide\",\"joints\":[{\"joint\":\"rShldr\",\"z\":60}],\"hold\":20}\n",
         "{\"frame\":8,\"cmd\":\"path\",\"points\":[[0,0.6],[0.4,1]],\"speed\":0.8}\n",
         "not a command\n",
-        "{\"frame\":70,\"cmd\":\"home\"}\n",
-        "{\"frame\":80,\"cmd\":\"resume\"}\n",
-        "{\"frame\":82,\"cmd\":\"status\"}\n",
+        "{\"frame\":30,\"cmd\":\"home\"}\n",
+        "{\"frame\":40,\"cmd\":\"resume\"}\n",
+        "{\"frame\":42,\"cmd\":\"status\"}\n",
     );
-    let frames = 96;
-    let env = [("TEDI_FW_FRAMES", frames.to_string())];
-    let Some((status, out)) =
-        run_firmware("tedi-firmware-example", Some("target/firmware-commands"), &env, Some(script.as_bytes()))
-    else {
+    // The default build (48 frames), shared with the plain comparison: no build of its own.
+    let Some((status, out)) = run_firmware("tedi-firmware-example", None, &[], Some(script.as_bytes())) else {
         return;
     };
+    let frames = tedi_firmware_example::default_config().frames;
     assert!(status.success(), "firmware exited with {status}:\n{}", &out[out.len().saturating_sub(2000)..]);
     // The host, the same script as its board's input.
     struct ScriptBoard<'a>(std::slice::Iter<'a, u8>);
@@ -260,7 +258,7 @@ fn firmware_takes_timed_commands_over_its_uart_like_the_host() {
             self.0.next().copied()
         }
     }
-    let cfg = tedi_firmware_example::Config { frames, ..tedi_firmware_example::default_config() };
+    let cfg = tedi_firmware_example::default_config();
     let (r, host) = host_reference(&cfg, &mut ScriptBoard(script.as_bytes().iter()));
     let fw: Vec<&str> = out.lines().filter(|l| !l.starts_with("{\"summary\"")).collect();
     let hl: Vec<&str> = host.lines().collect();
