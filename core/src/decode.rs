@@ -135,8 +135,7 @@ pub fn channel_of(raw_q16: i64, mean: i32, std: i32, frac: u32, sat: &mut u32) -
     if std <= 0 {
         return 0;
     }
-    let (n, d) = ((raw_q16 - mean as i64) << frac, std as i64);
-    let x = if n >= 0 { (n + d / 2) / d } else { -((-n + d / 2) / d) };
+    let x = crate::fixed::div_round((raw_q16 - mean as i64) << frac, std as i64);
     let c = x.clamp(i16::MIN as i64, i16::MAX as i64);
     *sat = sat.saturating_add(u32::from(c != x));
     c as i16

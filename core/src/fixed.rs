@@ -24,6 +24,18 @@ pub struct Saturating<T> {
     pub saturated: bool,
 }
 
+/// `n / d` rounded to nearest, halves away from zero; 0 where `d <= 0` (a real division, for
+/// the few conversions with a divisor that is not a power of two: angles, normalisation).
+pub const fn div_round(n: i64, d: i64) -> i64 {
+    if d <= 0 {
+        0
+    } else if n >= 0 {
+        (n + d / 2) / d
+    } else {
+        -((-n + d / 2) / d)
+    }
+}
+
 /// `floor(v / 2^s + 1/2)` for `s` in 0..=62.
 pub const fn round_shift(v: i64, s: u32) -> i64 {
     if s == 0 {

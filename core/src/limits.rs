@@ -24,7 +24,7 @@
 
 use crate::blob::Model;
 use crate::decode::{cos_q30, rotation_from_6d, sin_q30};
-use crate::fixed::round_shift;
+use crate::fixed::{div_round, round_shift};
 use crate::layout::FeatureLayout;
 use crate::rig::{twist_deg_q30, Axis, Rig, DEGREE, MAX_SERVOS};
 
@@ -201,18 +201,6 @@ pub struct JointLimits {
     list: heapless::Vec<Entry, MAX_SERVOS>,
     groups: heapless::Vec<Group, MAX_SERVOS>,
     frac: u32,
-}
-
-/// `n / d` rounded to nearest (halves away from zero), `d > 0`.
-fn div_round(n: i64, d: i64) -> i64 {
-    if d <= 0 {
-        return 0;
-    }
-    if n >= 0 {
-        (n + d / 2) / d
-    } else {
-        -((-n + d / 2) / d)
-    }
 }
 
 /// `a` wrapped into `(-180, 180]` degrees.

@@ -341,10 +341,6 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         self.limits = limits;
     }
 
-    pub fn limits(&self) -> &JointLimits {
-        &self.limits
-    }
-
     /// The motion buffer as it stands (`window x channels`, buffer format, frame-major, in
     /// logical order: the history first, then the noisy blocks from the nearest to emission
     /// on). After a pass it is exactly what the next pass reads (guides and the trajectory
