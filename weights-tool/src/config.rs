@@ -106,6 +106,10 @@ pub struct DiffusionConfig {
     /// lambda, 0 moves the input fully; absent (the default) is plain DDPM training.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dream_power: Option<f64>,
+    /// The blocks of the inference schedules whose ramps training draws (a schedule-specific
+    /// fine-tune: `[4]` trains on the B = 4 ramp alone); absent (the default): every schedule's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ramp_blocks: Option<Vec<usize>>,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -125,13 +129,30 @@ pub struct InferenceSchedule {
     pub slots: usize,
     pub block: usize,
     /// DDIM's eta for the posterior step of the slots at levels `1..=eta_levels` (every level
-    /// when `eta_levels` is 0): 1 is DDPM (the paper's sampler), 0 deterministic. Sampling only;
-    /// training is the same for every eta.
+    /// when `eta_levels` is 0): 1 is DDPM (the paper's sampler), 0 deterministic, above 1 more
+    /// fresh noise and less of the frame's own noisy value, up to the step that keeps none of
+    /// it (the clean prediction noised afresh to the lower level), where eta is capped
+    /// ([`crate::diffusion::Schedule::posterior_eta`]). Sampling only; training is the same
+    /// for every eta.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub eta: f64,
     #[serde(default, skip_serializing_if = "is_zero_usize")]
     pub eta_levels: usize,
+    /// The sampler's temperature: the fresh noise of the steps from levels above
+    /// `noise_scale_above` multiplied by this (1, the default: each level's own variance;
+    /// above 1 the noisy end of the buffer is noisier than its level, which livens the
+    /// stream). Sampling only.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub noise_scale: f64,
+    #[serde(default, skip_serializing_if = "is_zero_usize")]
+    pub noise_scale_above: usize,
 }
+
+/// The largest eta a schedule may ask for (every step of the shipped layouts is capped well
+/// below it).
+pub const MAX_ETA: f64 = 4.0;
+/// The largest sampler temperature a schedule may ask for.
+pub const MAX_NOISE_SCALE: f64 = 2.0;
 
 fn is_zero_usize(v: &usize) -> bool {
     *v == 0
@@ -256,7 +277,7 @@ pub struct TrainConfig {
 impl InferenceSchedule {
     /// A DDPM schedule (eta 1 at every level).
     pub const fn new(history: usize, slots: usize, block: usize) -> InferenceSchedule {
-        InferenceSchedule { history, slots, block, eta: 1.0, eta_levels: 0 }
+        InferenceSchedule { history, slots, block, eta: 1.0, eta_levels: 0, noise_scale: 1.0, noise_scale_above: 0 }
     }
 
     /// The eta of the posterior step from `level`.
@@ -273,25 +294,44 @@ impl InferenceSchedule {
         format!("H={} {}x{}{}", self.history, self.slots, self.block, self.eta_label())
     }
 
-    /// How the schedule's sampler differs from DDPM, for labels: empty for DDPM, else e.g.
-    /// " eta 0.7 at levels 1-16".
-    pub fn eta_label(&self) -> String {
-        match (self.eta == 1.0, self.eta_levels) {
-            (true, _) => String::new(),
-            (false, 0) => format!(" eta {}", self.eta),
-            (false, l) => format!(" eta {} at levels 1-{l}", self.eta),
+    /// The factor on the fresh noise of the step from `level`.
+    pub fn noise_scale_at(&self, level: usize) -> f64 {
+        if level > self.noise_scale_above {
+            self.noise_scale
+        } else {
+            1.0
         }
     }
 
-    /// The sampler fields in range: eta in [0, 1], `eta_levels` in `0..=levels`.
+    /// How the schedule's sampler differs from DDPM, for labels: empty for DDPM, else e.g.
+    /// " eta 0.7 at levels 1-16" or " eta 2 noise x1.3 above level 48".
+    pub fn eta_label(&self) -> String {
+        let eta = match (self.eta == 1.0, self.eta_levels) {
+            (true, _) => String::new(),
+            (false, 0) => format!(" eta {}", self.eta),
+            (false, l) => format!(" eta {} at levels 1-{l}", self.eta),
+        };
+        let noise = match (self.noise_scale == 1.0, self.noise_scale_above) {
+            (true, _) => String::new(),
+            (false, 0) => format!(" noise x{}", self.noise_scale),
+            (false, l) => format!(" noise x{} above level {l}", self.noise_scale),
+        };
+        eta + &noise
+    }
+
+    /// The sampler fields in range: eta in [0, `MAX_ETA`], `eta_levels` in `0..=levels`,
+    /// `noise_scale` in (0, `MAX_NOISE_SCALE`], `noise_scale_above` below `levels`.
     pub fn check_eta(&self, levels: usize) -> Result<()> {
-        if !(0.0..=1.0).contains(&self.eta) || self.eta_levels > levels {
-            bail!("inference schedule {self:?}: eta must be in [0, 1] and eta_levels in 0..={levels} (0: every level)");
+        if !(0.0..=MAX_ETA).contains(&self.eta) || self.eta_levels > levels {
+            bail!("inference schedule {self:?}: eta must be in [0, {MAX_ETA}] and eta_levels in 0..={levels} (0: every level)");
+        }
+        if !(self.noise_scale > 0.0 && self.noise_scale <= MAX_NOISE_SCALE) || self.noise_scale_above >= levels {
+            bail!("inference schedule {self:?}: noise_scale must be in (0, {MAX_NOISE_SCALE}] and noise_scale_above in 0..{levels} (0: every level)");
         }
         Ok(())
     }
 
-    /// Same buffer layout (and so the same levels), whatever the sampler's eta.
+    /// Same buffer layout (and so the same levels), whatever the sampler's eta and noise.
     pub fn same_layout(&self, other: &InferenceSchedule) -> bool {
         (self.history, self.slots, self.block) == (other.history, other.slots, other.block)
     }
@@ -395,6 +435,17 @@ impl Config {
                 );
             }
             s.check_eta(self.diffusion.levels)?;
+        }
+        if let Some(blocks) = &self.diffusion.ramp_blocks {
+            if let Some(b) = blocks.iter().find(|&&b| !self.inference.iter().any(|s| s.block == b)) {
+                bail!(
+                    "diffusion.ramp_blocks: no inference schedule has block {b} (the schedules: {:?})",
+                    self.inference
+                );
+            }
+            if blocks.is_empty() {
+                bail!("diffusion.ramp_blocks: empty; leave it out to draw every schedule's ramp");
+            }
         }
         if !(0.0..=4.0).contains(&self.train.motion_power) {
             bail!("train.motion_power must be in [0, 4], got {}", self.train.motion_power);
@@ -631,11 +682,52 @@ mod tests {
         assert_eq!((s.eta_at(1), s.eta_at(16), s.eta_at(17)), (0.7, 0.7, 1.0));
         assert_eq!(s.eta_label(), " eta 0.7 at levels 1-16");
         assert!(s.same_layout(&InferenceSchedule::new(8, 56, 1)) && s != InferenceSchedule::new(8, 56, 1));
-        for (eta, levels) in [(1.5, 16), (-0.1, 16), (0.5, 65)] {
+        for (eta, levels) in [(4.5, 16), (-0.1, 16), (0.5, 65)] {
             v["inference"][1]["eta"] = eta.into();
             v["inference"][1]["eta_levels"] = levels.into();
             let err = serde_json::from_value::<Config>(v.clone()).unwrap().validate().unwrap_err().to_string();
             assert!(err.contains("eta"), "{err}");
+        }
+        // Above 1 (the fresh-noise end of DDIM) and the sampler's temperature.
+        v["inference"][1]["eta"] = 2.0.into();
+        v["inference"][1]["eta_levels"] = 0.into();
+        v["inference"][1]["noise_scale"] = 1.3.into();
+        v["inference"][1]["noise_scale_above"] = 48.into();
+        let c: Config = serde_json::from_value(v.clone()).unwrap();
+        c.validate().unwrap();
+        let s = c.inference[1];
+        assert_eq!((s.noise_scale_at(48), s.noise_scale_at(49)), (1.0, 1.3));
+        assert_eq!(s.eta_label(), " eta 2 noise x1.3 above level 48");
+        assert!(s.same_layout(&InferenceSchedule::new(8, 56, 1)));
+        assert_eq!(ddpm.noise_scale_at(64), 1.0);
+        assert!(!serde_json::to_string(&ddpm).unwrap().contains("noise"));
+        for (scale, above) in [(0.0, 0), (2.5, 0), (1.2, 64)] {
+            v["inference"][1]["noise_scale"] = scale.into();
+            v["inference"][1]["noise_scale_above"] = above.into();
+            let err = serde_json::from_value::<Config>(v.clone()).unwrap().validate().unwrap_err().to_string();
+            assert!(err.contains("noise_scale"), "{scale} above {above}: {err}");
+        }
+    }
+
+    #[test]
+    fn ramp_blocks_name_the_schedules_training_draws() {
+        use rand::SeedableRng;
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default/config.json");
+        let text = std::fs::read_to_string(path).unwrap();
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["diffusion"]["p_random"] = 0.0.into();
+        v["diffusion"]["ramp_blocks"] = serde_json::json!([4]);
+        let c: Config = serde_json::from_value(v.clone()).unwrap();
+        c.validate().unwrap();
+        let b4 = c.inference.iter().find(|s| s.block == 4).unwrap().levels(c.diffusion.levels);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        for _ in 0..50 {
+            assert_eq!(crate::diffusion::training_levels(&c, &mut rng), b4);
+        }
+        for (bad, what) in [(serde_json::json!([3]), "block 3"), (serde_json::json!([]), "empty")] {
+            v["diffusion"]["ramp_blocks"] = bad;
+            let err = serde_json::from_value::<Config>(v.clone()).unwrap().validate().unwrap_err().to_string();
+            assert!(err.contains("ramp_blocks") && err.contains(what), "{err}");
         }
     }
 }

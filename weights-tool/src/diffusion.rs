@@ -53,13 +53,19 @@ impl Schedule {
     /// `eta` times the DDPM posterior's and the mean leans on `x_t` by as much as keeps the
     /// marginal of level s, `sqrt(ab_s) x0 + sqrt(1 - ab_s) e`: `sigma = eta * sigma_ddpm`,
     /// `ct = sqrt(1 - ab_s - sigma^2) / sqrt(1 - ab_t)`, `c0 = sqrt(ab_s) - ct sqrt(ab_t)`.
-    /// Eta 1 returns the DDPM coefficients themselves (bit for bit).
+    /// Above 1, sigma is capped at `sqrt(1 - ab_s)`, where `ct` is 0: the step is the clean
+    /// prediction noised afresh to level s. Eta 1 returns the DDPM coefficients themselves
+    /// (bit for bit).
     pub fn posterior_eta(&self, t: usize, s: usize, eta: f64) -> (f64, f64, f64) {
         let ddpm = self.posterior(t, s);
         if eta == 1.0 {
             return ddpm;
         }
         let (at, as_) = (self.alpha_bar[t], self.alpha_bar[s]);
+        let cap = (1.0 - as_).sqrt();
+        if eta * ddpm.2 >= cap {
+            return (as_.sqrt(), 0.0, cap);
+        }
         let sigma = eta * ddpm.2;
         let ct = (1.0 - as_ - sigma * sigma).max(0.0).sqrt() / (1.0 - at).sqrt();
         (as_.sqrt() - ct * at.sqrt(), ct, sigma)
@@ -67,7 +73,7 @@ impl Schedule {
 
     /// Posterior coefficients `(c0, ct, sigma)` of every buffer position of `layout` (zeros
     /// for the history, which is not stepped): the noisy block at level l_j moves to l_{j-1},
-    /// the front block to 0, each with the schedule's eta at its level.
+    /// the front block to 0, each with the schedule's eta and noise scale at its level.
     pub fn buffer_posteriors(&self, layout: &InferenceSchedule) -> Vec<(f64, f64, f64)> {
         let level = layout.levels(self.alpha_bar.len() - 1);
         let (h, b) = (layout.history, layout.block);
@@ -77,14 +83,16 @@ impl Schedule {
                     return (0.0, 0.0, 0.0);
                 }
                 let prev = if p < h + b { 0 } else { level[p - b] };
-                self.posterior_eta(level[p], prev, layout.eta_at(level[p]))
+                let (c0, ct, sigma) = self.posterior_eta(level[p], prev, layout.eta_at(level[p]));
+                (c0, ct, sigma * layout.noise_scale_at(level[p]))
             })
             .collect()
     }
 }
 
 /// The level vector of one training window: i.i.d. uniform levels in 0..=T with probability
-/// `p_random`, else the ramp of a uniformly chosen inference schedule. With
+/// `p_random`, else the ramp of a uniformly chosen inference schedule (of those whose block
+/// `ramp_blocks` names, when given). With
 /// `levels_per: window`, one level in 1..=T for every frame (ordinary DDPM training).
 pub fn training_levels<R: Rng>(config: &Config, rng: &mut R) -> Vec<usize> {
     let t = config.diffusion.levels;
@@ -99,7 +107,8 @@ pub fn training_levels<R: Rng>(config: &Config, rng: &mut R) -> Vec<usize> {
         // Schedules that differ only in their sampler's eta have one ramp: count it once, so
         // adding such a schedule to a config does not change what training draws.
         let mut ramps: Vec<&InferenceSchedule> = Vec::new();
-        for s in &config.inference {
+        let drawn = |s: &InferenceSchedule| config.diffusion.ramp_blocks.as_ref().is_none_or(|b| b.contains(&s.block));
+        for s in config.inference.iter().filter(|s| drawn(s)) {
             if !ramps.iter().any(|r| r.same_layout(s)) {
                 ramps.push(s);
             }
@@ -168,6 +177,43 @@ mod tests {
         }
         // The step to the clean level has no noise and is x0 whatever eta.
         assert_eq!(s.posterior_eta(1, 0, 0.3), (1.0, 0.0, 0.0));
+        assert_eq!(s.posterior_eta(1, 0, 3.0), (1.0, 0.0, 0.0));
+        // Above 1: more noise, less of x_t, the marginal kept; capped where x_t counts for
+        // nothing (a gap of 4-5 levels, as at B = 4, reaches it below eta 1.3).
+        for (t, u) in [(9, 5), (20, 16), (40, 36)] {
+            let (at, as_) = (s.alpha_bar[t], s.alpha_bar[u]);
+            let ddpm = s.posterior(t, u);
+            let mild = s.posterior_eta(t, u, 1.1);
+            assert!(mild.2 > ddpm.2 && mild.1 < ddpm.1 && mild.1 > 0.0, "t {t}");
+            let (c0, ct, sigma) = s.posterior_eta(t, u, 2.0);
+            assert_eq!(ct, 0.0, "t {t}");
+            assert!((sigma - (1.0 - as_).sqrt()).abs() < 1e-15 && (c0 - as_.sqrt()).abs() < 1e-15);
+            for (c0, ct, sigma) in [mild, (c0, ct, sigma)] {
+                assert!((c0 + ct * at.sqrt() - as_.sqrt()).abs() < 1e-12);
+                assert!((ct * ct * (1.0 - at) + sigma * sigma - (1.0 - as_)).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn the_noise_scale_multiplies_the_fresh_noise_above_its_level_only() {
+        let s = Schedule::cosine(64, 0.008);
+        let ddpm = InferenceSchedule::new(8, 14, 4);
+        let hot = InferenceSchedule { noise_scale: 1.3, noise_scale_above: 32, ..ddpm };
+        let level = ddpm.levels(64);
+        let (a, b) = (s.buffer_posteriors(&ddpm), s.buffer_posteriors(&hot));
+        for p in 0..64 {
+            let want = if level[p] > 32 { (a[p].0, a[p].1, a[p].2 * 1.3) } else { a[p] };
+            assert_eq!(b[p], want, "position {p} at level {}", level[p]);
+        }
+        assert!((8..64).any(|p| level[p] > 32) && (8..64).any(|p| level[p] <= 32 && a[p].2 > 0.0));
+        // At B = 4, eta 2 is capped at every step: each re-noises its clean prediction.
+        let renoise = s.buffer_posteriors(&InferenceSchedule { eta: 2.0, ..ddpm });
+        for (p, &(c0, ct, sigma)) in renoise.iter().enumerate().skip(8) {
+            let prev = if p < 12 { 0 } else { level[p - 4] };
+            let ab = s.alpha_bar[prev];
+            assert_eq!((c0, ct, sigma), (ab.sqrt(), 0.0, (1.0 - ab).sqrt()), "position {p}");
+        }
     }
 
     #[test]

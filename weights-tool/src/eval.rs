@@ -7,7 +7,7 @@ use serde::Serialize;
 use tedi_motion::dataset::{Dataset, Split};
 use tedi_motion::features::{self, RootStart};
 use tedi_motion::footlock;
-use tedi_motion::math::Vec3;
+use tedi_motion::math::{Mat3, Vec3};
 use tedi_motion::Skeleton;
 
 /// Frames of the running-variance window (paper Fig. 6 uses the variance over time).
@@ -16,6 +16,47 @@ pub const VARIANCE_WINDOW: usize = 50;
 pub const SLIDE_SPAN: usize = 5;
 /// Frames per window of the Fréchet features.
 pub const FD_WINDOW: usize = 32;
+/// Frames of a root-path span (`MotionStats::path_straightness`): 2 s.
+pub const PATH_SPAN: usize = 60;
+/// Path length a span must have for its straightness to count (standing still has none), m.
+pub const PATH_MIN_M: f64 = 0.2;
+/// A joint whose 95th-percentile angle from its mean rotation is below this in the data
+/// (degrees) is left out of the joint-angle range line.
+pub const MIN_ANGLE_RANGE_DEG: f64 = 2.0;
+/// Joints whose world height is the amplitude line (the model skeleton's wrists).
+pub const WRIST_JOINTS: [&str; 2] = ["rHand", "lHand"];
+
+/// The `q`-quantile (0..=1) of `v` by nearest rank; NaN for an empty slice.
+pub fn percentile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut sorted = v.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    sorted[((q * (sorted.len() - 1) as f64).round() as usize).min(sorted.len() - 1)]
+}
+
+/// `MotionStats::path_straightness` of the root's world positions.
+pub fn path_straightness(root: &[Vec3]) -> f64 {
+    let (mut sum, mut spans) = (0.0, 0usize);
+    let mut start = 0;
+    while start + PATH_SPAN < root.len() {
+        let length: f64 = (start..start + PATH_SPAN)
+            .step_by(SLIDE_SPAN)
+            .map(|t| horizontal(root[(t + SLIDE_SPAN).min(start + PATH_SPAN)] - root[t]))
+            .sum();
+        if length >= PATH_MIN_M {
+            sum += horizontal(root[start + PATH_SPAN] - root[start]) / length;
+            spans += 1;
+        }
+        start += SLIDE_SPAN;
+    }
+    if spans == 0 {
+        f64::NAN
+    } else {
+        sum / spans as f64
+    }
+}
 
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct MotionStats {
@@ -51,6 +92,17 @@ pub struct MotionStats {
     /// The root joint's world height per frame, m (not serialised: one entry per frame).
     #[serde(skip)]
     pub root_heights: Vec<f64>,
+    /// Depth: 5th percentile of the root joint's world height, m.
+    pub hip_p5: f64,
+    /// World heights of the wrist joints (`WRIST_JOINTS`), every frame, m (not serialised).
+    #[serde(skip)]
+    pub wrist_heights: Vec<f64>,
+    /// Amplitude: 95th percentile of `wrist_heights`, m.
+    pub wrist_p95: f64,
+    /// Root path: net horizontal displacement over `PATH_SPAN` frames / the path length over
+    /// them (sampled every `SLIDE_SPAN` frames), mean over spans that travel at least
+    /// `PATH_MIN_M`; 1 is a straight line, a zigzag or a loop is lower.
+    pub path_straightness: f64,
 }
 
 /// Length of `d`'s horizontal (x, z) part.
@@ -179,7 +231,21 @@ pub fn motion_stats(skel: &Skeleton, raw: &[f32], decoded: &Decoded, fps: f64) -
     }
     let mean_rv = running.iter().sum::<f64>() / running.len().max(1) as f64;
     let root_heights: Vec<f64> = world.iter().map(|joints| joints.first().map_or(0.0, |p| p.y)).collect();
+    let wrists: Vec<usize> = skel
+        .joints
+        .iter()
+        .enumerate()
+        .filter(|(_, j)| WRIST_JOINTS.contains(&j.name.as_str()))
+        .map(|(i, _)| i)
+        .collect();
+    let wrist_heights: Vec<f64> =
+        world.iter().flat_map(|joints| wrists.iter().filter_map(|&w| joints.get(w).map(|p| p.y))).collect();
+    let root_path: Vec<Vec3> = world.iter().filter_map(|joints| joints.first().copied()).collect();
     MotionStats {
+        hip_p5: percentile(&root_heights, 0.05),
+        wrist_p95: percentile(&wrist_heights, 0.95),
+        wrist_heights,
+        path_straightness: path_straightness(&root_path),
         root_height_min: root_heights.iter().copied().fold(f64::INFINITY, f64::min),
         root_heights,
         frames: n,
@@ -357,7 +423,90 @@ pub fn pooled(stats: &[(MotionStats, usize)]) -> MotionStats {
         jerk_max: stats.iter().map(|s| s.0.jerk_max).fold(0.0, f64::max),
         root_height_min: stats.iter().map(|s| s.0.root_height_min).fold(f64::INFINITY, f64::min),
         root_heights: stats.iter().flat_map(|s| s.0.root_heights.clone()).collect(),
+        hip_p5: percentile(&stats.iter().flat_map(|s| s.0.root_heights.clone()).collect::<Vec<_>>(), 0.05),
+        wrist_heights: stats.iter().flat_map(|s| s.0.wrist_heights.clone()).collect(),
+        wrist_p95: percentile(&stats.iter().flat_map(|s| s.0.wrist_heights.clone()).collect::<Vec<_>>(), 0.95),
+        // Clips too short or too still for a span give NaN and are left out.
+        path_straightness: {
+            let v: Vec<(f64, usize)> = stats
+                .iter()
+                .filter(|s| s.0.path_straightness.is_finite())
+                .map(|s| (s.0.path_straightness, s.1))
+                .collect();
+            let n: usize = v.iter().map(|x| x.1).sum();
+            if n == 0 {
+                f64::NAN
+            } else {
+                v.iter().map(|(x, w)| x * *w as f64).sum::<f64>() / n as f64
+            }
+        },
     }
+}
+
+/// Per joint except the root (whose rotation holds the heading), the rotation that is the
+/// mean of `motions`' local rotations (the mean matrix's 6D columns through Gram–Schmidt).
+pub fn mean_rotations(motions: &[&tedi_motion::Motion]) -> Vec<Mat3> {
+    let joints = motions.first().map_or(0, |m| m.num_joints());
+    (0..joints)
+        .map(|j| {
+            let mut acc = [0.0; 6];
+            for m in motions {
+                for f in 0..m.num_frames() {
+                    for (a, v) in acc.iter_mut().zip(m.rotations[f * joints + j].to_6d()) {
+                        *a += v;
+                    }
+                }
+            }
+            Mat3::from_6d(&acc)
+        })
+        .collect()
+}
+
+/// Angle (degrees) of each frame's local rotation of joint `j` from `rest[j]`, per joint
+/// 1..: the joint-angle range of the amplitude line is its 95th percentile.
+pub fn joint_angles(motion: &tedi_motion::Motion, rest: &[Mat3]) -> Vec<Vec<f64>> {
+    let joints = motion.num_joints();
+    (1..joints.min(rest.len()))
+        .map(|j| {
+            (0..motion.num_frames())
+                .map(|f| {
+                    let d = rest[j].transpose() * motion.rotations[f * joints + j];
+                    let cos = ((d.m[0][0] + d.m[1][1] + d.m[2][2] - 1.0) / 2.0).clamp(-1.0, 1.0);
+                    cos.acos().to_degrees()
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Each row's Euclidean distance to its nearest row of `to`, every dimension divided by
+/// `scale` (the training windows' spread, so each feature counts alike).
+pub fn nearest_distances(rows: &[Vec<f64>], to: &[Vec<f64>], scale: &[f64]) -> Vec<f64> {
+    rows.iter()
+        .map(|r| {
+            to.iter()
+                .map(|t| r.iter().zip(t).zip(scale).map(|((a, b), s)| ((a - b) / s).powi(2)).sum::<f64>())
+                .fold(f64::INFINITY, f64::min)
+                .sqrt()
+        })
+        .collect()
+}
+
+/// Per-dimension standard deviation of feature rows (floored so a constant one divides by 1).
+fn feature_scale(rows: &[Vec<f64>]) -> Vec<f64> {
+    let d = rows.first().map_or(0, |r| r.len());
+    let n = rows.len().max(1) as f64;
+    (0..d)
+        .map(|k| {
+            let mean = rows.iter().map(|r| r[k]).sum::<f64>() / n;
+            let sd = (rows.iter().map(|r| (r[k] - mean).powi(2)).sum::<f64>() / n).sqrt();
+            if sd > 1e-9 {
+                sd
+            } else {
+                1.0
+            }
+        })
+        .collect()
 }
 
 /// The lowest mean over 500-frame blocks (50 windows at stride 10), skipping the first
@@ -382,7 +531,24 @@ pub struct Reference {
     /// Training-split windows against the validation windows.
     pub frechet_train_val: f64,
     pub clips: usize,
+    /// The data's own spread between clips: `diversity` between the validation clips'
+    /// middle `DIVERSITY_FRAMES` frames, m.
+    pub diversity_between_clips: f64,
+    /// Per joint 1.., the mean local rotation of the validation clips and the 95th
+    /// percentile of each frame's angle from it (degrees).
+    pub rest: Vec<Mat3>,
+    pub angle_p95: Vec<f64>,
+    /// Window features of the training clips and their mirror images (what training saw),
+    /// their per-dimension spread, and the validation windows' median distance to the
+    /// nearest of them: the novelty line's unit.
+    pub train_windows: Vec<Vec<f64>>,
+    pub window_scale: Vec<f64>,
+    pub val_nearest_median: f64,
 }
+
+/// Frames compared by the diversity line (frames 300-400 of each rollout; the middle 100
+/// frames of each validation clip for the data's own).
+pub const DIVERSITY_FRAMES: usize = 100;
 
 impl Reference {
     pub fn new(ds: &Dataset, skel: &Skeleton, fps: f64) -> Reference {
@@ -395,18 +561,44 @@ impl Reference {
             .collect();
         let data = pooled(&stats);
         let windows: Vec<Vec<f64>> = decoded.iter().flat_map(|d| window_features(skel, d, fps)).collect();
-        let train_windows: Vec<Vec<f64>> = ds
-            .header
-            .clips
+        let train: Vec<_> = ds.header.clips.iter().filter(|c| c.split == Split::Train).collect();
+        let train_windows: Vec<Vec<f64>> = train
             .iter()
-            .filter(|c| c.split == Split::Train)
             .flat_map(|c| window_features(skel, &Decoded::new(skel, ds.clip_features(c), fps), fps))
+            .collect();
+        let frechet_train_val = frechet(&train_windows, &windows);
+        let mut seen = train_windows;
+        seen.extend(train.iter().flat_map(|c| {
+            window_features(skel, &Decoded::new(skel, &ds.header.mirror.apply(ds.clip_features(c)), fps), fps)
+        }));
+        let window_scale = feature_scale(&seen);
+        let val_nearest_median = percentile(&nearest_distances(&windows, &seen, &window_scale), 0.5);
+        let c = features::layout(skel).channels();
+        let middles: Vec<Vec<f32>> = val
+            .iter()
+            .filter(|clip| clip.frames >= DIVERSITY_FRAMES)
+            .map(|clip| {
+                let from = (clip.frames - DIVERSITY_FRAMES) / 2;
+                ds.clip_features(clip)[from * c..(from + DIVERSITY_FRAMES) * c].to_vec()
+            })
+            .collect();
+        let motions: Vec<&tedi_motion::Motion> = decoded.iter().map(|d| &d.motion).collect();
+        let rest = mean_rotations(&motions);
+        let angles: Vec<Vec<Vec<f64>>> = decoded.iter().map(|d| joint_angles(&d.motion, &rest)).collect();
+        let angle_p95 = (0..angles.first().map_or(0, |a| a.len()))
+            .map(|j| percentile(&angles.iter().flat_map(|a| a[j].clone()).collect::<Vec<_>>(), 0.95))
             .collect();
         Reference {
             block_min: lowest_block(&data.running_variance, 0),
             min: data.running_variance.iter().copied().fold(f64::INFINITY, f64::min),
-            frechet_train_val: frechet(&train_windows, &windows),
+            frechet_train_val,
             clips: val.len(),
+            diversity_between_clips: diversity(skel, &middles, 0, DIVERSITY_FRAMES),
+            rest,
+            angle_p95,
+            train_windows: seen,
+            window_scale,
+            val_nearest_median,
             windows,
             data,
         }
@@ -432,6 +624,23 @@ pub struct Score {
     pub diversity_m: f64,
     pub frechet: f64,
     pub frames_per_second: f64,
+    /// Mean running variance over the data's.
+    pub mean_variance_ratio_to_data: f64,
+    /// Fréchet over the data's own (training against validation windows).
+    pub frechet_ratio_to_data: f64,
+    /// Diversity over the data's own spread between clips.
+    pub diversity_ratio_to_data: f64,
+    /// Per joint, the 95th-percentile angle from the data's mean rotation over the data's:
+    /// mean over joints, the lowest and its joint.
+    pub angle_range_ratio_mean: f64,
+    pub angle_range_ratio_min: f64,
+    pub angle_range_lowest_joint: String,
+    pub jerk_ratio_to_data: f64,
+    /// Median distance of each window to its nearest training window over the validation
+    /// windows' own: below 1, the stream is nearer what training saw than unseen data are
+    /// (copying); the raw median beside it.
+    pub novelty_ratio_to_validation: f64,
+    pub nearest_training_median: f64,
 }
 
 /// Share of `heights` strictly below `floor`.
@@ -454,7 +663,32 @@ pub fn score(
     // Windows start every 10 frames: index 50 is frame 500.
     let min_after = stats.running_variance.iter().skip(50).copied().fold(f64::INFINITY, f64::min);
     let data_mean = reference.data.mean_running_variance.max(1e-12);
+    let windows = window_features(skel, decoded, fps);
+    let nearest = percentile(&nearest_distances(&windows, &reference.train_windows, &reference.window_scale), 0.5);
+    let angles = joint_angles(&decoded.motion, &reference.rest);
+    // Joints the data hardly turn (a range under `MIN_ANGLE_RANGE_DEG`) have no line.
+    let ratios: Vec<(usize, f64)> = angles
+        .iter()
+        .zip(&reference.angle_p95)
+        .enumerate()
+        .filter(|(_, (_, &d))| d >= MIN_ANGLE_RANGE_DEG)
+        .map(|(j, (a, d))| (j, percentile(a, 0.95) / d))
+        .collect();
+    let (lowest, lowest_ratio) =
+        ratios.iter().fold((0, f64::INFINITY), |acc, &(j, r)| if r < acc.1 { (j, r) } else { acc });
+    let diversity_m = diversity(skel, diversity_rollouts, 300, 300 + DIVERSITY_FRAMES);
+    let frechet_value = frechet(&windows, &reference.windows);
     Score {
+        mean_variance_ratio_to_data: stats.mean_running_variance / data_mean,
+        frechet_ratio_to_data: frechet_value / reference.frechet_train_val.max(1e-12),
+        diversity_ratio_to_data: diversity_m / reference.diversity_between_clips.max(1e-12),
+        angle_range_ratio_mean: ratios.iter().map(|r| r.1).sum::<f64>() / ratios.len().max(1) as f64,
+        angle_range_ratio_min: lowest_ratio,
+        // Joint 0 (the root) has no line: ratio k is joint k + 1.
+        angle_range_lowest_joint: skel.joints.get(lowest + 1).map_or(String::new(), |j| j.name.clone()),
+        jerk_ratio_to_data: stats.jerk_mean / reference.data.jerk_mean.max(1e-12),
+        novelty_ratio_to_validation: nearest / reference.val_nearest_median.max(1e-12),
+        nearest_training_median: nearest,
         min_running_variance_after_500: min_after,
         min_ratio_to_data: min_after / data_mean,
         min_500_block_ratio_to_data: lowest_block(&stats.running_variance, 1) / data_mean,
@@ -462,8 +696,8 @@ pub fn score(
         skating_locked_ratio_to_data: stats.skating_locked_mps / reference.data.skating_mps.max(1e-12),
         support_skating_ratio_to_data: stats.support_skating_mps / reference.data.support_skating_mps.max(1e-12),
         root_below_data_fraction: below_fraction(&stats.root_heights, reference.data.root_height_min),
-        diversity_m: diversity(skel, diversity_rollouts, 300, 400),
-        frechet: frechet(&window_features(skel, decoded, fps), &reference.windows),
+        diversity_m,
+        frechet: frechet_value,
         frames_per_second,
         stats,
     }
@@ -590,6 +824,71 @@ mod tests {
         assert!((s.root_height_min - expected).abs() < 1e-4, "{} vs {expected}", s.root_height_min);
         let frac = below_fraction(&s.root_heights, base.root_height_min);
         assert!((frac - 0.5).abs() < 0.05, "share below the floor: {frac}");
+    }
+
+    #[test]
+    fn depth_and_amplitude_percentiles_follow_the_hip_and_the_wrists() {
+        let (skel, raw, c) = salsa_fixture();
+        let base = fixture_stats(&skel, &raw);
+        assert_eq!(base.wrist_heights.len(), 2 * raw.len() / c);
+        assert_eq!(base.hip_p5, percentile(&base.root_heights, 0.05));
+        assert!(base.wrist_p95 > base.hip_p5, "wrists {} over hip {}", base.wrist_p95, base.hip_p5);
+        // The whole figure 25 cm lower: both percentiles move by exactly that.
+        let mut low = raw.clone();
+        for row in low.chunks_exact_mut(c) {
+            row[3] -= 0.25;
+        }
+        let s = fixture_stats(&skel, &low);
+        assert!((s.hip_p5 - (base.hip_p5 - 0.25)).abs() < 1e-4, "{} vs {}", s.hip_p5, base.hip_p5);
+        assert!((s.wrist_p95 - (base.wrist_p95 - 0.25)).abs() < 1e-4, "{} vs {}", s.wrist_p95, base.wrist_p95);
+        assert_eq!(percentile(&[3.0, 1.0, 2.0], 0.0), 1.0);
+        assert_eq!(percentile(&[3.0, 1.0, 2.0], 1.0), 3.0);
+        assert_eq!(percentile(&[3.0, 1.0, 2.0], 0.5), 2.0);
+        assert!(percentile(&[], 0.5).is_nan());
+    }
+
+    #[test]
+    fn root_path_straightness_is_one_on_a_line_lower_on_a_zigzag_and_absent_when_still() {
+        let line: Vec<Vec3> = (0..300).map(|t| Vec3::new(0.02 * t as f64, 0.9, 0.0)).collect();
+        assert!((path_straightness(&line) - 1.0).abs() < 1e-12);
+        // Forward 2 cm a frame with a 20 cm side step every 10 frames.
+        let zigzag: Vec<Vec3> =
+            (0..300).map(|t| Vec3::new(0.02 * t as f64, 0.9, if (t / 10) % 2 == 0 { 0.0 } else { 0.2 })).collect();
+        let z = path_straightness(&zigzag);
+        assert!(z > 0.2 && z < 0.7, "zigzag straightness {z}");
+        let still: Vec<Vec3> = (0..300).map(|t| Vec3::new(0.0001 * t as f64, 0.9, 0.0)).collect();
+        assert!(path_straightness(&still).is_nan());
+    }
+
+    #[test]
+    fn joint_angles_are_zero_at_the_mean_rotation_and_measure_a_turn() {
+        let (skel, raw, _) = salsa_fixture();
+        let d = Decoded::new(&skel, &raw, 30.0);
+        let rest = mean_rotations(&[&d.motion]);
+        assert_eq!(rest.len(), skel.joints.len());
+        let angles = joint_angles(&d.motion, &rest);
+        assert_eq!(angles.len(), skel.joints.len() - 1);
+        // Every frame's own rotation as the rest: zero angle; a 30-degree turn about x: 30.
+        let n = d.motion.num_joints();
+        let own: Vec<Mat3> = (0..n).map(|j| d.motion.rotations[j]).collect();
+        let first = joint_angles(&d.motion, &own);
+        assert!(first.iter().all(|a| a[0].abs() < 1e-5), "{:?}", first.iter().map(|a| a[0]).collect::<Vec<_>>());
+        let turned: Vec<Mat3> = own.iter().map(|r| *r * Mat3::axis_rotation(0, 30f64.to_radians())).collect();
+        let t = joint_angles(&d.motion, &turned);
+        assert!(t.iter().all(|a| (a[0] - 30.0).abs() < 1e-5));
+    }
+
+    #[test]
+    fn nearest_window_distance_is_zero_for_a_copy_and_grows_away_from_it() {
+        let (skel, raw, _) = salsa_fixture();
+        let w = window_features(&skel, &Decoded::new(&skel, &raw, 30.0), 30.0);
+        let scale = feature_scale(&w);
+        assert!(nearest_distances(&w, &w, &scale).iter().all(|&d| d == 0.0));
+        let moved: Vec<Vec<f64>> = w.iter().map(|r| r.iter().zip(&scale).map(|(x, s)| x + 0.5 * s).collect()).collect();
+        let d = nearest_distances(&moved, &w, &scale);
+        // Half a spread in each of the features: at most sqrt(n) / 2 from the same window.
+        let bound = (w[0].len() as f64).sqrt() / 2.0;
+        assert!(d.iter().all(|&x| x > 0.0 && x <= bound + 1e-9), "{d:?}");
     }
 
     #[test]

@@ -161,8 +161,9 @@ enum Command {
         rollouts: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Also score seeds seed+1.. and report each metric's mean and range over them.
-        #[arg(long, default_value_t = 1)]
+        /// Score seeds seed, seed+1, .. and report each metric's mean and range over them
+        /// (the scorecard; 8 by default, single-seed figures move by +-15%).
+        #[arg(long, default_value_t = 8)]
         seeds: usize,
         /// Bundled primer name or a BVH path (default: the first bundled primer).
         #[arg(long)]

@@ -138,16 +138,18 @@ pub fn q30(v: f64) -> i32 {
     (v * 2f64.powi(30)).round() as i32
 }
 
-/// Whether a blob schedule holds the posterior of `layout` (same layout and `ct` at every
-/// noisy position, so the same eta): schedules that differ only in eta share a layout.
+/// Whether a blob schedule holds the posterior of `layout` (same layout, `ct` at every noisy
+/// position, so the same eta, and the same fresh noise against each level's: the same noise
+/// scale): schedules that differ only in their sampler share a layout.
 pub fn blob_schedule_is(view: &tedi_core::blob::ScheduleView<'_>, layout: &InferenceSchedule, sch: &Schedule) -> bool {
     let same = view.history == layout.history && view.slots == layout.slots && view.block == layout.block;
-    same && sch
-        .buffer_posteriors(layout)
-        .iter()
-        .enumerate()
-        .skip(layout.history)
-        .all(|(p, &(_, ct, _))| p < view.post_ct.len() && view.post_ct.get(p) == q30(ct))
+    let level = layout.levels(sch.levels());
+    same && sch.buffer_posteriors(layout).iter().enumerate().skip(layout.history).all(|(p, &(_, ct, sigma))| {
+        // Sigma and the level's noise share the blob's fold, so their ratio is the float's.
+        let ratio = view.post_sigma.get(p) as f64 / view.noise_s.get(p).max(1) as f64;
+        let want = sigma / (1.0 - sch.alpha_bar[level[p]]).sqrt();
+        p < view.post_ct.len() && view.post_ct.get(p) == q30(ct) && (ratio - want).abs() < 1e-4
+    })
 }
 
 pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {

@@ -332,7 +332,7 @@ struct ScheduleReport {
 }
 
 /// One seed's headline metrics (see [`eval::Score`]).
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug, Default, serde::Serialize)]
 struct SeedScore {
     seed: u64,
     min_500_block_ratio_to_data: f64,
@@ -345,6 +345,17 @@ struct SeedScore {
     root_below_data_fraction: f64,
     diversity_m: f64,
     frechet: f64,
+    mean_variance_ratio_to_data: f64,
+    frechet_ratio_to_data: f64,
+    diversity_ratio_to_data: f64,
+    hip_p5: f64,
+    wrist_p95: f64,
+    angle_range_ratio_mean: f64,
+    angle_range_ratio_min: f64,
+    angle_range_lowest_joint: String,
+    path_straightness: f64,
+    jerk_ratio_to_data: f64,
+    novelty_ratio_to_validation: f64,
 }
 
 impl SeedScore {
@@ -361,8 +372,32 @@ impl SeedScore {
             root_below_data_fraction: s.root_below_data_fraction,
             diversity_m: s.diversity_m,
             frechet: s.frechet,
+            mean_variance_ratio_to_data: s.mean_variance_ratio_to_data,
+            frechet_ratio_to_data: s.frechet_ratio_to_data,
+            diversity_ratio_to_data: s.diversity_ratio_to_data,
+            hip_p5: s.stats.hip_p5,
+            wrist_p95: s.stats.wrist_p95,
+            angle_range_ratio_mean: s.angle_range_ratio_mean,
+            angle_range_ratio_min: s.angle_range_ratio_min,
+            angle_range_lowest_joint: s.angle_range_lowest_joint.clone(),
+            path_straightness: s.stats.path_straightness,
+            jerk_ratio_to_data: s.jerk_ratio_to_data,
+            novelty_ratio_to_validation: s.novelty_ratio_to_validation,
         }
     }
+}
+
+/// The joint named most often as the lowest angle-range ratio over `seeds`.
+fn most_often_lowest(seeds: &[SeedScore]) -> String {
+    let mut names: Vec<&str> = seeds.iter().map(|s| s.angle_range_lowest_joint.as_str()).collect();
+    names.sort_unstable();
+    let mut best = ("", 0);
+    for group in names.chunk_by(|a, b| a == b) {
+        if group.len() > best.1 {
+            best = (group[0], group.len());
+        }
+    }
+    best.0.to_string()
 }
 
 /// `mean (min-max)` of `f` over `seeds`.
@@ -421,9 +456,8 @@ pub fn eval(
             "schedule {sch:?}: running variance min after frame 500 {:.2e} (data mean {:.2e}), skating {:.3} m/s (data {:.3}), diversity {:.3} m, FD {:.3}, {:.0} frames/s",
             score.min_running_variance_after_500, data.mean_running_variance, score.stats.skating_mps, data.skating_mps, score.diversity_m, score.frechet, score.frames_per_second
         );
-        let mut seed_scores = Vec::new();
-        if seeds > 1 {
-            seed_scores.push(SeedScore::of(seed, &score));
+        let mut seed_scores = vec![SeedScore::of(seed, &score)];
+        {
             for extra in 1..seeds as u64 {
                 let (_, s) = score_seed(si, seed + extra)?;
                 println!(
@@ -494,7 +528,7 @@ pub fn eval(
     let mut md = String::new();
     let _ = writeln!(md, "# Evaluation of `{}`\n", model.display());
     let primer_arg = if primer_choice.is_some() { format!(" --primer {primer_name}") } else { String::new() };
-    let seeds_arg = if seeds > 1 { format!(" --seeds {seeds}") } else { String::new() };
+    let seeds_arg = format!(" --seeds {seeds}");
     let _ = writeln!(md, "Command: `tedi-weights eval --model {} --dataset {} --out {} --frames {frames} --rollouts {rollouts} --seed {seed}{seeds_arg}{primer_arg}`\n", model.display(), dataset.display(), out.display());
     let _ = writeln!(
         md,
@@ -503,6 +537,47 @@ pub fn eval(
         reference.clips,
         data.frames
     );
+    let last_seed = seed + seeds as u64 - 1;
+    let _ = writeln!(md, "\n## Scorecard\n\nSeeds {seed}-{last_seed}: mean (min-max) over each seed's {frames}-frame rollout; \"x data\" is the figure over the validation data's own (Fréchet: its training against validation windows, {data_fd:.2}; diversity: between its clips, {:.3} m). Each line is explained below the tables.\n", reference.diversity_between_clips);
+    let _ = writeln!(md, "| schedule | lowest 500-frame block / data | mean running var. / data | Fréchet x data | diversity m (x data) | foot skating x data | support-point skating x data | hip 5th pct. m (data {:.2}) | wrist 95th pct. m (data {:.2}) | joint-angle range x data: mean, lowest (joint) | root-path straightness (data {:.2}) | jerk x data | novelty x validation |", data.hip_p5, data.wrist_p95, data.path_straightness);
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for r in &reports {
+        let (sc, v) = (r.schedule, &r.seeds);
+        let _ = writeln!(
+            md,
+            "| H={}, {}x{}{} | {} | {} | {} | {} ({}) | {} | {} | {} | {} | {}, {} ({}) | {} | {} | {} |",
+            sc.history,
+            sc.slots,
+            sc.block,
+            sc.eta_label(),
+            spread(v, |s| s.min_500_block_ratio_to_data, 2),
+            spread(v, |s| s.mean_variance_ratio_to_data, 2),
+            spread(v, |s| s.frechet_ratio_to_data, 1),
+            spread(v, |s| s.diversity_m, 3),
+            spread(v, |s| s.diversity_ratio_to_data, 2),
+            spread(v, |s| s.skating_ratio_to_data, 2),
+            spread(v, |s| s.support_skating_ratio_to_data, 2),
+            spread(v, |s| s.hip_p5, 2),
+            spread(v, |s| s.wrist_p95, 2),
+            spread(v, |s| s.angle_range_ratio_mean, 2),
+            spread(v, |s| s.angle_range_ratio_min, 2),
+            most_often_lowest(v),
+            spread(v, |s| s.path_straightness, 2),
+            spread(v, |s| s.jerk_ratio_to_data, 2),
+            spread(v, |s| s.novelty_ratio_to_validation, 2)
+        );
+    }
+    let _ = writeln!(
+        md,
+        "| data (validation) | {:.2} | 1 | 1 ({data_fd:.2}) | {:.3} (1) | 1 | 1 | {:.2} | {:.2} | 1, 1 | {:.2} | 1 | 1 ({:.2}) |",
+        data_block_min / data.mean_running_variance.max(1e-12),
+        reference.diversity_between_clips,
+        data.hip_p5,
+        data.wrist_p95,
+        data.path_straightness,
+        reference.val_nearest_median
+    );
+    let _ = writeln!(md, "\n## Seed {seed} in detail\n");
     let _ = writeln!(md, "| schedule (history, slots x block) | lowest 500-frame mean of running var. after frame 500 / data mean | min running var. after frame 500 / data mean | foot skating m/s (x data) | sustained slide m/s (x data) | contact fraction | with root locking m/s (x data) | support-point skating m/s (x data) | root travel m/s | lowest hip m (frames below the data's lowest) | accel mean / max m/s² | jerk mean / max m/s³ | diversity m | Fréchet | frames/s |");
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &reports {
@@ -604,7 +679,8 @@ pub fn eval(
     let _ = writeln!(md, "- Foot skating: mean horizontal speed of contact points in frames labelled in contact (generated: the model's own labels). Sustained slide: the same over {0}-frame spans labelled in contact throughout (displacement over the span / its duration), which leaves out frame-to-frame jitter and measures drift; contact fraction: the share of (frame, contact point) pairs labelled in contact. With root locking: the same after `tedi_motion::footlock` re-integrates the root from planted contact points (what `sample` and `tedi-sim stream` write unless a trajectory is given or `--no-root-lock`); limb rotations, and so servo angles, are unchanged. Support-point skating: the horizontal speed of the lowest contact point, frame to frame while the same point stays the lowest; it reads no contact label, so it scores a stream that labels few or many contacts the same way as the data. Root travel: the root's horizontal displacement over {0}-frame spans / their duration; a stream that travels more moves its feet more, planted or not, so read the skating figures beside it.", eval::SLIDE_SPAN);
     let _ = writeln!(md, "- Lowest hip: the lowest world height of the root joint over the rollout, and the share of its frames below the lowest height of the validation data ({:.2} m); a stream can skate less by sinking, which this shows.", data.root_height_min);
     let _ = writeln!(md, "- Diversity: mean pairwise distance of root-space joint positions between {rollouts} rollouts from one primer, frames 300-400.");
-    let _ = writeln!(md, "- Fréchet: between Gaussian fits of 32-frame window features (per joint: mean height, positional spread, mean speed) of generated and validation motion.");
+    let _ = writeln!(md, "- Fréchet: between Gaussian fits of 32-frame window features (per joint: mean height, positional spread, mean speed) of generated and validation motion; in the scorecard over the data's own (training against validation windows).");
+    let _ = writeln!(md, "- Scorecard: liveliness is the lowest 500-frame block and the mean of the running variance over the data's mean. Diversity is over the data's own spread: the same distance between the validation clips' middle {} frames. Depth: the 5th percentile of the hip's (root joint's) world height; amplitude: the 95th percentile of the wrists' world height ({}), and per joint (other than the root, and those the data turn less than {} degrees) the 95th percentile of its local rotation's angle from the data's mean rotation, over the data's (mean over joints, and the lowest with the joint most often lowest over the seeds). Root-path straightness: net horizontal travel over {} frames (2 s) / the path length over them sampled every {} frames, mean over spans that travel at least {} m (1: a straight line; a zigzag or a small loop is lower). Jerk: mean over frames and joints, over the data's. Novelty: the median distance of each 32-frame window (the Fréchet features, each divided by its spread over the training windows) to its nearest window of the training clips and their mirror images, over the validation windows' own median ({:.2}); below 1 the stream is nearer what training saw than unseen dance is, which a stream that copies its training clips shows.", eval::DIVERSITY_FRAMES, eval::WRIST_JOINTS.join(", "), eval::MIN_ANGLE_RANGE_DEG, eval::PATH_SPAN, eval::SLIDE_SPAN, eval::PATH_MIN_M, reference.val_nearest_median);
     let _ = writeln!(md, "\n![running variance](running_variance.png)\n\nRunning variance over the {frames}-frame rollouts (x: window start, 0 to {frames} frames; y: 0 to {ymax:.2e} m²); one line per schedule in table order (blue, red, green, purple), dashed black: data mean.\n");
     let _ = writeln!(
         md,
@@ -626,18 +702,12 @@ mod tests {
             .enumerate()
             .map(|(i, &x)| SeedScore {
                 seed: i as u64 + 1,
-                min_500_block_ratio_to_data: 0.0,
                 skating_ratio_to_data: x,
-                skating_locked_ratio_to_data: 0.0,
-                support_skating_ratio_to_data: 0.0,
-                root_speed_mps: 0.0,
-                slide_mps: 0.0,
-                root_height_min: 0.0,
-                root_below_data_fraction: 0.0,
-                diversity_m: 0.0,
-                frechet: 0.0,
+                angle_range_lowest_joint: ["rHand", "head", "rHand"][i].to_string(),
+                ..Default::default()
             })
             .collect();
         assert_eq!(spread(&seeds, |s| s.skating_ratio_to_data, 2), "2.40 (2.10-2.70)");
+        assert_eq!(most_often_lowest(&seeds), "rHand");
     }
 }

@@ -36,6 +36,7 @@ fn tiny_config(steps: usize) -> Config {
             levels_per: Default::default(),
             input_perturbation: 0.0,
             dream_power: None,
+            ramp_blocks: None,
         },
         inference: vec![InferenceSchedule::new(0, 16, 1), InferenceSchedule::new(4, 6, 2)],
         loss: LossConfig {
