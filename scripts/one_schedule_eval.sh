@@ -31,6 +31,8 @@ if len(keep) != 1:
     sys.exit(f"{d}/config.json has no single H={layout[0]} {layout[1]}x{layout[2]} schedule: {c['inference']}")
 keep[0].update(sampler)
 c["inference"] = keep
+# Which schedules' ramps training drew names blocks the cut config may lack; sampling never reads it.
+c["diffusion"].pop("ramp_blocks", None)
 json.dump(c, open(d + "/config.json", "w"), indent=2)
 m = json.load(open(d + "/meta.json"))
 m["default_schedule"] = 0
