@@ -408,6 +408,11 @@ fn spread(seeds: &[SeedScore], f: impl Fn(&SeedScore) -> f64, digits: usize) -> 
     format!("{mean:.digits$} ({lo:.digits$}-{hi:.digits$})")
 }
 
+/// One Markdown table row: the schedule's label, then `cells`.
+fn schedule_row(md: &mut String, sc: &crate::config::InferenceSchedule, cells: &[String]) {
+    let _ = writeln!(md, "| H={}, {}x{}{} | {} |", sc.history, sc.slots, sc.block, sc.eta_label(), cells.join(" | "));
+}
+
 /// `primer`: a bundled primer name or a BVH path; `None` takes the first bundled primer.
 /// `seeds` > 1 also scores seeds `seed + 1 ..` and reports the spread of the headline metrics
 /// (single-seed figures of one model move by +-15%, see `models/default/eval`).
@@ -542,30 +547,27 @@ pub fn eval(
     let _ = writeln!(md, "| schedule | lowest 500-frame block / data | mean running var. / data | Fréchet x data | diversity m (x data) | foot skating x data | support-point skating x data | hip 5th pct. m (data {:.2}) | wrist 95th pct. m (data {:.2}) | joint-angle range x data: mean, lowest (joint) | root-path straightness (data {:.2}) | jerk x data | novelty x validation |", data.hip_p5, data.wrist_p95, data.path_straightness);
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &reports {
-        let (sc, v) = (r.schedule, &r.seeds);
-        let _ = writeln!(
-            md,
-            "| H={}, {}x{}{} | {} | {} | {} | {} ({}) | {} | {} | {} | {} | {}, {} ({}) | {} | {} | {} |",
-            sc.history,
-            sc.slots,
-            sc.block,
-            sc.eta_label(),
+        let v = &r.seeds;
+        let cells = [
             spread(v, |s| s.min_500_block_ratio_to_data, 2),
             spread(v, |s| s.mean_variance_ratio_to_data, 2),
             spread(v, |s| s.frechet_ratio_to_data, 1),
-            spread(v, |s| s.diversity_m, 3),
-            spread(v, |s| s.diversity_ratio_to_data, 2),
+            format!("{} ({})", spread(v, |s| s.diversity_m, 3), spread(v, |s| s.diversity_ratio_to_data, 2)),
             spread(v, |s| s.skating_ratio_to_data, 2),
             spread(v, |s| s.support_skating_ratio_to_data, 2),
             spread(v, |s| s.hip_p5, 2),
             spread(v, |s| s.wrist_p95, 2),
-            spread(v, |s| s.angle_range_ratio_mean, 2),
-            spread(v, |s| s.angle_range_ratio_min, 2),
-            most_often_lowest(v),
+            format!(
+                "{}, {} ({})",
+                spread(v, |s| s.angle_range_ratio_mean, 2),
+                spread(v, |s| s.angle_range_ratio_min, 2),
+                most_often_lowest(v)
+            ),
             spread(v, |s| s.path_straightness, 2),
             spread(v, |s| s.jerk_ratio_to_data, 2),
-            spread(v, |s| s.novelty_ratio_to_validation, 2)
-        );
+            spread(v, |s| s.novelty_ratio_to_validation, 2),
+        ];
+        schedule_row(&mut md, &r.schedule, &cells);
     }
     let _ = writeln!(
         md,
@@ -625,25 +627,23 @@ pub fn eval(
         let _ = writeln!(md, "| schedule | lowest 500-frame block / data mean | foot skating x data | sustained slide m/s (data {:.3}) | with root locking x data | support-point skating x data | root travel m/s (data {:.3}) | lowest hip m (% frames below the data's {:.2}) | diversity m | Fréchet |", data.slide_mps, data.root_speed_mps, data.root_height_min);
         let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
         for r in &reports {
-            let (sc, v) = (r.schedule, &r.seeds);
-            let _ = writeln!(
-                md,
-                "| H={}, {}x{}{} | {} | {} | {} | {} | {} | {} | {} ({}) | {} | {} |",
-                sc.history,
-                sc.slots,
-                sc.block,
-                sc.eta_label(),
+            let v = &r.seeds;
+            let cells = [
                 spread(v, |s| s.min_500_block_ratio_to_data, 2),
                 spread(v, |s| s.skating_ratio_to_data, 2),
                 spread(v, |s| s.slide_mps, 3),
                 spread(v, |s| s.skating_locked_ratio_to_data, 2),
                 spread(v, |s| s.support_skating_ratio_to_data, 2),
                 spread(v, |s| s.root_speed_mps, 3),
-                spread(v, |s| s.root_height_min, 2),
-                spread(v, |s| 100.0 * s.root_below_data_fraction, 2),
+                format!(
+                    "{} ({})",
+                    spread(v, |s| s.root_height_min, 2),
+                    spread(v, |s| 100.0 * s.root_below_data_fraction, 2)
+                ),
                 spread(v, |s| s.diversity_m, 3),
-                spread(v, |s| s.frechet, 2)
-            );
+                spread(v, |s| s.frechet, 2),
+            ];
+            schedule_row(&mut md, &r.schedule, &cells);
         }
     }
     let _ = writeln!(
