@@ -86,7 +86,7 @@ pub fn run(model_dir: &std::path::Path, blob_path: &std::path::Path, passes: usi
             s.history,
             s.slots,
             s.block,
-            b.config.inference[ci].eta_label(),
+            b.config.inference[ci].sampler_label(),
             core * 1e3,
             s.block as f64 / core,
             float * 1e3,

@@ -291,7 +291,7 @@ impl InferenceSchedule {
 
     /// The schedule in reports and tables, e.g. "H=8 56x1" or "H=8 56x1 eta 0.7 at levels 1-16".
     pub fn label(&self) -> String {
-        format!("H={} {}x{}{}", self.history, self.slots, self.block, self.eta_label())
+        format!("H={} {}x{}{}", self.history, self.slots, self.block, self.sampler_label())
     }
 
     /// The factor on the fresh noise of the step from `level`.
@@ -305,7 +305,7 @@ impl InferenceSchedule {
 
     /// How the schedule's sampler differs from DDPM, for labels: empty for DDPM, else e.g.
     /// " eta 0.7 at levels 1-16" or " eta 2 noise x1.3 above level 48".
-    pub fn eta_label(&self) -> String {
+    pub fn sampler_label(&self) -> String {
         let eta = match (self.eta == 1.0, self.eta_levels) {
             (true, _) => String::new(),
             (false, 0) => format!(" eta {}", self.eta),
@@ -321,7 +321,7 @@ impl InferenceSchedule {
 
     /// The sampler fields in range: eta in [0, `MAX_ETA`], `eta_levels` in `0..=levels`,
     /// `noise_scale` in (0, `MAX_NOISE_SCALE`], `noise_scale_above` below `levels`.
-    pub fn check_eta(&self, levels: usize) -> Result<()> {
+    pub fn check_sampler(&self, levels: usize) -> Result<()> {
         if !(0.0..=MAX_ETA).contains(&self.eta) || self.eta_levels > levels {
             bail!("inference schedule {self:?}: eta must be in [0, {MAX_ETA}] and eta_levels in 0..={levels} (0: every level)");
         }
@@ -434,7 +434,7 @@ impl Config {
                     self.diffusion.levels
                 );
             }
-            s.check_eta(self.diffusion.levels)?;
+            s.check_sampler(self.diffusion.levels)?;
         }
         if let Some(blocks) = &self.diffusion.ramp_blocks {
             if let Some(b) = blocks.iter().find(|&&b| !self.inference.iter().any(|s| s.block == b)) {
@@ -670,7 +670,7 @@ mod tests {
         let text = std::fs::read_to_string(path).unwrap();
         let c: Config = serde_json::from_str(&text).unwrap();
         let ddpm = c.inference[0];
-        assert_eq!((ddpm.eta, ddpm.eta_levels, ddpm.eta_at(1), ddpm.eta_label()), (1.0, 0, 1.0, String::new()));
+        assert_eq!((ddpm.eta, ddpm.eta_levels, ddpm.eta_at(1), ddpm.sampler_label()), (1.0, 0, 1.0, String::new()));
         // DDPM schedules are written without the fields, so older configs keep their bytes.
         assert!(!serde_json::to_string(&ddpm).unwrap().contains("eta"));
         let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
@@ -680,7 +680,7 @@ mod tests {
         c.validate().unwrap();
         let s = c.inference[1];
         assert_eq!((s.eta_at(1), s.eta_at(16), s.eta_at(17)), (0.7, 0.7, 1.0));
-        assert_eq!(s.eta_label(), " eta 0.7 at levels 1-16");
+        assert_eq!(s.sampler_label(), " eta 0.7 at levels 1-16");
         assert!(s.same_layout(&InferenceSchedule::new(8, 56, 1)) && s != InferenceSchedule::new(8, 56, 1));
         for (eta, levels) in [(4.5, 16), (-0.1, 16), (0.5, 65)] {
             v["inference"][1]["eta"] = eta.into();
@@ -697,7 +697,7 @@ mod tests {
         c.validate().unwrap();
         let s = c.inference[1];
         assert_eq!((s.noise_scale_at(48), s.noise_scale_at(49)), (1.0, 1.3));
-        assert_eq!(s.eta_label(), " eta 2 noise x1.3 above level 48");
+        assert_eq!(s.sampler_label(), " eta 2 noise x1.3 above level 48");
         assert!(s.same_layout(&InferenceSchedule::new(8, 56, 1)));
         assert_eq!(ddpm.noise_scale_at(64), 1.0);
         assert!(!serde_json::to_string(&ddpm).unwrap().contains("noise"));

@@ -62,11 +62,10 @@ impl Schedule {
             return ddpm;
         }
         let (at, as_) = (self.alpha_bar[t], self.alpha_bar[s]);
-        let cap = (1.0 - as_).sqrt();
-        if eta * ddpm.2 >= cap {
+        let (sigma, cap) = (eta * ddpm.2, (1.0 - as_).sqrt());
+        if sigma >= cap {
             return (as_.sqrt(), 0.0, cap);
         }
-        let sigma = eta * ddpm.2;
         let ct = (1.0 - as_ - sigma * sigma).max(0.0).sqrt() / (1.0 - at).sqrt();
         (as_.sqrt() - ct * at.sqrt(), ct, sigma)
     }
@@ -104,7 +103,7 @@ pub fn training_levels<R: Rng>(config: &Config, rng: &mut R) -> Vec<usize> {
     if rng.random::<f64>() < config.diffusion.p_random {
         (0..k).map(|_| rng.random_range(0..=t)).collect()
     } else {
-        // Schedules that differ only in their sampler's eta have one ramp: count it once, so
+        // Schedules that differ only in their sampler have one ramp: count it once, so
         // adding such a schedule to a config does not change what training draws.
         let mut ramps: Vec<&InferenceSchedule> = Vec::new();
         let drawn = |s: &InferenceSchedule| config.diffusion.ramp_blocks.as_ref().is_none_or(|b| b.contains(&s.block));

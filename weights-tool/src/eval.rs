@@ -406,6 +406,8 @@ pub fn frame_jerk(skel: &Skeleton, decoded: &Decoded, fps: f64) -> Vec<f64> {
 /// Several clips' statistics pooled, weighted by frames.
 pub fn pooled(stats: &[(MotionStats, usize)]) -> MotionStats {
     let total: usize = stats.iter().map(|s| s.1).sum::<usize>().max(1);
+    let root_heights: Vec<f64> = stats.iter().flat_map(|s| s.0.root_heights.iter().copied()).collect();
+    let wrist_heights: Vec<f64> = stats.iter().flat_map(|s| s.0.wrist_heights.iter().copied()).collect();
     let w = |f: &dyn Fn(&MotionStats) -> f64| stats.iter().map(|(s, n)| f(s) * *n as f64).sum::<f64>() / total as f64;
     MotionStats {
         frames: total,
@@ -422,10 +424,10 @@ pub fn pooled(stats: &[(MotionStats, usize)]) -> MotionStats {
         jerk_mean: w(&|s| s.jerk_mean),
         jerk_max: stats.iter().map(|s| s.0.jerk_max).fold(0.0, f64::max),
         root_height_min: stats.iter().map(|s| s.0.root_height_min).fold(f64::INFINITY, f64::min),
-        root_heights: stats.iter().flat_map(|s| s.0.root_heights.clone()).collect(),
-        hip_p5: percentile(&stats.iter().flat_map(|s| s.0.root_heights.clone()).collect::<Vec<_>>(), 0.05),
-        wrist_heights: stats.iter().flat_map(|s| s.0.wrist_heights.clone()).collect(),
-        wrist_p95: percentile(&stats.iter().flat_map(|s| s.0.wrist_heights.clone()).collect::<Vec<_>>(), 0.95),
+        hip_p5: percentile(&root_heights, 0.05),
+        root_heights,
+        wrist_p95: percentile(&wrist_heights, 0.95),
+        wrist_heights,
         // Clips too short or too still for a span give NaN and are left out.
         path_straightness: {
             let v: Vec<(f64, usize)> = stats
@@ -443,8 +445,9 @@ pub fn pooled(stats: &[(MotionStats, usize)]) -> MotionStats {
     }
 }
 
-/// Per joint except the root (whose rotation holds the heading), the rotation that is the
-/// mean of `motions`' local rotations (the mean matrix's 6D columns through Gram–Schmidt).
+/// Per joint, the rotation that is the mean of `motions`' local rotations (the mean matrix's
+/// 6D columns through Gram–Schmidt); [`joint_angles`] reads joints 1.., the root's rotation
+/// holding the heading.
 pub fn mean_rotations(motions: &[&tedi_motion::Motion]) -> Vec<Mat3> {
     let joints = motions.first().map_or(0, |m| m.num_joints());
     (0..joints)

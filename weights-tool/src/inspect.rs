@@ -101,7 +101,7 @@ pub fn count(model: &Tedi, config: &Config, channels: usize) -> String {
             sch.history,
             sch.slots,
             sch.block,
-            sch.eta_label(),
+            sch.sampler_label(),
             m.conv as f64 / sch.block as f64 / 1e6
         );
     }

@@ -175,7 +175,7 @@ pub fn accuracy_report(b: &Bundle, q: &Quantized) -> Result<String> {
         writeln!(
             o,
             "schedule H={} {}x{}{}: integer vs float x0 on 4 streaming buffers: relative RMS {:.4}, gain {:.4}, max |err| {:.4}, {} saturations; f64 graph vs burn max |diff| {:.1e}",
-            s.history, s.slots, s.block, s.eta_label(), e.relative_rms, e.gain, e.max_abs, e.saturations, e.graph_max_abs
+            s.history, s.slots, s.block, s.sampler_label(), e.relative_rms, e.gain, e.max_abs, e.saturations, e.graph_max_abs
         )?;
     }
     Ok(o)

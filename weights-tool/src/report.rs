@@ -410,7 +410,8 @@ fn spread(seeds: &[SeedScore], f: impl Fn(&SeedScore) -> f64, digits: usize) -> 
 
 /// One Markdown table row: the schedule's label, then `cells`.
 fn schedule_row(md: &mut String, sc: &crate::config::InferenceSchedule, cells: &[String]) {
-    let _ = writeln!(md, "| H={}, {}x{}{} | {} |", sc.history, sc.slots, sc.block, sc.eta_label(), cells.join(" | "));
+    let _ =
+        writeln!(md, "| H={}, {}x{}{} | {} |", sc.history, sc.slots, sc.block, sc.sampler_label(), cells.join(" | "));
 }
 
 /// `primer`: a bundled primer name or a BVH path; `None` takes the first bundled primer.
@@ -590,7 +591,7 @@ pub fn eval(
             r_sched.history,
             r_sched.slots,
             r_sched.block,
-            r_sched.eta_label(),
+            r_sched.sampler_label(),
             r.min_500_block_ratio_to_data,
             r.min_ratio_to_data,
             s.skating_mps,

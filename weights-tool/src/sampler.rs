@@ -220,7 +220,7 @@ impl<'a> Sampler<'a> {
         if !config.inference.iter().any(|s| s.same_layout(&layout)) {
             bail!("schedule {layout:?} is not one the model was trained for ({:?})", config.inference);
         }
-        layout.check_eta(config.diffusion.levels)?;
+        layout.check_sampler(config.diffusion.levels)?;
         if primer.len() != k * channels {
             bail!("primer has {} values, expected {k} frames x {channels} channels", primer.len());
         }
