@@ -12,7 +12,8 @@ interrupt, network passes in thread mode ahead of them) at each target clock and
 late ticks, worst lateness, slack and busy share.
 
 Also runs the kernel self-test binary (`kernel-check`) for instructions per multiply-accumulate
-of every conv and group-norm layer, fast path against the scalar reference, and estimates
+of every conv and per value of every group-norm layer and of the sampler's posterior step,
+fast path against the scalar reference, and estimates
 cycles on a Cortex-M4 (QEMU counts instructions, not cycles; the assumptions are printed).
 
 Needs: rustup target thumbv7em-none-eabihf, qemu-system-arm. Standard library only.
@@ -100,7 +101,8 @@ def realtime(frames, block, mhz):
 
 
 def kernel_table():
-    """Per-layer instructions per MAC (convs) or per value (norms), fast and reference."""
+    """Per-layer instructions per MAC (convs) or per value (norms, the posterior step), fast and
+    reference."""
     summary, layers = run_qemu(CHECK_ELF)
     print(f"kernel self-test on QEMU ({summary['kernels']} kernels): {summary['layers']} layers, "
           f"{summary['mismatches']} mismatching outputs, {summary['saturation_differences']} clamp-count differences")
@@ -108,17 +110,19 @@ def kernel_table():
     print("|---|---|---|---|---|---|---|")
     conv = [0, 0, 0]
     norm = [0, 0, 0]
+    post = [0, 0, 0]
     for l in layers:
         ref, fast = (t * 40 for t in l["ticks"])
         unit = l["work"]
-        acc = conv if l["kind"].startswith("conv") else norm
+        acc = conv if l["kind"].startswith("conv") else post if l["kind"] == "posterior" else norm
         acc[0] += unit
         acc[1] += fast
         acc[2] += ref
         print(f"| {l['layer']} | {l['kind']} | {unit} | {fast} | {fast / unit:.3f} | {ref / unit:.3f} | {ref / max(fast, 1):.1f}x |")
     print(f"convs: {conv[0]} MACs per pass, {conv[1] / conv[0]:.3f} instructions per MAC "
           f"(reference {conv[2] / conv[0]:.3f}); norms: {norm[0]} values, {norm[1] / norm[0]:.1f} instructions "
-          f"per value (reference {norm[2] / norm[0]:.1f})")
+          f"per value (reference {norm[2] / norm[0]:.1f}); the posterior step with its noise: {post[0]} values, "
+          f"{post[1] / max(post[0], 1):.1f} instructions per value (reference {post[2] / max(post[0], 1):.1f})")
     return conv[0], summary["kernels"] != "portable"
 
 

@@ -1,15 +1,18 @@
-//! The kernel self-test: every conv and group-norm layer of a blob run by the scalar reference
-//! and by the fast path on the same pseudo-random input, every output and the clamp count
-//! compared. It runs wherever the core runs, so the firmware runs it on the part (the assembly
-//! kernels) and the tests on the host (the portable ones); [`check_layer`] also times both
-//! paths with the caller's clock, which is how the firmware measures instructions per MAC.
+//! The kernel self-test: every conv and group-norm layer of a blob, and the sampler's posterior
+//! step, run by the scalar reference and by the fast path on the same pseudo-random input,
+//! every output and the clamp count compared. It runs wherever the core runs, so the firmware
+//! runs it on the part (the assembly kernels) and the tests on the host (the portable ones);
+//! [`check_layer`] and [`check_posterior`] also time both paths with the caller's clock, which
+//! is how the firmware measures instructions per MAC and per value.
 
 use crate::arena::View;
 use crate::blob::{Layer, Model, ScheduleView};
 use crate::conv::{conv, conv_reference, Scratch, Skip, Span};
 use crate::error::Error;
 use crate::graph::{Expected, Plan};
+use crate::noise::Gaussian;
 use crate::norm::{group_norm_silu, group_norm_silu_reference};
+use crate::stream::{posterior_row, posterior_row_reference};
 
 /// What a layer check ran.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -20,6 +23,8 @@ pub enum LayerKind {
     ConvWithSkip,
     /// Group norm, affine or FiLM, and SiLU (FiLM ones in place, as the forward pass runs them).
     Norm,
+    /// The sampler's posterior step with its noise draws ([`check_posterior`]).
+    Posterior,
 }
 
 /// One layer's check: the fast path against the reference on the same input.
@@ -178,6 +183,60 @@ pub fn check_layer(
         pre_mismatches + a.iter().zip(b).filter(|(p, q)| p != q).count() + values.abs_diff(a.len().min(b.len()));
     let crc = !crc32(pre_crc, b);
     Ok(Some(LayerCheck { layer, kind, work, values, mismatches, saturations: sats, ticks, crc }))
+}
+
+/// The sampler's posterior step with fresh noise over every noisy slot of `sched` (its own
+/// coefficients), on rows of the model's channels: the definition against the fast path the
+/// streamer runs, the same draws for both, outputs and clamp counts compared, on
+/// [`check_layer`]'s inputs; then one row at the largest coefficients the fast path takes
+/// (`c0 = ct = 2^30`, the noisiest slot's sigma) on full-range inputs, where about a quarter of
+/// the values clamp. `layer` is the blob's layer count (the step follows the network); `work`
+/// and `values` are the values stepped.
+///
+/// # Errors
+/// [`Error::ArenaTooSmall`] for fewer than three rows of the model's channels.
+pub fn check_posterior(
+    model: &Model,
+    sched: &ScheduleView,
+    arena: &mut [i16],
+    seed: u32,
+    clock: &mut impl FnMut() -> u64,
+) -> Result<LayerCheck, Error> {
+    let c = model.dims.channels;
+    if arena.len() < 3 * c {
+        return Err(Error::ArenaTooSmall { needed: 3 * c, provided: arena.len() });
+    }
+    let (x0, rest) = arena.split_at_mut(c);
+    let (want, rest) = rest.split_at_mut(c);
+    let got = rest.get_mut(..c).unwrap_or(&mut []);
+    let (mut g_ref, mut g_fast) = (Gaussian::new(seed as u64), Gaussian::new(seed as u64));
+    let (mut sats, mut ticks, mut mismatches, mut values, mut crc) = ([0u32; 2], [0u64; 2], 0, 0, !0u32);
+    let (first, end) = (sched.history, model.dims.window);
+    for t in first..=end {
+        let coef = if t < end {
+            [sched.post_c0.get(t), sched.post_ct.get(t), sched.post_sigma.get(t)]
+        } else {
+            [1 << 30, 1 << 30, sched.post_sigma.get(end.saturating_sub(1))]
+        };
+        fill(x0, seed ^ (t as u32).wrapping_mul(0x9E37_79B9));
+        fill(want, seed ^ (t as u32).wrapping_mul(0x85EB_CA6B));
+        if t == end {
+            x0.iter_mut().chain(want.iter_mut()).for_each(|v| *v = v.wrapping_mul(8));
+        }
+        got.copy_from_slice(want);
+        let t0 = clock();
+        posterior_row_reference(want, x0, coef, &mut g_ref, &mut sats[0]);
+        let t1 = clock();
+        posterior_row(got, x0, coef, &mut g_fast, &mut sats[1]);
+        let t2 = clock();
+        ticks = [ticks[0].wrapping_add(t1.wrapping_sub(t0)), ticks[1].wrapping_add(t2.wrapping_sub(t1))];
+        mismatches += want.iter().zip(got.iter()).filter(|(a, b)| a != b).count();
+        crc = crc32(crc, got);
+        values += c;
+    }
+    let kind = LayerKind::Posterior;
+    let layer = model.layers.len();
+    Ok(LayerCheck { layer, kind, work: values as u64, values, mismatches, saturations: sats, ticks, crc: !crc })
 }
 
 /// The running CRC-32 state over `vals` as little-endian bytes.

@@ -28,32 +28,27 @@ impl Gaussian {
     pub fn next_q12(&mut self) -> i16 {
         from_u32(self.rng.next_u32())
     }
+
+    /// The uniform words of the next `out.len()` draws, in order ([`from_u32`] of each is the
+    /// same value as that many [`Gaussian::next_q12`] calls give). A loop of the generator alone
+    /// keeps its state in registers on a 32-bit core.
+    pub fn fill_words(&mut self, out: &mut [u32]) {
+        let mut rng = self.rng.clone();
+        for w in out {
+            *w = rng.next_u32();
+        }
+        self.rng = rng;
+    }
 }
 
-/// The sample a given 32-bit uniform word maps to (Q12). Word arithmetic throughout (every
+/// [`GAUSS_TAIL_Q16`] as the kernels read it (padded by one entry).
+pub(crate) static TAIL: tedi_kernels::GaussTail = tedi_kernels::GaussTail::new(&GAUSS_TAIL_Q16);
+
+/// The sample a given 32-bit uniform word maps to (Q12): `tedi_kernels::gauss_q12` over
+/// [`GAUSS_TAIL_Q16`], where its steps are written out. Word arithmetic throughout (every
 /// intermediate fits 32 bits), so a draw costs a few dozen instructions on a 32-bit core.
 pub fn from_u32(r: u32) -> i16 {
-    let w = (1u32 << 31) - (r >> 1); // 1..=2^31
-    let lz = w.leading_zeros();
-    let e = 31 - lz; // octave: 2^e <= w < 2^(e+1)
-                     // Position in the octave, Q16: floor((w - 2^e) 2^16 / 2^e), read from w normalised to
-                     // its top bit (w << lz, exact since w < 2^(e+1)) without that bit.
-    let f = ((w << lz) & 0x7FFF_FFFF) >> 15;
-    let idx = (e as usize) * 32 + (f >> 11) as usize;
-    let frac = (f & 2047) as i32;
-    // The last entry (w = 2^31, tail probability 1) has frac 0: its missing successor is 0.
-    let (a, b) = match GAUSS_TAIL_Q16.get(idx..idx + 2) {
-        Some(&[a, b]) => (a, b),
-        _ => (GAUSS_TAIL_Q16.get(idx).copied().unwrap_or(0), 0),
-    };
-    // |b - a| < 2^17 and frac < 2^11: the product fits an i32.
-    let z16 = a + (((b - a) * frac + (1 << 10)) >> 11);
-    let z12 = ((z16 + 8) >> 4) as i16; // |z| < 6.3, far inside i16 Q12
-    if r & 1 == 1 {
-        -z12
-    } else {
-        z12
-    }
+    tedi_kernels::gauss_q12(r, &TAIL)
 }
 
 #[cfg(test)]

@@ -8,13 +8,20 @@
 //! path keeps every operation and only changes how it is computed: the centred value fits an
 //! i32 (`|count x - s| < 2^30` since `count <= 2^14`), both roundings work on the high word of
 //! their products ([`HighWord`]), and the output is written row by row (statistics of all
-//! groups first, then each row copied to the output and normalised in place, so `x` and `y`
-//! may be the same view) by `tedi_kernels::norm_affine_silu` (assembly on Armv7E-M).
+//! groups first, then each row from `x` to `y`, which may be the same view) by
+//! `tedi_kernels::norm_affine_silu` (assembly on Armv7E-M), with the SiLU table as [`SILU`]'s
+//! entry-and-step words.
 
 use crate::arena::View;
 use crate::blob::{Affine, NormLayer, MAX_CHANNELS};
 use crate::fixed::{clamp_i16, isqrt_u64, round_shift, HighWord, Requant};
 use crate::tables::SILU_Q10;
+
+/// [`SILU_Q10`] as the kernels read it (each entry with its step to the next).
+pub(crate) static SILU: tedi_kernels::Silu = match tedi_kernels::Silu::new(&SILU_Q10) {
+    Some(s) => s,
+    None => panic!("SILU_Q10 has a step outside i16"),
+};
 
 /// SiLU of a Q10 value, Q10.
 #[inline]
@@ -143,56 +150,52 @@ pub(crate) fn group_norm_silu(
     }
     let high = HighWord::of(affine.scale_requant);
     let (scale, shift) = (affine.scale.bytes(), affine.shift.bytes());
-    // Where every group and the affine take the high-word path, one kernel call per row.
-    let mut rows = [tedi_kernels::NormRow {
-        count: 0,
-        sum: 0,
-        low: 0,
-        round: 0,
-        shift: 0,
-        multiplier: 0,
-        affine_round: 0,
-        affine_shift: 0,
-    }; MAX_GROUPS];
-    let whole_rows = match high {
-        Some(hw) if nz.iter().take(groups).all(|z| z.shift >= 33) => {
-            for (r, z) in rows.iter_mut().zip(&nz).take(groups) {
-                *r = kernel_row(z, hw);
-            }
-            true
+    // Where every group and the affine take the high-word path, one kernel call per row; per
+    // group, the group's kernel row where it has one.
+    let mut rows = [tedi_kernels::NormRow::ZERO; MAX_GROUPS];
+    let mut has_row = 0u32; // bit g: group g has a kernel row
+    for (g, (r, z)) in rows.iter_mut().zip(&nz).take(groups).enumerate() {
+        if let Some(k) = high.filter(|_| z.shift >= 33).and_then(|hw| kernel_row(z, hw)) {
+            *r = k;
+            has_row |= 1 << g;
         }
-        _ => false,
-    };
-    // The kernel's copy of a row, to redo it with counting when it clamped.
-    let mut backup = [0i16; MAX_CHANNELS];
+    }
+    let whole_rows = has_row.count_ones() as usize == groups;
+    // The kernel's working row.
+    let mut scratch = [0i16; MAX_CHANNELS];
     for t in 0..x.len {
         let (rx, ry) = (x.row(t), y.row(t));
-        if rx != ry {
-            // Normalise in place in the output row (x and y may also be one view).
-            if rx + ch <= arena.len() && ry + ch <= arena.len() {
-                arena.copy_within(rx..rx + ch, ry);
-            }
-        }
         let a0 = if film { t * ch } else { 0 };
-        let (Some(row), Some(sc), Some(sh)) =
-            (arena.get_mut(ry..ry + ch), scale.get(2 * a0..2 * (a0 + ch)), shift.get(2 * a0..2 * (a0 + ch)))
-        else {
-            debug_assert!(false, "group norm: a row outside the arena or the affine (validation bug)");
+        let (Some(sc), Some(sh)) = (scale.get(2 * a0..2 * (a0 + ch)), shift.get(2 * a0..2 * (a0 + ch))) else {
+            debug_assert!(false, "group norm: a row outside the affine (validation bug)");
             continue;
         };
         if whole_rows {
             let groups = rows.get(..groups).unwrap_or(&[]);
-            match tedi_kernels::norm_affine_silu(row, sc, sh, groups, &SILU_Q10, &mut backup) {
+            match tedi_kernels::norm_affine_silu(arena, rx, ry, ch, sc, sh, groups, &SILU, &mut scratch) {
                 Ok(clamps) => *sat = sat.saturating_add(clamps),
                 Err(e) => debug_assert!(false, "group norm: kernel refused {e:?}"),
             }
             continue;
         }
-        let pairs = row.chunks_exact_mut(cg).zip(sc.chunks_exact(2 * cg).zip(sh.chunks_exact(2 * cg)));
-        for (z, (vals, (sc, sh))) in nz.iter().zip(pairs) {
-            match (z.shift >= 33, high) {
-                (true, Some(hw)) => values_high(vals, sc, sh, z, hw, &mut backup, sat),
-                _ => values_general(vals, sc, sh, z, &affine.scale_requant, sat),
+        // Group by group, in place in the output row (x and y may also be one view).
+        if rx != ry && rx + ch <= arena.len() && ry + ch <= arena.len() {
+            arena.copy_within(rx..rx + ch, ry);
+        }
+        let Some(row) = arena.get_mut(ry..ry + ch) else {
+            debug_assert!(false, "group norm: a row outside the arena (validation bug)");
+            continue;
+        };
+        let parts = row.chunks_exact_mut(cg).zip(sc.chunks_exact(2 * cg).zip(sh.chunks_exact(2 * cg)));
+        for (g, (vals, (sc, sh))) in parts.enumerate() {
+            let (Some(z), Some(k)) = (nz.get(g), rows.get(g)) else { continue };
+            if has_row & (1 << g) == 0 {
+                values_general(vals, sc, sh, z, &affine.scale_requant, sat);
+                continue;
+            }
+            match tedi_kernels::norm_affine_silu(vals, 0, 0, cg, sc, sh, &[*k], &SILU, &mut scratch) {
+                Ok(clamps) => *sat = sat.saturating_add(clamps),
+                Err(e) => debug_assert!(false, "group norm: kernel refused {e:?}"),
             }
         }
     }
@@ -207,10 +210,13 @@ fn affine_pair(a: &[u8], b: &[u8]) -> (i32, i32) {
     }
 }
 
-/// A group's constants for the kernel (`tedi_kernels::norm`).
-fn kernel_row(z: &Normaliser, hw: HighWord) -> tedi_kernels::NormRow {
+/// A group's constants for the kernel (`tedi_kernels::norm`), both roundings on the high
+/// word: every intermediate fits an i32 (`|z a| < 2^30`, the requantised value below 2^30, the
+/// shift below 2^15). `None` where the kernel cannot take them (shifts outside 0..=31, a count
+/// above 2^15 - 1: the layer's validation bounds rule both out).
+fn kernel_row(z: &Normaliser, hw: HighWord) -> Option<tedi_kernels::NormRow> {
     let [multiplier, affine_round, affine_shift] = hw.parts();
-    tedi_kernels::NormRow {
+    tedi_kernels::NormRow::new(&tedi_kernels::NormParams {
         count: z.count,
         sum: z.sum,
         low: z.low,
@@ -219,24 +225,7 @@ fn kernel_row(z: &Normaliser, hw: HighWord) -> tedi_kernels::NormRow {
         multiplier,
         affine_round,
         affine_shift,
-    }
-}
-
-/// One group's values of one row, both roundings on the high word: every intermediate fits
-/// an i32 (`|z a| < 2^30`, the requantised value below 2^30, the shift below 2^15).
-fn values_high(
-    vals: &mut [i16],
-    sc: &[u8],
-    sh: &[u8],
-    z: &Normaliser,
-    hw: HighWord,
-    backup: &mut [i16],
-    sat: &mut u32,
-) {
-    match tedi_kernels::norm_affine_silu(vals, sc, sh, &[kernel_row(z, hw)], &SILU_Q10, backup) {
-        Ok(clamps) => *sat = sat.saturating_add(clamps),
-        Err(e) => debug_assert!(false, "group norm: kernel refused {e:?}"),
-    }
+    })
 }
 
 /// The same for the rare groups (standard deviation of a few LSB) or affine scales outside

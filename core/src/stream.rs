@@ -175,38 +175,46 @@ fn q30(c: i32, v: i32) -> i64 {
     c as i64 * v as i64
 }
 
-/// One slot's DDPM posterior step: `x_t <- clamp_i16(round_shift(c0 x0 + ct x_t + sigma e, 30))`
-/// with `e` a fresh Q12 draw (none when `sigma` is 0), the coefficients Q30.
-fn posterior_row(xs: &mut [i16], x0: &[i16], [c0, ct, sg]: [i32; 3], g: &mut Gaussian, sat: &mut u32) {
+/// One slot's DDPM posterior step, the definition: `x_t <- clamp_i16(round_shift(c0 x0 + ct x_t
+/// + sigma e, 30))` with `e` a fresh Q12 draw (none when `sigma` is 0), the coefficients Q30.
+pub(crate) fn posterior_row_reference(
+    xs: &mut [i16],
+    x0: &[i16],
+    [c0, ct, sg]: [i32; 3],
+    g: &mut Gaussian,
+    sat: &mut u32,
+) {
+    for (xt, &x0v) in xs.iter_mut().zip(x0) {
+        let e = if sg != 0 { g.next_q12() } else { 0 };
+        let v = round_shift(q30(c0, x0v as i32) + q30(ct, *xt as i32) + q30(sg, e as i32), 30);
+        *xt = clamp_i16(v, sat);
+    }
+}
+
+/// [`posterior_row_reference`]'s values, draws and clamp count, as the streamer runs it
+/// (checked on the part by [`crate::check::check_posterior`]).
+pub(crate) fn posterior_row(xs: &mut [i16], x0: &[i16], [c0, ct, sg]: [i32; 3], g: &mut Gaussian, sat: &mut u32) {
     if [c0, ct, sg].iter().any(|v| v.unsigned_abs() > 1 << 30) {
-        for (xt, &x0v) in xs.iter_mut().zip(x0) {
-            let e = if sg != 0 { g.next_q12() } else { 0 };
-            let v = round_shift(q30(c0, x0v as i32) + q30(ct, *xt as i32) + q30(sg, e as i32), 30);
-            *xt = clamp_i16(v, sat);
-        }
-        return;
+        return posterior_row_reference(xs, x0, [c0, ct, sg], g, sat);
     }
     // The usual case, the same values: with |coefficients| <= 2^30 the sum is below 2^47 and
-    // the rounded shift below 2^17, so it is taken in an i32 and clamped there; the noise loop
-    // apart from the noiseless one (the last level).
-    let mut clamps = 0u32;
-    let mut one = |xt: &mut i16, x0v: i16, e: i16| {
-        let v = c0 as i64 * x0v as i64 + ct as i64 * *xt as i64 + sg as i64 * e as i64 + (1 << 29);
-        let w = (v >> 30) as i32;
-        let c = w.clamp(i16::MIN as i32, i16::MAX as i32);
-        clamps += u32::from(c != w);
-        *xt = c as i16;
-    };
-    if sg != 0 {
-        for (xt, &x0v) in xs.iter_mut().zip(x0) {
-            one(xt, x0v, g.next_q12());
+    // the rounded shift below 2^17 (`tedi_kernels::posterior_noise`, assembly on Armv7E-M),
+    // the generator's words drawn a chunk at a time (a loop of the generator alone keeps its
+    // state in registers). The noiseless last level draws none: its words stay zero, times a
+    // zero sigma.
+    let mut words = [0u32; 32];
+    let n = xs.len().min(x0.len());
+    let (xs, x0) = (xs.get_mut(..n).unwrap_or(&mut []), x0.get(..n).unwrap_or(&[]));
+    for (xs, x0) in xs.chunks_mut(words.len()).zip(x0.chunks(words.len())) {
+        let words = words.get_mut(..xs.len()).unwrap_or(&mut []);
+        if sg != 0 {
+            g.fill_words(words);
         }
-    } else {
-        for (xt, &x0v) in xs.iter_mut().zip(x0) {
-            one(xt, x0v, 0);
+        match tedi_kernels::posterior_noise(xs, x0, words, [c0, ct, sg], &crate::noise::TAIL) {
+            Ok(c) => *sat = sat.saturating_add(c),
+            Err(e) => debug_assert!(false, "posterior: kernel refused {e:?}"),
         }
     }
-    *sat = sat.saturating_add(clamps);
 }
 
 impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {

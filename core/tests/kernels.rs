@@ -1,9 +1,9 @@
-//! The fast conv and group-norm paths against the scalar reference, layer by layer, on the
-//! committed blob (the firmware runs the same check on the part with the assembly kernels:
+//! The fast conv and group-norm paths against the scalar reference, layer by layer, and the
+//! fast posterior step against its definition, on the committed blob (the firmware runs the same check on the part with the assembly kernels:
 //! `kernel_check_under_qemu_matches_the_host` in `tests/tests/firmware.rs`).
 
 use tedi_core::blob::{Layer, Model};
-use tedi_core::check::{check_layer, LayerKind};
+use tedi_core::check::{check_layer, check_posterior, LayerKind};
 
 const BLOB: &[u8] = include_bytes!("../../models/default/model.tedi");
 
@@ -34,6 +34,7 @@ fn every_conv_and_norm_layer_of_the_blob_is_bit_exact_to_the_reference() {
                 LayerKind::Conv => 0,
                 LayerKind::ConvWithSkip => 1,
                 LayerKind::Norm => 2,
+                LayerKind::Posterior => unreachable!("check_layer checks layers"),
             }] += 1;
             clamps += c.saturations[0];
         }
@@ -44,6 +45,23 @@ fn every_conv_and_norm_layer_of_the_blob_is_bit_exact_to_the_reference() {
     assert_eq!(checked, [14 * per, 6 * per, 13 * per], "layers checked {checked:?}");
     // The inputs reach full i16 range, so some outputs clamp: the counts were compared.
     assert!(clamps > 0, "no clamp was exercised");
+}
+
+#[test]
+fn the_posterior_step_of_every_schedule_is_bit_exact_to_its_definition() {
+    let storage = aligned(BLOB);
+    let m = Model::parse(&bytemuck::cast_slice::<u32, u8>(&storage)[..BLOB.len()]).unwrap();
+    let mut arena = vec![0i16; m.dims.arena_len];
+    for (si, sched) in m.schedules.iter().enumerate() {
+        let c = check_posterior(&m, sched, &mut arena, 7 + si as u32, &mut || 0).unwrap();
+        assert_eq!((c.kind, c.layer), (LayerKind::Posterior, m.layers.len()));
+        assert_eq!(c.mismatches, 0, "schedule {si}: {c:?}");
+        assert_eq!(c.saturations[0], c.saturations[1], "schedule {si}: clamp counts");
+        // The slots after the history, and the row at the largest coefficients.
+        assert_eq!(c.values, (m.dims.window - sched.history + 1) * m.dims.channels);
+        assert!(c.saturations[0] > 20, "schedule {si}: the clamps were exercised ({c:?})");
+    }
+    assert!(check_posterior(&m, &m.schedules[0], &mut arena[..3 * m.dims.channels - 1], 1, &mut || 0).is_err());
 }
 
 #[test]

@@ -642,13 +642,15 @@ struct CheckLine<'a> {
 /// What [`check_kernels`] found over the whole blob.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct CheckReport {
+    /// Conv and norm layers checked (the posterior's line comes after them).
     pub layers: usize,
     pub mismatches: usize,
     pub saturation_differences: usize,
 }
 
-/// The kernel self-test on this machine: every conv and group-norm layer of the blob through
-/// the reference and the fast path (`tedi_core::check`), one JSON line per layer.
+/// The kernel self-test on this machine: every conv and group-norm layer of the blob, then the
+/// sampler's posterior step at the B = 4 schedule, through the reference and the fast path
+/// (`tedi_core::check`), one JSON line each.
 pub fn check_kernels<B: Board, W: core::fmt::Write>(
     blob: &[u8],
     arena: &mut [i16],
@@ -669,6 +671,7 @@ pub fn check_kernels<B: Board, W: core::fmt::Write>(
             LayerKind::Conv => "conv",
             LayerKind::ConvWithSkip => "conv+skip",
             LayerKind::Norm => "norm",
+            LayerKind::Posterior => "posterior",
         };
         let line = CheckLine {
             layer,
@@ -682,6 +685,21 @@ pub fn check_kernels<B: Board, W: core::fmt::Write>(
         };
         write_json(out, &line);
     }
+    // The sampler's posterior step after the layers (its line's `layer` is the layer count).
+    let c = tedi_core::check::check_posterior(&model, sched, arena, 0x5EED_0001, &mut || board.now())?;
+    report.mismatches += c.mismatches;
+    report.saturation_differences += usize::from(c.saturations[0] != c.saturations[1]);
+    let line = CheckLine {
+        layer: c.layer,
+        kind: "posterior",
+        work: c.work,
+        values: c.values,
+        mismatches: c.mismatches,
+        saturations: c.saturations,
+        crc: c.crc,
+        ticks: c.ticks,
+    };
+    write_json(out, &line);
     Ok(report)
 }
 

@@ -18,6 +18,7 @@
 pub mod mac3x1;
 pub mod mac3x2;
 pub mod norm;
+pub mod posterior;
 pub mod stats;
 pub mod widen;
 #[cfg(tedi_x86)]
@@ -25,7 +26,8 @@ mod x86;
 
 pub use mac3x1::mac_3x1;
 pub use mac3x2::{dot16, mac_3x2, mac_3x2_rows, mac_3x2_rows_store, packed_index, Requant3, Rows, Store, OUTS};
-pub use norm::{norm_affine_silu, NormRow, SILU_ENTRIES};
+pub use norm::{norm_affine_silu, NormParams, NormRow, Silu, SILU_ENTRIES};
+pub use posterior::{gauss_q12, posterior_noise, GaussTail, GAUSS_ENTRIES};
 pub use stats::{group_stats, GroupRows};
 pub use widen::{add_16, widen_3, widen_3_portable};
 

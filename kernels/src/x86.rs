@@ -137,32 +137,29 @@ unsafe fn mac_3x2_avx2(acc: &mut [i32; 6], x0: &[i16], x1: &[i16], w: [&[i16]; 3
 
 /// [`crate::norm_affine_silu`]'s portable loop for one group, eight values a step: returns the
 /// clamps counted, or `None` without AVX2 (nothing written then). The caller has checked the
-/// group (`scale` and `shift` two bytes per value, the table at least
-/// [`crate::SILU_ENTRIES`] long, both shifts in 0..=31); the values past the last whole
-/// eight go through `tail`, the portable loop.
+/// group (`scale` and `shift` two bytes per value, both shifts in 0..=31 by
+/// [`crate::NormRow::new`]); the values past the last whole eight go through `tail`, the
+/// portable loop.
 #[inline]
 pub(crate) fn norm_group(
     vals: &mut [i16],
     scale: &[u8],
     shift: &[u8],
-    p: &crate::NormRow,
-    silu: &[i16],
+    p: &crate::NormParams,
+    silu: &crate::Silu,
     tail: impl FnOnce(&mut [i16], &[u8], &[u8]) -> u32,
 ) -> Option<u32> {
     let n = vals.len();
-    let ok = scale.len() == 2 * n
-        && shift.len() == 2 * n
-        && silu.len() >= crate::SILU_ENTRIES
-        && (0..32).contains(&p.shift)
-        && (0..32).contains(&p.affine_shift);
+    let ok =
+        scale.len() == 2 * n && shift.len() == 2 * n && (0..32).contains(&p.shift) && (0..32).contains(&p.affine_shift);
     if !available() || !ok {
         return None;
     }
     let whole = n / 8 * 8;
     // SAFETY: AVX2 is present (checked above); the routine reads and writes the first `whole`
     // values of `vals` and 2 `whole` bytes of `scale` and `shift` (unaligned loads and stores
-    // of whole eights, all inside the checked lengths), and gathers four bytes at table index
-    // `u >> 6` for `u` in 0..=65535, entries 0..=1024 of a table of at least 1025.
+    // of whole eights, all inside the checked lengths), and gathers the table word `u >> 6`
+    // for `u` in 0..=65535, one of the 1024.
     let clamps = unsafe { norm_avx2(vals, scale, shift, p, silu, whole) };
     let (v, a, b) = (vals.get_mut(whole..)?, scale.get(2 * whole..)?, shift.get(2 * whole..)?);
     Some(clamps.saturating_add(tail(v, a, b)))
@@ -183,8 +180,8 @@ unsafe fn norm_avx2(
     vals: &mut [i16],
     scale: &[u8],
     shift: &[u8],
-    p: &crate::NormRow,
-    silu: &[i16],
+    p: &crate::NormParams,
+    silu: &crate::Silu,
     whole: usize,
 ) -> u32 {
     use core::arch::x86_64::{
@@ -221,12 +218,12 @@ unsafe fn norm_avx2(
         let h = _mm256_add_epi32(_mm256_sra_epi32(_mm256_add_epi32(mulhi_epi32(za, mult), around), ash), b);
         let u = _mm256_add_epi32(clamp(h), bias);
         let (idx, frac) = (_mm256_srai_epi32::<6>(u), _mm256_and_si256(u, mask63));
-        // Entries idx and idx + 1 in one four-byte gather (little-endian: idx in the low half).
-        // SAFETY: idx <= 1023, so the four bytes lie inside the table's first 1025 entries.
-        let pair = unsafe { _mm256_i32gather_epi32::<2>(silu.as_ptr().cast::<i32>(), idx) };
+        // Entry idx and its step in one word (the entry in the low half).
+        // SAFETY: idx <= 1023, one of the table's 1024 words.
+        let pair = unsafe { _mm256_i32gather_epi32::<4>(silu.words().as_ptr().cast::<i32>(), idx) };
         let t0 = _mm256_srai_epi32::<16>(_mm256_slli_epi32::<16>(pair));
-        let t1 = _mm256_srai_epi32::<16>(pair);
-        let step = _mm256_srai_epi32::<6>(_mm256_add_epi32(_mm256_mullo_epi32(_mm256_sub_epi32(t1, t0), frac), half));
+        let delta = _mm256_srai_epi32::<16>(pair);
+        let step = _mm256_srai_epi32::<6>(_mm256_add_epi32(_mm256_mullo_epi32(delta, frac), half));
         let r = _mm256_add_epi32(t0, step);
         // The portable loop's `as i16` keeps the low half; packs saturates, the same for the
         // table's values (between two i16 entries).

@@ -165,8 +165,11 @@ fn kernel_check_under_qemu_matches_the_host() {
     assert_eq!((r.mismatches, r.saturation_differences), (0, 0), "portable kernels against the reference");
     let fw: Vec<String> = out.lines().filter(|l| l.starts_with("{\"layer\"")).map(without_ticks).collect();
     let hl: Vec<String> = host.lines().map(without_ticks).collect();
-    assert_eq!(fw.len(), r.layers, "layers checked on the part");
-    assert_eq!(fw.len(), 33, "every conv and norm of the default blob");
+    assert_eq!(fw.len(), r.layers + 1, "layers checked on the part, then the posterior");
+    assert_eq!(r.layers, 33, "every conv and norm of the default blob");
+    let post = fw.last().expect("the posterior's line");
+    assert!(post.contains("\"kind\":\"posterior\""), "{post}");
+    assert!(!post.contains("\"saturations\":[0,0]"), "the posterior's check clamps in places: {post}");
     for (a, b) in fw.iter().zip(&hl) {
         assert!(a.contains("\"mismatches\":0,"), "assembly kernels against the reference: {a}");
         // Same outputs (CRC), same clamp counts, on the part's assembly and the host's portable code.
