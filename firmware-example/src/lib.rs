@@ -657,14 +657,11 @@ pub fn check_kernels<B: Board, W: core::fmt::Write>(
     board: &mut B,
     out: &mut W,
 ) -> Result<CheckReport, Error> {
-    use tedi_core::check::{check_layer, LayerKind};
+    use tedi_core::check::{check_layer, check_posterior, LayerKind};
     let model = Model::parse(blob)?;
     let sched = model.schedule(model.schedule_for_block(4).unwrap_or(0))?;
     let mut report = CheckReport::default();
-    for layer in 0..model.layers.len() {
-        let seed = 0x9E37_79B9 ^ (layer as u32).wrapping_mul(7919);
-        let Some(c) = check_layer(&model, sched, layer, arena, seed, &mut || board.now())? else { continue };
-        report.layers += 1;
+    let mut record = |c: tedi_core::check::LayerCheck, out: &mut W| {
         report.mismatches += c.mismatches;
         report.saturation_differences += usize::from(c.saturations[0] != c.saturations[1]);
         let kind = match c.kind {
@@ -674,7 +671,7 @@ pub fn check_kernels<B: Board, W: core::fmt::Write>(
             LayerKind::Posterior => "posterior",
         };
         let line = CheckLine {
-            layer,
+            layer: c.layer,
             kind,
             work: c.work,
             values: c.values,
@@ -684,22 +681,17 @@ pub fn check_kernels<B: Board, W: core::fmt::Write>(
             ticks: c.ticks,
         };
         write_json(out, &line);
+    };
+    let mut layers = 0;
+    for layer in 0..model.layers.len() {
+        let seed = 0x9E37_79B9 ^ (layer as u32).wrapping_mul(7919);
+        let Some(c) = check_layer(&model, sched, layer, arena, seed, &mut || board.now())? else { continue };
+        layers += 1;
+        record(c, out);
     }
     // The sampler's posterior step after the layers (its line's `layer` is the layer count).
-    let c = tedi_core::check::check_posterior(&model, sched, arena, 0x5EED_0001, &mut || board.now())?;
-    report.mismatches += c.mismatches;
-    report.saturation_differences += usize::from(c.saturations[0] != c.saturations[1]);
-    let line = CheckLine {
-        layer: c.layer,
-        kind: "posterior",
-        work: c.work,
-        values: c.values,
-        mismatches: c.mismatches,
-        saturations: c.saturations,
-        crc: c.crc,
-        ticks: c.ticks,
-    };
-    write_json(out, &line);
+    record(check_posterior(&model, sched, arena, 0x5EED_0001, &mut || board.now())?, out);
+    report.layers = layers;
     Ok(report)
 }
 

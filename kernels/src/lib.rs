@@ -59,3 +59,16 @@ pub struct LengthMismatch {
     pub x1: usize,
     pub w: usize,
 }
+
+#[cfg(test)]
+mod tests {
+    /// A xorshift64 stream for the kernels' randomised tests.
+    pub(crate) fn xorshift(mut state: u64) -> impl FnMut() -> u64 {
+        move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        }
+    }
+}

@@ -359,16 +359,8 @@ mod dsp {
 mod tests {
     extern crate std;
     use super::*;
+    use crate::tests::xorshift;
     use std::vec::Vec;
-
-    fn xorshift(mut state: u64) -> impl FnMut() -> u64 {
-        move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        }
-    }
 
     /// A table of small random steps (SiLU's own are below 80).
     fn walk_table(next: &mut impl FnMut() -> u64) -> [i16; SILU_ENTRIES] {

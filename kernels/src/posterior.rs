@@ -182,16 +182,8 @@ mod dsp {
 mod tests {
     extern crate std;
     use super::*;
+    use crate::tests::xorshift;
     use std::vec::Vec;
-
-    fn xorshift(mut state: u64) -> impl FnMut() -> u64 {
-        move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        }
-    }
 
     /// A decreasing table like the quantile's (6.23 down to 0, Q16).
     fn table() -> GaussTail {
