@@ -537,10 +537,10 @@ pub(crate) fn conv(
                 edge_sums(arena, &x, c.cin, taps, w, first_row(ta), first_row(tb), a);
             };
             sum_pairs(arena, &mut acc[..], pairs, taps * c.cin, w, at, edge, regular, done);
-            for (i, (a, sa)) in acc.chunks_exact(6).zip(sacc.chunks_exact(6)).take(pairs).enumerate() {
-                if done.is_some_and(|(d0, d1)| (d0..d1).contains(&i)) {
-                    continue;
-                }
+            // The pairs the fused run did not store: before and after it.
+            let (d0, d1) = done.unwrap_or((0, 0));
+            for i in (0..d0.min(pairs)).chain(d1.max(d0)..pairs) {
+                let (Some(a), Some(sa)) = (acc.get(6 * i..6 * i + 6), sacc.get(6 * i..6 * i + 6)) else { continue };
                 let (ta, tb) = pos(i);
                 for p in 0..1 + usize::from(tb != ta) {
                     let t = if p == 0 { ta } else { tb };
