@@ -1,6 +1,6 @@
-//! `tedi-kernels`: the inner loops of the TEDi core's integer network, one kernel per file,
-//! each as a portable reference and, on Armv7E-M (Cortex-M4/M7, DSP extension), as Thumb-2
-//! assembly built around `SMLAD` (two 16 x 16 multiplies and a 32-bit accumulate in one
+//! `tedi-kernels`: the inner loops of the TEDi core's integer network and sampler, one kernel
+//! per file, each as a portable reference and, on Armv7E-M (Cortex-M4/M7, DSP extension), as
+//! Thumb-2 assembly built around `SMLAD` (two 16 x 16 multiplies and a 32-bit accumulate in one
 //! instruction).
 //!
 //! The assembly exists because stable Rust has no `core::arch::arm` DSP intrinsics and LLVM
