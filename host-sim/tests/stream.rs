@@ -677,6 +677,19 @@ fn short_soak_is_deterministic_bounded_and_alive() {
     assert!(a.variance_mean > 0.25 * data_variance(), "collapse: {a:?}");
 }
 
+/// The committed blob's streams, hashed frame by frame, are the ones BENCHMARKS.md gives: a
+/// kernel or core change that alters a bit of the stream fails here (a new blob comes with
+/// its new hashes, written there and here).
+#[test]
+fn the_committed_blobs_streams_hash_as_documented() {
+    let benchmarks = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../BENCHMARKS.md")).unwrap();
+    for (frames, block, want) in [(2000, 4, "93999d04a7a03462"), (400, 1, "a0f3a6552cfad3b6")] {
+        let r = tedi_sim::soak::run(None, frames, block, 1, false).unwrap();
+        assert_eq!(format!("{:016x}", r.hash), want, "{frames} frames at B = {block}, seed 1");
+        assert!(benchmarks.contains(&format!("`{want}`")), "BENCHMARKS.md does not give {want}");
+    }
+}
+
 #[test]
 fn soak_json_is_the_text_report_as_one_object() {
     let soak = |json: bool| {
