@@ -41,8 +41,7 @@ pub struct NormParams {
 pub struct NormRow([i32; 7]);
 
 impl NormRow {
-    /// For filling arrays before the real rows are known (count 0: every value normalises to
-    /// `round >> shift`).
+    /// Every constant zero, for filling arrays before the real rows are known.
     pub const ZERO: NormRow = NormRow([0; 7]);
 
     /// `None` when the count is outside 0..=32767 (it multiplies as a halfword) or a shift
