@@ -46,10 +46,11 @@ if [ -f data/cmu-dance.tedids ]; then
   $W compare --model models/default --ramp-only models/ablations/ramp-only --window models/ablations/window \
     --blob models/default/model.tedi --dataset data/cmu-dance.tedids --out "$OUT/compare" --frames 5000 --rollouts 4 \
     --alive-seeds 4 --alive-frames 2000
-  # Collapse over twelve more seeds, B = 4 and B = 1 (float own noise, float core noise, fixed point).
-  for b in 14x4 56x1; do
+  # Collapse over twelve more seeds, the blob's B = 4 (staggered) and B = 1 schedules (float own
+  # noise, float core noise, fixed point).
+  for b in "14x4 staggered" 56x1; do
     $W compare --model models/default --blob models/default/model.tedi --dataset data/cmu-dance.tedids \
-      --out "$OUT/collapse-$b" --frames 1050 --rollouts 1 --alive-seeds 12 --alive-frames 2000 --seed 10 --only "$b"
+      --out "$OUT/collapse-${b%% *}" --frames 1050 --rollouts 1 --alive-seeds 12 --alive-frames 2000 --seed 10 --only "$b"
   done
   $W eval --model models/default --dataset data/cmu-dance.tedids --out "$OUT/eval" --frames 5000 --rollouts 4
 else

@@ -31,8 +31,10 @@ if len(keep) != 1:
     sys.exit(f"{d}/config.json has no single H={layout[0]} {layout[1]}x{layout[2]} schedule: {c['inference']}")
 keep[0].update(sampler)
 c["inference"] = keep
-# Which schedules' ramps training drew names blocks the cut config may lack; sampling never reads it.
+# Which schedules' ramps training drew, and the schedules a distillation trained between, name
+# blocks the cut config may lack; sampling never reads them.
 c["diffusion"].pop("ramp_blocks", None)
+c["diffusion"].pop("distill", None)
 json.dump(c, open(d + "/config.json", "w"), indent=2)
 m = json.load(open(d + "/meta.json"))
 m["default_schedule"] = 0

@@ -683,7 +683,7 @@ fn short_soak_is_deterministic_bounded_and_alive() {
 #[test]
 fn the_committed_blobs_streams_hash_as_documented() {
     let benchmarks = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../BENCHMARKS.md")).unwrap();
-    for (frames, block, want) in [(2000, 4, "93999d04a7a03462"), (400, 1, "a0f3a6552cfad3b6")] {
+    for (frames, block, want) in [(2000, 4, "4b29ff44ed7e599e"), (400, 1, "c5ad8a5ef4539604")] {
         let r = tedi_sim::soak::run(None, frames, block, 1, false).unwrap();
         assert_eq!(format!("{:016x}", r.hash), want, "{frames} frames at B = {block}, seed 1");
         assert!(benchmarks.contains(&format!("`{want}`")), "BENCHMARKS.md does not give {want}");

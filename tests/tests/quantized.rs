@@ -30,7 +30,7 @@ fn bundle() -> Bundle {
 
 /// The options the committed blob was written with (models/default/README.md).
 fn committed_options() -> QuantizeOptions {
-    QuantizeOptions { schedules: vec![1, 3], ..Default::default() }
+    QuantizeOptions { schedules: vec![1, 4], ..Default::default() }
 }
 
 #[test]

@@ -110,6 +110,28 @@ pub struct DiffusionConfig {
     /// fine-tune: `[4]` trains on the B = 4 ramp alone); absent (the default): every schedule's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ramp_blocks: Option<Vec<usize>>,
+    /// Progressive distillation onto a coarser schedule ([`crate::distill`]): a share of the
+    /// windows trains the network to take in one pass what the teacher (`train --teacher`)
+    /// takes in `block / teacher_block` passes; absent (the default): none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub distill: Option<DistillConfig>,
+}
+
+/// See [`DiffusionConfig::distill`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DistillConfig {
+    /// The student's block: the inference schedule (with history) it is distilled for.
+    pub block: usize,
+    /// The teacher's block (1: the finest schedule), a divisor of `block`.
+    #[serde(default = "one_usize")]
+    pub teacher_block: usize,
+    /// Probability that a training window is a distilled one (the rest train as usual).
+    pub share: f64,
+}
+
+fn one_usize() -> usize {
+    1
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -146,6 +168,13 @@ pub struct InferenceSchedule {
     pub noise_scale: f64,
     #[serde(default, skip_serializing_if = "is_zero_usize")]
     pub noise_scale_above: usize,
+    /// Levels staggered within a block: the buffer's frames take the levels of the B = 1 ramp
+    /// of the same window (frame i of the noisy part at round((i + 1) levels / (slots block)))
+    /// instead of one level per block, and each pass still moves every frame a block's worth
+    /// of frames forward, so a frame steps the same number of levels but never shares its
+    /// level with its neighbours. false (the default): one level per block.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub stagger: bool,
 }
 
 /// The largest eta a schedule may ask for (every step of the shipped layouts is capped well
@@ -277,7 +306,16 @@ pub struct TrainConfig {
 impl InferenceSchedule {
     /// A DDPM schedule (eta 1 at every level).
     pub const fn new(history: usize, slots: usize, block: usize) -> InferenceSchedule {
-        InferenceSchedule { history, slots, block, eta: 1.0, eta_levels: 0, noise_scale: 1.0, noise_scale_above: 0 }
+        InferenceSchedule {
+            history,
+            slots,
+            block,
+            eta: 1.0,
+            eta_levels: 0,
+            noise_scale: 1.0,
+            noise_scale_above: 0,
+            stagger: false,
+        }
     }
 
     /// The eta of the posterior step from `level`.
@@ -303,8 +341,8 @@ impl InferenceSchedule {
         }
     }
 
-    /// How the schedule's sampler differs from DDPM, for labels: empty for DDPM, else e.g.
-    /// " eta 0.7 at levels 1-16" or " eta 2 noise x1.3 above level 48".
+    /// How the schedule's sampler differs from DDPM with one level per block, for labels: empty
+    /// for that, else e.g. " eta 0.7 at levels 1-16", " staggered eta 2 noise x1.3 above level 48".
     pub fn sampler_label(&self) -> String {
         let eta = match (self.eta == 1.0, self.eta_levels) {
             (true, _) => String::new(),
@@ -316,7 +354,8 @@ impl InferenceSchedule {
             (false, 0) => format!(" noise x{}", self.noise_scale),
             (false, l) => format!(" noise x{} above level {l}", self.noise_scale),
         };
-        eta + &noise
+        let stagger = if self.stagger { " staggered" } else { "" };
+        stagger.to_string() + &eta + &noise
     }
 
     /// The sampler fields in range: eta in [0, `MAX_ETA`], `eta_levels` in `0..=levels`,
@@ -333,7 +372,7 @@ impl InferenceSchedule {
 
     /// Same buffer layout (and so the same levels), whatever the sampler's eta and noise.
     pub fn same_layout(&self, other: &InferenceSchedule) -> bool {
-        (self.history, self.slots, self.block) == (other.history, other.slots, other.block)
+        (self.history, self.slots, self.block, self.stagger) == (other.history, other.slots, other.block, other.stagger)
     }
 
     pub fn frames(&self) -> usize {
@@ -343,6 +382,11 @@ impl InferenceSchedule {
     /// Level of each of the `frames()` buffer positions.
     pub fn levels(&self, levels: usize) -> Vec<usize> {
         let mut out = vec![0; self.history];
+        if self.stagger {
+            let n = self.slots * self.block;
+            out.extend((1..=n).map(|i| (((i * levels) as f64 / n as f64).round() as usize).clamp(1, levels)));
+            return out;
+        }
         for j in 1..=self.slots {
             let l = ((j * levels) as f64 / self.slots as f64).round() as usize;
             out.extend(std::iter::repeat_n(l.clamp(1, levels), self.block));
@@ -401,6 +445,12 @@ impl Config {
             if !(0.0..=4.0).contains(&p) {
                 bail!("diffusion.dream_power must be in [0, 4] (1 is DREAM's lambda), got {p}");
             }
+        }
+        if let Some(d) = &self.diffusion.distill {
+            if !(0.0..=1.0).contains(&d.share) {
+                bail!("diffusion.distill.share must be in [0, 1], got {}", d.share);
+            }
+            crate::distill::layouts(self, d)?;
         }
         let l = &self.loss;
         // Checked only where the term is used, so short-window configs need not set it.
@@ -577,6 +627,14 @@ mod tests {
         assert_eq!(s.levels(8), vec![0, 0, 2, 2, 4, 4, 6, 6, 8, 8]);
         let paper = InferenceSchedule::new(0, 5, 1);
         assert_eq!(paper.levels(5), vec![1, 2, 3, 4, 5]);
+        // Staggered: the B = 1 ramp of the same window, a different layout from the unstaggered.
+        let staggered = InferenceSchedule { stagger: true, ..s };
+        assert_eq!(staggered.levels(8), vec![0, 0, 1, 2, 3, 4, 5, 6, 7, 8]);
+        assert_eq!(
+            InferenceSchedule { stagger: true, ..InferenceSchedule::new(8, 14, 4) }.levels(64),
+            InferenceSchedule::new(8, 56, 1).levels(64)
+        );
+        assert!(!staggered.same_layout(&s) && staggered.label().contains("staggered"));
     }
 
     #[test]
@@ -719,11 +777,18 @@ mod tests {
         v["diffusion"]["ramp_blocks"] = serde_json::json!([4]);
         let c: Config = serde_json::from_value(v.clone()).unwrap();
         c.validate().unwrap();
-        let b4 = c.inference.iter().find(|s| s.block == 4).unwrap().levels(c.diffusion.levels);
+        // The default's B = 4 schedules: one level per block, and staggered (the B = 1 ramp).
+        let b4: Vec<Vec<usize>> =
+            c.inference.iter().filter(|s| s.block == 4).map(|s| s.levels(c.diffusion.levels)).collect();
+        assert_eq!(b4.len(), 2);
         let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let mut seen = [0; 2];
         for _ in 0..50 {
-            assert_eq!(crate::diffusion::training_levels(&c, &mut rng), b4);
+            let drawn = crate::diffusion::training_levels(&c, &mut rng);
+            let at = b4.iter().position(|l| *l == drawn).expect("a B = 4 ramp");
+            seen[at] += 1;
         }
+        assert!(seen.iter().all(|&n| n > 0), "{seen:?}");
         for (bad, what) in [(serde_json::json!([3]), "block 3"), (serde_json::json!([]), "empty")] {
             v["diffusion"]["ramp_blocks"] = bad;
             let err = serde_json::from_value::<Config>(v.clone()).unwrap().validate().unwrap_err().to_string();

@@ -103,16 +103,18 @@ pub fn training_levels<R: Rng>(config: &Config, rng: &mut R) -> Vec<usize> {
     if rng.random::<f64>() < config.diffusion.p_random {
         (0..k).map(|_| rng.random_range(0..=t)).collect()
     } else {
-        // Schedules that differ only in their sampler have one ramp: count it once, so
-        // adding such a schedule to a config does not change what training draws.
-        let mut ramps: Vec<&InferenceSchedule> = Vec::new();
+        // Schedules with the same levels have one ramp (those that differ only in their
+        // sampler, and a staggered schedule beside the B = 1 one of its window): count it
+        // once, so adding such a schedule to a config does not change what training draws.
+        let mut ramps: Vec<Vec<usize>> = Vec::new();
         let drawn = |s: &InferenceSchedule| config.diffusion.ramp_blocks.as_ref().is_none_or(|b| b.contains(&s.block));
         for s in config.inference.iter().filter(|s| drawn(s)) {
-            if !ramps.iter().any(|r| r.same_layout(s)) {
-                ramps.push(s);
+            let levels = s.levels(t);
+            if !ramps.contains(&levels) {
+                ramps.push(levels);
             }
         }
-        ramps[rng.random_range(0..ramps.len())].levels(t)
+        ramps.swap_remove(rng.random_range(0..ramps.len()))
     }
 }
 
@@ -239,11 +241,14 @@ mod tests {
     }
 
     #[test]
-    fn a_schedule_that_differs_only_in_eta_does_not_change_training_levels() {
+    fn a_schedule_with_the_levels_of_another_does_not_change_training_levels() {
         use rand::SeedableRng;
         let config: Config = serde_json::from_str(include_str!("../../models/default/config.json")).expect("config");
         let mut with_eta = config.clone();
         with_eta.inference.push(InferenceSchedule { eta: 0.5, eta_levels: 16, ..config.inference[1] });
+        // Staggered B = 4 has the levels of B = 1 at the same window.
+        with_eta.inference.push(InferenceSchedule { stagger: true, ..InferenceSchedule::new(8, 14, 4) });
+        with_eta.validate().expect("valid");
         let (mut r1, mut r2) = (rand::rngs::StdRng::seed_from_u64(7), rand::rngs::StdRng::seed_from_u64(7));
         for _ in 0..500 {
             assert_eq!(training_levels(&config, &mut r1), training_levels(&with_eta, &mut r2));

@@ -5,6 +5,7 @@ pub mod bundle;
 pub mod compare;
 pub mod config;
 pub mod diffusion;
+pub mod distill;
 pub mod eval;
 pub mod inspect;
 pub mod losses;

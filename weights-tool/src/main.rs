@@ -37,6 +37,9 @@ enum Command {
         /// optimizer; the config must describe the same network.
         #[arg(long)]
         init: Option<PathBuf>,
+        /// The frozen teacher's weights when the config distils (`diffusion.distill`).
+        #[arg(long)]
+        teacher: Option<PathBuf>,
         /// cpu (burn's flex backend, the reference), cuda, cuda:N or wgpu (the GPU ones need a
         /// build with `--features cuda` or `--features wgpu`).
         #[arg(long, default_value = "cpu")]
@@ -185,7 +188,7 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Data(cmd) => tedi_motion::prep::run(cmd)?,
-        Command::Train { config, dataset, out, resume, max_steps, init, device } => {
+        Command::Train { config, dataset, out, resume, max_steps, init, teacher, device } => {
             // Refused before anything is written.
             device.device()?;
             let cfg = tedi_weights::config::Config::load(&config)?;
@@ -203,6 +206,7 @@ fn run(cli: Cli) -> Result<()> {
                 resume,
                 max_steps_this_run: max_steps,
                 init,
+                teacher,
                 device,
                 ..Default::default()
             };

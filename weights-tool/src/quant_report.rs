@@ -70,12 +70,18 @@ pub fn describe_blob(bytes: &[u8]) -> Result<String> {
         macs as f64 / 1e6
     )?;
     for (i, s) in m.schedules.iter().enumerate() {
+        // Staggered: the frames of a block do not share one level.
+        let staggered = (0..s.slots).any(|j| {
+            let first = s.history + j * s.block;
+            (first..first + s.block).any(|p| s.level.get(p) != s.level.get(first))
+        });
         writeln!(
             o,
-            "schedule {i}: history {}, {} slots x {} frames: {:.2} M MACs per emitted frame",
+            "schedule {i}: history {}, {} slots x {} frames{}: {:.2} M MACs per emitted frame",
             s.history,
             s.slots,
             s.block,
+            if staggered { " (levels staggered)" } else { "" },
             macs as f64 / s.block as f64 / 1e6
         )?;
     }

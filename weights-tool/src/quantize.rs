@@ -138,12 +138,14 @@ pub fn q30(v: f64) -> i32 {
     (v * 2f64.powi(30)).round() as i32
 }
 
-/// Whether a blob schedule holds the posterior of `layout` (same layout, `ct` at every noisy
+/// Whether a blob schedule holds the posterior of `layout` (same layout and levels, `ct` at every noisy
 /// position, so the same eta, and the same fresh noise against each level's: the same noise
 /// scale): schedules that differ only in their sampler share a layout.
 pub fn blob_schedule_is(view: &tedi_core::blob::ScheduleView<'_>, layout: &InferenceSchedule, sch: &Schedule) -> bool {
     let same = view.history == layout.history && view.slots == layout.slots && view.block == layout.block;
     let level = layout.levels(sch.levels());
+    // The levels too: a staggered schedule shares its history, slots and block with one that is not.
+    let same = same && level.iter().enumerate().all(|(p, &l)| view.level.get(p) as usize == l);
     same && sch.buffer_posteriors(layout).iter().enumerate().skip(layout.history).all(|(p, &(_, ct, sigma))| {
         // Sigma and the level's noise share the blob's fold, so their ratio is the float's.
         let ratio = view.post_sigma.get(p) as f64 / view.noise_s.get(p).max(1) as f64;

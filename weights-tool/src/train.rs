@@ -364,6 +364,8 @@ pub struct TrainOptions {
     /// begin as them, the optimizer and the learning-rate schedule start fresh. Ignored when a
     /// checkpoint is resumed (the checkpoint already holds the fine-tuned state).
     pub init: Option<PathBuf>,
+    /// The frozen teacher's weights for `diffusion.distill` (required with it, refused without).
+    pub teacher: Option<PathBuf>,
     /// Fault injection for tests: at these steps the loss is scaled by NaN before the backward
     /// pass, so its gradients are non-finite while the logged loss stays finite.
     pub nan_gradients_at: Vec<usize>,
@@ -478,6 +480,16 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
         dataset.header.fps,
     );
     let mut model = Tedi::new(&config.model, channels, &device);
+    let teacher = match (&config.diffusion.distill, &opts.teacher) {
+        (Some(_), Some(path)) => {
+            let mut t = Tedi::new(&config.model, channels, &opts.device.device()?);
+            load_safetensors(&mut t, path).with_context(|| format!("loading the teacher {}", path.display()))?;
+            Some(t)
+        }
+        (Some(_), None) => bail!("diffusion.distill needs the teacher's weights (--teacher FILE)"),
+        (None, Some(_)) => bail!("--teacher given but the config has no diffusion.distill"),
+        (None, None) => None,
+    };
     let mut optim = AdamWConfig::new()
         .with_weight_decay(config.train.weight_decay as f32)
         .with_grad_clipping(Some(GradientClippingConfig::Norm(config.train.grad_clip as f32)))
@@ -517,6 +529,9 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
     for step in start..end {
         let mut rng = StdRng::seed_from_u64(config.train.seed.wrapping_mul(0x9E3779B97F4A7C15) ^ step as u64);
         let mut batch = make_batch(config, &sampler, &schedule, &mut rng);
+        if let (Some(d), Some(t)) = (&config.diffusion.distill, &teacher) {
+            crate::distill::distill_batch(config, d, &mut batch, t, &schedule, channels, &mut rng)?;
+        }
         if let Some(power) = config.diffusion.dream_power {
             let x0_hat = predict_x0(config, channels, &batch, &model.valid())?;
             rectify(&mut batch, &x0_hat, &schedule, power, channels, config.model.window)?;

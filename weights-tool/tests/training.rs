@@ -37,6 +37,7 @@ fn tiny_config(steps: usize) -> Config {
             input_perturbation: 0.0,
             dream_power: None,
             ramp_blocks: None,
+            distill: None,
         },
         inference: vec![InferenceSchedule::new(0, 16, 1), InferenceSchedule::new(4, 6, 2)],
         loss: LossConfig {
