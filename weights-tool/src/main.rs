@@ -192,6 +192,7 @@ fn run(cli: Cli) -> Result<()> {
             // Refused before anything is written.
             device.device()?;
             let cfg = tedi_weights::config::Config::load(&config)?;
+            tedi_weights::train::check_teacher(&cfg, teacher.as_deref())?;
             let ds = Dataset::load(&dataset)?;
             std::fs::create_dir_all(&out)?;
             let dest = out.join("config.json");

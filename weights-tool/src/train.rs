@@ -464,7 +464,17 @@ fn tidy_log(path: &Path, start: usize) -> Result<()> {
 
 /// Runs (or resumes) training; writes `checkpoint/`, `log.csv`, `ema.safetensors` under `out`.
 /// Returns the trained model (without autodiff) and its EMA.
+/// Refuses a distillation config without its teacher's weights, and a teacher without one.
+pub fn check_teacher(config: &Config, teacher: Option<&Path>) -> Result<()> {
+    match (&config.diffusion.distill, teacher) {
+        (Some(_), None) => bail!("diffusion.distill needs the teacher's weights (--teacher FILE)"),
+        (None, Some(_)) => bail!("--teacher given but the config has no diffusion.distill"),
+        _ => Ok(()),
+    }
+}
+
 pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<(Tedi, Tedi)> {
+    check_teacher(config, opts.teacher.as_deref())?;
     std::fs::create_dir_all(opts.out.join("checkpoint")).context("creating the output folder")?;
     let device = opts.device.device()?.autodiff();
     device.seed(config.train.seed);
@@ -480,15 +490,13 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
         dataset.header.fps,
     );
     let mut model = Tedi::new(&config.model, channels, &device);
-    let teacher = match (&config.diffusion.distill, &opts.teacher) {
-        (Some(_), Some(path)) => {
+    let teacher = match &opts.teacher {
+        Some(path) => {
             let mut t = Tedi::new(&config.model, channels, &opts.device.device()?);
             load_safetensors(&mut t, path).with_context(|| format!("loading the teacher {}", path.display()))?;
             Some(t)
         }
-        (Some(_), None) => bail!("diffusion.distill needs the teacher's weights (--teacher FILE)"),
-        (None, Some(_)) => bail!("--teacher given but the config has no diffusion.distill"),
-        (None, None) => None,
+        None => None,
     };
     let mut optim = AdamWConfig::new()
         .with_weight_decay(config.train.weight_decay as f32)

@@ -4,7 +4,9 @@
 use std::path::PathBuf;
 use std::sync::{Mutex, MutexGuard};
 use tedi_motion::dataset::{self, PreparedClip};
-use tedi_weights::config::{Config, DiffusionConfig, InferenceSchedule, LossConfig, ModelConfig, TrainConfig};
+use tedi_weights::config::{
+    Config, DiffusionConfig, DistillConfig, InferenceSchedule, LossConfig, ModelConfig, TrainConfig,
+};
 use tedi_weights::train::{fixed_batch_loss, train, TrainOptions};
 
 /// burn's flex backend draws initial weights and dropout masks from one process-wide seeded
@@ -210,6 +212,49 @@ fn fine_tuning_starts_from_the_given_weights() {
     let (lm, le) = (fixed_batch_loss(&cfg, &ds, &m, 5).unwrap(), fixed_batch_loss(&cfg, &ds, &e, 5).unwrap());
     assert_eq!((lm, le), (want, want), "fine-tune start {lm} / {le} vs trained {want}");
     let _ = std::fs::remove_dir_all(&base);
+}
+
+#[test]
+fn distillation_needs_its_teacher_and_changes_the_training_of_its_share() {
+    let _rng = device_rng();
+    let ds = fixture_dataset();
+    // A B = 1 schedule with the B = 2 one's history and window to distil from.
+    let mut plain = tiny_config(30);
+    plain.inference.push(InferenceSchedule::new(4, 12, 1));
+    plain.validate().unwrap();
+    let base = fresh_dir("distill");
+    train(&plain, &ds, &TrainOptions { out: base.join("teacher"), ..Default::default() }).unwrap();
+    let teacher = Some(base.join("teacher/ema.safetensors"));
+    let with = |share: f64| {
+        let mut c = plain.clone();
+        c.diffusion.distill = Some(DistillConfig { block: 2, teacher_block: 1, share });
+        c.validate().unwrap();
+        c
+    };
+    let err = train(&with(1.0), &ds, &TrainOptions { out: base.join("none"), ..Default::default() }).unwrap_err();
+    assert!(err.to_string().contains("--teacher"), "{err}");
+    let stray = TrainOptions { out: base.join("stray"), teacher: teacher.clone(), ..Default::default() };
+    let err = train(&plain, &ds, &stray).unwrap_err();
+    assert!(err.to_string().contains("diffusion.distill"), "{err}");
+    // Fine-tunes from the teacher: a share of 0 is plain training to the bit (the distillation
+    // draws come after the batch's), a share of 1 trains on the teacher's targets.
+    let tune = |cfg: &Config, sub: &str, teacher: Option<PathBuf>| {
+        let opts = TrainOptions {
+            out: base.join(sub),
+            init: base.join("teacher/ema.safetensors").into(),
+            teacher,
+            ..Default::default()
+        };
+        let (model, _) = train(cfg, &ds, &opts).unwrap();
+        fixed_batch_loss(&plain, &ds, &model, 5).unwrap()
+    };
+    let lp = tune(&plain, "plain", None);
+    let l0 = tune(&with(0.0), "share-0", teacher.clone());
+    let l1 = tune(&with(1.0), "share-1", teacher);
+    let _ = std::fs::remove_dir_all(&base);
+    println!("fixed-batch x0 loss after the fine-tune: plain {lp:.5}, share 0 {l0:.5}, share 1 {l1:.5}");
+    assert_eq!(lp, l0, "a share of 0 must train as plain");
+    assert!(l1.is_finite() && (l1 - lp).abs() > 1e-4 * lp, "share 1 gave {l1}, plain {lp}");
 }
 
 #[test]
