@@ -381,15 +381,12 @@ impl InferenceSchedule {
 
     /// Level of each of the `frames()` buffer positions.
     pub fn levels(&self, levels: usize) -> Vec<usize> {
+        // Staggered, the frames take the levels of the B = 1 ramp of the same window.
+        let (slots, block) = if self.stagger { (self.slots * self.block, 1) } else { (self.slots, self.block) };
         let mut out = vec![0; self.history];
-        if self.stagger {
-            let n = self.slots * self.block;
-            out.extend((1..=n).map(|i| (((i * levels) as f64 / n as f64).round() as usize).clamp(1, levels)));
-            return out;
-        }
-        for j in 1..=self.slots {
-            let l = ((j * levels) as f64 / self.slots as f64).round() as usize;
-            out.extend(std::iter::repeat_n(l.clamp(1, levels), self.block));
+        for j in 1..=slots {
+            let l = ((j * levels) as f64 / slots as f64).round() as usize;
+            out.extend(std::iter::repeat_n(l.clamp(1, levels), block));
         }
         out
     }

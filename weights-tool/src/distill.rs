@@ -58,24 +58,21 @@ fn slot_levels(layout: &InferenceSchedule, levels: usize) -> Vec<usize> {
     out
 }
 
-/// DDIM step of one value from level t to s with the prediction x0.
+/// DDIM step of one value from level t to s with the prediction x0: the schedule's posterior
+/// at eta 0 (`c0 x0 + ct x_t`; to level 0 it is x0 itself).
 fn ddim(schedule: &Schedule, t: usize, s: usize, xt: f64, x0: f64) -> f64 {
-    if s == 0 {
-        return x0;
-    }
-    let (at, as_) = (schedule.alpha_bar[t], schedule.alpha_bar[s]);
-    let eps = (xt - at.sqrt() * x0) / (1.0 - at).sqrt();
-    as_.sqrt() * x0 + (1.0 - as_).sqrt() * eps
+    let (c0, ct, _) = schedule.posterior_eta(t, s, 0.0);
+    c0 * x0 + ct * xt
 }
 
-/// The x0 with which one DDIM step t -> s from `xt` gives `xs`.
+/// The x0 with which one DDIM step t -> s from `xt` gives `xs`: [`ddim`] solved for x0.
 pub fn target_x0(schedule: &Schedule, t: usize, s: usize, xt: f64, xs: f64) -> f64 {
-    if s == 0 || t == 0 {
+    // A clean frame (level 0, the history) takes no step.
+    if t == 0 {
         return xs;
     }
-    let (at, as_) = (schedule.alpha_bar[t], schedule.alpha_bar[s]);
-    let r = ((1.0 - as_) / (1.0 - at)).sqrt();
-    (xs - r * xt) / (as_.sqrt() - r * at.sqrt())
+    let (c0, ct, _) = schedule.posterior_eta(t, s, 0.0);
+    (xs - ct * xt) / c0
 }
 
 /// Replaces a share of `batch`'s windows (each with probability `d.share`) by distilled ones:
