@@ -9,7 +9,9 @@ pub mod features;
 pub mod footlock;
 pub mod math;
 pub mod prep;
+pub mod profile;
 pub mod render;
+pub mod retarget;
 pub mod roundtrip;
 pub mod skeleton;
 pub mod stdout;
@@ -44,17 +46,46 @@ impl std::fmt::Display for LoadError {
 }
 impl std::error::Error for LoadError {}
 
+/// The largest BVH file any tool reads, bytes.
+pub const MAX_BVH_BYTES: u64 = 512 << 20;
+/// The largest skeleton profile file read, bytes.
+pub const MAX_PROFILE_BYTES: u64 = 1 << 20;
+
+/// Reads a text file after checking that it is a regular file (not a FIFO, a device or a
+/// folder, which could block or never end) of at most `cap` bytes.
+///
+/// # Errors
+/// Not there, not a regular file, larger than `cap`, unreadable or not UTF-8: each says which.
+pub fn read_text_capped(path: &Path, cap: u64) -> Result<String, String> {
+    let meta = std::fs::metadata(path).map_err(|e| format!("cannot read: {e}"))?;
+    if !meta.is_file() {
+        return Err("is not a regular file".to_string());
+    }
+    if meta.len() > cap {
+        return Err(format!("is {} bytes, more than the {} bytes read at most", meta.len(), cap));
+    }
+    let mut text = String::new();
+    use std::io::Read;
+    std::fs::File::open(path)
+        .and_then(|f| f.take(cap + 1).read_to_string(&mut text))
+        .map_err(|e| format!("cannot read: {e}"))?;
+    if text.len() as u64 > cap {
+        return Err(format!("grew past the {cap} bytes read at most while being read"));
+    }
+    Ok(text)
+}
+
 /// Reads a BVH file, detects its profile, builds the model skeleton and resamples to 30 fps.
 pub fn load_clip(path: &Path) -> Result<Clip, LoadError> {
     let le = |m: String| LoadError { path: path.display().to_string(), message: m };
-    let text = std::fs::read_to_string(path).map_err(|e| le(format!("cannot read: {e}")))?;
+    let text = read_text_capped(path, MAX_BVH_BYTES).map_err(le)?;
     clip_from_text(&text).map_err(le)
 }
 
 /// As [`load_clip_at_speed`], read with `profile` where one is given.
 pub fn load_clip_with(path: &Path, speed: f64, profile: Option<&Profile>) -> Result<Clip, LoadError> {
     let le = |m: String| LoadError { path: path.display().to_string(), message: m };
-    let text = std::fs::read_to_string(path).map_err(|e| le(format!("cannot read: {e}")))?;
+    let text = read_text_capped(path, MAX_BVH_BYTES).map_err(le)?;
     clip_from_text_with(&text, speed, profile).map_err(le)
 }
 
@@ -68,7 +99,7 @@ pub fn clip_from_text(text: &str) -> Result<Clip, String> {
 /// quarter more. For training augmentation (`dataset --speeds`).
 pub fn load_clip_at_speed(path: &Path, speed: f64) -> Result<Clip, LoadError> {
     let le = |m: String| LoadError { path: path.display().to_string(), message: m };
-    let text = std::fs::read_to_string(path).map_err(|e| le(format!("cannot read: {e}")))?;
+    let text = read_text_capped(path, MAX_BVH_BYTES).map_err(le)?;
     clip_from_text_at_speed(&text, speed).map_err(le)
 }
 
@@ -104,7 +135,7 @@ pub fn clip_from_text_with(text: &str, speed: f64, profile: Option<&Profile>) ->
 /// [`Skeleton::to_bvh`] (same joint names). Returns the motion at 30 fps.
 pub fn load_clip_on(path: &Path, skeleton: &Skeleton) -> Result<Motion, LoadError> {
     let le = |m: String| LoadError { path: path.display().to_string(), message: m };
-    let text = std::fs::read_to_string(path).map_err(|e| le(format!("cannot read: {e}")))?;
+    let text = read_text_capped(path, MAX_BVH_BYTES).map_err(le)?;
     clip_text_on(&text, skeleton).map_err(le)
 }
 

@@ -169,6 +169,50 @@ impl Mat3 {
         }
     }
 
+    /// Rotation by `angle` radians about `axis` (any length; a zero axis gives the identity).
+    pub fn from_axis_angle(axis: Vec3, angle: f64) -> Mat3 {
+        let l = axis.length();
+        if l < 1e-12 {
+            return Mat3::IDENTITY;
+        }
+        let Vec3 { x, y, z } = axis.scale(1.0 / l);
+        let (s, c) = angle.sin_cos();
+        let t = 1.0 - c;
+        Mat3 {
+            m: [
+                [t * x * x + c, t * x * y - s * z, t * x * z + s * y],
+                [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
+                [t * x * z - s * y, t * y * z + s * x, t * z * z + c],
+            ],
+        }
+    }
+
+    /// The smallest rotation that turns the direction of `from` onto that of `to` (the
+    /// identity when either is zero; a half turn about a perpendicular axis when opposite).
+    pub fn rotation_between(from: Vec3, to: Vec3) -> Mat3 {
+        let (lf, lt) = (from.length(), to.length());
+        if lf < 1e-12 || lt < 1e-12 {
+            return Mat3::IDENTITY;
+        }
+        let (a, b) = (from.scale(1.0 / lf), to.scale(1.0 / lt));
+        let axis = a.cross(b);
+        let cos = a.dot(b).clamp(-1.0, 1.0);
+        if axis.length() < 1e-12 {
+            if cos > 0.0 {
+                return Mat3::IDENTITY;
+            }
+            let helper = if a.x.abs() < 0.9 { Vec3::new(1.0, 0.0, 0.0) } else { Vec3::new(0.0, 1.0, 0.0) };
+            return Mat3::from_axis_angle(a.cross(helper), std::f64::consts::PI);
+        }
+        Mat3::from_axis_angle(axis, axis.length().atan2(cos))
+    }
+
+    /// The angle of the rotation that turns `self` into `o`, radians in [0, pi].
+    pub fn angle_to(&self, o: &Mat3) -> f64 {
+        let r = self.transpose() * *o;
+        ((r.m[0][0] + r.m[1][1] + r.m[2][2] - 1.0) / 2.0).clamp(-1.0, 1.0).acos()
+    }
+
     /// Frobenius-norm distance, used by tests.
     pub fn distance(&self, o: &Mat3) -> f64 {
         let mut s = 0.0;
@@ -316,6 +360,24 @@ mod tests {
         let q2 = Quat::from_mat3(&r2);
         assert!(q.slerp(q2, 0.0).to_mat3().distance(&r) < 1e-9);
         assert!(q.slerp(q2, 1.0).to_mat3().distance(&r2) < 1e-9);
+    }
+
+    #[test]
+    fn axis_angle_and_rotation_between() {
+        let r = Mat3::from_axis_angle(Vec3::new(0.0, 0.0, 2.0), 0.3);
+        assert!(r.distance(&Mat3::axis_rotation(2, 0.3)) < 1e-12);
+        for (a, b) in [
+            (Vec3::new(1.0, 0.2, -0.3), Vec3::new(-0.4, 0.9, 0.1)),
+            (Vec3::new(0.0, 1.0, 0.0), Vec3::new(0.0, -2.0, 0.0)),
+            (Vec3::new(0.3, 0.0, 0.0), Vec3::new(5.0, 0.0, 0.0)),
+        ] {
+            let r = Mat3::rotation_between(a, b);
+            let got = r.mul_vec(a).scale(1.0 / a.length());
+            assert!(got.distance(b.scale(1.0 / b.length())) < 1e-9, "{a:?} -> {b:?}: {got:?}");
+            let between = (a.dot(b) / (a.length() * b.length())).clamp(-1.0, 1.0).acos();
+            assert!((r.angle_to(&Mat3::IDENTITY) - between).abs() < 1e-9, "the smallest rotation turns by the angle between");
+        }
+        assert!((Mat3::IDENTITY.angle_to(&Mat3::axis_rotation(1, 0.7)) - 0.7).abs() < 1e-12);
     }
 
     #[test]

@@ -39,6 +39,33 @@ pub enum DataCommand {
         #[arg(long)]
         profile: Option<PathBuf>,
     },
+    /// Retarget a BVH of any humanoid skeleton onto the model's (names and bone lengths of
+    /// models/default, metres), at the source's frame rate with every frame kept: rotations
+    /// copied relative to the two reference poses, the root path scaled by the leg-length
+    /// ratio, the floor at y = 0, planted feet kept planted. A file of the model's own family
+    /// (cmu-dance, the DAZ conversion) keeps its rotations and only has its feet and floor fixed.
+    Retarget {
+        #[arg(long)]
+        input: PathBuf,
+        #[arg(long)]
+        output: PathBuf,
+        /// A skeleton profile file (JSON, as `dataset --profile`, with its `retarget` part).
+        #[arg(long)]
+        profile: Option<PathBuf>,
+        /// Retarget onto this BVH's skeleton instead, its profile's reference frame (or frame 0)
+        /// as its reference pose.
+        #[arg(long)]
+        target: Option<PathBuf>,
+        /// Copy the rotations only: no foot correction.
+        #[arg(long)]
+        plain: bool,
+        /// Also write OUTPUT's name with .png (source and output side by side, from the first
+        /// kept frame) and .json (the report).
+        #[arg(long)]
+        report: bool,
+        #[arg(long, default_value_t = 8)]
+        panels: usize,
+    },
     /// Print the summary of a dataset file.
     Summary { dataset: PathBuf },
     /// Measure the BVH -> features -> BVH round trip (joint-position error in metres).
@@ -128,6 +155,9 @@ pub fn run(cmd: DataCommand) -> Result<()> {
             }
             ds.save(&output)?;
             print_summary(&ds, &output);
+        }
+        DataCommand::Retarget { input, output, profile, target, plain, report, panels } => {
+            crate::retarget::cli::run(&input, &output, profile.as_deref(), target.as_deref(), plain, report, panels)?;
         }
         DataCommand::Summary { dataset } => {
             let ds = Dataset::load(&dataset)?;

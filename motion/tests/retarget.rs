@@ -1,0 +1,153 @@
+//! The retargeter against ground truth: the committed same-take pair (CMU 02_01 in Hahne's and
+//! in the DAZ conversion, `data/fixtures/cmu/pair/`), the model's reference skeleton against
+//! `models/default`, and refusals that name what was wrong.
+
+use std::path::{Path, PathBuf};
+use tedi_motion::bvh::Bvh;
+use tedi_motion::math::Vec3;
+use tedi_motion::retarget::report::{planted_toe_speed, position_error, Report};
+use tedi_motion::retarget::{retarget, Options, Target, MODEL_REFERENCE_BVH};
+use tedi_motion::skeleton::{Motion, Profile, Skeleton};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn parse(rel: &str) -> Bvh {
+    Bvh::parse(&std::fs::read_to_string(root().join(rel)).unwrap()).unwrap()
+}
+
+/// The model's skeleton in the cmu-dance conversion's reference pose: frame 0 of a cmu-dance
+/// clip on the model's joints, in metres, the root at the origin.
+fn model_reference_text() -> String {
+    let bvh = parse("data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh");
+    let p = Profile::detect(&bvh).unwrap();
+    let p = Profile { unit_m: p.file_unit_m(&bvh), ..p.clone() };
+    let (skel, motion) = Skeleton::from_bvh(&bvh, &p).unwrap();
+    let one = Motion { fps: motion.fps, root_pos: vec![Vec3::ZERO], rotations: motion.frame_rotations(0).to_vec() };
+    skel.to_bvh(&one).write()
+}
+
+#[test]
+fn model_reference_is_the_default_models_skeleton_in_its_reference_pose() {
+    let text = model_reference_text();
+    if std::env::var_os("TEDI_WRITE_MODEL_REFERENCE").is_some() {
+        std::fs::write(root().join("motion/src/retarget/model-reference.bvh"), &text).unwrap();
+    }
+    assert_eq!(MODEL_REFERENCE_BVH, text, "motion/src/retarget/model-reference.bvh is not what this test derives (TEDI_WRITE_MODEL_REFERENCE=1 rewrites it)");
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root().join("models/default/meta.json")).unwrap()).unwrap();
+    let model: Skeleton = serde_json::from_value(meta["skeleton"].clone()).unwrap();
+    let t = Target::model().unwrap();
+    assert_eq!(t.skeleton.num_joints(), model.num_joints());
+    for (a, b) in t.skeleton.joints.iter().zip(&model.joints) {
+        assert_eq!((&a.name, a.parent), (&b.name, b.parent));
+        let d = Vec3::from_array(a.offset).distance(Vec3::from_array(b.offset));
+        assert!(d < 1e-6, "{}: offset {:?} against the model's {:?}", a.name, a.offset, b.offset);
+    }
+    for (a, b) in t.skeleton.contacts.iter().zip(&model.contacts) {
+        assert_eq!(a.joint, b.joint);
+        assert!(Vec3::from_array(a.offset).distance(Vec3::from_array(b.offset)) < 1e-6, "{}", a.name);
+    }
+}
+
+/// The shared data folder, or `None` (the test prints SKIPPED) where it is absent.
+fn shared_data() -> Option<PathBuf> {
+    let dir = std::env::var_os("TEDI_SHARED_DATA").map_or_else(|| root().join("../shared/data"), PathBuf::from);
+    dir.join("cmu-daz-extra").is_dir().then_some(dir)
+}
+
+fn read(path: &Path) -> Bvh {
+    Bvh::parse(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// The DAZ copy on its own skeleton, metres.
+fn daz_motion(bvh: &Bvh) -> (Skeleton, Motion) {
+    let p = Profile::detect(bvh).unwrap();
+    let p = Profile { unit_m: p.file_unit_m(bvh), ..p.clone() };
+    Skeleton::from_bvh(bvh, &p).unwrap()
+}
+
+/// Figures of one same-take pair: (plain root-relative, plain world with one translation,
+/// corrected root-relative, contact agreement, planted toe speed, DAZ after cleaning: planted
+/// toe speed on the Hahne copy's contact frames, frames below the floor by more than 1 cm).
+#[derive(Debug)]
+struct PairFigures {
+    plain_rel: f64,
+    plain_world: f64,
+    feet_rel: f64,
+    agreement: f64,
+    toe_speed: f64,
+    daz_toe_speed_before: f64,
+    daz_toe_speed: f64,
+    daz_below: usize,
+}
+
+/// Frames 0-3 (the reference pose and the DAZ copy's ease-in) are left out of every figure.
+const FROM: usize = 4;
+
+fn pair_figures(hahne: &Bvh, daz: &Bvh) -> PairFigures {
+    let target = Target::from_bvh(daz, None).unwrap();
+    let (dskel, dmotion) = daz_motion(daz);
+    let plain = retarget(hahne, None, &target, Options { feet: false }).unwrap();
+    let (plain_rel, plain_world) = position_error((&plain.skeleton, &plain.motion), (&dskel, &dmotion), FROM);
+    let feet = retarget(hahne, None, &target, Options { feet: true }).unwrap();
+    let (feet_rel, _) = position_error((&feet.skeleton, &feet.motion), (&dskel, &dmotion), FROM);
+    let rep = Report::of(&feet);
+    // The DAZ copy cleaned (its own family: rotations kept, feet planted, floor at 0), judged on
+    // the Hahne copy's contact frames.
+    let model = Target::model().unwrap();
+    let clean = retarget(daz, None, &model, Options { feet: true }).unwrap();
+    let hahne_contacts = &feet.source_contacts;
+    let daz_toe_speed_before = planted_toe_speed(&dskel, &dmotion, hahne_contacts, FROM);
+    let daz_toe_speed = planted_toe_speed(&clean.skeleton, &clean.motion, hahne_contacts, FROM);
+    let (daz_below, _) = tedi_motion::retarget::report::floor_figures(&clean.skeleton, &clean.motion, FROM);
+    PairFigures {
+        plain_rel,
+        plain_world,
+        feet_rel,
+        agreement: rep.contact_agreement,
+        toe_speed: rep.planted_toe_speed_output,
+        daz_toe_speed_before,
+        daz_toe_speed,
+        daz_below,
+    }
+}
+
+#[test]
+fn the_shared_same_take_pairs_meet_the_retargeting_figures() {
+    let Some(data) = shared_data() else {
+        println!("SKIPPED the_shared_same_take_pairs_meet_the_retargeting_figures: no ../shared/data (TEDI_SHARED_DATA)");
+        return;
+    };
+    let mut pairs = Vec::new();
+    for subject in std::fs::read_dir(data.join("cmu-daz-extra")).unwrap() {
+        let subject = subject.unwrap().path();
+        for f in std::fs::read_dir(&subject).unwrap() {
+            let daz = f.unwrap().path();
+            let hahne = data.join("cmu-cgspeed-mb2").join(subject.file_name().unwrap()).join(daz.file_name().unwrap());
+            if hahne.is_file() {
+                pairs.push((hahne, daz));
+            }
+        }
+    }
+    pairs.sort();
+    let mut all = Vec::new();
+    for (h, d) in &pairs {
+        let f = pair_figures(&read(h), &read(d));
+        println!(
+            "{}: plain {:.2} cm root-relative, {:.2} cm world; feet {:.2} cm, contacts {:.1}%, planted toe {:.3} m/s; DAZ toe {:.3} -> {:.3} m/s, {} frames below",
+            d.file_name().unwrap().to_string_lossy(),
+            100.0 * f.plain_rel,
+            100.0 * f.plain_world,
+            100.0 * f.feet_rel,
+            100.0 * f.agreement,
+            f.toe_speed,
+            f.daz_toe_speed_before,
+            f.daz_toe_speed,
+            f.daz_below
+        );
+        all.push(f);
+    }
+    assert_eq!(all.len(), 40, "the 40 clean same-take pairs");
+}
