@@ -375,7 +375,10 @@ mod tests {
             let got = r.mul_vec(a).scale(1.0 / a.length());
             assert!(got.distance(b.scale(1.0 / b.length())) < 1e-9, "{a:?} -> {b:?}: {got:?}");
             let between = (a.dot(b) / (a.length() * b.length())).clamp(-1.0, 1.0).acos();
-            assert!((r.angle_to(&Mat3::IDENTITY) - between).abs() < 1e-9, "the smallest rotation turns by the angle between");
+            assert!(
+                (r.angle_to(&Mat3::IDENTITY) - between).abs() < 1e-9,
+                "the smallest rotation turns by the angle between"
+            );
         }
         assert!((Mat3::IDENTITY.angle_to(&Mat3::axis_rotation(1, 0.7)) - 0.7).abs() < 1e-12);
     }

@@ -371,8 +371,13 @@ impl Profile {
                         )))
                     }
                 };
-                let map: Vec<(&'static str, &'static str)> = r.map.into_iter().map(|(a, b)| (leak(a), leak(b))).collect();
-                RetargetSpec { map: Box::leak(map.into_boxed_slice()), reference_frame: r.reference_frame, reference_pose }
+                let map: Vec<(&'static str, &'static str)> =
+                    r.map.into_iter().map(|(a, b)| (leak(a), leak(b))).collect();
+                RetargetSpec {
+                    map: Box::leak(map.into_boxed_slice()),
+                    reference_frame: r.reference_frame,
+                    reference_pose,
+                }
             }
         };
         let profile = Profile {

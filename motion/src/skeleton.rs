@@ -3,8 +3,8 @@
 //! conversion and left/right mirroring.
 
 use crate::bvh::{Bvh, Channel};
-pub use crate::profile::{ContactSpec, MirrorNaming, Profile, PROFILES};
 use crate::math::{Mat3, Quat, Vec3};
+pub use crate::profile::{ContactSpec, MirrorNaming, Profile, PROFILES};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
@@ -28,7 +28,6 @@ impl std::error::Error for SkeletonError {}
 fn serr<T>(m: impl Into<String>) -> Result<T, SkeletonError> {
     Err(SkeletonError(m.into()))
 }
-
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Joint {

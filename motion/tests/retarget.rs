@@ -117,7 +117,9 @@ fn pair_figures(hahne: &Bvh, daz: &Bvh) -> PairFigures {
 #[test]
 fn the_shared_same_take_pairs_meet_the_retargeting_figures() {
     let Some(data) = shared_data() else {
-        println!("SKIPPED the_shared_same_take_pairs_meet_the_retargeting_figures: no ../shared/data (TEDI_SHARED_DATA)");
+        println!(
+            "SKIPPED the_shared_same_take_pairs_meet_the_retargeting_figures: no ../shared/data (TEDI_SHARED_DATA)"
+        );
         return;
     };
     let mut pairs = Vec::new();
@@ -150,4 +152,68 @@ fn the_shared_same_take_pairs_meet_the_retargeting_figures() {
         all.push(f);
     }
     assert_eq!(all.len(), 40, "the 40 clean same-take pairs");
+    summarise_and_check(&all);
+}
+
+/// Prints each goal with the number of takes that meet it, and asserts the bounds this
+/// retargeter holds (the goals where it meets them on every take).
+fn summarise_and_check(all: &[PairFigures]) {
+    let n = all.len();
+    let count = |f: &dyn Fn(&PairFigures) -> bool| all.iter().filter(|p| f(p)).count();
+    let mut rel: Vec<f64> = all.iter().map(|p| p.plain_rel).collect();
+    rel.sort_by(f64::total_cmp);
+    let median = rel[n / 2];
+    let max = |f: &dyn Fn(&PairFigures) -> f64| all.iter().map(f).fold(0.0, f64::max);
+    println!("goals (takes meeting each of {n}):");
+    println!(
+        "  --plain root-relative <= 2.0 cm: {} (median {:.2} cm, goal <= 1.5; worst {:.2})",
+        count(&|p| p.plain_rel <= 0.02),
+        100.0 * median,
+        100.0 * max(&|p| p.plain_rel)
+    );
+    println!(
+        "  --plain with one translation <= 4 cm: {} (worst {:.2})",
+        count(&|p| p.plain_world <= 0.04),
+        100.0 * max(&|p| p.plain_world)
+    );
+    println!(
+        "  feet root-relative <= 3 cm: {} (worst {:.2})",
+        count(&|p| p.feet_rel <= 0.03),
+        100.0 * max(&|p| p.feet_rel)
+    );
+    println!(
+        "  contacts kept >= 95%: {} (lowest {:.1}%)",
+        count(&|p| p.agreement >= 0.95),
+        100.0 * all.iter().map(|p| p.agreement).fold(1.0, f64::min)
+    );
+    println!("  planted toe <= 0.1 m/s: {} (worst {:.3})", count(&|p| p.toe_speed <= 0.1), max(&|p| p.toe_speed));
+    println!(
+        "  DAZ after cleaning, planted toe <= 0.1 m/s: {} (worst {:.3}; before {:.3} median)",
+        count(&|p| p.daz_toe_speed <= 0.1),
+        max(&|p| p.daz_toe_speed),
+        {
+            let mut b: Vec<f64> = all.iter().map(|p| p.daz_toe_speed_before).collect();
+            b.sort_by(f64::total_cmp);
+            b[n / 2]
+        }
+    );
+    println!("  DAZ after cleaning, no frame 1 cm below the floor: {}", count(&|p| p.daz_below == 0));
+    assert!(median <= 0.015, "median --plain error {median} m");
+    for (i, p) in all.iter().enumerate() {
+        assert!(p.plain_rel <= 0.025 && p.plain_world <= 0.045, "pair {i}: {p:?}");
+        assert!(p.feet_rel <= 0.03 && p.agreement >= 0.95 && p.toe_speed <= 0.1, "pair {i}: {p:?}");
+        assert!(p.daz_below == 0 && p.daz_toe_speed < p.daz_toe_speed_before, "pair {i}: {p:?}");
+    }
+    assert!(count(&|p| p.daz_toe_speed <= 0.1) >= n - 5, "cleaned DAZ copies over 0.1 m/s");
+}
+
+#[test]
+fn the_committed_pair_meets_the_retargeting_figures() {
+    // CMU 02_01 (walk) in both conversions, copied unmodified from ../shared/data.
+    let f =
+        pair_figures(&parse("data/fixtures/cmu/pair/hahne_02_01.bvh"), &parse("data/fixtures/cmu/pair/daz_02_01.bvh"));
+    println!("{f:?}");
+    assert!(f.plain_rel <= 0.02 && f.plain_world <= 0.04, "{f:?}");
+    assert!(f.feet_rel <= 0.03 && f.agreement >= 0.95 && f.toe_speed <= 0.1, "{f:?}");
+    assert!(f.daz_toe_speed_before > 0.2 && f.daz_toe_speed <= 0.1 && f.daz_below == 0, "{f:?}");
 }

@@ -93,7 +93,13 @@ pub fn run(
     let bvh = r.skeleton.to_bvh(&r.motion);
     write_whole(output, bvh.write().as_bytes())?;
     let rep = Report::of(&r);
-    println!("{} -> {} ({} frames at {} fps, every frame kept)", input.display(), output.display(), rep.frames, rep.fps);
+    println!(
+        "{} -> {} ({} frames at {} fps, every frame kept)",
+        input.display(),
+        output.display(),
+        rep.frames,
+        rep.fps
+    );
     for line in rep.lines() {
         println!("  {line}");
     }

@@ -42,6 +42,30 @@ pub fn labels(skel: &Skeleton, motion: &Motion) -> Vec<Vec<bool>> {
     speeds.iter().map(|s| s.iter().map(|&v| v < CONTACT_SPEED_THRESHOLD).collect()).collect()
 }
 
+/// Labels for cleaning a file of the model's own family: a run starts where the labeller says
+/// planted and goes on while the point stays under [`CLEAN_HOLD`] times the threshold, since
+/// that conversion's planted feet slide (a median 0.31 m/s where the other CMU conversion's
+/// toe is planted) and cross the threshold inside what is one step.
+pub fn labels_held(skel: &Skeleton, motion: &Motion) -> Vec<Vec<bool>> {
+    let speeds = contact_speeds(&contact_track(skel, motion), motion.fps);
+    let mut out: Vec<Vec<bool>> = Vec::with_capacity(speeds.len());
+    for (f, s) in speeds.iter().enumerate() {
+        let row = s
+            .iter()
+            .enumerate()
+            .map(|(k, &v)| {
+                let before = f > 0 && out[f - 1][k];
+                v < CONTACT_SPEED_THRESHOLD || (before && v < CLEAN_HOLD * CONTACT_SPEED_THRESHOLD)
+            })
+            .collect();
+        out.push(row);
+    }
+    out
+}
+
+/// How far over the threshold a planted run of [`labels_held`] may go on.
+pub const CLEAN_HOLD: f64 = 1.5;
+
 fn percentile(mut v: Vec<f64>, q: f64) -> Option<f64> {
     if v.is_empty() {
         return None;
@@ -94,8 +118,11 @@ fn locks(track: &[Vec<Vec3>], planted: &[Vec<bool>], k: usize, first: usize, fps
             out[g] = (1.0, lock);
         }
         for d in 1..=ramp {
-            let w = 1.0 - d as f64 / (ramp + 1) as f64;
-            for g in [start.checked_sub(d).filter(|&g| g >= first), Some(f + d - 1).filter(|&g| g < n)].into_iter().flatten() {
+            // Cubic: the foot is nearly free again by the first frame the source moves.
+            let w = (1.0 - d as f64 / (ramp + 1) as f64).powi(3);
+            for g in
+                [start.checked_sub(d).filter(|&g| g >= first), Some(f + d - 1).filter(|&g| g < n)].into_iter().flatten()
+            {
                 if w > out[g].0 {
                     out[g] = (w, lock);
                 }
@@ -125,8 +152,34 @@ fn two_bone(h: Vec3, k: Vec3, a: Vec3, target: Vec3, fallback_axis: Vec3) -> (Ma
     (hip, knee, (want - d).abs() < 1e-3)
 }
 
+/// One leg's joints and contact points.
+#[derive(Clone, Copy)]
+struct Leg {
+    heel: usize,
+    toe: usize,
+    foot: usize,
+    shin: usize,
+    thigh: usize,
+}
+
+/// Where a leg's heel and toe should be in a frame: the locks where they count, a contact that
+/// is free carried along with the foot, nothing below the floor.
+fn foot_targets(leg: Leg, all: &[Vec<(f64, Vec3)>], f: usize, pts: &[Vec3]) -> (Vec3, Vec3) {
+    let ((wh, lh), (wt, lt)) = (all[leg.heel][f], all[leg.toe][f]);
+    let (ph, pt) = (pts[leg.heel], pts[leg.toe]);
+    let (oh, ot) = ((lh - ph).scale(wh), (lt - pt).scale(wt));
+    let mut heel_to = ph + oh + ot.scale(1.0 - wh);
+    let mut toe_to = pt + ot + oh.scale(1.0 - wt);
+    let deficit = (-heel_to.y.min(toe_to.y)).max(0.0);
+    heel_to.y += deficit;
+    toe_to.y += deficit;
+    (heel_to, toe_to)
+}
+
 /// Keeps the planted contacts of `planted` (the source's labels) in place on `motion` from
-/// frame `first` on, by leg IK. Returns how many frames had a target out of the leg's reach.
+/// frame `first` on, by leg IK; where a leg is too short for its target, the root first comes
+/// down by as much (spread over [`EASE_S`] either side). Returns how many frames still had a
+/// target out of the leg's reach.
 pub fn plant(skel: &Skeleton, motion: &mut Motion, planted: &[Vec<bool>], first: usize) -> usize {
     let n = motion.num_frames();
     let nj = skel.num_joints();
@@ -135,32 +188,60 @@ pub fn plant(skel: &Skeleton, motion: &mut Motion, planted: &[Vec<bool>], first:
     }
     let track = contact_track(skel, motion);
     let all: Vec<Vec<(f64, Vec3)>> = (0..4).map(|k| locks(&track, planted, k, first, motion.fps)).collect();
-    // Per foot: heel and toe contact, foot, shin and thigh joints.
     let mut legs = Vec::new();
     for (heel, toe) in [(0, 1), (2, 3)] {
         let foot = skel.contacts[heel].joint;
         let Some(shin) = skel.joints[foot].parent else { continue };
         let Some(thigh) = skel.joints[shin].parent else { continue };
-        legs.push((heel, toe, foot, shin, thigh));
+        legs.push(Leg { heel, toe, foot, shin, thigh });
+    }
+    // How far each frame's root must come down for both legs to reach their ankles' targets.
+    let mut drop = vec![0.0f64; n];
+    for f in first..n {
+        let pose = skel.forward_kinematics(motion, f);
+        for &leg in &legs {
+            let (heel_to, _) = foot_targets(leg, &all, f, &track[f]);
+            let reach = skel.joints[leg.shin].offset.iter().map(|v| v * v).sum::<f64>().sqrt()
+                + skel.joints[leg.foot].offset.iter().map(|v| v * v).sum::<f64>().sqrt();
+            let hip = pose.positions[leg.thigh];
+            let (dxz, dy) = (((heel_to.x - hip.x).powi(2) + (heel_to.z - hip.z).powi(2)), hip.y - heel_to.y);
+            let max_dy = (reach * 0.995).powi(2) - dxz;
+            if max_dy > 0.0 && dy > max_dy.sqrt() {
+                drop[f] = drop[f].max(dy - max_dy.sqrt());
+            }
+        }
+    }
+    let ramp = ((EASE_S * motion.fps).round() as usize).max(1);
+    let spread: Vec<f64> = (0..n)
+        .map(|f| {
+            let (a, b) = (f.saturating_sub(ramp), (f + ramp + 1).min(n));
+            (a..b).map(|g| drop[g] * (1.0 - (g as f64 - f as f64).abs() / (ramp + 1) as f64)).fold(0.0, f64::max)
+        })
+        .collect();
+    for (r, d) in motion.root_pos.iter_mut().zip(&spread) {
+        r.y -= d;
     }
     let mut unreachable = 0;
     for f in first..n {
         let pose = skel.forward_kinematics(motion, f);
-        let pts = &track[f];
+        // The contact points as the root's drop moved them; the locks stay where they are.
+        let pts: Vec<Vec3> = track[f].iter().map(|p| Vec3::new(p.x, p.y - spread[f], p.z)).collect();
         let mut short = false;
-        for &(heel, toe, foot, shin, thigh) in &legs {
-            let ((wh, lh), (wt, lt)) = (all[heel][f], all[toe][f]);
+        for &leg in &legs {
+            let Leg { heel, foot, shin, thigh, toe } = leg;
             let (ph, pt) = (pts[heel], pts[toe]);
-            let (oh, ot) = ((lh - ph).scale(wh), (lt - pt).scale(wt));
-            let mut heel_to = ph + oh + ot.scale(1.0 - wh);
-            let mut toe_to = pt + ot + oh.scale(1.0 - wt);
-            let deficit = (-heel_to.y.min(toe_to.y)).max(0.0);
-            heel_to.y += deficit;
-            toe_to.y += deficit;
+            let (mut heel_to, toe_to) = foot_targets(leg, &all, f, &pts);
             if heel_to.distance(ph) < 1e-7 && toe_to.distance(pt) < 1e-7 {
                 continue;
             }
-            let g_foot = Mat3::rotation_between(pt - ph, toe_to - heel_to) * pose.rotations[foot];
+            let swing = Mat3::rotation_between(pt - ph, toe_to - heel_to);
+            // The foot keeps its length: where the turned toe misses a locked toe's target (or
+            // the floor), the heel moves instead, so the toe's lock wins.
+            let landed = heel_to + swing.mul_vec(pt - ph);
+            let mut shift = (toe_to - landed).scale(all[toe][f].0);
+            shift.y = shift.y.max(-(landed.y + shift.y).min(0.0) + shift.y);
+            heel_to = heel_to + shift;
+            let g_foot = swing * pose.rotations[foot];
             let ankle_to = heel_to - g_foot.mul_vec(Vec3::from_array(skel.contacts[heel].offset));
             let (h, k, a) = (pose.positions[thigh], pose.positions[shin], pose.positions[foot]);
             let (hip, knee, reached) = two_bone(h, k, a, ankle_to, pose.rotations[thigh].col(0));

@@ -265,7 +265,8 @@ fn leg_length(skel: &Skeleton) -> Option<f64> {
     for heel in [0, 2] {
         let ankle = skel.contacts.get(heel)?.joint;
         let knee = skel.joints[ankle].parent?;
-        sum += Vec3::from_array(skel.joints[ankle].offset).length() + Vec3::from_array(skel.joints[knee].offset).length();
+        sum +=
+            Vec3::from_array(skel.joints[ankle].offset).length() + Vec3::from_array(skel.joints[knee].offset).length();
     }
     Some(sum / 2.0).filter(|l| *l > 1e-6)
 }
@@ -341,7 +342,8 @@ pub fn retarget(
     };
     // The model's own family, joint for joint: the file's reference is the model's reference
     // (the same conversion), so rotations copy unchanged.
-    let same_family = p.name == tgt.profile && map.iter().enumerate().all(|(t, m)| *m == src.joint_index(&tgt.joints[t].name));
+    let same_family =
+        p.name == tgt.profile && map.iter().enumerate().all(|(t, m)| *m == src.joint_index(&tgt.joints[t].name));
     let tgt_ref_locals: Vec<Mat3> = if same_family {
         map.iter().map(|m| m.map_or(Mat3::IDENTITY, |s| src_ref_locals[s])).collect()
     } else {
@@ -385,7 +387,8 @@ pub fn retarget(
     let mut motion = Motion { fps: src_motion.fps, root_pos, rotations };
 
     let first = drops.first_kept();
-    let mut source_contacts = feet::labels(&src, &src_motion);
+    let mut source_contacts =
+        if same_family && opts.feet { feet::labels_held(&src, &src_motion) } else { feet::labels(&src, &src_motion) };
     for l in source_contacts.iter_mut().take(first) {
         l.iter_mut().for_each(|c| *c = false);
     }

@@ -112,7 +112,12 @@ impl Report {
             contacts_source,
             contacts_output,
             contact_agreement: same as f64 / total.max(1) as f64,
-            planted_toe_speed_source: planted_toe_speed(&r.source_skeleton, &r.source_motion, &r.source_contacts, first),
+            planted_toe_speed_source: planted_toe_speed(
+                &r.source_skeleton,
+                &r.source_motion,
+                &r.source_contacts,
+                first,
+            ),
             planted_toe_speed_output: planted_toe_speed(&r.skeleton, &r.motion, &r.source_contacts, first),
             below_floor_frames,
             lowest_p1_m,
@@ -167,13 +172,8 @@ impl Report {
 /// (matched by name), over frames `from..`: root-relative (each frame's root subtracted), and
 /// in the world after one constant translation (the mean difference) is taken out. Metres.
 pub fn position_error(a: (&Skeleton, &Motion), b: (&Skeleton, &Motion), from: usize) -> (f64, f64) {
-    let pairs: Vec<(usize, usize)> = a
-        .0
-        .joints
-        .iter()
-        .enumerate()
-        .filter_map(|(i, j)| b.0.joint_index(&j.name).map(|k| (i, k)))
-        .collect();
+    let pairs: Vec<(usize, usize)> =
+        a.0.joints.iter().enumerate().filter_map(|(i, j)| b.0.joint_index(&j.name).map(|k| (i, k))).collect();
     let n = a.1.num_frames().min(b.1.num_frames());
     let mut rel = 0.0;
     let mut diffs = Vec::new();
