@@ -5,6 +5,7 @@
 use crate::dataset::{self, Dataset, PreparedClip, SpeedVariant, Split};
 use crate::features;
 use crate::render::{filmstrip_png, FilmstripOptions, StripRow};
+use crate::retarget::cli::{import, Import};
 use crate::roundtrip;
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -27,9 +28,19 @@ pub enum DataCommand {
         /// Clips with fewer frames at 30 fps are skipped (and listed).
         #[arg(long, default_value_t = 30)]
         min_frames: usize,
-        /// Keep leading rest-pose (T-pose) frames instead of dropping them.
+        /// Keep every frame of each file (the reference pose frame 0 of the CMU conversions and
+        /// cmu-dance, the DAZ conversion's ease-in, leading rest-pose frames) instead of
+        /// dropping them; leading all-zero rows are dropped either way.
         #[arg(long)]
         keep_rest_frames: bool,
+        /// Retarget every clip onto the model's skeleton first (`retarget`: any profile, feet
+        /// kept planted, floor at y = 0; clips of the model's own family keep their rotations
+        /// and only have feet and floor fixed).
+        #[arg(long)]
+        retarget: bool,
+        /// With --retarget: copy rotations only, no foot correction.
+        #[arg(long, requires = "retarget")]
+        plain: bool,
         /// Also add every training clip played at these speeds (augmentation), e.g. 0.9,1.1;
         /// each in [0.5, 2] and not 1. Validation clips are never varied.
         #[arg(long, value_delimiter = ',')]
@@ -109,7 +120,20 @@ pub enum DataCommand {
 /// Whatever the command meets: unreadable or malformed files (named), bad options.
 pub fn run(cmd: DataCommand) -> Result<()> {
     match cmd {
-        DataCommand::Dataset { input, output, val_fraction, min_frames, keep_rest_frames, speeds, profile } => {
+        DataCommand::Dataset {
+            input,
+            output,
+            val_fraction,
+            min_frames,
+            keep_rest_frames,
+            retarget,
+            plain,
+            speeds,
+            profile,
+        } => {
+            if retarget && keep_rest_frames {
+                bail!("--retarget drops the reference and ease-in frames; it cannot be used with --keep-rest-frames");
+            }
             let profile = profile.as_deref().map(crate::skeleton::Profile::from_file).transpose()?;
             if !(0.0..1.0).contains(&val_fraction) {
                 bail!("--val-fraction must be in [0, 1), got {val_fraction}");
@@ -121,6 +145,12 @@ pub fn run(cmd: DataCommand) -> Result<()> {
                 bail!("--speeds lists {v} twice (position {})", i + 1);
             }
             let files = dataset::find_bvh_files_in(&input)?;
+            let target = if retarget { Some(crate::retarget::cli::target_from(None)?) } else { None };
+            let how = match &target {
+                Some(t) => Import::Retarget { target: t, feet: !plain },
+                None if keep_rest_frames => Import::KeepAll,
+                None => Import::Clean,
+            };
             let pb = progress(files.len(), "reading");
             let (mut clips, mut variants) = (Vec::new(), Vec::new());
             // The clip and its speed variants lose the same leading rest pose; only the clip's
@@ -132,21 +162,35 @@ pub fn run(cmd: DataCommand) -> Result<()> {
                     crate::skeleton::drop_leading_rest_frames(&motion)
                 }
             };
-            let mut dropped = 0;
+            let (mut dropped, mut reference, mut zero_rows, mut ease_in) = (0, 0, 0, 0);
             for (name, path) in &files {
                 pb.inc(1);
-                let c = crate::load_clip_with(path, 1.0, profile)?;
+                let c = import(path, 1.0, profile, &how)?;
+                reference += c.drops.reference.len();
+                zero_rows += c.drops.zero_rows.len();
+                ease_in += c.drops.ease_in.len();
+                if !c.drops.zero_rows.is_empty() {
+                    pb.println(format!(
+                        "{name}: dropped leading all-zero rows (source frames {:?})",
+                        c.drops.zero_rows
+                    ));
+                }
                 let (motion, n) = trim(c.motion);
                 dropped += n;
                 clips.push(PreparedClip { name: name.clone(), skeleton: c.skeleton, motion });
                 for &speed in &speeds {
-                    let v = crate::load_clip_with(path, speed, profile)?;
+                    let v = import(path, speed, profile, &how)?;
                     let motion = trim(v.motion).0;
                     variants.push(SpeedVariant { of: name.clone(), speed, skeleton: v.skeleton, motion });
                 }
             }
+            if reference + zero_rows + ease_in > 0 {
+                println!(
+                    "dropped at the source rate: {reference} reference-pose frames, {zero_rows} all-zero rows, {ease_in} ease-in frames (--keep-rest-frames keeps all but the zero rows)"
+                );
+            }
             if dropped > 0 {
-                println!("dropped {dropped} leading rest-pose frames (--keep-rest-frames keeps them)");
+                println!("dropped {dropped} leading rest-pose frames at 30 fps (--keep-rest-frames keeps them)");
             }
             pb.finish_and_clear();
             let ds = dataset::build_with_speeds(clips, variants, val_fraction, min_frames)?;

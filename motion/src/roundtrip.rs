@@ -26,6 +26,8 @@ pub fn round_trip(clip: &Clip) -> Result<(RoundTrip, String), String> {
     let back = Bvh::parse(&text).map_err(|e| format!("re-reading the written BVH: {e}"))?;
 
     let profile = Profile::by_name(&skel.profile).ok_or("unknown profile")?;
+    // The file's own unit: metres for the project's own BVH files (stream, retargeted clips).
+    let unit = profile.file_unit_m(&clip.source);
     let src_fps = crate::skeleton::snap_fps(1.0 / clip.source.frame_time);
     let ratio = src_fps / MODEL_FPS;
     let integer_ratio = (ratio - ratio.round()).abs() < 1e-9 && ratio >= 1.0;
@@ -48,7 +50,7 @@ pub fn round_trip(clip: &Clip) -> Result<(RoundTrip, String), String> {
     for t in 0..n {
         let reference: Vec<crate::math::Vec3> = if integer_ratio {
             let g = bvh_frame_globals(&clip.source, t * ratio.round() as usize);
-            src_index.iter().map(|&i| g.positions[i].scale(profile.unit_m)).collect()
+            src_index.iter().map(|&i| g.positions[i].scale(unit)).collect()
         } else {
             skel.forward_kinematics(&clip.motion, t).positions
         };

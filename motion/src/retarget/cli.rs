@@ -112,3 +112,62 @@ pub fn run(
     }
     Ok(())
 }
+
+/// How `dataset` reads a clip.
+pub enum Import<'a> {
+    /// Every frame of the file (`--keep-rest-frames`: the default model's dataset), but for
+    /// leading all-zero rows.
+    KeepAll,
+    /// The leading frames [`super::Drops`] names dropped: reference pose, zero rows, ease-in.
+    Clean,
+    /// Retargeted onto `target` first (feet corrected unless `feet` is false), then as `Clean`.
+    Retarget { target: &'a Target, feet: bool },
+}
+
+/// A clip as `dataset` takes it: the skeleton, the motion at 30 fps played `speed` times as
+/// fast, and the leading source frames dropped.
+pub struct Imported {
+    pub skeleton: crate::skeleton::Skeleton,
+    pub motion: crate::skeleton::Motion,
+    pub drops: super::Drops,
+}
+
+/// Reads one clip for a dataset; all-zero rows inside it refuse it, naming the file.
+pub fn import(path: &Path, speed: f64, profile: Option<&'static Profile>, how: &Import) -> Result<Imported> {
+    if !(speed.is_finite() && speed > 0.0) {
+        bail!("speed must be a positive number, got {speed}");
+    }
+    let bvh = read_bvh(path)?;
+    let named = |e: String| anyhow!("{}: {e}", path.display());
+    let (skeleton, motion, drops) = match how {
+        Import::Retarget { target, feet } => {
+            let r = retarget(&bvh, profile, target, Options { feet: *feet }).map_err(named)?;
+            (r.skeleton, r.motion, r.drops)
+        }
+        _ => {
+            let p = match profile {
+                Some(p) => {
+                    p.check_joints(&bvh).map_err(|e| named(e.to_string()))?;
+                    p
+                }
+                None => Profile::detect(&bvh).map_err(|e| named(e.to_string()))?,
+            };
+            let unit = Profile { unit_m: p.file_unit_m(&bvh), ..p.clone() };
+            let (s, m) = crate::skeleton::Skeleton::from_bvh(&bvh, &unit).map_err(|e| named(e.to_string()))?;
+            let mut drops = super::find_drops(&bvh, &m, p).map_err(named)?;
+            if matches!(how, Import::KeepAll) {
+                drops = super::Drops { zero_rows: drops.zero_rows, ..Default::default() };
+                // Only a run of zero rows from frame 0 is dropped: the reference frame is kept.
+                let lead = drops.zero_rows.iter().enumerate().take_while(|(i, &f)| *i == f).count();
+                drops.zero_rows.truncate(lead);
+            }
+            (s, m, drops)
+        }
+    };
+    let first = drops.first_kept().min(motion.num_frames());
+    let kept = motion.slice(first, motion.num_frames());
+    // Sampling at MODEL_FPS / speed and calling the result MODEL_FPS plays it `speed` times as fast.
+    let mut motion = resample(&kept, MODEL_FPS / speed);
+    motion.fps = MODEL_FPS;
+    Ok(Imported { skeleton, motion, drops })
+}
