@@ -295,3 +295,45 @@ fn every_shared_file_retargets_or_is_refused_by_name() {
     // The goal is 95% on every clip; the worst of the 174 keeps 94%.
     assert!(bandai_agree >= 0.93, "Bandai contacts kept on {bandai_agree}");
 }
+
+/// The committed Hahne file with frames `rows` replaced by all-zero rows, in a temporary file.
+fn with_zero_rows(rows: &[usize], tag: &str) -> PathBuf {
+    let text = std::fs::read_to_string(root().join("data/fixtures/cmu/pair/hahne_02_01.bvh")).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let motion = lines.iter().position(|l| l.starts_with("MOTION")).unwrap();
+    let width = lines[motion + 3].split_whitespace().count();
+    let zero = vec!["0"; width].join(" ");
+    let out: Vec<&str> = lines
+        .iter()
+        .enumerate()
+        .map(|(i, l)| if i > motion + 2 && rows.contains(&(i - motion - 3)) { zero.as_str() } else { l })
+        .collect();
+    let path = std::env::temp_dir().join(format!("tedi-zero-rows-{tag}-{}.bvh", std::process::id()));
+    std::fs::write(&path, out.join("\n") + "\n").unwrap();
+    path
+}
+
+#[test]
+fn imports_drop_the_reference_and_leading_zero_rows_and_refuse_zero_rows_inside() {
+    use tedi_motion::retarget::cli::{import, Import};
+    let model = Target::model().unwrap();
+    let lead = with_zero_rows(&[1, 2], "lead");
+    for how in [Import::Clean, Import::Retarget { target: &model, feet: true }] {
+        let c = import(&lead, 1.0, None, &how).unwrap();
+        assert_eq!((c.drops.reference.clone(), c.drops.zero_rows.clone()), (vec![0], vec![1, 2]));
+        // 344 source frames less 3 dropped, at 30 fps.
+        assert_eq!(c.motion.num_frames(), (344 - 3 - 1) / 4 + 1);
+    }
+    let keep = import(&lead, 1.0, None, &Import::KeepAll).unwrap();
+    assert!(
+        keep.drops.zero_rows.is_empty() && keep.drops.reference.is_empty(),
+        "frame 0 is kept, so no zero run leads"
+    );
+    let inside = with_zero_rows(&[100, 101, 250], "inside");
+    for how in [Import::KeepAll, Import::Clean, Import::Retarget { target: &model, feet: false }] {
+        let e = import(&inside, 1.0, None, &how).err().expect("refused").to_string();
+        assert!(e.contains(&inside.display().to_string()) && e.contains("frames 100, 101, 250"), "{e}");
+    }
+    let _ = std::fs::remove_file(lead);
+    let _ = std::fs::remove_file(inside);
+}

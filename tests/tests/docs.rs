@@ -10,6 +10,7 @@ const DOCUMENTS: &[&str] = &[
     "ARCHITECTURE.md",
     "BENCHMARKS.md",
     "weights-tool/README.md",
+    "motion/README.md",
     "firmware-example/README.md",
     "rigs/README.md",
     "research/README.md",
