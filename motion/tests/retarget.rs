@@ -1,11 +1,11 @@
 //! The retargeter against ground truth: the committed same-take pair (CMU 02_01 in Hahne's and
-//! in the DAZ conversion, `data/fixtures/cmu/pair/`), the model's reference skeleton against
+//! in the DAZ conversion, `data/fixtures/cmu-pair/`), the model's reference skeleton against
 //! `models/default`, and refusals that name what was wrong.
 
 use std::path::{Path, PathBuf};
 use tedi_motion::bvh::Bvh;
 use tedi_motion::math::Vec3;
-use tedi_motion::retarget::report::{planted_toe_speed, position_error, Report};
+use tedi_motion::retarget::report::{planted_toe_speed, position_error, BonePair, Report};
 use tedi_motion::retarget::{retarget, Options, Target, MODEL_REFERENCE_BVH};
 use tedi_motion::skeleton::{Motion, Profile, Skeleton};
 
@@ -211,7 +211,7 @@ fn summarise_and_check(all: &[PairFigures]) {
 fn the_committed_pair_meets_the_retargeting_figures() {
     // CMU 02_01 (walk) in both conversions, copied unmodified from ../shared/data.
     let f =
-        pair_figures(&parse("data/fixtures/cmu/pair/hahne_02_01.bvh"), &parse("data/fixtures/cmu/pair/daz_02_01.bvh"));
+        pair_figures(&parse("data/fixtures/cmu-pair/hahne_02_01.bvh"), &parse("data/fixtures/cmu-pair/daz_02_01.bvh"));
     println!("{f:?}");
     assert!(f.plain_rel <= 0.02 && f.plain_world <= 0.04, "{f:?}");
     assert!(f.feet_rel <= 0.03 && f.agreement >= 0.95 && f.toe_speed <= 0.1, "{f:?}");
@@ -219,7 +219,7 @@ fn the_committed_pair_meets_the_retargeting_figures() {
 }
 
 /// Limb bones of the model and of Bandai's skeleton: upper arm, forearm, thigh, shin.
-const BANDAI_LIMBS: [((&str, &str), (&str, &str)); 8] = [
+const BANDAI_LIMBS: [BonePair; 8] = [
     (("lShldr", "lForeArm"), ("UpperArm_L", "LowerArm_L")),
     (("lForeArm", "lHand"), ("LowerArm_L", "Hand_L")),
     (("rShldr", "rForeArm"), ("UpperArm_R", "LowerArm_R")),
@@ -298,7 +298,7 @@ fn every_shared_file_retargets_or_is_refused_by_name() {
 
 /// The committed Hahne file with frames `rows` replaced by all-zero rows, in a temporary file.
 fn with_zero_rows(rows: &[usize], tag: &str) -> PathBuf {
-    let text = std::fs::read_to_string(root().join("data/fixtures/cmu/pair/hahne_02_01.bvh")).unwrap();
+    let text = std::fs::read_to_string(root().join("data/fixtures/cmu-pair/hahne_02_01.bvh")).unwrap();
     let lines: Vec<&str> = text.lines().collect();
     let motion = lines.iter().position(|l| l.starts_with("MOTION")).unwrap();
     let width = lines[motion + 3].split_whitespace().count();

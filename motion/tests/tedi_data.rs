@@ -115,7 +115,8 @@ fn a_profile_file_describes_a_skeleton_without_code() {
                 "drop_containing": ["FingerBase", "HandIndex", "Fingers", "Thumb"],
                 "contacts": {{"left_heel": "LeftFoot", "left_toe": "LeftToeBase",
                               "right_heel": "RightFoot", "right_toe": "RightToeBase"}},
-                "heading": ["LeftUpLeg", "RightUpLeg", "Spine1"], "mirror": "left-right-prefix"{extra}}}"#,
+                "heading": ["LeftUpLeg", "RightUpLeg", "Spine1"], "mirror": "left-right-prefix",
+                "retarget": {{"reference_frame": 0, "reference_pose": "model"}}{extra}}}"#,
             (1.0 / 0.45) * 2.54 / 100.0
         )
     };

@@ -191,13 +191,16 @@ pub fn position_error(a: (&Skeleton, &Motion), b: (&Skeleton, &Motion), from: us
     (rel / count, world)
 }
 
+/// A bone of the output and the same bone of the source, each as (parent joint, child joint).
+pub type BonePair<'a> = ((&'a str, &'a str), (&'a str, &'a str));
+
 /// Per frame from `from`, the largest angle (degrees) between a limb bone of the output and the
 /// same bone of the source: upper arm, forearm, thigh and shin of both sides, each bone given
 /// as (parent joint, child joint) names in the output and the source.
 pub fn bone_direction_error(
     out: (&Skeleton, &Motion),
     src: (&Skeleton, &Motion),
-    bones: &[((&str, &str), (&str, &str))],
+    bones: &[BonePair],
     from: usize,
 ) -> Result<Vec<f64>, String> {
     let idx = |s: &Skeleton, n: &str| s.joint_index(n).ok_or_else(|| format!("no joint '{n}'"));
