@@ -145,15 +145,7 @@ pub fn import(path: &Path, speed: f64, profile: Option<&'static Profile>, how: &
             (r.skeleton, r.motion, r.drops)
         }
         _ => {
-            let p = match profile {
-                Some(p) => {
-                    p.check_joints(&bvh).map_err(|e| named(e.to_string()))?;
-                    p
-                }
-                None => Profile::detect(&bvh).map_err(|e| named(e.to_string()))?,
-            };
-            let unit = Profile { unit_m: p.file_unit_m(&bvh), ..p.clone() };
-            let (s, m) = crate::skeleton::Skeleton::from_bvh(&bvh, &unit).map_err(|e| named(e.to_string()))?;
+            let (s, m, p) = super::read_source(&bvh, profile).map_err(named)?;
             let mut drops = super::find_drops(&bvh, &m, p).map_err(named)?;
             if matches!(how, Import::KeepAll) {
                 drops = super::Drops { zero_rows: drops.zero_rows, ..Default::default() };

@@ -38,8 +38,7 @@ pub fn contact_speeds(track: &[Vec<Vec3>], fps: f64) -> Vec<Vec<f64>> {
 
 /// Planted or not, per frame and contact point.
 pub fn labels(skel: &Skeleton, motion: &Motion) -> Vec<Vec<bool>> {
-    let speeds = contact_speeds(&contact_track(skel, motion), motion.fps);
-    speeds.iter().map(|s| s.iter().map(|&v| v < CONTACT_SPEED_THRESHOLD).collect()).collect()
+    labels_holding(skel, motion, 1.0)
 }
 
 /// Labels for cleaning a file of the model's own family: a run starts where the labeller says
@@ -47,6 +46,11 @@ pub fn labels(skel: &Skeleton, motion: &Motion) -> Vec<Vec<bool>> {
 /// that conversion's planted feet slide (a median 0.31 m/s where the other CMU conversion's
 /// toe is planted) and cross the threshold inside what is one step.
 pub fn labels_held(skel: &Skeleton, motion: &Motion) -> Vec<Vec<bool>> {
+    labels_holding(skel, motion, CLEAN_HOLD)
+}
+
+/// Planted below the threshold, and a planted run going on while under `hold` times it.
+fn labels_holding(skel: &Skeleton, motion: &Motion, hold: f64) -> Vec<Vec<bool>> {
     let speeds = contact_speeds(&contact_track(skel, motion), motion.fps);
     let mut out: Vec<Vec<bool>> = Vec::with_capacity(speeds.len());
     for (f, s) in speeds.iter().enumerate() {
@@ -55,7 +59,7 @@ pub fn labels_held(skel: &Skeleton, motion: &Motion) -> Vec<Vec<bool>> {
             .enumerate()
             .map(|(k, &v)| {
                 let before = f > 0 && out[f - 1][k];
-                v < CONTACT_SPEED_THRESHOLD || (before && v < CLEAN_HOLD * CONTACT_SPEED_THRESHOLD)
+                v < CONTACT_SPEED_THRESHOLD || (before && v < hold * CONTACT_SPEED_THRESHOLD)
             })
             .collect();
         out.push(row);
@@ -66,7 +70,8 @@ pub fn labels_held(skel: &Skeleton, motion: &Motion) -> Vec<Vec<bool>> {
 /// How far over the threshold a planted run of [`labels_held`] may go on.
 pub const CLEAN_HOLD: f64 = 1.5;
 
-fn percentile(mut v: Vec<f64>, q: f64) -> Option<f64> {
+/// The value at quantile `q` (the nearest rank, rounding half up), `None` for no values.
+pub(crate) fn percentile(mut v: Vec<f64>, q: f64) -> Option<f64> {
     if v.is_empty() {
         return None;
     }
@@ -201,8 +206,8 @@ pub fn plant(skel: &Skeleton, motion: &mut Motion, planted: &[Vec<bool>], first:
         let pose = skel.forward_kinematics(motion, f);
         for &leg in &legs {
             let (heel_to, _) = foot_targets(leg, &all, f, &track[f]);
-            let reach = skel.joints[leg.shin].offset.iter().map(|v| v * v).sum::<f64>().sqrt()
-                + skel.joints[leg.foot].offset.iter().map(|v| v * v).sum::<f64>().sqrt();
+            let reach = Vec3::from_array(skel.joints[leg.shin].offset).length()
+                + Vec3::from_array(skel.joints[leg.foot].offset).length();
             let hip = pose.positions[leg.thigh];
             let (dxz, dy) = (((heel_to.x - hip.x).powi(2) + (heel_to.z - hip.z).powi(2)), hip.y - heel_to.y);
             let max_dy = (reach * 0.995).powi(2) - dxz;

@@ -113,7 +113,10 @@ pub struct Retargeted {
 }
 
 /// The source skeleton and motion of a BVH file in metres (profile detected unless given).
-fn read_source(bvh: &Bvh, profile: Option<&'static Profile>) -> Result<(Skeleton, Motion, &'static Profile), String> {
+pub(crate) fn read_source(
+    bvh: &Bvh,
+    profile: Option<&'static Profile>,
+) -> Result<(Skeleton, Motion, &'static Profile), String> {
     let p: &'static Profile = match profile {
         Some(p) => {
             p.check_joints(bvh).map_err(|e| e.to_string())?;
@@ -353,8 +356,7 @@ pub fn retarget(
     let src_ref_globals = match (p.retarget.reference_pose, same_family) {
         (ReferencePose::Aligned, false) => {
             let heading = heading_joints(&src, p)?;
-            let with_heading = Target { heading: target.heading, ..target.clone() };
-            aligned_reference(&src, &src_ref_locals, heading, &with_heading, &tgt_ref, &map)
+            aligned_reference(&src, &src_ref_locals, heading, target, &tgt_ref, &map)
         }
         _ => pose_of(&src, &src_ref_locals).rotations,
     };

@@ -2,7 +2,7 @@
 //! still the planted feet are, the floor; and the comparisons against a ground truth (a second
 //! conversion of the same take) or the source's bone directions.
 
-use super::feet::{contact_speeds, contact_track, labels};
+use super::feet::{contact_speeds, contact_track, labels, percentile};
 use super::Retargeted;
 use crate::math::Vec3;
 use crate::skeleton::{Motion, Skeleton};
@@ -38,14 +38,6 @@ pub struct Report {
     pub unreachable_frames: usize,
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 /// Median speed of the toe points (contacts 1 and 3) of `motion` over the frames from `first`
 /// where `planted` (another skeleton's labels, frame for frame) has that toe planted.
 pub fn planted_toe_speed(skel: &Skeleton, motion: &Motion, planted: &[Vec<bool>], first: usize) -> f64 {
@@ -58,19 +50,16 @@ pub fn planted_toe_speed(skel: &Skeleton, motion: &Motion, planted: &[Vec<bool>]
             }
         }
     }
-    median(v)
+    percentile(v, 0.5).unwrap_or(f64::NAN)
 }
 
 /// Frames from `first` with a contact point below -1 cm, and the 1st percentile of the lowest
 /// contact point's height.
 pub fn floor_figures(skel: &Skeleton, motion: &Motion, first: usize) -> (usize, f64) {
     let track = contact_track(skel, motion);
-    let mut low: Vec<f64> =
-        track.iter().skip(first).map(|p| p.iter().map(|q| q.y).fold(f64::INFINITY, f64::min)).collect();
+    let low: Vec<f64> = track.iter().skip(first).map(|p| p.iter().map(|q| q.y).fold(f64::INFINITY, f64::min)).collect();
     let below = low.iter().filter(|&&y| y < -0.01).count();
-    low.sort_by(f64::total_cmp);
-    let p1 = low.get(((low.len().max(1) - 1) as f64 * 0.01).round() as usize).copied().unwrap_or(f64::NAN);
-    (below, p1)
+    (below, percentile(low, 0.01).unwrap_or(f64::NAN))
 }
 
 impl Report {
