@@ -37,6 +37,20 @@ pub struct ClipEntry {
     pub frames: usize,
     /// Where the clip starts in the world (to put decoded motion back in place).
     pub root_start: [f64; 3],
+    /// The clip's style (from the dataset's labels file), when the dataset has styles.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub style: Option<String>,
+}
+
+/// One source family of a dataset's clips (by the profile its files were read with) and the
+/// terms they come under.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SourceLicence {
+    pub profile: String,
+    pub terms: String,
+    /// Whether a model trained on these clips may be used commercially; `None`: not stated.
+    pub commercial: Option<bool>,
+    pub clips: usize,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -53,6 +67,20 @@ pub struct DatasetHeader {
     pub mirror: FeatureMirror,
     /// Clips of the source folder that were not used, with the reason.
     pub skipped: Vec<(String, String)>,
+    /// The styles the clips are labelled with, sorted (empty: no styles).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub styles: Vec<String>,
+    /// Every source family of the clips with its licence (empty in datasets written before
+    /// sources were recorded).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sources: Vec<SourceLicence>,
+}
+
+impl DatasetHeader {
+    /// Whether some clip's source forbids commercial use, or does not say.
+    pub fn non_commercial_sources(&self) -> Vec<&SourceLicence> {
+        self.sources.iter().filter(|s| s.commercial != Some(true)).collect()
+    }
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -96,34 +124,71 @@ fn fnv1a(s: &str) -> u64 {
     s.bytes().fold(0xcbf29ce484222325u64, |h, b| (h ^ b as u64).wrapping_mul(0x100000001b3))
 }
 
+/// How [`assign_splits_with`] chooses the validation clips.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SplitRule {
+    /// Share of each stratum's frames held out.
+    pub val_fraction: f64,
+    /// And at least this many frames per stratum (where it has groups to spare).
+    pub val_min_frames: usize,
+    /// Strata by style (clips without one by folder) instead of by folder.
+    pub by_style: bool,
+    /// Clip names start with their source folder (`cmu-dance/salsa/01.bvh`): the order of
+    /// groups is hashed on the name within the source, so a folder's split is the one it gets
+    /// alone, whatever it is combined with.
+    pub sources_prefixed: bool,
+}
+
+impl SplitRule {
+    pub const fn fraction(val_fraction: f64) -> SplitRule {
+        SplitRule { val_fraction, val_min_frames: 0, by_style: false, sources_prefixed: false }
+    }
+}
+
 /// Deterministic split: within each folder (stratum), groups are ordered by a hash of their
 /// name and moved to validation until the folder's validation frames reach `val_fraction`.
 /// A folder with a single group stays in training.
 pub fn assign_splits(clips: &mut [ClipEntry], val_fraction: f64) {
-    let mut strata: Vec<String> = clips.iter().map(|c| stratum(&c.name)).collect();
+    assign_splits_with(clips, &SplitRule::fraction(val_fraction));
+}
+
+/// [`assign_splits`] with a [`SplitRule`]: strata by style or folder, a floor on the held-out
+/// frames. Groups move in one hash order, so a larger share or floor only adds validation
+/// clips to those of a smaller one.
+pub fn assign_splits_with(clips: &mut [ClipEntry], rule: &SplitRule) {
+    let stratum_of = |c: &ClipEntry| match (&c.style, rule.by_style) {
+        (Some(s), true) => format!("style:{s}"),
+        _ => stratum(&c.name),
+    };
+    let hashed = |group: &str| -> u64 {
+        let within = if rule.sources_prefixed { group.split_once('/').map_or(group, |(_, rest)| rest) } else { group };
+        fnv1a(within)
+    };
+    let mut strata: Vec<String> = clips.iter().map(stratum_of).collect();
     strata.sort();
     strata.dedup();
     for s in strata {
         let mut groups: Vec<(u64, String, usize)> = Vec::new();
         let mut total = 0usize;
-        for c in clips.iter().filter(|c| stratum(&c.name) == s) {
+        for c in clips.iter().filter(|c| stratum_of(c) == s) {
             total += c.frames;
             match groups.iter_mut().find(|g| g.1 == c.group) {
                 Some(g) => g.2 += c.frames,
-                None => groups.push((fnv1a(&c.group), c.group.clone(), c.frames)),
+                None => groups.push((hashed(&c.group), c.group.clone(), c.frames)),
             }
         }
         groups.sort();
         let mut val_groups = Vec::new();
         let mut val_frames = 0usize;
         for g in &groups {
-            if groups.len() - val_groups.len() <= 1 || val_frames as f64 >= val_fraction * total as f64 {
+            let enough = val_frames as f64 >= rule.val_fraction * total as f64 && val_frames >= rule.val_min_frames;
+            if groups.len() - val_groups.len() <= 1 || enough {
                 break;
             }
             val_frames += g.2;
             val_groups.push(g.1.clone());
         }
-        for c in clips.iter_mut().filter(|c| stratum(&c.name) == s) {
+        for c in clips.iter_mut().filter(|c| stratum_of(c) == s) {
             c.split = if val_groups.contains(&c.group) { Split::Val } else { Split::Train };
         }
     }
@@ -179,6 +244,26 @@ pub fn find_bvh_files_in(dirs: &[std::path::PathBuf]) -> Result<Vec<(String, std
     Ok(out)
 }
 
+/// Keeps one file of each take across the folders of [`find_bvh_files_in`]: a file whose
+/// file name is already under an earlier folder (`cmu-cgspeed-mb2/02/02_01.bvh` after
+/// `cmu-daz-extra/02/02_01.bvh`) is removed. Returns the removed names with the kept copy.
+pub fn once_per_take(files: &mut Vec<(String, std::path::PathBuf)>) -> Vec<(String, String)> {
+    let source = |name: &str| name.split_once('/').map_or("", |(s, _)| s).to_string();
+    let take = |name: &str| name.rsplit('/').next().unwrap_or(name).to_string();
+    let mut kept: Vec<(String, String, String)> = Vec::new();
+    let mut removed = Vec::new();
+    files.retain(|(name, _)| {
+        let (s, t) = (source(name), take(name));
+        if let Some(first) = kept.iter().find(|k| k.1 == t && k.0 != s) {
+            removed.push((name.clone(), format!("the same take as {}, kept", first.2)));
+            return false;
+        }
+        kept.push((s, t, name.clone()));
+        true
+    });
+    removed
+}
+
 /// A clip ready to go into a dataset.
 pub struct PreparedClip {
     pub name: String,
@@ -201,6 +286,14 @@ pub fn build(clips: Vec<PreparedClip>, val_fraction: f64, min_frames: usize) -> 
     build_with_speeds(clips, Vec::new(), val_fraction, min_frames)
 }
 
+/// What [`build_with`] does beyond the clips: the split, the shortest clip, the styles.
+pub struct BuildOptions<'a> {
+    pub split: SplitRule,
+    pub min_frames: usize,
+    /// Labels every clip with a style (refusing unlabelled ones); `None`: no styles.
+    pub styles: Option<&'a crate::styles::StyleLabels>,
+}
+
 /// [`build`] with speed variants of the training clips (augmentation). The split is decided on
 /// the clips alone, so the validation clips are those [`build`] would choose; a variant of a
 /// validation clip is left out (listed in `header.skipped`), and variants count in the
@@ -212,13 +305,35 @@ pub fn build_with_speeds(
     val_fraction: f64,
     min_frames: usize,
 ) -> Result<Dataset, DatasetError> {
+    build_with(clips, variants, &BuildOptions { split: SplitRule::fraction(val_fraction), min_frames, styles: None })
+}
+
+/// [`build_with_speeds`] with [`BuildOptions`]: with styles, every clip is labelled (a speed
+/// variant takes its clip's style) and the header lists the styles.
+pub fn build_with(
+    clips: Vec<PreparedClip>,
+    variants: Vec<SpeedVariant>,
+    options: &BuildOptions,
+) -> Result<Dataset, DatasetError> {
+    let min_frames = options.min_frames;
+    let (labels, styles) = match options.styles {
+        Some(l) => {
+            // Clips too short to keep need no label.
+            let kept = |c: &PreparedClip| c.motion.num_frames() >= min_frames;
+            let names: Vec<&str> = clips.iter().filter(|c| kept(c)).map(|c| c.name.as_str()).collect();
+            let styles = l.label(&names)?.1;
+            let labels = clips.iter().map(|c| l.style_of(&c.name).filter(|_| kept(c)).map(str::to_string)).collect();
+            (labels, styles)
+        }
+        None => (vec![None; clips.len()], Vec::new()),
+    };
     let mut skipped = Vec::new();
     let mut reference: Option<Skeleton> = None;
     let mut entries = Vec::new();
     let mut data = Vec::new();
     // Clips and variants must share one topology: joint names and parents.
     let names = |s: &Skeleton| s.joints.iter().map(|j| (j.name.clone(), j.parent)).collect::<Vec<_>>();
-    for c in clips {
+    for (c, style) in clips.into_iter().zip(labels) {
         if c.motion.num_frames() < min_frames {
             skipped
                 .push((c.name.clone(), format!("{} frames at 30 fps, fewer than {min_frames}", c.motion.num_frames())));
@@ -257,16 +372,18 @@ pub fn build_with_speeds(
             start: data.len() / features::layout(&c.skeleton).channels(),
             frames: c.motion.num_frames(),
             root_start: [start.heading, start.x, start.z],
+            style,
         });
         data.extend(f);
     }
     let Some(skeleton) = reference else {
         return derr("no usable clips");
     };
-    assign_splits(&mut entries, val_fraction);
+    assign_splits_with(&mut entries, &options.split);
     for v in variants {
         let name = format!("{}@{}x", v.of, v.speed);
-        let Some(of) = entries.iter().find(|e| e.name == v.of).map(|e| (e.split, e.group.clone())) else {
+        let Some(of) = entries.iter().find(|e| e.name == v.of).map(|e| (e.split, e.group.clone(), e.style.clone()))
+        else {
             skipped.push((name, format!("its clip '{}' is not in the dataset (skipped or absent)", v.of)));
             continue;
         };
@@ -289,6 +406,7 @@ pub fn build_with_speeds(
             start: data.len() / features::layout(&skeleton).channels(),
             frames: v.motion.num_frames(),
             root_start: [start.heading, start.x, start.z],
+            style: of.2,
         });
         data.extend(f);
     }
@@ -311,6 +429,8 @@ pub fn build_with_speeds(
         clips: entries,
         normalization,
         skipped,
+        styles,
+        sources: Vec::new(),
     };
     Ok(Dataset { header, data })
 }

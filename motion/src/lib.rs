@@ -15,6 +15,7 @@ pub mod retarget;
 pub mod roundtrip;
 pub mod skeleton;
 pub mod stdout;
+pub mod styles;
 pub mod trajectory;
 
 pub use bvh::{Bvh, BvhError};

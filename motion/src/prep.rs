@@ -22,9 +22,23 @@ pub enum DataCommand {
         /// Output dataset file (e.g. data/cmu-dance.tedids).
         #[arg(long)]
         output: PathBuf,
-        /// Fraction of frames (per sub-folder) held out for validation.
+        /// Fraction of frames (per sub-folder, or per style with --styles) held out for
+        /// validation.
         #[arg(long, default_value_t = 0.1)]
         val_fraction: f64,
+        /// And at least this many seconds of validation clips per sub-folder or style (where
+        /// it has clips to spare: one always stays in training).
+        #[arg(long, default_value_t = 0.0)]
+        val_min_seconds: f64,
+        /// A style labels file (`PREFIX STYLE` lines; a clip takes the style of the longest
+        /// prefix of its name, e.g. `cmu-dance/salsa/ salsa`): every clip must be labelled, and
+        /// the split is made per style. See data/styles.txt.
+        #[arg(long)]
+        styles: Option<PathBuf>,
+        /// With several --input: a file whose name is already under an earlier --input (the
+        /// same CMU take in another conversion) is skipped and listed; the first copy is kept.
+        #[arg(long)]
+        once_per_take: bool,
         /// Clips with fewer frames at 30 fps are skipped (and listed).
         #[arg(long, default_value_t = 30)]
         min_frames: usize,
@@ -124,6 +138,9 @@ pub fn run(cmd: DataCommand) -> Result<()> {
             input,
             output,
             val_fraction,
+            val_min_seconds,
+            styles,
+            once_per_take,
             min_frames,
             keep_rest_frames,
             retarget,
@@ -138,13 +155,24 @@ pub fn run(cmd: DataCommand) -> Result<()> {
             if !(0.0..1.0).contains(&val_fraction) {
                 bail!("--val-fraction must be in [0, 1), got {val_fraction}");
             }
+            if !(val_min_seconds.is_finite() && (0.0..=3600.0).contains(&val_min_seconds)) {
+                bail!("--val-min-seconds must be in [0, 3600], got {val_min_seconds}");
+            }
+            let labels = styles.as_deref().map(crate::styles::StyleLabels::from_file).transpose()?;
             if let Some(bad) = speeds.iter().find(|&&v| !(0.5..=2.0).contains(&v) || v == 1.0) {
                 bail!("--speeds takes speeds in [0.5, 2] other than 1, got {bad}");
             }
             if let Some((i, v)) = speeds.iter().enumerate().find(|(i, v)| speeds[..*i].contains(v)) {
                 bail!("--speeds lists {v} twice (position {})", i + 1);
             }
-            let files = dataset::find_bvh_files_in(&input)?;
+            let mut files = dataset::find_bvh_files_in(&input)?;
+            let mut skipped_takes = Vec::new();
+            if once_per_take {
+                if input.len() < 2 {
+                    bail!("--once-per-take compares the files of several --input folders; one was given");
+                }
+                skipped_takes = dataset::once_per_take(&mut files);
+            }
             let target = if retarget { Some(crate::retarget::cli::target_from(None)?) } else { None };
             let how = match &target {
                 Some(t) => Import::Retarget { target: t, feet: !plain },
@@ -163,9 +191,19 @@ pub fn run(cmd: DataCommand) -> Result<()> {
                 }
             };
             let (mut dropped, mut reference, mut zero_rows, mut ease_in) = (0, 0, 0, 0);
+            let mut sources: Vec<dataset::SourceLicence> = Vec::new();
             for (name, path) in &files {
                 pb.inc(1);
                 let c = import(path, 1.0, profile, &how)?;
+                match sources.iter_mut().find(|s| s.profile == c.source) {
+                    Some(s) => s.clips += 1,
+                    None => sources.push(dataset::SourceLicence {
+                        profile: c.source.to_string(),
+                        terms: c.licence.terms.to_string(),
+                        commercial: c.licence.commercial,
+                        clips: 1,
+                    }),
+                }
                 reference += c.drops.reference.len();
                 zero_rows += c.drops.zero_rows.len();
                 ease_in += c.drops.ease_in.len();
@@ -193,7 +231,23 @@ pub fn run(cmd: DataCommand) -> Result<()> {
                 println!("dropped {dropped} leading rest-pose frames at 30 fps (--keep-rest-frames keeps them)");
             }
             pb.finish_and_clear();
-            let ds = dataset::build_with_speeds(clips, variants, val_fraction, min_frames)?;
+            let rule = dataset::SplitRule {
+                val_fraction,
+                val_min_frames: (val_min_seconds * crate::skeleton::MODEL_FPS).ceil() as usize,
+                by_style: labels.is_some(),
+                sources_prefixed: input.len() > 1,
+            };
+            if let Some(l) = &labels {
+                let names: Vec<&str> = clips.iter().map(|c| c.name.as_str()).collect();
+                for (line, prefix) in l.unused(&names) {
+                    println!("note: line {line} of the style labels ('{prefix}') labels no clip");
+                }
+            }
+            let options = dataset::BuildOptions { split: rule, min_frames, styles: labels.as_ref() };
+            let mut ds = dataset::build_with(clips, variants, &options)?;
+            ds.header.skipped.extend(skipped_takes);
+            ds.header.skipped.sort();
+            ds.header.sources = sources;
             if let Some(parent) = output.parent().filter(|p| !p.as_os_str().is_empty()) {
                 std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
             }
@@ -358,6 +412,24 @@ fn print_summary(ds: &Dataset, path: &Path) {
             share(0.5),
             share(1.0)
         );
+    }
+    for style in &h.styles {
+        let minutes = |split: Split| {
+            let f: usize =
+                h.clips.iter().filter(|c| c.split == split && c.style.as_ref() == Some(style)).map(|c| c.frames).sum();
+            f as f64 / h.fps / 60.0
+        };
+        let (t, v) = (minutes(Split::Train), minutes(Split::Val));
+        let short = if t + v < 1.0 { "  (under a minute: merge it with another?)" } else { "" };
+        println!("  style       {style:12} {t:5.2} min train, {:5.1} s validation{short}", v * 60.0);
+    }
+    for s in &h.sources {
+        let use_ = match s.commercial {
+            Some(true) => "commercial use allowed",
+            Some(false) => "NON-COMMERCIAL: a model trained on this dataset must say so",
+            None => "licence not stated",
+        };
+        println!("  source      {} ({} clips): {}; {use_}", s.profile, s.clips, s.terms);
     }
     let val: Vec<&str> = h.clips.iter().filter(|c| c.split == Split::Val).map(|c| c.name.as_str()).collect();
     println!("  validation  {}", val.join(" "));

@@ -112,6 +112,30 @@ pub struct Profile {
     pub rename: &'static [(&'static str, &'static str)],
     /// How `retarget` copies this family's motion onto the model's skeleton.
     pub retarget: RetargetSpec,
+    /// The terms the files of this family come under; datasets and model cards carry them.
+    pub licence: Licence,
+}
+
+/// The licence of a family's files, as a dataset records it for every source.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Licence {
+    pub terms: &'static str,
+    /// Whether a model trained on the files may be used commercially; `None`: not stated.
+    pub commercial: Option<bool>,
+}
+
+impl Licence {
+    /// The CMU Graphics Lab Motion Capture Database's terms.
+    pub const CMU: Licence = Licence {
+        terms: "CMU Graphics Lab Motion Capture Database (mocap.cs.cmu.edu): free for research and commercial use, not to be resold as data",
+        commercial: Some(true),
+    };
+    pub const BANDAI_NAMCO: Licence = Licence {
+        terms: "Bandai Namco Research Motion Dataset: CC BY-NC 4.0 (non-commercial; a model trained on it must say so)",
+        commercial: Some(false),
+    };
+    /// A profile file that names no licence.
+    pub const UNSTATED: Licence = Licence { terms: "not stated (the profile file has no licence)", commercial: None };
 }
 
 /// Which pose of a family's files is its reference (the pose whose joint rotations count as
@@ -159,6 +183,15 @@ struct ProfileFile {
     rename: std::collections::BTreeMap<String, String>,
     #[serde(default)]
     retarget: Option<RetargetFile>,
+    #[serde(default)]
+    licence: Option<LicenceFile>,
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LicenceFile {
+    terms: String,
+    commercial: bool,
 }
 
 #[derive(serde::Deserialize)]
@@ -211,6 +244,7 @@ pub const PROFILES: [Profile; 3] = [
         rename: &[],
         // The model's own family: joint names as they are, frame 0 the conversion's T-pose.
         retarget: RetargetSpec { map: &[], reference_frame: Some(0), reference_pose: ReferencePose::Model },
+        licence: Licence::CMU,
     },
     Profile {
         name: "cmu-hahne",
@@ -257,6 +291,7 @@ pub const PROFILES: [Profile; 3] = [
             reference_frame: Some(0),
             reference_pose: ReferencePose::Model,
         },
+        licence: Licence::CMU,
     },
     Profile {
         name: "bandai-namco",
@@ -301,6 +336,7 @@ pub const PROFILES: [Profile; 3] = [
             reference_frame: None,
             reference_pose: ReferencePose::Aligned,
         },
+        licence: Licence::BANDAI_NAMCO,
     },
 ];
 
@@ -314,7 +350,8 @@ impl Profile {
     ///  "heading": ["LeftUpLeg", "RightUpLeg", "Spine"], "mirror": "left-right-prefix",
     ///  "rename": {"Hips": "hip", "Spine": "abdomen"},
     ///  "retarget": {"map": {"hip": "Hips", "abdomen": "Spine", "lThigh": "LeftUpLeg"},
-    ///               "reference_frame": 0, "reference_pose": "aligned"}}
+    ///               "reference_frame": 0, "reference_pose": "aligned"},
+    ///  "licence": {"terms": "our studio's captures, all rights reserved", "commercial": true}}
     /// ```
     ///
     /// `retarget` (optional) says how `tedi-data retarget` copies the motion onto the model's
@@ -323,6 +360,10 @@ impl Profile {
     /// reference pose; absent: the zero-rotation pose), `reference_pose`: `model` when that pose
     /// is the model's own reference (the CMU conversions' T-pose), `aligned` (the default) to
     /// turn it bone by bone onto the model's first.
+    ///
+    /// `licence` (optional): the terms of the files and whether a model trained on them may be
+    /// used commercially; datasets list it per source and `export-model` puts it in the model
+    /// card (absent: "not stated").
     ///
     /// `mirror` is `lower-prefix` (`lShldr`), `left-right-prefix` (`LeftArm`, `LHip`) or
     /// `suffix` (`Hand_L`). Read once per run: its strings live for the process.
@@ -396,6 +437,11 @@ impl Profile {
             naming,
             rename: Box::leak(rename.into_boxed_slice()),
             retarget,
+            licence: match f.licence {
+                None => Licence::UNSTATED,
+                Some(l) if l.terms.trim().is_empty() => return Err(bad("licence.terms must not be empty")),
+                Some(l) => Licence { terms: leak(l.terms), commercial: Some(l.commercial) },
+            },
         };
         Ok(Box::leak(Box::new(profile)))
     }

@@ -145,6 +145,19 @@ fn a_profile_file_describes_a_skeleton_without_code() {
     );
     assert_eq!(a.data, b.data, "the profile file reads the clip as the built-in profile does");
     assert_eq!(a.header.skeleton, b.header.skeleton);
+    // The dataset records each source's licence: the built-in profile's, or the file's (none
+    // stated, or a non-commercial one, which the summary flags).
+    assert!(a.header.sources[0].terms.contains("mocap.cs.cmu.edu") && a.header.sources[0].commercial == Some(true));
+    assert!(text.contains("licence not stated"), "{text}");
+    assert_eq!(b.header.non_commercial_sources().len(), 1);
+    let nc = write("nc.json", &profile(r#", "licence": {"terms": "studio captures, CC BY-NC", "commercial": false}"#));
+    let (ok, text, out) = build("nc.tedids", Some(&nc));
+    assert!(ok && text.contains("studio captures, CC BY-NC; NON-COMMERCIAL"), "{text}");
+    let nc = tedi_motion::dataset::Dataset::load(&out).unwrap();
+    assert_eq!(nc.header.sources[0].commercial, Some(false));
+    let empty = write("empty.json", &profile(r#", "licence": {"terms": " ", "commercial": true}"#));
+    let (ok, text, _) = build("empty.tedids", Some(&empty));
+    assert!(!ok && text.contains("licence.terms must not be empty"), "{text}");
     // Renamed joints keep their place in the skeleton under the model's names.
     let renamed = write("renamed.json", &profile(r#", "rename": {"Hips": "hip", "LeftUpLeg": "lThigh"}"#));
     let (ok, text, out) = build("renamed.tedids", Some(&renamed));
@@ -170,4 +183,54 @@ fn a_profile_file_describes_a_skeleton_without_code() {
         assert!(!ok && out.contains(says) && !out.contains("panicked"), "{name}: {out}");
     }
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The default model's recipe in small: two folders holding one take in two conversions (kept
+/// once), a third clip of another source, style labels, a split per style, and each source's
+/// licence in the dataset (the non-commercial one flagged by the summary).
+#[test]
+fn styled_dataset_keeps_each_take_once_and_records_every_source_licence() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let dir = std::env::temp_dir().join(format!("tedi-data-styles-{}", std::process::id()));
+    let (daz, hahne) = (dir.join("daz"), dir.join("hahne"));
+    for d in [&daz, &hahne] {
+        std::fs::create_dir_all(d.join("02")).unwrap();
+    }
+    std::fs::copy(root.join("data/fixtures/cmu-pair/daz_02_01.bvh"), daz.join("02/02_01.bvh")).unwrap();
+    std::fs::copy(root.join("data/fixtures/cmu-pair/hahne_02_01.bvh"), hahne.join("02/02_01.bvh")).unwrap();
+    std::fs::copy(root.join("data/fixtures/cmu/cmu_05_06_dance.bvh"), hahne.join("02/05_06.bvh")).unwrap();
+    let labels = dir.join("styles.txt");
+    std::fs::write(&labels, "# test\ndaz/02/ walk\nhahne/02/05_06 modern\nhahne/09/ run\n").unwrap();
+    let ds = dir.join("styled.tedids");
+    let args = |extra: &[&str]| {
+        let mut a = vec!["dataset", "--input", daz.to_str().unwrap(), "--input", hahne.to_str().unwrap()];
+        a.extend_from_slice(&["--output", ds.to_str().unwrap(), "--retarget", "--once-per-take"]);
+        a.extend_from_slice(extra);
+        a.into_iter().map(str::to_string).collect::<Vec<_>>()
+    };
+    let run = |a: Vec<String>| tedi_data(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let (ok, text) = run(args(&["--styles", labels.to_str().unwrap(), "--val-min-seconds", "1"]));
+    assert!(ok, "{text}");
+    assert!(text.contains("hahne/02/02_01.bvh: the same take as daz/02/02_01.bvh, kept"), "{text}");
+    assert!(text.contains("line 4 of the style labels ('hahne/09/') labels no clip"), "{text}");
+    assert!(text.contains("style       modern") && text.contains("style       walk"), "{text}");
+    assert!(
+        text.contains("source      cmu-dance (1 clips)") && text.contains("source      cmu-hahne (1 clips)"),
+        "{text}"
+    );
+    let data = tedi_motion::dataset::Dataset::load(&ds).unwrap();
+    let h = &data.header;
+    assert_eq!(h.styles, ["modern", "walk"]);
+    let names: Vec<(&str, Option<&str>)> = h.clips.iter().map(|c| (c.name.as_str(), c.style.as_deref())).collect();
+    assert_eq!(names, [("daz/02/02_01.bvh", Some("walk")), ("hahne/02/05_06.bvh", Some("modern"))]);
+    assert!(h.sources.iter().all(|s| s.commercial == Some(true) && s.terms.contains("CMU")), "{:?}", h.sources);
+    assert!(h.non_commercial_sources().is_empty());
+    // A clip no line labels is refused by name, and --once-per-take needs several folders.
+    std::fs::write(&labels, "daz/02/ walk\n").unwrap();
+    let (ok, text) = run(args(&["--styles", labels.to_str().unwrap()]));
+    assert!(!ok && text.contains("no line labels 1 clip(s): hahne/02/05_06.bvh"), "{text}");
+    let one = ["dataset", "--input", daz.to_str().unwrap(), "--output", ds.to_str().unwrap(), "--once-per-take"];
+    let (ok, text) = tedi_data(&one);
+    assert!(!ok && text.contains("--once-per-take compares the files of several --input folders"), "{text}");
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -130,6 +130,9 @@ pub struct Imported {
     pub skeleton: crate::skeleton::Skeleton,
     pub motion: crate::skeleton::Motion,
     pub drops: super::Drops,
+    /// The profile the file was read with, and its terms.
+    pub source: &'static str,
+    pub licence: crate::profile::Licence,
 }
 
 /// Reads one clip for a dataset; all-zero rows inside it refuse it, naming the file.
@@ -139,10 +142,10 @@ pub fn import(path: &Path, speed: f64, profile: Option<&'static Profile>, how: &
     }
     let bvh = read_bvh(path)?;
     let named = |e: String| anyhow!("{}: {e}", path.display());
-    let (skeleton, motion, drops) = match how {
+    let (skeleton, motion, drops, source) = match how {
         Import::Retarget { target, feet } => {
             let r = retarget(&bvh, profile, target, Options { feet: *feet }).map_err(named)?;
-            (r.skeleton, r.motion, r.drops)
+            (r.skeleton, r.motion, r.drops, (r.profile, r.licence))
         }
         _ => {
             let (s, m, p) = super::read_source(&bvh, profile).map_err(named)?;
@@ -153,7 +156,7 @@ pub fn import(path: &Path, speed: f64, profile: Option<&'static Profile>, how: &
                 let lead = drops.zero_rows.iter().enumerate().take_while(|(i, &f)| *i == f).count();
                 drops.zero_rows.truncate(lead);
             }
-            (s, m, drops)
+            (s, m, drops, (p.name, p.licence))
         }
     };
     let first = drops.first_kept().min(motion.num_frames());
@@ -161,5 +164,5 @@ pub fn import(path: &Path, speed: f64, profile: Option<&'static Profile>, how: &
     // Sampling at MODEL_FPS / speed and calling the result MODEL_FPS plays it `speed` times as fast.
     let mut motion = resample(&kept, MODEL_FPS / speed);
     motion.fps = MODEL_FPS;
-    Ok(Imported { skeleton, motion, drops })
+    Ok(Imported { skeleton, motion, drops, source: source.0, licence: source.1 })
 }

@@ -99,6 +99,8 @@ pub struct Retargeted {
     pub source_skeleton: Skeleton,
     pub source_motion: Motion,
     pub profile: &'static str,
+    /// The source family's terms (its profile's).
+    pub licence: crate::profile::Licence,
     pub drops: Drops,
     /// Target leg length over the source's: the root path's scale.
     pub scale: f64,
@@ -405,6 +407,7 @@ pub fn retarget(
         source_skeleton: src,
         source_motion: src_motion,
         profile: p.name,
+        licence: p.licence,
         drops,
         scale,
         floor_shift,
