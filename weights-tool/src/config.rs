@@ -38,6 +38,11 @@ pub struct ModelConfig {
     /// conv, as in DDPM); inference never drops. 0 (the default) is no dropout.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub dropout: f64,
+    /// Rows of the style table: "any" (row 0, unconditioned) and the dataset's styles in its
+    /// order; 0 (the default) is a network without a style input. A style's row is added to
+    /// the level embedding after its MLP, so each block sees it as a FiLM offset.
+    #[serde(default, skip_serializing_if = "is_zero_usize")]
+    pub styles: usize,
 }
 
 impl ModelConfig {
@@ -54,6 +59,7 @@ impl ModelConfig {
             in_kernel: 1,
             out_kernel: 3,
             dropout: 0.0,
+            styles: 0,
         }
     }
 }
@@ -64,6 +70,14 @@ fn default_slide_frames() -> usize {
 
 fn is_default_slide_frames(v: &usize) -> bool {
     *v == crate::losses::DEFAULT_SLIDE_FRAMES
+}
+
+fn default_style_any() -> f64 {
+    0.2
+}
+
+fn is_default_style_any(v: &f64) -> bool {
+    *v == default_style_any()
 }
 
 fn one() -> f64 {
@@ -299,6 +313,10 @@ pub struct TrainConfig {
     /// root speed) to this power; 0 (the default) draws every window equally often.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub motion_power: f64,
+    /// With a style input: the share of training windows given the "any" style instead of
+    /// their clip's, so unconditioned sampling still works.
+    #[serde(default = "default_style_any", skip_serializing_if = "is_default_style_any")]
+    pub style_any: f64,
     pub checkpoint_every: usize,
     pub log_every: usize,
 }
@@ -428,6 +446,12 @@ impl Config {
         }
         if !(0.0..1.0).contains(&m.dropout) {
             bail!("model.dropout must be in [0, 1), got {}", m.dropout);
+        }
+        if m.styles == 1 || m.styles > 16 {
+            bail!("model.styles must be 0 (no style input) or 2-16 (\"any\" and 1-15 styles), got {}", m.styles);
+        }
+        if !(0.0..=1.0).contains(&self.train.style_any) {
+            bail!("train.style_any must be in [0, 1], got {}", self.train.style_any);
         }
         if m.level_features % 2 != 0 || m.level_features == 0 {
             bail!("level_features must be even and positive");

@@ -237,6 +237,7 @@ mod tests {
             clean: clean.clone(),
             level_features: vec![0.0; windows * k * f],
             levels: vec![0; windows * k],
+            styles: Vec::new(),
         };
         let mut none = batch.clone();
         let off = DistillConfig { share: 0.0, ..d };

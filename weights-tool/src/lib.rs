@@ -1,12 +1,14 @@
 //! Library side of `tedi-weights`: config, diffusion schedule, the burn model, losses, training.
 
 pub mod bench;
+pub mod bench_train;
 pub mod bundle;
 pub mod compare;
 pub mod config;
 pub mod diffusion;
 pub mod distill;
 pub mod eval;
+pub mod fused_loss;
 pub mod inspect;
 pub mod losses;
 pub mod mirror;
@@ -17,4 +19,5 @@ pub mod quant_report;
 pub mod quantize;
 pub mod report;
 pub mod sampler;
+pub mod step;
 pub mod train;

@@ -81,6 +81,21 @@ enum Command {
         #[arg(long, default_value_t = 40)]
         passes: usize,
     },
+    /// Training speed: steps per second of `train` on a config and dataset (nothing is
+    /// written) and where a step's time goes.
+    BenchTrain {
+        #[arg(long)]
+        config: PathBuf,
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Timed steps (after the untimed warm-up ones).
+        #[arg(long, default_value_t = 50)]
+        steps: usize,
+        #[arg(long, default_value_t = 5)]
+        warmup: usize,
+        #[arg(long, default_value = "cpu")]
+        device: tedi_weights::train::TrainDevice,
+    },
     /// Quantise a model folder into the core's weight blob (int8 weights, i16 activations).
     Quantize {
         #[arg(long)]
@@ -218,6 +233,15 @@ fn run(cli: Cli) -> Result<()> {
             let cfg = tedi_weights::config::Config::load(&config)?;
             tedi_weights::train::average_weights(&cfg.model, channels, &weights, &out)?;
             println!("wrote {} (mean of {} files)", out.display(), weights.len());
+        }
+        Command::BenchTrain { config, dataset, steps, warmup, device } => {
+            if steps == 0 {
+                anyhow::bail!("--steps must be at least 1");
+            }
+            let cfg = tedi_weights::config::Config::load(&config)?;
+            let ds = Dataset::load(&dataset)?;
+            let b = tedi_weights::bench_train::run(&cfg, &ds, steps, warmup, device)?;
+            print!("{}", tedi_weights::bench_train::report(&b, &tedi_weights::train::backend_name(device)));
         }
         Command::Bench { model, blob, passes } => print!("{}", tedi_weights::bench::run(&model, &blob, passes)?),
         Command::Inspect { blob: Some(blob), .. } => {

@@ -6,12 +6,12 @@
 //! embedding sequence, additions, products and channel concatenation.
 
 use crate::config::ModelConfig;
+use burn::module::Param;
 use burn::nn::conv::{Conv1d, Conv1dConfig};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d};
 use burn::prelude::*;
 use burn::tensor::activation::silu;
 use burn::tensor::Distribution;
-
 #[derive(Module, Debug)]
 pub struct ResBlock {
     pub norm1: GroupNorm,
@@ -86,6 +86,9 @@ pub struct Tedi {
     pub up_blocks: Vec<ResBlock>,
     pub out_norm: GroupNorm,
     pub output: Conv1d,
+    /// The style table [styles, E] ("any" first), added to the level embedding after its
+    /// MLP; `None` without a style input (`model.styles` 0).
+    pub style: Option<Param<Tensor<2>>>,
     pub levels: usize,
     pub blocks: usize,
 }
@@ -127,6 +130,8 @@ impl Tedi {
             up_blocks,
             out_norm: GroupNormConfig::new(g, w[0]).init(device),
             output: conv(w[0], channels, cfg.out_kernel, 1, device),
+            // Zero rows: every style starts as the unconditioned network and learns its offset.
+            style: (cfg.styles > 0).then(|| Param::from_tensor(Tensor::zeros([cfg.styles, e], device))),
             levels: n,
             blocks: cfg.blocks,
         }
@@ -138,13 +143,42 @@ impl Tedi {
     }
 
     /// `x`: noisy normalised frames [B, C, K]; `level_features`: [B, K, F]. Returns x0 [B, C, K].
+    /// A network with a style input samples unconditioned ("any").
     pub fn forward(&self, x: Tensor<3>, level_features: Tensor<3>) -> Tensor<3> {
-        self.forward_with_dropout(x, level_features, 0.0)
+        self.forward_with_dropout(x, level_features, None, 0.0)
     }
 
-    /// [`Tedi::forward`] with dropout `p` in every residual block (training only).
-    pub fn forward_with_dropout(&self, x: Tensor<3>, level_features: Tensor<3>, p: f64) -> Tensor<3> {
-        let mut emb = vec![self.embed(level_features)];
+    /// [`Tedi::forward`] for a style mix: `style` [B, styles] weighs the style table's rows
+    /// per sample (one-hot for one style; rows summing to 1 blend them linearly).
+    pub fn forward_styled(&self, x: Tensor<3>, level_features: Tensor<3>, style: Tensor<2>) -> Tensor<3> {
+        self.forward_with_dropout(x, level_features, Some(style), 0.0)
+    }
+
+    /// Level embedding [B, K, E] plus the style mix's offset (the "any" row without a mix).
+    fn embed_styled(&self, level_features: Tensor<3>, style: Option<Tensor<2>>) -> Tensor<3> {
+        let emb = self.embed(level_features);
+        let Some(table) = &self.style else {
+            return emb;
+        };
+        let table = table.val();
+        let [b, k, e] = emb.dims();
+        let offset = match style {
+            Some(mix) => mix.matmul(table),
+            None => table.narrow(0, 0, 1).repeat_dim(0, b),
+        };
+        emb + offset.reshape([b, 1, e]).repeat_dim(1, k)
+    }
+
+    /// [`Tedi::forward_styled`] with dropout `p` in every residual block (training only);
+    /// `style` `None` is the "any" row (or no style input).
+    pub fn forward_with_dropout(
+        &self,
+        x: Tensor<3>,
+        level_features: Tensor<3>,
+        style: Option<Tensor<2>>,
+        p: f64,
+    ) -> Tensor<3> {
+        let mut emb = vec![self.embed_styled(level_features, style)];
         for l in 1..self.levels {
             let coarser = pair_average(emb[l - 1].clone());
             emb.push(coarser);

@@ -3,14 +3,13 @@
 //! AdamW with warm-up and cosine decay, gradient-norm clipping, EMA weights, fixed seeds, and
 //! checkpoints that resume exactly (the batch of step n depends only on the seed and n).
 
-use crate::config::{Config, ContactLevels};
+use crate::config::Config;
 use crate::diffusion::{level_features, training_levels, Schedule};
-use crate::losses::{losses_with, LossContext, LossOptions};
+use crate::losses::LossContext;
 use crate::model::Tedi;
 use anyhow::{bail, Context, Result};
 use burn::module::{ModuleMapper, ModuleVisitor, Param, ParamId};
-use burn::optim::grad_clipping::GradientClippingConfig;
-use burn::optim::{AdamWConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::prelude::*;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use rand::rngs::StdRng;
@@ -27,6 +26,8 @@ pub struct WindowSampler<'a> {
     split: Split,
     /// (clip start frame, usable start positions) for clips at least one window long.
     clips: Vec<(usize, usize)>,
+    /// Each of those clips' row of the style table (0, "any", for a clip without a style).
+    clip_styles: Vec<usize>,
     total: usize,
     pub window: usize,
     /// Running sum of start weights over all usable starts (clip order), when windows are
@@ -41,7 +42,14 @@ impl<'a> WindowSampler<'a> {
         if total == 0 {
             bail!("no {split:?} clip is at least {window} frames long");
         }
-        Ok(WindowSampler { dataset, split, clips, total, window, cumulative: None })
+        let h = &dataset.header;
+        let row = |style: &Option<String>| {
+            style.as_ref().and_then(|s| h.styles.iter().position(|n| n == s)).map_or(0, |i| i + 1)
+        };
+        // The clips window_starts keeps, in its order.
+        let clip_styles =
+            h.clips.iter().filter(|c| c.split == split && c.frames >= window).map(|c| row(&c.style)).collect();
+        Ok(WindowSampler { dataset, split, clips, clip_styles, total, window, cumulative: None })
     }
 
     /// Mean activity of the window at every usable start, in draw order
@@ -91,6 +99,17 @@ impl<'a> WindowSampler<'a> {
 
     /// [`WindowSampler::window`] before normalisation (raw features).
     pub fn raw_window<R: Rng>(&self, rng: &mut R, mirror: bool) -> Vec<f32> {
+        self.raw_window_styled(rng, mirror).0
+    }
+
+    /// [`WindowSampler::window`] and its clip's row of the style table.
+    pub fn window_styled<R: Rng>(&self, rng: &mut R, mirror: bool) -> (Vec<f32>, usize) {
+        let (mut w, style) = self.raw_window_styled(rng, mirror);
+        self.dataset.header.normalization.normalize(&mut w);
+        (w, style)
+    }
+
+    fn raw_window_styled<R: Rng>(&self, rng: &mut R, mirror: bool) -> (Vec<f32>, usize) {
         let mut pick = match &self.cumulative {
             None => rng.random_range(0..self.total),
             Some(cum) => {
@@ -98,21 +117,18 @@ impl<'a> WindowSampler<'a> {
                 cum.partition_point(|&v| v <= u).min(self.total - 1)
             }
         };
-        let mut start = 0;
-        for &(s, n) in &self.clips {
+        let (mut start, mut style) = (0, 0);
+        for (&(s, n), &row) in self.clips.iter().zip(&self.clip_styles) {
             if pick < n {
-                start = s + pick;
+                (start, style) = (s + pick, row);
                 break;
             }
             pick -= n;
         }
         let c = self.dataset.header.channels;
         let raw = &self.dataset.data[start * c..(start + self.window) * c];
-        if mirror {
-            self.dataset.header.mirror.apply(raw)
-        } else {
-            raw.to_vec()
-        }
+        let w = if mirror { self.dataset.header.mirror.apply(raw) } else { raw.to_vec() };
+        (w, style)
     }
 }
 
@@ -123,11 +139,13 @@ pub struct Batch {
     pub clean: Vec<f32>,
     pub level_features: Vec<f32>,
     pub levels: Vec<usize>,
+    /// Each sample's row of the style table (empty without a style input).
+    pub styles: Vec<usize>,
 }
 
 impl Batch {
     /// `per_level[level]` of every frame of the batch, as [B, window].
-    fn per_frame(&self, per_level: &[f64], window: usize, device: &Device) -> Tensor<2> {
+    pub fn per_frame(&self, per_level: &[f64], window: usize, device: &Device) -> Tensor<2> {
         let w: Vec<f32> = self.levels.iter().map(|&l| per_level[l] as f32).collect();
         Tensor::<2>::from_data(TensorData::new(w, [self.levels.len() / window, window]), device)
     }
@@ -142,9 +160,14 @@ pub fn make_batch(config: &Config, sampler: &WindowSampler, schedule: &Schedule,
     let mut clean = vec![0f32; b * c * k];
     let mut level_feats = Vec::with_capacity(b * k * f);
     let mut levels = Vec::with_capacity(b * k);
+    let mut styles = Vec::new();
     for i in 0..b {
         let mirror = config.train.mirror && rng.random::<bool>();
-        let w = sampler.window(rng, mirror);
+        let (w, style) = sampler.window_styled(rng, mirror);
+        // Drawn only with a style input, so networks without one keep the batches of earlier runs.
+        if config.model.styles > 0 {
+            styles.push(if rng.random::<f64>() < config.train.style_any { 0 } else { style });
+        }
         let lv = training_levels(config, rng);
         for (t, &l) in lv.iter().enumerate() {
             let ab = schedule.alpha_bar[l];
@@ -163,7 +186,7 @@ pub fn make_batch(config: &Config, sampler: &WindowSampler, schedule: &Schedule,
         }
         levels.extend(lv);
     }
-    Batch { noisy, clean, level_features: level_feats, levels }
+    Batch { noisy, clean, level_features: level_feats, levels, styles }
 }
 
 /// DREAM's diffusion rectification of `batch` (see `DiffusionConfig::dream_power`): every
@@ -215,13 +238,44 @@ pub fn tensors(config: &Config, channels: usize, batch: &Batch, device: &Device)
     (x, y, l)
 }
 
+/// The batch's style rows as one-hot mixes [B, styles], or `None` without a style input.
+pub fn style_mix(config: &Config, batch: &Batch, device: &Device) -> Option<Tensor<2>> {
+    let s = config.model.styles;
+    if s == 0 || batch.styles.is_empty() {
+        return None;
+    }
+    let mut mix = vec![0f32; batch.styles.len() * s];
+    for (i, &row) in batch.styles.iter().enumerate() {
+        mix[i * s + row.min(s - 1)] = 1.0;
+    }
+    Some(Tensor::<2>::from_data(TensorData::new(mix, [batch.styles.len(), s]), device))
+}
+
+/// A config's style input must have a row for "any" and each of the dataset's styles.
+pub fn check_styles(config: &Config, dataset: &Dataset) -> Result<()> {
+    let (want, styles) = (config.model.styles, &dataset.header.styles);
+    if want > 0 && want != styles.len() + 1 {
+        bail!(
+            "model.styles is {want} but the dataset has {} style(s) ({}): set model.styles to {} (\"any\" and each style)",
+            styles.len(),
+            if styles.is_empty() { "none: build it with tedi-data dataset --styles".to_string() } else { styles.join(", ") },
+            styles.len() + 1
+        );
+    }
+    Ok(())
+}
+
 /// The network's x0 prediction for the batch's noisy inputs, [B, C, K] flat, without
 /// gradients (`model` is the inner, non-autodiff module).
 pub fn predict_x0(config: &Config, channels: usize, batch: &Batch, model: &Tedi) -> Result<Vec<f32>> {
     let device = model.input.weight.val().device();
     let (x, _, lf) = tensors(config, channels, batch, &device);
-    let out =
-        model.forward(x, lf).into_data().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("x0 prediction: {e:?}"))?;
+    let style = style_mix(config, batch, &device);
+    let out = model
+        .forward_with_dropout(x, lf, style, 0.0)
+        .into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| anyhow::anyhow!("x0 prediction: {e:?}"))?;
     if out.len() != batch.clean.len() {
         bail!("x0 prediction has {} values for a batch of {}", out.len(), batch.clean.len());
     }
@@ -420,6 +474,15 @@ impl TrainDevice {
     }
 }
 
+/// The backend a device runs on, as `train` and `bench-train` print it.
+pub fn backend_name(device: TrainDevice) -> String {
+    match device {
+        TrainDevice::Cpu => "cpu (burn flex)".to_string(),
+        TrainDevice::Cuda(i) => format!("cuda:{i}"),
+        TrainDevice::Wgpu => "wgpu".to_string(),
+    }
+}
+
 /// A step whose loss or gradients are not finite is skipped (no optimizer or EMA update), so
 /// one bad batch cannot turn every weight into NaN; this many skipped in a row stop the run.
 pub const MAX_CONSECUTIVE_SKIPS: usize = 10;
@@ -475,6 +538,7 @@ pub fn check_teacher(config: &Config, teacher: Option<&Path>) -> Result<()> {
 
 pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<(Tedi, Tedi)> {
     check_teacher(config, opts.teacher.as_deref())?;
+    check_styles(config, dataset)?;
     std::fs::create_dir_all(opts.out.join("checkpoint")).context("creating the output folder")?;
     let device = opts.device.device()?.autodiff();
     device.seed(config.train.seed);
@@ -498,10 +562,16 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
         }
         None => None,
     };
-    let mut optim = AdamWConfig::new()
-        .with_weight_decay(config.train.weight_decay as f32)
-        .with_grad_clipping(Some(GradientClippingConfig::Norm(config.train.grad_clip as f32)))
-        .init();
+    let mut optim = crate::step::optimizer(config);
+    let parts = crate::step::parts_for(config);
+    let step_ctx = crate::step::StepContext {
+        config,
+        ctx: &ctx,
+        schedule: &schedule,
+        snr_weights: snr_weights.as_deref(),
+        channels,
+    };
+    println!("training on {} ({parts} thread(s); TEDI_TRAIN_THREADS sets it)", backend_name(opts.device));
     let ck = opts.out.join("checkpoint");
     let mut start = 0;
     let mut ema;
@@ -544,47 +614,15 @@ pub fn train(config: &Config, dataset: &Dataset, opts: &TrainOptions) -> Result<
             let x0_hat = predict_x0(config, channels, &batch, &model.valid())?;
             rectify(&mut batch, &x0_hat, &schedule, power, channels, config.model.window)?;
         }
-        let (x, y, lf) = tensors(config, channels, &batch, &device);
         // Reseeded per step so dropout masks, like batches, depend only on the seed and step.
         if config.model.dropout > 0.0 {
             device.seed(config.train.seed.wrapping_mul(0xD1B54A32D192ED03) ^ step as u64);
         }
-        let pred = model.forward_with_dropout(x, lf, config.model.dropout);
-        let frame_weights = match config.loss.contact_levels {
-            ContactLevels::Uniform => None,
-            ContactLevels::AlphaBar => Some(batch.per_frame(&schedule.alpha_bar, config.model.window, &device)),
-        };
-        let level_weights = snr_weights.as_ref().map(|w| batch.per_frame(w, config.model.window, &device));
-        let w = &config.loss;
-        let options = LossOptions {
-            labels: w.contact_labels,
-            frame_weights: frame_weights.as_ref(),
-            slide_frames: w.slide_frames,
-            norm: w.norm,
-            vel_norm: w.vel_norm,
-            root_weight: w.root_weight,
-            label_weight: w.label_weight,
-            level_weights: level_weights.as_ref(),
-        };
-        let l = losses_with(&ctx, &pred, &y, &options);
-        let total = l.diff.clone().mul_scalar(w.diff)
-            + l.pos.clone().mul_scalar(w.pos)
-            + l.contact.clone().mul_scalar(w.contact)
-            + l.vel.clone().mul_scalar(w.vel)
-            + l.slide.clone().mul_scalar(w.slide);
-        let vals: Vec<f32> = Tensor::cat(vec![total.clone(), l.diff, l.pos, l.contact, l.vel, l.slide], 0)
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap_or_default();
-        let loss_is_finite = vals.len() == 6 && vals.iter().all(|v| v.is_finite());
+        let sg = crate::step::gradients(&model, &batch, &step_ctx, parts, opts.nan_gradients_at.contains(&step))?;
+        let vals = sg.values;
+        let loss_is_finite = vals.iter().all(|v| v.is_finite());
         let lr = learning_rate(config, step);
-        let grads = if loss_is_finite {
-            let total = if opts.nan_gradients_at.contains(&step) { total.mul_scalar(f32::NAN) } else { total };
-            let grads = GradientsParams::from_grads(total.backward(), &model);
-            gradients_are_finite(&model, &grads).then_some(grads)
-        } else {
-            None
-        };
+        let grads = sg.grads;
         match grads {
             Some(grads) => {
                 skipped_in_a_row = 0;

@@ -68,6 +68,7 @@ fn tiny_config(steps: usize) -> Config {
             seed: 7,
             mirror: true,
             motion_power: 0.0,
+            style_any: 0.2,
             checkpoint_every: 50,
             log_every: 50,
         },
@@ -494,4 +495,69 @@ fn dream_rectification_takes_part_in_training() {
     let mut dream = plain.clone();
     dream.diffusion.dream_power = Some(1.0);
     assert_variant_trains_and_differs(&plain, &dream, "DREAM");
+}
+
+/// Styles take part in training (each style's row of the table moves, and the network's output
+/// depends on the style asked), a config whose table does not fit the dataset's styles is
+/// refused, and a run on two threads (no dropout) resumes to the same weights.
+#[test]
+fn styles_train_and_a_threaded_run_resumes_exactly() {
+    use burn::prelude::*;
+    use tedi_motion::dataset::{BuildOptions, SplitRule};
+    let _rng = device_rng();
+    let clip = tedi_motion::load_clip(&repo().join("data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh")).unwrap();
+    let half = clip.motion.num_frames() / 2;
+    let clips = vec![
+        PreparedClip {
+            name: "salsa/a.bvh".into(),
+            skeleton: clip.skeleton.clone(),
+            motion: clip.motion.slice(0, half),
+        },
+        PreparedClip {
+            name: "salsa/b.bvh".into(),
+            skeleton: clip.skeleton.clone(),
+            motion: clip.motion.slice(half, clip.motion.num_frames()),
+        },
+    ];
+    let labels = tedi_motion::styles::StyleLabels::parse("salsa/a first\nsalsa/b second\n", "labels").unwrap();
+    let options = BuildOptions { split: SplitRule::fraction(0.0), min_frames: 30, styles: Some(&labels) };
+    let ds = dataset::build_with(clips, Vec::new(), &options).unwrap();
+    assert_eq!(ds.header.styles, ["first", "second"]);
+    let mut cfg = tiny_config(40);
+    cfg.model.styles = 4;
+    let e = train(&cfg, &ds, &TrainOptions { out: fresh_dir("styles-bad"), ..Default::default() }).unwrap_err();
+    assert!(e.to_string().contains("model.styles is 4 but the dataset has 2 style(s) (first, second)"), "{e}");
+    cfg.model.styles = 3;
+    assert!(tedi_weights::step::parts_for(&cfg) >= 1);
+    let base = fresh_dir("styles");
+    let straight = base.join("straight");
+    let split = base.join("split");
+    let (a, _) = train(&cfg, &ds, &TrainOptions { out: straight, ..Default::default() }).unwrap();
+    let mut cfg_split = cfg.clone();
+    cfg_split.train.checkpoint_every = 20;
+    train(&cfg_split, &ds, &TrainOptions { out: split.clone(), max_steps_this_run: Some(20), ..Default::default() })
+        .unwrap();
+    let (b, _) = train(&cfg_split, &ds, &TrainOptions { out: split, resume: true, ..Default::default() }).unwrap();
+    let (la, lb) = (fixed_batch_loss(&cfg, &ds, &a, 5).unwrap(), fixed_batch_loss(&cfg, &ds, &b, 5).unwrap());
+    assert!((la - lb).abs() < 1e-4 * la.max(1e-6), "straight {la} vs resumed {lb}");
+    let table: Vec<f32> = a.style.as_ref().unwrap().val().into_data().try_to_vec::<f32>().unwrap();
+    let e = cfg.model.embed_width;
+    for row in 1..3 {
+        let norm: f32 = table[row * e..(row + 1) * e].iter().map(|v| v * v).sum();
+        assert!(norm > 0.0, "style row {row} never moved from zero");
+    }
+    let device = Device::flex();
+    let (c, k, f) = (ds.header.channels, cfg.model.window, cfg.model.level_features);
+    let x = Tensor::<3>::random([1, c, k], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+    let lf = Tensor::<3>::zeros([1, k, f], &device);
+    let mix = |row: usize| {
+        let mut m = vec![0f32; 3];
+        m[row] = 1.0;
+        Tensor::<2>::from_data(TensorData::new(m, [1, 3]), &device)
+    };
+    let out = |row| a.forward_styled(x.clone(), lf.clone(), mix(row)).into_data().try_to_vec::<f32>().unwrap();
+    let (first, second) = (out(1), out(2));
+    let gap = first.iter().zip(&second).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max);
+    assert!(gap > 1e-6, "the two styles give the same output (largest difference {gap})");
+    let _ = std::fs::remove_dir_all(&base);
 }
