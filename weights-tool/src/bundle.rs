@@ -25,6 +25,12 @@ pub struct Meta {
     /// Index into the config's `inference` list used when none is asked for.
     #[serde(default)]
     pub default_schedule: usize,
+    /// Every source of the training data with its licence (from the dataset).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sources: Vec<tedi_motion::dataset::SourceLicence>,
+    /// The style table's names after "any" (row 0), when the network has a style input.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub styles: Vec<String>,
 }
 
 pub struct Bundle {

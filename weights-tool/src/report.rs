@@ -45,11 +45,15 @@ pub fn export_model(run: &Path, dataset: &Path, out: &Path, req: &ExportRequest)
         licence: licence.to_string(),
         provenance: provenance.to_string(),
         default_schedule: req.default_schedule,
+        sources: h.sources.clone(),
+        styles: if config.model.styles > 0 { h.styles.clone() } else { Vec::new() },
     };
     if req.default_schedule >= config.inference.len() {
         bail!("--default-schedule {} but the config has {} schedules", req.default_schedule, config.inference.len());
     }
+    check_licence(licence, &h.sources, dataset)?;
     std::fs::write(out.join("meta.json"), serde_json::to_string_pretty(&meta)?)?;
+    std::fs::write(out.join("SOURCES.md"), sources_card(&h.sources))?;
     // Primers: the first frames of validation clips (never trained on), 3 windows long so
     // they also serve as guides.
     let len = 3 * config.model.window;
@@ -79,6 +83,52 @@ pub fn export_model(run: &Path, dataset: &Path, out: &Path, req: &ExportRequest)
     }
     println!("wrote {} ({} primers, {} log rows)", out.display(), written, losses.len());
     Ok(())
+}
+
+/// A model trained on a non-commercial source must say so: `--licence` has to name the
+/// restriction ("non-commercial" or "NC") when the dataset holds such clips.
+pub fn check_licence(licence: &str, sources: &[tedi_motion::dataset::SourceLicence], dataset: &Path) -> Result<()> {
+    let restricted: Vec<String> = sources
+        .iter()
+        .filter(|s| s.commercial == Some(false))
+        .map(|s| format!("{} ({} clips: {})", s.profile, s.clips, s.terms))
+        .collect();
+    let l = licence.to_ascii_lowercase();
+    if !restricted.is_empty()
+        && !(l.contains("non-commercial") || l.contains("noncommercial") || licence.contains("NC"))
+    {
+        bail!(
+            "{} holds non-commercial clips: {}; --licence must say the model is non-commercial",
+            dataset.display(),
+            restricted.join("; ")
+        );
+    }
+    Ok(())
+}
+
+/// The model card's list of sources: each with its clips and licence, and the CMU
+/// acknowledgement where CMU data is in.
+pub fn sources_card(sources: &[tedi_motion::dataset::SourceLicence]) -> String {
+    let mut out = String::from("# Training data: sources and licences\n\n");
+    if sources.is_empty() {
+        out.push_str("The dataset this model was exported from records no sources (it predates source records).\n");
+        return out;
+    }
+    out.push_str("| source (profile) | clips | licence | commercial use |\n|---|---|---|---|\n");
+    for s in sources {
+        let use_ = match s.commercial {
+            Some(true) => "allowed",
+            Some(false) => "**not allowed**",
+            None => "not stated",
+        };
+        out.push_str(&format!("| {} | {} | {} | {use_} |\n", s.profile, s.clips, s.terms));
+    }
+    if sources.iter().any(|s| s.terms.contains("mocap.cs.cmu.edu")) {
+        out.push_str(
+            "\nThe data used in this project was obtained from mocap.cs.cmu.edu. The database was created with\nfunding from NSF EIA-0196217.\n",
+        );
+    }
+    out
 }
 
 fn parse_guide(spec: &str) -> Result<(String, usize)> {
@@ -710,5 +760,28 @@ mod tests {
             .collect();
         assert_eq!(spread(&seeds, |s| s.skating_ratio_to_data, 2), "2.40 (2.10-2.70)");
         assert_eq!(most_often_lowest(&seeds), "rHand");
+    }
+
+    #[test]
+    fn a_non_commercial_source_must_be_named_in_the_licence_and_every_source_is_listed() {
+        use tedi_motion::dataset::SourceLicence;
+        use tedi_motion::profile::Licence;
+        let source = |p: &str, l: Licence| SourceLicence {
+            profile: p.into(),
+            terms: l.terms.into(),
+            commercial: l.commercial,
+            clips: 3,
+        };
+        let cmu = vec![source("cmu-dance", Licence::CMU)];
+        let mixed = vec![source("cmu-dance", Licence::CMU), source("bandai-namco", Licence::BANDAI_NAMCO)];
+        let ds = Path::new("data/x.tedids");
+        assert!(check_licence("CMU terms", &cmu, ds).is_ok());
+        let e = check_licence("CMU terms", &mixed, ds).unwrap_err().to_string();
+        assert!(e.contains("data/x.tedids holds non-commercial clips: bandai-namco (3 clips: Bandai Namco"), "{e}");
+        assert!(check_licence("CC BY-NC 4.0 (non-commercial)", &mixed, ds).is_ok());
+        let card = sources_card(&mixed);
+        assert!(card.contains("| bandai-namco | 3 | Bandai Namco Research Motion Dataset: CC BY-NC 4.0"), "{card}");
+        assert!(card.contains("**not allowed**") && card.contains("funding from NSF EIA-0196217"), "{card}");
+        assert!(sources_card(&[]).contains("records no sources"));
     }
 }
