@@ -159,7 +159,9 @@ impl Frame {
         }
     }
 
-    fn forward(&mut self, ctx: &LossContext, value: &dyn Fn(usize) -> f64) {
+    /// `row`: the frame's denormalised channels.
+    fn forward(&mut self, ctx: &LossContext, row: &[f64]) {
+        let value = |ch: usize| row[ch];
         let l = ctx.layout;
         for j in 0..l.joints {
             let r = l.rotations() + 6 * j;
@@ -183,8 +185,9 @@ impl Frame {
         }
     }
 
-    /// Adds d/d(channel value) to `g` (indexed by channel) for d/d(points) `gp`.
-    fn backward(&self, ctx: &LossContext, gp: &[V3], g: &mut dyn FnMut(usize, f64)) {
+    /// Adds d/d(channel value) to the frame's row of `g` for d/d(points) `gp`.
+    fn backward(&self, ctx: &LossContext, gp: &[V3], grow: &mut [f64]) {
+        let mut g = |ch: usize, v: f64| grow[ch] += v;
         let l = ctx.layout;
         let mut gpos: Vec<V3> = gp[..l.joints].to_vec();
         let mut gglob: Vec<M3> = vec![[[0.0; 3]; 3]; l.joints];
@@ -249,10 +252,29 @@ pub fn fused_losses(ctx: &LossContext, opts: &FusedOptions, w: &TermWeights, inp
     let np = nj + nc;
     let at = |bi: usize, ch: usize, t: usize| (bi * c + ch) * k + t;
     let lw = |bi: usize, t: usize| input.level_weights.map_or(1.0, |v| v[bi * k + t]);
-    let denorm =
-        |x: &[f32], bi: usize, ch: usize, t: usize| x[at(bi, ch, t)] as f64 * ctx.std[ch] as f64 + ctx.mean[ch] as f64;
-    // Gradient in denormalised channel units, scaled by std at the end (except the diff term's).
-    let mut graw = vec![0f64; b * c * k];
+    // Denormalised values, frame-major ([B * K, C]: one frame's channels side by side).
+    let frame_major = |x: &[f32]| {
+        let mut v = vec![0f64; b * k * c];
+        for bi in 0..b {
+            for ch in 0..c {
+                let (sd, mu) = (ctx.std[ch] as f64, ctx.mean[ch] as f64);
+                for t in 0..k {
+                    v[(bi * k + t) * c + ch] = x[at(bi, ch, t)] as f64 * sd + mu;
+                }
+            }
+        }
+        v
+    };
+    let (pv, tv) = (frame_major(input.pred), frame_major(input.target));
+    let label_v = match opts.labels {
+        ContactLabels::Predicted => &pv,
+        ContactLabels::Target => &tv,
+    };
+    let val = |v: &[f64], bi: usize, ch: usize, t: usize| v[(bi * k + t) * c + ch];
+    // Gradient in denormalised channel units, frame-major, scaled by std at the end (except the
+    // diff term's, which is in normalised units already).
+    let mut graw = vec![0f64; b * k * c];
+    let gat = |bi: usize, ch: usize, t: usize| (bi * k + t) * c + ch;
     let mut grad = vec![0f64; b * c * k];
 
     // L_diff.
@@ -285,9 +307,10 @@ pub fn fused_losses(ctx: &LossContext, opts: &FusedOptions, w: &TermWeights, inp
     for bi in 0..b {
         for t in 0..k {
             let mut f = Frame::new(nj, np);
-            f.forward(ctx, &|ch| denorm(input.pred, bi, ch, t));
+            let row = (bi * k + t) * c;
+            f.forward(ctx, &pv[row..row + c]);
             pf.push(f);
-            scratch.forward(ctx, &|ch| denorm(input.target, bi, ch, t));
+            scratch.forward(ctx, &tv[row..row + c]);
             tp.push(scratch.points.clone());
         }
     }
@@ -314,10 +337,10 @@ pub fn fused_losses(ctx: &LossContext, opts: &FusedOptions, w: &TermWeights, inp
 
     // L_vel and L_slide: heading-frame contact velocities, v_t = p_t + d_t - Ry(-w_t) p_(t-1).
     let steps = k - 1;
-    let velocity = |x: &[f32], pts: &dyn Fn(usize) -> V3, bi: usize, t: usize| -> V3 {
-        let wv = denorm(x, bi, 0, t);
+    let velocity = |x: &[f64], pts: &dyn Fn(usize) -> V3, bi: usize, t: usize| -> V3 {
+        let wv = val(x, bi, 0, t);
         let (s, co) = (wv.sin(), wv.cos());
-        let (dx, dz) = (denorm(x, bi, 1, t), denorm(x, bi, 2, t));
+        let (dx, dz) = (val(x, bi, 1, t), val(x, bi, 2, t));
         let (now, before) = (pts(t), pts(t - 1));
         let fps = ctx.fps as f64;
         [
@@ -330,8 +353,8 @@ pub fn fused_losses(ctx: &LossContext, opts: &FusedOptions, w: &TermWeights, inp
     for bi in 0..b {
         for ci in 0..nc {
             for t in 1..k {
-                let vp = velocity(input.pred, &|f| pf[bi * k + f].points[nj + ci], bi, t);
-                let vt = velocity(input.target, &|f| tp[bi * k + f][nj + ci], bi, t);
+                let vp = velocity(&pv, &|f| pf[bi * k + f].points[nj + ci], bi, t);
+                let vt = velocity(&tv, &|f| tp[bi * k + f][nj + ci], bi, t);
                 err[(bi * steps + t - 1) * nc + ci] = [vp[0] - vt[0], vp[1] - vt[1], vp[2] - vt[2]];
             }
         }
@@ -375,7 +398,7 @@ pub fn fused_losses(ctx: &LossContext, opts: &FusedOptions, w: &TermWeights, inp
     let fps = ctx.fps as f64;
     for bi in 0..b {
         for t in 1..k {
-            let wv = denorm(input.pred, bi, 0, t);
+            let wv = val(&pv, bi, 0, t);
             let (s, co) = (wv.sin(), wv.cos());
             let (mut gs, mut gc, mut gdx, mut gdz) = (0.0, 0.0, 0.0, 0.0);
             for ci in 0..nc {
@@ -393,9 +416,9 @@ pub fn fused_losses(ctx: &LossContext, opts: &FusedOptions, w: &TermWeights, inp
                 gc += -g[0] * before[0] - g[2] * before[2];
                 gs += g[0] * before[2] - g[2] * before[0];
             }
-            graw[at(bi, 0, t)] += -s * gc + co * gs;
-            graw[at(bi, 1, t)] += gdx;
-            graw[at(bi, 2, t)] += gdz;
+            graw[gat(bi, 0, t)] += -s * gc + co * gs;
+            graw[gat(bi, 1, t)] += gdx;
+            graw[gat(bi, 2, t)] += gdz;
         }
     }
 
@@ -408,10 +431,6 @@ pub fn fused_losses(ctx: &LossContext, opts: &FusedOptions, w: &TermWeights, inp
             (f, lv) => f.or(lv).unwrap_or(1.0),
         }
     };
-    let label_x = match opts.labels {
-        ContactLabels::Predicted => input.pred,
-        ContactLabels::Target => input.target,
-    };
     let n_contact = (b * steps) as f64 * nc as f64;
     let mut contact = 0.0;
     for bi in 0..b {
@@ -419,10 +438,10 @@ pub fn fused_losses(ctx: &LossContext, opts: &FusedOptions, w: &TermWeights, inp
         let (mut gx, mut gz) = (vec![0f64; k], vec![0f64; k]);
         let (mut acc_t, mut acc_x, mut acc_z) = (0.0, 0.0, 0.0);
         for t in 0..k {
-            acc_t += denorm(input.pred, bi, 0, t);
+            acc_t += val(&pv, bi, 0, t);
             theta[t] = acc_t;
             let (s, co) = (acc_t.sin(), acc_t.cos());
-            let (dx, dz) = (denorm(input.pred, bi, 1, t), denorm(input.pred, bi, 2, t));
+            let (dx, dz) = (val(&pv, bi, 1, t), val(&pv, bi, 2, t));
             acc_x += co * dx + s * dz;
             acc_z += co * dz - s * dx;
             gx[t] = acc_x;
@@ -436,7 +455,7 @@ pub fn fused_losses(ctx: &LossContext, opts: &FusedOptions, w: &TermWeights, inp
         for ci in 0..nc {
             let lab = l.contact_labels() + ci;
             for t in 0..steps {
-                let z = (-12.0 * (denorm(label_x, bi, lab, t) - 0.5)).clamp(-30.0, 30.0);
+                let z = (-12.0 * (val(label_v, bi, lab, t) - 0.5)).clamp(-30.0, 30.0);
                 let weight = 1.0 / (1.0 + z.exp());
                 let pair = if input.frame_weights.is_some() || input.level_weights.is_some() {
                     0.5 * (contact_w(bi, t) + contact_w(bi, t + 1))
@@ -465,7 +484,7 @@ pub fn fused_losses(ctx: &LossContext, opts: &FusedOptions, w: &TermWeights, inp
                 }
                 if matches!(opts.labels, ContactLabels::Predicted) && z > -30.0 && z < 30.0 {
                     let gweight = speed2 * pair * coef;
-                    graw[at(bi, lab, t)] += gweight * (-weight * (1.0 - weight)) * -12.0;
+                    graw[gat(bi, lab, t)] += gweight * (-weight * (1.0 - weight)) * -12.0;
                 }
             }
         }
@@ -475,28 +494,28 @@ pub fn fused_losses(ctx: &LossContext, opts: &FusedOptions, w: &TermWeights, inp
             rx += g_gx[t];
             rz += g_gz[t];
             let (s, co) = (theta[t].sin(), theta[t].cos());
-            let (dx, dz) = (denorm(input.pred, bi, 1, t), denorm(input.pred, bi, 2, t));
-            graw[at(bi, 1, t)] += rx * co - rz * s;
-            graw[at(bi, 2, t)] += rx * s + rz * co;
+            let (dx, dz) = (val(&pv, bi, 1, t), val(&pv, bi, 2, t));
+            graw[gat(bi, 1, t)] += rx * co - rz * s;
+            graw[gat(bi, 2, t)] += rx * s + rz * co;
             g_theta[t] += rx * (-s * dx + co * dz) + rz * (-s * dz - co * dx);
         }
         let mut rt = 0.0;
         for t in (0..k).rev() {
             rt += g_theta[t];
-            graw[at(bi, 0, t)] += rt;
+            graw[gat(bi, 0, t)] += rt;
         }
     }
     contact /= n_contact;
 
     // Forward kinematics backward, frame by frame.
     for (n, f) in pf.iter().enumerate() {
-        let (bi, t) = (n / k, n % k);
-        f.backward(ctx, &gpts[n], &mut |ch, v| graw[at(bi, ch, t)] += v);
+        f.backward(ctx, &gpts[n], &mut graw[n * c..(n + 1) * c]);
     }
     for bi in 0..b {
         for ch in 0..c {
+            let sd = ctx.std[ch] as f64;
             for t in 0..k {
-                grad[at(bi, ch, t)] += graw[at(bi, ch, t)] * ctx.std[ch] as f64;
+                grad[at(bi, ch, t)] += graw[gat(bi, ch, t)] * sd;
             }
         }
     }
