@@ -192,18 +192,23 @@ pub fn run(cmd: DataCommand) -> Result<()> {
             };
             let (mut dropped, mut reference, mut zero_rows, mut ease_in) = (0, 0, 0, 0);
             let mut sources: Vec<dataset::SourceLicence> = Vec::new();
+            let mut source_of: Vec<(String, usize)> = Vec::new();
             for (name, path) in &files {
                 pb.inc(1);
                 let c = import(path, 1.0, profile, &how)?;
-                match sources.iter_mut().find(|s| s.profile == c.source) {
-                    Some(s) => s.clips += 1,
-                    None => sources.push(dataset::SourceLicence {
-                        profile: c.source.to_string(),
-                        terms: c.licence.terms.to_string(),
-                        commercial: c.licence.commercial,
-                        clips: 1,
-                    }),
-                }
+                let at = match sources.iter().position(|s| s.profile == c.source) {
+                    Some(i) => i,
+                    None => {
+                        sources.push(dataset::SourceLicence {
+                            profile: c.source.to_string(),
+                            terms: c.licence.terms.to_string(),
+                            commercial: c.licence.commercial,
+                            clips: 0,
+                        });
+                        sources.len() - 1
+                    }
+                };
+                source_of.push((name.clone(), at));
                 reference += c.drops.reference.len();
                 zero_rows += c.drops.zero_rows.len();
                 ease_in += c.drops.ease_in.len();
@@ -247,6 +252,13 @@ pub fn run(cmd: DataCommand) -> Result<()> {
             let mut ds = dataset::build_with(clips, variants, &options)?;
             ds.header.skipped.extend(skipped_takes);
             ds.header.skipped.sort();
+            // Clips the dataset kept (not those skipped as too short), each counted once.
+            for (name, at) in &source_of {
+                if ds.header.clips.iter().any(|c| &c.name == name) {
+                    sources[*at].clips += 1;
+                }
+            }
+            sources.retain(|s| s.clips > 0);
             ds.header.sources = sources;
             if let Some(parent) = output.parent().filter(|p| !p.as_os_str().is_empty()) {
                 std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;

@@ -70,6 +70,31 @@ impl Bundle {
     }
 
     /// Normalised features of a primer (bundled name or BVH path), first `window` frames.
+    /// The style mix that asks for style `name` (one-hot over the table: "any" is row 0).
+    ///
+    /// # Errors
+    /// A network without a style input, or a name not in its table (the names listed).
+    pub fn style_mix(&self, name: &str) -> Result<Vec<f32>> {
+        let rows = self.config.model.styles;
+        if rows == 0 {
+            bail!("style '{name}': this model has no style input (model.styles is 0)");
+        }
+        let row = if name == tedi_motion::styles::ANY {
+            0
+        } else {
+            match self.meta.styles.iter().position(|s| s == name) {
+                Some(i) => i + 1,
+                None => bail!("style '{name}' is not one of this model's: any, {}", self.meta.styles.join(", ")),
+            }
+        };
+        if row >= rows {
+            bail!("style '{name}' is row {row} of a table of {rows} (meta.json and config.json disagree)");
+        }
+        let mut mix = vec![0f32; rows];
+        mix[row] = 1.0;
+        Ok(mix)
+    }
+
     pub fn primer(&self, name_or_path: &str) -> Result<Vec<f32>> {
         let bundled = self.dir.join("primers").join(format!("{name_or_path}.bvh"));
         let path = if bundled.exists() { bundled } else { PathBuf::from(name_or_path) };

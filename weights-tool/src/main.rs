@@ -164,6 +164,9 @@ enum Command {
         /// Keep the network's root path (no root locking to planted feet).
         #[arg(long)]
         no_root_lock: bool,
+        /// Stream this style of the model's table (`any`: unconditioned, the default).
+        #[arg(long)]
+        style: Option<String>,
     },
     /// Quality metrics of a model against validation data: JSON, Markdown and PNG plots.
     Eval {
@@ -183,9 +186,14 @@ enum Command {
         /// (the scorecard; 8 by default, single-seed figures move by +-15%).
         #[arg(long, default_value_t = 8)]
         seeds: usize,
-        /// Bundled primer name or a BVH path (default: the first bundled primer).
+        /// Bundled primer name or a BVH path (default: the first bundled primer; with --style,
+        /// the start of that style's first validation clip).
         #[arg(long)]
         primer: Option<String>,
+        /// Stream this style (a model with a style input) and score it against the dataset's
+        /// clips of that style alone; `any` streams unconditioned against every clip.
+        #[arg(long)]
+        style: Option<String>,
     },
     /// Every benchmark variant side by side (TEDi schedules, ramp-only ablation, quantised
     /// core, outpainting baseline) with the metrics of `eval`, seam jerk and latency plots.
@@ -290,7 +298,7 @@ fn run(cli: Cli) -> Result<()> {
             };
             tedi_weights::report::export_model(&run, &dataset, &out, &req)?;
         }
-        Command::Sample { model, frames, seed, primer, schedule, guide, trajectory, out, png, no_root_lock } => {
+        Command::Sample { model, frames, seed, primer, schedule, guide, trajectory, out, png, no_root_lock, style } => {
             let req = tedi_weights::report::SampleRequest {
                 frames,
                 seed,
@@ -299,11 +307,13 @@ fn run(cli: Cli) -> Result<()> {
                 guides: guide,
                 trajectory,
                 root_lock: !no_root_lock,
+                style,
             };
             tedi_weights::report::sample(&model, &req, &out, png.as_deref())?;
         }
-        Command::Eval { model, dataset, out, frames, rollouts, seed, seeds, primer } => {
-            tedi_weights::report::eval(&model, &dataset, &out, frames, rollouts, seed, seeds, primer.as_deref())?;
+        Command::Eval { model, dataset, out, frames, rollouts, seed, seeds, primer, style } => {
+            let (p, st) = (primer.as_deref(), style.as_deref());
+            tedi_weights::report::eval(&model, &dataset, &out, frames, rollouts, seed, seeds, p, st)?;
         }
         Command::Compare(req) => {
             tedi_weights::compare::compare(&req)?;

@@ -149,12 +149,35 @@ pub fn rollout(
     guides: Vec<Guide>,
     trajectory: Option<Trajectory>,
 ) -> Result<Vec<f32>> {
+    let controls = Controls { guides, trajectory, style: None };
+    rollout_with(bundle, primer, schedule, seed, frames, controls)
+}
+
+/// What a rollout is steered by.
+#[derive(Default)]
+pub struct Controls {
+    pub guides: Vec<Guide>,
+    pub trajectory: Option<Trajectory>,
+    /// A style mix ([`Bundle::style_mix`]); `None` streams "any".
+    pub style: Option<Vec<f32>>,
+}
+
+/// [`rollout`] with every control, the style included.
+pub fn rollout_with(
+    bundle: &Bundle,
+    primer: &[f32],
+    schedule: usize,
+    seed: u64,
+    frames: usize,
+    controls: Controls,
+) -> Result<Vec<f32>> {
     let layout = *bundle.config.inference.get(schedule).ok_or_else(|| {
         anyhow::anyhow!("schedule {schedule} does not exist; the model has {}", bundle.config.inference.len())
     })?;
     let mut s = Sampler::new(&bundle.model, &bundle.config, layout, bundle.meta.channels, primer, seed)?;
-    s.guides = guides;
-    s.trajectory = trajectory;
+    s.guides = controls.guides;
+    s.trajectory = controls.trajectory;
+    s.style = controls.style;
     s.coupling = Some((bundle.meta.normalization.clone(), features::layout(&bundle.meta.skeleton)));
     s.apply_controls();
     let mut out = s.run(frames);
@@ -180,6 +203,8 @@ pub struct SampleRequest {
     /// Re-integrate the root from planted feet (`tedi_motion::footlock`) when no trajectory
     /// is given.
     pub root_lock: bool,
+    /// A style of the model's table (`None`: "any").
+    pub style: Option<String>,
 }
 
 /// Guides and trajectory of a request, normalised for the sampler.
@@ -218,7 +243,8 @@ pub fn sample(model: &Path, req: &SampleRequest, out: &Path, png: Option<&Path>)
     let (guides, trajectory) = controls(&b, req)?;
     let (frames, schedule) = (req.frames, req.schedule.unwrap_or(b.meta.default_schedule));
     let t0 = std::time::Instant::now();
-    let raw = rollout(&b, &p, schedule, req.seed, frames, guides, trajectory)?;
+    let style = req.style.as_deref().map(|n| b.style_mix(n)).transpose()?;
+    let raw = rollout_with(&b, &p, schedule, req.seed, frames, Controls { guides, trajectory, style })?;
     let secs = t0.elapsed().as_secs_f64();
     let mut m = features::decode(&b.meta.skeleton, &raw, b.meta.fps, RootStart::default());
     if req.root_lock && req.trajectory.is_none() {
@@ -477,31 +503,64 @@ pub fn eval(
     seed: u64,
     seeds: usize,
     primer_choice: Option<&str>,
+    style: Option<&str>,
 ) -> Result<()> {
     if seeds == 0 {
         bail!("--seeds must be at least 1");
     }
     let b = Bundle::load(model)?;
-    let ds = Dataset::load(dataset)?;
+    let mut ds = Dataset::load(dataset)?;
+    let mix = style.map(|name| b.style_mix(name)).transpose()?;
+    if let Some(name) = style.filter(|&n| n != tedi_motion::styles::ANY) {
+        // That style's clips alone: the reference the stream is scored against.
+        ds.header.clips.retain(|c| c.style.as_deref() == Some(name));
+        if !ds.header.clips.iter().any(|c| c.split == Split::Val) {
+            bail!(
+                "{} has no validation clip of style '{name}' (its styles: {})",
+                dataset.display(),
+                if ds.header.styles.is_empty() { "none".to_string() } else { ds.header.styles.join(", ") }
+            );
+        }
+    }
     let skel = &b.meta.skeleton;
     let fps = b.meta.fps;
     std::fs::create_dir_all(out)?;
     let reference = eval::Reference::new(&ds, skel, fps);
     let data = &reference.data;
-    let primer_name = match primer_choice {
-        Some(p) => p.to_string(),
-        None => b.primer_names().first().cloned().ok_or_else(|| anyhow::anyhow!("no primers bundled"))?,
+    let window = b.config.model.window;
+    // With a style and no primer asked for: the start of that style's first validation clip.
+    let style_primer = match (style, primer_choice) {
+        (Some(name), None) if name != tedi_motion::styles::ANY => {
+            ds.header.clips.iter().find(|c| c.split == Split::Val && c.frames >= window).map(|c| {
+                let mut f = ds.clip_features(c)[..window * b.meta.channels].to_vec();
+                b.meta.normalization.normalize(&mut f);
+                (format!("{} (first {window} frames)", c.name), f)
+            })
+        }
+        _ => None,
     };
-    let primer = b.primer(&primer_name)?;
+    let (primer_name, primer) = match style_primer {
+        Some(p) => p,
+        None => {
+            let name = match primer_choice {
+                Some(p) => p.to_string(),
+                None => b.primer_names().first().cloned().ok_or_else(|| anyhow::anyhow!("no primers bundled"))?,
+            };
+            let primer = b.primer(&name)?;
+            (name, primer)
+        }
+    };
+    let styled = |seed: u64, si: usize, n: usize| {
+        rollout_with(&b, &primer, si, seed, n, Controls { style: mix.clone(), ..Default::default() })
+    };
     let mut reports = Vec::new();
     let mut first_rollout = None;
     let score_seed = |si: usize, seed: u64| -> Result<(Vec<f32>, eval::Score)> {
         let t0 = std::time::Instant::now();
-        let raw = rollout(&b, &primer, si, seed, frames, Vec::new(), None)?;
+        let raw = styled(seed, si, frames)?;
         let fps_achieved = frames as f64 / t0.elapsed().as_secs_f64();
-        let div_rollouts: Vec<Vec<f32>> = (0..rollouts as u64)
-            .map(|r| rollout(&b, &primer, si, seed + 1000 + r, 400, Vec::new(), None))
-            .collect::<Result<_>>()?;
+        let div_rollouts: Vec<Vec<f32>> =
+            (0..rollouts as u64).map(|r| styled(seed + 1000 + r, si, 400)).collect::<Result<_>>()?;
         let decoded = eval::Decoded::new(skel, &raw, fps);
         let score = eval::score(skel, &raw, &decoded, &div_rollouts, &reference, fps, fps_achieved);
         Ok((raw, score))
@@ -540,7 +599,7 @@ pub fn eval(
     );
     let json = serde_json::json!({
         "model": model.display().to_string(), "dataset": dataset.display().to_string(), "frames": frames,
-        "rollouts_for_diversity": rollouts, "seed": seed, "seeds": seeds, "primer": primer_name,
+        "rollouts_for_diversity": rollouts, "seed": seed, "seeds": seeds, "primer": primer_name, "style": style,
         "data": reference.data, "data_frechet_train_vs_validation": data_fd, "schedules": reports,
         "denoising_gap": gap,
     });

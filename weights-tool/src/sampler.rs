@@ -60,6 +60,18 @@ impl Noise {
 /// One pass of `model` over a frame-major `[K * C]` buffer with per-frame level features
 /// `[1, K, F]`; returns the x0 prediction, frame-major.
 pub fn predict_x0(model: &Tedi, device: &Device, buffer: &[f32], channels: usize, level_feats: &Tensor<3>) -> Vec<f32> {
+    predict_x0_styled(model, device, buffer, channels, level_feats, None)
+}
+
+/// [`predict_x0`] for a style mix (one weight per row of the style table; `None`: "any").
+pub fn predict_x0_styled(
+    model: &Tedi,
+    device: &Device,
+    buffer: &[f32],
+    channels: usize,
+    level_feats: &Tensor<3>,
+    style: Option<&[f32]>,
+) -> Vec<f32> {
     let c = channels;
     let k = buffer.len() / c;
     let mut cm = vec![0f32; k * c];
@@ -69,7 +81,14 @@ pub fn predict_x0(model: &Tedi, device: &Device, buffer: &[f32], channels: usize
         }
     }
     let x = Tensor::<3>::from_data(TensorData::new(cm, [1, c, k]), device);
-    let y: Vec<f32> = model.forward(x, level_feats.clone()).into_data().try_to_vec::<f32>().unwrap_or_default();
+    let y = match style {
+        Some(mix) => {
+            let mix = Tensor::<2>::from_data(TensorData::new(mix.to_vec(), [1, mix.len()]), device);
+            model.forward_styled(x, level_feats.clone(), mix)
+        }
+        None => model.forward(x, level_feats.clone()),
+    };
+    let y: Vec<f32> = y.into_data().try_to_vec::<f32>().unwrap_or_default();
     let mut out = vec![0f32; k * c];
     for t in 0..k {
         for ch in 0..c {
@@ -106,6 +125,9 @@ pub struct Sampler<'a> {
     pub limits: Option<FloatLimits>,
     /// The last x0 prediction, frame-major, in buffer positions of that pass.
     last_x0: Vec<f32>,
+    /// The style mix every pass asks for (one weight per row of the model's style table);
+    /// `None`: "any" (or a network without a style input).
+    pub style: Option<Vec<f32>>,
 }
 
 /// The float side of [`tedi_core::limits::JointLimits`]: the same twist ranges, projected in
@@ -258,12 +280,20 @@ impl<'a> Sampler<'a> {
             coupling: None,
             limits: None,
             last_x0: Vec::new(),
+            style: None,
         })
     }
 
     /// x0 prediction of the whole buffer, [K * C] frame-major.
     pub fn predict(&self) -> Vec<f32> {
-        predict_x0(self.model, &self.device, &self.buffer, self.channels, &self.level_feats)
+        predict_x0_styled(
+            self.model,
+            &self.device,
+            &self.buffer,
+            self.channels,
+            &self.level_feats,
+            self.style.as_deref(),
+        )
     }
 
     /// One network pass; returns the `block` emitted frames (normalised, frame-major).

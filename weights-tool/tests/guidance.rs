@@ -47,6 +47,7 @@ fn a_guide_appears_at_its_frame_number() {
         guides,
         trajectory: None,
         root_lock: true,
+        style: None,
     };
     let (guides, _) = controls(&b, &req(vec![format!("{}@{at}", guide_path.display())])).unwrap();
     let mut guide_raw = guides[0].frames.clone();
@@ -81,6 +82,7 @@ fn a_trajectory_pulls_the_root() {
         guides: Vec::new(),
         trajectory: Some(format!("{}@100", csv.display())),
         root_lock: true,
+        style: None,
     };
     let (_, traj) = controls(&b, &req).unwrap();
     let raw = rollout(&b, &primer, 0, 2, 320, Vec::new(), traj).unwrap();
