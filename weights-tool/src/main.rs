@@ -290,13 +290,13 @@ fn run(cli: Cli) -> Result<()> {
             print!("{report}");
         }
         Command::ExportModel { run, dataset, out, primers, licence, provenance, default_schedule } => {
-            let req = tedi_weights::report::ExportRequest {
+            let req = tedi_weights::export::ExportRequest {
                 primers,
                 licence: &licence,
                 provenance: &provenance,
                 default_schedule,
             };
-            tedi_weights::report::export_model(&run, &dataset, &out, &req)?;
+            tedi_weights::export::export_model(&run, &dataset, &out, &req)?;
         }
         Command::Sample { model, frames, seed, primer, schedule, guide, trajectory, out, png, no_root_lock, style } => {
             let req = tedi_weights::report::SampleRequest {

@@ -1,6 +1,6 @@
-//! The model-level commands: export a run as a model folder, sample, evaluate.
+//! The model-level commands: sample and evaluate (`export.rs` packages a run).
 
-use crate::bundle::{Bundle, Meta};
+use crate::bundle::Bundle;
 use crate::eval;
 use crate::plot::{line_plot, Series};
 use crate::sampler::{Guide, Sampler, Trajectory};
@@ -12,124 +12,6 @@ use tedi_motion::dataset::{Dataset, Split};
 use tedi_motion::features::{self, RootStart};
 use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
 use tedi_motion::trajectory::{read_trajectory_csv, trajectory_root_channels};
-
-/// How to package a training run as a model folder.
-pub struct ExportRequest<'a> {
-    pub primers: usize,
-    pub licence: &'a str,
-    pub provenance: &'a str,
-    pub default_schedule: usize,
-}
-
-pub fn export_model(run: &Path, dataset: &Path, out: &Path, req: &ExportRequest) -> Result<()> {
-    let (primers, licence, provenance) = (req.primers, req.licence, req.provenance);
-    let ds = Dataset::load(dataset)?;
-    let h = &ds.header;
-    std::fs::create_dir_all(out.join("primers"))?;
-    let config = crate::config::Config::load(&run.join("config.json"))?;
-    std::fs::copy(run.join("config.json"), out.join("config.json"))?;
-    let weights = if run.join("ema.safetensors").exists() {
-        run.join("ema.safetensors")
-    } else {
-        run.join("checkpoint/ema.safetensors")
-    };
-    std::fs::copy(&weights, out.join("ema.safetensors")).with_context(|| format!("copying {}", weights.display()))?;
-    std::fs::copy(run.join("log.csv"), out.join("log.csv"))?;
-    let meta = Meta {
-        profile: h.profile.clone(),
-        fps: h.fps,
-        channels: h.channels,
-        skeleton: h.skeleton.clone(),
-        normalization: h.normalization.clone(),
-        mirror: h.mirror.clone(),
-        licence: licence.to_string(),
-        provenance: provenance.to_string(),
-        default_schedule: req.default_schedule,
-        sources: h.sources.clone(),
-        styles: if config.model.styles > 0 { h.styles.clone() } else { Vec::new() },
-    };
-    if req.default_schedule >= config.inference.len() {
-        bail!("--default-schedule {} but the config has {} schedules", req.default_schedule, config.inference.len());
-    }
-    check_licence(licence, &h.sources, dataset)?;
-    std::fs::write(out.join("meta.json"), serde_json::to_string_pretty(&meta)?)?;
-    std::fs::write(out.join("SOURCES.md"), sources_card(&h.sources))?;
-    // Primers: the first frames of validation clips (never trained on), 3 windows long so
-    // they also serve as guides.
-    let len = 3 * config.model.window;
-    let mut written = 0;
-    for clip in h.clips.iter().filter(|c| c.split == Split::Val && c.frames >= len) {
-        if written == primers {
-            break;
-        }
-        // Skip a leading rest-pose frame (datasets built with --keep-rest-frames have one).
-        let all = features::decode(&h.skeleton, ds.clip_features(clip), h.fps, RootStart::default());
-        let (all, _) = tedi_motion::skeleton::drop_leading_rest_frames(&all);
-        if all.num_frames() < len {
-            continue;
-        }
-        let m = all.slice(0, len);
-        let name = clip.name.trim_end_matches(".bvh").replace('/', "_");
-        std::fs::write(out.join("primers").join(format!("{name}.bvh")), h.skeleton.to_bvh(&m).write())?;
-        written += 1;
-    }
-    // Loss plot from the log.
-    let log = std::fs::read_to_string(run.join("log.csv"))?;
-    let losses: Vec<f64> = log.lines().skip(1).filter_map(|l| l.split(',').nth(2)?.parse().ok()).collect();
-    let ymax = losses.iter().copied().fold(0.0, f64::max);
-    if let Some(png) = line_plot(&[Series { values: &losses, color: (40, 90, 200), reference: false }], 800, 400, ymax)
-    {
-        std::fs::write(out.join("loss.png"), png)?;
-    }
-    println!("wrote {} ({} primers, {} log rows)", out.display(), written, losses.len());
-    Ok(())
-}
-
-/// A model trained on a non-commercial source must say so: `--licence` has to name the
-/// restriction ("non-commercial" or "NC") when the dataset holds such clips.
-pub fn check_licence(licence: &str, sources: &[tedi_motion::dataset::SourceLicence], dataset: &Path) -> Result<()> {
-    let restricted: Vec<String> = sources
-        .iter()
-        .filter(|s| s.commercial == Some(false))
-        .map(|s| format!("{} ({} clips: {})", s.profile, s.clips, s.terms))
-        .collect();
-    let l = licence.to_ascii_lowercase();
-    if !restricted.is_empty()
-        && !(l.contains("non-commercial") || l.contains("noncommercial") || licence.contains("NC"))
-    {
-        bail!(
-            "{} holds non-commercial clips: {}; --licence must say the model is non-commercial",
-            dataset.display(),
-            restricted.join("; ")
-        );
-    }
-    Ok(())
-}
-
-/// The model card's list of sources: each with its clips and licence, and the CMU
-/// acknowledgement where CMU data is in.
-pub fn sources_card(sources: &[tedi_motion::dataset::SourceLicence]) -> String {
-    let mut out = String::from("# Training data: sources and licences\n\n");
-    if sources.is_empty() {
-        out.push_str("The dataset this model was exported from records no sources (it predates source records).\n");
-        return out;
-    }
-    out.push_str("| source (profile) | clips | licence | commercial use |\n|---|---|---|---|\n");
-    for s in sources {
-        let use_ = match s.commercial {
-            Some(true) => "allowed",
-            Some(false) => "**not allowed**",
-            None => "not stated",
-        };
-        out.push_str(&format!("| {} | {} | {} | {use_} |\n", s.profile, s.clips, s.terms));
-    }
-    if sources.iter().any(|s| s.terms.contains("mocap.cs.cmu.edu")) {
-        out.push_str(
-            "\nThe data used in this project was obtained from mocap.cs.cmu.edu. The database was created with\nfunding from NSF EIA-0196217.\n",
-        );
-    }
-    out
-}
 
 fn parse_guide(spec: &str) -> Result<(String, usize)> {
     let (path, frame) =
@@ -511,6 +393,18 @@ pub fn eval(
     let b = Bundle::load(model)?;
     let mut ds = Dataset::load(dataset)?;
     let mix = style.map(|name| b.style_mix(name)).transpose()?;
+    // Style fidelity against the whole dataset's styles, fitted before its clips are narrowed.
+    let fidelity = match style.filter(|&n| n != tedi_motion::styles::ANY) {
+        Some(name) => crate::style_fidelity::StyleClassifier::fit(&ds, &b.meta.skeleton, b.meta.fps).map(|c| {
+            let own = c.validation_share(&ds, &b.meta.skeleton, b.meta.fps, name);
+            (c, name.to_string(), own)
+        }),
+        None => None,
+    };
+    if let Some((_, name, Some(own))) = &fidelity {
+        println!("style fidelity of the data's own validation windows of '{name}': {:.0}%", 100.0 * own);
+    }
+    let mut fidelities: Vec<(String, f64)> = Vec::new();
     if let Some(name) = style.filter(|&n| n != tedi_motion::styles::ANY) {
         // That style's clips alone: the reference the stream is scored against.
         ds.header.clips.retain(|c| c.style.as_deref() == Some(name));
@@ -567,6 +461,17 @@ pub fn eval(
     };
     for (si, sch) in b.config.inference.iter().enumerate() {
         let (raw, score) = score_seed(si, seed)?;
+        if let Some((c, name, _)) = &fidelity {
+            let windows = eval::window_features(skel, &eval::Decoded::new(skel, &raw, fps), fps);
+            if let Some(share) = c.share(&windows, name) {
+                println!(
+                    "schedule {}: style fidelity {:.0}% of windows classified '{name}'",
+                    sch.label(),
+                    100.0 * share
+                );
+                fidelities.push((sch.label(), share));
+            }
+        }
         println!(
             "schedule {sch:?}: running variance min after frame 500 {:.2e} (data mean {:.2e}), skating {:.3} m/s (data {:.3}), diversity {:.3} m, FD {:.3}, {:.0} frames/s",
             score.min_running_variance_after_500, data.mean_running_variance, score.stats.skating_mps, data.skating_mps, score.diversity_m, score.frechet, score.frames_per_second
@@ -600,6 +505,8 @@ pub fn eval(
     let json = serde_json::json!({
         "model": model.display().to_string(), "dataset": dataset.display().to_string(), "frames": frames,
         "rollouts_for_diversity": rollouts, "seed": seed, "seeds": seeds, "primer": primer_name, "style": style,
+        "style_fidelity": fidelities.iter().map(|(l, v)| serde_json::json!({"schedule": l, "share": v})).collect::<Vec<_>>(),
+        "style_fidelity_of_validation_data": fidelity.as_ref().and_then(|f| f.2),
         "data": reference.data, "data_frechet_train_vs_validation": data_fd, "schedules": reports,
         "denoising_gap": gap,
     });
@@ -785,6 +692,16 @@ pub fn eval(
         })
         .collect();
     let _ = writeln!(md, "Nearly clean slots by kind of channel, train / validation: {}.", by_kind.join("; "));
+    if let Some((_, name, own)) = &fidelity {
+        let rows: Vec<String> = fidelities.iter().map(|(l, v)| format!("{l} {:.0}%", 100.0 * v)).collect();
+        let own = own.map_or("no validation window".to_string(), |v| format!("{:.0}%", 100.0 * v));
+        let _ = writeln!(
+            md,
+            "\nStyle fidelity (seed {seed}): the share of the stream's 32-frame windows that a nearest-centroid classifier on the dataset's training windows of its {} styles assigns to '{name}': {}; the data's own validation windows of '{name}': {own}.",
+            b.meta.styles.len(),
+            rows.join(", ")
+        );
+    }
     let _ = writeln!(md, "\n- Running variance: mean over root-space joint coordinates of the variance within 50-frame windows (stride 10), on decoded motion; the paper's collapse test (Fig. 6).");
     let _ = writeln!(md, "- Foot skating: mean horizontal speed of contact points in frames labelled in contact (generated: the model's own labels). Sustained slide: the same over {0}-frame spans labelled in contact throughout (displacement over the span / its duration), which leaves out frame-to-frame jitter and measures drift; contact fraction: the share of (frame, contact point) pairs labelled in contact. With root locking: the same after `tedi_motion::footlock` re-integrates the root from planted contact points (what `sample` and `tedi-sim stream` write unless a trajectory is given or `--no-root-lock`); limb rotations, and so servo angles, are unchanged. Support-point skating: the horizontal speed of the lowest contact point, frame to frame while the same point stays the lowest; it reads no contact label, so it scores a stream that labels few or many contacts the same way as the data. Root travel: the root's horizontal displacement over {0}-frame spans / their duration; a stream that travels more moves its feet more, planted or not, so read the skating figures beside it.", eval::SLIDE_SPAN);
     let _ = writeln!(md, "- Lowest hip: the lowest world height of the root joint over the rollout, and the share of its frames below the lowest height of the validation data ({:.2} m); a stream can skate less by sinking, which this shows.", data.root_height_min);
@@ -819,28 +736,5 @@ mod tests {
             .collect();
         assert_eq!(spread(&seeds, |s| s.skating_ratio_to_data, 2), "2.40 (2.10-2.70)");
         assert_eq!(most_often_lowest(&seeds), "rHand");
-    }
-
-    #[test]
-    fn a_non_commercial_source_must_be_named_in_the_licence_and_every_source_is_listed() {
-        use tedi_motion::dataset::SourceLicence;
-        use tedi_motion::profile::Licence;
-        let source = |p: &str, l: Licence| SourceLicence {
-            profile: p.into(),
-            terms: l.terms.into(),
-            commercial: l.commercial,
-            clips: 3,
-        };
-        let cmu = vec![source("cmu-dance", Licence::CMU)];
-        let mixed = vec![source("cmu-dance", Licence::CMU), source("bandai-namco", Licence::BANDAI_NAMCO)];
-        let ds = Path::new("data/x.tedids");
-        assert!(check_licence("CMU terms", &cmu, ds).is_ok());
-        let e = check_licence("CMU terms", &mixed, ds).unwrap_err().to_string();
-        assert!(e.contains("data/x.tedids holds non-commercial clips: bandai-namco (3 clips: Bandai Namco"), "{e}");
-        assert!(check_licence("CC BY-NC 4.0 (non-commercial)", &mixed, ds).is_ok());
-        let card = sources_card(&mixed);
-        assert!(card.contains("| bandai-namco | 3 | Bandai Namco Research Motion Dataset: CC BY-NC 4.0"), "{card}");
-        assert!(card.contains("**not allowed**") && card.contains("funding from NSF EIA-0196217"), "{card}");
-        assert!(sources_card(&[]).contains("records no sources"));
     }
 }

@@ -559,5 +559,23 @@ fn styles_train_and_a_threaded_run_resumes_exactly() {
     let (first, second) = (out(1), out(2));
     let gap = first.iter().zip(&second).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max);
     assert!(gap > 1e-6, "the two styles give the same output (largest difference {gap})");
+    // The sampler streams the style it is asked for.
+    let primer = {
+        let mut f = ds.clip_features(&ds.header.clips[0])[..k * c].to_vec();
+        ds.header.normalization.normalize(&mut f);
+        f
+    };
+    let stream = |style: Option<Vec<f32>>| {
+        let mut s = tedi_weights::sampler::Sampler::new(&a, &cfg, cfg.inference[0], c, &primer, 9).unwrap();
+        s.style = style;
+        s.run(24)
+    };
+    let (one, two, any) = (stream(Some(vec![0.0, 1.0, 0.0])), stream(Some(vec![0.0, 0.0, 1.0])), stream(None));
+    assert_ne!(one, two, "two styles streamed the same frames");
+    assert_eq!(any, stream(Some(vec![1.0, 0.0, 0.0])), "no style is the 'any' row");
+    // A model without a style input refuses one, by name.
+    let default = tedi_weights::bundle::Bundle::load(&repo().join("models/default")).unwrap();
+    let e = default.style_mix("walk").unwrap_err().to_string();
+    assert!(e.contains("style 'walk': this model has no style input"), "{e}");
     let _ = std::fs::remove_dir_all(&base);
 }
