@@ -462,7 +462,7 @@ pub fn eval(
     for (si, sch) in b.config.inference.iter().enumerate() {
         let (raw, score) = score_seed(si, seed)?;
         if let Some((c, name, _)) = &fidelity {
-            let windows = eval::window_features(skel, &eval::Decoded::new(skel, &raw, fps), fps);
+            let windows = crate::style_fidelity::style_features(skel, &eval::Decoded::new(skel, &raw, fps), fps);
             if let Some(share) = c.share(&windows, name) {
                 println!(
                     "schedule {}: style fidelity {:.0}% of windows classified '{name}'",

@@ -579,3 +579,45 @@ fn styles_train_and_a_threaded_run_resumes_exactly() {
     assert!(e.contains("style 'walk': this model has no style input"), "{e}");
     let _ = std::fs::remove_dir_all(&base);
 }
+
+/// The style classifier of `eval --style` tells a walk from salsa on windows it was not fitted
+/// on, and scores a stream of each clip's own frames as that clip's style.
+#[test]
+fn the_style_classifier_tells_held_out_walking_from_salsa() {
+    use tedi_motion::dataset::{BuildOptions, SplitRule};
+    use tedi_weights::style_fidelity::{style_features, StyleClassifier};
+    let load = |p: &str| tedi_motion::load_clip(&repo().join(p)).unwrap();
+    let (walk, salsa) =
+        (load("data/fixtures/cmu-pair/daz_02_01.bvh"), load("data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh"));
+    let mut clips = Vec::new();
+    for (name, clip) in [("walk", &walk), ("salsa", &salsa)] {
+        let (n, half) = (clip.motion.num_frames(), clip.motion.num_frames() / 2);
+        for (i, (a, b)) in [(0, half), (half, n)].into_iter().enumerate() {
+            let motion = clip.motion.slice(a, b);
+            clips.push(PreparedClip { name: format!("{name}/{i}.bvh"), skeleton: clip.skeleton.clone(), motion });
+        }
+    }
+    let labels = tedi_motion::styles::StyleLabels::parse("walk/ walk\nsalsa/ salsa\n", "labels").unwrap();
+    let options = BuildOptions {
+        split: SplitRule { by_style: true, ..SplitRule::fraction(0.4) },
+        min_frames: 32,
+        styles: Some(&labels),
+    };
+    let ds = dataset::build_with(clips, Vec::new(), &options).unwrap();
+    let skel = ds.header.skeleton.clone();
+    let c = StyleClassifier::fit(&ds, &skel, ds.header.fps).unwrap();
+    for style in ["walk", "salsa"] {
+        let share = c.validation_share(&ds, &skel, ds.header.fps, style).unwrap();
+        println!("{style}: {share:.2} of its held-out windows");
+        assert!(share >= 0.5, "{style}: only {share:.2} of its held-out windows classified as {style}");
+    }
+    let val =
+        ds.header.clips.iter().find(|c| c.style.as_deref() == Some("walk") && c.split == dataset::Split::Val).unwrap();
+    let windows = style_features(
+        &skel,
+        &tedi_weights::eval::Decoded::new(&skel, ds.clip_features(val), ds.header.fps),
+        ds.header.fps,
+    );
+    assert!(c.share(&windows, "walk").unwrap() > c.share(&windows, "salsa").unwrap());
+    assert_eq!(c.share(&windows, "tango"), None);
+}
