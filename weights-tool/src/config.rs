@@ -64,12 +64,15 @@ impl ModelConfig {
     }
 }
 
+/// Frames over which the slide loss averages the velocity error unless a config says otherwise.
+pub const DEFAULT_SLIDE_FRAMES: usize = 8;
+
 fn default_slide_frames() -> usize {
-    crate::losses::DEFAULT_SLIDE_FRAMES
+    DEFAULT_SLIDE_FRAMES
 }
 
 fn is_default_slide_frames(v: &usize) -> bool {
-    *v == crate::losses::DEFAULT_SLIDE_FRAMES
+    *v == DEFAULT_SLIDE_FRAMES
 }
 
 fn default_style_any() -> f64 {
@@ -124,7 +127,7 @@ pub struct DiffusionConfig {
     /// fine-tune: `[4]` trains on the B = 4 ramp alone); absent (the default): every schedule's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ramp_blocks: Option<Vec<usize>>,
-    /// Progressive distillation onto a coarser schedule ([`crate::distill`]): a share of the
+    /// Progressive distillation onto a coarser schedule (`distill.rs`): a share of the
     /// windows trains the network to take in one pass what the teacher (`train --teacher`)
     /// takes in `block / teacher_block` passes; absent (the default): none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -142,6 +145,40 @@ pub struct DistillConfig {
     pub teacher_block: usize,
     /// Probability that a training window is a distilled one (the rest train as usual).
     pub share: f64,
+}
+
+impl DistillConfig {
+    /// The student's and the teacher's schedules of a distillation config, checked against each
+    /// other: same history and window, the teacher's block a divisor of the student's.
+    pub fn layouts(&self, config: &Config) -> Result<(InferenceSchedule, InferenceSchedule, usize)> {
+        let d = self;
+        let pick = |block: usize, what: &str| -> Result<InferenceSchedule> {
+            let found: Vec<&InferenceSchedule> =
+                config.inference.iter().filter(|s| s.block == block && s.history > 0).collect();
+            match found.first() {
+                Some(s) if found.iter().all(|o| o.same_layout(s)) => Ok(**s),
+                Some(_) => {
+                    bail!("diffusion.distill.{what} {block}: the inference schedules have several layouts with that block")
+                }
+                None => bail!("diffusion.distill.{what} {block}: no inference schedule with history has that block"),
+            }
+        };
+        let student = pick(d.block, "block")?;
+        let teacher = pick(d.teacher_block, "teacher_block")?;
+        if teacher.history != student.history || teacher.frames() != student.frames() {
+            bail!(
+                "diffusion.distill: the teacher's schedule {teacher:?} and the student's {student:?} differ in history or window"
+            );
+        }
+        if d.teacher_block == 0 || d.block <= d.teacher_block || d.block % d.teacher_block != 0 {
+            bail!(
+                "diffusion.distill.block {} must be a multiple of teacher_block {} and larger",
+                d.block,
+                d.teacher_block
+            );
+        }
+        Ok((student, teacher, d.block / d.teacher_block))
+    }
 }
 
 fn one_usize() -> usize {
@@ -168,7 +205,7 @@ pub struct InferenceSchedule {
     /// when `eta_levels` is 0): 1 is DDPM (the paper's sampler), 0 deterministic, above 1 more
     /// fresh noise and less of the frame's own noisy value, up to the step that keeps none of
     /// it (the clean prediction noised afresh to the lower level), where eta is capped
-    /// ([`crate::diffusion::Schedule::posterior_eta`]). Sampling only; training is the same
+    /// (`Schedule::posterior_eta` in `diffusion.rs`). Sampling only; training is the same
     /// for every eta.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub eta: f64,
@@ -471,7 +508,7 @@ impl Config {
             if !(0.0..=1.0).contains(&d.share) {
                 bail!("diffusion.distill.share must be in [0, 1], got {}", d.share);
             }
-            crate::distill::layouts(self, d)?;
+            d.layouts(self)?;
         }
         let l = &self.loss;
         // Checked only where the term is used, so short-window configs need not set it.

@@ -143,8 +143,7 @@ pub struct Losses {
     pub slide: Tensor<1>,
 }
 
-/// Frames over which [`slide_loss`] averages the velocity error unless a config says otherwise.
-pub const DEFAULT_SLIDE_FRAMES: usize = 8;
+pub use crate::config::DEFAULT_SLIDE_FRAMES;
 
 pub fn losses(ctx: &LossContext, pred: &Tensor<3>, target: &Tensor<3>) -> Losses {
     losses_with(ctx, pred, target, &LossOptions::default())

@@ -23,31 +23,10 @@ use rand::rngs::StdRng;
 use rand::Rng;
 use rand_distr::StandardNormal;
 
-/// The student's and the teacher's schedules of a distillation config, checked against each
-/// other: same history and window, the teacher's block a divisor of the student's.
+/// The student's and the teacher's schedules of a distillation config
+/// ([`DistillConfig::layouts`]).
 pub fn layouts(config: &Config, d: &DistillConfig) -> Result<(InferenceSchedule, InferenceSchedule, usize)> {
-    let pick = |block: usize, what: &str| -> Result<InferenceSchedule> {
-        let found: Vec<&InferenceSchedule> =
-            config.inference.iter().filter(|s| s.block == block && s.history > 0).collect();
-        match found.first() {
-            Some(s) if found.iter().all(|o| o.same_layout(s)) => Ok(**s),
-            Some(_) => {
-                bail!("diffusion.distill.{what} {block}: the inference schedules have several layouts with that block")
-            }
-            None => bail!("diffusion.distill.{what} {block}: no inference schedule with history has that block"),
-        }
-    };
-    let student = pick(d.block, "block")?;
-    let teacher = pick(d.teacher_block, "teacher_block")?;
-    if teacher.history != student.history || teacher.frames() != student.frames() {
-        bail!(
-            "diffusion.distill: the teacher's schedule {teacher:?} and the student's {student:?} differ in history or window"
-        );
-    }
-    if d.teacher_block == 0 || d.block <= d.teacher_block || d.block % d.teacher_block != 0 {
-        bail!("diffusion.distill.block {} must be a multiple of teacher_block {} and larger", d.block, d.teacher_block);
-    }
-    Ok((student, teacher, d.block / d.teacher_block))
+    d.layouts(config)
 }
 
 /// Levels of the teacher's slots 0..=slots (slot 0 is the clean level 0).
