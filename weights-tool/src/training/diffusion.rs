@@ -243,7 +243,7 @@ mod tests {
     #[test]
     fn a_schedule_with_the_levels_of_another_does_not_change_training_levels() {
         use rand::SeedableRng;
-        let config: Config = serde_json::from_str(include_str!("../../models/default/config.json")).expect("config");
+        let config: Config = serde_json::from_str(include_str!("../../../models/default/config.json")).expect("config");
         let mut with_eta = config.clone();
         with_eta.inference.push(InferenceSchedule { eta: 0.5, eta_levels: 16, ..config.inference[1] });
         // Staggered B = 4 has the levels of B = 1 at the same window.
@@ -274,7 +274,7 @@ mod tests {
     fn window_mode_gives_one_noisy_level_per_window() {
         use rand::SeedableRng;
         let mut config: Config =
-            serde_json::from_str(include_str!("../../models/default/config.json")).expect("config");
+            serde_json::from_str(include_str!("../../../models/default/config.json")).expect("config");
         config.diffusion.levels_per = LevelsPer::Window;
         let mut rng = rand::rngs::StdRng::seed_from_u64(3);
         let mut seen = std::collections::BTreeSet::new();
