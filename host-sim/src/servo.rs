@@ -4,6 +4,8 @@
 //! - `maestro`: Pololu Maestro over a serial device, "Set Multiple Targets" (compact protocol
 //!   `0x9F`, or the Pololu protocol `0xAA, device, 0x1F` when a device number is given), targets
 //!   in quarter-microseconds as two 7-bit bytes, one command per run of consecutive channels.
+//!   The 6-channel Micro Maestro lacks that command (only the Mini Maestro 12/18/24 have it):
+//!   `maestro:DEV+micro` sends "Set Target" (`0x84`, or `0xAA, device, 0x04`) per channel.
 //! - `ssc32`: Lynxmotion SSC-32 group move, `#<ch>P<us>...T<ms>\r`.
 //! - `pca9685`: NXP PCA9685 over Linux I2C (`linux-embedded-hal`, `pwm-pca9685`), prescale 121
 //!   (25 MHz / (4096 x 122) = 50.03 Hz), pulses as 12-bit off counts.
@@ -127,7 +129,11 @@ pub const DEFAULT_BAUD: u32 = 115_200;
 pub fn link_baud(spec: &LinkSpec, rig: &Rig, baud: Option<u32>) -> Result<u32> {
     let widest: Vec<u16> = rig.servos.iter().map(|_| 9999 * 4).collect();
     let (bytes, default, max) = match spec {
-        LinkSpec::Maestro { device, .. } => (maestro_bytes(rig, &widest, *device).len(), DEFAULT_BAUD, 1_000_000),
+        LinkSpec::Maestro { device, micro, .. } => {
+            let bytes =
+                if *micro { maestro_micro_bytes(rig, &widest, *device) } else { maestro_bytes(rig, &widest, *device) };
+            (bytes.len(), DEFAULT_BAUD, 1_000_000)
+        }
         LinkSpec::Ssc32 { .. } => {
             (ssc32_bytes(rig, &widest, 1000 / rig.update_hz.max(1)).len(), DEFAULT_BAUD, 1_000_000)
         }
@@ -182,6 +188,7 @@ fn check_rate(spec: &LinkSpec, rig: &Rig, bytes: usize, baud: u32, max: u32) -> 
 pub fn check_channels(spec: &LinkSpec, rig: &Rig) -> Result<()> {
     let (device, last) = match spec {
         LinkSpec::Sim => return Ok(()),
+        LinkSpec::Maestro { micro: true, .. } => ("a Pololu Micro Maestro", 5),
         LinkSpec::Maestro { .. } => ("a Pololu Maestro", 23),
         LinkSpec::Ssc32 { .. } => ("an SSC-32", 31),
         LinkSpec::Pca9685 { .. } => ("a PCA9685", 15),
@@ -243,6 +250,21 @@ pub fn maestro_bytes(rig: &Rig, pulses: &[u16], device: Option<u8>) -> Vec<u8> {
     out
 }
 
+/// Maestro "Set Target" commands, one per servo in channel order: what the Micro Maestro,
+/// which has no "Set Multiple Targets", understands (compact `0x84, channel, low, high`, or the
+/// Pololu protocol `0xAA, device, 0x04, channel, low, high`).
+pub fn maestro_micro_bytes(rig: &Rig, pulses: &[u16], device: Option<u8>) -> Vec<u8> {
+    let mut out = Vec::new();
+    for (c, p) in by_channel(rig, pulses) {
+        match device {
+            None => out.push(0x84),
+            Some(d) => out.extend([0xAA, d & 0x7F, 0x04]),
+        }
+        out.extend([c, (p & 0x7F) as u8, ((p >> 7) & 0x7F) as u8]);
+    }
+    out
+}
+
 /// An SSC-32 group move reaching the pulses in `time_ms`.
 pub fn ssc32_bytes(rig: &Rig, pulses: &[u16], time_ms: u32) -> Vec<u8> {
     let mut s = String::new();
@@ -265,14 +287,23 @@ pub struct Serial<W: Write> {
 
 #[derive(Clone, Copy, Debug)]
 pub enum SerialProtocol {
-    Maestro { device: Option<u8> },
-    Ssc32 { time_ms: u32 },
+    Maestro {
+        device: Option<u8>,
+    },
+    /// A Micro Maestro: "Set Target" per channel ([`maestro_micro_bytes`]).
+    MaestroMicro {
+        device: Option<u8>,
+    },
+    Ssc32 {
+        time_ms: u32,
+    },
 }
 
 impl<W: Write> Link for Serial<W> {
     fn send(&mut self, rig: &Rig, pulses: &[u16], _positions: &[i64]) -> Result<()> {
         let bytes = match self.protocol {
             SerialProtocol::Maestro { device } => maestro_bytes(rig, pulses, device),
+            SerialProtocol::MaestroMicro { device } => maestro_micro_bytes(rig, pulses, device),
             SerialProtocol::Ssc32 { time_ms } => ssc32_bytes(rig, pulses, time_ms),
         };
         self.port.write_all(&bytes).context("serial write")?;
@@ -410,7 +441,7 @@ impl Link for Sim {
 }
 
 /// `kind[:path][@option]`, e.g. `sim`, `maestro:/dev/ttyACM0`, `maestro:/dev/ttyACM0@12`
-/// (device number), `ssc32:/dev/ttyUSB0`, `pca9685:/dev/i2c-1@0x40`, `bottango:/dev/ttyUSB0`,
+/// (device number), `maestro:/dev/ttyACM0+micro` (a Micro Maestro; also `...@12+micro`), `ssc32:/dev/ttyUSB0`, `pca9685:/dev/i2c-1@0x40`, `bottango:/dev/ttyUSB0`,
 /// `bottango-tcp:127.0.0.1:59225` (where TEDi listens for the networked driver),
 /// `dynamixel:/dev/ttyUSB0@1000000`, `feetech:/dev/ttyACM0+release` (baud rate optional;
 /// `+release`: torque off once home at the end).
@@ -420,6 +451,8 @@ pub enum LinkSpec {
     Maestro {
         path: String,
         device: Option<u8>,
+        /// A Micro Maestro (6 channels, no "Set Multiple Targets"): one "Set Target" per servo.
+        micro: bool,
     },
     Ssc32 {
         path: String,
@@ -588,12 +621,26 @@ pub fn parse_link(spec: &str) -> Result<LinkSpec> {
     };
     Ok(match kind {
         "sim" => LinkSpec::Sim,
-        "maestro" => LinkSpec::Maestro {
-            path: need_path("maestro")?,
-            device: opt
-                .map(|o| o.parse::<u8>().ok().filter(|d| *d < 128).context("maestro device number must be 0..=127"))
-                .transpose()?,
-        },
+        "maestro" => {
+            // `+micro` ends the spec: after the path, or after the device number.
+            let (path, opt, micro) = match (opt, path.strip_suffix("+micro")) {
+                (Some(o), _) if o.ends_with("+micro") => (path, o.strip_suffix("+micro"), true),
+                (None, Some(p)) => (p, None, true),
+                _ => (path, opt, false),
+            };
+            if path.is_empty() {
+                bail!("servo link '{spec}': maestro needs a device path, e.g. maestro:/dev/ttyACM0");
+            }
+            let device = opt
+                .map(|o| {
+                    o.parse::<u8>()
+                        .ok()
+                        .filter(|d| *d < 128)
+                        .with_context(|| format!("servo link '{spec}': maestro device number '{o}' must be 0..=127"))
+                })
+                .transpose()?;
+            LinkSpec::Maestro { path: path.to_string(), device, micro }
+        }
         "ssc32" => LinkSpec::Ssc32 { path: need_path("ssc32")? },
         "pca9685" => {
             let address = match opt {

@@ -722,9 +722,13 @@ fn open_link<'a>(
     let baud = servo::link_baud(spec, rig, baud)?;
     Ok(match spec {
         LinkSpec::Sim => Box::new(servo::Sim::new(rig)),
-        LinkSpec::Maestro { path, device } => Box::new(servo::Serial {
+        LinkSpec::Maestro { path, device, micro } => Box::new(servo::Serial {
             port: servo::open_serial(path, baud)?,
-            protocol: servo::SerialProtocol::Maestro { device: *device },
+            protocol: if *micro {
+                servo::SerialProtocol::MaestroMicro { device: *device }
+            } else {
+                servo::SerialProtocol::Maestro { device: *device }
+            },
             label: format!("maestro {path} at {baud} baud"),
             reopen: Some(reopen(path, baud)),
         }),

@@ -80,7 +80,7 @@ fn a_baud_rate_too_slow_for_the_rig_is_refused_with_the_numbers() {
     use tedi_sim::servo::{link_baud, LinkSpec, DEFAULT_BAUD};
     let (full, _) = rig(FULL_BODY_RIG, &BlobBytes::Bundled);
     let ssc32 = LinkSpec::Ssc32 { path: "/dev/null".into() };
-    let maestro = LinkSpec::Maestro { path: "/dev/null".into(), device: Some(12) };
+    let maestro = LinkSpec::Maestro { path: "/dev/null".into(), device: Some(12), micro: false };
     assert_eq!(link_baud(&ssc32, &full, None).unwrap(), DEFAULT_BAUD);
     assert_eq!(link_baud(&maestro, &full, Some(57_600)).unwrap(), 57_600);
     let e = link_baud(&ssc32, &full, Some(9_600)).unwrap_err().to_string();
@@ -106,7 +106,7 @@ fn channels_a_link_cannot_address_are_refused_before_anything_is_sent() {
     let high = UPPER_BODY_RIG.replace("\"channel\": 11,", "\"channel\": 130,");
     assert_ne!(high, UPPER_BODY_RIG);
     let (wide, _) = rig(&high, &BlobBytes::Bundled);
-    let maestro = LinkSpec::Maestro { path: "/dev/null".into(), device: None };
+    let maestro = LinkSpec::Maestro { path: "/dev/null".into(), device: None, micro: false };
     let e = check_channels(&maestro, &wide).unwrap_err().to_string();
     assert!(e.contains("servo 11 (r_elbow): channel 130") && e.contains("Maestro"), "{e}");
     for spec in
