@@ -29,9 +29,9 @@ enum RigAction {
         rig: String,
         #[arg(long)]
         model: Option<PathBuf>,
-        /// Frames to stream (default one minute at 30 fps).
-        #[arg(long, default_value_t = 1800)]
-        frames: usize,
+        /// Frames to stream (default one minute at 30 fps; 1 to 1,080,000, ten hours).
+        #[arg(long, default_value_t = 1800, value_parser = clap::value_parser!(u64).range(1..=1_080_000))]
+        frames: u64,
     },
 }
 
@@ -147,8 +147,9 @@ enum Command {
         /// A BVH file of one of the known skeletons instead of the bundled clip.
         #[arg(long)]
         input: Option<PathBuf>,
-        #[arg(long, default_value_t = 8)]
-        panels: usize,
+        /// Poses in the filmstrip (1 to 64).
+        #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u64).range(1..=64))]
+        panels: u64,
     },
 }
 
@@ -162,13 +163,13 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Demo { out, input, panels } => demo(out, input, panels),
+        Command::Demo { out, input, panels } => demo(out, input, panels as usize),
         Command::Joints { model } => {
             print!("{}", tedi_sim::rigtool::joints(model.as_deref())?);
             Ok(())
         }
         Command::Rig { action: RigAction::Check { rig, model, frames } } => {
-            print!("{}", tedi_sim::rigtool::check(Some(&rig), model.as_deref(), frames)?);
+            print!("{}", tedi_sim::rigtool::check(Some(&rig), model.as_deref(), frames as usize)?);
             Ok(())
         }
         Command::Soak { frames, block, seed, model, json } => {

@@ -110,6 +110,9 @@ fn every_bad_input_is_refused_with_a_named_error_and_nothing_written() {
         case(&["soak", "--frames", "10", "--block", "2"], "frames per pass"),
         case(&["rig", "check", "nope"], "reading rig 'nope'"),
         case(&["rig", "check", &typo_rig], "gian"),
+        case(&["rig", "check", "upper-body", "--frames", "0"], "0 is not in 1..=1080000"),
+        case(&["demo", "--out", &o, "--panels", "0"], "0 is not in 1..=64"),
+        case(&["demo", "--out", &o, "--panels", "100000"], "100000 is not in 1..=64"),
         case(&["demo", "--out", &o, "--input", "nope.bvh"], "nope.bvh"),
         case(&["demo", "--out", &o, "--input", &bad_bvh], "bad.bvh"),
     ];
