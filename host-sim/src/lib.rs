@@ -3,6 +3,7 @@
 pub mod bottango;
 pub mod bus;
 pub mod commands;
+pub mod drive;
 pub mod model;
 pub mod picture;
 pub mod rigtool;
