@@ -233,7 +233,12 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
     // Every file is written into a staging folder inside OUT and moved into OUT only when the
     // run succeeds (an interrupted run included), each by one rename: a run that fails, or
     // produces nothing, leaves OUT as it was.
-    let stage = opts.out.join(format!(".tedi-sim-partial-{}", std::process::id()));
+    let stage = opts.out.join(format!("{STAGE_PREFIX}{}", std::process::id()));
+    for stale in remove_stale_stages(&opts.out) {
+        if opts.progress {
+            eprintln!("removed {}: the staging folder of a run that did not finish", stale.display());
+        }
+    }
     match run_staged(opts, stop, &stage) {
         Ok(mut report) => {
             for f in report.files.iter_mut() {
@@ -249,6 +254,32 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
             Err(e)
         }
     }
+}
+
+/// The staging folder of a run inside OUT: this prefix and the process id.
+pub const STAGE_PREFIX: &str = ".tedi-sim-partial-";
+
+/// Removes the staging folders in `out` left by runs that ended without cleaning up (killed,
+/// or the machine stopped): those whose process no longer exists (`/proc`; where there is no
+/// `/proc`, none is removed). Returns the folders removed.
+pub fn remove_stale_stages(out: &Path) -> Vec<PathBuf> {
+    let Ok(entries) = std::fs::read_dir(out) else {
+        return Vec::new();
+    };
+    let proc_fs = Path::new("/proc/self").exists();
+    let mut removed = Vec::new();
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let Some(pid) = name.to_str().and_then(|n| n.strip_prefix(STAGE_PREFIX)).and_then(|p| p.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        let gone = proc_fs && pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists();
+        if gone && e.file_type().is_ok_and(|t| t.is_dir()) && std::fs::remove_dir_all(e.path()).is_ok() {
+            removed.push(e.path());
+        }
+    }
+    removed
 }
 
 /// The options that need no file to be refused.
