@@ -684,7 +684,12 @@ pub fn score(
     Score {
         mean_variance_ratio_to_data: stats.mean_running_variance / data_mean,
         frechet_ratio_to_data: frechet_value / reference.frechet_train_val.max(1e-12),
-        diversity_ratio_to_data: diversity_m / reference.diversity_between_clips.max(1e-12),
+        // No figure where fewer than two validation clips are long enough to compare (NaN).
+        diversity_ratio_to_data: if reference.diversity_between_clips > 0.0 {
+            diversity_m / reference.diversity_between_clips
+        } else {
+            f64::NAN
+        },
         angle_range_ratio_mean: ratios.iter().map(|r| r.1).sum::<f64>() / ratios.len().max(1) as f64,
         angle_range_ratio_min: lowest_ratio,
         // Joint 0 (the root) has no line: ratio k is joint k + 1.
