@@ -610,6 +610,19 @@ impl Link for Multi<'_> {
     }
 }
 
+/// A `+FLAG` ending a link spec's path or its `@` option (`feetech:/dev/ttyUSB0+release`,
+/// `maestro:/dev/ttyACM0@12+micro`): both without it, and whether it was there.
+fn strip_flag<'a>(path: &'a str, opt: Option<&'a str>, flag: &str) -> (&'a str, Option<&'a str>, bool) {
+    let (opt, in_opt) = match opt.map(|o| o.strip_suffix(flag).map_or((o, false), |b| (b, true))) {
+        Some((o, f)) => (Some(o).filter(|o| !o.is_empty()), f),
+        None => (None, false),
+    };
+    match path.strip_suffix(flag) {
+        Some(p) => (p, opt, true),
+        None => (path, opt, in_opt),
+    }
+}
+
 pub fn parse_link(spec: &str) -> Result<LinkSpec> {
     let (kind, rest) = spec.split_once(':').unwrap_or((spec, ""));
     let (path, opt) = rest.split_once('@').map_or((rest, None), |(p, o)| (p, Some(o)));
@@ -622,12 +635,7 @@ pub fn parse_link(spec: &str) -> Result<LinkSpec> {
     Ok(match kind {
         "sim" => LinkSpec::Sim,
         "maestro" => {
-            // `+micro` ends the spec: after the path, or after the device number.
-            let (path, opt, micro) = match (opt, path.strip_suffix("+micro")) {
-                (Some(o), _) if o.ends_with("+micro") => (path, o.strip_suffix("+micro"), true),
-                (None, Some(p)) => (p, None, true),
-                _ => (path, opt, false),
-            };
+            let (path, opt, micro) = strip_flag(path, opt, "+micro");
             if path.is_empty() {
                 bail!("servo link '{spec}': maestro needs a device path, e.g. maestro:/dev/ttyACM0");
             }
@@ -663,14 +671,7 @@ pub fn parse_link(spec: &str) -> Result<LinkSpec> {
         }
         "dynamixel" | "feetech" => {
             let bus = if kind == "dynamixel" { crate::bus::Bus::Dynamixel } else { crate::bus::Bus::Feetech };
-            let (opt, release) = match opt.map(|o| o.strip_suffix("+release").map_or((o, false), |b| (b, true))) {
-                Some((o, r)) => (Some(o).filter(|o| !o.is_empty()), r),
-                None => (None, false),
-            };
-            let (path, release) = match path.strip_suffix("+release") {
-                Some(p) => (p, true),
-                None => (path, release),
-            };
+            let (path, opt, release) = strip_flag(path, opt, "+release");
             if path.is_empty() {
                 bail!("servo link '{spec}': {kind} needs a device path, e.g. {kind}:/dev/ttyUSB0@1000000");
             }
