@@ -69,3 +69,19 @@ fn micro_maestro_gets_one_set_target_per_servo() {
         "{e}"
     );
 }
+
+/// The `+release` ending of the bus links, parsed by the same rule as `+micro`.
+#[test]
+fn bus_links_take_release_after_the_path_or_the_baud_rate() {
+    use tedi_sim::bus::Bus;
+    let bus = |path: &str, baud: Option<u32>, release: bool| LinkSpec::Bus {
+        bus: Bus::Feetech,
+        path: path.into(),
+        baud,
+        release,
+    };
+    assert_eq!(parse_link("feetech:/dev/ttyUSB0+release").unwrap(), bus("/dev/ttyUSB0", None, true));
+    assert_eq!(parse_link("feetech:/dev/ttyUSB0@1000000+release").unwrap(), bus("/dev/ttyUSB0", Some(1_000_000), true));
+    assert_eq!(parse_link("feetech:/dev/ttyUSB0@1000000").unwrap(), bus("/dev/ttyUSB0", Some(1_000_000), false));
+    assert!(parse_link("feetech:+release").unwrap_err().to_string().contains("needs a device path"));
+}
