@@ -88,7 +88,8 @@ pub fn open(spec: &str) -> Result<Commands> {
         });
         return Ok(Commands { script: Vec::new(), live: Some(rx) });
     }
-    let text = std::fs::read_to_string(spec).with_context(|| format!("reading command script {spec}"))?;
+    let text = tedi_motion::read_text_capped(std::path::Path::new(spec), crate::stream::MAX_SCRIPT_BYTES)
+        .map_err(|e| anyhow::anyhow!("reading command script {spec}: {e}"))?;
     Ok(Commands { script: script(&text, spec)?, live: None })
 }
 

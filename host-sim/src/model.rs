@@ -1,7 +1,7 @@
 //! The model the simulator drives: the bundled default blob (embedded in the binary) or a
 //! blob file, plus the skeleton needed to write BVH and draw the figure.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use std::path::Path;
 use tedi_core::blob::{Aligned4, Model};
 use tedi_core::blob_write::AlignedBlob;
@@ -19,10 +19,14 @@ pub enum BlobBytes {
     File(AlignedBlob),
 }
 
+/// The largest weight blob read, bytes (the default model's is 780 KB; a part's flash is 1-4 MiB).
+pub const MAX_BLOB_BYTES: u64 = 16 << 20;
+
 impl BlobBytes {
     pub fn load(path: Option<&Path>) -> Result<BlobBytes> {
         let Some(path) = path else { return Ok(BlobBytes::Bundled) };
-        let bytes = std::fs::read(path).with_context(|| format!("reading model blob {}", path.display()))?;
+        let bytes = tedi_motion::read_bytes_capped(path, MAX_BLOB_BYTES)
+            .map_err(|e| anyhow::anyhow!("reading model blob {}: {e}", path.display()))?;
         Ok(BlobBytes::File(AlignedBlob::new(&bytes)))
     }
 

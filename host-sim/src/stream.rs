@@ -169,10 +169,15 @@ pub fn rig_json(spec: Option<&str>) -> Result<String> {
     match spec {
         None | Some("upper-body") => Ok(UPPER_BODY_RIG.to_string()),
         Some("full-body-16") => Ok(FULL_BODY_RIG.to_string()),
-        Some(path) => std::fs::read_to_string(path)
-            .with_context(|| format!("reading rig '{path}' (bundled rigs: upper-body, full-body-16)")),
+        Some(path) => tedi_motion::read_text_capped(Path::new(path), MAX_RIG_BYTES)
+            .map_err(|e| anyhow::anyhow!("reading rig '{path}' (bundled rigs: upper-body, full-body-16): {e}")),
     }
 }
+
+/// The largest rig file read, bytes.
+pub const MAX_RIG_BYTES: u64 = 1 << 20;
+/// The largest command script or trajectory file read, bytes.
+pub const MAX_SCRIPT_BYTES: u64 = 16 << 20;
 
 /// The longest wall time between two progress lines of `stream`.
 const STATUS_INTERVAL: Duration = Duration::from_secs(10);
@@ -352,7 +357,8 @@ fn guide_frames(opts: &StreamOptions, model: &Model, skel: &Skeleton) -> Result<
 fn trajectory_frames(opts: &StreamOptions, model: &Model) -> Result<Option<(u64, Vec<i16>)>> {
     let Some(spec) = &opts.trajectory else { return Ok(None) };
     let (path, at) = split_at_frame(spec, "trajectory")?;
-    let text = std::fs::read_to_string(&path).with_context(|| format!("reading trajectory {path}"))?;
+    let text = tedi_motion::read_text_capped(Path::new(&path), MAX_SCRIPT_BYTES)
+        .map_err(|e| anyhow::anyhow!("reading trajectory {path}: {e}"))?;
     let points =
         tedi_motion::trajectory::read_trajectory_csv(&text).map_err(|e| anyhow::anyhow!("trajectory {path}: {e}"))?;
     let end = at + points.len() as u64;

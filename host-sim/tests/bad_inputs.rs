@@ -49,6 +49,14 @@ fn every_bad_input_is_refused_with_a_named_error_and_nothing_written() {
     let joint_rig = w("joint.json", rig.replacen("\"joint\": \"", "\"joint\": \"no_such_", 1).as_bytes());
     let broken_rig = w("broken.json", &rig.as_bytes()[..rig.len() / 2]);
     let not_a_dir = w("a-file", b"");
+    // Inputs that are not regular files or are too large: refused before they are opened
+    // (a FIFO would block the open; /dev/zero and a sparse file would be read whole).
+    let fifo = dir.join("fifo").display().to_string();
+    let made_fifo = Command::new("mkfifo").arg(&fifo).status().is_ok_and(|s| s.success());
+    let sparse = dir.join("sparse.tedi");
+    std::fs::File::create(&sparse).unwrap().set_len(2 << 30).unwrap();
+    let sparse = sparse.display().to_string();
+    let big_rig = w("big.json", &vec![b' '; (1 << 20) + 1]);
     let fixture = root().join("data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh").display().to_string();
     let guide_far = format!("{fixture}@99999");
     let bad_bvh = w("bad.bvh", b"HIERARCHY\nROOT hip\n{\n");
@@ -58,7 +66,7 @@ fn every_bad_input_is_refused_with_a_named_error_and_nothing_written() {
     let s = |rest: &[&str]| -> Vec<String> {
         ["stream", o.as_str(), "--frames", "10"].iter().chain(rest).map(|a| a.to_string()).collect()
     };
-    let cases = [
+    let mut cases = vec![
         case(&["stream", &o, "--frames", "abc"], "--frames"),
         case(&["stream", &o, "--seed", "x"], "--seed"),
         case(&s(&["--block", "3"]), "frames per pass [1, 4]"),
@@ -115,7 +123,21 @@ fn every_bad_input_is_refused_with_a_named_error_and_nothing_written() {
         case(&["demo", "--out", &o, "--panels", "100000"], "100000 is not in 1..=64"),
         case(&["demo", "--out", &o, "--input", "nope.bvh"], "nope.bvh"),
         case(&["demo", "--out", &o, "--input", &bad_bvh], "bad.bvh"),
+        case(
+            &s(&["--servo", "sim", "--rig", "/dev/zero"]),
+            "reading rig '/dev/zero' (bundled rigs: upper-body, full-body-16): is not a regular file",
+        ),
+        case(&s(&["--servo", "sim", "--rig", &big_rig]), "is 1048577 bytes, more than the 1048576 bytes read at most"),
+        case(&s(&["--model", &sparse]), "is 2147483648 bytes, more than the 16777216 bytes read at most"),
+        case(&s(&["--model", "/dev/zero"]), "is not a regular file"),
+        case(&s(&["--trajectory", "/dev/zero@0"]), "reading trajectory /dev/zero: is not a regular file"),
     ];
+    if made_fifo {
+        cases.push(case(&s(&["--servo", "sim", "--rig", &fifo]), "is not a regular file"));
+        cases.push(case(&s(&["--commands", &fifo]), "reading command script"));
+    } else {
+        println!("mkfifo is not available here: the FIFO cases are left out");
+    }
     let mut failures = Vec::new();
     for c in &cases {
         let run = Command::new(env!("CARGO_BIN_EXE_tedi-sim")).args(&c.args).output().unwrap();

@@ -58,6 +58,15 @@ pub const MAX_PROFILE_BYTES: u64 = 1 << 20;
 /// # Errors
 /// Not there, not a regular file, larger than `cap`, unreadable or not UTF-8: each says which.
 pub fn read_text_capped(path: &Path, cap: u64) -> Result<String, String> {
+    String::from_utf8(read_bytes_capped(path, cap)?).map_err(|_| "is not UTF-8 text".to_string())
+}
+
+/// [`read_text_capped`] for a binary file: its bytes.
+///
+/// # Errors
+/// Not there, not a regular file, larger than `cap` or unreadable: each says which.
+pub fn read_bytes_capped(path: &Path, cap: u64) -> Result<Vec<u8>, String> {
+    // The type is checked before the file is opened: opening a FIFO blocks until a writer comes.
     let meta = std::fs::metadata(path).map_err(|e| format!("cannot read: {e}"))?;
     if !meta.is_file() {
         return Err("is not a regular file".to_string());
@@ -65,15 +74,15 @@ pub fn read_text_capped(path: &Path, cap: u64) -> Result<String, String> {
     if meta.len() > cap {
         return Err(format!("is {} bytes, more than the {} bytes read at most", meta.len(), cap));
     }
-    let mut text = String::new();
+    let mut bytes = Vec::new();
     use std::io::Read;
     std::fs::File::open(path)
-        .and_then(|f| f.take(cap + 1).read_to_string(&mut text))
+        .and_then(|f| f.take(cap + 1).read_to_end(&mut bytes))
         .map_err(|e| format!("cannot read: {e}"))?;
-    if text.len() as u64 > cap {
+    if bytes.len() as u64 > cap {
         return Err(format!("grew past the {cap} bytes read at most while being read"));
     }
-    Ok(text)
+    Ok(bytes)
 }
 
 /// Reads a BVH file, detects its profile, builds the model skeleton and resamples to 30 fps.
