@@ -105,6 +105,13 @@ enum Command {
         /// each moved into OUT as soon as it is complete.
         #[arg(long)]
         max_file_frames: Option<usize>,
+        /// With --max-file-frames: keep only the newest N segments in OUT (older ones deleted).
+        #[arg(long)]
+        keep_files: Option<usize>,
+        /// With --max-file-frames: delete the oldest segments while those in OUT take more than
+        /// N bytes (the newest is always kept).
+        #[arg(long)]
+        keep_bytes: Option<u64>,
         /// Write pulses.csv: every servo tick's pulses in microseconds, as sent.
         #[arg(long)]
         pulse_log: bool,
@@ -217,6 +224,8 @@ fn run(cli: Cli) -> Result<()> {
             servo,
             baud,
             max_file_frames,
+            keep_files,
+            keep_bytes,
             pulse_log,
             gif_seconds,
             no_root_lock,
@@ -238,6 +247,8 @@ fn run(cli: Cli) -> Result<()> {
                 servo: (!servo.is_empty()).then(|| servo.join(";")),
                 baud,
                 max_file_frames,
+                keep_files,
+                keep_bytes,
                 pulse_log,
                 gif_seconds,
                 root_lock: !no_root_lock,

@@ -75,6 +75,12 @@ pub struct StreamOptions {
     /// Rotate the BVH and JSON Lines every this many frames: `stream-000000.bvh`, ... each
     /// moved into `out` as soon as it is complete (an endless run's files stay bounded).
     pub max_file_frames: Option<usize>,
+    /// With `max_file_frames`: keep only the newest this many segments in OUT (older ones
+    /// are deleted as new ones arrive).
+    pub keep_files: Option<usize>,
+    /// With `max_file_frames`: delete the oldest segments while those in OUT take more than
+    /// this many bytes (the newest is always kept).
+    pub keep_bytes: Option<u64>,
     /// Write `pulses.csv`: every servo tick's pulses in microseconds, as sent to the link.
     pub pulse_log: bool,
     /// Frames the report keeps of the stream ([`REPORT_FRAMES`] by default).
@@ -114,6 +120,8 @@ impl Default for StreamOptions {
             link_faults: None,
             pulse_log: false,
             max_file_frames: None,
+            keep_files: None,
+            keep_bytes: None,
             report_frames: REPORT_FRAMES,
             root_lock: true,
         }
@@ -252,6 +260,7 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
                 *f = dest;
             }
             let _ = std::fs::remove_dir_all(&stage);
+            retain_segments(&mut report.files, opts.keep_files, opts.keep_bytes)?;
             Ok(report)
         }
         Err(e) => {
@@ -259,6 +268,48 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
             Err(e)
         }
     }
+}
+
+/// Retention of rotated segments (`stream-NNNNNN.bvh` + `.jsonl` among `files`): the newest
+/// `keep_files` segments, then the oldest deleted while they take more than `keep_bytes`; the
+/// newest segment always stays. Deleted files leave `files`.
+pub fn retain_segments(files: &mut Vec<PathBuf>, keep_files: Option<usize>, keep_bytes: Option<u64>) -> Result<()> {
+    if keep_files.is_none() && keep_bytes.is_none() {
+        return Ok(());
+    }
+    let segment_of = |p: &PathBuf| {
+        let stem = p.file_stem()?.to_str()?;
+        stem.strip_prefix("stream-").filter(|n| n.len() == 6 && n.bytes().all(|b| b.is_ascii_digit()))?;
+        Some(stem.to_string())
+    };
+    let mut stems: Vec<String> = files.iter().filter_map(segment_of).collect();
+    stems.sort();
+    stems.dedup();
+    let size = |stem: &str| -> u64 {
+        files
+            .iter()
+            .filter(|f| segment_of(f).as_deref() == Some(stem))
+            .filter_map(|f| f.metadata().ok())
+            .map(|m| m.len())
+            .sum()
+    };
+    let mut total: u64 = stems.iter().map(|s| size(s)).sum();
+    let mut drop = Vec::new();
+    for (i, stem) in stems.iter().enumerate() {
+        let left = stems.len() - i;
+        let over_count = keep_files.is_some_and(|k| left > k);
+        let over_bytes = keep_bytes.is_some_and(|b| total > b);
+        if left <= 1 || !(over_count || over_bytes) {
+            break;
+        }
+        total -= size(stem);
+        drop.push(stem.clone());
+    }
+    for f in files.iter().filter(|f| segment_of(f).is_some_and(|s| drop.contains(&s))) {
+        std::fs::remove_file(f).with_context(|| format!("deleting the old segment {}", f.display()))?;
+    }
+    files.retain(|f| segment_of(f).is_none_or(|s| !drop.contains(&s)));
+    Ok(())
 }
 
 /// The staging folder of a run inside OUT: this prefix and the process id.
@@ -294,6 +345,12 @@ fn check_options(opts: &StreamOptions) -> Result<()> {
     }
     if opts.max_file_frames == Some(0) {
         bail!("--max-file-frames must be at least 1 (leave it out for one file of each kind)");
+    }
+    if (opts.keep_files.is_some() || opts.keep_bytes.is_some()) && opts.max_file_frames.is_none() {
+        bail!("--keep-files and --keep-bytes keep the newest rotated segments: give --max-file-frames too");
+    }
+    if opts.keep_files == Some(0) || opts.keep_bytes == Some(0) {
+        bail!("--keep-files and --keep-bytes must be at least 1 (the newest segment is always kept)");
     }
     if opts.rig.is_some() && opts.servo.is_none() {
         bail!("--rig chooses the rig that --servo drives: give --servo too (`--servo sim` for virtual servos)");
@@ -642,6 +699,7 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
                         std::fs::rename(&f, &dest).with_context(|| format!("moving {} into place", dest.display()))?;
                         report.files.push(dest);
                     }
+                    retain_segments(&mut report.files, opts.keep_files, opts.keep_bytes)?;
                 }
             }
             if opts.pictures {
