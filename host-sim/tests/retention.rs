@@ -1,7 +1,7 @@
 //! Retention of rotated segments: an endless run with `--max-file-frames` keeps only the
 //! newest `--keep-files` segments, or as many as fit in `--keep-bytes`, deleting the oldest.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use tedi_sim::stream::{run, StreamOptions};
 
@@ -15,7 +15,7 @@ fn segments(out: &Path) -> Vec<String> {
     v
 }
 
-fn opts(out: &PathBuf) -> StreamOptions {
+fn opts(out: &Path) -> StreamOptions {
     StreamOptions {
         out: out.clone(),
         frames: 120,
