@@ -17,7 +17,7 @@ fn segments(out: &Path) -> Vec<String> {
 
 fn opts(out: &Path) -> StreamOptions {
     StreamOptions {
-        out: out.clone(),
+        out: out.to_path_buf(),
         frames: 120,
         max_file_frames: Some(10),
         progress: false,
