@@ -96,6 +96,21 @@ enum Command {
         #[arg(long, default_value = "cpu")]
         device: tedi_weights::train::TrainDevice,
     },
+    /// Training logs' loss curves in one PNG (colours in the order given: blue, red, green,
+    /// purple, olive), to compare runs step by step.
+    PlotLoss {
+        /// A run's log.csv (several).
+        #[arg(long, required = true)]
+        log: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        /// The column to plot.
+        #[arg(long, default_value = "loss")]
+        column: String,
+        /// Top of the y axis (default: twice the first log's median).
+        #[arg(long)]
+        y_max: Option<f64>,
+    },
     /// Quantise a model folder into the core's weight blob (int8 weights, i16 activations).
     Quantize {
         #[arg(long)]
@@ -250,6 +265,26 @@ fn run(cli: Cli) -> Result<()> {
             let ds = Dataset::load(&dataset)?;
             let b = tedi_weights::bench_train::run(&cfg, &ds, steps, warmup, device)?;
             print!("{}", tedi_weights::bench_train::report(&b, &tedi_weights::train::backend_name(device)));
+        }
+        Command::PlotLoss { log, out, column, y_max } => {
+            let mut curves = Vec::new();
+            for path in &log {
+                let text = tedi_motion::read_text_capped(path, 64 << 20)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+                curves.push(
+                    tedi_weights::plot::log_column(&text, &column, &path.display().to_string())
+                        .map_err(anyhow::Error::msg)?,
+                );
+            }
+            let y_max = y_max.unwrap_or_else(|| {
+                let mut v = curves[0].clone();
+                v.sort_by(f64::total_cmp);
+                2.0 * v.get(v.len() / 2).copied().unwrap_or(1.0)
+            });
+            let png = tedi_weights::plot::loss_curves(&curves, y_max)
+                .ok_or_else(|| anyhow::anyhow!("could not draw the plot"))?;
+            std::fs::write(&out, png).with_context(|| format!("writing {}", out.display()))?;
+            println!("wrote {} ({} curves of {column}, y from 0 to {y_max:.3})", out.display(), curves.len());
         }
         Command::Bench { model, blob, passes } => print!("{}", tedi_weights::bench::run(&model, &blob, passes)?),
         Command::Inspect { blob: Some(blob), .. } => {

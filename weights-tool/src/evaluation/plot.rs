@@ -62,3 +62,54 @@ pub fn line_plot(series: &[Series], width: u32, height: u32, y_max: f64) -> Opti
     stroke_line(&mut pix, &[(m, m), (m, h - m), (w - m, h - m)], axis, 1.5, false);
     pix.encode_png().ok()
 }
+
+/// The column `column` of training logs (`log.csv`: step, lr, loss, ...), as read by
+/// [`loss_curves`]: the values in step order.
+///
+/// # Errors
+/// A missing column or a row whose field is not a number, named with the file and line.
+pub fn log_column(text: &str, column: &str, file: &str) -> Result<Vec<f64>, String> {
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let at = header
+        .iter()
+        .position(|h| *h == column)
+        .ok_or_else(|| format!("{file}: no column '{column}' (it has {})", header.join(", ")))?;
+    lines
+        .enumerate()
+        .map(|(i, l)| {
+            l.split(',')
+                .nth(at)
+                .and_then(|v| v.parse().ok())
+                .ok_or_else(|| format!("{file}:{}: no number in column '{column}'", i + 2))
+        })
+        .collect()
+}
+
+/// Several runs' loss curves in one PNG (the palette in order: blue, red, green, purple, olive),
+/// from 0 to `y_max`.
+pub fn loss_curves(curves: &[Vec<f64>], y_max: f64) -> Option<Vec<u8>> {
+    let colors = [(40, 90, 200), (200, 50, 40), (40, 150, 60), (150, 60, 170), (120, 120, 0)];
+    let series: Vec<Series> = curves
+        .iter()
+        .enumerate()
+        .map(|(i, c)| Series { values: c, color: colors[i % colors.len()], reference: false })
+        .collect();
+    line_plot(&series, 900, 450, y_max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_log_column_is_read_by_name_and_bad_rows_are_named() {
+        let log = "step,lr,loss\n25,1e-3,0.5\n50,1e-3,0.25\n";
+        assert_eq!(log_column(log, "loss", "log.csv").unwrap(), [0.5, 0.25]);
+        assert!(log_column(log, "diff", "log.csv").unwrap_err().contains("no column 'diff' (it has step, lr, loss)"));
+        let e = log_column("step,loss\n25,x\n", "loss", "log.csv").unwrap_err();
+        assert!(e.contains("log.csv:2: no number in column 'loss'"), "{e}");
+        let png = loss_curves(&[vec![1.0, 0.5], vec![0.9, 0.6]], 2.0).unwrap();
+        assert_eq!(&png[1..4], b"PNG");
+    }
+}
