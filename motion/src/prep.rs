@@ -88,7 +88,8 @@ pub enum DataCommand {
         /// kept frame) and .json (the report).
         #[arg(long)]
         report: bool,
-        #[arg(long, default_value_t = 8)]
+        /// Poses in the filmstrip (1 to 64).
+        #[arg(long, default_value_t = 8, value_parser = parse_panels)]
         panels: usize,
     },
     /// Print the summary of a dataset file.
@@ -110,7 +111,8 @@ pub enum DataCommand {
         input: PathBuf,
         #[arg(long)]
         output: PathBuf,
-        #[arg(long, default_value_t = 8)]
+        /// Poses in the filmstrip (1 to 64).
+        #[arg(long, default_value_t = 8, value_parser = parse_panels)]
         panels: usize,
         /// First and last 30 fps frame to show (default: the whole clip).
         #[arg(long)]
@@ -126,6 +128,17 @@ pub enum DataCommand {
         #[arg(long, default_value_t = 1)]
         every: usize,
     },
+}
+
+/// The most poses a filmstrip draws (each panel is a few hundred pixels wide).
+pub const MAX_PANELS: usize = 64;
+
+/// `--panels`: 1 to [`MAX_PANELS`].
+fn parse_panels(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if (1..=MAX_PANELS).contains(&n) => Ok(n),
+        _ => Err(format!("'{s}': a filmstrip has 1 to {MAX_PANELS} panels")),
+    }
 }
 
 /// Runs one data-preparation command.

@@ -81,6 +81,14 @@ pub fn filmstrip_png(rows: &[StripRow], opts: &FilmstripOptions) -> Result<Vec<u
     if rows.is_empty() || opts.panels == 0 {
         return Err(RenderError("nothing to draw: no rows or zero panels".into()));
     }
+    // The image's size follows the panel count: bounded before anything is allocated.
+    if opts.panels > 256 || rows.len() > 64 {
+        return Err(RenderError(format!(
+            "{} panels in {} rows: at most 256 panels and 64 rows",
+            opts.panels,
+            rows.len()
+        )));
+    }
     if let Some(r) = rows.iter().find(|r| r.motion.num_frames() == 0) {
         return Err(RenderError(format!("a '{}' motion has no frames", r.skeleton.profile)));
     }

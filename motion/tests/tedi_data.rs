@@ -36,6 +36,13 @@ fn dataset_summary_and_roundtrip_run_without_the_training_stack() {
     let (ok, bad) =
         tedi_data(&["dataset", "--input", clips.to_str().unwrap(), "--output", ds_arg, "--val-fraction", "1.5"]);
     assert!(!ok && bad.contains("--val-fraction"), "{bad}");
+    // A filmstrip's panel count is bounded (100000 panels asked for 26 GB and aborted).
+    let png = dir.join("strip.png");
+    for n in ["0", "100000"] {
+        let (ok, text) = tedi_data(&["render", fixture_path(), "--output", png.to_str().unwrap(), "--panels", n]);
+        assert!(!ok && text.contains("a filmstrip has 1 to 64 panels") && !text.contains("panicked"), "{text}");
+        assert!(!png.exists());
+    }
     // Clips of two skeletons cannot make one dataset: the error names the clip and the joints.
     let (ok, mixed) = tedi_data(&["dataset", "--input", "data/fixtures/cmu", "--output", ds_arg]);
     assert!(!ok && mixed.contains("skeleton differs") && mixed.contains("lacks"), "{mixed}");
