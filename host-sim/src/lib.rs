@@ -5,6 +5,7 @@ pub mod bus;
 pub mod commands;
 pub mod drive;
 pub mod model;
+pub mod outdir;
 pub mod picture;
 pub mod rigtool;
 pub mod servo;
