@@ -2,16 +2,20 @@
 //! zero-copy from `&[u8]` (flash) and validated once by [`Model::parse`]; afterwards every
 //! accessor is total (sizes were checked, so lookups cannot miss).
 //!
-//! # Format, version 1 (little-endian; every section starts on a 4-byte boundary)
+//! # Format, version 2 (little-endian; every section starts on a 4-byte boundary)
+//!
+//! Version 1 is version 2 without a style table (the header's style count 0); the writer
+//! writes version 1 for such blobs, so they read on cores that predate styles.
 //!
 //! | bytes | field |
 //! |---|---|
 //! | 0..8 | magic `TEDIBLOB` |
-//! | 8..12 | `u32` format version (1) |
+//! | 8..12 | `u32` format version (1 or 2) |
 //! | 12..16 | `u32` total length in bytes, CRC included |
 //! | 16..20 | `u32` arena length the streamer needs, in i16 elements |
 //! | 20..60 | `u16` x 20: channels, joints, contacts, window, levels, blocks, mid blocks, groups, input kernel, output kernel, schedules, primers, diffusion levels, fps, buffer fraction bits, widths\[4\], layers |
-//! | 60..64 | reserved (0) |
+//! | 60..62 | `u16` styles ("any" included; 0 without a style table, always 0 in version 1) |
+//! | 62..64 | reserved (0) |
 //!
 //! Then, in this order:
 //! 1. **Skeleton**: per joint `i16` parent (-1 for the root), `u16` reserved, `[u8; 16]` name
@@ -32,7 +36,8 @@
 //!    (Q30, scales folded in); then per FiLM group norm `i16` scale and shift per (position,
 //!    channel) at its resolution and one [`Requant`].
 //! 6. **Primers**: `[u8; 16]` name, then window x channels `i16` frames in the buffer format.
-//! 7. `u32` CRC-32 (IEEE) of every byte before it.
+//! 7. **Styles** (version 2): the style table, laid out in [`crate::style`].
+//! 8. `u32` CRC-32 (IEEE) of every byte before it.
 //!
 //! The writer is `crate::blob_write` (feature `alloc`), beside this reader; the named
 //! offsets and kinds below are used by both.
@@ -44,10 +49,14 @@ pub use crate::dims::{
 use crate::error::{Error, Section};
 use crate::fixed::Requant;
 use crate::graph::{ConvShape, Expected, Plan};
+use crate::style::StyleTable;
 use heapless::Vec;
 
 pub const MAGIC: &[u8; 8] = b"TEDIBLOB";
-pub const VERSION: u32 = 1;
+/// The newest format version this core reads (it reads every one from 1).
+pub const VERSION: u32 = 2;
+/// The version of a blob without a style table.
+pub const VERSION_UNSTYLED: u32 = 1;
 pub const HEADER_BYTES: usize = 64;
 /// Header byte offsets: the version, the total length, the arena length, the 20 `u16`
 /// dimensions (in [`Dims`] order: channels first, the layer count last).
@@ -55,6 +64,7 @@ pub const VERSION_AT: usize = 8;
 pub const LENGTH_AT: usize = 12;
 pub const ARENA_AT: usize = 16;
 pub const DIMS_AT: usize = 20;
+pub const STYLES_AT: usize = 60;
 /// Bytes of a joint or primer name field (NUL-padded).
 pub const NAME_BYTES: usize = 16;
 /// Bytes of one joint record: parent, reserved, name, offset.
@@ -237,6 +247,8 @@ pub struct Model<'a> {
     pub layers: Vec<Layer<'a>, MAX_LAYERS>,
     pub schedules: Vec<ScheduleView<'a>, MAX_SCHEDULES>,
     pub primers: Vec<PrimerView<'a>, MAX_PRIMERS>,
+    /// The style table (format version 2), `None` without one.
+    pub styles: Option<StyleTable<'a>>,
     pub bytes: usize,
 }
 
@@ -261,7 +273,8 @@ pub const fn crc32(data: &[u8]) -> u32 {
 
 /// The arena length (i16 elements) stored in a blob header, for sizing a `static` arena at
 /// compile time: `static ARENA: [i16; arena_len_of(BLOB)]`. Returns 0 for anything that is not
-/// a version-1 blob header (the streamer then refuses the arena with a clear error).
+/// a blob header of a version this core reads (the streamer then refuses the arena with a
+/// clear error).
 // `get` is not const; every index is below HEADER_BYTES, checked first.
 #[allow(clippy::indexing_slicing)]
 pub const fn arena_len_of(blob: &[u8]) -> usize {
@@ -275,7 +288,8 @@ pub const fn arena_len_of(blob: &[u8]) -> usize {
         }
         i += 1;
     }
-    if u32::from_le_bytes([blob[8], blob[9], blob[10], blob[11]]) != VERSION {
+    let version = u32::from_le_bytes([blob[8], blob[9], blob[10], blob[11]]);
+    if version < VERSION_UNSTYLED || version > VERSION {
         return 0;
     }
     u32::from_le_bytes([blob[16], blob[17], blob[18], blob[19]]) as usize
@@ -287,14 +301,14 @@ pub fn arena_len(d: &Dims, max_block: usize) -> usize {
     crate::arena::Regions::of(d, max_block).total
 }
 
-struct Reader<'a> {
+pub(crate) struct Reader<'a> {
     bytes: &'a [u8],
     pos: usize,
-    section: Section,
+    pub(crate) section: Section,
 }
 
 impl<'a> Reader<'a> {
-    fn take(&mut self, n: usize) -> Result<&'a [u8], Error> {
+    pub(crate) fn take(&mut self, n: usize) -> Result<&'a [u8], Error> {
         let available = self.bytes.len().saturating_sub(self.pos);
         let end = self.pos.checked_add(n).ok_or(Error::Truncated { section: self.section, needed: n, available })?;
         let s =
@@ -309,10 +323,10 @@ impl<'a> Reader<'a> {
         self.take(pad)?;
         Ok(s)
     }
-    fn u8(&mut self) -> Result<u8, Error> {
+    pub(crate) fn u8(&mut self) -> Result<u8, Error> {
         Ok(self.take(1)?.first().copied().unwrap_or(0))
     }
-    fn u16(&mut self) -> Result<u16, Error> {
+    pub(crate) fn u16(&mut self) -> Result<u16, Error> {
         match self.take(2)? {
             &[a, b] => Ok(u16::from_le_bytes([a, b])),
             _ => Ok(0),
@@ -381,7 +395,7 @@ impl<'a> Model<'a> {
         }
         let mut r = Reader { bytes, pos: VERSION_AT, section: Section::Header };
         let version = r.u32()?;
-        if version != VERSION {
+        if !(VERSION_UNSTYLED..=VERSION).contains(&version) {
             return Err(Error::UnsupportedVersion { found: version, supported: VERSION });
         }
         let total = r.u32()? as usize;
@@ -426,7 +440,16 @@ impl<'a> Model<'a> {
             arena_len: arena_words,
         };
         Self::check_dims(&d)?;
-        r.take(4)?;
+        let style_count = r.u16()? as usize;
+        r.u16()?;
+        if (version == VERSION_UNSTYLED) != (style_count == 0) {
+            return Err(Error::Inconsistent {
+                section: Section::Header,
+                what: "style count (0 exactly in a version-1 blob)",
+                found: style_count as u32,
+                expected: if version == VERSION_UNSTYLED { 0 } else { 2 },
+            });
+        }
         let (mut joints, mut contact_joints) = (Vec::new(), Vec::new());
         r.section = Section::Skeleton;
         for j in 0..d.joints {
@@ -589,11 +612,32 @@ impl<'a> Model<'a> {
             let frames = r.i16s(d.window * d.channels)?;
             let _ = primers.push(PrimerView { name, frames });
         }
+        let styles = if style_count > 0 {
+            let mut channels: Vec<usize, MAX_FILM> = Vec::new();
+            films.iter().for_each(|&(_, ch)| {
+                let _ = channels.push(ch);
+            });
+            Some(StyleTable::parse(&mut r, style_count, &channels, &schedules)?)
+        } else {
+            None
+        };
         if r.pos != body.len() {
             return Err(Error::TrailingBytes { count: body.len() - r.pos });
         }
         expect(Section::Header, "arena length", d.arena_len, arena_len(&d, max_block))?;
-        Ok(Model { dims: d, joints, contact_joints, mean, std, coupling, layers, schedules, primers, bytes: total })
+        Ok(Model {
+            dims: d,
+            joints,
+            contact_joints,
+            mean,
+            std,
+            coupling,
+            layers,
+            schedules,
+            primers,
+            styles,
+            bytes: total,
+        })
     }
 
     fn check_dims(d: &Dims) -> Result<(), Error> {

@@ -9,7 +9,7 @@ extern crate alloc;
 
 use crate::blob::{
     crc32, Affine, Dims, JointView, Layer, Model, ScheduleView, FLAG_AFFINE, FLAG_UPSAMPLE, HEADER_BYTES, KIND_CONV,
-    KIND_NORM, KIND_RESCALE, LENGTH_AT, MAGIC, NAME_BYTES, VERSION,
+    KIND_NORM, KIND_RESCALE, LENGTH_AT, MAGIC, NAME_BYTES, VERSION, VERSION_UNSTYLED,
 };
 use crate::fixed::Requant;
 use alloc::vec::Vec;
@@ -78,6 +78,16 @@ pub struct PrimerSpec {
     pub frames: Vec<i16>,
 }
 
+/// A style table ([`crate::style`]): names ("any" first), per FiLM layer the scale and shift
+/// exponents, and per style after the first, per FiLM layer, the `i8` scale and shift changes
+/// per channel.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct StyleTableSpec {
+    pub names: Vec<[u8; NAME_BYTES]>,
+    pub exponents: Vec<(u8, u8)>,
+    pub changes: Vec<Vec<(Vec<i8>, Vec<i8>)>>,
+}
+
 /// Every field of a blob. `dims` is written as given (its layer count and arena length
 /// included: [`crate::graph::Plan::of`] and [`crate::blob::arena_len`] give them).
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -92,6 +102,8 @@ pub struct Spec {
     pub layers: Vec<LayerSpec>,
     pub schedules: Vec<ScheduleSpec>,
     pub primers: Vec<PrimerSpec>,
+    /// Written as format version 2 when present, else version 1.
+    pub styles: Option<StyleTableSpec>,
 }
 
 /// An owned copy of a blob's bytes starting on a 4-byte boundary, as [`Model::parse`] requires
@@ -187,7 +199,7 @@ impl Spec {
         let d = &self.dims;
         let mut w = Out::default();
         w.bytes(MAGIC);
-        w.i32(VERSION as i32);
+        w.i32(if self.styles.is_some() { VERSION } else { VERSION_UNSTYLED } as i32);
         w.i32(0); // the total length, filled in at the end
         w.i32(d.arena_len as i32);
         for v in [
@@ -214,7 +226,8 @@ impl Spec {
         ] {
             w.u16(v);
         }
-        w.i32(0);
+        w.u16(self.styles.as_ref().map_or(0, |t| t.names.len()));
+        w.u16(0);
         debug_assert_eq!(w.b.len(), HEADER_BYTES);
         for j in &self.joints {
             w.u16(j.parent as u16 as usize);
@@ -264,6 +277,18 @@ impl Spec {
         for p in &self.primers {
             w.bytes(&p.name);
             w.i16s(&p.frames);
+        }
+        if let Some(t) = &self.styles {
+            t.names.iter().for_each(|n| w.bytes(n));
+            for &(a, b) in &t.exponents {
+                w.bytes(&[a, b, 0, 0]);
+            }
+            for style in &t.changes {
+                for (scale, shift) in style {
+                    scale.iter().chain(shift).for_each(|&v| w.b.push(v as u8));
+                }
+                w.pad4();
+            }
         }
         w.pad4();
         let total = (w.b.len() + 4) as u32;
@@ -346,6 +371,19 @@ impl Spec {
                     PrimerSpec { name, frames: i16s(p.frames) }
                 })
                 .collect(),
+            styles: m.styles.as_ref().map(|t| {
+                let bytes = |b: &[u8]| b.iter().map(|&v| v as i8).collect::<Vec<_>>();
+                let films = t.film_layers();
+                StyleTableSpec {
+                    names: (0..t.len()).map(|i| name_field(t.name(i))).collect(),
+                    exponents: (0..films).filter_map(|f| t.exponents(f)).collect(),
+                    changes: (1..t.len())
+                        .map(|s| {
+                            (0..films).filter_map(|f| t.changes(s, f)).map(|(a, b)| (bytes(a), bytes(b))).collect()
+                        })
+                        .collect(),
+                }
+            }),
         }
     }
 }

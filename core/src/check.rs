@@ -134,6 +134,23 @@ pub fn check_layer(
         (Expected::Norm { channels, film }, Some(Layer::Norm(n))) => {
             let affine = if film { sched.film.get(films).copied() } else { n.affine };
             let affine = affine.ok_or(bad("norm affine"))?;
+            // A styled blob's FiLM norms run with a style's offsets: half "any", half the last
+            // style.
+            let mut offset = crate::style::FilmOffset::new();
+            let styled = match (&model.styles, film) {
+                (Some(t), true) => {
+                    let mut mix = crate::style::StyleMix::pure(0);
+                    if let (Some(a), Some(z)) = (mix.weights.first_mut(), t.len().checked_sub(1)) {
+                        *a = 1 << 14;
+                        if let Some(w) = mix.weights.get_mut(z) {
+                            *w = 1 << 14;
+                        }
+                    }
+                    t.offsets(films, &mix, &mut offset)
+                }
+                _ => false,
+            };
+            let style = styled.then_some(&offset);
             let vn = len * channels;
             if arena.len() < 3 * vn {
                 return Err(Error::ArenaTooSmall { needed: 3 * vn, provided: arena.len() });
@@ -147,9 +164,9 @@ pub fn check_layer(
                     arena.copy_within(0..vn, y1);
                 }
                 let t0 = clock();
-                group_norm_silu_reference(arena, x(y0), view(y0, len, channels), n, &affine, film, &mut sats[0]);
+                group_norm_silu_reference(arena, x(y0), view(y0, len, channels), n, &affine, film, style, &mut sats[0]);
                 let t1 = clock();
-                group_norm_silu(arena, x(y1), view(y1, len, channels), n, &affine, film, &mut sats[1]);
+                group_norm_silu(arena, x(y1), view(y1, len, channels), n, &affine, film, style, &mut sats[1]);
                 let t2 = clock();
                 [t1.wrapping_sub(t0), t2.wrapping_sub(t1)]
             };

@@ -15,6 +15,8 @@ pub enum Section {
     Schedule(u16),
     /// Primer record `n`.
     Primer(u16),
+    /// The style table.
+    Styles,
     Crc,
 }
 
@@ -47,6 +49,8 @@ pub enum Error {
     NoSuchSchedule { index: usize, available: usize },
     /// No schedule in the blob emits this many frames per pass.
     UnsupportedBlock { block: usize },
+    /// No style with this index in the blob (`available` 0: the blob has no style table).
+    NoSuchStyle { index: usize, available: usize },
     /// No primer with this index in the blob.
     NoSuchPrimer { index: usize, available: usize },
     /// A caller-supplied primer has the wrong number of values.
@@ -82,6 +86,7 @@ impl fmt::Display for Section {
             Section::Layer(n) => write!(f, "layer {n}"),
             Section::Schedule(n) => write!(f, "schedule {n}"),
             Section::Primer(n) => write!(f, "primer {n}"),
+            Section::Styles => write!(f, "style table"),
             Section::Crc => write!(f, "CRC"),
         }
     }
@@ -95,7 +100,7 @@ impl fmt::Display for Error {
             }
             Error::BadMagic => write!(f, "not a TEDi weight blob (magic is not TEDIBLOB)"),
             Error::UnsupportedVersion { found, supported } => {
-                write!(f, "weight blob format version {found}; this core reads version {supported}")
+                write!(f, "weight blob format version {found}; this core reads versions 1 to {supported}")
             }
             Error::LengthMismatch { header, actual } => {
                 write!(f, "weight blob header says {header} bytes, the blob has {actual}")
@@ -126,6 +131,12 @@ impl fmt::Display for Error {
             }
             Error::UnsupportedBlock { block } => {
                 write!(f, "no schedule in the blob emits {block} frames per pass (the model was not built for it)")
+            }
+            Error::NoSuchStyle { index, available: 0 } => {
+                write!(f, "style {index} requested, the blob has no style table")
+            }
+            Error::NoSuchStyle { index, available } => {
+                write!(f, "style {index} requested, the blob has {available} (\"any\" included)")
             }
             Error::NoSuchPrimer { index, available } => write!(f, "primer {index} requested, the blob has {available}"),
             Error::PrimerLength { found, expected } => {

@@ -12,6 +12,7 @@ pub mod blob;
 #[cfg(feature = "alloc")]
 pub mod blob_write;
 pub mod check;
+pub mod command;
 mod conv;
 pub mod decode;
 pub mod dims;
@@ -27,6 +28,7 @@ mod norm;
 pub mod rig;
 mod rig_fields;
 pub mod stream;
+pub mod style;
 pub mod tables;
 
 pub use error::{Error, Section};

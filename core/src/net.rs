@@ -23,6 +23,7 @@ use crate::conv::{conv, Scratch, Skip, Span};
 use crate::graph::{walk, Block, ConvShape, Visitor};
 use crate::guaranteed;
 use crate::norm::group_norm_silu;
+use crate::style::{FilmOffset, StyleMix, StyleTable};
 
 /// Per-layer saturation counts (values clamped to i16), indexed like `Model::layers`.
 #[derive(Clone, Debug)]
@@ -83,6 +84,7 @@ struct Pass<'m, 'a, 's, F> {
     ring_start: usize,
     stats: &'m mut Stats,
     scratch: Scratch,
+    style: Option<(&'m StyleTable<'a>, StyleMix)>,
     sink: F,
 }
 
@@ -149,9 +151,14 @@ impl<'m, 'a, F: FnMut(usize, &[i16], &mut [i16])> Pass<'m, 'a, '_, F> {
             None => n.affine,
         };
         debug_assert!(affine.is_some(), "net: layer {i} has no affine (validation bug)");
+        let mut offset = FilmOffset::new();
+        let styled = match (film, &self.style) {
+            (Some(f), Some((table, mix))) => table.offsets(f, mix, &mut offset),
+            _ => false,
+        };
         if let Some(a) = affine {
             let mut sat = 0;
-            group_norm_silu(self.arena, x, y, n, &a, film.is_some(), &mut sat);
+            group_norm_silu(self.arena, x, y, n, &a, film.is_some(), styled.then_some(&offset), &mut sat);
             self.stats.add(i, sat);
         }
     }
@@ -266,10 +273,13 @@ impl<'m, 'a, F: FnMut(usize, &[i16], &mut [i16])> Visitor for Pass<'m, 'a, '_, F
 /// One network pass: reads the motion buffer (ring at `regions.ring`, logical frame 0 at
 /// physical frame `ring_start`), and calls `sink(t, x0_row, arena)` with the predicted clean
 /// frame of every buffer position `t` in order, in the buffer format. The ring is read only by
-/// the first layer, so the sink may update it.
+/// the first layer, so the sink may update it. `style`: the mix of the blob's styles (none, or
+/// a blob without a style table: unstyled).
+#[allow(clippy::too_many_arguments)]
 pub fn forward(
     model: &Model,
     sched: &ScheduleView,
+    style: Option<&StyleMix>,
     regions: &Regions,
     arena: &mut [i16],
     ring_start: usize,
@@ -277,7 +287,8 @@ pub fn forward(
     sink: impl FnMut(usize, &[i16], &mut [i16]),
 ) {
     let d = model.dims;
-    let mut p = Pass { model, sched, regions, arena, ring_start, stats, scratch: Scratch::new(), sink };
+    let style = model.styles.as_ref().zip(style.copied()).filter(|(_, m)| !m.is_any());
+    let mut p = Pass { model, sched, regions, arena, ring_start, stats, scratch: Scratch::new(), style, sink };
     walk(&d, &mut p, Loc::Ring);
     p.stats.passes += 1;
 }

@@ -15,6 +15,7 @@
 use crate::arena::View;
 use crate::blob::{Affine, NormLayer, MAX_CHANNELS};
 use crate::fixed::{clamp_i16, isqrt_u64, round_shift, HighWord, Requant};
+use crate::style::{FilmOffset, MAX_STYLED_CHANNELS};
 use crate::tables::SILU_Q10;
 
 /// [`SILU_Q10`] as the kernels read it (each entry with its step to the next).
@@ -34,7 +35,9 @@ pub fn silu_q10(v: i16) -> i16 {
 }
 
 /// The definition: GroupNorm of `x` into `y` (may be the same view), then the affine (per
-/// channel, or per (position, channel) for FiLM) and SiLU. Output Q10.
+/// channel, or per (position, channel) for FiLM) and SiLU. Output Q10. `style`: per-channel
+/// offsets added to a FiLM table's scale and shift (saturated to i16, clamps counted).
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn group_norm_silu_reference(
     arena: &mut [i16],
     x: View,
@@ -42,6 +45,7 @@ pub(crate) fn group_norm_silu_reference(
     n: &NormLayer,
     affine: &Affine,
     film: bool,
+    style: Option<&FilmOffset>,
     sat: &mut u32,
 ) {
     let cg = n.channels / n.groups.max(1);
@@ -55,8 +59,13 @@ pub(crate) fn group_norm_silu_reference(
                 let xv = arena.get(rx + c).copied().unwrap_or(0) as i64;
                 let z = clamp_i16(round_shift((count * xv - s) * recip, shift), sat);
                 let i = if film { t * n.channels + c } else { c };
-                let a = affine.scale.get(i) as i32;
-                let h = affine.scale_requant.apply(z as i32 * a) + affine.shift.get(i) as i64;
+                let (mut a, mut b) = (affine.scale.get(i), affine.shift.get(i));
+                if let (true, Some(o)) = (film, style) {
+                    let (oa, ob) = o.at(c);
+                    a = clamp_i16(a as i64 + oa as i64, sat);
+                    b = clamp_i16(b as i64 + ob as i64, sat);
+                }
+                let h = affine.scale_requant.apply(z as i32 * a as i32) + b as i64;
                 let out = silu_q10(clamp_i16(h, sat));
                 if let Some(dst) = arena.get_mut(ry + c) {
                     *dst = out;
@@ -129,7 +138,9 @@ impl Normaliser {
     }
 }
 
-/// The fast path: the same outputs and saturation count as [`group_norm_silu_reference`].
+/// The fast path: the same outputs and saturation count as [`group_norm_silu_reference`]. A
+/// style's offsets are added to each FiLM row before the kernel reads it.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn group_norm_silu(
     arena: &mut [i16],
     x: View,
@@ -137,12 +148,15 @@ pub(crate) fn group_norm_silu(
     n: &NormLayer,
     affine: &Affine,
     film: bool,
+    style: Option<&FilmOffset>,
     sat: &mut u32,
 ) {
     let (groups, ch) = (n.groups, n.channels);
     let cg = ch / groups.max(1);
-    if groups == 0 || groups > MAX_GROUPS || cg * groups != ch || ch > MAX_CHANNELS || x.len != y.len {
-        return group_norm_silu_reference(arena, x, y, n, affine, film, sat);
+    let style = style.filter(|_| film);
+    let style_fits = style.is_none() || ch <= MAX_STYLED_CHANNELS;
+    if groups == 0 || groups > MAX_GROUPS || cg * groups != ch || ch > MAX_CHANNELS || x.len != y.len || !style_fits {
+        return group_norm_silu_reference(arena, x, y, n, affine, film, style, sat);
     }
     let mut nz = [Normaliser::default(); MAX_GROUPS];
     for (g, z) in nz.iter_mut().enumerate().take(groups) {
@@ -161,15 +175,20 @@ pub(crate) fn group_norm_silu(
         }
     }
     let whole_rows = has_row.count_ones() as usize == groups;
-    // The kernel's working row.
+    // The kernel's working row, and a styled FiLM row.
     let mut scratch = [0i16; MAX_CHANNELS];
+    let (mut styled_sc, mut styled_sh) = ([0u8; 2 * MAX_STYLED_CHANNELS], [0u8; 2 * MAX_STYLED_CHANNELS]);
     for t in 0..x.len {
         let (rx, ry) = (x.row(t), y.row(t));
         let a0 = if film { t * ch } else { 0 };
-        let (Some(sc), Some(sh)) = (scale.get(2 * a0..2 * (a0 + ch)), shift.get(2 * a0..2 * (a0 + ch))) else {
+        let (Some(mut sc), Some(mut sh)) = (scale.get(2 * a0..2 * (a0 + ch)), shift.get(2 * a0..2 * (a0 + ch))) else {
             debug_assert!(false, "group norm: a row outside the affine (validation bug)");
             continue;
         };
+        if let (Some(o), Some(a), Some(b)) = (style, styled_sc.get_mut(..2 * ch), styled_sh.get_mut(..2 * ch)) {
+            o.styled_row(sc, sh, a, b, sat);
+            (sc, sh) = (a, b);
+        }
         if whole_rows {
             let groups = rows.get(..groups).unwrap_or(&[]);
             match tedi_kernels::norm_affine_silu(arena, rx, ry, ch, sc, sh, groups, &SILU, &mut scratch) {

@@ -22,6 +22,7 @@ use crate::fixed::{clamp_i16, round_shift, Requant};
 use crate::limits::JointLimits;
 use crate::net::{forward, Stats};
 use crate::noise::{Gaussian, NOISE_FRAC_BITS};
+use crate::style::{StyleBlend, StyleMix};
 
 pub const MAX_GUIDES: usize = 8;
 /// Blocks nearest emission that guides and trajectories leave alone (as the float sampler).
@@ -141,6 +142,8 @@ pub struct Streamer<'m, 'a, 'r, 'g> {
     pub sampler_saturations: u32,
     /// Joints of clean frames moved into the limits ([`Streamer::set_limits`]).
     pub projected_joints: u32,
+    /// The style (mix) the passes condition on ([`Streamer::set_style`]).
+    style: StyleBlend,
 }
 
 /// Writes the joint guides covering output frame `frame` into a clean frame `x0`: the rotation
@@ -259,6 +262,7 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
             stats: Stats::default(),
             sampler_saturations: 0,
             projected_joints: 0,
+            style: StyleBlend::default(),
         };
         let frames = match primer {
             Primer::Bundled(i) => {
@@ -344,6 +348,42 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         Ok(())
     }
 
+    /// Switches the style the passes condition on (an index of the blob's style table, 0 is
+    /// "any": unstyled), blending linearly from the mix as it stands to `style` over `fade`
+    /// output frames from the next frame a pass emits (0: at once). Returns that frame.
+    ///
+    /// # Errors
+    /// [`Error::NoSuchStyle`] when the blob has no such style (or no style table).
+    pub fn set_style(&mut self, style: usize, fade: u32) -> Result<u64, Error> {
+        let available = self.model.styles.as_ref().map_or(0, |t| t.len());
+        if style >= available && !(style == 0 && available == 0) {
+            return Err(Error::NoSuchStyle { index: style, available });
+        }
+        let from = self.style.mix_at(self.emitted);
+        self.style = StyleBlend { from, target: style, start: self.emitted, fade };
+        Ok(self.emitted)
+    }
+
+    /// The style mix the next pass conditions on.
+    pub fn style_mix(&self) -> StyleMix {
+        self.style.mix_at(self.emitted)
+    }
+
+    /// The style last asked for ([`Streamer::set_style`]; 0, "any", before any).
+    pub fn style(&self) -> usize {
+        self.style.target
+    }
+
+    /// The name of the style last asked for ("any" without a style table).
+    pub fn style_name(&self) -> &'a str {
+        self.model.styles.as_ref().map_or("any", |t| t.name(self.style.target))
+    }
+
+    /// Whether a style blend is still under way at the next pass.
+    pub fn style_blending(&self) -> bool {
+        !self.style.done_at(self.emitted)
+    }
+
     /// Sets the joint limits every pass projects its clean frames into (an empty set: none).
     pub fn set_limits(&mut self, limits: JointLimits) {
         self.limits = limits;
@@ -408,7 +448,8 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         let mut sat = 0u32;
         let mut moved = 0u32;
         let mut projected = [0i16; crate::blob::MAX_CHANNELS];
-        forward(self.model, sched, &regions, self.arena, start, &mut self.stats, |t, x0, arena| {
+        let mix = self.style.mix_at(emitted);
+        forward(self.model, sched, Some(&mix), &regions, self.arena, start, &mut self.stats, |t, x0, arena| {
             if let (Some(dst), Some(src)) =
                 (arena.get_mut(regions.x0_root + 3 * t..regions.x0_root + 3 * t + 3), x0.get(..3))
             {

@@ -67,8 +67,8 @@ fn each_kind_of_bad_blob_has_its_own_error() {
     b[0] = b'X';
     assert_eq!(parse(&b), Error::BadMagic);
     let mut b = BLOB.to_vec();
-    b[VERSION_AT] = 2;
-    assert_eq!(parse(&b), Error::UnsupportedVersion { found: 2, supported: 1 });
+    b[VERSION_AT] = 3;
+    assert_eq!(parse(&b), Error::UnsupportedVersion { found: 3, supported: 2 });
     let mut b = BLOB.to_vec();
     b[5000] ^= 0x10;
     assert!(matches!(parse(&b), Error::BadCrc { .. }));

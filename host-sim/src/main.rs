@@ -126,8 +126,13 @@ enum Command {
         /// the rig's soft limits (the servos clamp instead).
         #[arg(long)]
         no_rig_limits: bool,
+        /// A style of the model's (`any`, unconditioned, by default; the bundled model's are
+        /// listed by `tedi-sim joints`): the stream is in it from the first frame. The live
+        /// `style` command switches it.
+        #[arg(long)]
+        style: Option<String>,
         /// Live commands, one JSON object a line (guide, look, path, home, rest, resume, seed,
-        /// status; see tedi_core::live): a script file (a line's "frame" is when it is
+        /// status, style; see tedi_core::live): a script file (a line's "frame" is when it is
         /// issued), `-` for stdin, or `tcp:127.0.0.1:PORT` to listen on. Each gets an answer
         /// line on stdout (the client's socket for TCP)
         #[arg(long)]
@@ -230,6 +235,7 @@ fn run(cli: Cli) -> Result<()> {
             gif_seconds,
             no_root_lock,
             no_rig_limits,
+            style,
             commands,
         } => {
             let opts = tedi_sim::stream::StreamOptions {
@@ -254,6 +260,7 @@ fn run(cli: Cli) -> Result<()> {
                 root_lock: !no_root_lock,
                 rig_limits: !no_rig_limits,
                 commands,
+                style,
                 // The report's frames are for tests; the command line needs none of them.
                 report_frames: 0,
                 ..Default::default()

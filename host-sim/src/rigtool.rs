@@ -24,6 +24,13 @@ pub fn joints(model: Option<&Path>) -> Result<String> {
         let parent = usize::try_from(j.parent).ok().and_then(|p| m.joints.get(p)).map_or("-", |p| p.name());
         writeln!(s, "{i:3}  {:<12} parent {parent}", j.name())?;
     }
+    match &m.styles {
+        Some(t) => {
+            let names: Vec<&str> = (0..t.len()).map(|i| t.name(i)).collect();
+            writeln!(s, "styles (--style, the live style command): {}", names.join(", "))?;
+        }
+        None => writeln!(s, "styles: none (this model has no style input; only any)")?,
+    }
     Ok(s)
 }
 

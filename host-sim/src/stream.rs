@@ -94,6 +94,8 @@ pub struct StreamOptions {
     /// Live commands (`crate::commands::open`): a script file, `-` (stdin) or
     /// `tcp:HOST:PORT`.
     pub commands: Option<String>,
+    /// A style of the blob's table to stream in from the first frame (`None`: "any").
+    pub style: Option<String>,
 }
 
 impl Default for StreamOptions {
@@ -124,6 +126,7 @@ impl Default for StreamOptions {
             keep_bytes: None,
             report_frames: REPORT_FRAMES,
             root_lock: true,
+            style: None,
         }
     }
 }
@@ -303,6 +306,19 @@ fn schedule_for(opts: &StreamOptions, model: &Model) -> Result<usize> {
     }
 }
 
+/// The blob's style index for `--style` (0, "any", without it).
+fn style_for(opts: &StreamOptions, model: &Model) -> Result<usize> {
+    let Some(name) = &opts.style else { return Ok(0) };
+    match &model.styles {
+        Some(t) => t.index(name).ok_or_else(|| {
+            let names: Vec<&str> = (0..t.len()).map(|i| t.name(i)).collect();
+            anyhow::anyhow!("--style {name}: not one of this model's styles ({})", names.join(", "))
+        }),
+        None if name == "any" => Ok(0),
+        None => bail!("--style {name}: this model has no styles (only any; a model trained with model.styles has)"),
+    }
+}
+
 /// A BVH file's features on the model's skeleton.
 fn encode_file(path: &Path, skel: &Skeleton) -> Result<Vec<f32>> {
     let m = tedi_motion::load_clip_on(path, skel)?;
@@ -369,7 +385,7 @@ fn trajectory_frames(opts: &StreamOptions, model: &Model) -> Result<Option<(u64,
 #[allow(clippy::too_many_arguments)]
 fn produce(
     model: &Model,
-    schedule: usize,
+    (schedule, style): (usize, usize),
     primer: Primer,
     guides: &[(u64, Vec<i16>)],
     trajectory: Option<&(u64, Vec<i16>)>,
@@ -384,6 +400,7 @@ fn produce(
     let mut arena = vec![0i16; Streamer::arena_len(model)];
     let mut st = Streamer::new(model, schedule, &mut arena, primer, opts.seed).map_err(|e| anyhow::anyhow!("{e}"))?;
     st.set_limits(limits.clone());
+    st.set_style(style, 0).map_err(|e| anyhow::anyhow!("--style: {e}"))?;
     for (at, f) in guides {
         st.add_guide(Guide { at: *at, frames: f }).map_err(|e| anyhow::anyhow!("guide: {e}"))?;
     }
@@ -544,6 +561,7 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     let model = blob.parse()?;
     let skel = skeleton(&model)?;
     let schedule = schedule_for(opts, &model)?;
+    let style = style_for(opts, &model)?;
     let primer_frames = primer_frames(opts, &model, &skel)?;
     let primer = match (&primer_frames, &opts.primer) {
         (Some(f), _) => Primer::Frames(f),
@@ -595,7 +613,7 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
         let producer = scope.spawn(|| {
             produce(
                 &model,
-                schedule,
+                (schedule, style),
                 primer,
                 &guides,
                 trajectory.as_ref(),

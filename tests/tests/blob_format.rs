@@ -5,7 +5,7 @@
 use proptest::prelude::*;
 use tedi_core::blob::{arena_len, Dims, Model, NAME_BYTES};
 use tedi_core::blob_write::{
-    name_field, AffineSpec, AlignedBlob, JointSpec, LayerSpec, PrimerSpec, ScheduleSpec, Spec,
+    name_field, AffineSpec, AlignedBlob, JointSpec, LayerSpec, PrimerSpec, ScheduleSpec, Spec, StyleTableSpec,
 };
 use tedi_core::fixed::Requant;
 use tedi_core::graph::{Expected, Plan};
@@ -113,7 +113,7 @@ fn random_spec(seed: u64) -> Spec {
             Expected::Skip { .. } => LayerSpec::Rescale(g.requant()),
             Expected::Norm { channels, film } => {
                 if film {
-                    film_sizes.push((window >> level) * channels);
+                    film_sizes.push(((window >> level) * channels, channels));
                 }
                 LayerSpec::Norm {
                     channels,
@@ -146,7 +146,7 @@ fn random_spec(seed: u64) -> Spec {
                 post_sigma,
                 noise_a,
                 noise_s,
-                film: film_sizes.iter().map(|&n| g.affine(n)).collect(),
+                film: film_sizes.iter().map(|&(n, _)| g.affine(n)).collect(),
             }
         })
         .collect();
@@ -157,7 +157,7 @@ fn random_spec(seed: u64) -> Spec {
             frames: (0..window * channels).map(|_| g.i16()).collect(),
         })
         .collect();
-    Spec {
+    let mut spec = Spec {
         dims: d,
         joints: joint_specs,
         contact_joints: (0..contacts).map(|_| g.below(joints) as u16).collect(),
@@ -167,7 +167,36 @@ fn random_spec(seed: u64) -> Spec {
         layers,
         schedules: schedule_specs,
         primers: primer_specs,
-    }
+        styles: None,
+    };
+    // Half the cases carry a style table: every schedule's FiLM layer then shares the first
+    // schedule's scale requantisation, as the parser requires.
+    let styles = (g.below(2) == 1).then(|| {
+        let first: Vec<Requant> = spec.schedules[0].film.iter().map(|a| a.scale_requant).collect();
+        for s in spec.schedules.iter_mut() {
+            for (a, &r) in s.film.iter_mut().zip(&first) {
+                a.scale_requant = r;
+            }
+        }
+        let n = 2 + g.below(4);
+        let mut byte = || g.next() as i8;
+        StyleTableSpec {
+            names: (0..n)
+                .map(|i| name_field(if i == 0 { "any" } else { ["walk", "salsa", "run", "idle"][i - 1] }))
+                .collect(),
+            exponents: film_sizes.iter().map(|_| ((byte() as u8) % 16, (byte() as u8) % 16)).collect(),
+            changes: (1..n)
+                .map(|_| {
+                    film_sizes
+                        .iter()
+                        .map(|&(_, ch)| ((0..ch).map(|_| byte()).collect(), (0..ch).map(|_| byte()).collect()))
+                        .collect()
+                })
+                .collect(),
+        }
+    });
+    spec.styles = styles;
+    spec
 }
 
 fn conv(g: &mut Gen, cin: usize, cout: usize, kernel: usize, stride: usize, upsample: bool) -> LayerSpec {
@@ -206,7 +235,7 @@ fn a_name_field_is_nul_padded_and_cut_at_its_size() {
 
 /// The seed of `fuzz/small.tedi`: a random network with three levels, two blocks a level and
 /// a middle block, two schedules and two primers (every section of the format), small enough
-/// (16 KiB) that a fuzzer edits and parses it thousands of times a second.
+/// (16 KiB; seed 82 also draws a style table) that a fuzzer edits and parses it thousands of times a second.
 const SMALL_SEED: u64 = 82;
 
 #[test]

@@ -59,3 +59,5 @@ pub mod mirror;
 pub mod quant_report;
 #[path = "quantisation/quantize.rs"]
 pub mod quantize;
+#[path = "quantisation/quantize_styles.rs"]
+pub mod quantize_styles;

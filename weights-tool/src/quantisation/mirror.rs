@@ -95,6 +95,8 @@ pub struct FloatNet {
     pub embed1: FLinear,
     pub embed2: FLinear,
     pub level_features: usize,
+    /// The style table's rows (`[styles][embed]`, "any" first); empty without a style input.
+    pub style: Vec<Vec<f64>>,
 }
 
 /// A position-major tensor `[len][ch]` with the scale of each channel (quantisation walk).
@@ -263,17 +265,72 @@ impl FloatNet {
             embed1: FLinear::of(&m.embed1),
             embed2: FLinear::of(&m.embed2),
             level_features,
+            style: match &m.style {
+                Some(t) => {
+                    let [rows, e] = t.val().dims();
+                    let v = values(t.val());
+                    (0..rows).map(|r| v[r * e..(r + 1) * e].to_vec()).collect()
+                }
+                None => Vec::new(),
+            },
         })
     }
 
+    /// The embedding offset of a style mix (one weight per style row; the "any" row alone
+    /// for an empty mix; zeros without a style input).
+    pub fn style_row(&self, mix: &[f64]) -> Vec<f64> {
+        let e = self.embed2.dout;
+        if self.style.is_empty() {
+            return vec![0.0; e];
+        }
+        if mix.is_empty() {
+            return self.style[0].clone();
+        }
+        (0..e).map(|i| self.style.iter().zip(mix).map(|(r, w)| w * r[i]).sum()).collect()
+    }
+
+    /// What a style mix changes in every FiLM layer from "any" (the tables fold the "any"
+    /// row): per layer `(da, db)` per channel, `da = gamma dscale`, `db = beta dscale + dshift`
+    /// with `(dscale, dshift) = W (row - any)` (the FiLM linear without its bias: the change
+    /// is linear in the row and the same at every position).
+    pub fn style_changes(&self, mix: &[f64]) -> Vec<(Vec<f64>, Vec<f64>)> {
+        let any = self.style_row(&[]);
+        let delta: Vec<f64> = self.style_row(mix).iter().zip(&any).map(|(r, a)| r - a).collect();
+        let plan = Plan::of(&self.dims);
+        let mut film = self.film.iter();
+        let mut out = Vec::new();
+        for (i, (e, _)) in plan.layers.iter().enumerate() {
+            if let Expected::Norm { film: true, channels } = e {
+                let (Some(lin), FLayer::Norm(norm)) = (film.next(), &self.layers[i]) else { continue };
+                let w = |o: usize| (0..lin.din).map(|k| delta[k] * lin.w[k * lin.dout + o]).sum::<f64>();
+                let (mut a, mut b) = (Vec::new(), Vec::new());
+                for c in 0..*channels {
+                    let (dsc, dsh) = (w(c), w(channels + c));
+                    a.push(norm.gamma[c] * dsc);
+                    b.push(norm.beta[c] * dsc + dsh);
+                }
+                out.push((a, b));
+            }
+        }
+        out
+    }
+
     /// The combined GroupNorm affine x FiLM of every residual block for a schedule's levels:
-    /// `A = gamma (1 + scale)`, `B = beta (1 + scale) + shift`, per (position, channel).
+    /// `A = gamma (1 + scale)`, `B = beta (1 + scale) + shift`, per (position, channel), with
+    /// the "any" style folded in (the blob's tables).
     pub fn film_tables(&self, levels: &[usize]) -> Vec<(Vec<f64>, Vec<f64>)> {
+        self.film_tables_styled(levels, &[])
+    }
+
+    /// [`FloatNet::film_tables`] for a style mix (one weight per style row; empty: "any").
+    pub fn film_tables_styled(&self, levels: &[usize], mix: &[f64]) -> Vec<(Vec<f64>, Vec<f64>)> {
+        let offset = self.style_row(mix);
         let mut emb: Vec<Vec<f64>> = levels
             .iter()
             .map(|&l| {
                 let f: Vec<f64> = level_features(l, self.level_features).into_iter().map(f64::from).collect();
-                self.embed2.apply(&self.embed1.apply(&f).into_iter().map(silu).collect::<Vec<_>>())
+                let e = self.embed2.apply(&self.embed1.apply(&f).into_iter().map(silu).collect::<Vec<_>>());
+                e.iter().zip(&offset).map(|(a, b)| a + b).collect()
             })
             .collect();
         let mut per_level = vec![emb.clone()];

@@ -12,7 +12,7 @@ use tedi_core::graph::Plan;
 /// Runs the core's integer forward pass on one float buffer (quantised to the buffer format);
 /// returns x0 in normalised float units.
 pub fn core_predict(model: &tedi_core::blob::Model, schedule: usize, buffer: &[f64]) -> Result<Vec<f64>> {
-    Ok(core_predict_stats(model, schedule, buffer)?.0)
+    Ok(core_predict_stats(model, schedule, None, buffer)?.0)
 }
 
 /// Sizes and costs of a blob, as `tedi-weights inspect --blob` prints them.
@@ -40,7 +40,8 @@ pub fn describe_blob(bytes: &[u8]) -> Result<String> {
     }
     let film_values: usize = m.schedules.first().map(|s| s.film.iter().map(|f| f.scale.len()).sum()).unwrap_or(0);
     let mut o = String::new();
-    writeln!(o, "blob: {} bytes (flash), format version {}", m.bytes, tedi_core::blob::VERSION)?;
+    let version = if m.styles.is_some() { tedi_core::blob::VERSION } else { tedi_core::blob::VERSION_UNSTYLED };
+    writeln!(o, "blob: {} bytes (flash), format version {version}", m.bytes)?;
     writeln!(
         o,
         "model: window {}, channels {}, joints {}, widths {:?}, blocks {}, mid {}, groups {}, {} layers",
@@ -95,6 +96,11 @@ pub fn describe_blob(bytes: &[u8]) -> Result<String> {
             100.0 * *n as f64 / macs as f64
         )?;
     }
+    if let Some(t) = &m.styles {
+        let names: Vec<&str> = (0..t.len()).map(|i| t.name(i)).collect();
+        let bytes = (t.len() - 1) * t.row_bytes();
+        writeln!(o, "styles: {names:?} ({bytes} bytes of per-channel FiLM changes)")?;
+    }
     let names: Vec<&str> = m.primers.iter().map(|p| p.name()).collect();
     writeln!(o, "primers: {names:?} ({} bytes each)", 2 * d.window * d.channels)?;
     writeln!(o, "arena: {} i16 elements = {} bytes (RAM)", d.arena_len, 2 * d.arena_len)?;
@@ -119,13 +125,33 @@ pub struct PassError {
 /// Compares the blob's integer pass with the float model on streaming buffers met by the
 /// float sampler (seeds not used for calibration), per schedule of the blob.
 pub fn pass_errors(b: &Bundle, q: &Quantized, primer: &str, buffers: usize, seed: u64) -> Result<Vec<PassError>> {
+    pass_errors_styled(b, q, primer, buffers, seed, 0)
+}
+
+/// [`pass_errors`] with every pass, float and integer, asking for style `style` (an index of
+/// the blob's style table; 0 is "any").
+pub fn pass_errors_styled(
+    b: &Bundle,
+    q: &Quantized,
+    primer: &str,
+    buffers: usize,
+    seed: u64,
+    style: usize,
+) -> Result<Vec<PassError>> {
     let model = tedi_core::blob::Model::parse(&q.blob).map_err(|e| anyhow::anyhow!("{e}"))?;
     let net = FloatNet::from_model(&b.model, model.dims, b.config.model.level_features)?;
     let p = b.primer(primer)?;
+    let n = net.style.len();
+    if style > 0 && style >= n {
+        anyhow::bail!("style {style} asked for; the model has {n} (\"any\" included)");
+    }
+    let mix = (n > 0).then(|| crate::quantize_styles::one_hot(style, n));
+    let core_mix = tedi_core::style::StyleMix::pure(style);
     let mut out = Vec::new();
     for (si, s) in q.schedules.iter().enumerate() {
-        let film = net.film_tables(&s.levels(b.config.diffusion.levels));
+        let film = net.film_tables_styled(&s.levels(b.config.diffusion.levels), mix.as_deref().unwrap_or(&[]));
         let mut sampler = Sampler::new(&b.model, &b.config, *s, b.meta.channels, &p, seed)?;
+        sampler.style = mix.as_ref().map(|m| m.iter().map(|&v| v as f32).collect());
         let mut e = PassError::default();
         let (mut num, mut den, mut cross) = (0f64, 0f64, 0f64);
         for _ in 0..buffers {
@@ -135,7 +161,7 @@ pub fn pass_errors(b: &Bundle, q: &Quantized, primer: &str, buffers: usize, seed
             let buf: Vec<f64> = sampler.buffer.iter().map(|&v| v as f64).collect();
             let float: Vec<f64> = sampler.predict().into_iter().map(f64::from).collect();
             let graph = net.forward(&buf, &film, 1.0, &mut Walk::default());
-            let (core, sat) = core_predict_stats(&model, si, &buf)?;
+            let (core, sat) = core_predict_stats(&model, si, Some(&core_mix), &buf)?;
             e.saturations += sat;
             for ((c, f), g) in core.iter().zip(&float).zip(&graph) {
                 num += (c - f).powi(2);
@@ -152,7 +178,12 @@ pub fn pass_errors(b: &Bundle, q: &Quantized, primer: &str, buffers: usize, seed
     Ok(out)
 }
 
-fn core_predict_stats(model: &tedi_core::blob::Model, schedule: usize, buffer: &[f64]) -> Result<(Vec<f64>, u64)> {
+fn core_predict_stats(
+    model: &tedi_core::blob::Model,
+    schedule: usize,
+    style: Option<&tedi_core::style::StyleMix>,
+    buffer: &[f64],
+) -> Result<(Vec<f64>, u64)> {
     let d = model.dims;
     let s_buf = 2f64.powi(d.buffer_frac_bits as i32);
     let regions = tedi_core::arena::Regions::of(&d, model.schedules.iter().map(|s| s.block).max().unwrap_or(1));
@@ -163,7 +194,7 @@ fn core_predict_stats(model: &tedi_core::blob::Model, schedule: usize, buffer: &
     let sched = model.schedule(schedule).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut out = vec![0f64; d.window * d.channels];
     let mut stats = tedi_core::net::Stats::default();
-    tedi_core::net::forward(model, sched, &regions, &mut arena, 0, &mut stats, |t, row, _| {
+    tedi_core::net::forward(model, sched, style, &regions, &mut arena, 0, &mut stats, |t, row, _| {
         for (c, &v) in row.iter().enumerate() {
             out[t * d.channels + c] = v as f64 / s_buf;
         }
@@ -183,6 +214,16 @@ pub fn accuracy_report(b: &Bundle, q: &Quantized) -> Result<String> {
             "schedule H={} {}x{}{}: integer vs float x0 on 4 streaming buffers: relative RMS {:.4}, gain {:.4}, max |err| {:.4}, {} saturations; f64 graph vs burn max |diff| {:.1e}",
             s.history, s.slots, s.block, s.sampler_label(), e.relative_rms, e.gain, e.max_abs, e.saturations, e.graph_max_abs
         )?;
+    }
+    for (k, name) in b.meta.styles.iter().enumerate().filter(|_| b.config.model.styles > 0) {
+        let errs = pass_errors_styled(b, q, &primer, 4, 9999, k + 1)?;
+        for (s, e) in q.schedules.iter().zip(&errs) {
+            writeln!(
+                o,
+                "  style {name}: schedule H={} {}x{}{}: relative RMS {:.4}, gain {:.4}, max |err| {:.4}, {} saturations; f64 graph vs burn {:.1e}",
+                s.history, s.slots, s.block, s.sampler_label(), e.relative_rms, e.gain, e.max_abs, e.saturations, e.graph_max_abs
+            )?;
+        }
     }
     Ok(o)
 }

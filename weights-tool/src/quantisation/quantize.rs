@@ -13,6 +13,7 @@ use crate::bundle::Bundle;
 use crate::config::InferenceSchedule;
 use crate::diffusion::Schedule;
 use crate::mirror::{FConv, FLayer, FloatNet, Walk, Q10};
+use crate::quantize_styles;
 use crate::sampler::Sampler;
 use anyhow::{bail, Context, Result};
 use tedi_core::blob::{self, Dims};
@@ -182,6 +183,19 @@ pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
     let net = FloatNet::from_model(&b.model, dims, b.config.model.level_features)?;
     let t = b.config.diffusion.levels;
     let films: Vec<_> = schedules.iter().map(|s| net.film_tables(&s.levels(t))).collect();
+    let changes = if net.style.is_empty() { None } else { Some(quantize_styles::style_changes(&net, &b.meta.styles)?) };
+    // Calibration visits every style: buffer k of a schedule runs with style k mod styles.
+    let n_styles = net.style.len().max(1);
+    let styled_films: Vec<Vec<_>> = schedules
+        .iter()
+        .enumerate()
+        .map(|(si, s)| match changes {
+            Some(_) => (0..n_styles)
+                .map(|k| net.film_tables_styled(&s.levels(t), &quantize_styles::one_hot(k, n_styles)))
+                .collect(),
+            None => vec![films[si].clone()],
+        })
+        .collect();
 
     // Calibration: float passes over real streaming buffers of every schedule and primer.
     let mut walk = Walk::default();
@@ -190,8 +204,9 @@ pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
     for (si, s) in schedules.iter().enumerate() {
         for (pi, p) in primers.iter().enumerate() {
             let seed = opts.seed.wrapping_add((si * 100 + pi) as u64);
-            for buf in calibration_buffers(b, *s, p, opts.calibration_steps, seed)? {
-                let x0 = net.forward(&buf, &films[si], 1.0, &mut walk);
+            for (k, buf) in calibration_buffers(b, *s, p, opts.calibration_steps, seed)?.into_iter().enumerate() {
+                let film = &styled_films[si][(k + pi) % styled_films[si].len()];
+                let x0 = net.forward(&buf, film, 1.0, &mut walk);
                 buffer_max = buf.iter().chain(&x0).fold(buffer_max, |m, v| m.max(v.abs()));
                 passes += 1;
             }
@@ -257,6 +272,9 @@ pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
     // Schedules.
     let sch = Schedule::cosine(t, b.config.diffusion.cosine_s);
     let noise_fold = 2f64.powi(frac as i32 - tedi_core::noise::NOISE_FRAC_BITS as i32);
+    // A styled blob's FiLM layers share one scale across schedules, wide enough for every style.
+    let film_units: Option<Vec<f64>> =
+        changes.as_ref().map(|c| quantize_styles::shared_scale_max(&films, c).iter().map(|m| m / 32767.0).collect());
     let mut blob_schedules = Vec::new();
     for (si, s) in schedules.iter().enumerate() {
         let level = s.levels(t);
@@ -285,7 +303,14 @@ pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
             post_sigma: sg,
             noise_a: na,
             noise_s: ns,
-            film: films[si].iter().map(|(a, bb)| affine_spec(a, bb)).collect::<Result<_>>()?,
+            film: films[si]
+                .iter()
+                .enumerate()
+                .map(|(f, (a, bb))| match &film_units {
+                    Some(u) => affine_spec_in(a, bb, u[f]),
+                    None => affine_spec(a, bb),
+                })
+                .collect::<Result<_>>()?,
         });
     }
     let primer_specs = primer_names
@@ -303,6 +328,10 @@ pub fn quantize(b: &Bundle, opts: &QuantizeOptions) -> Result<Quantized> {
         layers,
         schedules: blob_schedules,
         primers: primer_specs,
+        styles: match (&changes, &film_units) {
+            (Some(c), Some(u)) => Some(quantize_styles::table_spec(&b.meta.styles, c, u)?),
+            _ => None,
+        },
     };
     let blob = spec.write();
     tedi_core::blob::Model::parse(&blob).map_err(|e| anyhow::anyhow!("the written blob does not parse: {e}"))?;
@@ -319,7 +348,11 @@ pub fn buffer_frames(frames: &[f32], frac_bits: u32) -> Vec<i16> {
 /// shifts.
 fn affine_spec(a: &[f64], b: &[f64]) -> Result<AffineSpec> {
     let amax = a.iter().fold(0f64, |m, v| m.max(v.abs())).max(1e-9);
-    let sa = amax / 32767.0;
+    affine_spec_in(a, b, amax / 32767.0)
+}
+
+/// An affine table with scales in units of `sa`.
+fn affine_spec_in(a: &[f64], b: &[f64], sa: f64) -> Result<AffineSpec> {
     Ok(AffineSpec {
         scale: a.iter().map(|&v| sat_i16(v / sa)).collect(),
         shift: b.iter().map(|&v| sat_i16(v / Q10)).collect(),
