@@ -5,7 +5,11 @@ deterministically by QEMU (-icount shift=0: one instruction = 1 ns of virtual ti
 the board's 25 MHz CMSDK timer, so one timer tick = 40 instructions).
 
     python3 firmware-example/measure.py [--frames 48] [--blocks 4,2,1] [--target-mhz 168,180,480]
-                                        [--realtime-frames 150] [--no-realtime]
+                                        [--realtime-frames 150] [--no-realtime] [--blob PATH] [--style N]
+
+`--blob PATH` embeds that blob instead of `models/default/model.tedi` (relative to the
+workspace); `--style N` streams style N of the blob's table from the first frame (the styled pass: every
+FiLM row moved by the style's offsets); the default streams "any".
 
 Per block size it also runs the real-time firmware (`realtime`: servo ticks from the SysTick
 interrupt, network passes in thread mode ahead of them) at each target clock and prints its
@@ -63,10 +67,15 @@ def sections(path):
     return out
 
 
+STYLE = "0"
+BLOB = ""
+
+
 def build(frames, block, mhz=None):
     # No command polling (QEMU's UART needs tens of thousands of reads a frame to deliver a
     # byte; a real board reads its commands in the receive interrupt).
-    env = dict(os.environ, TEDI_FW_FRAMES=str(frames), TEDI_FW_BLOCK=str(block), TEDI_FW_COMMANDS="0")
+    env = dict(os.environ, TEDI_FW_FRAMES=str(frames), TEDI_FW_BLOCK=str(block), TEDI_FW_COMMANDS="0",
+               TEDI_FW_STYLE=STYLE, TEDI_FW_BLOB=BLOB)
     env.pop("TEDI_FW_MHZ", None)
     if mhz is not None:
         env["TEDI_FW_MHZ"] = str(mhz)
@@ -135,7 +144,11 @@ def main():
                     help="frames of each real-time run (long enough that the 16-tick queue cannot hide a deficit)")
     ap.add_argument("--no-realtime", dest="realtime", action="store_false",
                     help="skip the real-time firmware runs (one build and QEMU run per clock)")
+    ap.add_argument("--style", type=int, default=0, help="stream this style of the blob (0: any)")
+    ap.add_argument("--blob", default="", help="embed this blob (relative to the workspace)")
     a = ap.parse_args()
+    global STYLE, BLOB
+    STYLE, BLOB = str(a.style), a.blob
     mhz_list = [float(m) for m in a.target_mhz.split(",")]
     build(a.frames, 4)
     conv_macs, assembly = kernel_table()
@@ -182,6 +195,7 @@ def main():
                       f"{rt['ticks']} servo ticks at {rt['rate_hz']} Hz from SysTick): {rt['late_ticks']} interrupts found no "
                       f"tick ready (longest stall {rt['worst_late_us'] / 1000:.1f} ms), at least {rt['min_queued']} ticks "
                       f"queued at each interrupt, thread busy {rt['busy_permille'] / 10:.1f}% of the time")
+    STYLE, BLOB = "0", ""
     build(a.frames, 4)
 
 if __name__ == "__main__":

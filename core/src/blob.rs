@@ -201,7 +201,7 @@ pub struct ScheduleView<'a> {
 }
 
 /// A fixed-size NUL-padded name field as text (non-UTF-8 names read as empty).
-fn nul_trimmed(field: &[u8]) -> &str {
+pub(crate) fn nul_trimmed(field: &[u8]) -> &str {
     let end = field.iter().position(|&b| b == 0).unwrap_or(field.len());
     field.get(..end).and_then(|n| core::str::from_utf8(n).ok()).unwrap_or("")
 }
@@ -612,14 +612,9 @@ impl<'a> Model<'a> {
             let frames = r.i16s(d.window * d.channels)?;
             let _ = primers.push(PrimerView { name, frames });
         }
-        let styles = if style_count > 0 {
-            let mut channels: Vec<usize, MAX_FILM> = Vec::new();
-            films.iter().for_each(|&(_, ch)| {
-                let _ = channels.push(ch);
-            });
-            Some(StyleTable::parse(&mut r, style_count, &channels, &schedules)?)
-        } else {
-            None
+        let styles = match style_count {
+            0 => None,
+            n => Some(StyleTable::parse(&mut r, n, &films, &schedules)?),
         };
         if r.pos != body.len() {
             return Err(Error::TrailingBytes { count: body.len() - r.pos });

@@ -29,6 +29,8 @@ pub const RAMP_FRAMES: u32 = 24;
 pub const MAX_FADE: u32 = 120;
 /// Frames a `style` switch blends over unless `fade` says (a second at 30 fps).
 pub const STYLE_FADE_FRAMES: u32 = 30;
+/// The largest style strength (a Q15 weight below 2^16).
+pub const MAX_STYLE_STRENGTH: f32 = 1.99;
 /// The longest line read (longer ones are refused whole).
 pub const MAX_LINE: usize = 1024;
 
@@ -60,6 +62,7 @@ struct CommandJson<'a> {
     speed: Option<f32>,
     value: Option<u64>,
     name: Option<&'a str>,
+    strength: Option<f32>,
 }
 
 /// One joint's rotation of a `joints` guide, degrees.
@@ -101,10 +104,12 @@ pub enum Command<'a> {
     Resume,
     Seed(u64),
     Status,
-    /// A style of the blob's table by name, blended in over `fade` frames.
+    /// A style of the blob's table by name, blended in over `fade` frames, at `strength` (1:
+    /// as trained; up to 1.99, further from "any").
     Style {
         name: &'a str,
         fade: u32,
+        strength: f32,
     },
 }
 
@@ -199,9 +204,9 @@ fn unknown_key<'a>(line: &'a str, known: &[&str]) -> Option<&'a str> {
     None
 }
 
-const KEYS: [&str; 15] = [
+const KEYS: [&str; 16] = [
     "cmd", "frame", "at", "hold", "fade", "clip", "from", "frames", "joints", "yaw", "pitch", "points", "speed",
-    "value", "name",
+    "value", "name", "strength",
 ];
 
 /// Parses one command line (without its newline).
@@ -277,6 +282,7 @@ pub fn parse(line: &str) -> Result<Parsed<'_>, Refusal<'_>> {
             ("speed", j.speed.is_some()),
             ("value", j.value.is_some()),
             ("name", j.name.is_some()),
+            ("strength", j.strength.is_some()),
         ];
         match given.iter().find(|(k, set)| *set && !allowed.contains(k)) {
             Some((k, _)) => Err(Refusal { command: cmd, problem: "does not take the field", name: Some(k) }),
@@ -352,12 +358,14 @@ pub fn parse(line: &str) -> Result<Parsed<'_>, Refusal<'_>> {
             Command::Seed(j.value.ok_or(refuse(cmd, "value is missing"))?)
         }
         "style" => {
-            only(&["name", "fade"])?;
+            only(&["name", "fade", "strength"])?;
             let name = j.name.ok_or(refuse(cmd, "name is missing"))?;
             if name.is_empty() {
                 return Err(refuse(cmd, "name is empty"));
             }
-            Command::Style { name, fade: j.fade.unwrap_or(STYLE_FADE_FRAMES) }
+            let strength =
+                finite(j.strength.unwrap_or(1.0), 0.0, MAX_STYLE_STRENGTH, "strength must be within 0..1.99")?;
+            Command::Style { name, fade: j.fade.unwrap_or(STYLE_FADE_FRAMES), strength }
         }
         other => return Err(Refusal { command: "", problem: "unknown command", name: Some(other) }),
     };
@@ -402,6 +410,7 @@ mod tests {
             (r#"{"cmd":"status"}"#, "status"),
             (r#"{"cmd":"style","name":"walk"}"#, "style"),
             (r#"{"cmd":"style","name":"any","fade":0}"#, "style"),
+            (r#"{"cmd":"style","name":"athletic","strength":1.5}"#, "style"),
         ];
         for (line, name) in ok {
             let p = parse(line).unwrap_or_else(|e| panic!("{line}: {e}"));
@@ -411,7 +420,7 @@ mod tests {
         assert_eq!(parse(r#"{"cmd":"seed","value":7}"#).unwrap().command, Command::Seed(7));
         assert_eq!(
             parse(r#"{"cmd":"style","name":"walk"}"#).unwrap().command,
-            Command::Style { name: "walk", fade: STYLE_FADE_FRAMES }
+            Command::Style { name: "walk", fade: STYLE_FADE_FRAMES, strength: 1.0 }
         );
         match parse(r#"{"cmd":"guide","joints":[{"joint":"rShldr","z":80}]}"#).unwrap().command {
             Command::Joints { joints, hold, fade, at } => {
@@ -454,6 +463,8 @@ mod tests {
             (r#"{"cmd":"style","name":""}"#, "style: name is empty"),
             (r#"{"cmd":"style","name":"walk","fade":121}"#, "style: fade must be 0..=120 frames"),
             (r#"{"cmd":"style","name":"walk","hold":5}"#, "style: does not take the field 'hold'"),
+            (r#"{"cmd":"style","name":"walk","strength":2.5}"#, "style: strength must be within 0..1.99"),
+            (r#"{"cmd":"look","yaw":1,"strength":1}"#, "look: does not take the field 'strength'"),
             (r#"{"cmd":"look","yaw":1,"name":"walk"}"#, "look: does not take the field 'name'"),
             (r#"{"cmd":"home","yaw":3}"#, "home: does not take the field 'yaw'"),
             (r#"{"cmd":"look","yaw":10"#, "look: the line ends inside the object"),

@@ -12,7 +12,7 @@
 //! | `resume` | | streaming again (after `home` or `rest`) |
 //! | `seed` | `value` | the noise restarts from this seed |
 //! | `status` | | the frame, the mode, the style, the guides and path frames pending |
-//! | `style` | `name` (one of the blob's styles; `any`: unconditioned), `fade` (30 frames) | the stream blends from the style (mix) it has to this one over `fade` frames from the next pass on |
+//! | `style` | `name` (one of the blob's styles; `any`: unconditioned), `fade` (30 frames), `strength` (1: as trained; up to 1.99, further from "any": livelier styles hold better, calmer motion) | the stream blends from the style (mix) it has to this one over `fade` frames from the next pass on |
 //!
 //! Scripts may give any command a `frame`: the output frame at which the caller issues it
 //! ([`Parsed::frame`]; `tedi-sim stream --commands`).
@@ -384,14 +384,17 @@ impl Live {
                 Ok((st.next_index(), st.next_index()))
             }
             Command::Status => Ok((0, 0)),
-            Command::Style { name, fade } => {
+            Command::Style { name, fade, strength } => {
                 // "any" is every model's (the unconditioned network); other names need a table.
                 let i = match &model.styles {
                     Some(t) => t.index(name).ok_or(Problem::Style(name))?,
                     None if *name == "any" => 0,
                     None => return Err(Problem::Text("this model has no styles (only any)")),
                 };
-                let from = st.set_style(i, *fade).map_err(|_| Problem::Style(name))?;
+                // An exact conversion (Q15 of an f32 within 0..1.99), the same bits on every part.
+                let w = fixed::types::I48F16::saturating_from_num(*strength).to_bits() >> 1;
+                let mix = crate::style::StyleMix::strong(i, w.clamp(0, u16::MAX as i64) as u16);
+                let from = st.set_style_mix(mix, *fade).map_err(|_| Problem::Style(name))?;
                 Ok((from, from + *fade as u64))
             }
         }

@@ -36,7 +36,8 @@ pub fn silu_q10(v: i16) -> i16 {
 
 /// The definition: GroupNorm of `x` into `y` (may be the same view), then the affine (per
 /// channel, or per (position, channel) for FiLM) and SiLU. Output Q10. `style`: per-channel
-/// offsets added to a FiLM table's scale and shift (saturated to i16, clamps counted).
+/// offsets added to a FiLM table's scale and shift (saturated to i16, not counted:
+/// [`FilmOffset`]).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn group_norm_silu_reference(
     arena: &mut [i16],
@@ -62,8 +63,7 @@ pub(crate) fn group_norm_silu_reference(
                 let (mut a, mut b) = (affine.scale.get(i), affine.shift.get(i));
                 if let (true, Some(o)) = (film, style) {
                     let (oa, ob) = o.at(c);
-                    a = clamp_i16(a as i64 + oa as i64, sat);
-                    b = clamp_i16(b as i64 + ob as i64, sat);
+                    (a, b) = (a.saturating_add(oa), b.saturating_add(ob));
                 }
                 let h = affine.scale_requant.apply(z as i32 * a as i32) + b as i64;
                 let out = silu_q10(clamp_i16(h, sat));
@@ -72,6 +72,16 @@ pub(crate) fn group_norm_silu_reference(
                 }
             }
         }
+    }
+}
+
+/// A styled FiLM row's scale or shift bytes, word-aligned for the kernel's `STM`.
+#[repr(C, align(4))]
+struct StyledRow([u8; 2 * MAX_STYLED_CHANNELS]);
+
+impl StyledRow {
+    const fn new() -> StyledRow {
+        StyledRow([0; 2 * MAX_STYLED_CHANNELS])
     }
 }
 
@@ -177,7 +187,7 @@ pub(crate) fn group_norm_silu(
     let whole_rows = has_row.count_ones() as usize == groups;
     // The kernel's working row, and a styled FiLM row.
     let mut scratch = [0i16; MAX_CHANNELS];
-    let (mut styled_sc, mut styled_sh) = ([0u8; 2 * MAX_STYLED_CHANNELS], [0u8; 2 * MAX_STYLED_CHANNELS]);
+    let (mut styled_sc, mut styled_sh) = (StyledRow::new(), StyledRow::new());
     for t in 0..x.len {
         let (rx, ry) = (x.row(t), y.row(t));
         let a0 = if film { t * ch } else { 0 };
@@ -185,8 +195,8 @@ pub(crate) fn group_norm_silu(
             debug_assert!(false, "group norm: a row outside the affine (validation bug)");
             continue;
         };
-        if let (Some(o), Some(a), Some(b)) = (style, styled_sc.get_mut(..2 * ch), styled_sh.get_mut(..2 * ch)) {
-            o.styled_row(sc, sh, a, b, sat);
+        if let (Some(o), Some(a), Some(b)) = (style, styled_sc.0.get_mut(..2 * ch), styled_sh.0.get_mut(..2 * ch)) {
+            o.styled_row(sc, sh, a, b);
             (sc, sh) = (a, b);
         }
         if whole_rows {

@@ -350,7 +350,8 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
 
     /// Switches the style the passes condition on (an index of the blob's style table, 0 is
     /// "any": unstyled), blending linearly from the mix as it stands to `style` over `fade`
-    /// output frames from the next frame a pass emits (0: at once). Returns that frame.
+    /// output frames (at most 65,535) from the next frame a pass emits (0: at once). Returns
+    /// that frame.
     ///
     /// # Errors
     /// [`Error::NoSuchStyle`] when the blob has no such style (or no style table).
@@ -359,8 +360,24 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         if style >= available && !(style == 0 && available == 0) {
             return Err(Error::NoSuchStyle { index: style, available });
         }
+        self.set_style_mix(StyleMix::pure(style), fade)
+    }
+
+    /// [`Streamer::set_style`] to any mix of the blob's styles (a blend of several, or one at
+    /// a strength other than one, [`StyleMix::strong`]).
+    ///
+    /// # Errors
+    /// [`Error::NoSuchStyle`] when the mix weighs a style the blob does not have.
+    pub fn set_style_mix(&mut self, to: StyleMix, fade: u32) -> Result<u64, Error> {
+        let available = self.model.styles.as_ref().map_or(0, |t| t.len());
+        if let Some(index) = to.weights.iter().rposition(|&w| w != 0).filter(|&i| i > 0) {
+            if index >= available {
+                return Err(Error::NoSuchStyle { index, available });
+            }
+        }
         let from = self.style.mix_at(self.emitted);
-        self.style = StyleBlend { from, target: style, start: self.emitted, fade };
+        let fade = fade.min(u16::MAX as u32);
+        self.style = StyleBlend { from, to, start: self.emitted, fade };
         Ok(self.emitted)
     }
 
@@ -369,14 +386,15 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         self.style.mix_at(self.emitted)
     }
 
-    /// The style last asked for ([`Streamer::set_style`]; 0, "any", before any).
+    /// The style last asked for ([`Streamer::set_style`]; 0, "any", before any; of a mix, the
+    /// one weighed most).
     pub fn style(&self) -> usize {
-        self.style.target
+        self.style.to.dominant()
     }
 
     /// The name of the style last asked for ("any" without a style table).
     pub fn style_name(&self) -> &'a str {
-        self.model.styles.as_ref().map_or("any", |t| t.name(self.style.target))
+        self.model.styles.as_ref().map_or("any", |t| t.name(self.style()))
     }
 
     /// Whether a style blend is still under way at the next pass.

@@ -64,9 +64,7 @@ impl<'a> StyleTable<'a> {
 
     /// Style `i`'s name (empty past the end or where it is not UTF-8).
     pub fn name(&self, i: usize) -> &'a str {
-        let field = self.names.get(i * NAME_BYTES..(i + 1) * NAME_BYTES).unwrap_or(&[]);
-        let end = field.iter().position(|&b| b == 0).unwrap_or(field.len());
-        field.get(..end).and_then(|n| core::str::from_utf8(n).ok()).unwrap_or("")
+        crate::blob::nul_trimmed(self.names.get(i * NAME_BYTES..(i + 1) * NAME_BYTES).unwrap_or(&[]))
     }
 
     /// The index of the style named `name`.
@@ -108,15 +106,16 @@ impl<'a> StyleTable<'a> {
         let Some(slot) = self.films.get(f) else { return false };
         let ch = slot.channels.min(MAX_STYLED_CHANNELS);
         let mut sat = 0;
-        let round = |v: i64, e: u8, sat: &mut u32| clamp_i16(crate::fixed::round_shift(v << e, 15), sat);
+        // |sum w d| <= 16 x 65535 x 127 < 2^31; the shift by the exponent in i64.
+        let round = |v: i32, e: u8, sat: &mut u32| clamp_i16(crate::fixed::round_shift((v as i64) << e, 15), sat);
         for c in 0..ch {
-            let (mut a, mut b) = (0i64, 0i64);
+            let (mut a, mut b) = (0i32, 0i32);
             for (s, &w) in mix.weights.iter().enumerate().take(self.count).skip(1).filter(|(_, w)| **w != 0) {
                 let at = (s - 1) * self.row_bytes + slot.at + c;
                 let da = self.rows.get(at).copied().unwrap_or(0) as i8;
                 let db = self.rows.get(at + slot.channels).copied().unwrap_or(0) as i8;
-                a += w as i64 * da as i64;
-                b += w as i64 * db as i64;
+                a += w as i32 * da as i32;
+                b += w as i32 * db as i32;
             }
             if let (Some(da), Some(db)) = (out.scale.get_mut(c), out.shift.get_mut(c)) {
                 *da = round(a, slot.scale_exp, &mut sat);
@@ -133,51 +132,39 @@ impl<'a> StyleTable<'a> {
     pub(crate) fn parse(
         r: &mut Reader<'a>,
         count: usize,
-        films: &[usize],
+        films: &[(usize, usize)],
         schedules: &[ScheduleView],
     ) -> Result<StyleTable<'a>, Error> {
         r.section = Section::Styles;
+        let bad = |what, found: usize, expected: usize| Error::Inconsistent {
+            section: Section::Styles,
+            what,
+            found: found as u32,
+            expected: expected as u32,
+        };
         if !(2..=MAX_STYLES).contains(&count) {
-            return Err(Error::TooLarge {
-                what: "styles (2 or more, \"any\" first)",
-                found: count as u32,
-                max: MAX_STYLES as u32,
-            });
+            return Err(bad("style count (\"any\" and 1 to 15 more)", count, MAX_STYLES));
         }
         let names = r.take(count * NAME_BYTES)?;
         let mut slots: Vec<FilmSlot, { crate::dims::MAX_FILM }> = Vec::new();
         let mut at = 0;
-        for (f, &channels) in films.iter().enumerate() {
+        for (f, &(_, channels)) in films.iter().enumerate() {
             let scale_exp = r.u8()?;
             let shift_exp = r.u8()?;
             r.u16()?;
             if channels > MAX_STYLED_CHANNELS {
-                return Err(Error::TooLarge {
-                    what: "channels of a styled FiLM layer",
-                    found: channels as u32,
-                    max: MAX_STYLED_CHANNELS as u32,
-                });
+                return Err(bad("channels of a styled FiLM layer", channels, MAX_STYLED_CHANNELS));
             }
-            for e in [scale_exp, shift_exp] {
-                if e > MAX_STYLE_EXPONENT {
-                    return Err(Error::Inconsistent {
-                        section: Section::Styles,
-                        what: "style change exponent",
-                        found: e as u32,
-                        expected: MAX_STYLE_EXPONENT as u32,
-                    });
-                }
+            if scale_exp.max(shift_exp) > MAX_STYLE_EXPONENT {
+                return Err(bad(
+                    "style change exponent",
+                    scale_exp.max(shift_exp) as usize,
+                    MAX_STYLE_EXPONENT as usize,
+                ));
             }
-            let first = schedules.first().and_then(|s| s.film.get(f)).map(|a| a.scale_requant);
-            for s in schedules {
-                if s.film.get(f).map(|a| a.scale_requant) != first {
-                    return Err(Error::Inconsistent {
-                        section: Section::Styles,
-                        what: "FiLM layer whose scale requantisation differs between schedules (index)",
-                        found: f as u32,
-                        expected: 0,
-                    });
-                }
+            let requant = |s: &ScheduleView| s.film.get(f).map(|a| a.scale_requant);
+            if schedules.iter().any(|s| requant(s) != schedules.first().and_then(requant)) {
+                return Err(bad("FiLM layer whose scale requantisation differs between schedules (index)", f, 0));
             }
             let _ = slots.push(FilmSlot { at, channels, scale_exp, shift_exp });
             at += 2 * channels;
@@ -188,20 +175,17 @@ impl<'a> StyleTable<'a> {
         for i in 0..count {
             let name = table.name(i);
             if name.is_empty() || table.index(name) != Some(i) {
-                return Err(Error::Inconsistent {
-                    section: Section::Styles,
-                    what: "style name (empty, not UTF-8 or repeated) at index",
-                    found: i as u32,
-                    expected: 0,
-                });
+                return Err(bad("style name (empty, not UTF-8 or repeated) at index", i, 0));
             }
         }
         Ok(table)
     }
 }
 
-/// Weights of the styles (Q15, indexed like the table, "any" first), summing to
-/// [`STYLE_ONE`].
+/// Weights of the styles (Q15, indexed like the table, "any" first). A style's change is its
+/// weight times its change from "any", so "any"'s own weight does not count: weights summing
+/// to [`STYLE_ONE`] blend styles; a style alone above one pushes further from "any" (its
+/// strength, up to 2).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct StyleMix {
     pub weights: [u16; MAX_STYLES],
@@ -218,6 +202,15 @@ impl StyleMix {
             weights[i] = STYLE_ONE as u16;
         }
         StyleMix { weights }
+    }
+
+    /// One style at `strength` (Q15: [`STYLE_ONE`] is the style as trained; at most 2^16 - 1).
+    pub fn strong(style: usize, strength: u16) -> StyleMix {
+        let mut m = StyleMix::pure(style);
+        if let Some(w) = m.weights.get_mut(style).filter(|_| style > 0) {
+            *w = strength;
+        }
+        m
     }
 
     /// Unstyled: all weight on "any".
@@ -243,31 +236,29 @@ impl Default for StyleMix {
     }
 }
 
-/// A style switch in progress: from the mix at the switch to one style, linearly over `fade`
+/// A style switch in progress: from the mix at the switch to another, linearly over `fade`
 /// frames from frame `start`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub struct StyleBlend {
     pub from: StyleMix,
-    pub target: usize,
+    pub to: StyleMix,
     pub start: u64,
     pub fade: u32,
 }
 
 impl StyleBlend {
-    /// The mix at output frame `frame`: `from (1 - p) + target p`, `p` the share of the fade
-    /// done (each weight rounded down, the remainder on the target, so they sum to one).
+    /// The mix at output frame `frame`: per style `(from (fade - done) + to done) / fade`
+    /// (rounded down), `done` the frames of the fade gone by.
     pub fn mix_at(&self, frame: u64) -> StyleMix {
-        let done = frame.saturating_sub(self.start).min(self.fade as u64);
-        let fade = self.fade.max(1) as u64;
-        let done = if self.fade == 0 { 1 } else { done };
-        let mut weights = [0u16; MAX_STYLES];
-        let mut sum = 0u32;
-        for (w, &f) in weights.iter_mut().zip(&self.from.weights) {
-            *w = (f as u64 * (fade - done) / fade) as u16;
-            sum += *w as u32;
+        if self.fade == 0 || frame >= self.start.saturating_add(self.fade as u64) {
+            return self.to;
         }
-        if let Some(t) = weights.get_mut(self.target) {
-            *t = t.saturating_add((STYLE_ONE.saturating_sub(sum)) as u16);
+        // `fade` below 2^16 (the streamer clamps it): the products fit a u32.
+        let fade = self.fade.min(u16::MAX as u32);
+        let done = frame.saturating_sub(self.start).min(fade as u64) as u32;
+        let mut weights = [0u16; MAX_STYLES];
+        for (w, (&f, &t)) in weights.iter_mut().zip(self.from.weights.iter().zip(&self.to.weights)) {
+            *w = ((f as u32 * (fade - done) + t as u32 * done) / fade) as u16;
         }
         StyleMix { weights }
     }
@@ -279,8 +270,9 @@ impl StyleBlend {
 }
 
 /// One FiLM layer's offsets for a pass: per channel, added to every position's scale and
-/// shift.
+/// shift (word-aligned for the kernel's `LDM`).
 #[derive(Clone, Debug)]
+#[repr(C, align(4))]
 pub struct FilmOffset {
     pub scale: [i16; MAX_STYLED_CHANNELS],
     pub shift: [i16; MAX_STYLED_CHANNELS],
@@ -298,22 +290,15 @@ impl FilmOffset {
         (self.scale.get(c).copied().unwrap_or(0), self.shift.get(c).copied().unwrap_or(0))
     }
 
-    /// One row of a FiLM table (`i16` little-endian scale and shift bytes, `ch` channels)
-    /// with the offsets added, saturated to i16 (each clamp counted in `sat`), into the
-    /// `scale` and `shift` byte buffers.
-    pub(crate) fn styled_row(&self, sc: &[u8], sh: &[u8], scale: &mut [u8], shift: &mut [u8], sat: &mut u32) {
-        for (c, ((s, h), (ds, dh))) in sc
-            .chunks_exact(2)
-            .zip(sh.chunks_exact(2))
-            .zip(scale.chunks_exact_mut(2).zip(shift.chunks_exact_mut(2)))
-            .enumerate()
-        {
-            let (oa, ob) = self.at(c);
-            let a = i16::from_le_bytes([s.first().copied().unwrap_or(0), s.get(1).copied().unwrap_or(0)]);
-            let b = i16::from_le_bytes([h.first().copied().unwrap_or(0), h.get(1).copied().unwrap_or(0)]);
-            ds.copy_from_slice(&clamp_i16(a as i64 + oa as i64, sat).to_le_bytes());
-            dh.copy_from_slice(&clamp_i16(b as i64 + ob as i64, sat).to_le_bytes());
-        }
+    /// One row of a FiLM table (`i16` little-endian scale and shift bytes) with the offsets
+    /// added, saturated to i16 (not counted: the quantiser sizes each FiLM layer's scale for
+    /// every style's values, so only a strength above one can reach the limits), into the
+    /// `scale` and `shift` byte buffers (`tedi_kernels::add_sat_16`).
+    pub(crate) fn styled_row(&self, sc: &[u8], sh: &[u8], scale: &mut [u8], shift: &mut [u8]) {
+        let ch = sc.len() / 2;
+        let ok = tedi_kernels::add_sat_16(scale, sc, self.scale.get(..ch).unwrap_or(&[])).is_ok()
+            && tedi_kernels::add_sat_16(shift, sh, self.shift.get(..ch).unwrap_or(&[])).is_ok();
+        debug_assert!(ok, "style: a FiLM row and its offsets differ in length (validation bug)");
     }
 }
 
@@ -328,21 +313,26 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_blend_moves_linearly_and_sums_to_one() {
-        let b = StyleBlend { from: StyleMix::pure(2), target: 5, start: 100, fade: 30 };
+    fn a_blend_moves_linearly_between_its_mixes() {
+        let b = StyleBlend { from: StyleMix::pure(2), to: StyleMix::pure(5), start: 100, fade: 30 };
         assert_eq!(b.mix_at(90), StyleMix::pure(2));
         assert_eq!(b.mix_at(130), StyleMix::pure(5));
         let half = b.mix_at(115);
         assert_eq!((half.weights[2], half.weights[5]), (16384, 16384));
         for f in 95..140 {
             let m = b.mix_at(f);
-            assert_eq!(m.weights.iter().map(|&w| w as u32).sum::<u32>(), STYLE_ONE, "frame {f}");
+            let sum: u32 = m.weights.iter().map(|&w| w as u32).sum();
+            assert!((STYLE_ONE - 1..=STYLE_ONE).contains(&sum), "frame {f}: {sum}");
         }
         // A switch mid-blend starts from the mix as it stands.
-        let c = StyleBlend { from: half, target: 1, start: 115, fade: 10 };
+        let c = StyleBlend { from: half, to: StyleMix::pure(1), start: 115, fade: 10 };
         let m = c.mix_at(120);
         assert_eq!((m.weights[2], m.weights[5], m.weights[1]), (8192, 8192, 16384));
-        let now = StyleBlend { from: half, target: 3, start: 0, fade: 0 };
+        let now = StyleBlend { from: half, to: StyleMix::pure(3), start: 0, fade: 0 };
         assert_eq!(now.mix_at(0), StyleMix::pure(3));
+        // Strength: the style's weight alone grows; "any" keeps its own.
+        let strong = StyleMix::strong(4, 49152);
+        assert_eq!((strong.weights[0], strong.weights[4], strong.dominant()), (0, 49152, 4));
+        assert_eq!(StyleMix::strong(0, 49152), StyleMix::pure(0));
     }
 }

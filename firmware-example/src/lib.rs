@@ -23,11 +23,12 @@ pub use tedi_core::FeatureLayout;
 pub const CMU_DANCE_LAYOUT: FeatureLayout = FeatureLayout::new(21, 4);
 const _: () = assert!(CMU_DANCE_LAYOUT.channels() == 260);
 
-const BLOB_BYTES: &[u8] = include_bytes!("../../models/default/model.tedi");
+const BLOB_BYTES: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/model.tedi"));
 const BLOB_LEN: usize = BLOB_BYTES.len();
 
-/// The default model's weight blob (in `.rodata`, i.e. flash).
-pub static BLOB: Aligned4<[u8; BLOB_LEN]> = Aligned4(*include_bytes!("../../models/default/model.tedi"));
+/// The default model's weight blob, or the one the build's `TEDI_FW_BLOB` names (in
+/// `.rodata`, i.e. flash).
+pub static BLOB: Aligned4<[u8; BLOB_LEN]> = Aligned4(*include_bytes!(concat!(env!("OUT_DIR"), "/model.tedi")));
 
 /// Arena elements the default model needs, known at compile time from the blob header.
 pub const ARENA_LEN: usize = arena_len_of(BLOB_BYTES);
@@ -210,6 +211,9 @@ pub struct Config {
     /// Rig-aware sampling: every pass projects its clean frames into the rig's soft limits
     /// (`tedi_core::limits`).
     pub limits: bool,
+    /// The style streamed from the first frame (an index of the blob's style table; 0, "any",
+    /// unstyled).
+    pub style: usize,
 }
 
 #[derive(Clone, Copy, Debug, Default)]
@@ -284,6 +288,9 @@ where
     let mut st = Streamer::new(&model, schedule, arena, Primer::Bundled(cfg.primer), cfg.seed)?;
     if cfg.limits {
         st.set_limits(tedi_core::limits::JointLimits::from_rig(&rig, &model, tedi_core::limits::DEFAULT_MARGIN));
+    }
+    if cfg.style > 0 {
+        st.set_style(cfg.style, 0)?;
     }
     let mut dec = Decoder::new();
     let mut live = tedi_core::live::Live::new();
@@ -602,6 +609,7 @@ pub const fn default_config() -> Config {
         primer: 3,
         seed: 7,
         limits: parse_env(option_env!("TEDI_FW_LIMITS"), 1) != 0,
+        style: parse_env(option_env!("TEDI_FW_STYLE"), 0) as usize,
     }
 }
 

@@ -15,6 +15,7 @@
 #![no_std]
 #![deny(unsafe_op_in_unsafe_fn)]
 
+pub mod add_sat;
 pub mod mac3x1;
 pub mod mac3x2;
 pub mod norm;
@@ -24,6 +25,7 @@ pub mod widen;
 #[cfg(tedi_x86)]
 mod x86;
 
+pub use add_sat::{add_sat_16, add_sat_16_portable};
 pub use mac3x1::mac_3x1;
 pub use mac3x2::{dot16, mac_3x2, mac_3x2_rows, mac_3x2_rows_store, packed_index, Requant3, Rows, Store, OUTS};
 pub use norm::{norm_affine_silu, NormParams, NormRow, Silu, SILU_ENTRIES};

@@ -50,17 +50,19 @@ fn host_reference<B: tedi_firmware_example::Board>(
     cfg: &tedi_firmware_example::Config,
     board: &mut B,
 ) -> (tedi_firmware_example::Report, String) {
-    let mut arena = vec![0i16; tedi_firmware_example::ARENA_LEN];
+    host_reference_of(&tedi_firmware_example::BLOB.0, cfg, board)
+}
+
+/// [`host_reference`] with another blob.
+fn host_reference_of<B: tedi_firmware_example::Board>(
+    blob: &[u8],
+    cfg: &tedi_firmware_example::Config,
+    board: &mut B,
+) -> (tedi_firmware_example::Report, String) {
+    let mut arena = vec![0i16; tedi_core::blob::arena_len_of(blob)];
     let mut host = String::new();
-    let r = tedi_firmware_example::run(
-        &tedi_firmware_example::BLOB.0,
-        tedi_firmware_example::RIG_JSON,
-        &mut arena,
-        cfg,
-        board,
-        &mut host,
-    )
-    .unwrap();
+    let r =
+        tedi_firmware_example::run(blob, tedi_firmware_example::RIG_JSON, &mut arena, cfg, board, &mut host).unwrap();
     (r, host)
 }
 
@@ -101,6 +103,8 @@ fn run_firmware(
         .env_remove("TEDI_FW_BLOCK")
         .env_remove("TEDI_FW_MHZ")
         .env_remove("TEDI_FW_COMMANDS")
+        .env_remove("TEDI_FW_BLOB")
+        .env_remove("TEDI_FW_STYLE")
         .env_remove("TEDI_KERNELS");
     for (k, v) in env {
         build.env(k, v);
@@ -225,6 +229,22 @@ fn realtime_firmware_plays_every_tick_on_time_at_180_mhz() {
     println!("180 MHz: {line}\n100 MHz: {slow}");
 }
 
+/// A host board whose UART input is a script.
+struct ScriptBoard<'a>(std::slice::Iter<'a, u8>);
+
+impl tedi_firmware_example::Board for ScriptBoard<'_> {
+    type Error = ();
+    fn set_pulses(&mut self, _: &tedi_core::rig::Rig, _: &[u16]) -> Result<(), ()> {
+        Ok(())
+    }
+    fn now(&mut self) -> u64 {
+        0
+    }
+    fn read_byte(&mut self, _: bool) -> Option<u8> {
+        self.0.next().copied()
+    }
+}
+
 /// Live commands over the firmware's UART: a timed script (each line's `frame` is when it is
 /// issued) written to QEMU's first serial port; the firmware's frame, tick and answer lines
 /// equal the host's, given the same script, line for line (a look, a joints guide, a path,
@@ -248,19 +268,6 @@ fn firmware_takes_timed_commands_over_its_uart_like_the_host() {
     let frames = tedi_firmware_example::default_config().frames;
     assert!(status.success(), "firmware exited with {status}:\n{}", &out[out.len().saturating_sub(2000)..]);
     // The host, the same script as its board's input.
-    struct ScriptBoard<'a>(std::slice::Iter<'a, u8>);
-    impl tedi_firmware_example::Board for ScriptBoard<'_> {
-        type Error = ();
-        fn set_pulses(&mut self, _: &tedi_core::rig::Rig, _: &[u16]) -> Result<(), ()> {
-            Ok(())
-        }
-        fn now(&mut self) -> u64 {
-            0
-        }
-        fn read_byte(&mut self, _: bool) -> Option<u8> {
-            self.0.next().copied()
-        }
-    }
     let cfg = tedi_firmware_example::default_config();
     let (r, host) = host_reference(&cfg, &mut ScriptBoard(script.as_bytes().iter()));
     let fw: Vec<&str> = out.lines().filter(|l| !l.starts_with("{\"summary\"")).collect();
@@ -282,4 +289,45 @@ fn firmware_takes_timed_commands_over_its_uart_like_the_host() {
     }
     assert_eq!(r.frames, frames);
     println!("{} lines identical on QEMU and the host with 8 commands", fw.len());
+}
+
+/// The styled model (`models/styles/model.tedi`, `TEDI_FW_BLOB`) on the part: `style` commands
+/// over the UART switch and blend its styles, and every frame, tick and answer line equals the
+/// host's (the styled FiLM rows through the `QADD16` kernel on the part, the portable loop on
+/// the host).
+#[test]
+fn styled_firmware_switches_styles_over_its_uart_like_the_host() {
+    let script = concat!(
+        "{\"frame\":2,\"cmd\":\"style\",\"name\":\"walk\",\"fade\":12}\n",
+        "{\"frame\":3,\"cmd\":\"style\",\"name\":\"disco\"}\n",
+        "{\"frame\":20,\"cmd\":\"style\",\"name\":\"athletic\",\"strength\":1.5,\"fade\":0}\n",
+        "{\"frame\":30,\"cmd\":\"status\"}\n",
+    );
+    let env = [("TEDI_FW_BLOB", "models/styles/model.tedi".to_string())];
+    let Some((status, out)) =
+        run_firmware("tedi-firmware-example", Some("target/firmware-styled"), &env, Some(script.as_bytes()))
+    else {
+        return;
+    };
+    assert!(status.success(), "firmware exited with {status}:\n{}", &out[out.len().saturating_sub(2000)..]);
+    let aligned = tedi_core::blob_write::AlignedBlob::new(include_bytes!("../../models/styles/model.tedi"));
+    let cfg = tedi_firmware_example::default_config();
+    let (_, host) = host_reference_of(aligned.bytes(), &cfg, &mut ScriptBoard(script.as_bytes().iter()));
+    let fw: Vec<&str> = out.lines().filter(|l| !l.starts_with("{\"summary\"")).collect();
+    let hl: Vec<&str> = host.lines().collect();
+    let answers: Vec<&&str> = fw.iter().filter(|l| l.starts_with("{\"ok\"") || l.starts_with("{\"error\"")).collect();
+    println!("firmware answers: {answers:#?}");
+    assert_eq!(answers.len(), 4, "one answer a line");
+    assert!(answers[0].starts_with("{\"ok\":\"style\""), "{}", answers[0]);
+    assert!(answers[1].contains("no style named 'disco'; this model has: any,"), "{}", answers[1]);
+    assert!(answers[3].contains("\"style\":\"athletic\""), "{}", answers[3]);
+    assert_eq!(fw.len(), hl.len(), "line count: firmware {} host {}", fw.len(), hl.len());
+    for (i, (a, b)) in fw.iter().zip(&hl).enumerate() {
+        assert_eq!(a, b, "line {i} differs");
+    }
+    // The style commands changed the stream: its frames differ from an unstyled run's.
+    let (_, plain) = host_reference_of(aligned.bytes(), &cfg, &mut tedi_firmware_example::NoBoard);
+    let frames = |t: &str| t.lines().filter(|l| l.starts_with("{\"frame\"")).map(String::from).collect::<Vec<_>>();
+    assert_ne!(frames(&host), frames(&plain), "the style commands changed nothing");
+    println!("{} lines identical on QEMU and the host with 3 style commands", fw.len());
 }

@@ -155,7 +155,7 @@ fn every_malformed_style_table_is_refused() {
     let t = s.styles.as_mut().unwrap();
     t.names.truncate(1);
     t.changes.clear();
-    assert!(inconsistent(parse_err(&s)).contains("styles"));
+    assert!(inconsistent(parse_err(&s)).contains("style count"));
     // A version-1 header that counts styles.
     let mut b = good.write();
     b[8] = 1;

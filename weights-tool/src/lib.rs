@@ -48,6 +48,8 @@ pub mod report;
 pub mod sampler;
 #[path = "evaluation/style_fidelity.rs"]
 pub mod style_fidelity;
+#[path = "evaluation/style_switch.rs"]
+pub mod style_switch;
 
 #[path = "quantisation/bench.rs"]
 pub mod bench;

@@ -514,7 +514,7 @@ fn feature_scale(rows: &[Vec<f64>]) -> Vec<f64> {
 
 /// The lowest mean over 500-frame blocks (50 windows at stride 10), skipping the first
 /// `skip` blocks.
-fn lowest_block(running: &[f64], skip: usize) -> f64 {
+pub(crate) fn lowest_block(running: &[f64], skip: usize) -> f64 {
     running
         .chunks(50)
         .skip(skip)
