@@ -377,3 +377,24 @@ fn integer_and_float_rig_limits_agree_pass_by_pass() {
         assert!(beyond <= 0, "an emitted target {beyond} (Q16 degrees) past a soft limit");
     }
 }
+
+/// The styled model (`models/styles`): its committed blob is what `quantize` writes (the
+/// command in its model card), and every style's integer pass stays near the float pass of
+/// that style (the FiLM tables fold "any"; the style table's `i8` changes add the rest).
+#[test]
+fn the_styles_blob_is_what_quantize_writes_and_every_style_passes_near_the_float() {
+    let b = Bundle::load(&root().join("models/styles")).unwrap();
+    let q = quantize(&b, &committed_options()).unwrap();
+    let committed = std::fs::read(root().join("models/styles/model.tedi")).unwrap();
+    assert!(q.blob == committed, "models/styles/model.tedi differs from a fresh quantize run");
+    let m = Model::parse(AlignedBlob::new(&q.blob).bytes()).unwrap().styles.unwrap().len();
+    assert_eq!(m, 1 + b.meta.styles.len());
+    for style in 0..m {
+        let errs = tedi_weights::quant_report::pass_errors_styled(&b, &q, "salsa_09", 2, 4242, style).unwrap();
+        for (s, e) in q.schedules.iter().zip(&errs) {
+            assert!(e.graph_max_abs < 1e-4, "style {style}: the f64 mirror is not the burn model: {e:?}");
+            assert!(e.relative_rms < 0.04, "style {style}, {s:?}: integer x0 too far from float: {e:?}");
+        }
+    }
+    assert!(tedi_weights::quant_report::pass_errors_styled(&b, &q, "salsa_09", 1, 1, m).is_err());
+}
