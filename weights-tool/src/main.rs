@@ -114,38 +114,7 @@ enum Command {
     /// A style switch on the integer stream: stream FROM, switch to TO at --switch-at with the
     /// core's blend, stream on; the style classifier's share of each before and after, per
     /// second after the switch, when it settled, and the lowest running-variance block.
-    StyleSwitch {
-        /// A model folder (meta, skeleton); its `model.tedi` unless --blob.
-        #[arg(long)]
-        model: PathBuf,
-        #[arg(long)]
-        blob: Option<PathBuf>,
-        /// The dataset the classifier is fitted on (its styles).
-        #[arg(long)]
-        dataset: PathBuf,
-        #[arg(long)]
-        from: String,
-        #[arg(long)]
-        to: String,
-        #[arg(long, default_value_t = 600)]
-        switch_at: usize,
-        /// Frames in all (default 10 minutes and 20 s at 30 fps).
-        #[arg(long, default_value_t = 18600)]
-        frames: usize,
-        /// Frames of the blend (the live style command's default, 1 s).
-        #[arg(long, default_value_t = 30)]
-        fade: u32,
-        #[arg(long, default_value_t = 4)]
-        block: usize,
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// The style's weight after the switch (1: as trained; up to 2, further from "any").
-        #[arg(long, default_value_t = 1.0)]
-        strength: f64,
-        /// Also write the report as JSON here.
-        #[arg(long)]
-        json: Option<PathBuf>,
-    },
+    StyleSwitch(tedi_weights::style_switch::SwitchRequest),
     /// Quantise a model folder into the core's weight blob (int8 weights, i16 activations).
     Quantize {
         #[arg(long)]
@@ -301,37 +270,11 @@ fn run(cli: Cli) -> Result<()> {
             let b = tedi_weights::bench_train::run(&cfg, &ds, steps, warmup, device)?;
             print!("{}", tedi_weights::bench_train::report(&b, &tedi_weights::train::backend_name(device)));
         }
-        Command::StyleSwitch {
-            model,
-            blob,
-            dataset,
-            from,
-            to,
-            switch_at,
-            frames,
-            fade,
-            block,
-            seed,
-            strength,
-            json,
-        } => {
-            let req = tedi_weights::style_switch::SwitchRequest {
-                model,
-                blob,
-                dataset,
-                from,
-                to,
-                switch_at,
-                frames,
-                fade,
-                block,
-                seed,
-                strength,
-            };
+        Command::StyleSwitch(req) => {
             let r = tedi_weights::style_switch::style_switch(&req)?;
             println!("{}", r.line());
-            if let Some(path) = json {
-                std::fs::write(&path, serde_json::to_string_pretty(&r)?)
+            if let Some(path) = &req.json {
+                std::fs::write(path, serde_json::to_string_pretty(&r)?)
                     .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
             }
         }

@@ -18,23 +18,39 @@ use tedi_core::blob_write::AlignedBlob;
 use tedi_core::stream::{Primer, Streamer};
 use tedi_motion::dataset::{Dataset, Split};
 
-#[derive(Clone, Debug)]
+#[derive(clap::Args, Clone, Debug)]
 pub struct SwitchRequest {
+    /// A model folder (meta, skeleton); its `model.tedi` unless --blob.
+    #[arg(long)]
     pub model: PathBuf,
-    /// The blob (default: the model folder's `model.tedi`).
+    #[arg(long)]
     pub blob: Option<PathBuf>,
+    /// The dataset the classifier is fitted on (its styles).
+    #[arg(long)]
     pub dataset: PathBuf,
+    #[arg(long)]
     pub from: String,
+    #[arg(long)]
     pub to: String,
     /// Output frame of the switch.
+    #[arg(long, default_value_t = 600)]
     pub switch_at: usize,
+    /// Frames in all (default 10 minutes and 20 s at 30 fps).
+    #[arg(long, default_value_t = 18600)]
     pub frames: usize,
-    /// Frames the blend takes.
+    /// Frames of the blend (the live style command's default, 1 s).
+    #[arg(long, default_value_t = 30)]
     pub fade: u32,
+    #[arg(long, default_value_t = 4)]
     pub block: usize,
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// The style's weight after the switch (1: as trained; above 1 further from "any").
+    /// The style's weight after the switch (1: as trained; up to 2, further from "any").
+    #[arg(long, default_value_t = 1.0)]
     pub strength: f64,
+    /// Also write the report as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
 }
 
 #[derive(Clone, Debug, serde::Serialize)]
