@@ -180,6 +180,13 @@ impl Live {
         self.mode
     }
 
+    /// Whether a live path gives the root of stream frame `frame` (the root is then the
+    /// path's specification: a writer that re-integrates the root from planted feet leaves
+    /// those frames' steps alone).
+    pub fn path_covers(&self, frame: u64) -> bool {
+        self.path_frames > 0 && frame >= self.path_at && frame < self.path_at + self.path_frames as u64
+    }
+
     /// Live guides pending (not yet past).
     pub fn guides(&self) -> usize {
         self.slots.len()

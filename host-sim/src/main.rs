@@ -119,7 +119,8 @@ enum Command {
         #[arg(long, default_value_t = 10.0)]
         gif_seconds: f64,
         /// Write the network's own root path: no root locking to planted feet (which the
-        /// files get by default unless a trajectory is given; servo angles are the same).
+        /// files get by default unless a trajectory is given; a live path's frames keep the
+        /// path's steps; servo angles are the same).
         #[arg(long)]
         no_root_lock: bool,
         /// Stream as the model would without the rig: no projection of the clean frames into

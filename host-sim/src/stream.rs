@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 use tedi_core::blob::Model;
 use tedi_core::decode::{Decoder, Pose};
 use tedi_core::limits::JointLimits;
-use tedi_core::live::Live;
+use tedi_core::live::{Live, Mode};
 use tedi_core::rig::Rig;
 use tedi_core::stream::{Guide, Primer, Streamer, Trajectory};
 use tedi_motion::features;
@@ -237,6 +237,9 @@ pub(crate) struct Produced {
     pub(crate) pose: Pose,
     /// The `home` command: the servos go home and hold.
     pub(crate) home: bool,
+    /// A live path gives this frame's root, or the frame is held (root locking carries it
+    /// unchanged).
+    pub(crate) root_given: bool,
 }
 
 fn quat_of(m: &[fixed::types::I2F30; 9]) -> [f64; 4] {
@@ -438,12 +441,15 @@ fn produce(
             );
         }
         let mut frame = vec![0i16; c];
+        let root_given = live.path_covers(st.next_index());
         let t0 = Instant::now();
         let f = live.next_frame(&mut st, model, &mut frame).map_err(|e| anyhow::anyhow!("{e}"))?;
         let pose = dec.decode(model, &frame);
+        // A held frame (home, rest) stands still: its root is given too.
+        let root_given = root_given || matches!(live.mode(), Mode::Held | Mode::Home);
         secs += t0.elapsed().as_secs_f64();
         saturations.store(st.stats.total_saturations() + st.sampler_saturations as u64, Ordering::Relaxed);
-        if tx.send(Produced { index: f.index, frame, pose, home: f.home }).is_err() {
+        if tx.send(Produced { index: f.index, frame, pose, home: f.home, root_given }).is_err() {
             break;
         }
     }
@@ -627,16 +633,18 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
         });
         let t_start = Instant::now();
         let mut last_status = t_start;
-        // Commands may give a path, whose root is the specification: no root locking then.
-        let mut lock = (opts.root_lock && trajectory.is_none() && opts.commands.is_none())
-            .then(|| RootLock::new(DEFAULT_MAX_SLIDE_MPS));
+        // A trajectory is the root's specification: no root locking then; a live path's frames
+        // are carried unlocked (`Produced::root_given`).
+        let mut lock = (opts.root_lock && trajectory.is_none()).then(|| RootLock::new(DEFAULT_MAX_SLIDE_MPS));
         let mut consume = |p: Produced, report: &mut StreamReport| -> Result<()> {
             motion.root_pos.clear();
             motion.rotations.clear();
             to_motion_frame(&p.pose, &mut motion);
             let planted: Vec<bool> = p.pose.contacts.iter().copied().collect();
-            if let Some(lock) = &mut lock {
-                lock.apply(&skel, &mut motion, 0, &planted);
+            match &mut lock {
+                Some(lock) if p.root_given => lock.carry(&skel, &mut motion, 0, &planted),
+                Some(lock) => lock.apply(&skel, &mut motion, 0, &planted),
+                None => {}
             }
             let root = motion.root_pos.first().map_or([0.0; 3], |r| r.to_array());
             writeln!(segment.jsonl, "{}", frame_line(&p, root, &joint_names, fps))?;

@@ -164,6 +164,31 @@ fn a_path_moves_the_root_along_its_points() {
     let _ = std::fs::remove_dir_all(dir);
 }
 
+/// Root locking (on by default) and a live path work together: the path's frames keep the
+/// path's steps exactly (the lock only carries its offset through them), the frames around it
+/// are locked to planted feet.
+#[test]
+fn root_locking_carries_a_live_paths_frames_and_locks_the_rest() {
+    let script = "{\"frame\": 60, \"cmd\": \"path\", \"points\": [[0, 1.0]], \"speed\": 0.8}\n";
+    let (r, dir) = with_script("path-lock", script, 240);
+    let (from, until) = (field(&r.answers[0], "from") as usize, field(&r.answers[0], "until") as usize);
+    let model = BlobBytes::Bundled.parse().unwrap();
+    let mut dec = Decoder::new();
+    let net: Vec<[f64; 3]> = r.frames_q.iter().map(|f| dec.decode(&model, f).root.map(|v| v.to_num::<f64>())).collect();
+    assert_eq!(r.root.len(), net.len());
+    let step = |p: &[[f64; 3]], t: usize| [p[t][0] - p[t - 1][0], p[t][2] - p[t - 1][2]];
+    let differs = |t: usize| {
+        let (a, b) = (step(&r.root, t), step(&net, t));
+        (a[0] - b[0]).hypot(a[1] - b[1])
+    };
+    let inside = (from + 1..until).map(differs).fold(0f64, f64::max);
+    let outside = (1..from).chain(until + 1..net.len()).map(differs).fold(0f64, f64::max);
+    println!("path frames {from}..{until}: largest step change {inside:.2e} m inside, {outside:.2e} m outside");
+    assert!(inside < 1e-6, "the lock moved the path's own steps by {inside} m");
+    assert!(outside > 1e-4, "no frame outside the path was locked");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
 #[test]
 fn a_script_with_a_bad_line_is_refused_naming_the_line() {
     let dir = tmp("bad-script");

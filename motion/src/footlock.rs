@@ -69,6 +69,18 @@ impl RootLock {
     }
 }
 
+impl RootLock {
+    /// Frame `t` whose root is given (a planned path): the running offset only, so the path
+    /// keeps its shape and stays continuous with the locked frames around it; its contact
+    /// points become the ones the next locked frame holds to.
+    pub fn carry(&mut self, skel: &Skeleton, motion: &mut Motion, t: usize, planted: &[bool]) {
+        let Some(root) = motion.root_pos.get_mut(t) else { return };
+        *root = *root + self.offset;
+        let pose = skel.forward_kinematics(motion, t);
+        self.prev = Some((skel.contact_positions(&pose), planted.to_vec()));
+    }
+}
+
 /// Locks a whole motion; `planted[t][k]` is contact point k's label in frame t.
 pub fn lock_root(skel: &Skeleton, motion: &mut Motion, planted: &[Vec<bool>], max_slide_mps: f64) -> RootLock {
     let mut lock = RootLock::new(max_slide_mps);
