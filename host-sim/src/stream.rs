@@ -743,10 +743,12 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     report.saturations = production.saturations;
     report.projected_joints = production.projected_joints;
     report.answers = production.answers;
-    if report.frames == 0 {
+    // A signal before the first frame (a servo link's soft start holds home for a second) ends
+    // the run as any interrupt does: the files that exist are complete (no frames in them).
+    if report.frames == 0 && !stop.load(Ordering::Relaxed) {
         bail!("no frames were produced");
     }
-    if opts.pictures {
+    if opts.pictures && report.frames > 0 {
         write_pictures(opts, stage, &skel, strip, &gif_motion, gif_contacts, &mut report)?;
     }
     Ok(report)
