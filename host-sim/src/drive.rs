@@ -216,9 +216,21 @@ pub(crate) fn drive_servos(
         counters.watchdog_ticks.store(out.watchdog_ticks, Ordering::Relaxed);
         counters.limit_hits.store(driver.stats.iter().take(n).map(|s| s.limit_hits as u64).sum(), Ordering::Relaxed);
         if stopping {
+            if homing_ticks == 0 && !driver.at_home(rig) {
+                let why = if stream_done { "the stream ended" } else { "stopping" };
+                let secs = homing_seconds(rig, &pos[..n]);
+                eprintln!(
+                    "{why}: the servos go home within their limits, about {secs:.1} s (at most {HOMING_LIMIT_S} s){}",
+                    if stream_done { "" } else { "; a second Ctrl-C cuts homing short, a third exits at once" }
+                );
+            }
             homing_ticks += 1;
+            if opts.cut_homing.as_ref().is_some_and(|c| c.load(Ordering::Relaxed)) {
+                out.homing_cut = true;
+                break;
+            }
             // Home reached (or give up after 10 s of homing).
-            if driver.at_home(rig) || homing_ticks > 10 * rig.update_hz as u64 {
+            if driver.at_home(rig) || homing_ticks > HOMING_LIMIT_S * rig.update_hz as u64 {
                 break;
             }
         }
@@ -240,6 +252,23 @@ pub(crate) fn drive_servos(
     out.pulse_clamps = driver.stats.iter().take(n).map(|s| s.pulse_clamps).collect();
     report.files.extend(link.finish(rig, stage, opts.pictures)?);
     Ok(out)
+}
+
+/// Seconds of homing before the servos are left where they are.
+const HOMING_LIMIT_S: u64 = 10;
+
+/// About how long the servos at `pos` take to reach home at their speed and acceleration
+/// limits (each from rest: accelerate, cruise, brake), the slowest one's, in seconds.
+fn homing_seconds(rig: &Rig, pos: &[i64]) -> f64 {
+    let ticks = rig.servos.iter().zip(pos).map(|(s, &p)| {
+        let (d, v, a) = ((p - s.home).abs() as f64, s.max_speed.max(1) as f64, s.max_accel.max(1) as f64);
+        if d > v * v / a {
+            d / v + v / a
+        } else {
+            2.0 * (d / a).sqrt()
+        }
+    });
+    ticks.fold(0.0, f64::max) / rig.update_hz.max(1) as f64
 }
 
 type SerialBox = Box<dyn serialport::SerialPort>;

@@ -267,11 +267,26 @@ fn run(cli: Cli) -> Result<()> {
                 ..Default::default()
             };
             let stop: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));
+            let cut = std::sync::Arc::new(AtomicBool::new(false));
+            let mut opts = opts;
+            opts.cut_homing = Some(cut.clone());
             // SIGINT (Ctrl-C), SIGTERM (`systemctl stop`, `kill`) and SIGHUP (a dropped ssh
             // session) all end the stream the same way: servos home within their limits, files
-            // finished, then exit status 130.
-            ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
-                .context("installing the SIGINT/SIGTERM/SIGHUP handler")?;
+            // finished, then exit status 130. A second signal cuts homing short (the files are
+            // still finished); a third exits at once.
+            let signals = std::sync::atomic::AtomicU32::new(0);
+            ctrlc::set_handler(move || match signals.fetch_add(1, Ordering::Relaxed) {
+                0 => stop.store(true, Ordering::Relaxed),
+                1 => {
+                    eprintln!("second signal: homing cut short (a third exits at once)");
+                    cut.store(true, Ordering::Relaxed);
+                }
+                _ => {
+                    eprintln!("third signal: exiting at once (files and servos as they are)");
+                    std::process::exit(INTERRUPTED);
+                }
+            })
+            .context("installing the SIGINT/SIGTERM/SIGHUP handler")?;
             let r = tedi_sim::stream::run(&opts, stop)?;
             let interrupted = stop.load(Ordering::Relaxed);
             println!(
@@ -301,7 +316,13 @@ fn run(cli: Cli) -> Result<()> {
                 println!("wrote {}", f.display());
             }
             if interrupted {
-                let servos = if r.servo.is_some() { "servos sent home, " } else { "" };
+                let servos = match &r.servo {
+                    Some(s) if s.homing_cut => {
+                        "homing cut short (servos held where they were, or released with +release), "
+                    }
+                    Some(_) => "servos sent home, ",
+                    None => "",
+                };
                 let of = if opts.frames > 0 { format!(" of {}", opts.frames) } else { String::new() };
                 println!("interrupted by a signal after {}{of} frames: {servos}files complete", r.frames);
                 std::process::exit(INTERRUPTED);

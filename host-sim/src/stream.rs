@@ -5,7 +5,8 @@
 //! channel; the consumer writes every frame as it arrives (so the files are complete up to the
 //! last frame even after Ctrl-C) and, with `--servo`, ticks the core's servo `Driver` at the
 //! rig's update rate. A stalled producer (no frame within the rig's watchdog time) sends the
-//! servos home; on Ctrl-C the servos move home within their limits before the program exits.
+//! servos home; on Ctrl-C the servos move home within their limits before the program exits
+//! (a second Ctrl-C cuts homing short, `StreamOptions::cut_homing`).
 
 use crate::commands::Commands;
 use crate::drive::{check_groups, drive_servos};
@@ -96,6 +97,9 @@ pub struct StreamOptions {
     pub commands: Option<String>,
     /// A style of the blob's table to stream in from the first frame (`None`: "any").
     pub style: Option<String>,
+    /// Set while the servos home after a stop (a second Ctrl-C): homing ends at once, the
+    /// servos held where they are or released, as the link allows.
+    pub cut_homing: Option<std::sync::Arc<AtomicBool>>,
 }
 
 impl Default for StreamOptions {
@@ -127,6 +131,7 @@ impl Default for StreamOptions {
             report_frames: REPORT_FRAMES,
             root_lock: true,
             style: None,
+            cut_homing: None,
         }
     }
 }
@@ -147,6 +152,8 @@ pub struct ServoReport {
     pub max_accel_step_deg: Vec<f64>,
     pub positions_in_limits: bool,
     pub homed_at_end: bool,
+    /// Homing was cut short (`StreamOptions::cut_homing`).
+    pub homing_cut: bool,
 }
 
 #[derive(Clone, Debug, Default)]
