@@ -324,7 +324,14 @@ fn run(cli: Cli) -> Result<()> {
                     None => "",
                 };
                 let of = if opts.frames > 0 { format!(" of {}", opts.frames) } else { String::new() };
-                println!("interrupted by a signal after {}{of} frames: {servos}files complete", r.frames);
+                if r.frames == 0 {
+                    println!(
+                        "interrupted by a signal before the first frame: {servos}{} left as it was",
+                        opts.out.display()
+                    );
+                } else {
+                    println!("interrupted by a signal after {}{of} frames: {servos}files complete", r.frames);
+                }
                 std::process::exit(INTERRUPTED);
             }
             Ok(())

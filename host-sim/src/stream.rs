@@ -750,12 +750,17 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     report.saturations = production.saturations;
     report.projected_joints = production.projected_joints;
     report.answers = production.answers;
-    // A signal before the first frame (a servo link's soft start holds home for a second) ends
-    // the run as any interrupt does: the files that exist are complete (no frames in them).
-    if report.frames == 0 && !stop.load(Ordering::Relaxed) {
-        bail!("no frames were produced");
+    if report.frames == 0 {
+        if !stop.load(Ordering::Relaxed) {
+            bail!("no frames were produced");
+        }
+        // A signal before the first frame (a servo link's soft start holds home for a second)
+        // ends the run as any interrupt does, and OUT keeps the files it had: nothing replaces
+        // them.
+        report.files.clear();
+        return Ok(report);
     }
-    if opts.pictures && report.frames > 0 {
+    if opts.pictures {
         write_pictures(opts, stage, &skel, strip, &gif_motion, gif_contacts, &mut report)?;
     }
     Ok(report)

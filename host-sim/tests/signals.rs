@@ -10,12 +10,14 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
-/// A Ctrl-C during the soft start ends the run as any interrupt does: the servos home, the
-/// files are written complete with no frames in them, exit status 130; not "no frames were
-/// produced" and exit 1.
+/// A Ctrl-C during the soft start ends the run as any interrupt does: the servos home, exit
+/// status 130, and OUT keeps the previous run's files (nothing replaces them, nothing stray);
+/// not "no frames were produced" and exit 1.
 #[test]
 fn a_signal_in_the_first_second_homes_the_servos_and_exits_130() {
     let out = tmp("early-sigint");
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("stream.jsonl"), "{\"frame\":0}\n").unwrap();
     let child = std::process::Command::new(env!("CARGO_BIN_EXE_tedi-sim"))
         .args(["stream", "--frames", "300", "--servo", "sim", "--realtime"])
         .arg(&out)
@@ -30,15 +32,10 @@ fn a_signal_in_the_first_second_homes_the_servos_and_exits_130() {
     let (stdout, stderr) = (String::from_utf8_lossy(&r.stdout), String::from_utf8_lossy(&r.stderr));
     assert_eq!(r.status.code(), Some(130), "{stdout}\n{stderr}");
     assert!(!stderr.contains("no frames were produced"), "{stderr}");
-    assert!(
-        stdout.contains("interrupted by a signal after 0 of 300 frames: servos sent home, files complete"),
-        "{stdout}"
-    );
-    assert!(stdout.contains("homed at end: true"), "{stdout}");
-    assert_eq!(std::fs::read_to_string(out.join("stream.jsonl")).unwrap(), "");
-    let bvh = tedi_motion::bvh::Bvh::parse(&std::fs::read_to_string(out.join("stream.bvh")).unwrap()).unwrap();
-    assert_eq!(bvh.num_frames, 0);
-    assert!(out.join("servos.csv").exists());
+    assert!(stdout.contains("interrupted by a signal before the first frame: servos sent home,"), "{stdout}");
+    assert!(stdout.contains("left as it was") && stdout.contains("homed at end: true"), "{stdout}");
+    assert_eq!(std::fs::read_to_string(out.join("stream.jsonl")).unwrap(), "{\"frame\":0}\n");
+    assert!(!out.join("stream.bvh").exists());
     // Nothing staged is left beside the files.
     let names: Vec<String> =
         std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();

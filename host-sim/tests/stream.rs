@@ -869,9 +869,10 @@ fn a_failed_run_leaves_the_output_folder_as_it_was() {
         let e = run(&opts, &AtomicBool::new(false)).unwrap_err();
         assert_eq!(snapshot(), before, "after the failure {e:#}");
     }
-    // Interrupted before its first frame: nothing to write, an error, the folder untouched.
-    let e = run(&quiet(out.clone(), 12), &AtomicBool::new(true)).unwrap_err();
-    assert!(format!("{e:#}").contains("no frames"), "{e:#}");
+    // Interrupted before its first frame: an interrupted run (no error) that writes nothing,
+    // the folder untouched.
+    let r = run(&quiet(out.clone(), 12), &AtomicBool::new(true)).unwrap();
+    assert_eq!((r.frames, r.files.len()), (0, 0));
     assert_eq!(snapshot(), before);
     // A later successful run replaces the files.
     let again = run(&StreamOptions { seed: 9, ..quiet(out.clone(), 12) }, &AtomicBool::new(false)).unwrap();
