@@ -93,7 +93,8 @@ enum Command {
         /// `bottango-tcp:HOST:PORT` (listen for Bottango's networked driver),
         /// `dynamixel:/dev/ttyUSB0[@BAUD][+release]`, `feetech:/dev/ttyUSB0[@BAUD][+release]`.
         /// Real links run in real time. Several links share a rig when each names its servos:
-        /// `--servo dynamixel:/dev/ttyUSB0=0-5 --servo maestro:/dev/ttyACM0=head_pan,6-11`.
+        /// `--servo dynamixel:/dev/ttyUSB0=0-5 --servo maestro:/dev/ttyACM0=head_pan,6-11`
+        /// (several `sim` groups write `servos-1.csv`, `servos-2.csv`, ...).
         #[arg(long)]
         servo: Vec<String>,
         /// Baud rate of a serial servo link (maestro, ssc32, bottango: default 115200;

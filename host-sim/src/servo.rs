@@ -601,10 +601,32 @@ impl Link for Multi<'_> {
         }
         Ok(())
     }
+    /// Each group's files are written into a folder of its own, then moved into `out`: a
+    /// name that two groups write (two `sim` groups' `servos.csv`) gets the group's number,
+    /// `servos-2.csv`; a name only one group writes keeps it.
     fn finish(&mut self, _rig: &Rig, out: &std::path::Path, pictures: bool) -> Result<Vec<std::path::PathBuf>> {
+        let mut written = Vec::new();
+        for (k, (link, _, sub)) in self.parts.iter_mut().enumerate() {
+            let dir = out.join(format!("group-{}", k + 1));
+            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+            written.extend(link.finish(sub, &dir, pictures)?.into_iter().map(|f| (k + 1, f)));
+        }
+        let name = |f: &std::path::Path| f.file_name().unwrap_or_default().to_os_string();
         let mut files = Vec::new();
-        for (link, _, sub) in &mut self.parts {
-            files.extend(link.finish(sub, out, pictures)?);
+        for (k, f) in &written {
+            let shared = written.iter().filter(|(_, g)| name(g) == name(f)).count() > 1;
+            let dest = if shared {
+                let stem = f.file_stem().unwrap_or_default().to_string_lossy();
+                let ext = f.extension().map(|e| format!(".{}", e.to_string_lossy())).unwrap_or_default();
+                out.join(format!("{stem}-{k}{ext}"))
+            } else {
+                out.join(name(f))
+            };
+            std::fs::rename(f, &dest).with_context(|| format!("moving {} to {}", f.display(), dest.display()))?;
+            files.push(dest);
+        }
+        for k in 1..=self.parts.len() {
+            let _ = std::fs::remove_dir(out.join(format!("group-{k}")));
         }
         Ok(files)
     }

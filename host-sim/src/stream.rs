@@ -265,22 +265,19 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
             eprintln!("removed {}: the staging folder of a run that did not finish", stale.display());
         }
     }
-    match run_staged(opts, stop, &stage) {
-        Ok(mut report) => {
-            for f in report.files.iter_mut() {
-                let dest = opts.out.join(f.file_name().unwrap_or_default());
-                std::fs::rename(&*f, &dest).with_context(|| format!("moving {} into place", dest.display()))?;
-                *f = dest;
-            }
-            let _ = std::fs::remove_dir_all(&stage);
-            retain_segments(&mut report.files, opts.keep_files, opts.keep_bytes)?;
-            Ok(report)
+    let moved = run_staged(opts, stop, &stage).and_then(|mut report| {
+        for f in report.files.iter_mut() {
+            let dest = opts.out.join(f.file_name().unwrap_or_default());
+            std::fs::rename(&*f, &dest).with_context(|| format!("moving {} into place", dest.display()))?;
+            *f = dest;
         }
-        Err(e) => {
-            let _ = std::fs::remove_dir_all(&stage);
-            Err(e)
-        }
-    }
+        Ok(report)
+    });
+    // The staging folder goes whatever happened (a failed move included).
+    let _ = std::fs::remove_dir_all(&stage);
+    let mut report = moved?;
+    retain_segments(&mut report.files, opts.keep_files, opts.keep_bytes)?;
+    Ok(report)
 }
 
 pub use crate::outdir::{remove_stale_stages, retain_segments, STAGE_PREFIX};

@@ -1,0 +1,70 @@
+//! Several servo groups and the end of a run: each group's files, and nothing staged left
+//! behind when the final move fails.
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use tedi_sim::stream::{run, StreamOptions, STAGE_PREFIX};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("tedi-sim-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn names(dir: &std::path::Path) -> Vec<String> {
+    let mut v: Vec<String> =
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    v.sort();
+    v
+}
+
+/// Two `sim` groups each write their servos' log: `servos-1.csv` and `servos-2.csv`, each with
+/// its own group's servos, and nothing stray in OUT.
+#[test]
+fn two_sim_groups_write_one_servo_log_each() {
+    let out = tmp("two-sim-groups");
+    let opts = StreamOptions {
+        out: out.clone(),
+        frames: 30,
+        servo: Some("sim=0-5;sim=6-11".into()),
+        progress: false,
+        ..Default::default()
+    };
+    let r = run(&opts, &AtomicBool::new(false)).unwrap();
+    let n = names(&out);
+    assert_eq!(
+        n,
+        [
+            "servos-1.csv",
+            "servos-1.png",
+            "servos-2.csv",
+            "servos-2.png",
+            "stream.bvh",
+            "stream.gif",
+            "stream.jsonl",
+            "stream.png"
+        ],
+        "{n:?}"
+    );
+    assert!(r.files.iter().all(|f| f.exists()), "{:?}", r.files);
+    let header = |f: &str| std::fs::read_to_string(out.join(f)).unwrap().lines().next().unwrap().to_string();
+    let rig = tedi_sim::stream::rig_json(None).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&rig).unwrap();
+    let servo = |i: usize| v["servos"][i]["name"].as_str().unwrap().to_string();
+    assert!(header("servos-1.csv").contains(&servo(0)) && !header("servos-1.csv").contains(&servo(6)));
+    assert!(header("servos-2.csv").contains(&servo(6)) && !header("servos-2.csv").contains(&servo(0)));
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// A final move that fails (a folder where `stream.bvh` goes) is an error naming the file, and
+/// the staging folder does not stay behind.
+#[test]
+fn a_failed_final_move_leaves_no_staging_folder() {
+    let out = tmp("failed-move");
+    std::fs::create_dir_all(out.join("stream.bvh").join("in-the-way")).unwrap();
+    let opts = StreamOptions { out: out.clone(), frames: 10, progress: false, pictures: false, ..Default::default() };
+    let e = format!("{:#}", run(&opts, &AtomicBool::new(false)).unwrap_err());
+    assert!(e.contains("stream.bvh"), "{e}");
+    assert!(!names(&out).iter().any(|n| n.starts_with(STAGE_PREFIX)), "{:?}", names(&out));
+    let _ = std::fs::remove_dir_all(&out);
+}
