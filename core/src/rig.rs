@@ -457,8 +457,19 @@ impl Driver {
 
     /// One servo update: follows the resampled stream (or home, when `home` is set: the
     /// watchdog or a shutdown) within the limits; writes pulses (quarter-microseconds) and
-    /// positions (Q16 degrees) per servo.
+    /// positions (Q16 degrees) per servo. The stream's clock advances one tick.
     pub fn tick(&mut self, rig: &Rig, home: bool, pulses: &mut [u16], positions: &mut [i64]) {
+        self.step(rig, home, pulses, positions);
+        self.ticks += 1;
+    }
+
+    /// A servo update towards home that leaves the stream's clock where it is (a soft start
+    /// before the stream: its first frame plays at the first [`Driver::tick`] after it).
+    pub fn hold(&mut self, rig: &Rig, pulses: &mut [u16], positions: &mut [i64]) {
+        self.step(rig, true, pulses, positions);
+    }
+
+    fn step(&mut self, rig: &Rig, home: bool, pulses: &mut [u16], positions: &mut [i64]) {
         for (i, s) in rig.servos.iter().enumerate().take(self.servos) {
             let target = if home { s.home } else { self.resampled(i).clamp(s.min, s.max) };
             let (p, v) = (self.pos.get(i).copied().unwrap_or(0), self.vel.get(i).copied().unwrap_or(0));
@@ -492,7 +503,6 @@ impl Driver {
                 *o = np;
             }
         }
-        self.ticks += 1;
     }
 
     pub fn ticks(&self) -> u64 {

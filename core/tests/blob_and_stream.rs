@@ -385,3 +385,34 @@ fn the_servo_mapping_at_the_rigs_extremes_cannot_overflow() {
         }
     }
 }
+
+/// A soft start held with `Driver::hold` leaves the stream's clock at 0, so the first frame
+/// plays at the first tick after it (three frames read ahead); ticking home instead runs the
+/// clock on, and the first second of frames would be skipped.
+#[test]
+fn a_held_soft_start_keeps_the_streams_first_frames() {
+    let a = Aligned::new(BLOB, 0);
+    let m = Model::parse(a.bytes()).unwrap();
+    let json = one_servo_rig(1.0, 0.0);
+    let rig = tedi_core::rig::Rig::parse(json.as_bytes(), &m).unwrap();
+    let (mut pulses, mut pos) = ([0u16; 1], [0i64; 1]);
+    let mut frames_wanted = |held: bool| {
+        let mut driver = tedi_core::rig::Driver::new(&rig, 30);
+        for _ in 0..rig.update_hz {
+            if held {
+                driver.hold(&rig, &mut pulses, &mut pos);
+            } else {
+                driver.tick(&rig, true, &mut pulses, &mut pos);
+            }
+        }
+        let mut n = 0;
+        while driver.needs_frame() {
+            driver.push_frame(&rig, &[n << 16]);
+            n += 1;
+        }
+        (n, driver.ticks())
+    };
+    assert_eq!(frames_wanted(true), (3, 0));
+    // Ticking home for the second: the clock at one second, 30 frames behind.
+    assert_eq!(frames_wanted(false), (33, rig.update_hz as u64));
+}

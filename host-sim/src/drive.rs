@@ -139,7 +139,7 @@ pub(crate) fn drive_servos(
             let f = std::fs::File::create(&pulse_path).with_context(|| format!("creating {}", pulse_path.display()))?;
             let mut w = BufWriter::new(f);
             let names: Vec<String> = rig.servos.iter().map(|s| format!("{}_us", s.name)).collect();
-            writeln!(w, "tick,home,{}", names.join(","))?;
+            writeln!(w, "tick,time_us,home,{}", names.join(","))?;
             Some(w)
         }
         false => None,
@@ -180,13 +180,21 @@ pub(crate) fn drive_servos(
             // Frames keep coming while home (held ones), so the stream takes the next command.
             home |= commanded_home;
         }
-        driver.tick(rig, home, &mut pulses[..n], &mut pos[..n]);
-        if let Some(w) = &mut pulse_log {
-            // Quarter-microseconds as exact decimals.
-            let us: Vec<String> = pulses[..n].iter().map(|&p| format!("{}.{:02}", p / 4, (p % 4) * 25)).collect();
-            writeln!(w, "{tick},{},{}", home as u8, us.join(","))?;
+        // The soft start holds home without running the stream's clock: the first frame plays
+        // at the first tick after it.
+        if tick < soft_start {
+            driver.hold(rig, &mut pulses[..n], &mut pos[..n]);
+        } else {
+            driver.tick(rig, home, &mut pulses[..n], &mut pos[..n]);
         }
-        match link.send(rig, &pulses[..n], &pos[..n]) {
+        let sent = link.send(rig, &pulses[..n], &pos[..n]);
+        if let Some(w) = &mut pulse_log {
+            // Quarter-microseconds as exact decimals; the time the tick was sent, from the
+            // run's start (monotonic clock).
+            let us: Vec<String> = pulses[..n].iter().map(|&p| format!("{}.{:02}", p / 4, (p % 4) * 25)).collect();
+            writeln!(w, "{tick},{},{},{}", t0.elapsed().as_micros(), home as u8, us.join(","))?;
+        }
+        match sent {
             Ok(()) => consecutive_errors = 0,
             Err(_) => {
                 out.link_errors += 1;

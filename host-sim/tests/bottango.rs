@@ -164,17 +164,17 @@ fn bottangos_networked_driver_plays_the_rigs_pulses() {
     assert!(servo.watchdog_ticks > 10, "the stall did not trip the watchdog: {}", servo.watchdog_ticks);
     assert!(servo.homed_at_end);
 
-    // What tedi-sim sent: per tick, pulses in µs (quarter-µs decimals) and whether homing.
+    // What tedi-sim sent: per tick, its time, whether homing and pulses in µs (quarter-µs decimals).
     let log = std::fs::read_to_string(out.join("pulses.csv")).unwrap();
     let mut lines = log.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let n = header.len() - 2;
+    let n = header.len() - 3;
     assert_eq!(n, 12, "upper-body has 12 servos: {header:?}");
     let ticks: Vec<(bool, Vec<i64>)> = lines
         .map(|l| {
             let f: Vec<&str> = l.split(',').collect();
-            let us = f[2..].iter().map(|v| (v.parse::<f64>().unwrap() * 4.0).round() as i64).collect();
-            (f[1] == "1", us)
+            let us = f[3..].iter().map(|v| (v.parse::<f64>().unwrap() * 4.0).round() as i64).collect();
+            (f[2] == "1", us)
         })
         .collect();
     assert_eq!(ticks.len() as u64, servo.ticks);
@@ -205,7 +205,7 @@ fn bottangos_networked_driver_plays_the_rigs_pulses() {
     }
     assert_eq!(registered.len(), n, "registered {registered:?}");
     let mut moves = 0;
-    for (i, name) in header[2..].iter().enumerate() {
+    for (i, name) in header[3..].iter().enumerate() {
         let id = i.to_string(); // upper-body's channels are 0..=11 in order
         assert_eq!(registered[&id], (600, 2400), "{name}: registered range");
         // Every change of the servo's microsecond signal, starting at its registered home.

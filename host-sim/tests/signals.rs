@@ -108,7 +108,7 @@ fn homing_is_announced_a_second_signal_cuts_it_short_and_a_third_exits_at_once()
     assert!(stdout.contains("homing cut short"), "{stdout}");
     // Cut short: the pulse log ends before the servos were home.
     let log = std::fs::read_to_string(out.join("pulses.csv")).unwrap();
-    let homing = log.lines().rev().take_while(|l| l.split(',').nth(1) == Some("1")).count();
+    let homing = log.lines().rev().take_while(|l| l.split(',').nth(2) == Some("1")).count();
     let secs: f64 = announced.split("about ").nth(1).and_then(|s| s.split(' ').next()).unwrap().parse().unwrap();
     assert!((homing as f64) < secs * 50.0, "{homing} homing ticks, announced {secs} s");
     assert!(out.join("stream.bvh").exists());

@@ -1077,7 +1077,7 @@ fn one_rig_drives_a_dynamixel_bus_and_a_maestro_at_once() {
     let ticks: Vec<Vec<u16>> = log
         .lines()
         .skip(1)
-        .map(|l| l.split(',').skip(2).map(|v| (v.parse::<f64>().unwrap() * 4.0).round() as u16).collect())
+        .map(|l| l.split(',').skip(3).map(|v| (v.parse::<f64>().unwrap() * 4.0).round() as u16).collect())
         .collect();
     assert_eq!(ticks.len() as u64, s.ticks);
     // The Maestro got servos 6..=11 every tick, as one compact Set Multiple Targets each.
