@@ -8,7 +8,6 @@ use anyhow::Result;
 use std::fmt::Write as _;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
-use tedi_core::rig::Rig;
 
 /// The model's joints: index, name and parent, the names a rig's `joint` field takes.
 pub fn joints(model: Option<&Path>) -> Result<String> {
@@ -46,7 +45,7 @@ pub fn check(rig: Option<&str>, model: Option<&Path>, frames: usize) -> Result<S
     let text = rig_json(rig)?;
     let blob = BlobBytes::load(model)?;
     let m = blob.parse()?;
-    let r = Rig::parse(text.as_bytes(), &m).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let r = crate::rig_check::parse_rig(&text, rig.unwrap_or("upper-body"), &m)?;
     let out = std::env::temp_dir().join(format!("tedi-sim-rig-check-stream-{}", std::process::id()));
     let servos_of = |rig_limits: bool| -> Result<crate::stream::ServoReport> {
         let opts = StreamOptions {

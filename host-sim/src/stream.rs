@@ -22,7 +22,6 @@ use tedi_core::blob::Model;
 use tedi_core::decode::{Decoder, Pose};
 use tedi_core::limits::JointLimits;
 use tedi_core::live::{Live, Mode};
-use tedi_core::rig::Rig;
 use tedi_core::stream::{Guide, Primer, Streamer, Trajectory};
 use tedi_motion::features;
 use tedi_motion::footlock::{RootLock, DEFAULT_MAX_SLIDE_MPS};
@@ -583,7 +582,7 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
     let rig_text = rig_json(opts.rig.as_deref())?;
     let (rig, groups) = match &opts.servo {
         Some(text) => {
-            let rig = Rig::parse(rig_text.as_bytes(), &model).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let rig = crate::rig_check::parse_rig(&rig_text, opts.rig.as_deref().unwrap_or("upper-body"), &model)?;
             let groups = servo::parse_links(text, &rig)?;
             check_groups(&groups, &rig, opts.baud)?;
             (Some(rig), groups)

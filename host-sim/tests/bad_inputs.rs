@@ -92,12 +92,24 @@ fn every_bad_input_is_refused_with_a_named_error_and_nothing_written() {
         case(&s(&["--servo", "sim", "--rig", "nope.json"]), "reading rig 'nope.json'"),
         case(&s(&["--servo", "sim", "--rig", &typo_rig]), "field \"gian\" is not a rig field"),
         case(&s(&["--servo", "sim", "--rig", &watchdog_rig]), "watchdog_ms"),
-        case(&s(&["--servo", "sim", "--rig", &gain_rig]), "servo 0: bad gain"),
-        case(&s(&["--servo", "sim", "--rig", &joint_rig]), "servo 0"),
+        case(
+            &s(&["--servo", "sim", "--rig", &gain_rig]),
+            "servo 0 (\"head_pan\"): gain (|gain| <= 100) (gain is 1000000000.0)",
+        ),
+        case(
+            &s(&["--servo", "sim", "--rig", &joint_rig]),
+            "servo 0 (\"head_pan\"): joint \"no_such_head\" is not in the model's skeleton; its joints:",
+        ),
         case(&s(&["--servo", "sim", "--rig", &broken_rig]), "rig"),
         case(&s(&["--servo", "sim", "--rig", &number_rig]), "servo 0: field \"gain\" is not a valid number"),
-        case(&s(&["--servo", "sim", "--rig", &string_rig]), "servo 1: field \"channel\" must be a number"),
-        case(&s(&["--servo", "sim", "--rig", &axis_rig]), "servo 0: field \"axis\" must be a string"),
+        case(
+            &s(&["--servo", "sim", "--rig", &string_rig]),
+            "servo 1 (\"head_tilt\"): field \"channel\" must be a number, not a string (channel is \"1\")",
+        ),
+        case(
+            &s(&["--servo", "sim", "--rig", &axis_rig]),
+            "servo 0 (\"head_pan\"): field \"axis\" must be a string (axis is 2)",
+        ),
         case(&s(&["--rig", "upper-body"]), "give --servo"),
         case(&s(&["--gif-seconds", "0"]), "--gif-seconds"),
         case(&s(&["--gif-seconds", "nan"]), "--gif-seconds"),
