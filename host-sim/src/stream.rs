@@ -256,8 +256,8 @@ fn quat_of(m: &[fixed::types::I2F30; 9]) -> [f64; 4] {
 
 pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
     // Every file is written into a staging folder inside OUT and moved into OUT only when the
-    // run succeeds (an interrupted run included), each by one rename: a run that fails, or
-    // produces nothing, leaves OUT as it was.
+    // run succeeds (an interrupted run included), all or nothing (`outdir::move_into_place`):
+    // a run that fails, or produces nothing, leaves OUT as it was.
     let stage = opts.out.join(format!("{STAGE_PREFIX}{}", std::process::id()));
     for stale in remove_stale_stages(&opts.out) {
         if opts.progress {
@@ -265,11 +265,7 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
         }
     }
     let moved = run_staged(opts, stop, &stage).and_then(|mut report| {
-        for f in report.files.iter_mut() {
-            let dest = opts.out.join(f.file_name().unwrap_or_default());
-            std::fs::rename(&*f, &dest).with_context(|| format!("moving {} into place", dest.display()))?;
-            *f = dest;
-        }
+        report.files = crate::outdir::move_into_place(&stage, &opts.out, &report.files)?;
         Ok(report)
     });
     // The staging folder goes whatever happened (a failed move included).
