@@ -221,8 +221,8 @@ impl Segment {
 
     /// Completes both files (the BVH's frame count written) and returns their paths.
     fn finish(mut self) -> Result<[PathBuf; 2]> {
-        self.jsonl.flush()?;
-        self.bvh.finish()?;
+        self.jsonl.flush().with_context(|| format!("writing {}", self.paths[0].display()))?;
+        self.bvh.finish().with_context(|| format!("writing {}", self.paths[1].display()))?;
         Ok(self.paths)
     }
 }
@@ -268,9 +268,16 @@ pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
         report.files = crate::outdir::move_into_place(&stage, &opts.out, &report.files)?;
         Ok(report)
     });
-    // The staging folder goes whatever happened (a failed move included).
+    // The staging folder goes whatever happened (a failed move included); an error names the
+    // user's own file in OUT, not its staging copy.
     let _ = std::fs::remove_dir_all(&stage);
-    let mut report = moved?;
+    let mut report = moved.map_err(|e| {
+        let text = format!("{e:#}");
+        match text.contains(&*stage.to_string_lossy()) {
+            true => anyhow::anyhow!(text.replace(&*stage.to_string_lossy(), &opts.out.to_string_lossy())),
+            false => e,
+        }
+    })?;
     retain_segments(&mut report.files, opts.keep_files, opts.keep_bytes)?;
     Ok(report)
 }
@@ -646,8 +653,12 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
                 None => {}
             }
             let root = motion.root_pos.first().map_or([0.0; 3], |r| r.to_array());
-            writeln!(segment.jsonl, "{}", frame_line(&p, root, &joint_names, fps))?;
-            segment.bvh.push(&skel.bvh_frame(&motion, 0))?;
+            writeln!(segment.jsonl, "{}", frame_line(&p, root, &joint_names, fps))
+                .with_context(|| format!("writing {}", segment.paths[0].display()))?;
+            segment
+                .bvh
+                .push(&skel.bvh_frame(&motion, 0))
+                .with_context(|| format!("writing {}", segment.paths[1].display()))?;
             segment.frames += 1;
             if let Some(max) = opts.max_file_frames {
                 if segment.frames >= max {

@@ -68,3 +68,20 @@ fn a_failed_final_move_leaves_no_staging_folder() {
     assert!(!names(&out).iter().any(|n| n.starts_with(STAGE_PREFIX)), "{:?}", names(&out));
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// A full disk while writing (the staged `stream.jsonl` is `/dev/full`) is an error naming the
+/// user's file in OUT, not the staging copy, and nothing is left behind.
+#[test]
+fn a_full_disk_names_the_file_in_out() {
+    let out = tmp("full-disk");
+    let stage = out.join(format!("{STAGE_PREFIX}{}", std::process::id()));
+    std::fs::create_dir_all(&stage).unwrap();
+    std::os::unix::fs::symlink("/dev/full", stage.join("stream.jsonl")).unwrap();
+    let opts = StreamOptions { out: out.clone(), frames: 60, progress: false, pictures: false, ..Default::default() };
+    let e = format!("{:#}", run(&opts, &AtomicBool::new(false)).unwrap_err());
+    assert!(e.contains(&format!("writing {}", out.join("stream.jsonl").display())), "{e}");
+    assert!(e.contains("No space left on device"), "{e}");
+    assert!(!e.contains(STAGE_PREFIX), "{e}");
+    assert!(names(&out).is_empty(), "{:?}", names(&out));
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -149,6 +149,53 @@ pub fn load_clip_on(path: &Path, skeleton: &Skeleton) -> Result<Motion, LoadErro
     clip_text_on(&text, skeleton).map_err(le)
 }
 
+/// Which joints two skeletons do not share (or which parent differs), for the refusal of a
+/// clip on another skeleton, with what to do about it.
+fn skeleton_mismatch(file: &Skeleton, model: &Skeleton) -> String {
+    let has = |s: &Skeleton, n: &str| s.joints.iter().any(|j| j.name == n);
+    let list = |v: Vec<&str>| {
+        let n = v.len();
+        let shown: Vec<&str> = v.into_iter().take(8).collect();
+        if n > shown.len() {
+            format!("{} and {} more", shown.join(", "), n - shown.len())
+        } else {
+            shown.join(", ")
+        }
+    };
+    let missing: Vec<&str> = model.joints.iter().map(|j| j.name.as_str()).filter(|n| !has(file, n)).collect();
+    let extra: Vec<&str> = file.joints.iter().map(|j| j.name.as_str()).filter(|n| !has(model, n)).collect();
+    let parent = |s: &Skeleton, n: &str| {
+        s.joints.iter().find(|j| j.name == n).and_then(|j| j.parent).map(|p| s.joints[p].name.clone())
+    };
+    let moved: Vec<&str> = model
+        .joints
+        .iter()
+        .map(|j| j.name.as_str())
+        .filter(|n| has(file, n) && parent(file, n) != parent(model, n))
+        .collect();
+    let mut why = Vec::new();
+    if !missing.is_empty() {
+        why.push(format!("it lacks the model's {}", list(missing)));
+    }
+    if !extra.is_empty() {
+        why.push(format!("it has {} the model does not", list(extra)));
+    }
+    if !moved.is_empty() {
+        why.push(format!("{} hang from other parents", list(moved)));
+    }
+    if why.is_empty() {
+        why.push("its joints come in another order".into());
+    }
+    format!(
+        "skeleton '{}' with {} joints does not match the model's '{}' ({} joints): {}; put it on the model's skeleton with `tedi-data retarget`",
+        file.profile,
+        file.num_joints(),
+        model.profile,
+        model.num_joints(),
+        why.join("; ")
+    )
+}
+
 /// As [`load_clip_on`] for text already in memory.
 pub fn clip_text_on(text: &str, skeleton: &Skeleton) -> Result<Motion, String> {
     let bvh = Bvh::parse(text).map_err(|e| e.to_string())?;
@@ -161,13 +208,7 @@ pub fn clip_text_on(text: &str, skeleton: &Skeleton) -> Result<Motion, String> {
     let (skel, motion) = Skeleton::from_bvh(&bvh, &profile).map_err(|e| e.to_string())?;
     let names = |s: &Skeleton| s.joints.iter().map(|j| (j.name.clone(), j.parent)).collect::<Vec<_>>();
     if names(&skel) != names(skeleton) {
-        return Err(format!(
-            "skeleton '{}' with {} joints does not match the model's '{}' ({} joints)",
-            skel.profile,
-            skel.num_joints(),
-            skeleton.profile,
-            skeleton.num_joints()
-        ));
+        return Err(skeleton_mismatch(&skel, skeleton));
     }
     Ok(skeleton::resample(&motion, skeleton::MODEL_FPS))
 }

@@ -88,3 +88,16 @@ fn centimetre_mocap_and_the_projects_metre_files_load_at_the_same_scale() {
     assert!(gap < 1e-4, "streamed file: joints {gap} m apart");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A clip on another skeleton is refused with the joints the two do not share and what to do.
+#[test]
+fn a_clip_on_another_skeleton_is_refused_naming_the_joints_that_differ() {
+    let model =
+        tedi_motion::load_clip(&repo().join("data/fixtures/cmu/cmu-dance_salsa_01_first480.bvh")).unwrap().skeleton;
+    let hahne = repo().join("data/fixtures/cmu/cmu_02_01_walk.bvh");
+    let e = tedi_motion::load_clip_on(&hahne, &model).unwrap_err().to_string();
+    assert!(e.contains("cmu_02_01_walk.bvh"), "{e}");
+    assert!(e.contains("it lacks the model's hip, abdomen"), "{e}");
+    assert!(e.contains("it has Hips"), "{e}");
+    assert!(e.contains("`tedi-data retarget`"), "{e}");
+}
