@@ -1,6 +1,7 @@
 //! Live commands: one JSON object a line, read while the stream runs (stdin, a TCP port, a
 //! UART), each answered with one line, `{"ok":...}` or `{"error":"..."}` naming what was wrong.
-//! A command that cannot be met is refused whole: nothing of it is applied.
+//! A command that cannot be met is refused whole: nothing of it is applied. The reference for
+//! users (fields, units, signs, answers) is `core/COMMANDS.md`.
 //!
 //! | command | fields | effect |
 //! |---|---|---|

@@ -13,6 +13,7 @@ const DOCUMENTS: &[&str] = &[
     "motion/README.md",
     "firmware-example/README.md",
     "rigs/README.md",
+    "core/COMMANDS.md",
     "research/README.md",
     "research/skating/README.md",
     "models/default/README.md",

@@ -180,7 +180,7 @@ fn main() -> ! {
 
     let arena: &'static mut [i16; ARENA_LEN] = ARENA.take();
     // Forever, four frames per pass (the schedule the real-time figures were measured at).
-    let cfg = Config { frames: u32::MAX, block: 4, primer: 0, seed: 1, limits: true };
+    let cfg = Config { frames: u32::MAX, block: 4, primer: 0, seed: 1, limits: true, style: 0 };
     let r = stream_to_queue(
         &cfg,
         arena,
