@@ -69,6 +69,12 @@ fn print_the_table() {
     let b = tedi_weights::bundle::Bundle::load(&root().join("models/default")).unwrap();
     let skel = &b.meta.skeleton;
     for j in 1..skel.num_joints() {
-        println!("| `{}` | {} | {} | {} |", skel.joints[j].name, moves(skel, j, 0), moves(skel, j, 1), moves(skel, j, 2));
+        println!(
+            "| `{}` | {} | {} | {} |",
+            skel.joints[j].name,
+            moves(skel, j, 0),
+            moves(skel, j, 1),
+            moves(skel, j, 2)
+        );
     }
 }
