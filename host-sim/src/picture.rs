@@ -1,9 +1,74 @@
 //! Preview pictures: an animated GIF of the stick figure and a plot of servo angles.
 
 use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
 use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
 use tedi_motion::skeleton::{Motion, Skeleton};
-use tiny_skia::{Color, Paint, PathBuilder, Pixmap, Stroke, Transform};
+use tedi_motion::text::{draw_text, text_width};
+use tiny_skia::{Color, Paint, PathBuilder, Pixmap, PixmapPaint, Stroke, Transform};
+
+/// The GIF's frame size: tall enough to see the figure.
+pub const GIF_WIDTH: u32 = 370;
+pub const GIF_HEIGHT: u32 = 480;
+
+/// What the main job's pictures show: the GIF's last seconds and a caption for the filmstrip.
+pub struct StreamPictures<'a> {
+    pub skel: &'a Skeleton,
+    pub gif_motion: &'a Motion,
+    pub gif_contacts: Vec<Vec<bool>>,
+    /// The run: frames, seconds, seed, schedule, style.
+    pub caption: String,
+}
+
+/// `stream.png` (a filmstrip across the run: `strip` is its stored motion, its contacts and
+/// the seconds between stored frames; a caption line and each panel's time) and `stream.gif`
+/// (the last `gif_seconds`) in `stage`.
+pub fn write_stream_pictures(
+    stage: &Path,
+    pics: &StreamPictures,
+    strip: (&Motion, Vec<Vec<bool>>, f64),
+    gif_seconds: f64,
+) -> Result<Vec<PathBuf>> {
+    let (strip_motion, strip_contacts, step_s) = strip;
+    let png_path = stage.join("stream.png");
+    let options = FilmstripOptions { panels: 10, follow: true, ..Default::default() };
+    let n = strip_motion.num_frames();
+    let row = StripRow { skeleton: pics.skel, motion: strip_motion, contacts: Some(strip_contacts) };
+    let png = filmstrip_png(&[row], &options)?;
+    let times: Vec<String> = (0..options.panels)
+        .map(|k| {
+            let f = if options.panels == 1 { 0 } else { k * n.saturating_sub(1) / (options.panels - 1) };
+            format!("{:.1} S", f as f64 * step_s)
+        })
+        .collect();
+    std::fs::write(&png_path, captioned(&png, &pics.caption, options.panel_width, &times)?)
+        .with_context(|| format!("writing {}", png_path.display()))?;
+    let gif_path = stage.join("stream.gif");
+    let m = pics.gif_motion;
+    let keep = ((gif_seconds * m.fps).ceil() as usize).min(m.num_frames());
+    let first = m.num_frames() - keep;
+    let last = m.slice(first, m.num_frames());
+    let contacts = pics.gif_contacts.get(first..).unwrap_or(&[]).to_vec();
+    std::fs::write(&gif_path, gif(pics.skel, &last, Some(contacts), gif_seconds, 10)?)
+        .with_context(|| format!("writing {}", gif_path.display()))?;
+    Ok(vec![png_path, gif_path])
+}
+
+/// The filmstrip with a caption line above it and each panel's time below it.
+fn captioned(png: &[u8], caption: &str, panel_width: u32, times: &[String]) -> Result<Vec<u8>> {
+    let strip = Pixmap::decode_png(png).context("decoding the rendered strip")?;
+    let (top, bottom) = (24u32, 20u32);
+    let mut pix = Pixmap::new(strip.width(), strip.height() + top + bottom).context("allocating the filmstrip")?;
+    pix.fill(Color::WHITE);
+    pix.draw_pixmap(0, top as i32, strip.as_ref(), &PixmapPaint::default(), Transform::identity(), None);
+    let ink = Color::from_rgba8(40, 40, 40, 255);
+    draw_text(&mut pix, 8.0, 6.0, caption, 2, ink);
+    for (k, t) in times.iter().enumerate() {
+        let x = k as f32 * panel_width as f32 + (panel_width as f32 - text_width(t, 2) as f32) / 2.0;
+        draw_text(&mut pix, x, (strip.height() + top + 3) as f32, t, 2, ink);
+    }
+    pix.encode_png().context("encoding the filmstrip")
+}
 
 /// The first `seconds` of the motion at `gif_fps`, one shared camera following the root.
 pub fn gif(
@@ -21,7 +86,13 @@ pub fn gif(
     let len = ((panels - 1) * step + 1).min(motion.num_frames());
     let part = motion.slice(0, len);
     let c = contacts.map(|c| c[..len.min(c.len())].to_vec());
-    let opts = FilmstripOptions { panels, panel_width: 200, panel_height: 260, follow: true, ..Default::default() };
+    let opts = FilmstripOptions {
+        panels,
+        panel_width: GIF_WIDTH,
+        panel_height: GIF_HEIGHT,
+        follow: true,
+        ..Default::default()
+    };
     let png = filmstrip_png(&[StripRow { skeleton: skel, motion: &part, contacts: c }], &opts)?;
     let strip = Pixmap::decode_png(&png).context("decoding the rendered strip")?;
     let (w, h) = (opts.panel_width, opts.panel_height);
@@ -43,50 +114,119 @@ pub fn gif(
     Ok(out)
 }
 
-/// One panel per servo: commanded (dark) and reached (orange) angle over time; the soft
-/// limits as grey lines.
-pub fn servo_plot(names: usize, limits: &[(f64, f64)], log: &[(Vec<f64>, Vec<f64>)]) -> Result<Vec<u8>> {
-    let (pw, ph) = (900u32, 90u32);
-    let mut pix = Pixmap::new(pw, ph * names.max(1) as u32).context("allocating the plot")?;
+/// One lane per servo, labelled with its name and its soft limits (degrees): commanded (dark)
+/// and reached (orange) angle over time, the limits as grey lines, the ticks where the
+/// commanded angle sits on a limit (the stream clamped there) marked red; a time axis in
+/// seconds (`tick_s` a tick) and a legend.
+pub fn servo_plot(names: &[&str], limits: &[(f64, f64)], log: &[(Vec<f64>, Vec<f64>)], tick_s: f64) -> Result<Vec<u8>> {
+    let (label_w, plot_w, lane_h, top, bottom) = (220u32, 900u32, 90u32, 26u32, 26u32);
+    let lanes = names.len().max(1) as u32;
+    let (w, h) = (label_w + plot_w + 10, top + lane_h * lanes + bottom);
+    let mut pix = Pixmap::new(w, h).context("allocating the plot")?;
     pix.fill(Color::WHITE);
+    let ink = Color::from_rgba8(40, 40, 40, 255);
+    let (dark, orange, grey, red) = (
+        Color::from_rgba8(30, 30, 30, 255),
+        Color::from_rgba8(230, 120, 20, 255),
+        Color::from_rgba8(190, 190, 190, 255),
+        Color::from_rgba8(220, 30, 30, 255),
+    );
+    // The legend: each word in its line's colour.
+    let mut x = 8.0;
+    for (text, c) in [
+        ("SERVO ANGLES (DEG): ", ink),
+        ("COMMANDED", dark),
+        (", ", ink),
+        ("REACHED", orange),
+        (", ", ink),
+        ("LIMITS", grey),
+        (", ", ink),
+        ("ON A LIMIT", red),
+    ] {
+        draw_text(&mut pix, x, 6.0, text, 2, c);
+        x += text_width(text, 2) as f32;
+    }
     let n = log.len().max(2);
-    for s in 0..names {
+    let x_of = |t: usize| label_w as f32 + plot_w as f32 * t as f32 / (n - 1) as f32;
+    let line = |pix: &mut Pixmap, pts: &mut dyn Iterator<Item = (f32, f32)>, color: Color, width: f32| {
+        let mut pb = PathBuilder::new();
+        if let Some(p) = pts.next() {
+            pb.move_to(p.0, p.1);
+        }
+        for p in pts {
+            pb.line_to(p.0, p.1);
+        }
+        if let Some(path) = pb.finish() {
+            let mut paint = Paint::default();
+            paint.set_color(color);
+            paint.anti_alias = true;
+            pix.stroke_path(&path, &paint, &Stroke { width, ..Default::default() }, Transform::identity(), None);
+        }
+    };
+    for (s, name) in names.iter().enumerate() {
         let (lo, hi) = limits.get(s).copied().unwrap_or((-90.0, 90.0));
-        let y0 = (s as u32 * ph) as f32;
-        let to_px = |t: usize, v: f64| -> (f32, f32) {
-            let x = 5.0 + (pw as f32 - 10.0) * t as f32 / (n - 1) as f32;
-            let y = y0 + 5.0 + (ph as f32 - 10.0) * (1.0 - ((v - lo) / (hi - lo).max(1e-9)) as f32);
-            (x, y)
-        };
-        let mut line = |pts: &mut dyn Iterator<Item = (f32, f32)>, color: Color, width: f32| {
-            let mut pb = PathBuilder::new();
-            if let Some(p) = pts.next() {
-                pb.move_to(p.0, p.1);
-            }
-            for p in pts {
-                pb.line_to(p.0, p.1);
-            }
-            if let Some(path) = pb.finish() {
-                let mut paint = Paint::default();
-                paint.set_color(color);
-                paint.anti_alias = true;
-                pix.stroke_path(&path, &paint, &Stroke { width, ..Default::default() }, Transform::identity(), None);
-            }
-        };
-        let grey = Color::from_rgba8(190, 190, 190, 255);
-        line(&mut [to_px(0, lo), to_px(n - 1, lo)].into_iter(), grey, 1.0);
-        line(&mut [to_px(0, hi), to_px(n - 1, hi)].into_iter(), grey, 1.0);
+        let y0 = (top + s as u32 * lane_h) as f32;
+        let y_of = |v: f64| y0 + 5.0 + (lane_h as f32 - 10.0) * (1.0 - ((v - lo) / (hi - lo).max(1e-9)) as f32);
+        draw_text(&mut pix, 6.0, y0 + lane_h as f32 / 2.0 - 7.0, name, 2, ink);
+        draw_text(&mut pix, label_w as f32 - 30.0, y0 + 6.0, &format!("{hi:.0}"), 1, ink);
+        draw_text(&mut pix, label_w as f32 - 30.0, y0 + lane_h as f32 - 12.0, &format!("{lo:.0}"), 1, ink);
+        line(&mut pix, &mut [(x_of(0), y_of(lo)), (x_of(n - 1), y_of(lo))].into_iter(), grey, 1.0);
+        line(&mut pix, &mut [(x_of(0), y_of(hi)), (x_of(n - 1), y_of(hi))].into_iter(), grey, 1.0);
         let every = (log.len() / 3000).max(1);
+        line(&mut pix, &mut log.iter().enumerate().step_by(every).map(|(t, (c, _))| (x_of(t), y_of(c[s]))), dark, 1.2);
         line(
-            &mut log.iter().enumerate().step_by(every).map(|(t, (c, _))| to_px(t, c[s])),
-            Color::from_rgba8(30, 30, 30, 255),
-            1.2,
-        );
-        line(
-            &mut log.iter().enumerate().step_by(every).map(|(t, (_, r))| to_px(t, r[s])),
-            Color::from_rgba8(230, 120, 20, 255),
+            &mut pix,
+            &mut log.iter().enumerate().step_by(every).map(|(t, (_, r))| (x_of(t), y_of(r[s]))),
+            orange,
             1.0,
         );
+        let mut paint = Paint::default();
+        paint.set_color(red);
+        for (t, (c, _)) in log.iter().enumerate() {
+            let v = c[s];
+            if (v - lo).abs() < 1e-6 || (v - hi).abs() < 1e-6 {
+                if let Some(r) = tiny_skia::Rect::from_xywh(x_of(t) - 1.5, y_of(v) - 1.5, 3.0, 3.0) {
+                    pix.fill_rect(r, &paint, Transform::identity(), None);
+                }
+            }
+        }
     }
+    // The time axis: a label about every tenth of the run.
+    let secs = log.len() as f64 * tick_s;
+    let step = [0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 30.0, 60.0].into_iter().find(|&st| secs / st <= 12.0).unwrap_or(120.0);
+    let y = (top + lane_h * lanes + 6) as f32;
+    let mut t = 0.0;
+    while t <= secs + 1e-9 {
+        let x = label_w as f32 + plot_w as f32 * (t / secs.max(1e-9)) as f32;
+        draw_text(&mut pix, x - 8.0, y, &format!("{t:.1}"), 1, ink);
+        t += step;
+    }
+    draw_text(&mut pix, 6.0, y, "TIME (S)", 1, ink);
     pix.encode_png().context("encoding the plot")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn red_pixels(png: &[u8]) -> usize {
+        let p = Pixmap::decode_png(png).unwrap();
+        p.pixels().iter().filter(|c| c.red() > 200 && c.green() < 60 && c.blue() < 60).count()
+    }
+
+    #[test]
+    fn the_servo_plot_has_a_lane_per_servo_and_marks_the_ticks_on_a_limit() {
+        let log: Vec<(Vec<f64>, Vec<f64>)> =
+            (0..200).map(|t| (vec![t as f64 * 0.1, 0.0], vec![t as f64 * 0.1, 0.0])).collect();
+        let names = ["head_pan", "head_tilt"];
+        // No tick on a limit: only the legend's red word.
+        let calm = servo_plot(&names, &[(-30.0, 30.0), (-30.0, 30.0)], &log, 0.02).unwrap();
+        let p = Pixmap::decode_png(&calm).unwrap();
+        assert_eq!((p.width(), p.height()), (220 + 900 + 10, 26 + 2 * 90 + 26));
+        let legend = red_pixels(&calm);
+        // Servo 0 reaches its upper limit (10 degrees) from tick 100 on: marked.
+        let hitting: Vec<_> = log.iter().map(|(c, r)| (vec![c[0].min(10.0), c[1]], r.clone())).collect();
+        let marked = servo_plot(&names, &[(-30.0, 10.0), (-30.0, 30.0)], &hitting, 0.02).unwrap();
+        assert!(red_pixels(&marked) > legend + 100, "{} red pixels against the legend's {legend}", red_pixels(&marked));
+    }
 }

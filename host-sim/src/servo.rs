@@ -419,7 +419,8 @@ impl Link for Sim {
             let limits: Vec<(f64, f64)> =
                 rig.servos.iter().map(|s| (s.min as f64 / 65536.0, s.max as f64 / 65536.0)).collect();
             let png = out.join("servos.png");
-            std::fs::write(&png, crate::picture::servo_plot(rig.servos.len(), &limits, &self.log)?)?;
+            let names: Vec<&str> = rig.servos.iter().map(|s| s.name).collect();
+            std::fs::write(&png, crate::picture::servo_plot(&names, &limits, &self.log, self.dt_s)?)?;
             files.push(png);
         }
         Ok(files)

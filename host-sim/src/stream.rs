@@ -26,7 +26,6 @@ use tedi_core::stream::{Guide, Primer, Streamer, Trajectory};
 use tedi_motion::features;
 use tedi_motion::footlock::{RootLock, DEFAULT_MAX_SLIDE_MPS};
 use tedi_motion::math::{Mat3, Quat};
-use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
 use tedi_motion::skeleton::{Motion, Skeleton};
 
 /// Frames a [`StreamReport`] keeps of the stream (its root path and emitted frames); a longer
@@ -543,30 +542,6 @@ fn append_frame(to: &mut Motion, frame: &Motion) {
 }
 
 /// `stream.png` (panels over the whole run) and `stream.gif` (its last seconds), into `stage`.
-fn write_pictures(
-    opts: &StreamOptions,
-    stage: &Path,
-    skel: &Skeleton,
-    strip: Decimated,
-    gif_motion: &Motion,
-    gif_contacts: Vec<Vec<bool>>,
-    report: &mut StreamReport,
-) -> Result<()> {
-    let png_path = stage.join("stream.png");
-    let options = FilmstripOptions { panels: 10, follow: true, ..Default::default() };
-    let row = StripRow { skeleton: skel, motion: &strip.motion, contacts: Some(strip.contacts) };
-    std::fs::write(&png_path, filmstrip_png(&[row], &options)?)?;
-    report.files.push(png_path);
-    let gif_path = stage.join("stream.gif");
-    let keep = ((opts.gif_seconds * gif_motion.fps).ceil() as usize).min(gif_motion.num_frames());
-    let first = gif_motion.num_frames() - keep;
-    let last = gif_motion.slice(first, gif_motion.num_frames());
-    let contacts = gif_contacts.get(first..).unwrap_or(&[]).to_vec();
-    std::fs::write(&gif_path, crate::picture::gif(skel, &last, Some(contacts), opts.gif_seconds, 10)?)?;
-    report.files.push(gif_path);
-    Ok(())
-}
-
 fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<StreamReport> {
     check_options(opts)?;
     let blob = BlobBytes::load(opts.model.as_deref())?;
@@ -764,7 +739,22 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
         return Ok(report);
     }
     if opts.pictures {
-        write_pictures(opts, stage, &skel, strip, &gif_motion, gif_contacts, &mut report)?;
+        let block = model.schedules.get(schedule).map_or(0, |s| s.block);
+        let caption = format!(
+            "TEDI STREAM: {} FRAMES ({:.1} S), SEED {}, B = {block}, STYLE {}",
+            report.frames,
+            report.frames as f64 / fps,
+            opts.seed,
+            opts.style.as_deref().unwrap_or("any")
+        );
+        let strip_step = strip.step as f64 / fps;
+        let pics = crate::picture::StreamPictures { skel: &skel, gif_motion: &gif_motion, gif_contacts, caption };
+        report.files.extend(crate::picture::write_stream_pictures(
+            stage,
+            &pics,
+            (&strip.motion, strip.contacts, strip_step),
+            opts.gif_seconds,
+        )?);
     }
     Ok(report)
 }

@@ -53,6 +53,18 @@ fn two_sim_groups_write_one_servo_log_each() {
     let servo = |i: usize| v["servos"][i]["name"].as_str().unwrap().to_string();
     assert!(header("servos-1.csv").contains(&servo(0)) && !header("servos-1.csv").contains(&servo(6)));
     assert!(header("servos-2.csv").contains(&servo(6)) && !header("servos-2.csv").contains(&servo(0)));
+    // Pictures a person can see: a GIF at least 480 pixels high, the filmstrip with a caption
+    // line and panel times beyond its 300-pixel panels.
+    let gif = std::fs::read(out.join("stream.gif")).unwrap();
+    assert!(
+        u16::from_le_bytes([gif[8], gif[9]]) >= 480,
+        "GIF {}x{}",
+        u16::from_le_bytes([gif[6], gif[7]]),
+        u16::from_le_bytes([gif[8], gif[9]])
+    );
+    let png = std::fs::read(out.join("stream.png")).unwrap();
+    let height = u32::from_be_bytes([png[20], png[21], png[22], png[23]]);
+    assert!(height >= 300 + 40, "stream.png is {height} pixels high");
     let _ = std::fs::remove_dir_all(&out);
 }
 

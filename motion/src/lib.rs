@@ -16,6 +16,7 @@ pub mod roundtrip;
 pub mod skeleton;
 pub mod stdout;
 pub mod styles;
+pub mod text;
 pub mod trajectory;
 
 pub use bvh::{Bvh, BvhError};
