@@ -145,6 +145,10 @@ enum Command {
         /// A weight blob instead of the bundled model.
         #[arg(long)]
         model: Option<PathBuf>,
+        /// Also draw which way each main joint's x, y and z twists go into this PNG (the
+        /// table of rigs/README.md as a picture).
+        #[arg(long)]
+        picture: Option<PathBuf>,
     },
     /// Rig tools: `rig check RIG` prints each servo's mapping and how often a minute of the
     /// model's stream hits its limits.
@@ -178,8 +182,15 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Demo { out, input, panels } => demo(out, input, panels as usize),
-        Command::Joints { model } => {
+        Command::Joints { model, picture } => {
             print!("{}", tedi_sim::rigtool::joints(model.as_deref())?);
+            if let Some(path) = picture {
+                let blob = tedi_sim::model::BlobBytes::load(model.as_deref())?;
+                let skel = tedi_sim::model::skeleton(&blob.parse()?)?;
+                std::fs::write(&path, tedi_sim::picture::axes_png(&skel)?)
+                    .with_context(|| format!("writing {}", path.display()))?;
+                println!("wrote {}", path.display());
+            }
             Ok(())
         }
         Command::Rig { action: RigAction::Check { rig, model, frames } } => {

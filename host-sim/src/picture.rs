@@ -205,6 +205,51 @@ pub fn servo_plot(names: &[&str], limits: &[(f64, f64)], log: &[(Vec<f64>, Vec<f
     pix.encode_png().context("encoding the plot")
 }
 
+/// Joints of the axis picture: the spine, the head, the arms and the legs.
+pub const AXIS_JOINTS: [&str; 10] =
+    ["abdomen", "neck", "head", "lShldr", "lForeArm", "rShldr", "rForeArm", "lThigh", "lShin", "rThigh"];
+
+/// Which way is positive, as a picture: a row per joint of [`AXIS_JOINTS`], the rest pose and
+/// then the joint twisted +45 degrees about its x, y and z axis, each panel labelled; the
+/// camera looks at the figure's front from its left (the figure faces +Z; +X is its left).
+pub fn axes_png(skel: &Skeleton) -> Result<Vec<u8>> {
+    let n = skel.num_joints();
+    let mut motions = Vec::new();
+    let mut labels = Vec::new();
+    for name in AXIS_JOINTS {
+        let Some(j) = skel.joints.iter().position(|x| x.name == name) else { continue };
+        let mut m = Motion { fps: 30.0, root_pos: Vec::new(), rotations: Vec::new() };
+        for axis in [None, Some(0), Some(1), Some(2)] {
+            m.root_pos.push(tedi_motion::math::Vec3::new(0.0, 0.95, 0.0));
+            for k in 0..n {
+                let r = match axis {
+                    Some(a) if k == j => tedi_motion::math::Mat3::axis_rotation(a, 45f64.to_radians()),
+                    _ => tedi_motion::math::Mat3::IDENTITY,
+                };
+                m.rotations.push(r);
+            }
+            labels.push(match axis {
+                None => format!("{name}: REST"),
+                Some(a) => format!("{name} +{}", ["X", "Y", "Z"][a]),
+            });
+        }
+        motions.push(m);
+    }
+    let rows: Vec<StripRow> = motions.iter().map(|m| StripRow { skeleton: skel, motion: m, contacts: None }).collect();
+    let opts =
+        FilmstripOptions { panels: 4, panel_width: 200, panel_height: 220, azimuth_deg: 35.0, ..Default::default() };
+    let png = filmstrip_png(&rows, &opts)?;
+    let strip = Pixmap::decode_png(&png).context("decoding the rendered strip")?;
+    let mut pix = strip.clone();
+    let ink = Color::from_rgba8(40, 40, 40, 255);
+    let row_h = strip.height() / rows.len().max(1) as u32;
+    for (i, label) in labels.iter().enumerate() {
+        let (r, c) = (i / 4, i % 4);
+        draw_text(&mut pix, (c as u32 * opts.panel_width + 6) as f32, (r as u32 * row_h + 6) as f32, label, 2, ink);
+    }
+    pix.encode_png().context("encoding the axis picture")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -212,6 +257,19 @@ mod tests {
     fn red_pixels(png: &[u8]) -> usize {
         let p = Pixmap::decode_png(png).unwrap();
         p.pixels().iter().filter(|c| c.red() > 200 && c.green() < 60 && c.blue() < 60).count()
+    }
+
+    #[test]
+    fn the_axis_picture_has_a_row_per_joint_and_four_panels() {
+        let blob = crate::model::BlobBytes::Bundled;
+        let skel = crate::model::skeleton(&blob.parse().unwrap()).unwrap();
+        let p = Pixmap::decode_png(&axes_png(&skel).unwrap()).unwrap();
+        assert_eq!((p.width(), p.height()), (4 * 200, AXIS_JOINTS.len() as u32 * 220));
+        // The committed picture has the same layout.
+        let committed =
+            Pixmap::decode_png(&std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../rigs/axes.png")).unwrap())
+                .unwrap();
+        assert_eq!((committed.width(), committed.height()), (p.width(), p.height()));
     }
 
     #[test]
