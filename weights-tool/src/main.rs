@@ -159,8 +159,9 @@ enum Command {
     Sample {
         #[arg(long)]
         model: PathBuf,
-        #[arg(long, default_value_t = 1000)]
-        frames: usize,
+        /// Frames to stream (1 to 1,080,000: ten hours).
+        #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..=1_080_000))]
+        frames: u64,
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Bundled primer name or a BVH file (default: the first bundled primer).
@@ -195,16 +196,19 @@ enum Command {
         dataset: PathBuf,
         #[arg(long)]
         out: PathBuf,
-        #[arg(long, default_value_t = 5000)]
-        frames: usize,
-        #[arg(long, default_value_t = 4)]
-        rollouts: usize,
+        /// Frames of the main rollout (1,000 to 1,000,000: the lowest-block line needs two
+        /// 500-frame blocks).
+        #[arg(long, default_value_t = 5000, value_parser = clap::value_parser!(u64).range(1000..=1_000_000))]
+        frames: u64,
+        /// Rollouts of 400 frames for the diversity line (2 to 64: it is the spread between them).
+        #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u64).range(2..=64))]
+        rollouts: u64,
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Score seeds seed, seed+1, .. and report each metric's mean and range over them
-        /// (the scorecard; 8 by default, single-seed figures move by +-15%).
-        #[arg(long, default_value_t = 8)]
-        seeds: usize,
+        /// (the scorecard; 8 by default, single-seed figures move by +-15%; 1 to 64).
+        #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u64).range(1..=64))]
+        seeds: u64,
         /// Bundled primer name or a BVH path (default: the first bundled primer; with --style,
         /// the start of that style's first validation clip).
         #[arg(long)]
@@ -347,7 +351,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Sample { model, frames, seed, primer, schedule, guide, trajectory, out, png, no_root_lock, style } => {
             let req = tedi_weights::report::SampleRequest {
-                frames,
+                frames: frames as usize,
                 seed,
                 primer,
                 schedule,
@@ -360,6 +364,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Eval { model, dataset, out, frames, rollouts, seed, seeds, primer, style } => {
             let (p, st) = (primer.as_deref(), style.as_deref());
+            let (frames, rollouts, seeds) = (frames as usize, rollouts as usize, seeds as usize);
             tedi_weights::report::eval(&model, &dataset, &out, frames, rollouts, seed, seeds, p, st)?;
         }
         Command::Compare(req) => {

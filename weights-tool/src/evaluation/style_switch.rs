@@ -99,10 +99,14 @@ pub fn style_switch(req: &SwitchRequest) -> Result<SwitchReport> {
     };
     let (from, to) = (index(&req.from)?, index(&req.to)?);
     let fps = m.dims.fps.max(1);
-    if req.switch_at < 4 * fps || req.frames < req.switch_at + 12 * fps {
+    // After the switch: two 500-frame blocks of running variance (the first is skipped).
+    if req.switch_at < 4 * fps || req.frames < req.switch_at + 1050 {
         bail!(
-            "--switch-at must be at least 4 s in and --frames at least 12 s past it ({} frames at {fps} fps)",
-            req.frames
+            "--switch-at is {} and --frames {}: the switch must be at least 4 s in ({} frames) and --frames at least 1,050 past it ({})",
+            req.switch_at,
+            req.frames,
+            4 * fps,
+            req.switch_at.max(4 * fps) + 1050
         );
     }
     let schedule = m.schedule_for_block(req.block).map_err(|e| anyhow!("{e}"))?;
