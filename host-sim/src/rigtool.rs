@@ -115,5 +115,11 @@ pub fn check(rig: Option<&str>, model: Option<&Path>, frames: usize) -> Result<S
         aware.limit_hits.iter().sum::<u32>(),
         aware.pulse_clamps.iter().sum::<u32>()
     )?;
+    // A clamped pulse means the pulse range cannot reach an angle the rig allows: an error
+    // (the loader refuses such rigs before this, so it cannot happen through it).
+    let clamps: u32 = servo.pulse_clamps.iter().chain(&aware.pulse_clamps).sum();
+    if clamps > 0 {
+        anyhow::bail!("{s}error: {clamps} pulse clamps: a servo's pulse range does not cover its angle limits");
+    }
     Ok(s)
 }
