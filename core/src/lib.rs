@@ -25,6 +25,7 @@ pub mod live;
 pub mod net;
 pub mod noise;
 mod norm;
+pub mod osc;
 pub mod rig;
 mod rig_fields;
 pub mod stream;

@@ -1,0 +1,346 @@
+//! OSC (Open Sound Control 1.0) for the live commands: a packet (a message, or a bundle of
+//! them with a time tag) read zero-copy and turned into the JSON command line that
+//! [`crate::command::parse`] validates, so both syntaxes share one parser of meaning; and the
+//! `/tedi/ok` and `/tedi/error` replies written back.
+//!
+//! Address space: `/tedi/COMMAND` with the command's positional arguments first, then any
+//! optional field as a name/value pair (a string, then its value):
+//!
+//! | address | positional arguments | example |
+//! |---|---|---|
+//! | `/tedi/look` | yaw, pitch (numbers) | `/tedi/look 30.0 -10.0 "hold" 90` |
+//! | `/tedi/guide` | clip (string) | `/tedi/guide "salsa_09" "frames" 40` |
+//! | `/tedi/path` | x, z, x, z, ... (numbers: the waypoints) | `/tedi/path 0.0 1.5 1.0 2.5 "speed" 1.0` |
+//! | `/tedi/seed` | value (an integer) | `/tedi/seed 42` |
+//! | `/tedi/style` | name (string) | `/tedi/style "walk" "fade" 45` |
+//! | `/tedi/home`, `/tedi/rest`, `/tedi/resume`, `/tedi/status` | | |
+//!
+//! Arguments may be `i` (int32), `h` (int64), `f` (float32), `d` (float64), `s` (string), `T`
+//! and `F` (booleans, as a pair's value). A bundle's elements are read in order (nested up to
+//! four deep), each with the bundle's time tag.
+
+use core::fmt::Write;
+
+/// The longest JSON line a message becomes (as [`crate::command::MAX_LINE`]).
+pub const MAX_JSON: usize = crate::command::MAX_LINE;
+/// Arguments a message may carry.
+pub const MAX_ARGS: usize = 40;
+/// How deep bundles may nest.
+pub const MAX_DEPTH: usize = 4;
+
+/// Why a packet was refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OscError {
+    /// The bytes end inside an element (what was being read).
+    Truncated(&'static str),
+    /// Not an OSC message or bundle, or a malformed part of one.
+    Malformed(&'static str),
+    /// An argument type this reader does not take (its type tag).
+    UnsupportedType(u8),
+    /// An address outside `/tedi/`, or a `/tedi/` command that does not exist.
+    UnknownAddress,
+    /// More arguments, nesting or text than the fixed capacities hold.
+    TooLarge(&'static str),
+}
+
+impl core::fmt::Display for OscError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            OscError::Truncated(what) => write!(f, "OSC packet ends inside {what}"),
+            OscError::Malformed(what) => write!(f, "malformed OSC: {what}"),
+            OscError::UnsupportedType(t) => write!(f, "OSC argument type '{}' is not taken (i, h, f, d, s, T, F)", *t as char),
+            OscError::UnknownAddress => write!(f, "unknown OSC address (the commands are /tedi/look, /tedi/guide, /tedi/path, /tedi/home, /tedi/rest, /tedi/resume, /tedi/seed, /tedi/status, /tedi/style)"),
+            OscError::TooLarge(what) => write!(f, "OSC {what} too large"),
+        }
+    }
+}
+
+/// One argument.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Arg<'a> {
+    Int(i64),
+    Float(f64),
+    Str(&'a str),
+    Bool(bool),
+}
+
+/// A message: its address and arguments, and the time tag of the bundle it came in (NTP's 64-bit
+/// fixed point: seconds since 1900 in the high word; 1, "immediately", for a message outside a
+/// bundle).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Message<'a> {
+    pub address: &'a str,
+    pub args: heapless::Vec<Arg<'a>, MAX_ARGS>,
+    pub time_tag: u64,
+}
+
+/// The OSC string at `at` (NUL-terminated, padded to 4 bytes) and the offset after it.
+fn string(b: &[u8], at: usize) -> Result<(&str, usize), OscError> {
+    let rest = b.get(at..).ok_or(OscError::Truncated("a string"))?;
+    let end = rest.iter().position(|&c| c == 0).ok_or(OscError::Truncated("a string"))?;
+    let s = core::str::from_utf8(rest.get(..end).unwrap_or(&[]))
+        .map_err(|_| OscError::Malformed("a string is not UTF-8"))?;
+    let next = at + (end / 4 + 1) * 4;
+    if next > b.len() {
+        return Err(OscError::Truncated("a string's padding"));
+    }
+    Ok((s, next))
+}
+
+fn word<const N: usize>(b: &[u8], at: usize, what: &'static str) -> Result<[u8; N], OscError> {
+    let mut w = [0u8; N];
+    w.copy_from_slice(b.get(at..at + N).ok_or(OscError::Truncated(what))?);
+    Ok(w)
+}
+
+/// Reads one message.
+///
+/// # Errors
+/// [`OscError`] naming what was wrong.
+pub fn parse_message(b: &[u8], time_tag: u64) -> Result<Message<'_>, OscError> {
+    let (address, mut at) = string(b, 0)?;
+    if !address.starts_with('/') {
+        return Err(OscError::Malformed("an address must start with '/'"));
+    }
+    let (tags, next) = if at < b.len() { string(b, at)? } else { (",", at) };
+    at = next;
+    let tags = tags.strip_prefix(',').ok_or(OscError::Malformed("the type tags must start with ','"))?;
+    let mut args = heapless::Vec::new();
+    for t in tags.bytes() {
+        let arg = match t {
+            b'i' => {
+                let v = i32::from_be_bytes(word(b, at, "an int32")?);
+                at += 4;
+                Arg::Int(v as i64)
+            }
+            b'h' => {
+                let v = i64::from_be_bytes(word(b, at, "an int64")?);
+                at += 8;
+                Arg::Int(v)
+            }
+            b'f' => {
+                let v = f32::from_be_bytes(word(b, at, "a float32")?);
+                at += 4;
+                Arg::Float(v as f64)
+            }
+            b'd' => {
+                let v = f64::from_be_bytes(word(b, at, "a float64")?);
+                at += 8;
+                Arg::Float(v)
+            }
+            b's' => {
+                let (s, next) = string(b, at)?;
+                at = next;
+                Arg::Str(s)
+            }
+            b'T' => Arg::Bool(true),
+            b'F' => Arg::Bool(false),
+            other => return Err(OscError::UnsupportedType(other)),
+        };
+        args.push(arg).map_err(|_| OscError::TooLarge("argument list"))?;
+    }
+    if at != b.len() {
+        return Err(OscError::Malformed("bytes after the last argument"));
+    }
+    Ok(Message { address, args, time_tag })
+}
+
+/// Every message of a packet (a message, or a bundle's elements in order), each to `each`.
+///
+/// # Errors
+/// [`OscError`] naming what was wrong; messages before the bad part have been handed over.
+pub fn parse_packet<'a>(b: &'a [u8], each: &mut dyn FnMut(Message<'a>)) -> Result<(), OscError> {
+    packet(b, 1, 0, each)
+}
+
+fn packet<'a>(b: &'a [u8], tag: u64, depth: usize, each: &mut dyn FnMut(Message<'a>)) -> Result<(), OscError> {
+    if b.len() % 4 != 0 {
+        return Err(OscError::Malformed("a packet's size must be a multiple of 4"));
+    }
+    if !b.starts_with(b"#bundle\0") {
+        each(parse_message(b, tag)?);
+        return Ok(());
+    }
+    if depth >= MAX_DEPTH {
+        return Err(OscError::TooLarge("bundle nesting"));
+    }
+    let tag = u64::from_be_bytes(word(b, 8, "a bundle's time tag")?);
+    let mut at = 16;
+    while at < b.len() {
+        let size = u32::from_be_bytes(word(b, at, "a bundle element's size")?) as usize;
+        let end = (at + 4).checked_add(size).ok_or(OscError::Truncated("a bundle element"))?;
+        let body = b.get(at + 4..end).ok_or(OscError::Truncated("a bundle element"))?;
+        packet(body, tag, depth + 1, each)?;
+        at = end;
+    }
+    Ok(())
+}
+
+/// The positional fields of each command (after `/tedi/`), in order.
+fn positional(cmd: &str) -> Option<&'static [&'static str]> {
+    Some(match cmd {
+        "look" => &["yaw", "pitch"],
+        "guide" => &["clip"],
+        "seed" => &["value"],
+        "style" => &["name"],
+        "path" | "home" | "rest" | "resume" | "status" => &[],
+        _ => return None,
+    })
+}
+
+fn value(out: &mut heapless::String<MAX_JSON>, a: &Arg) -> Result<(), OscError> {
+    let full = OscError::TooLarge("command text");
+    match a {
+        Arg::Int(v) => write!(out, "{v}").map_err(|_| full),
+        // Finite values only: JSON has no inf or NaN (the parser would refuse the line anyway).
+        Arg::Float(v) if v.is_finite() => write!(out, "{v}").map_err(|_| full),
+        Arg::Float(_) => Err(OscError::Malformed("a number that is not finite")),
+        Arg::Bool(v) => write!(out, "{v}").map_err(|_| full),
+        Arg::Str(s) => {
+            if s.chars().any(|c| c == '"' || c == '\\' || c.is_control()) {
+                return Err(OscError::Malformed("a string with a quote, backslash or control character"));
+            }
+            write!(out, "\"{s}\"").map_err(|_| full)
+        }
+    }
+}
+
+/// The JSON command line of a `/tedi/` message, for [`crate::command::parse`].
+///
+/// # Errors
+/// [`OscError::UnknownAddress`], a malformed name/value pair, or a line too long.
+pub fn to_json(m: &Message) -> Result<heapless::String<MAX_JSON>, OscError> {
+    let cmd = m.address.strip_prefix("/tedi/").ok_or(OscError::UnknownAddress)?;
+    let fields = positional(cmd).ok_or(OscError::UnknownAddress)?;
+    let full = OscError::TooLarge("command text");
+    let mut out: heapless::String<MAX_JSON> = heapless::String::new();
+    write!(out, "{{\"cmd\":\"{cmd}\"").map_err(|_| full)?;
+    let mut args = m.args.iter().peekable();
+    if cmd == "path" {
+        out.push_str(",\"points\":[").map_err(|_| full)?;
+        let mut n = 0;
+        while let Some(a) = args.next_if(|a| matches!(a, Arg::Int(_) | Arg::Float(_))) {
+            if n % 2 == 0 {
+                out.push_str(if n == 0 { "[" } else { ",[" }).map_err(|_| full)?;
+            } else {
+                out.push(',').map_err(|_| full)?;
+            }
+            value(&mut out, a)?;
+            if n % 2 == 1 {
+                out.push(']').map_err(|_| full)?;
+            }
+            n += 1;
+        }
+        if n % 2 == 1 {
+            return Err(OscError::Malformed("/tedi/path takes x, z pairs"));
+        }
+        out.push(']').map_err(|_| full)?;
+    }
+    for f in fields {
+        // Positionals are numbers but for a clip's and a style's name: a string where a number
+        // goes starts the name/value pairs.
+        let takes_text = matches!(*f, "clip" | "name");
+        match args.peek() {
+            Some(Arg::Str(_)) if !takes_text => break,
+            Some(a) => {
+                write!(out, ",\"{f}\":").map_err(|_| full)?;
+                value(&mut out, a)?;
+                args.next();
+            }
+            None => break,
+        }
+    }
+    while let Some(a) = args.next() {
+        let Arg::Str(name) = a else {
+            return Err(OscError::Malformed("an optional field must be a name (a string) and its value"));
+        };
+        if !name.chars().all(|c| c.is_ascii_lowercase() || c == '_') || name.is_empty() {
+            return Err(OscError::Malformed("a field name must be lower-case letters"));
+        }
+        let v = args.next().ok_or(OscError::Malformed("a field name without its value"))?;
+        write!(out, ",\"{name}\":").map_err(|_| full)?;
+        value(&mut out, v)?;
+    }
+    out.push('}').map_err(|_| full)?;
+    Ok(out)
+}
+
+/// Writes the reply message `/tedi/ok s` (or `/tedi/error s`) carrying `text` into `out`;
+/// returns its length (`None` when `out` is too small).
+pub fn reply(ok: bool, text: &str, out: &mut [u8]) -> Option<usize> {
+    let address: &[u8] = if ok { b"/tedi/ok" } else { b"/tedi/error" };
+    let mut at = 0;
+    let mut put = |bytes: &[u8], out: &mut [u8]| -> Option<()> {
+        let padded = (bytes.len() / 4 + 1) * 4;
+        let dst = out.get_mut(at..at + padded)?;
+        dst.fill(0);
+        dst.get_mut(..bytes.len())?.copy_from_slice(bytes);
+        at += padded;
+        Some(())
+    };
+    put(address, out)?;
+    put(b",s", out)?;
+    put(text.as_bytes(), out)?;
+    Some(at)
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use std::vec::Vec;
+
+    /// A message as OSC bytes (the tests' own writer; the interoperability test against
+    /// python-osc is `tests/tests/osc.rs`).
+    fn message(address: &str, tags: &str, args: &[u8]) -> Vec<u8> {
+        let mut b = Vec::new();
+        for s in [address, tags] {
+            b.extend_from_slice(s.as_bytes());
+            b.resize((b.len() / 4 + 1) * 4, 0);
+        }
+        b.extend_from_slice(args);
+        b
+    }
+
+    #[test]
+    fn a_message_becomes_its_json_line() {
+        let mut args = Vec::new();
+        args.extend_from_slice(&30f32.to_be_bytes());
+        args.extend_from_slice(b"hold\0\0\0\0");
+        args.extend_from_slice(&90i32.to_be_bytes());
+        let b = message("/tedi/look", ",fsi", &args);
+        let m = parse_message(&b, 1).unwrap();
+        assert_eq!(to_json(&m).unwrap().as_str(), r#"{"cmd":"look","yaw":30,"hold":90}"#);
+        crate::command::parse(to_json(&m).unwrap().as_str()).unwrap();
+        assert_eq!(
+            parse_message(&message("/tedi/home", ",", &[]), 1).map(|m| to_json(&m).unwrap()).unwrap().as_str(),
+            r#"{"cmd":"home"}"#
+        );
+        assert_eq!(parse_message(&message("/tedi/look", ",b", &[0, 0, 0, 0]), 1), Err(OscError::UnsupportedType(b'b')));
+        assert_eq!(to_json(&parse_message(&message("/other", ",", &[]), 1).unwrap()), Err(OscError::UnknownAddress));
+    }
+
+    #[test]
+    fn no_bytes_make_the_reader_panic() {
+        let mut s = 0x9E37_79B9u32;
+        let mut next = || {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            s
+        };
+        let seeds =
+            [message("/tedi/look", ",ff", &[0; 8]), b"#bundle\0\0\0\0\0\0\0\0\x01\0\0\0\x0c/a\0\0,\0\0\0".to_vec()];
+        for i in 0..20_000 {
+            let mut b = seeds[i % 2].clone();
+            for _ in 0..(next() % 4) {
+                let k = next() as usize % b.len();
+                b[k] = next() as u8;
+            }
+            b.truncate(next() as usize % (b.len() + 1));
+            let _ = parse_packet(&b, &mut |m| {
+                let _ = to_json(&m);
+            });
+        }
+    }
+}
