@@ -7,10 +7,14 @@
 //! - `-`: stdin, issued as read; answers to stdout.
 //! - `tcp:HOST:PORT`: a loopback address to listen on (one client at a time, more queue);
 //!   answers go back to the client.
+//! - `osc:udp:HOST:PORT` (`tedi-sim stream --osc-in udp:HOST:PORT`): OSC packets on a UDP port
+//!   (any address: show controllers are on the show's network), each message read into its
+//!   JSON line by `tedi_core::osc` and answered to its sender with `/tedi/ok` (the answer line)
+//!   or `/tedi/error` (what was wrong).
 
 use anyhow::{bail, Context, Result};
 use std::io::{BufRead, BufReader, Write};
-use std::net::{TcpListener, TcpStream};
+use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
 use std::sync::mpsc;
 use std::time::Duration;
 
@@ -18,6 +22,8 @@ use std::time::Duration;
 pub enum Reply {
     Stdout,
     Socket(TcpStream),
+    /// An OSC message's sender.
+    Osc(UdpSocket, SocketAddr),
 }
 
 impl Reply {
@@ -32,9 +38,30 @@ impl Reply {
             Reply::Socket(s) => {
                 let _ = s.write_all(line.as_bytes());
             }
+            Reply::Osc(sock, to) => osc_reply(sock, *to, line),
         }
     }
 }
+
+/// An answer line as an OSC reply: `/tedi/error` with the error's text, else `/tedi/ok` with
+/// the whole answer line.
+fn osc_reply(sock: &UdpSocket, to: SocketAddr, line: &str) {
+    let line = line.trim();
+    let error = serde_json::from_str::<serde_json::Value>(line)
+        .ok()
+        .and_then(|v| v.get("error").and_then(|e| e.as_str()).map(str::to_string));
+    let mut buf = vec![0u8; line.len() + 64];
+    let n = match &error {
+        Some(e) => tedi_core::osc::reply(false, e, &mut buf),
+        None => tedi_core::osc::reply(true, line, &mut buf),
+    };
+    if let Some(n) = n {
+        let _ = sock.send_to(&buf[..n], to);
+    }
+}
+
+/// The largest OSC packet read (a UDP datagram's limit).
+const MAX_OSC_PACKET: usize = 65_536;
 
 /// A line read live, and where its answer goes.
 pub struct LiveLine {
@@ -82,6 +109,35 @@ pub fn open(spec: &str) -> Result<Commands> {
                     let Ok(w) = conn.try_clone() else { break };
                     if tx.send(LiveLine { line, reply: Reply::Socket(w) }).is_err() {
                         return;
+                    }
+                }
+            }
+        });
+        return Ok(Commands { script: Vec::new(), live: Some(rx) });
+    }
+    if let Some(addr) = spec.strip_prefix("osc:udp:") {
+        let sock = UdpSocket::bind(addr).with_context(|| format!("--osc-in udp:{addr}: listening"))?;
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            let mut buf = vec![0u8; MAX_OSC_PACKET];
+            loop {
+                let Ok((n, from)) = sock.recv_from(&mut buf) else { continue };
+                let mut lines = Vec::new();
+                let parsed = tedi_core::osc::parse_packet(&buf[..n], &mut |m| {
+                    lines.push(tedi_core::osc::to_json(&m).map(|j| j.to_string()));
+                });
+                if let Err(e) = parsed {
+                    lines.push(Err(e));
+                }
+                for line in lines {
+                    let Ok(reply_sock) = sock.try_clone() else { return };
+                    match line {
+                        Ok(line) => {
+                            if tx.send(LiveLine { line, reply: Reply::Osc(reply_sock, from) }).is_err() {
+                                return;
+                            }
+                        }
+                        Err(e) => osc_reply(&reply_sock, from, &format!("{{\"error\":\"{e}\"}}")),
                     }
                 }
             }

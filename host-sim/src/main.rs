@@ -139,6 +139,12 @@ enum Command {
         /// line on stdout (the client's socket for TCP)
         #[arg(long)]
         commands: Option<String>,
+        /// OSC in: `udp:HOST:PORT` to listen on (e.g. `udp:0.0.0.0:9000`); every live command as
+        /// `/tedi/COMMAND` with its positional arguments, then name/value pairs
+        /// (`/tedi/look 30.0 -10.0 "hold" 90`), each answered to its sender with `/tedi/ok` or
+        /// `/tedi/error` (`core/src/osc.rs`). Not with --commands.
+        #[arg(long)]
+        osc_in: Option<String>,
     },
     /// The model's joints (index, name, parent): the names a rig servo's `joint` takes.
     Joints {
@@ -250,7 +256,16 @@ fn run(cli: Cli) -> Result<()> {
             no_rig_limits,
             style,
             commands,
+            osc_in,
         } => {
+            let commands = match (commands, osc_in) {
+                (Some(_), Some(_)) => anyhow::bail!("give either --commands or --osc-in: one command source a run"),
+                (None, Some(o)) => match o.strip_prefix("udp:") {
+                    Some(_) => Some(format!("osc:{o}")),
+                    None => anyhow::bail!("--osc-in {o}: expected udp:HOST:PORT"),
+                },
+                (c, None) => c,
+            };
             let opts = tedi_sim::stream::StreamOptions {
                 out,
                 frames,
