@@ -10,11 +10,13 @@
 //! - `osc:udp:HOST:PORT` (`tedi-sim stream --osc-in udp:HOST:PORT`): OSC packets on a UDP port
 //!   (any address: show controllers are on the show's network), each message read into its
 //!   JSON line by `tedi_core::osc` and answered to its sender with `/tedi/ok` (the answer line)
-//!   or `/tedi/error` (what was wrong).
+//!   or `/tedi/error` (what was wrong). A bundle whose time tag lies ahead is issued at that
+//!   time (at most 64 waiting at once).
 
 use anyhow::{bail, Context, Result};
 use std::io::{BufRead, BufReader, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::sync::atomic::Ordering;
 use std::sync::mpsc;
 use std::time::Duration;
 
@@ -62,6 +64,28 @@ fn osc_reply(sock: &UdpSocket, to: SocketAddr, line: &str) {
 
 /// The largest OSC packet read (a UDP datagram's limit).
 const MAX_OSC_PACKET: usize = 65_536;
+/// OSC cues waiting for their time tags at once.
+const MAX_SCHEDULED: usize = 64;
+
+/// How long until an OSC time tag (NTP: seconds since 1900 in the high word, a fraction in
+/// the low); `None` for "immediately" (1) or a time already past.
+fn until(tag: u64) -> Option<Duration> {
+    if tag <= 1 {
+        return None;
+    }
+    const NTP_TO_UNIX: u64 = 2_208_988_800;
+    let secs = (tag >> 32).checked_sub(NTP_TO_UNIX)?;
+    let due = Duration::from_secs(secs) + Duration::from_nanos(((tag & 0xFFFF_FFFF) * 1_000_000_000) >> 32);
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).ok()?;
+    due.checked_sub(now).filter(|d| !d.is_zero())
+}
+
+impl Reply {
+    /// Answers a line refused before it was issued.
+    fn refuse(mut self, why: &str) {
+        self.send(&format!("{{\"error\":\"{why}\"}}\n"));
+    }
+}
 
 /// A line read live, and where its answer goes.
 pub struct LiveLine {
@@ -118,23 +142,40 @@ pub fn open(spec: &str) -> Result<Commands> {
     if let Some(addr) = spec.strip_prefix("osc:udp:") {
         let sock = UdpSocket::bind(addr).with_context(|| format!("--osc-in udp:{addr}: listening"))?;
         let (tx, rx) = mpsc::channel();
+        let scheduled = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
         std::thread::spawn(move || {
             let mut buf = vec![0u8; MAX_OSC_PACKET];
             loop {
                 let Ok((n, from)) = sock.recv_from(&mut buf) else { continue };
                 let mut lines = Vec::new();
                 let parsed = tedi_core::osc::parse_packet(&buf[..n], &mut |m| {
-                    lines.push(tedi_core::osc::to_json(&m).map(|j| j.to_string()));
+                    lines.push((m.time_tag, tedi_core::osc::to_json(&m).map(|j| j.to_string())));
                 });
                 if let Err(e) = parsed {
-                    lines.push(Err(e));
+                    lines.push((1, Err(e)));
                 }
-                for line in lines {
+                for (tag, line) in lines {
                     let Ok(reply_sock) = sock.try_clone() else { return };
                     match line {
                         Ok(line) => {
-                            if tx.send(LiveLine { line, reply: Reply::Osc(reply_sock, from) }).is_err() {
-                                return;
+                            let l = LiveLine { line, reply: Reply::Osc(reply_sock, from) };
+                            // A cue with a time tag in the future is issued then.
+                            match until(tag) {
+                                Some(wait) if scheduled.load(Ordering::Relaxed) < MAX_SCHEDULED => {
+                                    let (tx, scheduled) = (tx.clone(), scheduled.clone());
+                                    scheduled.fetch_add(1, Ordering::Relaxed);
+                                    std::thread::spawn(move || {
+                                        std::thread::sleep(wait);
+                                        let _ = tx.send(l);
+                                        scheduled.fetch_sub(1, Ordering::Relaxed);
+                                    });
+                                }
+                                Some(_) => l.reply.refuse("too many cues scheduled ahead (at most 64)"),
+                                None => {
+                                    if tx.send(l).is_err() {
+                                        return;
+                                    }
+                                }
                             }
                         }
                         Err(e) => osc_reply(&reply_sock, from, &format!("{{\"error\":\"{e}\"}}")),

@@ -59,6 +59,13 @@ b.add_content(msg("/tedi/dance"))
 s.sendto(b.build().dgram, ("127.0.0.1", port))
 for r in sorted(replies(2)):
     print(r)
+# A cue one second ahead: answered when it is issued.
+t0 = time.time()
+b = OscBundleBuilder(t0 + 1.0)
+b.add_content(msg("/tedi/status"))
+s.sendto(b.build().dgram, ("127.0.0.1", port))
+r = replies(1)
+print("delay", time.time() - t0, r[0][0])
 "#;
 
 #[test]
@@ -82,11 +89,15 @@ fn python_osc_drives_the_stream_and_reads_the_replies() {
     assert!(client.status.success(), "{text}\n{}", String::from_utf8_lossy(&client.stderr));
     let lines: Vec<&str> = text.lines().collect();
     println!("{lines:#?}");
-    assert_eq!(lines.len(), 4, "{lines:?}");
+    assert_eq!(lines.len(), 5, "{lines:?}");
     assert!(lines[0].starts_with("('/tedi/ok', '{\"ok\":\"look\",\"from\":"), "{}", lines[0]);
     assert_eq!(lines[1], "('/tedi/error', 'look: yaw must be within -180..180 degrees')");
     assert!(lines[2].starts_with("('/tedi/error', 'unknown OSC address"), "{}", lines[2]);
     assert!(lines[3].starts_with("('/tedi/ok', '{\"ok\":\"seed\""), "{}", lines[3]);
+    // The time-tagged cue waited for its time.
+    let f: Vec<&str> = lines[4].split_whitespace().collect();
+    let delay: f64 = f[1].parse().unwrap();
+    assert!((0.9..3.0).contains(&delay) && f[2] == "/tedi/ok", "{}", lines[4]);
 }
 
 #[test]
