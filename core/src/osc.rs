@@ -10,6 +10,7 @@
 //! |---|---|---|
 //! | `/tedi/look` | yaw, pitch (numbers) | `/tedi/look 30.0 -10.0 "hold" 90` |
 //! | `/tedi/guide` | clip (string) | `/tedi/guide "salsa_09" "frames" 40` |
+//! | `/tedi/joints` (a `guide` with `joints`) | joint, x, y, z for each joint (a string, three numbers) | `/tedi/joints "rShldr" 0 0 80 "head" 0 -20 0 "hold" 30` |
 //! | `/tedi/path` | x, z, x, z, ... (numbers: the waypoints) | `/tedi/path 0.0 1.5 1.0 2.5 "speed" 1.0` |
 //! | `/tedi/seed` | value (an integer) | `/tedi/seed 42` |
 //! | `/tedi/style` | name (string) | `/tedi/style "walk" "fade" 45` |
@@ -49,7 +50,7 @@ impl core::fmt::Display for OscError {
             OscError::Truncated(what) => write!(f, "OSC packet ends inside {what}"),
             OscError::Malformed(what) => write!(f, "malformed OSC: {what}"),
             OscError::UnsupportedType(t) => write!(f, "OSC argument type '{}' is not taken (i, h, f, d, s, T, F)", *t as char),
-            OscError::UnknownAddress => write!(f, "unknown OSC address (the commands are /tedi/look, /tedi/guide, /tedi/path, /tedi/home, /tedi/rest, /tedi/resume, /tedi/seed, /tedi/status, /tedi/style)"),
+            OscError::UnknownAddress => write!(f, "unknown OSC address (the commands are /tedi/look, /tedi/guide, /tedi/joints, /tedi/path, /tedi/home, /tedi/rest, /tedi/resume, /tedi/seed, /tedi/status, /tedi/style)"),
             OscError::TooLarge(what) => write!(f, "OSC {what} too large"),
         }
     }
@@ -183,7 +184,7 @@ fn positional(cmd: &str) -> Option<&'static [&'static str]> {
         "guide" => &["clip"],
         "seed" => &["value"],
         "style" => &["name"],
-        "path" | "home" | "rest" | "resume" | "status" => &[],
+        "path" | "home" | "rest" | "resume" | "status" | "joints" => &[],
         _ => return None,
     })
 }
@@ -214,8 +215,34 @@ pub fn to_json(m: &Message) -> Result<heapless::String<MAX_JSON>, OscError> {
     let fields = positional(cmd).ok_or(OscError::UnknownAddress)?;
     let full = OscError::TooLarge("command text");
     let mut out: heapless::String<MAX_JSON> = heapless::String::new();
-    write!(out, "{{\"cmd\":\"{cmd}\"").map_err(|_| full)?;
+    // `/tedi/joints` is the `guide` with `joints`: (name, x, y, z) for each joint.
+    write!(out, "{{\"cmd\":\"{}\"", if cmd == "joints" { "guide" } else { cmd }).map_err(|_| full)?;
     let mut args = m.args.iter().peekable();
+    if cmd == "joints" {
+        out.push_str(",\"joints\":[").map_err(|_| full)?;
+        let mut n = 0;
+        // A joint's name is followed by numbers; a field name by its one value.
+        while let Some(Arg::Str(name)) = args.peek().copied() {
+            let mut ahead = args.clone();
+            ahead.next();
+            let angles: heapless::Vec<&Arg, 3> =
+                ahead.take_while(|a| matches!(a, Arg::Int(_) | Arg::Float(_))).take(3).collect();
+            if angles.len() < 3 {
+                break;
+            }
+            args.next();
+            write!(out, "{}{{\"joint\":", if n == 0 { "" } else { "," }).map_err(|_| full)?;
+            value(&mut out, &Arg::Str(name))?;
+            for (axis, a) in ["x", "y", "z"].iter().zip(angles) {
+                write!(out, ",\"{axis}\":").map_err(|_| full)?;
+                value(&mut out, a)?;
+                args.next();
+            }
+            out.push('}').map_err(|_| full)?;
+            n += 1;
+        }
+        out.push(']').map_err(|_| full)?;
+    }
     if cmd == "path" {
         out.push_str(",\"points\":[").map_err(|_| full)?;
         let mut n = 0;
@@ -318,6 +345,19 @@ mod tests {
         );
         assert_eq!(parse_message(&message("/tedi/look", ",b", &[0, 0, 0, 0]), 1), Err(OscError::UnsupportedType(b'b')));
         assert_eq!(to_json(&parse_message(&message("/other", ",", &[]), 1).unwrap()), Err(OscError::UnknownAddress));
+        // A joints guide: (name, x, y, z) groups, then name/value pairs.
+        let mut args = Vec::new();
+        args.extend_from_slice(b"rShldr\0\0");
+        for v in [0i32, 0, 80] {
+            args.extend_from_slice(&v.to_be_bytes());
+        }
+        args.extend_from_slice(b"hold\0\0\0\0");
+        args.extend_from_slice(&30i32.to_be_bytes());
+        let bytes = message("/tedi/joints", ",siiisi", &args);
+        let m = parse_message(&bytes, 1).unwrap();
+        let json = to_json(&m).unwrap();
+        assert_eq!(json.as_str(), r#"{"cmd":"guide","joints":[{"joint":"rShldr","x":0,"y":0,"z":80}],"hold":30}"#);
+        crate::command::parse(json.as_str()).unwrap();
     }
 
     #[test]

@@ -48,6 +48,7 @@ packets = [
     msg("/tedi/home"),
     msg("/tedi/seed", 42),
     msg("/tedi/style", "walk", "fade", 45, "strength", 1.5),
+    msg("/tedi/joints", "rShldr", 0.0, 0.0, 80.0, "head", 0, -20, 0, "hold", 30),
     msg("/tedi/look", 400.0),
     msg("/tedi/dance"),
 ]
@@ -64,7 +65,7 @@ fn python_oscs_messages_and_bundles_become_the_same_commands() {
     let Some(py) = python() else { return };
     let out = run_py(&py, BUILD);
     let packets: Vec<Vec<u8>> = out.lines().map(hex).collect();
-    assert_eq!(packets.len(), 9);
+    assert_eq!(packets.len(), 10);
     let one = |b: &[u8]| {
         let mut v: Vec<Message> = Vec::new();
         parse_packet(b, &mut |m| v.push(m.clone())).unwrap();
@@ -78,6 +79,7 @@ fn python_oscs_messages_and_bundles_become_the_same_commands() {
         r#"{"cmd":"home"}"#,
         r#"{"cmd":"seed","value":42}"#,
         r#"{"cmd":"style","name":"walk","fade":45,"strength":1.5}"#,
+        r#"{"cmd":"guide","joints":[{"joint":"rShldr","x":0,"y":0,"z":80},{"joint":"head","x":0,"y":-20,"z":0}],"hold":30}"#,
     ];
     for (p, w) in packets.iter().zip(want) {
         let json = one(p).unwrap();
@@ -86,13 +88,13 @@ fn python_oscs_messages_and_bundles_become_the_same_commands() {
         tedi_core::live::parse(&json).unwrap_or_else(|e| panic!("{json}: {e}"));
     }
     // A value out of range is refused by the command parser, as for JSON.
-    let e = tedi_core::live::parse(&one(&packets[6]).unwrap()).unwrap_err().to_string();
+    let e = tedi_core::live::parse(&one(&packets[7]).unwrap()).unwrap_err().to_string();
     assert!(e.contains("yaw must be within -180..180"), "{e}");
-    assert!(one(&packets[7]).unwrap_err().to_string().contains("unknown OSC address"));
+    assert!(one(&packets[8]).unwrap_err().to_string().contains("unknown OSC address"));
     // A bundle: both messages, in order, with its time tag (python-osc takes Unix seconds; the
     // tag is NTP's: seconds since 1900 in the high word).
     let mut v: Vec<(String, u64)> = Vec::new();
-    parse_packet(&packets[8], &mut |m| v.push((to_json(&m).unwrap().to_string(), m.time_tag))).unwrap();
+    parse_packet(&packets[9], &mut |m| v.push((to_json(&m).unwrap().to_string(), m.time_tag))).unwrap();
     let tag = (123_456_789u64 + 2_208_988_800) << 32;
     assert_eq!(v, [(r#"{"cmd":"rest"}"#.to_string(), tag), (r#"{"cmd":"status"}"#.to_string(), tag)]);
     // Truncated and malformed packets are refused by name.
