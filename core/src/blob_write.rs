@@ -375,7 +375,7 @@ impl Spec {
                 let bytes = |b: &[u8]| b.iter().map(|&v| v as i8).collect::<Vec<_>>();
                 let films = t.film_layers();
                 StyleTableSpec {
-                    names: (0..t.len()).map(|i| name_field(t.name(i))).collect(),
+                    names: t.names().map(name_field).collect(),
                     exponents: (0..films).filter_map(|f| t.exponents(f)).collect(),
                     changes: (1..t.len())
                         .map(|s| {

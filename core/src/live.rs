@@ -246,8 +246,8 @@ impl Live {
                 let refusal = Refusal { command: name, problem: "no style named", name: Some(n) };
                 let _ = write!(answer, "{{\"error\":\"{refusal}; this model has");
                 if let Some(t) = &model.styles {
-                    (0..t.len()).for_each(|i| {
-                        let _ = write!(answer, "{} {}", if i == 0 { ":" } else { "," }, t.name(i));
+                    t.names().enumerate().for_each(|(i, n)| {
+                        let _ = write!(answer, "{} {n}", if i == 0 { ":" } else { "," });
                     });
                 }
                 writeln!(answer, "\"}}")

@@ -151,14 +151,17 @@ impl<'m, 'a, F: FnMut(usize, &[i16], &mut [i16])> Pass<'m, 'a, '_, F> {
             None => n.affine,
         };
         debug_assert!(affine.is_some(), "net: layer {i} has no affine (validation bug)");
-        let mut offset = FilmOffset::new();
-        let styled = match (film, &self.style) {
-            (Some(f), Some((table, mix))) => table.offsets(f, mix, &mut offset),
-            _ => false,
+        // A FiLM layer's style offsets, built only when a style moves it.
+        let offset = match (film, &self.style) {
+            (Some(f), Some((table, mix))) => {
+                let mut o = FilmOffset::new();
+                table.offsets(f, mix, &mut o).then_some(o)
+            }
+            _ => None,
         };
         if let Some(a) = affine {
             let mut sat = 0;
-            group_norm_silu(self.arena, x, y, n, &a, film.is_some(), styled.then_some(&offset), &mut sat);
+            group_norm_silu(self.arena, x, y, n, &a, film.is_some(), offset.as_ref(), &mut sat);
             self.stats.add(i, sat);
         }
     }

@@ -356,8 +356,9 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
     /// # Errors
     /// [`Error::NoSuchStyle`] when the blob has no such style (or no style table).
     pub fn set_style(&mut self, style: usize, fade: u32) -> Result<u64, Error> {
+        // "any" (0) is every blob's, a style table or not.
         let available = self.model.styles.as_ref().map_or(0, |t| t.len());
-        if style >= available && !(style == 0 && available == 0) {
+        if style >= available.max(1) {
             return Err(Error::NoSuchStyle { index: style, available });
         }
         self.set_style_mix(StyleMix::pure(style), fade)

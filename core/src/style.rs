@@ -19,7 +19,6 @@
 
 use crate::blob::{Reader, ScheduleView, NAME_BYTES};
 use crate::error::{Error, Section};
-use crate::fixed::clamp_i16;
 use heapless::Vec;
 
 /// Styles a blob may carry, "any" included.
@@ -67,9 +66,14 @@ impl<'a> StyleTable<'a> {
         crate::blob::nul_trimmed(self.names.get(i * NAME_BYTES..(i + 1) * NAME_BYTES).unwrap_or(&[]))
     }
 
+    /// The styles' names in table order, "any" first.
+    pub fn names(&self) -> impl Iterator<Item = &'a str> + '_ {
+        (0..self.count).map(|i| self.name(i))
+    }
+
     /// The index of the style named `name`.
     pub fn index(&self, name: &str) -> Option<usize> {
-        (0..self.count).find(|&i| self.name(i) == name)
+        self.names().position(|n| n == name)
     }
 
     /// Bytes of one style's record (its changes of every FiLM layer, padded).
@@ -105,21 +109,22 @@ impl<'a> StyleTable<'a> {
         }
         let Some(slot) = self.films.get(f) else { return false };
         let ch = slot.channels.min(MAX_STYLED_CHANNELS);
-        let mut sat = 0;
-        // |sum w d| <= 16 x 65535 x 127 < 2^31; the shift by the exponent in i64.
-        let round = |v: i32, e: u8, sat: &mut u32| clamp_i16(crate::fixed::round_shift((v as i64) << e, 15), sat);
+        // |sum w d| <= 16 x 65535 x 127 < 2^31; the shift by the exponent in i64, saturated
+        // to i16 (not counted, as the styled rows are not: [`FilmOffset::styled_row`]).
+        let round = |v: i32, e: u8| {
+            crate::fixed::round_shift((v as i64) << e, 15).clamp(i16::MIN as i64, i16::MAX as i64) as i16
+        };
+        let byte = |b: &[u8], c: usize| b.get(c).copied().unwrap_or(0) as i8 as i32;
         for c in 0..ch {
             let (mut a, mut b) = (0i32, 0i32);
             for (s, &w) in mix.weights.iter().enumerate().take(self.count).skip(1).filter(|(_, w)| **w != 0) {
-                let at = (s - 1) * self.row_bytes + slot.at + c;
-                let da = self.rows.get(at).copied().unwrap_or(0) as i8;
-                let db = self.rows.get(at + slot.channels).copied().unwrap_or(0) as i8;
-                a += w as i32 * da as i32;
-                b += w as i32 * db as i32;
+                let Some((scale, shift)) = self.changes(s, f) else { continue };
+                a += w as i32 * byte(scale, c);
+                b += w as i32 * byte(shift, c);
             }
             if let (Some(da), Some(db)) = (out.scale.get_mut(c), out.shift.get_mut(c)) {
-                *da = round(a, slot.scale_exp, &mut sat);
-                *db = round(b, slot.shift_exp, &mut sat);
+                *da = round(a, slot.scale_exp);
+                *db = round(b, slot.shift_exp);
             }
         }
         out.channels = ch;
@@ -172,8 +177,7 @@ impl<'a> StyleTable<'a> {
         let row_bytes = at.div_ceil(4) * 4;
         let rows = r.take((count - 1) * row_bytes)?;
         let table = StyleTable { names, rows, row_bytes, films: slots, count };
-        for i in 0..count {
-            let name = table.name(i);
+        for (i, name) in table.names().enumerate() {
             if name.is_empty() || table.index(name) != Some(i) {
                 return Err(bad("style name (empty, not UTF-8 or repeated) at index", i, 0));
             }

@@ -25,7 +25,7 @@ pub fn joints(model: Option<&Path>) -> Result<String> {
     }
     match &m.styles {
         Some(t) => {
-            let names: Vec<&str> = (0..t.len()).map(|i| t.name(i)).collect();
+            let names: Vec<&str> = t.names().collect();
             writeln!(s, "styles (--style, the live style command): {}", names.join(", "))?;
         }
         None => writeln!(s, "styles: none (this model has no style input; only any)")?,

@@ -319,7 +319,7 @@ fn style_for(opts: &StreamOptions, model: &Model) -> Result<usize> {
     let Some(name) = &opts.style else { return Ok(0) };
     match &model.styles {
         Some(t) => t.index(name).ok_or_else(|| {
-            let names: Vec<&str> = (0..t.len()).map(|i| t.name(i)).collect();
+            let names: Vec<&str> = t.names().collect();
             anyhow::anyhow!("--style {name}: not one of this model's styles ({})", names.join(", "))
         }),
         None if name == "any" => Ok(0),

@@ -93,7 +93,7 @@ pub fn style_switch(req: &SwitchRequest) -> Result<SwitchReport> {
     let table = m.styles.as_ref().ok_or_else(|| anyhow!("{}: the blob has no style table", blob_path.display()))?;
     let index = |name: &str| {
         table.index(name).ok_or_else(|| {
-            let names: Vec<&str> = (0..table.len()).map(|i| table.name(i)).collect();
+            let names: Vec<&str> = table.names().collect();
             anyhow!("style '{name}' is not one of the blob's ({})", names.join(", "))
         })
     };

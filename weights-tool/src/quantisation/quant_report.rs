@@ -97,7 +97,7 @@ pub fn describe_blob(bytes: &[u8]) -> Result<String> {
         )?;
     }
     if let Some(t) = &m.styles {
-        let names: Vec<&str> = (0..t.len()).map(|i| t.name(i)).collect();
+        let names: Vec<&str> = t.names().collect();
         let bytes = (t.len() - 1) * t.row_bytes();
         writeln!(o, "styles: {names:?} ({bytes} bytes of per-channel FiLM changes)")?;
     }
