@@ -265,9 +265,15 @@ impl<'a> Rig<'a> {
     /// Pulse (quarter-microseconds) of servo `i` at angle `deg` (Q16), and whether it was clamped.
     pub fn pulse(&self, i: usize, deg: i64) -> (u16, bool) {
         let Some(s) = self.servos.get(i) else { return (0, true) };
-        let p = s.center_pulse + s.direction * round_shift(deg * s.pulse_per_deg, 32);
+        let p = self.pulse_unclamped(i, deg);
         let c = p.clamp(s.min_pulse, s.max_pulse);
         (c.clamp(0, u16::MAX as i64) as u16, c != p)
+    }
+
+    /// The pulse (quarter-microseconds) servo `i`'s mapping gives angle `deg` (Q16), before
+    /// its pulse range clamps it (0 for no such servo).
+    pub fn pulse_unclamped(&self, i: usize, deg: i64) -> i64 {
+        self.servos.get(i).map_or(0, |s| s.center_pulse + s.direction * round_shift(deg * s.pulse_per_deg, 32))
     }
 }
 

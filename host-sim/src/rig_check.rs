@@ -49,7 +49,7 @@ pub fn parse_rig<'a>(text: &'a str, label: &str, model: &Model) -> Result<Rig<'a
         for (field, deg) in [("min_deg", s.min), ("max_deg", s.max)] {
             let (pulse, clamped) = rig.pulse(i, deg);
             if clamped {
-                let want = s.center_pulse + s.direction * ((deg as i128 * s.pulse_per_deg as i128) >> 32) as i64;
+                let want = rig.pulse_unclamped(i, deg);
                 bail!(
                     "rig {label}: servo {i} (\"{}\"): {field} {:.1} maps to {:.1} us, outside min_us..max_us {}..{} (clamped to {:.1}); widen the pulse range or narrow the angle limits",
                     s.name,
