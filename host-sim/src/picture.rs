@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
-use tedi_motion::render::{filmstrip_png, FilmstripOptions, StripRow};
+use tedi_motion::render::{filmstrip, FilmstripOptions, StripRow};
 use tedi_motion::skeleton::{Motion, Skeleton};
 use tedi_motion::text::{draw_text, text_width};
 use tiny_skia::{Color, Paint, PathBuilder, Pixmap, PixmapPaint, Stroke, Transform};
@@ -34,14 +34,14 @@ pub fn write_stream_pictures(
     let options = FilmstripOptions { panels: 10, follow: true, ..Default::default() };
     let n = strip_motion.num_frames();
     let row = StripRow { skeleton: pics.skel, motion: strip_motion, contacts: Some(strip_contacts) };
-    let png = filmstrip_png(&[row], &options)?;
+    let strip = filmstrip(&[row], &options)?;
     let times: Vec<String> = (0..options.panels)
         .map(|k| {
             let f = if options.panels == 1 { 0 } else { k * n.saturating_sub(1) / (options.panels - 1) };
             format!("{:.1} S", f as f64 * step_s)
         })
         .collect();
-    std::fs::write(&png_path, captioned(&png, &pics.caption, options.panel_width, &times)?)
+    std::fs::write(&png_path, captioned(&strip, &pics.caption, options.panel_width, &times)?)
         .with_context(|| format!("writing {}", png_path.display()))?;
     let gif_path = stage.join("stream.gif");
     let m = pics.gif_motion;
@@ -55,8 +55,7 @@ pub fn write_stream_pictures(
 }
 
 /// The filmstrip with a caption line above it and each panel's time below it.
-fn captioned(png: &[u8], caption: &str, panel_width: u32, times: &[String]) -> Result<Vec<u8>> {
-    let strip = Pixmap::decode_png(png).context("decoding the rendered strip")?;
+fn captioned(strip: &Pixmap, caption: &str, panel_width: u32, times: &[String]) -> Result<Vec<u8>> {
     let (top, bottom) = (24u32, 20u32);
     let mut pix = Pixmap::new(strip.width(), strip.height() + top + bottom).context("allocating the filmstrip")?;
     pix.fill(Color::WHITE);
@@ -93,8 +92,7 @@ pub fn gif(
         follow: true,
         ..Default::default()
     };
-    let png = filmstrip_png(&[StripRow { skeleton: skel, motion: &part, contacts: c }], &opts)?;
-    let strip = Pixmap::decode_png(&png).context("decoding the rendered strip")?;
+    let strip = filmstrip(&[StripRow { skeleton: skel, motion: &part, contacts: c }], &opts)?;
     let (w, h) = (opts.panel_width, opts.panel_height);
     let mut out = Vec::new();
     {
@@ -238,11 +236,9 @@ pub fn axes_png(skel: &Skeleton) -> Result<Vec<u8>> {
     let rows: Vec<StripRow> = motions.iter().map(|m| StripRow { skeleton: skel, motion: m, contacts: None }).collect();
     let opts =
         FilmstripOptions { panels: 4, panel_width: 200, panel_height: 220, azimuth_deg: 35.0, ..Default::default() };
-    let png = filmstrip_png(&rows, &opts)?;
-    let strip = Pixmap::decode_png(&png).context("decoding the rendered strip")?;
-    let mut pix = strip.clone();
+    let mut pix = filmstrip(&rows, &opts)?;
     let ink = Color::from_rgba8(40, 40, 40, 255);
-    let row_h = strip.height() / rows.len().max(1) as u32;
+    let row_h = opts.panel_height;
     for (i, label) in labels.iter().enumerate() {
         let (r, c) = (i / 4, i % 4);
         draw_text(&mut pix, (c as u32 * opts.panel_width + 6) as f32, (r as u32 * row_h + 6) as f32, label, 2, ink);

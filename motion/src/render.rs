@@ -78,6 +78,14 @@ fn side_color(profile: Option<&Profile>, name: &str) -> Color {
 
 /// Renders the rows to PNG bytes. Every row must have at least one frame.
 pub fn filmstrip_png(rows: &[StripRow], opts: &FilmstripOptions) -> Result<Vec<u8>, RenderError> {
+    filmstrip(rows, opts)?.encode_png().map_err(|e| RenderError(format!("PNG encoding failed: {e}")))
+}
+
+/// [`filmstrip_png`]'s picture before encoding, for callers that draw on it.
+///
+/// # Errors
+/// As [`filmstrip_png`].
+pub fn filmstrip(rows: &[StripRow], opts: &FilmstripOptions) -> Result<Pixmap, RenderError> {
     if rows.is_empty() || opts.panels == 0 {
         return Err(RenderError("nothing to draw: no rows or zero panels".into()));
     }
@@ -258,5 +266,5 @@ pub fn filmstrip_png(rows: &[StripRow], opts: &FilmstripOptions) -> Result<Vec<u
             }
         }
     }
-    pix.encode_png().map_err(|e| RenderError(format!("PNG encoding failed: {e}")))
+    Ok(pix)
 }
