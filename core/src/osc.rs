@@ -218,6 +218,7 @@ pub fn to_json(m: &Message) -> Result<heapless::String<MAX_JSON>, OscError> {
     // `/tedi/joints` is the `guide` with `joints`: (name, x, y, z) for each joint.
     write!(out, "{{\"cmd\":\"{}\"", if cmd == "joints" { "guide" } else { cmd }).map_err(|_| full)?;
     let mut args = m.args.iter().peekable();
+    let number = |a: &&Arg| matches!(a, Arg::Int(_) | Arg::Float(_));
     if cmd == "joints" {
         out.push_str(",\"joints\":[").map_err(|_| full)?;
         let mut n = 0;
@@ -225,8 +226,7 @@ pub fn to_json(m: &Message) -> Result<heapless::String<MAX_JSON>, OscError> {
         while let Some(Arg::Str(name)) = args.peek().copied() {
             let mut ahead = args.clone();
             ahead.next();
-            let angles: heapless::Vec<&Arg, 3> =
-                ahead.take_while(|a| matches!(a, Arg::Int(_) | Arg::Float(_))).take(3).collect();
+            let angles: heapless::Vec<&Arg, 3> = ahead.take_while(number).take(3).collect();
             if angles.len() < 3 {
                 break;
             }
@@ -245,21 +245,15 @@ pub fn to_json(m: &Message) -> Result<heapless::String<MAX_JSON>, OscError> {
     }
     if cmd == "path" {
         out.push_str(",\"points\":[").map_err(|_| full)?;
-        let mut n = 0;
-        while let Some(a) = args.next_if(|a| matches!(a, Arg::Int(_) | Arg::Float(_))) {
-            if n % 2 == 0 {
-                out.push_str(if n == 0 { "[" } else { ",[" }).map_err(|_| full)?;
-            } else {
-                out.push(',').map_err(|_| full)?;
-            }
-            value(&mut out, a)?;
-            if n % 2 == 1 {
-                out.push(']').map_err(|_| full)?;
-            }
-            n += 1;
-        }
-        if n % 2 == 1 {
-            return Err(OscError::Malformed("/tedi/path takes x, z pairs"));
+        let mut first = true;
+        while let Some(x) = args.next_if(number) {
+            let z = args.next_if(number).ok_or(OscError::Malformed("/tedi/path takes x, z pairs"))?;
+            out.push_str(if first { "[" } else { ",[" }).map_err(|_| full)?;
+            value(&mut out, x)?;
+            out.push(',').map_err(|_| full)?;
+            value(&mut out, z)?;
+            out.push(']').map_err(|_| full)?;
+            first = false;
         }
         out.push(']').map_err(|_| full)?;
     }
