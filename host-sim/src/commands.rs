@@ -52,12 +52,16 @@ fn osc_reply(sock: &UdpSocket, to: SocketAddr, line: &str) {
     let error = serde_json::from_str::<serde_json::Value>(line)
         .ok()
         .and_then(|v| v.get("error").and_then(|e| e.as_str()).map(str::to_string));
-    let mut buf = vec![0u8; line.len() + 64];
-    let n = match &error {
-        Some(e) => tedi_core::osc::reply(false, e, &mut buf),
-        None => tedi_core::osc::reply(true, line, &mut buf),
-    };
-    if let Some(n) = n {
+    match &error {
+        Some(e) => osc_send(sock, to, false, e),
+        None => osc_send(sock, to, true, line),
+    }
+}
+
+/// `/tedi/ok text` (or `/tedi/error text`) to `to`.
+fn osc_send(sock: &UdpSocket, to: SocketAddr, ok: bool, text: &str) {
+    let mut buf = vec![0u8; text.len() + 64];
+    if let Some(n) = tedi_core::osc::reply(ok, text, &mut buf) {
         let _ = sock.send_to(&buf[..n], to);
     }
 }
@@ -78,13 +82,6 @@ fn until(tag: u64) -> Option<Duration> {
     let due = Duration::from_secs(secs) + Duration::from_nanos(((tag & 0xFFFF_FFFF) * 1_000_000_000) >> 32);
     let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).ok()?;
     due.checked_sub(now).filter(|d| !d.is_zero())
-}
-
-impl Reply {
-    /// Answers a line refused before it was issued.
-    fn refuse(mut self, why: &str) {
-        self.send(&format!("{{\"error\":\"{why}\"}}\n"));
-    }
 }
 
 /// A line read live, and where its answer goes.
@@ -142,52 +139,62 @@ pub fn open(spec: &str) -> Result<Commands> {
     if let Some(addr) = spec.strip_prefix("osc:udp:") {
         let sock = UdpSocket::bind(addr).with_context(|| format!("--osc-in udp:{addr}: listening"))?;
         let (tx, rx) = mpsc::channel();
-        let scheduled = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
-        std::thread::spawn(move || {
-            let mut buf = vec![0u8; MAX_OSC_PACKET];
-            loop {
-                let Ok((n, from)) = sock.recv_from(&mut buf) else { continue };
-                let mut lines = Vec::new();
-                let parsed = tedi_core::osc::parse_packet(&buf[..n], &mut |m| {
-                    lines.push((m.time_tag, tedi_core::osc::to_json(&m).map(|j| j.to_string())));
-                });
-                if let Err(e) = parsed {
-                    lines.push((1, Err(e)));
-                }
-                for (tag, line) in lines {
-                    let Ok(reply_sock) = sock.try_clone() else { return };
-                    match line {
-                        Ok(line) => {
-                            let l = LiveLine { line, reply: Reply::Osc(reply_sock, from) };
-                            // A cue with a time tag in the future is issued then.
-                            match until(tag) {
-                                Some(wait) if scheduled.load(Ordering::Relaxed) < MAX_SCHEDULED => {
-                                    let (tx, scheduled) = (tx.clone(), scheduled.clone());
-                                    scheduled.fetch_add(1, Ordering::Relaxed);
-                                    std::thread::spawn(move || {
-                                        std::thread::sleep(wait);
-                                        let _ = tx.send(l);
-                                        scheduled.fetch_sub(1, Ordering::Relaxed);
-                                    });
-                                }
-                                Some(_) => l.reply.refuse("too many cues scheduled ahead (at most 64)"),
-                                None => {
-                                    if tx.send(l).is_err() {
-                                        return;
-                                    }
-                                }
-                            }
-                        }
-                        Err(e) => osc_reply(&reply_sock, from, &format!("{{\"error\":\"{e}\"}}")),
-                    }
-                }
-            }
-        });
+        std::thread::spawn(move || serve_osc(&sock, &tx));
         return Ok(Commands { script: Vec::new(), live: Some(rx) });
     }
     let text = tedi_motion::read_text_capped(std::path::Path::new(spec), crate::stream::MAX_SCRIPT_BYTES)
         .map_err(|e| anyhow::anyhow!("reading command script {spec}: {e}"))?;
     Ok(Commands { script: script(&text, spec)?, live: None })
+}
+
+/// Reads OSC packets from `sock` for ever, each message as a live line to `tx` answered to its
+/// sender; a packet's messages in order, those of a bundle whose time tag lies ahead together
+/// at that time (at most [`MAX_SCHEDULED`] bundles waiting). Ends when the stream is gone.
+fn serve_osc(sock: &UdpSocket, tx: &mpsc::Sender<LiveLine>) {
+    let scheduled = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let mut buf = vec![0u8; MAX_OSC_PACKET];
+    loop {
+        let Ok((n, from)) = sock.recv_from(&mut buf) else { continue };
+        // The lines in order, grouped by time tag; what cannot be read is answered at once.
+        let mut groups: Vec<(u64, Vec<LiveLine>)> = Vec::new();
+        let parsed = tedi_core::osc::parse_packet(&buf[..n], &mut |m| match tedi_core::osc::to_json(&m) {
+            Ok(json) => {
+                let Ok(reply_sock) = sock.try_clone() else { return };
+                let line = LiveLine { line: json.to_string(), reply: Reply::Osc(reply_sock, from) };
+                match groups.last_mut() {
+                    Some((tag, lines)) if *tag == m.time_tag => lines.push(line),
+                    _ => groups.push((m.time_tag, vec![line])),
+                }
+            }
+            Err(e) => osc_send(sock, from, false, &e.to_string()),
+        });
+        if let Err(e) = parsed {
+            osc_send(sock, from, false, &e.to_string());
+        }
+        for (tag, lines) in groups {
+            match until(tag) {
+                None => {
+                    for l in lines {
+                        if tx.send(l).is_err() {
+                            return;
+                        }
+                    }
+                }
+                Some(wait) if scheduled.load(Ordering::Relaxed) < MAX_SCHEDULED => {
+                    let (tx, scheduled) = (tx.clone(), scheduled.clone());
+                    scheduled.fetch_add(1, Ordering::Relaxed);
+                    std::thread::spawn(move || {
+                        std::thread::sleep(wait);
+                        for l in lines {
+                            let _ = tx.send(l);
+                        }
+                        scheduled.fetch_sub(1, Ordering::Relaxed);
+                    });
+                }
+                Some(_) => osc_send(sock, from, false, "too many cues scheduled ahead (at most 64)"),
+            }
+        }
+    }
 }
 
 /// A script's lines with their frames, each parsed (blank lines and `#` comments skipped).
