@@ -1,0 +1,28 @@
+//! Helpers of the `tedi-sim stream` integration tests (`stream.rs`, `links.rs`).
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+use tedi_core::rig::Rig;
+use tedi_sim::model::BlobBytes;
+use tedi_sim::stream::StreamOptions;
+
+pub fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("tedi-sim-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+pub fn quiet(out: PathBuf, frames: usize) -> StreamOptions {
+    StreamOptions { out, frames, progress: false, pictures: false, ..Default::default() }
+}
+
+/// A rig and its model, leaked for the tests' `'static` borrows.
+pub fn rig(text: &str, blob: &BlobBytes) -> (Rig<'static>, &'static tedi_core::blob::Model<'static>) {
+    let blob: &'static BlobBytes = Box::leak(Box::new(match blob {
+        BlobBytes::Bundled => BlobBytes::Bundled,
+        BlobBytes::File(b) => BlobBytes::File(b.clone()),
+    }));
+    let model: &'static tedi_core::blob::Model<'static> = Box::leak(Box::new(blob.parse().unwrap()));
+    let text: &'static str = Box::leak(text.to_string().into_boxed_str());
+    (Rig::parse(text.as_bytes(), model).unwrap(), model)
+}
