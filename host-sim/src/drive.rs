@@ -3,8 +3,9 @@
 //! watchdog, homing on a stop), pulling frames from the producer as the resampler needs them.
 
 use crate::bottango;
+use crate::produce::Produced;
 use crate::servo::{self, Link, LinkSpec};
-use crate::stream::{Produced, ServoCounters, ServoReport, StreamOptions, StreamReport};
+use crate::stream::{ServoCounters, ServoReport, StreamOptions, StreamReport};
 use anyhow::{bail, Context, Result};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};

@@ -7,6 +7,7 @@ pub mod drive;
 pub mod model;
 pub mod outdir;
 pub mod picture;
+pub mod produce;
 pub mod rig_check;
 pub mod rigtool;
 pub mod servo;

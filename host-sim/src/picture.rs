@@ -246,6 +246,60 @@ pub fn axes_png(skel: &Skeleton) -> Result<Vec<u8>> {
     pix.encode_png().context("encoding the axis picture")
 }
 
+/// Frames of the whole run the filmstrip keeps to choose its panels from: every k-th frame,
+/// k doubling whenever the store is full, so ten panels span the run at any length.
+const STRIP_STORE: usize = 2048;
+
+/// Every k-th frame of a run of any length (k doubling as the store fills) and their contact
+/// flags, for a filmstrip whose panels span the whole run.
+pub(crate) struct Decimated {
+    pub(crate) step: usize,
+    seen: usize,
+    pub(crate) motion: Motion,
+    pub(crate) contacts: Vec<Vec<bool>>,
+}
+
+impl Decimated {
+    pub(crate) fn new(fps: f64) -> Decimated {
+        Decimated {
+            step: 1,
+            seen: 0,
+            motion: Motion { fps, root_pos: Vec::new(), rotations: Vec::new() },
+            contacts: Vec::new(),
+        }
+    }
+
+    pub(crate) fn push(&mut self, frame: &Motion, planted: &[bool]) {
+        if self.seen % self.step == 0 {
+            append_frame(&mut self.motion, frame);
+            self.contacts.push(planted.to_vec());
+            let n = self.motion.num_frames();
+            if n >= STRIP_STORE {
+                // Keep every other frame and take every 2k-th from now on; compacted in place,
+                // so the store keeps its allocation and the process its resident size.
+                let j = self.motion.num_joints();
+                for (dst, src) in (0..n).step_by(2).enumerate() {
+                    self.motion.root_pos[dst] = self.motion.root_pos[src];
+                    self.motion.rotations.copy_within(src * j..(src + 1) * j, dst * j);
+                    self.contacts.swap(dst, src);
+                }
+                let half = n.div_ceil(2);
+                self.motion.root_pos.truncate(half);
+                self.motion.rotations.truncate(half * j);
+                self.contacts.truncate(half);
+                self.step *= 2;
+            }
+        }
+        self.seen += 1;
+    }
+}
+
+/// Appends the one frame of `frame` to `to`.
+pub(crate) fn append_frame(to: &mut Motion, frame: &Motion) {
+    to.root_pos.extend_from_slice(&frame.root_pos);
+    to.rotations.extend_from_slice(&frame.rotations);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -282,5 +336,28 @@ mod tests {
         let hitting: Vec<_> = log.iter().map(|(c, r)| (vec![c[0].min(10.0), c[1]], r.clone())).collect();
         let marked = servo_plot(&names, &[(-30.0, 10.0), (-30.0, 30.0)], &hitting, 0.02).unwrap();
         assert!(red_pixels(&marked) > legend + 100, "{} red pixels against the legend's {legend}", red_pixels(&marked));
+    }
+
+    #[test]
+    fn the_filmstrip_store_spans_a_run_of_any_length_in_bounded_memory() {
+        let frame = |f: usize| Motion {
+            fps: 30.0,
+            root_pos: vec![tedi_motion::math::Vec3::new(f as f64, 0.0, 0.0)],
+            rotations: vec![tedi_motion::math::Mat3::IDENTITY; 2],
+        };
+        let mut d = Decimated::new(30.0);
+        for f in 0..100_000 {
+            d.push(&frame(f), &[f % 2 == 0]);
+            assert!(d.motion.num_frames() < STRIP_STORE);
+        }
+        assert_eq!(d.motion.rotations.len(), 2 * d.motion.num_frames());
+        assert_eq!(d.contacts.len(), d.motion.num_frames());
+        assert!(d.step.is_power_of_two() && d.step >= 64, "step {}", d.step);
+        // Every kept frame is a multiple of the step, in order, from the first to near the end.
+        let kept: Vec<usize> = d.motion.root_pos.iter().map(|p| p.x as usize).collect();
+        assert_eq!(kept[0], 0);
+        assert!(kept.windows(2).all(|w| w[1] - w[0] == d.step));
+        assert!(*kept.last().unwrap() >= 100_000 - d.step);
+        assert!(d.contacts.iter().zip(&kept).all(|(c, &f)| c[0] == (f % 2 == 0)));
     }
 }

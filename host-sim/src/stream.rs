@@ -8,9 +8,10 @@
 //! servos home; on Ctrl-C the servos move home within their limits before the program exits
 //! (a second Ctrl-C cuts homing short, `StreamOptions::cut_homing`).
 
-use crate::commands::Commands;
 use crate::drive::{check_groups, drive_servos};
 use crate::model::{quantize_frames, skeleton, to_buffer, to_motion_frame, BlobBytes};
+use crate::picture::{append_frame, Decimated};
+use crate::produce::{produce, Produced, Production};
 use crate::servo::{self, LinkSpec};
 use anyhow::{bail, Context, Result};
 use std::io::{BufWriter, Write};
@@ -19,10 +20,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 use tedi_core::blob::Model;
-use tedi_core::decode::{Decoder, Pose};
 use tedi_core::limits::JointLimits;
-use tedi_core::live::{Live, Mode};
-use tedi_core::stream::{Guide, Primer, Streamer, Trajectory};
+use tedi_core::stream::Primer;
 use tedi_motion::features;
 use tedi_motion::footlock::{RootLock, DEFAULT_MAX_SLIDE_MPS};
 use tedi_motion::math::{Mat3, Quat};
@@ -32,10 +31,6 @@ use tedi_motion::skeleton::{Motion, Skeleton};
 /// stream is written to its files as it goes and held in memory no further, so a run without
 /// an end (`--frames 0`) stays within constant memory.
 pub const REPORT_FRAMES: usize = 20_000;
-
-/// Frames of the whole run the filmstrip keeps to choose its panels from: every k-th frame,
-/// k doubling whenever the store is full, so ten panels span the run at any length.
-const STRIP_STORE: usize = 2048;
 
 pub const UPPER_BODY_RIG: &str = include_str!("../../rigs/upper-body.json");
 pub const FULL_BODY_RIG: &str = include_str!("../../rigs/full-body-16.json");
@@ -235,18 +230,6 @@ pub(crate) struct ServoCounters {
     pub(crate) link_errors: AtomicU64,
 }
 
-/// Frame messages from the producer.
-pub(crate) struct Produced {
-    pub(crate) index: u64,
-    pub(crate) frame: Vec<i16>,
-    pub(crate) pose: Pose,
-    /// The `home` command: the servos go home and hold.
-    pub(crate) home: bool,
-    /// A live path gives this frame's root, or the frame is held (root locking carries it
-    /// unchanged).
-    pub(crate) root_given: bool,
-}
-
 fn quat_of(m: &[fixed::types::I2F30; 9]) -> [f64; 4] {
     let v = m.map(|x| x.to_num::<f64>());
     let q = Quat::from_mat3(&Mat3 { m: [[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]] });
@@ -387,94 +370,6 @@ fn trajectory_frames(opts: &StreamOptions, model: &Model) -> Result<Option<(u64,
     Ok(Some((at, root.iter().flat_map(|r| (0..3).map(|ch| to_buffer(model, ch, r[ch]))).collect())))
 }
 
-/// The core's side of the stream: frames from the streamer, decoded, sent to the writer until
-/// `frames` are made, the receiver hangs up or `stop` is set, issuing the commands due before
-/// each frame to the live controller (`tedi_core::live`).
-#[allow(clippy::too_many_arguments)]
-fn produce(
-    model: &Model,
-    (schedule, style): (usize, usize),
-    primer: Primer,
-    guides: &[(u64, Vec<i16>)],
-    trajectory: Option<&(u64, Vec<i16>)>,
-    limits: &JointLimits,
-    mut commands: Option<Commands>,
-    opts: &StreamOptions,
-    stop: &AtomicBool,
-    saturations: &AtomicU64,
-    tx: mpsc::SyncSender<Produced>,
-) -> Result<Production> {
-    let c = model.dims.channels;
-    let mut arena = vec![0i16; Streamer::arena_len(model)];
-    let mut st = Streamer::new(model, schedule, &mut arena, primer, opts.seed).map_err(|e| anyhow::anyhow!("{e}"))?;
-    st.set_limits(limits.clone());
-    st.set_style(style, 0).map_err(|e| anyhow::anyhow!("--style: {e}"))?;
-    for (at, f) in guides {
-        st.add_guide(Guide { at: *at, frames: f }).map_err(|e| anyhow::anyhow!("guide: {e}"))?;
-    }
-    if let Some((at, root)) = trajectory {
-        st.set_trajectory(Some(Trajectory { at: *at, root })).map_err(|e| anyhow::anyhow!("trajectory: {e}"))?;
-    }
-    let mut dec = Decoder::new();
-    let mut secs = 0f64;
-    let mut live = Box::new(Live::new());
-    let mut answers = Vec::new();
-    let frames = if opts.frames == 0 { usize::MAX } else { opts.frames };
-    for i in 0..frames {
-        if stop.load(Ordering::Relaxed) {
-            break;
-        }
-        if let Some((at, d)) = opts.producer_stall {
-            if i == at {
-                std::thread::sleep(d);
-            }
-        }
-        if let Some(cmds) = &mut commands {
-            cmds.due(
-                i as u64,
-                |line| {
-                    let mut a = String::new();
-                    match tedi_core::live::parse(line) {
-                        Ok(p) => {
-                            live.handle(&p.command, &mut st, model, &mut a);
-                        }
-                        Err(r) => Live::refuse(&r, &mut a),
-                    }
-                    a
-                },
-                &mut answers,
-            );
-        }
-        let mut frame = vec![0i16; c];
-        let root_given = live.path_covers(st.next_index());
-        let t0 = Instant::now();
-        let f = live.next_frame(&mut st, model, &mut frame).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let pose = dec.decode(model, &frame);
-        // A held frame (home, rest) stands still: its root is given too.
-        let root_given = root_given || matches!(live.mode(), Mode::Held | Mode::Home);
-        secs += t0.elapsed().as_secs_f64();
-        saturations.store(st.stats.total_saturations() + st.sampler_saturations as u64, Ordering::Relaxed);
-        if tx.send(Produced { index: f.index, frame, pose, home: f.home, root_given }).is_err() {
-            break;
-        }
-    }
-    Ok(Production {
-        seconds: secs,
-        saturations: st.stats.total_saturations() + st.sampler_saturations as u64,
-        projected_joints: st.projected_joints as u64,
-        answers,
-    })
-}
-
-/// What the producer reports.
-struct Production {
-    /// Spent in the core.
-    seconds: f64,
-    saturations: u64,
-    projected_joints: u64,
-    answers: Vec<String>,
-}
-
 /// One `stream.jsonl` line.
 fn frame_line(p: &Produced, root: [f64; 3], joint_names: &[String], fps: f64) -> serde_json::Value {
     let mut joints = serde_json::Map::new();
@@ -489,56 +384,6 @@ fn frame_line(p: &Produced, root: [f64; 3], joint_names: &[String], fps: f64) ->
         "contacts": p.pose.contacts.iter().collect::<Vec<_>>(),
         "rotations": joints,
     })
-}
-
-/// Every k-th frame of a run of any length (k doubling as the store fills) and their contact
-/// flags, for a filmstrip whose panels span the whole run.
-struct Decimated {
-    step: usize,
-    seen: usize,
-    motion: Motion,
-    contacts: Vec<Vec<bool>>,
-}
-
-impl Decimated {
-    fn new(fps: f64) -> Decimated {
-        Decimated {
-            step: 1,
-            seen: 0,
-            motion: Motion { fps, root_pos: Vec::new(), rotations: Vec::new() },
-            contacts: Vec::new(),
-        }
-    }
-
-    fn push(&mut self, frame: &Motion, planted: &[bool]) {
-        if self.seen % self.step == 0 {
-            append_frame(&mut self.motion, frame);
-            self.contacts.push(planted.to_vec());
-            let n = self.motion.num_frames();
-            if n >= STRIP_STORE {
-                // Keep every other frame and take every 2k-th from now on; compacted in place,
-                // so the store keeps its allocation and the process its resident size.
-                let j = self.motion.num_joints();
-                for (dst, src) in (0..n).step_by(2).enumerate() {
-                    self.motion.root_pos[dst] = self.motion.root_pos[src];
-                    self.motion.rotations.copy_within(src * j..(src + 1) * j, dst * j);
-                    self.contacts.swap(dst, src);
-                }
-                let half = n.div_ceil(2);
-                self.motion.root_pos.truncate(half);
-                self.motion.rotations.truncate(half * j);
-                self.contacts.truncate(half);
-                self.step *= 2;
-            }
-        }
-        self.seen += 1;
-    }
-}
-
-/// Appends the one frame of `frame` to `to`.
-fn append_frame(to: &mut Motion, frame: &Motion) {
-    to.root_pos.extend_from_slice(&frame.root_pos);
-    to.rotations.extend_from_slice(&frame.rotations);
 }
 
 /// `stream.png` (panels over the whole run) and `stream.gif` (its last seconds), into `stage`.
@@ -757,32 +602,4 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
         )?);
     }
     Ok(report)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_filmstrip_store_spans_a_run_of_any_length_in_bounded_memory() {
-        let frame = |f: usize| Motion {
-            fps: 30.0,
-            root_pos: vec![tedi_motion::math::Vec3::new(f as f64, 0.0, 0.0)],
-            rotations: vec![Mat3::IDENTITY; 2],
-        };
-        let mut d = Decimated::new(30.0);
-        for f in 0..100_000 {
-            d.push(&frame(f), &[f % 2 == 0]);
-            assert!(d.motion.num_frames() < STRIP_STORE);
-        }
-        assert_eq!(d.motion.rotations.len(), 2 * d.motion.num_frames());
-        assert_eq!(d.contacts.len(), d.motion.num_frames());
-        assert!(d.step.is_power_of_two() && d.step >= 64, "step {}", d.step);
-        // Every kept frame is a multiple of the step, in order, from the first to near the end.
-        let kept: Vec<usize> = d.motion.root_pos.iter().map(|p| p.x as usize).collect();
-        assert_eq!(kept[0], 0);
-        assert!(kept.windows(2).all(|w| w[1] - w[0] == d.step));
-        assert!(*kept.last().unwrap() >= 100_000 - d.step);
-        assert!(d.contacts.iter().zip(&kept).all(|(c, &f)| c[0] == (f % 2 == 0)));
-    }
 }
