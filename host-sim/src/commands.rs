@@ -5,19 +5,26 @@
 //!   one go at frame 0, in order). Every line is parsed before the stream starts: a script
 //!   with a bad line is refused, naming the line. Answers go to stdout.
 //! - `-`: stdin, issued as read; answers to stdout.
-//! - `tcp:HOST:PORT`: a loopback address to listen on (one client at a time, more queue);
-//!   answers go back to the client.
+//! - `tcp:HOST:PORT`: a loopback address to listen on (printed on stderr when listening;
+//!   port 0 takes a free one), up to 16 clients at once, each answered on its own socket.
+//!
+//! Every live channel reads through `crate::inbox`: a line over 1,024 bytes is cut off as it
+//! is read and refused, a line that is not UTF-8 is refused alone, each sender's lines are
+//! answered in order, and the senders are served in turn, at most 64 lines before a frame. A
+//! live channel paces the stream in real time (as `--realtime`), so a command lands at the
+//! frame playing when it arrives.
 //! - `osc:udp:HOST:PORT` (`tedi-sim stream --osc-in udp:HOST:PORT`): OSC packets on a UDP port
 //!   (any address: show controllers are on the show's network), each message read into its
 //!   JSON line by `tedi_core::osc` and answered to its sender with `/tedi/ok` (the answer line)
 //!   or `/tedi/error` (what was wrong). A bundle whose time tag lies ahead is issued at that
 //!   time (at most 64 waiting at once).
 
+use crate::inbox::{read_lines, Inbox, Refused, MAX_LINES_PER_FRAME, MAX_WAITING};
 use anyhow::{bail, Context, Result};
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
-use std::sync::atomic::Ordering;
-use std::sync::mpsc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 
 /// Where an answer goes.
@@ -84,32 +91,56 @@ fn until(tag: u64) -> Option<Duration> {
     due.checked_sub(now).filter(|d| !d.is_zero())
 }
 
-/// A line read live, and where its answer goes.
+/// A line read live (or why it could not be read), and where its answer goes.
 pub struct LiveLine {
-    pub line: String,
+    pub line: Result<String, String>,
     pub reply: Reply,
 }
 
-/// The commands of a stream: the script's timed lines, and the live ones' channel.
+/// The commands of a stream: the script's timed lines, and the live ones' inbox.
 pub struct Commands {
     /// `(frame, line)` in issue order.
     pub script: Vec<(u64, String)>,
-    pub live: Option<mpsc::Receiver<LiveLine>>,
+    pub live: Option<Arc<Inbox<LiveLine>>>,
+}
+
+impl Drop for Commands {
+    fn drop(&mut self) {
+        if let Some(i) = &self.live {
+            i.close();
+        }
+    }
+}
+
+/// TCP clients served at once; one more is told so and closed.
+pub const MAX_CLIENTS: usize = 16;
+
+/// Whether `--commands SPEC` is read live (stdin, TCP, OSC) rather than a timed script.
+pub fn is_live(spec: &str) -> bool {
+    spec == "-" || spec.starts_with("tcp:") || spec.starts_with("osc:")
+}
+
+/// Serves one TCP client: its lines into `inbox` as sender `id`, answered on its socket.
+fn serve_client(conn: TcpStream, id: u64, inbox: &Inbox<LiveLine>) {
+    let _ = conn.set_write_timeout(Some(Duration::from_millis(200)));
+    let Ok(reader) = conn.try_clone() else { return };
+    read_lines(reader, |line| {
+        let Ok(w) = conn.try_clone() else { return false };
+        inbox.push(id, vec![LiveLine { line, reply: Reply::Socket(w) }])
+    });
+    inbox.hang_up(id);
 }
 
 /// Opens `--commands SPEC`.
 pub fn open(spec: &str) -> Result<Commands> {
     if spec == "-" {
-        let (tx, rx) = mpsc::channel();
+        let inbox = Arc::new(Inbox::default());
+        let i = inbox.clone();
         std::thread::spawn(move || {
-            for line in std::io::stdin().lock().lines() {
-                let Ok(line) = line else { break };
-                if tx.send(LiveLine { line, reply: Reply::Stdout }).is_err() {
-                    break;
-                }
-            }
+            read_lines(std::io::stdin().lock(), |line| i.push(0, vec![LiveLine { line, reply: Reply::Stdout }]));
+            i.hang_up(0);
         });
-        return Ok(Commands { script: Vec::new(), live: Some(rx) });
+        return Ok(Commands { script: Vec::new(), live: Some(inbox) });
     }
     if let Some(addr) = spec.strip_prefix("tcp:") {
         let (host, _) =
@@ -119,48 +150,59 @@ pub fn open(spec: &str) -> Result<Commands> {
             bail!("--commands tcp:{addr}: commands are taken on a loopback address only (127.0.0.1, ::1 or localhost)");
         }
         let listener = TcpListener::bind(addr).with_context(|| format!("--commands: listening on {addr}"))?;
-        let (tx, rx) = mpsc::channel();
+        let bound = listener.local_addr().with_context(|| format!("--commands: listening on {addr}"))?;
+        eprintln!("listening for commands on tcp:{bound}");
+        let inbox = Arc::new(Inbox::default());
+        let i = inbox.clone();
         std::thread::spawn(move || {
-            for conn in listener.incoming() {
-                let Ok(conn) = conn else { continue };
-                let _ = conn.set_write_timeout(Some(Duration::from_millis(200)));
-                let Ok(reader) = conn.try_clone() else { continue };
-                for line in BufReader::new(reader).lines() {
-                    let Ok(line) = line else { break };
-                    let Ok(w) = conn.try_clone() else { break };
-                    if tx.send(LiveLine { line, reply: Reply::Socket(w) }).is_err() {
-                        return;
-                    }
+            let clients = Arc::new(AtomicUsize::new(0));
+            for (id, conn) in (1u64..).zip(listener.incoming()) {
+                let Ok(mut conn) = conn else { continue };
+                if clients.load(Ordering::Relaxed) >= MAX_CLIENTS {
+                    let _ = conn.set_write_timeout(Some(Duration::from_millis(200)));
+                    let _ = writeln!(conn, "{{\"error\":\"too many clients (at most {MAX_CLIENTS} at once)\"}}");
+                    continue;
                 }
+                clients.fetch_add(1, Ordering::Relaxed);
+                let (i, clients) = (i.clone(), clients.clone());
+                std::thread::spawn(move || {
+                    serve_client(conn, id, &i);
+                    clients.fetch_sub(1, Ordering::Relaxed);
+                });
             }
         });
-        return Ok(Commands { script: Vec::new(), live: Some(rx) });
+        return Ok(Commands { script: Vec::new(), live: Some(inbox) });
     }
     if let Some(addr) = spec.strip_prefix("osc:udp:") {
         let sock = UdpSocket::bind(addr).with_context(|| format!("--osc-in udp:{addr}: listening"))?;
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || serve_osc(&sock, &tx));
-        return Ok(Commands { script: Vec::new(), live: Some(rx) });
+        let inbox = Arc::new(Inbox::default());
+        let i = inbox.clone();
+        std::thread::spawn(move || serve_osc(&sock, &i));
+        return Ok(Commands { script: Vec::new(), live: Some(inbox) });
     }
     let text = tedi_motion::read_text_capped(std::path::Path::new(spec), crate::stream::MAX_SCRIPT_BYTES)
         .map_err(|e| anyhow::anyhow!("reading command script {spec}: {e}"))?;
     Ok(Commands { script: script(&text, spec)?, live: None })
 }
 
-/// Reads OSC packets from `sock` for ever, each message as a live line to `tx` answered to its
+/// Reads OSC packets from `sock` for ever, each message as a live line answered to its
 /// sender; a packet's messages in order, those of a bundle whose time tag lies ahead together
-/// at that time (at most [`MAX_SCHEDULED`] bundles waiting). Ends when the stream is gone.
-fn serve_osc(sock: &UdpSocket, tx: &mpsc::Sender<LiveLine>) {
-    let scheduled = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+/// at that time (at most [`MAX_SCHEDULED`] bundles waiting). A sender with [`MAX_WAITING`]
+/// lines waiting is answered "busy". Ends when the stream is gone.
+fn serve_osc(sock: &UdpSocket, inbox: &Arc<Inbox<LiveLine>>) {
+    let scheduled = Arc::new(AtomicUsize::new(0));
+    let mut senders: std::collections::HashMap<SocketAddr, u64> = std::collections::HashMap::new();
     let mut buf = vec![0u8; MAX_OSC_PACKET];
     loop {
         let Ok((n, from)) = sock.recv_from(&mut buf) else { continue };
+        let next = senders.len() as u64;
+        let id = *senders.entry(from).or_insert(next);
         // The lines in order, grouped by time tag; what cannot be read is answered at once.
         let mut groups: Vec<(u64, Vec<LiveLine>)> = Vec::new();
         let parsed = tedi_core::osc::parse_packet(&buf[..n], &mut |m| match tedi_core::osc::to_json(&m) {
             Ok(json) => {
                 let Ok(reply_sock) = sock.try_clone() else { return };
-                let line = LiveLine { line: json.to_string(), reply: Reply::Osc(reply_sock, from) };
+                let line = LiveLine { line: Ok(json.to_string()), reply: Reply::Osc(reply_sock, from) };
                 match groups.last_mut() {
                     Some((tag, lines)) if *tag == m.time_tag => lines.push(line),
                     _ => groups.push((m.time_tag, vec![line])),
@@ -174,26 +216,43 @@ fn serve_osc(sock: &UdpSocket, tx: &mpsc::Sender<LiveLine>) {
         for (tag, lines) in groups {
             match until(tag) {
                 None => {
-                    for l in lines {
-                        if tx.send(l).is_err() {
-                            return;
-                        }
+                    if offer(inbox, id, lines, sock, from) == Err(Refused::Closed) {
+                        return;
                     }
                 }
                 Some(wait) if scheduled.load(Ordering::Relaxed) < MAX_SCHEDULED => {
-                    let (tx, scheduled) = (tx.clone(), scheduled.clone());
+                    let (inbox, scheduled) = (inbox.clone(), scheduled.clone());
+                    let Ok(sock) = sock.try_clone() else { continue };
                     scheduled.fetch_add(1, Ordering::Relaxed);
                     std::thread::spawn(move || {
                         std::thread::sleep(wait);
-                        for l in lines {
-                            let _ = tx.send(l);
-                        }
+                        let _ = offer(&inbox, id, lines, &sock, from);
                         scheduled.fetch_sub(1, Ordering::Relaxed);
                     });
                 }
                 Some(_) => osc_send(sock, from, false, "too many cues scheduled ahead (at most 64)"),
             }
         }
+    }
+}
+
+/// Queues an OSC sender's lines, answering "busy" (once for the group) when it has too many
+/// waiting.
+fn offer(
+    inbox: &Inbox<LiveLine>,
+    id: u64,
+    lines: Vec<LiveLine>,
+    sock: &UdpSocket,
+    from: SocketAddr,
+) -> Result<(), Refused> {
+    match inbox.try_push(id, lines) {
+        Ok(()) => Ok(()),
+        Err((Refused::Busy, _)) => {
+            let text = format!("busy: {MAX_WAITING} of this sender's commands wait to be issued; not taken");
+            osc_send(sock, from, false, &text);
+            Err(Refused::Busy)
+        }
+        Err((r, _)) => Err(r),
     }
 }
 
@@ -223,9 +282,12 @@ impl Commands {
             Reply::Stdout.send(&a);
             keep(answers, a);
         }
-        if let Some(rx) = &self.live {
-            while let Ok(mut l) = rx.try_recv() {
-                let a = issue(l.line.trim());
+        if let Some(inbox) = &self.live {
+            for mut l in inbox.take(MAX_LINES_PER_FRAME) {
+                let a = match &l.line {
+                    Ok(line) => issue(line.trim()),
+                    Err(refusal) => format!("{{\"error\":\"{refusal}\"}}\n"),
+                };
                 l.reply.send(&a);
                 keep(answers, a);
             }

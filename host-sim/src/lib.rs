@@ -4,6 +4,7 @@ pub mod bottango;
 pub mod bus;
 pub mod commands;
 pub mod drive;
+pub mod inbox;
 pub mod model;
 pub mod outdir;
 pub mod picture;

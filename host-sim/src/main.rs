@@ -135,8 +135,9 @@ enum Command {
         style: Option<String>,
         /// Live commands, one JSON object a line (guide, look, path, home, rest, resume, seed,
         /// status, style; see tedi_core::live): a script file (a line's "frame" is when it is
-        /// issued), `-` for stdin, or `tcp:127.0.0.1:PORT` to listen on. Each gets an answer
-        /// line on stdout (the client's socket for TCP)
+        /// issued), `-` for stdin, or `tcp:127.0.0.1:PORT` to listen on (port 0: a free one,
+        /// printed). Each gets an answer line on stdout (the client's socket for TCP). Stdin and
+        /// TCP stream in real time (as --realtime)
         #[arg(long)]
         commands: Option<String>,
         /// OSC in: `udp:HOST:PORT` to listen on (e.g. `udp:0.0.0.0:9000`); every live command as

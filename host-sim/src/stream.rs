@@ -237,6 +237,10 @@ fn quat_of(m: &[fixed::types::I2F30; 9]) -> [f64; 4] {
 }
 
 pub fn run(opts: &StreamOptions, stop: &AtomicBool) -> Result<StreamReport> {
+    // Live commands need the figure's clock: unpaced, the stream would run far ahead of them.
+    let live = opts.commands.as_deref().is_some_and(crate::commands::is_live);
+    let paced = StreamOptions { realtime: true, ..opts.clone() };
+    let opts = if live && !opts.realtime { &paced } else { opts };
     // Every file is written into a staging folder inside OUT and moved into OUT only when the
     // run succeeds (an interrupted run included), all or nothing (`outdir::move_into_place`):
     // a run that fails, or produces nothing, leaves OUT as it was.
