@@ -31,6 +31,10 @@ pub const MAX_FADE: u32 = 120;
 pub const STYLE_FADE_FRAMES: u32 = 30;
 /// The largest style strength (a Q15 weight below 2^16).
 pub const MAX_STYLE_STRENGTH: f32 = 1.99;
+/// Frames a `track` target is held after its last point unless `hold` says (a second).
+pub const TRACK_HOLD: u32 = 30;
+/// How far a `gaze` or `track` point may be from the figure, metres.
+pub const MAX_POINT_M: f32 = 50.0;
 /// The longest line read (longer ones are refused whole).
 pub const MAX_LINE: usize = 1024;
 
@@ -63,6 +67,7 @@ struct CommandJson<'a> {
     value: Option<u64>,
     name: Option<&'a str>,
     strength: Option<f32>,
+    point: Option<heapless::Vec<f32, 4>>,
 }
 
 /// One joint's rotation of a `joints` guide, degrees.
@@ -95,6 +100,20 @@ pub enum Command<'a> {
         fade: u32,
         at: Option<u32>,
     },
+    /// A point to look at, metres in the figure's frame (x to its left, y up, z ahead, from
+    /// the floor under its root).
+    Gaze {
+        point: [f32; 3],
+        hold: u32,
+        fade: u32,
+        at: Option<u32>,
+    },
+    /// One point of a moving target (as `gaze`), followed by the attention overlay alone,
+    /// held `hold` frames after it unless another point comes.
+    Track {
+        point: [f32; 3],
+        hold: u32,
+    },
     Path {
         points: heapless::Vec<[f32; 2], MAX_WAYPOINTS>,
         speed: f32,
@@ -118,6 +137,8 @@ impl Command<'_> {
         match self {
             Command::Clip { .. } | Command::Joints { .. } => "guide",
             Command::Look { .. } => "look",
+            Command::Gaze { .. } => "gaze",
+            Command::Track { .. } => "track",
             Command::Path { .. } => "path",
             Command::Home => "home",
             Command::Rest => "rest",
@@ -204,9 +225,9 @@ fn unknown_key<'a>(line: &'a str, known: &[&str]) -> Option<&'a str> {
     None
 }
 
-const KEYS: [&str; 16] = [
+const KEYS: [&str; 17] = [
     "cmd", "frame", "at", "hold", "fade", "clip", "from", "frames", "joints", "yaw", "pitch", "points", "speed",
-    "value", "name", "strength",
+    "value", "name", "strength", "point",
 ];
 
 /// Parses one command line (without its newline).
@@ -283,6 +304,7 @@ pub fn parse(line: &str) -> Result<Parsed<'_>, Refusal<'_>> {
             ("value", j.value.is_some()),
             ("name", j.name.is_some()),
             ("strength", j.strength.is_some()),
+            ("point", j.point.is_some()),
         ];
         match given.iter().find(|(k, set)| *set && !allowed.contains(k)) {
             Some((k, _)) => Err(Refusal { command: cmd, problem: "does not take the field", name: Some(k) }),
@@ -323,6 +345,20 @@ pub fn parse(line: &str) -> Result<Parsed<'_>, Refusal<'_>> {
                 return Err(refuse(cmd, "give yaw, pitch or both"));
             }
             Command::Look { yaw, pitch, hold, fade, at: j.at }
+        }
+        "gaze" | "track" => {
+            only(if cmd == "gaze" { &["at", "hold", "fade", "point"] } else { &["hold", "point"] })?;
+            let Some(p) = j.point else { return Err(refuse(cmd, "point is missing ([x, y, z] metres)")) };
+            let [x, y, z] = p[..] else { return Err(refuse(cmd, "point must be [x, y, z] (metres)")) };
+            let point = [x, y, z];
+            for v in point {
+                finite(v, -MAX_POINT_M, MAX_POINT_M, "point must be within 50 m of the figure")?;
+            }
+            if cmd == "gaze" {
+                Command::Gaze { point, hold, fade, at: j.at }
+            } else {
+                Command::Track { point, hold: j.hold.unwrap_or(TRACK_HOLD) }
+            }
         }
         "path" => {
             only(&["points", "speed"])?;
@@ -379,7 +415,10 @@ fn command_name(line: &str) -> &str {
     let rest = rest.trim_start().strip_prefix(':').unwrap_or("").trim_start();
     let Some(rest) = rest.strip_prefix('"') else { return "" };
     let name = rest.split('"').next().unwrap_or("");
-    if matches!(name, "guide" | "look" | "path" | "home" | "rest" | "resume" | "seed" | "status" | "style") {
+    if matches!(
+        name,
+        "guide" | "look" | "gaze" | "track" | "path" | "home" | "rest" | "resume" | "seed" | "status" | "style"
+    ) {
         name
     } else {
         ""
@@ -401,6 +440,8 @@ mod tests {
                 "guide",
             ),
             (r#"{"cmd":"look","yaw":30}"#, "look"),
+            (r#"{"cmd":"gaze","point":[0.5,1.6,2.0],"hold":90}"#, "gaze"),
+            (r#"{"cmd":"track","point":[-1,1.5,3]}"#, "track"),
             (r#"{"frame":90,"cmd":"look","pitch":-10,"yaw":-45,"hold":120,"at":30}"#, "look"),
             (r#"{"cmd":"path","points":[[0,1],[1,2.5]],"speed":1.2}"#, "path"),
             (r#"{"cmd":"home"}"#, "home"),
@@ -439,6 +480,11 @@ mod tests {
             (r#"{"cmd":"look","yaw":200}"#, "look: yaw must be within -180..180 degrees"),
             (r#"{"cmd":"look","pitch":-95}"#, "look: pitch must be within -90..90 degrees"),
             (r#"{"cmd":"look"}"#, "look: give yaw, pitch or both"),
+            (r#"{"cmd":"gaze"}"#, "gaze: point is missing ([x, y, z] metres)"),
+            (r#"{"cmd":"gaze","point":[0,1,80]}"#, "gaze: point must be within 50 m of the figure"),
+            (r#"{"cmd":"gaze","point":[0,1]}"#, "gaze: point must be [x, y, z] (metres)"),
+            (r#"{"cmd":"track","point":[0,1,2],"at":4}"#, "track: does not take the field 'at'"),
+            (r#"{"cmd":"track","point":[0,1,2],"yaw":4}"#, "track: does not take the field 'yaw'"),
             (r#"{"cmd":"look","yaw":"left"}"#, "look: a value has the wrong type or is not a valid number"),
             (r#"{"cmd":"look","yaw":10,"points":[[0,1]]}"#, "look: does not take the field 'points'"),
             (r#"{"cmd":"path","points":[[0,1]],"speed":3}"#, "path: too fast: speed must be at most 2 m/s"),

@@ -8,6 +8,7 @@
 #![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used, clippy::panic, clippy::indexing_slicing))]
 
 pub mod arena;
+pub mod attention;
 pub mod blob;
 #[cfg(feature = "alloc")]
 pub mod blob_write;

@@ -6,7 +6,9 @@
 //! | command | fields | effect |
 //! |---|---|---|
 //! | `guide` | `clip` (a bundled primer), `from` (its first frame, 0), `frames` (24); or `joints`: `[{"joint": "lShldr", "z": -80, "y": 10, "x": 0}, ...]` (degrees, `R = Rz Ry Rx` from the joint's rest), held `hold` frames (60), faded in and out over `fade` (24); `at` frames from now (the earliest) | a clip: the motion plans toward it (paper Algorithm 1, outside the protected blocks); `joints`: those joints' rotations are imposed on the clean frames of every slot, so the emitted frames take them |
-//! | `look` | `yaw`, `pitch` (degrees, the head's local `Rx(pitch) Ry(yaw)`), `hold` (60), `fade` (24), `at` | the head's rotation, imposed |
+//! | `look` | `yaw`, `pitch` (degrees, `Rx(pitch) Ry(yaw)` shared over chest, neck and head), `hold` (60), `fade` (24), `at` | the attention overlay turns the head from the next frame ([`crate::attention`]); the same turn, written as a joints guide, takes over as the network's frames take it |
+//! | `gaze` | `point` (`[x, y, z]` metres in the figure's frame), `hold`, `fade`, `at` | `look` at the yaw and pitch that aim the head at the point |
+//! | `track` | `point`, `hold` (30) | the overlay alone follows the point (up to 30 a second), let go `hold` frames after the last |
 //! | `path` | `points`: `[[x, z], ...]` metres from where the figure stands, in its own frame (z ahead), `speed` (0.8 m/s, at most 2) | the root follows the polyline from the earliest guide frame on, facing along it |
 //! | `home` | | the servos go home within their limits and hold; the stream waits |
 //! | `rest` | | the motion streams into a calm pose (the data's mean pose, standing still) over 30 frames, then holds |
@@ -22,11 +24,11 @@
 //! ([`Streamer::earliest_guide_frame`]): that bounds the latency of every command but `home`,
 //! `seed` and `status`. An `at` that falls inside them is refused with the earliest frame.
 
+use crate::attention::{aim_at, binary_of_q16_deg, mat_mul, rot_about, write_rotation, Attention, Shares};
 use crate::blob::{Model, MAX_CHANNELS};
 use crate::decode::{cos_q30, sin_q30};
 use crate::error::Error;
 use crate::fixed::{isqrt_u64, round_shift};
-use crate::layout::FeatureLayout;
 use crate::rig::atan2_binary;
 use crate::stream::{Controls, GuideFrames, LiveGuide, Streamer, Trajectory};
 use core::fmt::Write;
@@ -73,6 +75,8 @@ struct Slot {
     source: Source,
     /// The `rest` command's guide.
     rest: bool,
+    /// A `look` or `gaze` guide (a later turn cuts its hold short).
+    look: bool,
     /// Joint guides: frames of fade in and out.
     fade: u32,
 }
@@ -101,6 +105,10 @@ pub struct Live {
     has_held: bool,
     out_frames: u64,
     stream_index: u64,
+    attention: Attention,
+    /// The last turn's target as reached within the limits, and whether they cut it short
+    /// (for its answer).
+    reach: ([i64; 2], bool),
 }
 
 impl Default for Live {
@@ -117,28 +125,6 @@ fn binary_deg(d: f32) -> u32 {
     ((q16 << 16) / 360) as u32
 }
 
-/// Q30 rotation matrices (row-major).
-fn mat_mul(a: &[i64; 9], b: &[i64; 9]) -> [i64; 9] {
-    let mut out = [0i64; 9];
-    for (i, o) in out.iter_mut().enumerate() {
-        let (r, c) = (i / 3, i % 3);
-        let s: i64 =
-            (0..3).map(|k| a.get(3 * r + k).copied().unwrap_or(0) * b.get(3 * k + c).copied().unwrap_or(0)).sum();
-        *o = round_shift(s, 30);
-    }
-    out
-}
-
-fn rot(axis: u8, a: u32) -> [i64; 9] {
-    let (s, c) = (sin_q30(a), cos_q30(a));
-    let one = 1i64 << 30;
-    match axis {
-        b'x' => [one, 0, 0, 0, c, -s, 0, s, c],
-        b'y' => [c, 0, s, 0, one, 0, -s, 0, c],
-        _ => [c, -s, 0, s, c, 0, 0, 0, one],
-    }
-}
-
 /// The buffer value of channel `ch` whose raw value is nearest 0 (a root channel of a figure
 /// standing still: what remains turns or moves it by less than half the channel's step).
 fn still(model: &Model, ch: usize) -> i16 {
@@ -146,19 +132,6 @@ fn still(model: &Model, ch: usize) -> i16 {
     let x = crate::decode::to_channel(model, ch, 0, &mut sat);
     let raw = |v: i16| crate::decode::Decoder::raw_q16_of(model, ch, v).abs();
     [x.saturating_sub(1), x, x.saturating_add(1)].into_iter().min_by_key(|&v| raw(v)).unwrap_or(x)
-}
-
-/// Writes rotation `r` (Q30) as joint `joint`'s 6D channels of `pose` (buffer format).
-fn write_rotation(model: &Model, pose: &mut [i16], joint: usize, r: &[i64; 9]) {
-    let base = FeatureLayout::new(model.dims.joints, model.dims.contacts).rotations() + 6 * joint;
-    let cols = [r[0], r[3], r[6], r[1], r[4], r[7]];
-    let mut sat = 0;
-    for (k, v) in cols.iter().enumerate() {
-        let ch = base + k;
-        if let Some(x) = pose.get_mut(ch) {
-            *x = crate::decode::to_channel(model, ch, round_shift(*v, 14), &mut sat);
-        }
-    }
 }
 
 impl Live {
@@ -174,7 +147,75 @@ impl Live {
             has_held: false,
             out_frames: 0,
             stream_index: 0,
+            attention: Attention::new(),
+            reach: ([0, 0], false),
         }
+    }
+
+    /// How a turn (`look`, `gaze`, `track`) is shared between joints: [`Shares::for_rig`] on a
+    /// figure, [`Shares::default_for`] otherwise. None set: the turns are refused.
+    pub fn set_attention(&mut self, shares: Shares) {
+        self.attention.set_shares(shares);
+    }
+
+    /// Output frame `f`'s time, microseconds.
+    fn time_us(model: &Model, f: u64) -> i64 {
+        (f as i64).saturating_mul(1_000_000) / model.dims.fps.max(1) as i64
+    }
+
+    /// The output frame stream frame `f` will be emitted as (holds aside).
+    fn out_frame_of(&self, st: &Streamer, f: u64) -> u64 {
+        self.out_frames + f.saturating_sub(st.next_index())
+    }
+
+    /// Ends the hold of earlier `look` and `gaze` guides at stream frame `at` (they fade out
+    /// from there; the overlay makes up the difference); those not begun by then go.
+    fn cut_looks(&mut self, at: u64) {
+        for s in self.slots.iter_mut().filter(|s| s.look && s.at < at) {
+            s.len = s.len.min((at - s.at) as u32).max(1);
+        }
+        self.slots.retain(|s| !(s.look && s.at >= at));
+    }
+
+    /// `look` and `gaze`: the overlay turns towards `target` (Q16 degrees) from the next frame
+    /// (or `at`), and the same turn is written as a joints guide that takes over.
+    fn look_at<'c>(
+        &mut self,
+        st: &Streamer,
+        model: &Model,
+        target: [i64; 2],
+        (hold, fade, at): (u32, u32, Option<u32>),
+    ) -> Result<(u64, u64), Problem<'c>> {
+        let shares = *self.attention.shares();
+        if shares.is_empty() {
+            return Err(Problem::Text("the model has no joint named head"));
+        }
+        let start = Self::start(st, at).map_err(Problem::Protected)?;
+        let (reached, limited) = self.attention.reach(target, st.limits());
+        self.cut_looks(start);
+        let slot = self.free_slot().map_err(Problem::Text)?;
+        let pose = self.poses.get_mut(slot).ok_or(Problem::Text("no slot"))?;
+        let mut sat = 0;
+        for s in shares.iter() {
+            let (y, p) = (round_shift(reached[0] * s.yaw, 15), round_shift(reached[1] * s.pitch, 15));
+            let m = mat_mul(&rot_about(b'x', binary_of_q16_deg(p)), &rot_about(b'y', binary_of_q16_deg(y)));
+            write_rotation(model, pose, s.joint, &m, &mut sat);
+        }
+        let _ = self.slots.push(Slot {
+            at: start,
+            len: hold,
+            source: Source::Pose { slot, joints: Some(shares.mask()) },
+            rest: false,
+            look: true,
+            fade,
+        });
+        let release = Self::time_us(model, self.out_frame_of(st, start + hold as u64));
+        match at {
+            None => self.attention.turn(Self::time_us(model, self.out_frames), reached, release),
+            Some(_) => self.attention.turn_later(Self::time_us(model, self.out_frame_of(st, start)), reached, release),
+        }
+        self.reach = (reached, limited);
+        Ok((start, start + hold as u64))
     }
 
     pub fn mode(&self) -> Mode {
@@ -228,6 +269,13 @@ impl Live {
             Ok((at, until)) => {
                 if name == "status" {
                     self.write_status(st, answer)
+                } else if matches!(name, "look" | "gaze" | "track") {
+                    let ([y, p], limited) = self.reach;
+                    let _ = write!(answer, "{{\"ok\":\"{name}\",\"from\":{at},\"until\":{until},\"yaw\":");
+                    let _ = write_tenths(answer, y);
+                    let _ = write!(answer, ",\"pitch\":");
+                    let _ = write_tenths(answer, p);
+                    writeln!(answer, "{}}}", if limited { ",\"limited\":true" } else { "" })
                 } else if at == u64::MAX {
                     writeln!(answer, "{{\"ok\":\"{name}\",\"mode\":\"{}\"}}", self.mode.name())
                 } else {
@@ -295,6 +343,7 @@ impl Live {
                     len: *frames,
                     source: Source::Clip { primer, from: *from as usize },
                     rest: false,
+                    look: false,
                     fade: 0,
                 });
                 Ok((start, start + *frames as u64))
@@ -313,37 +362,39 @@ impl Live {
                 for r in joints {
                     let j = model.joints.iter().position(|m| m.name() == r.joint).unwrap_or(0);
                     let m = mat_mul(
-                        &mat_mul(&rot(b'z', binary_deg(r.z)), &rot(b'y', binary_deg(r.y))),
-                        &rot(b'x', binary_deg(r.x)),
+                        &mat_mul(&rot_about(b'z', binary_deg(r.z)), &rot_about(b'y', binary_deg(r.y))),
+                        &rot_about(b'x', binary_deg(r.x)),
                     );
-                    write_rotation(model, pose, j, &m);
+                    write_rotation(model, pose, j, &m, &mut 0);
                 }
                 let _ = self.slots.push(Slot {
                     at: start,
                     len: *hold,
                     source: Source::Pose { slot, joints: Some(mask) },
                     rest: false,
+                    look: false,
                     fade: *fade,
                 });
                 Ok((start, start + *hold as u64))
             }
             Command::Look { yaw, pitch, hold, fade, at } => {
-                let head = model.joints.iter().position(|m| m.name() == "head").filter(|&j| j > 0 && j < 32);
-                let head = head.ok_or(Problem::Text("the model has no joint named head"))?;
-                let slot = self.free_slot().map_err(Problem::Text)?;
-                let start = Self::start(st, *at).map_err(Problem::Protected)?;
-                let pose = self.poses.get_mut(slot).ok_or(Problem::Text("no slot"))?;
-                // Rx(pitch) Ry(yaw): its twist about y is the yaw exactly (the head_pan servo's).
-                let m = mat_mul(&rot(b'x', binary_deg(*pitch)), &rot(b'y', binary_deg(*yaw)));
-                write_rotation(model, pose, head, &m);
-                let _ = self.slots.push(Slot {
-                    at: start,
-                    len: *hold,
-                    source: Source::Pose { slot, joints: Some(1 << head) },
-                    rest: false,
-                    fade: *fade,
-                });
-                Ok((start, start + *hold as u64))
+                let q16 = |d: f32| fixed::types::I48F16::saturating_from_num(d).to_bits();
+                self.look_at(st, model, [q16(*yaw), q16(*pitch)], (*hold, *fade, *at))
+            }
+            Command::Gaze { point, hold, fade, at } => {
+                let target = self.aim(model, point)?;
+                self.look_at(st, model, target, (*hold, *fade, *at))
+            }
+            Command::Track { point, hold } => {
+                let target = self.aim(model, point)?;
+                let (reached, limited) = self.attention.reach(target, st.limits());
+                let next = st.next_index();
+                self.cut_looks(next);
+                let now = self.out_frames;
+                let release = Self::time_us(model, now + *hold as u64);
+                self.attention.turn(Self::time_us(model, now), reached, release);
+                self.reach = (reached, limited);
+                Ok((next, next + *hold as u64))
             }
             Command::Path { points, speed } => {
                 let start = st.earliest_guide_frame();
@@ -366,6 +417,7 @@ impl Live {
                     len: REST_FRAMES,
                     source: Source::Pose { slot, joints: None },
                     rest: true,
+                    look: false,
                     fade: 0,
                 });
                 let hold_from = self.out_frames + (start + REST_FRAMES as u64).saturating_sub(st.next_index());
@@ -406,6 +458,14 @@ impl Live {
                 Ok((from, from + *fade as u64))
             }
         }
+    }
+
+    /// The turn that aims the head at `point` (metres, the figure's frame).
+    fn aim<'c>(&self, model: &Model, point: &[f32; 3]) -> Result<[i64; 2], Problem<'c>> {
+        let head = model.joints.iter().position(|m| m.name() == "head").filter(|&j| j > 0);
+        let head = head.ok_or(Problem::Text("the model has no joint named head"))?;
+        let q16 = |v: f32| fixed::types::I48F16::saturating_from_num(v).to_bits();
+        Ok(aim_at(model, head, [q16(point[0]), q16(point[1]), q16(point[2])]))
     }
 
     /// Resamples the polyline from the figure (0, 0, facing +z) through `points` at `speed`
@@ -499,6 +559,10 @@ impl Live {
             for (ch, v) in out.iter_mut().enumerate().take(3) {
                 *v = still(model, ch);
             }
+            if self.mode == Mode::Held {
+                let t = Self::time_us(model, index);
+                self.attention.apply(model, t, out, st.limits());
+            }
         } else {
             let mut guides: heapless::Vec<LiveGuide, MAX_LIVE_GUIDES> = heapless::Vec::new();
             for s in &self.slots {
@@ -523,6 +587,10 @@ impl Live {
                 h.copy_from_slice(o);
                 self.has_held = true;
             }
+            // The turn goes on the emitted frame only: the held copy and the buffer stay the
+            // network's.
+            let t = Self::time_us(model, index);
+            self.attention.apply(model, t, out, st.limits());
             // Guides and a path wholly in the past free their storage.
             let next = st.next_index();
             self.slots.retain(|s| s.at + s.len as u64 + s.fade as u64 > next);
@@ -533,6 +601,12 @@ impl Live {
         self.out_frames += 1;
         Ok(Frame { index, stream_index: self.stream_index, home: self.mode == Mode::Home })
     }
+}
+
+/// Q16 degrees as degrees with one decimal.
+fn write_tenths<W: Write>(w: &mut W, v: i64) -> core::fmt::Result {
+    let t = round_shift(v * 10, 16);
+    write!(w, "{}{}.{}", if t < 0 { "-" } else { "" }, t.abs() / 10, t.abs() % 10)
 }
 
 /// Why [`Live::handle`] refused a command.

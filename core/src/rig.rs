@@ -60,6 +60,17 @@ struct ServoJson<'a> {
     direction: i8,
 }
 
+/// One joint's share of an attention turn (`crate::attention`).
+#[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+struct ShareJson<'a> {
+    joint: &'a str,
+    #[serde(default)]
+    yaw: f32,
+    #[serde(default)]
+    pitch: f32,
+}
+
 #[derive(Deserialize, Debug)]
 #[serde(deny_unknown_fields)]
 struct RigJson<'a> {
@@ -70,6 +81,8 @@ struct RigJson<'a> {
     watchdog_ms: u32,
     #[serde(borrow)]
     servos: heapless::Vec<ServoJson<'a>, MAX_SERVOS>,
+    #[serde(borrow, default)]
+    attention: heapless::Vec<ShareJson<'a>, { crate::attention::MAX_SHARED }>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -111,6 +124,9 @@ pub struct Rig<'a> {
     pub update_hz: u32,
     pub watchdog_ms: u32,
     pub servos: heapless::Vec<Servo<'a>, MAX_SERVOS>,
+    /// How an attention turn is shared between joints (`attention` in the file; empty: the
+    /// default split, [`crate::attention::Shares::for_rig`]).
+    pub attention: heapless::Vec<crate::attention::Share, { crate::attention::MAX_SHARED }>,
 }
 
 /// The largest `|gain|` a rig servo may have (a joint-to-servo gearing factor).
@@ -259,7 +275,8 @@ impl<'a> Rig<'a> {
         if servos.is_empty() {
             return Err(Error::RigValue { servo: usize::MAX, what: "servos (at least one)" });
         }
-        Ok(Rig { name: r.name, update_hz: r.update_hz as u32, watchdog_ms: r.watchdog_ms, servos })
+        let attention = parse_attention(&r.attention, model)?;
+        Ok(Rig { name: r.name, update_hz: r.update_hz as u32, watchdog_ms: r.watchdog_ms, servos, attention })
     }
 
     /// Pulse (quarter-microseconds) of servo `i` at angle `deg` (Q16), and whether it was clamped.
@@ -275,6 +292,34 @@ impl<'a> Rig<'a> {
     pub fn pulse_unclamped(&self, i: usize, deg: i64) -> i64 {
         self.servos.get(i).map_or(0, |s| s.center_pulse + s.direction * round_shift(deg * s.pulse_per_deg, 32))
     }
+}
+
+/// The `attention` list: joints of the model (not the root), shares within 0..1, each axis's
+/// summing to 1.
+fn parse_attention(
+    list: &[ShareJson],
+    model: &Model,
+) -> Result<heapless::Vec<crate::attention::Share, { crate::attention::MAX_SHARED }>, Error> {
+    let bad = |what| Error::RigValue { servo: usize::MAX, what };
+    let mut out = heapless::Vec::new();
+    let (mut sum_y, mut sum_p) = (0i64, 0i64);
+    for a in list {
+        let joint = model.joints.iter().position(|j| j.name() == a.joint).filter(|&j| j > 0 && j < 32);
+        let joint = joint.ok_or(bad("attention joint (a joint of the model's, not the root)"))?;
+        if !(a.yaw.is_finite() && a.pitch.is_finite() && (0.0..=1.0).contains(&a.yaw) && (0.0..=1.0).contains(&a.pitch))
+        {
+            return Err(bad("attention share (yaw and pitch within 0..1)"));
+        }
+        let (yaw, pitch) = (q16(a.yaw) >> 1, q16(a.pitch) >> 1);
+        sum_y += yaw;
+        sum_p += pitch;
+        let _ = out.push(crate::attention::Share { joint, yaw, pitch });
+    }
+    // Within a hundredth of one.
+    if !list.is_empty() && ((sum_y - (1 << 15)).abs() > 328 || (sum_p - (1 << 15)).abs() > 328) {
+        return Err(bad("attention shares (the yaw shares and the pitch shares each sum to 1)"));
+    }
+    Ok(out)
 }
 
 /// `atan2(y, x)` as a binary angle (2^32 = one turn, as i64 in (-2^31, 2^31]) by CORDIC.

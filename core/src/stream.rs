@@ -408,6 +408,11 @@ impl<'m, 'a, 'r, 'g> Streamer<'m, 'a, 'r, 'g> {
         self.limits = limits;
     }
 
+    /// The joint limits set ([`Streamer::set_limits`]).
+    pub fn limits(&self) -> &JointLimits {
+        &self.limits
+    }
+
     /// The motion buffer as it stands (`window x channels`, buffer format, frame-major, in
     /// logical order: the history first, then the noisy blocks from the nearest to emission
     /// on). After a pass it is exactly what the next pass reads (guides and the trajectory

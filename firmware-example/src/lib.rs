@@ -294,6 +294,7 @@ where
     }
     let mut dec = Decoder::new();
     let mut live = tedi_core::live::Live::new();
+    live.set_attention(tedi_core::attention::Shares::for_rig(&rig, &model));
     let mut reader = CommandReader::new();
     let mut driver = Driver::new(&rig, model.dims.fps as u32);
     let n = rig.servos.len();

@@ -35,7 +35,7 @@ pub(crate) fn produce(
     primer: Primer,
     guides: &[(u64, Vec<i16>)],
     trajectory: Option<&(u64, Vec<i16>)>,
-    limits: &JointLimits,
+    (limits, shares): (&JointLimits, tedi_core::attention::Shares),
     mut commands: Option<Commands>,
     opts: &StreamOptions,
     stop: &AtomicBool,
@@ -56,6 +56,7 @@ pub(crate) fn produce(
     let mut dec = Decoder::new();
     let mut secs = 0f64;
     let mut live = Box::new(Live::new());
+    live.set_attention(shares);
     let mut answers = Vec::new();
     let frames = if opts.frames == 0 { usize::MAX } else { opts.frames };
     for i in 0..frames {

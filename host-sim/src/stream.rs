@@ -420,6 +420,10 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
         None => (None, Vec::new()),
     };
     let commands = opts.commands.as_deref().map(crate::commands::open).transpose()?;
+    let shares = match &rig {
+        Some(r) => tedi_core::attention::Shares::for_rig(r, &model),
+        None => tedi_core::attention::Shares::default_for(&model),
+    };
     let limits = match &rig {
         Some(r) if opts.rig_limits => JointLimits::from_rig(r, &model, tedi_core::limits::DEFAULT_MARGIN),
         _ => JointLimits::new(),
@@ -453,7 +457,7 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
                 primer,
                 &guides,
                 trajectory.as_ref(),
-                &limits,
+                (&limits, shares),
                 commands,
                 opts,
                 stop,

@@ -54,7 +54,9 @@ fn twists(r: &StreamReport, joint: &str, axis: Axis) -> Vec<f64> {
 }
 
 #[test]
-fn look_turns_the_head_to_its_target_holds_and_lets_go() {
+fn look_turns_the_head_at_once_holds_and_lets_go_without_a_snap() {
+    // At B = 4, where a guide reaches frames 20-23 ahead only: the attention overlay turns the
+    // head from the next frame (`tedi_core::attention`).
     let script = r#"
 {"frame": 30, "cmd": "look", "yaw": 40, "pitch": -10, "hold": 60}
 {"frame": 31, "cmd": "look", "yaw": 20, "at": 2}
@@ -64,27 +66,84 @@ fn look_turns_the_head_to_its_target_holds_and_lets_go() {
     let from = field(&r.answers[0], "from") as usize;
     let until = field(&r.answers[0], "until") as usize;
     assert_eq!(until - from, 60);
+    assert!(r.answers[0].contains("\"yaw\":40.0,\"pitch\":-10.0}"), "{}", r.answers[0]);
     // A guide inside the protected blocks is refused whole, with the earliest frame.
     assert!(r.answers[1].contains("protected blocks") && field(&r.answers[1], "earliest") > 33, "{}", r.answers[1]);
     let yaw = twists(&r, "head", Axis::Y);
-    // Latency: the command at frame 30; the first frame that moves toward 40 degrees, and the
-    // frame the head is there (the ramp's end).
-    let moves = (30..240).find(|&f| f > from && yaw[f] > yaw[from - 1] + 1.0).unwrap();
-    let reached = (30..240).find(|&f| (yaw[f] - 40.0).abs() < 0.5).unwrap();
-    println!("look at frame 30: allowed from {from}, moves at {moves}, reached at {reached}, held to {until}");
-    assert!(moves <= from + 2, "the head starts turning at {moves}, the guide at {from}");
-    assert!(reached <= from + RAMP_FRAMES as usize, "reached at {reached}");
-    for (f, y) in yaw.iter().enumerate().take(until).skip(from + RAMP_FRAMES as usize) {
+    // The first frame a tenth of the way to 40 degrees, and the first within 1 degree.
+    let start_err = (yaw[29] - 40.0).abs();
+    let moves = (30..240).find(|&f| (yaw[f] - 40.0).abs() < 0.9 * start_err).unwrap();
+    let reached = (30..240).find(|&f| (yaw[f] - 40.0).abs() < 1.0).unwrap();
+    println!("look at frame 30: guide from {from}, moves at {moves}, within 1 degree at {reached}, held to {until}");
+    assert!(from >= 50, "B = 4: the guide is {} frames ahead", from - 30);
+    assert!(moves <= 32, "the head starts turning at {moves}");
+    assert!(reached <= 45, "within 1 degree at {reached}");
+    for (f, y) in yaw.iter().enumerate().take(until).skip(reached + 3) {
         assert!((y - 40.0).abs() < 0.5, "frame {f}: yaw {y}");
     }
     // Let go: by the release's end the head is the model's again, not held at 40.
     let after = &yaw[until + RAMP_FRAMES as usize + 10..];
     assert!(after.iter().any(|y| (y - 40.0).abs() > 5.0), "still at 40 after the release");
-    // The fades in and out stay below the head servo's 300 degrees a second (10 a frame): no
-    // snap to the target or back.
-    let worst = yaw[from - 1..until + RAMP_FRAMES as usize].windows(2).map(|w| (w[1] - w[0]).abs()).fold(0.0, f64::max);
-    assert!(worst < 10.0, "a step of {worst} degrees a frame");
+    // From the command through the hand-over to the guide and the release: no step beyond the
+    // turn's own peak speed (a 40 degree turn from the head's own place: about 220 deg/s, 7.4
+    // degrees a frame) and well below the head servo's 300 deg/s (10 a frame).
+    let worst = yaw[29..until + RAMP_FRAMES as usize + 10].windows(2).map(|w| (w[1] - w[0]).abs()).fold(0.0, f64::max);
+    println!("largest step {worst:.2} degrees a frame");
+    assert!(worst < 8.0, "a step of {worst} degrees a frame");
     let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_look_past_the_rigs_limits_is_reached_as_far_as_they_allow_and_the_answer_says_so() {
+    // full-body-16's head_pan: -60..60 degrees.
+    let (r, dir) = with_script("look-limit", "{\"frame\": 20, \"cmd\": \"look\", \"yaw\": 90, \"hold\": 60}\n", 120);
+    assert!(r.answers[0].contains("\"limited\":true"), "{}", r.answers[0]);
+    let v: serde_json::Value = serde_json::from_str(&r.answers[0]).unwrap();
+    let reached = v["yaw"].as_f64().unwrap();
+    assert!((59.0..60.0).contains(&reached), "{reached}");
+    let yaw = twists(&r, "head", Axis::Y);
+    assert!(yaw.iter().all(|y| *y <= 60.0), "beyond the limit: {:?}", yaw.iter().cloned().fold(f64::MIN, f64::max));
+    assert!(yaw[50..80].iter().all(|y| (y - reached).abs() < 1.0), "{:?}", &yaw[50..80]);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn track_follows_a_moving_point_and_gaze_aims_at_one() {
+    // A point 20 m away sweeping from -45 to 45 degrees at 60 deg/s, a line a frame.
+    let sweep: String = (0..46)
+        .map(|k| {
+            let d = (-45.0f64 + 2.0 * k as f64).to_radians();
+            format!(
+                "{{\"frame\": {}, \"cmd\": \"track\", \"point\": [{:.4}, 1.6, {:.4}]}}\n",
+                40 + k,
+                20.0 * d.sin(),
+                20.0 * d.cos()
+            )
+        })
+        .collect();
+    let (r, dir) = with_script("track", &sweep, 130);
+    let yaw = twists(&r, "head", Axis::Y);
+    let targets: Vec<f64> = r
+        .answers
+        .iter()
+        .map(|a| serde_json::from_str::<serde_json::Value>(a).unwrap()["yaw"].as_f64().unwrap())
+        .collect();
+    // The lag over the last second, in frames (the target moves 2 degrees a frame).
+    let lag: f64 = (15..46).map(|k| (targets[k] - yaw[40 + k]) / 2.0).sum::<f64>() / 31.0;
+    println!("track lags {lag:.2} frames");
+    assert!(lag > 0.0 && lag <= 6.0, "lag {lag} frames");
+    // Let go a second after the last point: back to the stream's own motion.
+    assert!(yaw[120..].iter().any(|y| (y - 45.0).abs() > 5.0));
+    // A point to the figure's left (+x) at head height turns the head left (positive yaw).
+    let (g, dir2) = with_script("gaze", "{\"frame\": 10, \"cmd\": \"gaze\", \"point\": [2, 1.55, 2]}\n", 60);
+    let v: serde_json::Value = serde_json::from_str(&g.answers[0]).unwrap();
+    let aim = v["yaw"].as_f64().unwrap();
+    assert!((40.0..50.0).contains(&aim), "{aim}");
+    assert!(v["pitch"].as_f64().unwrap().abs() < 5.0, "{v}");
+    let yaw = twists(&g, "head", Axis::Y);
+    assert!((yaw[30] - aim).abs() < 1.0, "{} against {aim}", yaw[30]);
+    let _ = std::fs::remove_dir_all(dir);
+    let _ = std::fs::remove_dir_all(dir2);
 }
 
 #[test]
@@ -245,7 +304,7 @@ fn stdin_commands_are_answered_and_bad_ones_do_not_stop_the_stream() {
         ])
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
-        .stderr(Stdio::null())
+        .stderr(Stdio::piped())
         .spawn()
         .unwrap();
     {
@@ -255,7 +314,7 @@ fn stdin_commands_are_answered_and_bad_ones_do_not_stop_the_stream() {
         }
     }
     let out = child.wait_with_output().unwrap();
-    assert!(out.status.success());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8_lossy(&out.stdout);
     let answers: Vec<String> = text.lines().filter(|l| l.starts_with('{')).map(str::to_string).collect();
     check_live_answers(&answers);

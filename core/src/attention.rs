@@ -1,0 +1,529 @@
+//! The attention overlay: a head turn that starts at the next emitted frame and hands over
+//! to the network's guide without a jump.
+//!
+//! **What it does.** A turn `x = (yaw, pitch)` (Q16 degrees; yaw positive to the figure's left,
+//! pitch positive down, as `look`) is shared over a chain of joints ([`Shares`]). While the
+//! overlay holds a turn, joint `j`'s twist about x (pitch) and then about y (yaw) are set to
+//! `(1 - b) own + b s_j x` by post-multiplying its local rotation with a rotation about that
+//! axis (which changes that twist by exactly the difference, [`crate::rig::twist_deg`]): `b`
+//! is the overlay's hold on the joints, 1 while a turn is held, falling back to 0 when it is
+//! let go. Everything else of the stream stays as the network made it: the other joints, the
+//! head's roll, a joint's axis with no share. The emitted frame is then projected into the
+//! rig's twist ranges ([`JointLimits::project`]), so the limits hold whatever the turn.
+//!
+//! **How it moves.** Critically damped second order, `x'' = ω² (T - x) - 2 ω x'`, evaluated in
+//! closed form at any time (frames or servo ticks: the same curve):
+//! `x(τ) = T + (d + (v₀ + ω d) τ) e^(-ωτ)`, `d = x₀ - T`. A turn from rest starts where the
+//! emitted head is and as fast as it moves there, so it starts without a jump; a new target
+//! while one is held starts from the turn's own position and velocity. `ω` is set per turn
+//! from its amplitude `A` (degrees), so larger turns are slower but faster at their peak, as
+//! human head turns are: the turn is within `1/30` of its amplitude after `D(A) = 150 ms +
+//! 5 ms x A` ([`duration_us`]; `ω = 5.3 / D`): 30 degrees take 300 ms with a peak speed `A ω
+//! / e` of 195 deg/s (10 degrees: 200 ms, 97 deg/s; 60 degrees: 450 ms, 260 deg/s). On
+//! release the hold falls as `b = (1 + ωτ) e^(-ωτ)` (the same curve from rest), `ω` that of
+//! the turn's size, so the head goes back to the stream's own motion as smoothly as it left.
+//!
+//! **Hand-over.** A held `look` or `gaze` also writes its target into the buffer as a joints
+//! guide ([`crate::live`]: the same shared rotation), which the emitted frames take from the
+//! guide's first frame on: the network's body follows the head (a share on the chest turns it
+//! a little). On the looked axes the overlay and the guide agree, so the guide's fade-in
+//! does not show; on release both let go together.
+//!
+//! Arithmetic: Q16 degrees, Q16 radians per second, microseconds, `e^(-u)` in Q24 by a
+//! power of two and a Taylor series ([`exp_neg_q24`]); integers only, the same bits on every
+//! target.
+
+use crate::blob::Model;
+use crate::decode::{cos_q30, rotation_from_6d, sin_q30, to_channel, Decoder};
+use crate::fixed::{isqrt_u64, round_shift};
+use crate::layout::FeatureLayout;
+use crate::limits::JointLimits;
+use crate::rig::{twist_deg_q30, Axis, Rig, DEGREE};
+
+/// Joints a turn is shared over at most.
+pub const MAX_SHARED: usize = 4;
+const ONE_Q30: i64 = 1 << 30;
+
+/// The default split of a turn, from the body up: yaw chest 0.1, neck 0.2, head 0.7; pitch
+/// neck 0.4, head 0.6 (Q15). A joint the model lacks passes its share on to the head.
+pub const DEFAULT_SHARES: [(&str, i64, i64); 3] =
+    [("chest", 3277, 0), ("neck", 6554, 13_107), ("head", 22_937, 19_661)];
+
+/// The settling time's base and slope ([`duration_us`]).
+pub const DURATION_BASE_US: i64 = 150_000;
+pub const DURATION_PER_DEGREE_US: i64 = 5_000;
+/// `ω D`: `(1 + 5.3) e^-5.3 < 1/30`, so the turn is within a thirtieth of its amplitude at `D`.
+const OMEGA_TIMES_D_Q16: i64 = 347_341; // 5.3 x 2^16
+
+/// One joint's part of a turn (Q15 of the yaw and of the pitch).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Share {
+    pub joint: usize,
+    pub yaw: i64,
+    pub pitch: i64,
+}
+
+/// How a turn is shared between joints, from the body up; each axis's shares sum to one.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Shares {
+    list: [Share; MAX_SHARED],
+    n: usize,
+}
+
+impl Shares {
+    pub const fn none() -> Shares {
+        Shares { list: [Share { joint: 0, yaw: 0, pitch: 0 }; MAX_SHARED], n: 0 }
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = &Share> {
+        self.list.iter().take(self.n)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// Bit `j` for every joint `j` of the chain.
+    pub fn mask(&self) -> u32 {
+        self.iter().filter(|s| s.joint < 32).fold(0, |m, s| m | 1 << s.joint)
+    }
+
+    /// The default split ([`DEFAULT_SHARES`]) on `model`'s joints; none without a `head`.
+    pub fn default_for(model: &Model) -> Shares {
+        let find = |name: &str| model.joints.iter().position(|j| j.name() == name).filter(|&j| j > 0 && j < 32);
+        let mut out = Shares::none();
+        if find("head").is_none() {
+            return out;
+        }
+        let (mut carry_y, mut carry_p) = (0, 0);
+        for (name, y, p) in DEFAULT_SHARES {
+            match find(name) {
+                Some(joint) => {
+                    if let Some(s) = out.list.get_mut(out.n) {
+                        *s = Share { joint, yaw: y + carry_y, pitch: p + carry_p };
+                        out.n += 1;
+                    }
+                    (carry_y, carry_p) = (0, 0);
+                }
+                None => (carry_y, carry_p) = (carry_y + y, carry_p + p),
+            }
+        }
+        out
+    }
+
+    /// The rig's `attention` shares where it gives them; otherwise the default split, with
+    /// the share of a joint no servo of the rig turns about that axis (y for yaw, x for pitch)
+    /// passed on up the chain (the head keeps what is left), so a rig with a head pan servo
+    /// alone turns its head the whole way.
+    pub fn for_rig(rig: &Rig, model: &Model) -> Shares {
+        if !rig.attention.is_empty() {
+            let mut out = Shares::none();
+            for (s, r) in out.list.iter_mut().zip(rig.attention.iter()) {
+                *s = *r;
+            }
+            out.n = rig.attention.len().min(MAX_SHARED);
+            return out;
+        }
+        let mut out = Shares::default_for(model);
+        let driven = |joint: usize, axis: Axis| rig.servos.iter().any(|s| s.joint == joint && s.axis == axis);
+        let last = out.n.saturating_sub(1);
+        for i in 0..last {
+            let (Some(&s), true) = (out.list.get(i), i + 1 < out.n) else { continue };
+            let (give_y, give_p) = (!driven(s.joint, Axis::Y), !driven(s.joint, Axis::X));
+            if let Some(next) = out.list.get_mut(i + 1) {
+                next.yaw += if give_y { s.yaw } else { 0 };
+                next.pitch += if give_p { s.pitch } else { 0 };
+            }
+            if let Some(me) = out.list.get_mut(i) {
+                me.yaw = if give_y { 0 } else { me.yaw };
+                me.pitch = if give_p { 0 } else { me.pitch };
+            }
+        }
+        out
+    }
+}
+
+/// `e^(-u)` for `u` in Q24 (`u >= 0`), Q24: `2^-(u log2 e)`, the fraction's power by a Taylor
+/// series of `e^-y` to `y^7` (`y < ln 2`: error below 2e-6).
+pub fn exp_neg_q24(u: i64) -> i64 {
+    if u <= 0 {
+        return 1 << 24;
+    }
+    let k = (u.min(1 << 30) * 1_549_082_005) >> 30; // log2(e) in Q30: k is Q24
+    let n = k >> 24;
+    if n >= 25 {
+        return 0;
+    }
+    let y = ((k & 0xFF_FFFF) * 744_261_118) >> 24; // ln 2 in Q30, times the fraction: Q30
+    let mut t = ONE_Q30;
+    for i in (1..=7).rev() {
+        t = ONE_Q30 - round_shift(y * t, 30) / i;
+    }
+    round_shift(t, 6 + n as u32)
+}
+
+/// The time a turn of `amplitude` (Q16 degrees) takes to come within a thirtieth of it.
+pub fn duration_us(amplitude: i64) -> i64 {
+    DURATION_BASE_US + round_shift(amplitude.abs() * DURATION_PER_DEGREE_US, 16)
+}
+
+fn omega_for(amplitude: i64) -> i64 {
+    OMEGA_TIMES_D_Q16 * 1_000_000 / duration_us(amplitude).max(1)
+}
+
+/// One leg of a turn: from `x0`, moving at `v0` (Q16 degrees per second), at time `t0`, towards
+/// `target`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+struct Segment {
+    t0: i64,
+    x0: [i64; 2],
+    v0: [i64; 2],
+    target: [i64; 2],
+    omega: i64,
+}
+
+impl Segment {
+    /// Position and velocity at `t` (microseconds).
+    fn at(&self, t: i64) -> ([i64; 2], [i64; 2]) {
+        // Ten seconds on, every turn has settled (ω >= 1.4 rad/s): the products stay in i64.
+        let tau = (t - self.t0).clamp(0, 10_000_000);
+        let e = exp_neg_q24(self.omega * tau * 256 / 1_000_000);
+        let axis = |x0: i64, v0: i64, target: i64| {
+            let d = x0 - target;
+            let b = v0 + round_shift(self.omega * d, 16);
+            let bt = b * tau / 1_000_000;
+            (target + round_shift((d + bt) * e, 24), round_shift((v0 - round_shift(self.omega * bt, 16)) * e, 24))
+        };
+        let (xy, vy) = axis(self.x0[0], self.v0[0], self.target[0]);
+        let (xp, vp) = axis(self.x0[1], self.v0[1], self.target[1]);
+        ([xy, xp], [vy, vp])
+    }
+}
+
+/// The overlay's state: the turn under way, its hold on the joints, and the direction the
+/// emitted frames had.
+#[derive(Clone, Debug)]
+pub struct Attention {
+    shares: Shares,
+    seg: Segment,
+    /// When the hold starts to fall (microseconds); `i64::MAX` while held.
+    release_at: i64,
+    /// Whether the overlay holds the joints at all (false: idle, or fully let go).
+    active: bool,
+    /// A turn waiting for its time (`at`): when, its target, when it is let go.
+    pending: Option<(i64, [i64; 2], i64)>,
+    /// The emitted frames' direction (the shared joints' twists summed, yaw and pitch) at the
+    /// last two frames, and their times.
+    last: [([i64; 2], i64); 2],
+}
+
+impl Default for Attention {
+    fn default() -> Self {
+        Attention::new()
+    }
+}
+
+/// The hold at `b` (Q15) on an angle: `(1 - b) own + b want`.
+fn blend(own: i64, want: i64, b: i64) -> i64 {
+    own + round_shift((want - own) * b, 15)
+}
+
+impl Attention {
+    pub const fn new() -> Attention {
+        Attention {
+            shares: Shares::none(),
+            seg: Segment { t0: 0, x0: [0; 2], v0: [0; 2], target: [0; 2], omega: 0 },
+            release_at: i64::MAX,
+            active: false,
+            pending: None,
+            last: [([0; 2], 0); 2],
+        }
+    }
+
+    pub fn set_shares(&mut self, shares: Shares) {
+        self.shares = shares;
+    }
+
+    pub fn shares(&self) -> &Shares {
+        &self.shares
+    }
+
+    /// The turn's position and velocity at `t`, after the turn waiting for its time is started.
+    pub fn state_at(&mut self, t: i64) -> ([i64; 2], [i64; 2]) {
+        if let Some((at, target, release)) = self.pending {
+            if t >= at {
+                self.pending = None;
+                self.start(at, target, release);
+            }
+        }
+        self.seg.at(t)
+    }
+
+    /// The hold on the joints at `t`, Q15.
+    pub fn hold_at(&mut self, t: i64) -> i64 {
+        let _ = self.state_at(t);
+        if !self.active {
+            return 0;
+        }
+        if t < self.release_at {
+            return 1 << 15;
+        }
+        let tau = (t - self.release_at).min(10_000_000);
+        let (x, _) = self.seg.at(self.release_at);
+        let size = isqrt_u64((x[0] as i128 * x[0] as i128 + x[1] as i128 * x[1] as i128).min(u64::MAX as i128) as u64);
+        let omega = omega_for(size as i64);
+        let u = omega * tau * 256 / 1_000_000;
+        // (1 + u) e^-u, Q15.
+        let b = round_shift((((1 << 24) + u) * exp_neg_q24(u)) >> 24, 9);
+        if b == 0 {
+            self.active = false;
+        }
+        b
+    }
+
+    fn start(&mut self, t: i64, target: [i64; 2], release_at: i64) {
+        let held = self.active && t < self.release_at;
+        let (t, x, v) = if held {
+            let (x, v) = self.seg.at(t);
+            (t, x, v)
+        } else {
+            // From where the last emitted frame had the head, then, as fast as it moved: the
+            // frame at `t` is already on the way.
+            let ((d1, t1), (d0, t0)) = (self.last[1], self.last[0]);
+            let dt = (t1 - t0).max(1);
+            let v = [(d1[0] - d0[0]) * 1_000_000 / dt, (d1[1] - d0[1]) * 1_000_000 / dt];
+            (if t1 > 0 && t1 < t { t1 } else { t }, d1, v)
+        };
+        let (dy, dp) = ((target[0] - x[0]) as i128, (target[1] - x[1]) as i128);
+        let amplitude = isqrt_u64((dy * dy + dp * dp).min(u64::MAX as i128) as u64) as i64;
+        self.seg = Segment { t0: t, x0: x, v0: v, target, omega: omega_for(amplitude) };
+        self.release_at = release_at.max(t);
+        self.active = true;
+    }
+
+    /// Turns towards `target` from time `t` (microseconds), held until `release_at`; a turn
+    /// waiting for its time is dropped.
+    pub fn turn(&mut self, t: i64, target: [i64; 2], release_at: i64) {
+        self.pending = None;
+        self.start(t, target, release_at);
+    }
+
+    /// [`Attention::turn`] at `at` (a turn under way goes on until then).
+    pub fn turn_later(&mut self, at: i64, target: [i64; 2], release_at: i64) {
+        self.pending = Some((at, target, release_at));
+    }
+
+    /// The target the turn heads for, and whether the overlay holds the joints.
+    pub fn target(&self) -> ([i64; 2], bool) {
+        (self.seg.target, self.active)
+    }
+
+    /// How far `target` can be reached within `limits` (each joint's share clamped to its
+    /// twist range about y for yaw and x for pitch), and whether it was cut short by more than
+    /// half a degree.
+    pub fn reach(&self, target: [i64; 2], limits: &JointLimits) -> ([i64; 2], bool) {
+        let mut out = [0i64; 2];
+        for s in self.shares.iter() {
+            for ((o, t), (axis, share)) in out.iter_mut().zip(target).zip([(Axis::Y, s.yaw), (Axis::X, s.pitch)]) {
+                let want = round_shift(t * share, 15);
+                *o += limits
+                    .iter()
+                    .filter(|l| l.joint == s.joint && l.axis == axis)
+                    .fold(want, |v, l| v.clamp(l.lo, l.hi));
+            }
+        }
+        let limited = out.iter().zip(target).any(|(o, t)| (o - t).abs() > DEGREE / 2);
+        (out, limited)
+    }
+
+    /// Turns the emitted frame at output time `t` (`row`, buffer format) as the overlay holds
+    /// it, then moves the frame into `limits`; records the frame's direction. Returns whether
+    /// it changed the frame.
+    pub fn apply(&mut self, model: &Model, t: i64, row: &mut [i16], limits: &JointLimits) -> bool {
+        let b = self.hold_at(t);
+        let ([x_yaw, x_pitch], _) = self.seg.at(t);
+        let rot = FeatureLayout::new(model.dims.joints, model.dims.contacts).rotations();
+        let mut sat = 0;
+        let (mut dir_yaw, mut dir_pitch) = (0i64, 0i64);
+        for s in self.shares.iter() {
+            let base = rot + 6 * s.joint;
+            let six: [i64; 6] = core::array::from_fn(|k| Decoder::raw_q16(model, row, base + k));
+            let mut r = rotation_from_6d(six);
+            let mut changed = false;
+            for (axis, share, name, x, dir) in
+                [(Axis::X, s.pitch, b'x', x_pitch, &mut dir_pitch), (Axis::Y, s.yaw, b'y', x_yaw, &mut dir_yaw)]
+            {
+                if share == 0 {
+                    continue;
+                }
+                let own = twist_deg_q30(&r, axis);
+                let delta = blend(own, round_shift(x * share, 15), b) - own;
+                if delta != 0 {
+                    r = mat_mul(&r, &rot_about(name, binary_of_q16_deg(delta)));
+                    changed = true;
+                }
+                *dir += own + delta;
+            }
+            if changed {
+                write_rotation(model, row, s.joint, &r, &mut sat);
+            }
+        }
+        self.last = [self.last[1], ([dir_yaw, dir_pitch], t)];
+        if b == 0 {
+            return false;
+        }
+        let _ = limits.project(row, &mut sat);
+        true
+    }
+}
+
+/// Q16 degrees to a binary angle (2^32 a turn).
+pub fn binary_of_q16_deg(d: i64) -> u32 {
+    // d 2^32 / (360 2^16) = d 2^16 / 360
+    ((d << 16) / 360) as u32
+}
+
+/// Q30 rotation matrices (row-major).
+pub(crate) fn mat_mul(a: &[i64; 9], b: &[i64; 9]) -> [i64; 9] {
+    let mut out = [0i64; 9];
+    for (i, o) in out.iter_mut().enumerate() {
+        let (r, c) = (i / 3, i % 3);
+        let s: i64 =
+            (0..3).map(|k| a.get(3 * r + k).copied().unwrap_or(0) * b.get(3 * k + c).copied().unwrap_or(0)).sum();
+        *o = round_shift(s, 30);
+    }
+    out
+}
+
+/// The rotation by binary angle `a` about `axis` (`b'x'`, `b'y'` or `b'z'`), Q30.
+pub(crate) fn rot_about(axis: u8, a: u32) -> [i64; 9] {
+    let (s, c) = (sin_q30(a), cos_q30(a));
+    let one = ONE_Q30;
+    match axis {
+        b'x' => [one, 0, 0, 0, c, -s, 0, s, c],
+        b'y' => [c, 0, s, 0, one, 0, -s, 0, c],
+        _ => [c, -s, 0, s, c, 0, 0, 0, one],
+    }
+}
+
+/// Writes rotation `r` (Q30) as joint `joint`'s 6D channels of `pose` (buffer format).
+pub(crate) fn write_rotation(model: &Model, pose: &mut [i16], joint: usize, r: &[i64; 9], sat: &mut u32) {
+    let base = FeatureLayout::new(model.dims.joints, model.dims.contacts).rotations() + 6 * joint;
+    let cols = [r[0], r[3], r[6], r[1], r[4], r[7]];
+    for (k, v) in cols.iter().enumerate() {
+        let ch = base + k;
+        if let Some(x) = pose.get_mut(ch) {
+            *x = to_channel(model, ch, round_shift(*v, 14), sat);
+        }
+    }
+}
+
+/// `(yaw, pitch)` (Q16 degrees) that turn a head at its rest place towards `point` (Q16
+/// metres in the figure's frame: x to its left, y up, z ahead, from the floor under the root).
+pub fn aim_at(model: &Model, head: usize, point: [i64; 3]) -> [i64; 2] {
+    // The head's rest place: the root at its mean height, then the offsets up the chain.
+    let mut at = [0i64, model.mean.get(3) as i64, 0];
+    let mut j = head;
+    for _ in 0..model.joints.len() {
+        let Some(v) = model.joints.get(j) else { break };
+        for (a, o) in at.iter_mut().zip(v.offset) {
+            *a += o as i64;
+        }
+        if v.parent < 0 {
+            break;
+        }
+        j = v.parent as usize;
+    }
+    let (dx, dy, dz) = (point[0] - at[0], point[1] - at[1], point[2] - at[2]);
+    let to_deg = |a: i64| round_shift(a * 45, 13);
+    let yaw = to_deg(crate::rig::atan2_binary(dx, dz));
+    let flat = isqrt_u64((dx as i128 * dx as i128 + dz as i128 * dz as i128).min(u64::MAX as i128) as u64) as i64;
+    let pitch = to_deg(crate::rig::atan2_binary(-dy, flat));
+    [yaw, pitch]
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+
+    #[test]
+    fn the_exponential_is_accurate_over_its_range() {
+        let mut worst = 0f64;
+        for i in 0..4000 {
+            let u = i as f64 * 0.005;
+            let q = (u * 16_777_216.0) as i64;
+            let got = exp_neg_q24(q) as f64 / 16_777_216.0;
+            worst = worst.max((got - (-(q as f64) / 16_777_216.0).exp()).abs());
+        }
+        assert!(worst < 3e-6, "worst {worst}");
+        assert_eq!(exp_neg_q24(0), 1 << 24);
+        assert_eq!(exp_neg_q24(40 << 24), 0);
+    }
+
+    /// The turn as a float critically damped system would move, at 1 ms steps.
+    fn float_turn(amplitude: f64, until_s: f64) -> f64 {
+        let w = 5.3 / (0.15 + 0.005 * amplitude);
+        let t = until_s;
+        amplitude * (1.0 - (1.0 + w * t) * (-w * t).exp())
+    }
+
+    #[test]
+    fn a_turn_follows_the_critically_damped_curve_and_its_duration_grows_with_amplitude() {
+        for amp in [10i64, 30, 60] {
+            let mut a = Attention::new();
+            a.turn(0, [amp * DEGREE, 0], i64::MAX);
+            let mut peak = 0f64;
+            let mut prev = 0i64;
+            let d = duration_us(amp * DEGREE);
+            for ms in 1..=1500i64 {
+                let (x, v) = a.state_at(ms * 1000);
+                let want = float_turn(amp as f64, ms as f64 / 1000.0);
+                let got = x[0] as f64 / DEGREE as f64;
+                assert!((got - want).abs() < 1e-3, "A {amp} at {ms} ms: {got} against {want}");
+                assert!(x[0] >= prev - 1 && x[0] <= amp * DEGREE + 1, "no overshoot, no reversal");
+                prev = x[0];
+                peak = peak.max(v[0] as f64 / DEGREE as f64);
+                if ms * 1000 >= d {
+                    assert!((amp * DEGREE - x[0]) * 30 <= amp * DEGREE, "A {amp}: within 1/30 at {ms} ms");
+                }
+            }
+            // Peak speed A w / e.
+            let w = 5.3 / (0.15 + 0.005 * amp as f64);
+            assert!((peak - amp as f64 * w / std::f64::consts::E).abs() < 0.5, "A {amp}: peak {peak}");
+        }
+        assert_eq!(duration_us(30 * DEGREE), 300_000);
+    }
+
+    #[test]
+    fn a_new_target_keeps_position_and_velocity_and_the_hold_falls_on_release() {
+        let mut a = Attention::new();
+        a.turn(0, [30 * DEGREE, -10 * DEGREE], 600_000);
+        let before = a.state_at(150_000);
+        a.turn(150_000, [-20 * DEGREE, 0], 600_000);
+        let after = a.state_at(150_000);
+        assert_eq!(before, after);
+        assert_eq!(a.hold_at(599_999), 1 << 15);
+        // Released at 0.6 s: the hold falls smoothly, and is gone a few D later.
+        let mut prev = 1 << 15;
+        for ms in 600..2000 {
+            let b = a.hold_at(ms * 1000);
+            assert!(b <= prev && prev - b < 800, "at {ms} ms: {prev} -> {b}");
+            prev = b;
+        }
+        assert_eq!(prev, 0);
+        assert!(!a.target().1, "idle again");
+    }
+
+    #[test]
+    fn a_turn_from_rest_starts_where_the_emitted_frames_were_going() {
+        let mut a = Attention::new();
+        a.last = [([2 * DEGREE, 0], 0), ([3 * DEGREE, DEGREE], 33_333)];
+        a.turn(66_666, [40 * DEGREE, 0], i64::MAX);
+        // The turn starts at the last frame's time, from its direction.
+        let (x, v) = a.state_at(33_333);
+        assert_eq!(x, [3 * DEGREE, DEGREE]);
+        assert!(a.state_at(66_666).0[0] > 4 * DEGREE, "the next frame is on the way");
+        assert!((v[0] - 30 * DEGREE).abs() < DEGREE / 100 && (v[1] - 30 * DEGREE).abs() < DEGREE / 100, "{v:?}");
+    }
+}
