@@ -88,10 +88,11 @@ impl CommandReader {
 
     /// At start: waits up to [`BOOT_WAIT_READS`] empty reads for input, then takes lines
     /// until [`QUIET_READS`] empty reads in a row, so a script sent before the stream starts
-    /// is all in before frame 0 (the frames its lines name are then met wherever it runs).
+    /// is all in before frame 0 (the frames its lines name are then met wherever it runs). With
+    /// [`MAX_QUEUED_COMMANDS`] waiting, the rest is left in the port until one is issued.
     fn preload(&mut self, port: &mut dyn CommandPort, mut issue: impl FnMut(&str, &mut dyn CommandPort)) {
         let (mut empty, mut seen) = (0u32, false);
-        while empty < if seen { QUIET_READS } else { BOOT_WAIT_READS } {
+        while empty < if seen { QUIET_READS } else { BOOT_WAIT_READS } && !self.full() {
             match port.read_byte(!self.line.is_empty()) {
                 Some(b) => {
                     self.take(b, 0, port, &mut issue);
@@ -141,11 +142,31 @@ impl CommandReader {
         }
     }
 
-    /// Reads what has arrived and issues what is due before output frame `frame`.
+    /// Whether no more lines are read for now: the queue is full, between lines.
+    fn full(&self) -> bool {
+        self.line.is_empty() && self.queued.is_full()
+    }
+
+    /// Reads what has arrived and issues what is due before output frame `frame`. A full queue
+    /// is not read past: the port holds the rest (the sender waits), nothing is dropped.
     fn poll(&mut self, frame: u64, port: &mut dyn CommandPort, mut issue: impl FnMut(&str, &mut dyn CommandPort)) {
-        while let Some(b) = port.read_byte(!self.line.is_empty()) {
+        self.issue_due(frame, port, &mut issue);
+        while !self.full() {
+            let Some(b) = port.read_byte(!self.line.is_empty()) else { break };
             self.take(b, frame, port, &mut issue);
+            if self.full() {
+                self.issue_due(frame, port, &mut issue);
+            }
         }
+    }
+
+    /// The queued lines due before output frame `frame`.
+    fn issue_due(
+        &mut self,
+        frame: u64,
+        port: &mut dyn CommandPort,
+        issue: &mut impl FnMut(&str, &mut dyn CommandPort),
+    ) {
         // Due ones in frame order, those of one frame in arrival order.
         while let Some(i) = self
             .queued

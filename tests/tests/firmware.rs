@@ -247,8 +247,9 @@ impl tedi_firmware_example::Board for ScriptBoard<'_> {
 
 /// Live commands over the firmware's UART: a timed script (each line's `frame` is when it is
 /// issued) written to QEMU's first serial port; the firmware's frame, tick and answer lines
-/// equal the host's, given the same script, line for line (a look, a joints guide, a path,
-/// home and resume, a refused command, a malformed line).
+/// equal the host's, given the same script, line for line (a look, a joints guide, a path, a
+/// gaze and a track point (the attention overlay), home and resume, a refused command, a
+/// malformed line).
 #[test]
 fn firmware_takes_timed_commands_over_its_uart_like_the_host() {
     let script = concat!(
@@ -256,6 +257,8 @@ fn firmware_takes_timed_commands_over_its_uart_like_the_host() {
         "{\"frame\":5,\"cmd\":\"look\",\"yaw\":10,\"at\":1}\n",
         "{\"frame\":6,\"cmd\":\"guide\",\"joints\":[{\"joint\":\"rShldr\",\"z\":60}],\"hold\":20}\n",
         "{\"frame\":8,\"cmd\":\"path\",\"points\":[[0,0.6],[0.4,1]],\"speed\":0.8}\n",
+        "{\"frame\":18,\"cmd\":\"gaze\",\"point\":[1,1.5,2],\"hold\":8}\n",
+        "{\"frame\":24,\"cmd\":\"track\",\"point\":[-1,1.2,2],\"hold\":4}\n",
         "not a command\n",
         "{\"frame\":30,\"cmd\":\"home\"}\n",
         "{\"frame\":40,\"cmd\":\"resume\"}\n",
@@ -274,21 +277,23 @@ fn firmware_takes_timed_commands_over_its_uart_like_the_host() {
     let hl: Vec<&str> = host.lines().collect();
     let answers: Vec<&&str> = fw.iter().filter(|l| l.starts_with("{\"ok\"") || l.starts_with("{\"error\"")).collect();
     println!("firmware answers: {answers:#?}");
-    assert_eq!(answers.len(), 8, "one answer a line");
+    assert_eq!(answers.len(), 10, "one answer a line");
     // The line without a frame is answered before frame 0, the others at their frames.
     assert_eq!(*answers[0], "{\"error\":\"not a JSON object of a command\"}");
-    assert!(answers[1].starts_with("{\"ok\":\"look\""), "{}", answers[1]);
+    assert!(answers[1].starts_with("{\"ok\":\"look\"") && answers[1].contains("\"yaw\":35.0"), "{}", answers[1]);
     assert!(answers[2].contains("protected blocks"), "{}", answers[2]);
     assert!(answers[3].starts_with("{\"ok\":\"guide\""), "{}", answers[3]);
     assert!(answers[4].starts_with("{\"ok\":\"path\""), "{}", answers[4]);
-    assert!(answers[5].starts_with("{\"ok\":\"home\""), "{}", answers[5]);
-    assert!(answers[7].contains("\"mode\":\"streaming\""), "{}", answers[7]);
+    assert!(answers[5].starts_with("{\"ok\":\"gaze\""), "{}", answers[5]);
+    assert!(answers[6].starts_with("{\"ok\":\"track\""), "{}", answers[6]);
+    assert!(answers[7].starts_with("{\"ok\":\"home\""), "{}", answers[7]);
+    assert!(answers[9].contains("\"mode\":\"streaming\""), "{}", answers[9]);
     assert_eq!(fw.len(), hl.len(), "line count: firmware {} host {}", fw.len(), hl.len());
     for (i, (a, b)) in fw.iter().zip(&hl).enumerate() {
         assert_eq!(a, b, "line {i} differs");
     }
     assert_eq!(r.frames, frames);
-    println!("{} lines identical on QEMU and the host with 8 commands", fw.len());
+    println!("{} lines identical on QEMU and the host with 10 commands", fw.len());
 }
 
 /// The styled model (`models/styles/model.tedi`, `TEDI_FW_BLOB`) on the part: `style` commands
