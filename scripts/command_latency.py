@@ -102,9 +102,9 @@ def main():
             m["look moves (servo)"].append(to_frames(first(pan, tick0, lambda v: abs(v - 30) < 0.9 * err0)))
             m["look reached (servo)"].append(to_frames(first(pan, tick0, lambda v: abs(v - 30) < 1.0)))
             sweep = [-45 + 2 * k for k in range(46)]
-            script = "".join(json.dumps({"frame": f + k, "cmd": "track", "point": [
-                round(20 * math.sin(math.radians(d)), 4), 1.6, round(20 * math.cos(math.radians(d)), 4)]}) + "\n"
-                for k, d in enumerate(sweep))
+            script = "".join(json.dumps({"frame": f + k, "cmd": "track", "x": round(20 * math.sin(math.radians(d)), 4),
+                                         "y": 1.6, "z": round(20 * math.cos(math.radians(d)), 4)}) + "\n"
+                             for k, d in enumerate(sweep))
             # A tedi-sim without `track` refuses the script.
             ans, lines = run(a.tedi_sim, out + "-track", block, script, f + 60, may_refuse=True)
             if all("ok" in x for x in ans):

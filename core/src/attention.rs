@@ -20,8 +20,9 @@
 //! human head turns are: the turn is within `1/30` of its amplitude after `D(A) = 150 ms +
 //! 5 ms x A` ([`duration_us`]; `ω = 5.3 / D`): 30 degrees take 300 ms with a peak speed `A ω
 //! / e` of 195 deg/s (10 degrees: 200 ms, 97 deg/s; 60 degrees: 450 ms, 260 deg/s). On
-//! release the hold falls as `b = (1 + ωτ) e^(-ωτ)` (the same curve from rest), `ω` that of
-//! the turn's size, so the head goes back to the stream's own motion as smoothly as it left.
+//! release the hold falls as `b = (1 + ωτ) e^(-ωτ)` (the same curve from rest), `ω` that of a
+//! turn 60 degrees larger than the one let go (the stream's own head may be that far away by
+//! then), so the head goes back to the stream's own motion without a snap.
 //!
 //! **Hand-over.** A held `look` or `gaze` also writes its target into the buffer as a joints
 //! guide ([`crate::live`]: the same shared rotation), which the emitted frames take from the
@@ -52,6 +53,11 @@ pub const DEFAULT_SHARES: [(&str, i64, i64); 3] =
 /// The settling time's base and slope ([`duration_us`]).
 pub const DURATION_BASE_US: i64 = 150_000;
 pub const DURATION_PER_DEGREE_US: i64 = 5_000;
+/// The bounds of a turn's angles (Q16 degrees) and speeds (Q16 degrees a second).
+const MAX_ANGLE: i64 = 360 * DEGREE;
+const MAX_SPEED: i64 = 3600 * DEGREE;
+/// The release's curve is a turn's this many degrees larger than the turn let go.
+pub const RELEASE_EXTRA_DEGREES: i64 = 60;
 /// `ω D`: `(1 + 5.3) e^-5.3 < 1/30`, so the turn is within a thirtieth of its amplitude at `D`.
 const OMEGA_TIMES_D_Q16: i64 = 347_341; // 5.3 x 2^16
 
@@ -61,6 +67,16 @@ pub struct Share {
     pub joint: usize,
     pub yaw: i64,
     pub pitch: i64,
+}
+
+impl Share {
+    fn set(&mut self, axis: Axis, share: i64) {
+        if axis == Axis::Y {
+            self.yaw = share;
+        } else {
+            self.pitch = share;
+        }
+    }
 }
 
 /// How a turn is shared between joints, from the body up; each axis's shares sum to one.
@@ -88,47 +104,40 @@ impl Shares {
         self.iter().filter(|s| s.joint < 32).fold(0, |m, s| m | 1 << s.joint)
     }
 
-    /// The default split ([`DEFAULT_SHARES`]) on `model`'s joints; none without a `head`.
+    /// The default split ([`DEFAULT_SHARES`]) on `model`'s joints: the whole turn on the head
+    /// where the model lacks one of the chain's joints, none without a `head`.
     pub fn default_for(model: &Model) -> Shares {
         let find = |name: &str| model.joints.iter().position(|j| j.name() == name).filter(|&j| j > 0 && j < 32);
         let mut out = Shares::none();
-        if find("head").is_none() {
-            return out;
-        }
-        let (mut carry_y, mut carry_p) = (0, 0);
-        for (name, y, p) in DEFAULT_SHARES {
-            match find(name) {
-                Some(joint) => {
-                    if let Some(s) = out.list.get_mut(out.n) {
-                        *s = Share { joint, yaw: y + carry_y, pitch: p + carry_p };
-                        out.n += 1;
-                    }
-                    (carry_y, carry_p) = (0, 0);
-                }
-                None => (carry_y, carry_p) = (carry_y + y, carry_p + p),
+        let chain = DEFAULT_SHARES.map(|(name, yaw, pitch)| find(name).map(|joint| Share { joint, yaw, pitch }));
+        match chain {
+            [Some(a), Some(b), Some(c)] => {
+                out.list = [a, b, c, Share::default()];
+                out.n = 3;
             }
+            [.., Some(head)] => {
+                out.list = [
+                    Share { joint: head.joint, yaw: 1 << 15, pitch: 1 << 15 },
+                    Share::default(),
+                    Share::default(),
+                    Share::default(),
+                ];
+                out.n = 1;
+            }
+            _ => {}
         }
         out
     }
 
-    /// The rig's `attention` shares where it gives them; otherwise the default split, with
-    /// the share of a joint no servo of the rig turns about that axis (y for yaw, x for pitch)
-    /// passed on up the chain (the head keeps what is left), so a rig with a head pan servo
-    /// alone turns its head the whole way.
+    /// The default split with the share of a joint that no servo of the rig turns about that
+    /// axis (y for yaw, x for pitch) passed on up the chain (the head keeps what is left), so a
+    /// rig with a head pan servo alone turns its head the whole way; on an axis where the
+    /// rig's servos give shares (`attention`), exactly those.
     pub fn for_rig(rig: &Rig, model: &Model) -> Shares {
-        if !rig.attention.is_empty() {
-            let mut out = Shares::none();
-            for (s, r) in out.list.iter_mut().zip(rig.attention.iter()) {
-                *s = *r;
-            }
-            out.n = rig.attention.len().min(MAX_SHARED);
-            return out;
-        }
         let mut out = Shares::default_for(model);
         let driven = |joint: usize, axis: Axis| rig.servos.iter().any(|s| s.joint == joint && s.axis == axis);
-        let last = out.n.saturating_sub(1);
-        for i in 0..last {
-            let (Some(&s), true) = (out.list.get(i), i + 1 < out.n) else { continue };
+        for i in 0..out.n.saturating_sub(1) {
+            let Some(&s) = out.list.get(i) else { continue };
             let (give_y, give_p) = (!driven(s.joint, Axis::Y), !driven(s.joint, Axis::X));
             if let Some(next) = out.list.get_mut(i + 1) {
                 next.yaw += if give_y { s.yaw } else { 0 };
@@ -139,8 +148,32 @@ impl Shares {
                 me.pitch = if give_p { 0 } else { me.pitch };
             }
         }
+        for axis in [Axis::Y, Axis::X] {
+            let given = |s: &&crate::rig::Servo| s.axis == axis && s.attention > 0;
+            if !rig.servos.iter().any(|s| given(&s)) {
+                continue;
+            }
+            for s in out.list.iter_mut() {
+                s.set(axis, 0);
+            }
+            for s in rig.servos.iter().filter(given) {
+                let i = out.list.iter().take(out.n).position(|sh| sh.joint == s.joint).unwrap_or(out.n);
+                if let Some(sh) = out.list.get_mut(i) {
+                    sh.joint = s.joint;
+                    sh.set(axis, s.attention);
+                    out.n = out.n.max(i + 1);
+                }
+            }
+        }
         out
     }
+}
+
+/// `sqrt(a^2 + b^2)` of two values within +-2^30 (Q16 degrees or metres: far beyond any turn
+/// or point).
+fn hypot(a: i64, b: i64) -> i64 {
+    let (a, b) = (a.clamp(-(1 << 30), 1 << 30), b.clamp(-(1 << 30), 1 << 30));
+    isqrt_u64((a * a + b * b) as u64) as i64
 }
 
 /// `e^(-u)` for `u` in Q24 (`u >= 0`), Q24: `2^-(u log2 e)`, the fraction's power by a Taylor
@@ -270,8 +303,9 @@ impl Attention {
         }
         let tau = (t - self.release_at).min(10_000_000);
         let (x, _) = self.seg.at(self.release_at);
-        let size = isqrt_u64((x[0] as i128 * x[0] as i128 + x[1] as i128 * x[1] as i128).min(u64::MAX as i128) as u64);
-        let omega = omega_for(size as i64);
+        // Let go as gently as a turn 60 degrees larger: the stream's own head may be that far
+        // from the turn by then.
+        let omega = omega_for(hypot(x[0], x[1]) + RELEASE_EXTRA_DEGREES * DEGREE);
         let u = omega * tau * 256 / 1_000_000;
         // (1 + u) e^-u, Q15.
         let b = round_shift((((1 << 24) + u) * exp_neg_q24(u)) >> 24, 9);
@@ -290,12 +324,17 @@ impl Attention {
             // From where the last emitted frame had the head, then, as fast as it moved: the
             // frame at `t` is already on the way.
             let ((d1, t1), (d0, t0)) = (self.last[1], self.last[0]);
-            let dt = (t1 - t0).max(1);
-            let v = [(d1[0] - d0[0]) * 1_000_000 / dt, (d1[1] - d0[1]) * 1_000_000 / dt];
+            // A speed from two frames at least a millisecond apart, else none (the first frames).
+            let dt = t1.saturating_sub(t0);
+            let c = |a: i64| a.clamp(-MAX_ANGLE, MAX_ANGLE);
+            let speed = |a: i64, b: i64| if dt >= 1000 { (c(a) - c(b)) * 1_000_000 / dt } else { 0 };
+            let v = [speed(d1[0], d0[0]), speed(d1[1], d0[1])];
             (if t1 > 0 && t1 < t { t1 } else { t }, d1, v)
         };
-        let (dy, dp) = ((target[0] - x[0]) as i128, (target[1] - x[1]) as i128);
-        let amplitude = isqrt_u64((dy * dy + dp * dp).min(u64::MAX as i128) as u64) as i64;
+        // Within a turn and ten turns a second: the closed form's products stay inside i64.
+        let (x, v) = (x.map(|a| a.clamp(-MAX_ANGLE, MAX_ANGLE)), v.map(|a| a.clamp(-MAX_SPEED, MAX_SPEED)));
+        let target = target.map(|a| a.clamp(-MAX_ANGLE, MAX_ANGLE));
+        let amplitude = hypot(target[0] - x[0], target[1] - x[1]);
         self.seg = Segment { t0: t, x0: x, v0: v, target, omega: omega_for(amplitude) };
         self.release_at = release_at.max(t);
         self.active = true;
@@ -339,6 +378,7 @@ impl Attention {
     /// Turns the emitted frame at output time `t` (`row`, buffer format) as the overlay holds
     /// it, then moves the frame into `limits`; records the frame's direction. Returns whether
     /// it changed the frame.
+    #[inline(never)]
     pub fn apply(&mut self, model: &Model, t: i64, row: &mut [i16], limits: &JointLimits) -> bool {
         let b = self.hold_at(t);
         let ([x_yaw, x_pitch], _) = self.seg.at(t);
@@ -407,6 +447,7 @@ pub(crate) fn rot_about(axis: u8, a: u32) -> [i64; 9] {
 }
 
 /// Writes rotation `r` (Q30) as joint `joint`'s 6D channels of `pose` (buffer format).
+#[inline(never)]
 pub(crate) fn write_rotation(model: &Model, pose: &mut [i16], joint: usize, r: &[i64; 9], sat: &mut u32) {
     let base = FeatureLayout::new(model.dims.joints, model.dims.contacts).rotations() + 6 * joint;
     let cols = [r[0], r[3], r[6], r[1], r[4], r[7]];
@@ -420,6 +461,7 @@ pub(crate) fn write_rotation(model: &Model, pose: &mut [i16], joint: usize, r: &
 
 /// `(yaw, pitch)` (Q16 degrees) that turn a head at its rest place towards `point` (Q16
 /// metres in the figure's frame: x to its left, y up, z ahead, from the floor under the root).
+#[inline(never)]
 pub fn aim_at(model: &Model, head: usize, point: [i64; 3]) -> [i64; 2] {
     // The head's rest place: the root at its mean height, then the offsets up the chain.
     let mut at = [0i64, model.mean.get(3) as i64, 0];
@@ -437,7 +479,7 @@ pub fn aim_at(model: &Model, head: usize, point: [i64; 3]) -> [i64; 2] {
     let (dx, dy, dz) = (point[0] - at[0], point[1] - at[1], point[2] - at[2]);
     let to_deg = |a: i64| round_shift(a * 45, 13);
     let yaw = to_deg(crate::rig::atan2_binary(dx, dz));
-    let flat = isqrt_u64((dx as i128 * dx as i128 + dz as i128 * dz as i128).min(u64::MAX as i128) as u64) as i64;
+    let flat = hypot(dx, dz);
     let pitch = to_deg(crate::rig::atan2_binary(-dy, flat));
     [yaw, pitch]
 }
@@ -504,15 +546,35 @@ mod tests {
         let after = a.state_at(150_000);
         assert_eq!(before, after);
         assert_eq!(a.hold_at(599_999), 1 << 15);
-        // Released at 0.6 s: the hold falls smoothly, and is gone a few D later.
+        // Released at 0.6 s: the hold falls smoothly (a 20 + 60 degree turn's curve, D = 550
+        // ms), and is gone a few D later.
         let mut prev = 1 << 15;
-        for ms in 600..2000 {
+        for ms in 600..3000 {
             let b = a.hold_at(ms * 1000);
             assert!(b <= prev && prev - b < 800, "at {ms} ms: {prev} -> {b}");
             prev = b;
         }
         assert_eq!(prev, 0);
         assert!(!a.target().1, "idle again");
+    }
+
+    #[test]
+    fn no_turn_overflows_whatever_came_before() {
+        // The first frames (no time between them), and extreme directions and speeds.
+        for last in [
+            [([0, 0], 0), ([10 * DEGREE, 0], 0)],
+            [([-(1 << 40), 1 << 40], 0), ([1 << 40, -(1 << 40)], 1000)],
+            [([i64::MIN / 4, 0], -5), ([i64::MAX / 4, 0], i64::MAX / 4)],
+        ] {
+            let mut a = Attention::new();
+            a.last = last;
+            a.turn(33_333, [180 * DEGREE, -90 * DEGREE], 2_000_000);
+            for t in [0, 33_333, 500_000, 2_000_000, 5_000_000, 60_000_000, i64::MAX / 2] {
+                let (x, _) = a.state_at(t);
+                let _ = a.hold_at(t);
+                assert!(x.iter().all(|v| v.abs() <= 2 * MAX_ANGLE), "{x:?}");
+            }
+        }
     }
 
     #[test]

@@ -67,7 +67,9 @@ struct CommandJson<'a> {
     value: Option<u64>,
     name: Option<&'a str>,
     strength: Option<f32>,
-    point: Option<heapless::Vec<f32, 4>>,
+    x: Option<f32>,
+    y: Option<f32>,
+    z: Option<f32>,
 }
 
 /// One joint's rotation of a `joints` guide, degrees.
@@ -100,7 +102,7 @@ pub enum Command<'a> {
         fade: u32,
         at: Option<u32>,
     },
-    /// A point to look at, metres in the figure's frame (x to its left, y up, z ahead, from
+    /// A point to look at (`x`, `y`, `z`), metres in the figure's frame (x to its left, y up, z ahead, from
     /// the floor under its root).
     Gaze {
         point: [f32; 3],
@@ -225,9 +227,9 @@ fn unknown_key<'a>(line: &'a str, known: &[&str]) -> Option<&'a str> {
     None
 }
 
-const KEYS: [&str; 17] = [
+const KEYS: [&str; 19] = [
     "cmd", "frame", "at", "hold", "fade", "clip", "from", "frames", "joints", "yaw", "pitch", "points", "speed",
-    "value", "name", "strength", "point",
+    "value", "name", "strength", "x", "y", "z",
 ];
 
 /// Parses one command line (without its newline).
@@ -304,7 +306,9 @@ pub fn parse(line: &str) -> Result<Parsed<'_>, Refusal<'_>> {
             ("value", j.value.is_some()),
             ("name", j.name.is_some()),
             ("strength", j.strength.is_some()),
-            ("point", j.point.is_some()),
+            ("x", j.x.is_some()),
+            ("y", j.y.is_some()),
+            ("z", j.z.is_some()),
         ];
         match given.iter().find(|(k, set)| *set && !allowed.contains(k)) {
             Some((k, _)) => Err(Refusal { command: cmd, problem: "does not take the field", name: Some(k) }),
@@ -347,9 +351,10 @@ pub fn parse(line: &str) -> Result<Parsed<'_>, Refusal<'_>> {
             Command::Look { yaw, pitch, hold, fade, at: j.at }
         }
         "gaze" | "track" => {
-            only(if cmd == "gaze" { &["at", "hold", "fade", "point"] } else { &["hold", "point"] })?;
-            let Some(p) = j.point else { return Err(refuse(cmd, "point is missing ([x, y, z] metres)")) };
-            let [x, y, z] = p[..] else { return Err(refuse(cmd, "point must be [x, y, z] (metres)")) };
+            only(if cmd == "gaze" { &["at", "hold", "fade", "x", "y", "z"] } else { &["hold", "x", "y", "z"] })?;
+            let (Some(x), Some(y), Some(z)) = (j.x, j.y, j.z) else {
+                return Err(refuse(cmd, "give the point's x, y and z (metres)"));
+            };
             let point = [x, y, z];
             for v in point {
                 finite(v, -MAX_POINT_M, MAX_POINT_M, "point must be within 50 m of the figure")?;
@@ -440,8 +445,8 @@ mod tests {
                 "guide",
             ),
             (r#"{"cmd":"look","yaw":30}"#, "look"),
-            (r#"{"cmd":"gaze","point":[0.5,1.6,2.0],"hold":90}"#, "gaze"),
-            (r#"{"cmd":"track","point":[-1,1.5,3]}"#, "track"),
+            (r#"{"cmd":"gaze","x":0.5,"y":1.6,"z":2.0,"hold":90}"#, "gaze"),
+            (r#"{"cmd":"track","x":-1,"y":1.5,"z":3}"#, "track"),
             (r#"{"frame":90,"cmd":"look","pitch":-10,"yaw":-45,"hold":120,"at":30}"#, "look"),
             (r#"{"cmd":"path","points":[[0,1],[1,2.5]],"speed":1.2}"#, "path"),
             (r#"{"cmd":"home"}"#, "home"),
@@ -480,11 +485,11 @@ mod tests {
             (r#"{"cmd":"look","yaw":200}"#, "look: yaw must be within -180..180 degrees"),
             (r#"{"cmd":"look","pitch":-95}"#, "look: pitch must be within -90..90 degrees"),
             (r#"{"cmd":"look"}"#, "look: give yaw, pitch or both"),
-            (r#"{"cmd":"gaze"}"#, "gaze: point is missing ([x, y, z] metres)"),
-            (r#"{"cmd":"gaze","point":[0,1,80]}"#, "gaze: point must be within 50 m of the figure"),
-            (r#"{"cmd":"gaze","point":[0,1]}"#, "gaze: point must be [x, y, z] (metres)"),
-            (r#"{"cmd":"track","point":[0,1,2],"at":4}"#, "track: does not take the field 'at'"),
-            (r#"{"cmd":"track","point":[0,1,2],"yaw":4}"#, "track: does not take the field 'yaw'"),
+            (r#"{"cmd":"gaze","x":0,"y":1}"#, "gaze: give the point's x, y and z (metres)"),
+            (r#"{"cmd":"gaze","x":0,"y":1,"z":80}"#, "gaze: point must be within 50 m of the figure"),
+            (r#"{"cmd":"look","yaw":3,"x":1}"#, "look: does not take the field 'x'"),
+            (r#"{"cmd":"track","x":0,"y":1,"z":2,"at":4}"#, "track: does not take the field 'at'"),
+            (r#"{"cmd":"track","x":0,"y":1,"z":2,"yaw":4}"#, "track: does not take the field 'yaw'"),
             (r#"{"cmd":"look","yaw":"left"}"#, "look: a value has the wrong type or is not a valid number"),
             (r#"{"cmd":"look","yaw":10,"points":[[0,1]]}"#, "look: does not take the field 'points'"),
             (r#"{"cmd":"path","points":[[0,1]],"speed":3}"#, "path: too fast: speed must be at most 2 m/s"),
@@ -530,6 +535,6 @@ mod tests {
     fn unknown_keys_are_found_at_the_top_level_only() {
         assert_eq!(unknown_key(r#"{"cmd":"a","joints":[{"joint":"x","q":1}],"zz":2}"#, &KEYS), Some("zz"));
         assert_eq!(unknown_key(r#"{"cmd":"a","joints":[{"joint":"x","q":1}]}"#, &KEYS), None);
-        assert_eq!(unknown_key(r#"{"cmd":"a\"b","x":1}"#, &KEYS), Some("x"));
+        assert_eq!(unknown_key(r#"{"cmd":"a\"b","w":1}"#, &KEYS), Some("w"));
     }
 }

@@ -95,6 +95,7 @@ fn dot_q30(a: &[i64; 3], b: &[i64; 3]) -> i64 {
 
 /// 6D (two columns, Q16) to a rotation matrix (row-major, Q30) by Gram-Schmidt, as
 /// `Mat3::from_6d`: degenerate columns fall back to the identity's axes.
+#[inline(never)]
 pub fn rotation_from_6d(six: [i64; 6]) -> [i64; 9] {
     // Guards (no effect within +-2 in Q16, far beyond a rotation's columns): the first column's
     // squares and the second's products with the unit first column stay inside i64.
@@ -131,6 +132,7 @@ fn to_i16f16(v: i64) -> I16F16 {
 
 /// A raw channel value (Q16) back in the buffer format: `round((raw - mean) 2^frac / std)`,
 /// saturated to i16 (counted in `sat`); 0 where the channel's deviation is not positive.
+#[inline(never)]
 pub fn channel_of(raw_q16: i64, mean: i32, std: i32, frac: u32, sat: &mut u32) -> i16 {
     if std <= 0 {
         return 0;

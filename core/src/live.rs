@@ -7,8 +7,8 @@
 //! |---|---|---|
 //! | `guide` | `clip` (a bundled primer), `from` (its first frame, 0), `frames` (24); or `joints`: `[{"joint": "lShldr", "z": -80, "y": 10, "x": 0}, ...]` (degrees, `R = Rz Ry Rx` from the joint's rest), held `hold` frames (60), faded in and out over `fade` (24); `at` frames from now (the earliest) | a clip: the motion plans toward it (paper Algorithm 1, outside the protected blocks); `joints`: those joints' rotations are imposed on the clean frames of every slot, so the emitted frames take them |
 //! | `look` | `yaw`, `pitch` (degrees, `Rx(pitch) Ry(yaw)` shared over chest, neck and head), `hold` (60), `fade` (24), `at` | the attention overlay turns the head from the next frame ([`crate::attention`]); the same turn, written as a joints guide, takes over as the network's frames take it |
-//! | `gaze` | `point` (`[x, y, z]` metres in the figure's frame), `hold`, `fade`, `at` | `look` at the yaw and pitch that aim the head at the point |
-//! | `track` | `point`, `hold` (30) | the overlay alone follows the point (up to 30 a second), let go `hold` frames after the last |
+//! | `gaze` | `x`, `y`, `z` (a point, metres in the figure's frame), `hold`, `fade`, `at` | `look` at the yaw and pitch that aim the head at the point |
+//! | `track` | `x`, `y`, `z`, `hold` (30) | the overlay alone follows the point (up to 30 a second), let go `hold` frames after the last |
 //! | `path` | `points`: `[[x, z], ...]` metres from where the figure stands, in its own frame (z ahead), `speed` (0.8 m/s, at most 2) | the root follows the polyline from the earliest guide frame on, facing along it |
 //! | `home` | | the servos go home within their limits and hold; the stream waits |
 //! | `rest` | | the motion streams into a calm pose (the data's mean pose, standing still) over 30 frames, then holds |
@@ -120,7 +120,7 @@ impl Default for Live {
 /// Degrees (f32 from the JSON) to a binary angle; exact conversions only, so every target
 /// gets the same bits.
 fn binary_deg(d: f32) -> u32 {
-    let q16 = fixed::types::I48F16::saturating_from_num(d).to_bits();
+    let q16 = crate::rig::q16(d);
     // q16 * 2^32 / (360 * 2^16) = q16 * 2^16 / 360.
     ((q16 << 16) / 360) as u32
 }
@@ -179,6 +179,7 @@ impl Live {
 
     /// `look` and `gaze`: the overlay turns towards `target` (Q16 degrees) from the next frame
     /// (or `at`), and the same turn is written as a joints guide that takes over.
+    #[inline(never)]
     fn look_at<'c>(
         &mut self,
         st: &Streamer,
@@ -378,7 +379,7 @@ impl Live {
                 Ok((start, start + *hold as u64))
             }
             Command::Look { yaw, pitch, hold, fade, at } => {
-                let q16 = |d: f32| fixed::types::I48F16::saturating_from_num(d).to_bits();
+                let q16 = crate::rig::q16;
                 self.look_at(st, model, [q16(*yaw), q16(*pitch)], (*hold, *fade, *at))
             }
             Command::Gaze { point, hold, fade, at } => {
@@ -452,7 +453,7 @@ impl Live {
                     None => return Err(Problem::Text("this model has no styles (only any)")),
                 };
                 // An exact conversion (Q15 of an f32 within 0..1.99), the same bits on every part.
-                let w = fixed::types::I48F16::saturating_from_num(*strength).to_bits() >> 1;
+                let w = crate::rig::q16(*strength) >> 1;
                 let mix = crate::style::StyleMix::strong(i, w.clamp(0, u16::MAX as i64) as u16);
                 let from = st.set_style_mix(mix, *fade).map_err(|_| Problem::Style(name))?;
                 Ok((from, from + *fade as u64))
@@ -464,7 +465,7 @@ impl Live {
     fn aim<'c>(&self, model: &Model, point: &[f32; 3]) -> Result<[i64; 2], Problem<'c>> {
         let head = model.joints.iter().position(|m| m.name() == "head").filter(|&j| j > 0);
         let head = head.ok_or(Problem::Text("the model has no joint named head"))?;
-        let q16 = |v: f32| fixed::types::I48F16::saturating_from_num(v).to_bits();
+        let q16 = crate::rig::q16;
         Ok(aim_at(model, head, [q16(point[0]), q16(point[1]), q16(point[2])]))
     }
 
@@ -472,7 +473,7 @@ impl Live {
     /// into root channels (`tedi_motion::trajectory::trajectory_root_channels`'s, in integers);
     /// returns the frames.
     fn plan_path<'c>(&mut self, model: &Model, points: &[[f32; 2]], speed: f32) -> Result<usize, Problem<'c>> {
-        let q16 = |v: f32| fixed::types::I48F16::saturating_from_num(v).to_bits();
+        let q16 = crate::rig::q16;
         let fps = model.dims.fps.max(1) as i64;
         let step = (q16(speed) / fps).max(1); // Q16 metres per frame
         let mut pts: heapless::Vec<(i64, i64), { MAX_WAYPOINTS + 1 }> = heapless::Vec::new();

@@ -184,6 +184,7 @@ fn positional(cmd: &str) -> Option<&'static [&'static str]> {
         "guide" => &["clip"],
         "seed" => &["value"],
         "style" => &["name"],
+        "gaze" | "track" => &["x", "y", "z"],
         "path" | "home" | "rest" | "resume" | "status" | "joints" => &[],
         _ => return None,
     })
@@ -352,6 +353,18 @@ mod tests {
         let json = to_json(&m).unwrap();
         assert_eq!(json.as_str(), r#"{"cmd":"guide","joints":[{"joint":"rShldr","x":0,"y":0,"z":80}],"hold":30}"#);
         crate::command::parse(json.as_str()).unwrap();
+        // A track point: x, y, z.
+        let mut args = Vec::new();
+        for v in [1.5f32, 1.25, 2.0] {
+            args.extend_from_slice(&v.to_be_bytes());
+        }
+        let json = to_json(&parse_message(&message("/tedi/track", ",fff", &args), 1).unwrap()).unwrap();
+        assert_eq!(json.as_str(), r#"{"cmd":"track","x":1.5,"y":1.25,"z":2}"#);
+        crate::command::parse(json.as_str()).unwrap();
+        // Without its z: refused by the command's own check.
+        let bytes = message("/tedi/gaze", ",ff", &args[..8]);
+        let json = to_json(&parse_message(&bytes, 1).unwrap()).unwrap();
+        assert!(crate::command::parse(json.as_str()).is_err());
     }
 
     #[test]

@@ -58,17 +58,9 @@ struct ServoJson<'a> {
     us_per_deg: f32,
     #[serde(default = "default_direction")]
     direction: i8,
-}
-
-/// One joint's share of an attention turn (`crate::attention`).
-#[derive(Deserialize, Debug)]
-#[serde(deny_unknown_fields)]
-struct ShareJson<'a> {
-    joint: &'a str,
+    /// This servo's joint's share of an attention turn about its axis (`crate::attention`).
     #[serde(default)]
-    yaw: f32,
-    #[serde(default)]
-    pitch: f32,
+    attention: f32,
 }
 
 #[derive(Deserialize, Debug)]
@@ -81,8 +73,6 @@ struct RigJson<'a> {
     watchdog_ms: u32,
     #[serde(borrow)]
     servos: heapless::Vec<ServoJson<'a>, MAX_SERVOS>,
-    #[serde(borrow, default)]
-    attention: heapless::Vec<ShareJson<'a>, { crate::attention::MAX_SHARED }>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -116,6 +106,8 @@ pub struct Servo<'a> {
     /// Quarter-microseconds per degree, Q16.
     pub pulse_per_deg: i64,
     pub direction: i64,
+    /// The joint's share (Q15) of an attention turn about `axis` (0: none given).
+    pub attention: i64,
 }
 
 #[derive(Clone, Debug)]
@@ -124,15 +116,14 @@ pub struct Rig<'a> {
     pub update_hz: u32,
     pub watchdog_ms: u32,
     pub servos: heapless::Vec<Servo<'a>, MAX_SERVOS>,
-    /// How an attention turn is shared between joints (`attention` in the file; empty: the
-    /// default split, [`crate::attention::Shares::for_rig`]).
-    pub attention: heapless::Vec<crate::attention::Share, { crate::attention::MAX_SHARED }>,
 }
 
 /// The largest `|gain|` a rig servo may have (a joint-to-servo gearing factor).
 pub const MAX_GAIN: f32 = 100.0;
 
-fn q16(v: f32) -> i64 {
+/// An f32 from JSON in Q16; one copy of the conversion for every caller (it is large).
+#[inline(never)]
+pub(crate) fn q16(v: f32) -> i64 {
     // The JSON numbers are f32; the conversion is exact and identical on every target.
     fixed::types::I48F16::saturating_from_num(v).to_bits()
 }
@@ -200,6 +191,8 @@ impl<'a> Rig<'a> {
         }
         let rate = r.update_hz as f32;
         let mut servos = heapless::Vec::new();
+        // The attention shares given on the x and on the y servos.
+        let mut shares = [0i64; 2];
         for (i, s) in r.servos.iter().enumerate() {
             let joint =
                 model.joints.iter().position(|j| j.name() == s.joint).ok_or(Error::RigUnknownJoint { servo: i })?;
@@ -251,6 +244,16 @@ impl<'a> Rig<'a> {
             if r.servos.iter().take(i).any(|o| o.channel == s.channel) {
                 return Err(Error::RigValue { servo: i, what: "channel (used by an earlier servo)" });
             }
+            if !(0.0..=1.0).contains(&s.attention) || (s.attention > 0.0 && (axis == Axis::Z || joint == 0)) {
+                return Err(Error::RigValue {
+                    servo: i,
+                    what: "attention (0..1, on an x or y servo of a joint not the root)",
+                });
+            }
+            let attention = q16(s.attention) >> 1;
+            if let Some(sum) = shares.get_mut(usize::from(axis == Axis::Y)) {
+                *sum += attention;
+            }
             let per_tick = q16(s.max_speed_dps / rate).max(1);
             let per_tick2 = q16(s.max_accel_dps2 / (rate * rate)).max(1);
             let _ = servos.push(Servo {
@@ -270,13 +273,22 @@ impl<'a> Rig<'a> {
                 center_pulse: 4 * s.center_us as i64,
                 pulse_per_deg: q16(4.0 * s.us_per_deg),
                 direction: s.direction as i64,
+                attention,
             });
         }
         if servos.is_empty() {
             return Err(Error::RigValue { servo: usize::MAX, what: "servos (at least one)" });
         }
-        let attention = parse_attention(&r.attention, model)?;
-        Ok(Rig { name: r.name, update_hz: r.update_hz as u32, watchdog_ms: r.watchdog_ms, servos, attention })
+        // Within a hundredth of one, per axis given.
+        for sum in shares {
+            if sum > 0 && (sum - (1 << 15)).abs() > 328 {
+                return Err(Error::RigValue {
+                    servo: usize::MAX,
+                    what: "attention (the shares of the y servos, and of the x servos, each sum to 1)",
+                });
+            }
+        }
+        Ok(Rig { name: r.name, update_hz: r.update_hz as u32, watchdog_ms: r.watchdog_ms, servos })
     }
 
     /// Pulse (quarter-microseconds) of servo `i` at angle `deg` (Q16), and whether it was clamped.
@@ -294,35 +306,9 @@ impl<'a> Rig<'a> {
     }
 }
 
-/// The `attention` list: joints of the model (not the root), shares within 0..1, each axis's
-/// summing to 1.
-fn parse_attention(
-    list: &[ShareJson],
-    model: &Model,
-) -> Result<heapless::Vec<crate::attention::Share, { crate::attention::MAX_SHARED }>, Error> {
-    let bad = |what| Error::RigValue { servo: usize::MAX, what };
-    let mut out = heapless::Vec::new();
-    let (mut sum_y, mut sum_p) = (0i64, 0i64);
-    for a in list {
-        let joint = model.joints.iter().position(|j| j.name() == a.joint).filter(|&j| j > 0 && j < 32);
-        let joint = joint.ok_or(bad("attention joint (a joint of the model's, not the root)"))?;
-        if !(a.yaw.is_finite() && a.pitch.is_finite() && (0.0..=1.0).contains(&a.yaw) && (0.0..=1.0).contains(&a.pitch))
-        {
-            return Err(bad("attention share (yaw and pitch within 0..1)"));
-        }
-        let (yaw, pitch) = (q16(a.yaw) >> 1, q16(a.pitch) >> 1);
-        sum_y += yaw;
-        sum_p += pitch;
-        let _ = out.push(crate::attention::Share { joint, yaw, pitch });
-    }
-    // Within a hundredth of one.
-    if !list.is_empty() && ((sum_y - (1 << 15)).abs() > 328 || (sum_p - (1 << 15)).abs() > 328) {
-        return Err(bad("attention shares (the yaw shares and the pitch shares each sum to 1)"));
-    }
-    Ok(out)
-}
-
 /// `atan2(y, x)` as a binary angle (2^32 = one turn, as i64 in (-2^31, 2^31]) by CORDIC.
+/// Not inlined: one copy of the loop serves every caller.
+#[inline(never)]
 pub fn atan2_binary(y: i64, x: i64) -> i64 {
     if x == 0 && y == 0 {
         return 0;

@@ -114,7 +114,7 @@ fn track_follows_a_moving_point_and_gaze_aims_at_one() {
         .map(|k| {
             let d = (-45.0f64 + 2.0 * k as f64).to_radians();
             format!(
-                "{{\"frame\": {}, \"cmd\": \"track\", \"point\": [{:.4}, 1.6, {:.4}]}}\n",
+                "{{\"frame\": {}, \"cmd\": \"track\", \"x\": {:.4}, \"y\": 1.6, \"z\": {:.4}}}\n",
                 40 + k,
                 20.0 * d.sin(),
                 20.0 * d.cos()
@@ -135,7 +135,7 @@ fn track_follows_a_moving_point_and_gaze_aims_at_one() {
     // Let go a second after the last point: back to the stream's own motion.
     assert!(yaw[120..].iter().any(|y| (y - 45.0).abs() > 5.0));
     // A point to the figure's left (+x) at head height turns the head left (positive yaw).
-    let (g, dir2) = with_script("gaze", "{\"frame\": 10, \"cmd\": \"gaze\", \"point\": [2, 1.55, 2]}\n", 60);
+    let (g, dir2) = with_script("gaze", "{\"frame\": 10, \"cmd\": \"gaze\", \"x\": 2, \"y\": 1.55, \"z\": 2}\n", 60);
     let v: serde_json::Value = serde_json::from_str(&g.answers[0]).unwrap();
     let aim = v["yaw"].as_f64().unwrap();
     assert!((40.0..50.0).contains(&aim), "{aim}");
