@@ -306,11 +306,116 @@ pub fn reply(ok: bool, text: &str, out: &mut [u8]) -> Option<usize> {
     Some(at)
 }
 
+/// An argument [`Writer::message`] writes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Out<'a> {
+    Int(i32),
+    Float(f32),
+    Str(&'a str),
+}
+
+/// Writes OSC 1.0 packets into a buffer: one message, or a bundle of them (each element's
+/// size before it). Every string is padded with zeros to a multiple of 4 bytes, every number
+/// big-endian. [`Writer::finish`] is `None` when the buffer was too small.
+pub struct Writer<'b> {
+    buf: &'b mut [u8],
+    at: usize,
+    ok: bool,
+    bundle: bool,
+}
+
+impl<'b> Writer<'b> {
+    pub fn new(buf: &'b mut [u8]) -> Writer<'b> {
+        Writer { buf, at: 0, ok: true, bundle: false }
+    }
+
+    fn put(&mut self, bytes: &[u8]) {
+        match self.buf.get_mut(self.at..self.at + bytes.len()) {
+            Some(d) if self.ok => d.copy_from_slice(bytes),
+            _ => self.ok = false,
+        }
+        self.at += bytes.len();
+    }
+
+    fn put_str(&mut self, s: &[u8]) {
+        self.put(s);
+        let pad = 4 - s.len() % 4;
+        self.put([0u8; 4].get(..pad).unwrap_or(&[]));
+    }
+
+    /// Starts a bundle with time tag `tag` (1: at once); the messages after it are its elements.
+    pub fn bundle(&mut self, tag: u64) {
+        self.put(b"#bundle\0");
+        self.put(&tag.to_be_bytes());
+        self.bundle = true;
+    }
+
+    /// One message: `address`, then `args` in order.
+    pub fn message(&mut self, address: &str, args: &[Out]) {
+        let size_at = self.at;
+        if self.bundle {
+            self.put(&[0; 4]);
+        }
+        let start = self.at;
+        self.put_str(address.as_bytes());
+        let mut tags: heapless::Vec<u8, 64> = heapless::Vec::new();
+        let _ = tags.push(b',');
+        for a in args {
+            let t = match a {
+                Out::Int(_) => b'i',
+                Out::Float(_) => b'f',
+                Out::Str(_) => b's',
+            };
+            self.ok &= tags.push(t).is_ok();
+        }
+        self.put_str(&tags);
+        for a in args {
+            match a {
+                Out::Int(v) => self.put(&v.to_be_bytes()),
+                Out::Float(v) => self.put(&v.to_be_bytes()),
+                Out::Str(v) => self.put_str(v.as_bytes()),
+            }
+        }
+        if self.bundle {
+            let size = ((self.at - start) as u32).to_be_bytes();
+            if let Some(d) = self.buf.get_mut(size_at..size_at + 4) {
+                d.copy_from_slice(&size);
+            }
+        }
+    }
+
+    /// The packet's length.
+    pub fn finish(self) -> Option<usize> {
+        self.ok.then_some(self.at)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     extern crate std;
     use super::*;
     use std::vec::Vec;
+
+    #[test]
+    fn what_the_writer_writes_the_reader_reads_back() {
+        let mut buf = [0u8; 256];
+        let mut w = Writer::new(&mut buf);
+        w.bundle(1);
+        w.message("/tedi/frame", &[Out::Int(7), Out::Float(0.25)]);
+        w.message("/tedi/joint/head", &[Out::Float(1.0), Out::Float(-0.5), Out::Str("x")]);
+        let n = w.finish().unwrap();
+        let mut got = Vec::new();
+        parse_packet(&buf[..n], &mut |m| got.push((m.address.into(), m.args.iter().cloned().collect::<Vec<Arg>>())))
+            .unwrap();
+        let got: Vec<(std::string::String, Vec<Arg>)> = got;
+        assert_eq!(got[0], ("/tedi/frame".into(), std::vec![Arg::Int(7), Arg::Float(0.25)]));
+        assert_eq!(got[1], ("/tedi/joint/head".into(), std::vec![Arg::Float(1.0), Arg::Float(-0.5), Arg::Str("x")]));
+        // Too small a buffer: refused, not cut.
+        let mut small = [0u8; 20];
+        let mut w = Writer::new(&mut small);
+        w.message("/tedi/frame", &[Out::Int(7), Out::Float(0.25)]);
+        assert_eq!(w.finish(), None);
+    }
 
     /// A message as OSC bytes (the tests' own writer; the interoperability test against
     /// python-osc is `tests/tests/osc.rs`).

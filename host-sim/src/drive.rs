@@ -147,6 +147,7 @@ pub(crate) fn drive_servos(
     };
     // The `home` command's flag of the newest frame.
     let mut commanded_home = false;
+    let mut osc_ticks = opts.osc_out.as_deref().map(crate::osc_out::OscOut::open).transpose()?;
     loop {
         let stopping = stop.load(Ordering::Relaxed) || stream_done;
         let mut home = tick < soft_start || stopping;
@@ -189,6 +190,9 @@ pub(crate) fn drive_servos(
             driver.tick(rig, home, &mut pulses[..n], &mut pos[..n]);
         }
         let sent = link.send(rig, &pulses[..n], &pos[..n]);
+        if let Some(o) = &mut osc_ticks {
+            o.tick(tick, rig, home, &pulses[..n], &pos[..n]);
+        }
         if let Some(w) = &mut pulse_log {
             // Quarter-microseconds as exact decimals; the time the tick was sent, from the
             // run's start (monotonic clock).

@@ -6,6 +6,7 @@ pub mod commands;
 pub mod drive;
 pub mod inbox;
 pub mod model;
+pub mod osc_out;
 pub mod outdir;
 pub mod picture;
 pub mod produce;

@@ -146,6 +146,11 @@ enum Command {
         /// `/tedi/error` (`core/src/osc.rs`). Not with --commands.
         #[arg(long)]
         osc_in: Option<String>,
+        /// OSC out: `udp:HOST:PORT` gets every emitted frame (`/tedi/frame`, `/tedi/root`,
+        /// `/tedi/joint/NAME` quaternions) and, with --servo, every servo tick
+        /// (`/tedi/servo/NAME` angle and pulse) as a bundle (`host-sim/src/osc_out.rs`)
+        #[arg(long)]
+        osc_out: Option<String>,
     },
     /// The model's joints (index, name, parent): the names a rig servo's `joint` takes.
     Joints {
@@ -258,6 +263,7 @@ fn run(cli: Cli) -> Result<()> {
             style,
             commands,
             osc_in,
+            osc_out,
         } => {
             let commands = match (commands, osc_in) {
                 (Some(_), Some(_)) => anyhow::bail!("give either --commands or --osc-in: one command source a run"),
@@ -289,6 +295,7 @@ fn run(cli: Cli) -> Result<()> {
                 root_lock: !no_root_lock,
                 rig_limits: !no_rig_limits,
                 commands,
+                osc_out,
                 style,
                 // The report's frames are for tests; the command line needs none of them.
                 report_frames: 0,

@@ -10,6 +10,7 @@
 
 use crate::drive::{check_groups, drive_servos};
 use crate::model::{quantize_frames, skeleton, to_buffer, to_motion_frame, BlobBytes};
+use crate::osc_out::{FrameOsc, OscOut};
 use crate::picture::{append_frame, Decimated};
 use crate::produce::{produce, Produced, Production};
 use crate::servo::{self, LinkSpec};
@@ -88,6 +89,8 @@ pub struct StreamOptions {
     /// Live commands (`crate::commands::open`): a script file, `-` (stdin) or
     /// `tcp:HOST:PORT`.
     pub commands: Option<String>,
+    /// OSC out (`crate::osc_out`): `udp:HOST:PORT` gets every frame and servo tick.
+    pub osc_out: Option<String>,
     /// A style of the blob's table to stream in from the first frame (`None`: "any").
     pub style: Option<String>,
     /// Set while the servos home after a stop (a second Ctrl-C): homing ends at once, the
@@ -114,6 +117,7 @@ impl Default for StreamOptions {
             pictures: true,
             rig_limits: true,
             commands: None,
+            osc_out: None,
             progress: true,
             producer_stall: None,
             link_faults: None,
@@ -469,6 +473,7 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
         let mut last_status = t_start;
         // A trajectory is the root's specification: no root locking then; a live path's frames
         // are carried unlocked (`Produced::root_given`).
+        let mut osc_frames = opts.osc_out.as_deref().map(OscOut::open).transpose()?;
         let mut lock = (opts.root_lock && trajectory.is_none()).then(|| RootLock::new(DEFAULT_MAX_SLIDE_MPS));
         let mut consume = |p: Produced, report: &mut StreamReport| -> Result<()> {
             motion.root_pos.clear();
@@ -481,6 +486,13 @@ fn run_staged(opts: &StreamOptions, stop: &AtomicBool, stage: &Path) -> Result<S
                 None => {}
             }
             let root = motion.root_pos.first().map_or([0.0; 3], |r| r.to_array());
+            if let Some(o) = &mut osc_frames {
+                let joints: Vec<(&str, [f64; 4])> =
+                    joint_names.iter().zip(&p.pose.rotations).map(|(n, m)| (n.as_str(), quat_of(m))).collect();
+                let heading_deg = p.pose.heading as f64 / 4294967296.0 * 360.0;
+                let time = p.index as f64 / fps;
+                o.frame(&FrameOsc { index: p.index, time, root, heading_deg, contacts: &planted, joints: &joints });
+            }
             writeln!(segment.jsonl, "{}", frame_line(&p, root, &joint_names, fps))
                 .with_context(|| format!("writing {}", segment.paths[0].display()))?;
             segment
