@@ -20,6 +20,8 @@ use crate::tables::CORDIC_ATAN;
 use serde::Deserialize;
 
 pub const MAX_SERVOS: usize = 32;
+/// The largest channel a rig servo may have (a DMX universe's last address).
+pub const MAX_CHANNEL: u16 = 512;
 const ONE_DEG: i64 = 1 << 16;
 
 fn default_rate() -> u16 {
@@ -39,7 +41,7 @@ fn default_direction() -> i8 {
 #[serde(deny_unknown_fields)]
 struct ServoJson<'a> {
     name: &'a str,
-    channel: u8,
+    channel: u16,
     joint: &'a str,
     axis: &'a str,
     #[serde(default = "default_gain")]
@@ -61,6 +63,9 @@ struct ServoJson<'a> {
     /// This servo's joint's share of an attention turn about its axis (`crate::attention`).
     #[serde(default)]
     attention: f32,
+    /// On a DMX link: one slot (8) or two, coarse and fine (16).
+    #[serde(default)]
+    dmx_bits: u8,
 }
 
 #[derive(Deserialize, Debug)]
@@ -86,7 +91,8 @@ pub enum Axis {
 #[derive(Clone, Copy, Debug)]
 pub struct Servo<'a> {
     pub name: &'a str,
-    pub channel: u8,
+    /// The link's channel, bus ID or pin; on a DMX link the DMX address (1..=512).
+    pub channel: u16,
     pub joint: usize,
     pub axis: Axis,
     /// Q16.
@@ -108,6 +114,8 @@ pub struct Servo<'a> {
     pub direction: i64,
     /// The joint's share (Q15) of an attention turn about `axis` (0: none given).
     pub attention: i64,
+    /// Two DMX slots (coarse, fine) instead of one.
+    pub dmx_16: bool,
 }
 
 #[derive(Clone, Debug)]
@@ -241,6 +249,9 @@ impl<'a> Rig<'a> {
             if s.us_per_deg.abs() == 0.0 || s.us_per_deg.abs() >= 100.0 || (s.direction != 1 && s.direction != -1) {
                 return Err(Error::RigValue { servo: i, what: "us_per_deg (0 < |v| < 100) and direction (1 or -1)" });
             }
+            if s.channel > MAX_CHANNEL || !matches!(s.dmx_bits, 0 | 8 | 16) {
+                return Err(Error::RigValue { servo: i, what: "channel (0..=512) or dmx_bits (8 or 16)" });
+            }
             if r.servos.iter().take(i).any(|o| o.channel == s.channel) {
                 return Err(Error::RigValue { servo: i, what: "channel (used by an earlier servo)" });
             }
@@ -274,6 +285,7 @@ impl<'a> Rig<'a> {
                 pulse_per_deg: q16(4.0 * s.us_per_deg),
                 direction: s.direction as i64,
                 attention,
+                dmx_16: s.dmx_bits == 16,
             });
         }
         if servos.is_empty() {

@@ -24,6 +24,8 @@ const SERVO: &[(&str, bool)] = &[
     ("center_us", true),
     ("us_per_deg", true),
     ("direction", false),
+    ("attention", false),
+    ("dmx_bits", false),
 ];
 
 /// Fields whose value is a string; every other field's is a number.

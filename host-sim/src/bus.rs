@@ -143,15 +143,19 @@ pub fn feetech_sync_write(address: u8, len: u8, items: &[(u8, u32)]) -> Vec<u8> 
 
 /// The Sync Write of one tick's goals (positions in Q16 degrees, per rig servo).
 pub fn goal_bytes(bus: Bus, rig: &Rig, positions: &[i64]) -> Vec<u8> {
-    let items: Vec<(u8, u32)> =
-        rig.servos.iter().zip(positions).map(|(s, &p)| (s.channel, position_step(p, s.direction))).collect();
+    let items: Vec<(u8, u32)> = rig
+        .servos
+        .iter()
+        .zip(positions)
+        .map(|(s, &p)| (crate::servo::channel_u8(s), position_step(p, s.direction)))
+        .collect();
     let (address, len) = bus.goal();
     bus.sync_write(address, len, &items)
 }
 
 /// The Sync Write that turns every rig servo's torque on or off.
 pub fn torque_bytes(bus: Bus, rig: &Rig, on: bool) -> Vec<u8> {
-    let items: Vec<(u8, u32)> = rig.servos.iter().map(|s| (s.channel, on as u32)).collect();
+    let items: Vec<(u8, u32)> = rig.servos.iter().map(|s| (crate::servo::channel_u8(s), on as u32)).collect();
     bus.sync_write(bus.torque(), 1, &items)
 }
 

@@ -65,6 +65,7 @@ fn open_link<'a>(
                 Box::new(move || Ok(Box::new(servo::open_serial(&path, baud)?) as Box<dyn bottango::Conn>));
             Box::new(bottango::Bottango::start(rig, open, true, label)?)
         }
+        LinkSpec::Dmx(spec) => Box::new(crate::dmx::DmxLink::open(spec, rig)?),
         LinkSpec::BottangoTcp { addr } => {
             if opts.progress {
                 eprintln!("waiting for a Bottango networked driver to connect to {addr}");

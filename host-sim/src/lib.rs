@@ -3,6 +3,7 @@
 pub mod bottango;
 pub mod bus;
 pub mod commands;
+pub mod dmx;
 pub mod drive;
 pub mod inbox;
 pub mod model;

@@ -146,11 +146,11 @@ pub fn link_baud(spec: &LinkSpec, rig: &Rig, baud: Option<u32>) -> Result<u32> {
                 }
             }
             let (address, len) = bus.goal();
-            let items: Vec<(u8, u32)> = rig.servos.iter().map(|s| (s.channel, u32::MAX)).collect();
+            let items: Vec<(u8, u32)> = rig.servos.iter().map(|s| (channel_u8(s), u32::MAX)).collect();
             let bytes = bus.sync_write(address, len, &items).len();
             return check_rate(spec, rig, bytes, baud.or(*in_spec).unwrap_or(bus.factory_baud()), bus.max_baud());
         }
-        LinkSpec::Sim | LinkSpec::Pca9685 { .. } | LinkSpec::BottangoTcp { .. } => {
+        LinkSpec::Sim | LinkSpec::Pca9685 { .. } | LinkSpec::BottangoTcp { .. } | LinkSpec::Dmx(_) => {
             if let Some(b) = baud {
                 bail!(
                     "--baud {b} applies to the serial links (maestro, ssc32, bottango, dynamixel, feetech), not to {}",
@@ -188,6 +188,8 @@ fn check_rate(spec: &LinkSpec, rig: &Rig, bytes: usize, baud: u32, max: u32) -> 
 pub fn check_channels(spec: &LinkSpec, rig: &Rig) -> Result<()> {
     let (device, last) = match spec {
         LinkSpec::Sim => return Ok(()),
+        // DMX addresses 1..=512, 16-bit servos two of them, none shared.
+        LinkSpec::Dmx(_) => return crate::dmx::slots(rig).map(|_| ()),
         LinkSpec::Maestro { micro: true, .. } => ("a Pololu Micro Maestro", 5),
         LinkSpec::Maestro { .. } => ("a Pololu Maestro", 23),
         LinkSpec::Ssc32 { .. } => ("an SSC-32", 31),
@@ -202,25 +204,31 @@ pub fn check_channels(spec: &LinkSpec, rig: &Rig) -> Result<()> {
     if let LinkSpec::Bottango { .. } | LinkSpec::BottangoTcp { .. } = spec {
         crate::bottango::check_rig(rig)?;
     }
+    for (i, s) in rig.servos.iter().enumerate() {
+        if s.channel > last as u16 {
+            bail!("rig servo {i} ({}): channel {} does not exist on {device} (channels 0..={last})", s.name, s.channel);
+        }
+    }
     if let LinkSpec::Bus { .. } = spec {
         let mut seen = [false; 256];
         for (i, s) in rig.servos.iter().enumerate() {
-            if std::mem::replace(&mut seen[s.channel as usize], true) {
+            if std::mem::replace(&mut seen[channel_u8(s) as usize], true) {
                 bail!("rig servo {i} ({}): bus ID {} is used by another servo", s.name, s.channel);
             }
-        }
-    }
-    for (i, s) in rig.servos.iter().enumerate() {
-        if s.channel > last {
-            bail!("rig servo {i} ({}): channel {} does not exist on {device} (channels 0..={last})", s.name, s.channel);
         }
     }
     Ok(())
 }
 
+/// A servo's channel on a link whose channels fit a byte (every link but DMX; each link's
+/// range is checked before it opens, `check_channels`).
+pub fn channel_u8(s: &tedi_core::rig::Servo) -> u8 {
+    u8::try_from(s.channel).unwrap_or(u8::MAX)
+}
+
 /// Servos of a rig sorted by channel, as (channel, pulse).
 fn by_channel(rig: &Rig, pulses: &[u16]) -> Vec<(u8, u16)> {
-    let mut v: Vec<(u8, u16)> = rig.servos.iter().zip(pulses).map(|(s, &p)| (s.channel, p)).collect();
+    let mut v: Vec<(u8, u16)> = rig.servos.iter().zip(pulses).map(|(s, &p)| (channel_u8(s), p)).collect();
     v.sort_by_key(|&(c, _)| c);
     v
 }
@@ -470,6 +478,8 @@ pub enum LinkSpec {
     BottangoTcp {
         addr: String,
     },
+    /// DMX512 over sACN (E1.31) or Art-Net to a receiver (`crate::dmx`).
+    Dmx(crate::dmx::DmxSpec),
     /// Dynamixel Protocol 2.0 or Feetech STS bus servos; `release`: torque off at the end.
     Bus {
         bus: crate::bus::Bus,
@@ -489,6 +499,8 @@ impl LinkSpec {
             LinkSpec::Pca9685 { .. } => "pca9685",
             LinkSpec::Bottango { .. } => "bottango",
             LinkSpec::BottangoTcp { .. } => "bottango-tcp",
+            LinkSpec::Dmx(d) if d.protocol == crate::dmx::Protocol::Sacn => "sacn",
+            LinkSpec::Dmx(_) => "artnet",
             LinkSpec::Bus { bus, .. } => bus.name(),
         }
     }
@@ -684,6 +696,8 @@ pub fn parse_link(spec: &str) -> Result<LinkSpec> {
             LinkSpec::Pca9685 { path: need_path("pca9685")?, address }
         }
         "bottango" => LinkSpec::Bottango { path: need_path("bottango")? },
+        "sacn" => LinkSpec::Dmx(crate::dmx::DmxSpec::parse(crate::dmx::Protocol::Sacn, rest)?),
+        "artnet" => LinkSpec::Dmx(crate::dmx::DmxSpec::parse(crate::dmx::Protocol::ArtNet, rest)?),
         "bottango-tcp" => {
             if rest.rsplit_once(':').is_none_or(|(h, p)| h.is_empty() || p.parse::<u16>().is_err()) {
                 bail!(
@@ -708,7 +722,7 @@ pub fn parse_link(spec: &str) -> Result<LinkSpec> {
             LinkSpec::Bus { bus, path: path.to_string(), baud, release }
         }
         _ => bail!(
-            "unknown servo link '{kind}' (sim, maestro, ssc32, pca9685, bottango, bottango-tcp, dynamixel or feetech)"
+            "unknown servo link '{kind}' (sim, maestro, ssc32, pca9685, bottango, bottango-tcp, dynamixel, feetech, sacn or artnet)"
         ),
     })
 }

@@ -98,7 +98,7 @@ fn dynamixel_and_feetech_sync_writes_equal_the_vendors_sdks() {
         let rig = Rig::parse(text.as_bytes(), &model).unwrap();
         for on in [true, false] {
             for bus in [Bus::Dynamixel, Bus::Feetech] {
-                let items = rig.servos.iter().map(|s| (s.channel, on as u32)).collect();
+                let items = rig.servos.iter().map(|s| (tedi_sim::servo::channel_u8(s), on as u32)).collect();
                 let p = (bus.torque(), 1, items);
                 if bus == Bus::Dynamixel {
                     dxl.push(p)
@@ -115,7 +115,7 @@ fn dynamixel_and_feetech_sync_writes_equal_the_vendors_sdks() {
                     .servos
                     .iter()
                     .zip(&pos)
-                    .map(|(s, &p)| (s.channel, bus::position_step(p, s.direction)))
+                    .map(|(s, &p)| (tedi_sim::servo::channel_u8(s), bus::position_step(p, s.direction)))
                     .collect();
                 let p = (address, len, items);
                 if bus == Bus::Dynamixel {
