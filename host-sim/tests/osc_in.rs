@@ -59,13 +59,16 @@ b.add_content(msg("/tedi/dance"))
 s.sendto(b.build().dgram, ("127.0.0.1", port))
 for r in sorted(replies(2)):
     print(r)
-# A cue one second ahead: answered when it is issued.
+# A cue two seconds ahead: its messages issued together, in order, at that time.
 t0 = time.time()
-b = OscBundleBuilder(t0 + 1.0)
+b = OscBundleBuilder(t0 + 2.0)
+b.add_content(msg("/tedi/seed", 5))
 b.add_content(msg("/tedi/status"))
 s.sendto(b.build().dgram, ("127.0.0.1", port))
 r = replies(1)
-print("delay", time.time() - t0, r[0][0])
+delay = time.time() - t0
+r += replies(1)
+print("delay", delay, r[0][0], r[0][1].split(",")[0], r[1][1].split(",")[0])
 "#;
 
 #[test]
@@ -94,10 +97,13 @@ fn python_osc_drives_the_stream_and_reads_the_replies() {
     assert_eq!(lines[1], "('/tedi/error', 'look: yaw must be within -180..180 degrees')");
     assert!(lines[2].starts_with("('/tedi/error', 'unknown OSC address"), "{}", lines[2]);
     assert!(lines[3].starts_with("('/tedi/ok', '{\"ok\":\"seed\""), "{}", lines[3]);
-    // The time-tagged cue waited for its time.
+    // The time-tagged cue waited for its time and was issued within about a frame of it (33 ms,
+    // and as much again for a busy machine), its two messages in their order.
     let f: Vec<&str> = lines[4].split_whitespace().collect();
     let delay: f64 = f[1].parse().unwrap();
-    assert!((0.9..3.0).contains(&delay) && f[2] == "/tedi/ok", "{}", lines[4]);
+    println!("a cue 2 s ahead answered after {delay:.3} s");
+    assert!((2.0..2.1).contains(&delay) && f[2] == "/tedi/ok", "{}", lines[4]);
+    assert_eq!(&f[3..], ["{\"ok\":\"seed\"", "{\"ok\":\"status\""], "{}", lines[4]);
 }
 
 #[test]
