@@ -135,7 +135,8 @@ impl Shares {
     /// rig's servos give shares (`attention`), exactly those.
     pub fn for_rig(rig: &Rig, model: &Model) -> Shares {
         let mut out = Shares::default_for(model);
-        let driven = |joint: usize, axis: Axis| rig.servos.iter().any(|s| s.joint == joint && s.axis == axis);
+        let driven =
+            |joint: usize, axis: Axis| rig.servos.iter().any(|s| s.joint == joint && s.axis == axis && !s.gaze);
         for i in 0..out.n.saturating_sub(1) {
             let Some(&s) = out.list.get(i) else { continue };
             let (give_y, give_p) = (!driven(s.joint, Axis::Y), !driven(s.joint, Axis::X));
@@ -248,6 +249,8 @@ pub struct Attention {
     /// The emitted frames' direction (the shared joints' twists summed, yaw and pitch) at the
     /// last two frames, and their times.
     last: [([i64; 2], i64); 2],
+    /// What the head has still to turn at the last frame ([`Attention::gaze_lead`]).
+    lead: [i64; 2],
 }
 
 impl Default for Attention {
@@ -270,6 +273,7 @@ impl Attention {
             active: false,
             pending: None,
             last: [([0; 2], 0); 2],
+            lead: [0; 2],
         }
     }
 
@@ -352,6 +356,13 @@ impl Attention {
         self.pending = Some((at, target, release_at));
     }
 
+    /// What the head has still to turn towards the target at the last frame (yaw, pitch; Q16
+    /// degrees), times the hold: eyes (a rig's gaze servos) look there at once and come back to
+    /// the middle as the head arrives; 0 while no turn is held.
+    pub fn gaze_lead(&self) -> [i64; 2] {
+        self.lead
+    }
+
     /// The target the turn heads for, and whether the overlay holds the joints.
     pub fn target(&self) -> ([i64; 2], bool) {
         (self.seg.target, self.active)
@@ -409,6 +420,8 @@ impl Attention {
             }
         }
         self.last = [self.last[1], ([dir_yaw, dir_pitch], t)];
+        let [ty, tp] = self.seg.target;
+        self.lead = [round_shift((ty - dir_yaw) * b, 15), round_shift((tp - dir_pitch) * b, 15)];
         if b == 0 {
             return false;
         }

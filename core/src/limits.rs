@@ -260,7 +260,8 @@ impl JointLimits {
     pub fn from_rig(rig: &Rig, model: &Model, margin: i64) -> JointLimits {
         let margin = margin.clamp(0, 10 * DEGREE);
         let mut out = JointLimits::new();
-        for s in rig.servos.iter().filter(|s| s.gain != 0 && s.joint != 0) {
+        // A gaze servo follows no joint.
+        for s in rig.servos.iter().filter(|s| s.gain != 0 && s.joint != 0 && !s.gaze) {
             let (mut lo_t, mut hi_t) = (s.min + margin, s.max - margin);
             if lo_t > hi_t {
                 let mid = (s.min + s.max) / 2;

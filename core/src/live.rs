@@ -158,6 +158,11 @@ impl Live {
         self.attention.set_shares(shares);
     }
 
+    /// The gaze servos' angles at the last frame ([`Attention::gaze_lead`]).
+    pub fn gaze_lead(&self) -> [i64; 2] {
+        self.attention.gaze_lead()
+    }
+
     /// Output frame `f`'s time, microseconds.
     fn time_us(model: &Model, f: u64) -> i64 {
         (f as i64).saturating_mul(1_000_000) / model.dims.fps.max(1) as i64

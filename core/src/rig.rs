@@ -116,6 +116,9 @@ pub struct Servo<'a> {
     pub attention: i64,
     /// Two DMX slots (coarse, fine) instead of one.
     pub dmx_16: bool,
+    /// The servo follows the attention overlay's gaze about `axis` (`y`: yaw, `x`: pitch), not
+    /// the joint: eyes, which the model has no joint for.
+    pub gaze: bool,
 }
 
 #[derive(Clone, Debug)]
@@ -204,11 +207,13 @@ impl<'a> Rig<'a> {
         for (i, s) in r.servos.iter().enumerate() {
             let joint =
                 model.joints.iter().position(|j| j.name() == s.joint).ok_or(Error::RigUnknownJoint { servo: i })?;
-            let axis = match s.axis {
-                "x" | "X" => Axis::X,
-                "y" | "Y" => Axis::Y,
-                "z" | "Z" => Axis::Z,
-                _ => return Err(Error::RigValue { servo: i, what: "axis (x, y or z)" }),
+            let (axis, gaze) = match s.axis {
+                "x" | "X" => (Axis::X, false),
+                "y" | "Y" => (Axis::Y, false),
+                "z" | "Z" => (Axis::Z, false),
+                "gaze_x" => (Axis::X, true),
+                "gaze_y" => (Axis::Y, true),
+                _ => return Err(Error::RigValue { servo: i, what: "axis (x, y, z, gaze_x or gaze_y)" }),
             };
             for v in [
                 s.gain,
@@ -255,7 +260,7 @@ impl<'a> Rig<'a> {
             if r.servos.iter().take(i).any(|o| o.channel == s.channel) {
                 return Err(Error::RigValue { servo: i, what: "channel (used by an earlier servo)" });
             }
-            if !(0.0..=1.0).contains(&s.attention) || (s.attention > 0.0 && (axis == Axis::Z || joint == 0)) {
+            if !(0.0..=1.0).contains(&s.attention) || (s.attention > 0.0 && (axis == Axis::Z || joint == 0 || gaze)) {
                 return Err(Error::RigValue {
                     servo: i,
                     what: "attention (0..1, on an x or y servo of a joint not the root)",
@@ -284,8 +289,9 @@ impl<'a> Rig<'a> {
                 center_pulse: 4 * s.center_us as i64,
                 pulse_per_deg: q16(4.0 * s.us_per_deg),
                 direction: s.direction as i64,
-                attention,
+                attention: if gaze { 0 } else { attention },
                 dmx_16: s.dmx_bits == 16,
+                gaze,
             });
         }
         if servos.is_empty() {
@@ -383,8 +389,18 @@ pub fn twist_deg_q30(r: &[i64; 9], axis: Axis) -> i64 {
 
 /// Servo targets (Q16 degrees, gain and offset applied, not yet clamped) of one pose.
 pub fn targets(rig: &Rig, pose: &Pose, out: &mut [i64]) {
+    targets_with_gaze(rig, pose, [0, 0], out);
+}
+
+/// [`targets`], the gaze servos (`gaze_x`, `gaze_y`) at `gaze` (yaw, pitch; Q16 degrees: the
+/// attention overlay's lead, `crate::live::Live::gaze_lead`).
+pub fn targets_with_gaze(rig: &Rig, pose: &Pose, gaze: [i64; 2], out: &mut [i64]) {
     for (s, o) in rig.servos.iter().zip(out.iter_mut()) {
-        let angle = pose.rotations.get(s.joint).map_or(0, |r| twist_deg(r, s.axis));
+        let angle = match (s.gaze, s.axis) {
+            (true, Axis::Y) => gaze[0],
+            (true, _) => gaze[1],
+            _ => pose.rotations.get(s.joint).map_or(0, |r| twist_deg(r, s.axis)),
+        };
         *o = round_shift(angle * s.gain, 16) + s.offset;
     }
 }

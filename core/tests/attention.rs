@@ -106,3 +106,44 @@ fn a_held_turn_sets_the_shared_twists_exactly_and_the_limits_hold() {
     let yaw = twist_deg(&Decoder::new().decode(&m, &row).rotations[head], Axis::Y) as f64 / DEGREE as f64;
     assert!(yaw <= 60.0 && yaw > 59.0, "{yaw}");
 }
+
+#[test]
+fn a_gaze_servo_looks_at_once_and_comes_back_to_the_middle_as_the_head_arrives() {
+    let m = model();
+    let json = rig_with(&[("pan", "head", "y", None), ("eyes", "head", "gaze_y", None)]);
+    let rig = Rig::parse(json.as_bytes(), &m).unwrap();
+    assert!(rig.servos[1].gaze && !rig.servos[0].gaze);
+    // The eyes constrain no joint and take no share.
+    assert_eq!(JointLimits::from_rig(&rig, &m, 0).iter().count(), 1);
+    let mut arena = vec![0i16; Streamer::arena_len(&m)];
+    let mut st = Streamer::new(&m, m.schedule_for_block(4).unwrap(), &mut arena, Primer::Bundled(0), 1).unwrap();
+    let mut live = tedi_core::live::Live::new();
+    live.set_attention(Shares::for_rig(&rig, &m));
+    let mut frame = vec![0i16; m.dims.channels];
+    let mut dec = Decoder::new();
+    let mut eyes = Vec::new();
+    let mut tgt = [0i64; 2];
+    for f in 0..60 {
+        if f == 10 {
+            let mut answer = String::new();
+            let cmd = tedi_core::live::parse(r#"{"cmd":"look","yaw":30,"hold":200}"#).unwrap();
+            assert!(live.handle(&cmd.command, &mut st, &m, &mut answer), "{answer}");
+        }
+        live.next_frame(&mut st, &m, &mut frame).unwrap();
+        let pose = dec.decode(&m, &frame);
+        tedi_core::rig::targets_with_gaze(&rig, &pose, live.gaze_lead(), &mut tgt);
+        eyes.push(tgt[1] as f64 / DEGREE as f64);
+    }
+    assert!(eyes[..10].iter().all(|e| *e == 0.0), "{:?}", &eyes[..10]);
+    // The frame after the look the eyes are most of the way (the head a few degrees on).
+    assert!(eyes[10] > 10.0, "{:?}", &eyes[9..14]);
+    let peak = eyes.iter().cloned().fold(f64::MIN, f64::max);
+    assert!(peak < 45.0, "{peak}");
+    // Back in the middle once the head is there.
+    assert!(eyes[30..].iter().all(|e| e.abs() < 1.0), "{:?}", &eyes[25..35]);
+    // Refused: a share on a gaze servo, an unknown axis.
+    let json = rig_with(&[("eyes", "head", "gaze_y", Some(1.0))]);
+    assert!(Rig::parse(json.as_bytes(), &m).unwrap_err().to_string().contains("attention"));
+    let json = rig_with(&[("eyes", "head", "gaze_z", None)]);
+    assert!(Rig::parse(json.as_bytes(), &m).unwrap_err().to_string().contains("gaze_x or gaze_y"));
+}

@@ -12,7 +12,7 @@ pub mod pca9685;
 use serde::Serialize;
 use tedi_core::blob::{arena_len_of, crc32, Aligned4, Model};
 use tedi_core::decode::{Decoder, Pose};
-use tedi_core::rig::{targets, Driver, Rig, MAX_SERVOS};
+use tedi_core::rig::{targets_with_gaze, Driver, Rig, MAX_SERVOS};
 use tedi_core::stream::{Primer, Streamer};
 use tedi_core::Error;
 
@@ -339,7 +339,7 @@ where
             home = f.home;
             let row = frame.get(..c).unwrap_or(&[]);
             let pose = dec.decode(&model, row);
-            targets(&rig, &pose, &mut tgt);
+            targets_with_gaze(&rig, &pose, live.gaze_lead(), &mut tgt);
             driver.push_frame(&rig, tgt.get(..n).unwrap_or(&[]));
             let dt = clock().wrapping_sub(t0);
             report.total_frame_time = report.total_frame_time.wrapping_add(dt);

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
-use tedi_core::rig::{targets, Driver, Rig, MAX_SERVOS};
+use tedi_core::rig::{targets_with_gaze, Driver, Rig, MAX_SERVOS};
 
 /// Every group's channels and rate checked on its part of the rig, before anything is opened;
 /// `--baud` applies to the serial groups.
@@ -162,7 +162,7 @@ pub(crate) fn drive_servos(
                 match next {
                     Ok(p) => {
                         commanded_home = p.home;
-                        targets(rig, &p.pose, &mut targets_buf);
+                        targets_with_gaze(rig, &p.pose, p.gaze, &mut targets_buf);
                         driver.push_frame(rig, &targets_buf[..n]);
                         consume(p, report)?;
                         last_frame = Instant::now();

@@ -20,6 +20,8 @@ pub(crate) struct Produced {
     pub(crate) pose: Pose,
     /// The `home` command: the servos go home and hold.
     pub(crate) home: bool,
+    /// The gaze servos' angles (`Live::gaze_lead`).
+    pub(crate) gaze: [i64; 2],
     /// A live path gives this frame's root, or the frame is held (root locking carries it
     /// unchanged).
     pub(crate) root_given: bool,
@@ -93,7 +95,8 @@ pub(crate) fn produce(
         let root_given = root_given || matches!(live.mode(), Mode::Held | Mode::Home);
         secs += t0.elapsed().as_secs_f64();
         saturations.store(st.stats.total_saturations() + st.sampler_saturations as u64, Ordering::Relaxed);
-        if tx.send(Produced { index: f.index, frame, pose, home: f.home, root_given }).is_err() {
+        let gaze = live.gaze_lead();
+        if tx.send(Produced { index: f.index, frame, pose, home: f.home, gaze, root_given }).is_err() {
             break;
         }
     }
