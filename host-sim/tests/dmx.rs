@@ -13,17 +13,10 @@ use std::process::{Command, Stdio};
 use std::sync::atomic::AtomicBool;
 use tedi_sim::stream::{run, StreamOptions};
 
+mod common;
+
 fn python() -> Option<String> {
-    let py = std::env::var("TEDI_DMX_PYTHON").unwrap_or_else(|_| "python3".into());
-    let ok = Command::new(&py).args(["-c", "import sacn, stupidArtnet"]).output().is_ok_and(|o| o.status.success());
-    if ok {
-        return Some(py);
-    }
-    if std::env::var("TEDI_REQUIRE_DMX").is_ok_and(|v| v == "1") {
-        panic!("TEDI_REQUIRE_DMX=1 but {py} lacks sacn or stupidArtnet");
-    }
-    println!("SKIPPED dmx: {py} lacks sacn or stupidArtnet");
-    None
+    common::python_with("TEDI_DMX_PYTHON", "TEDI_REQUIRE_DMX", "sacn, stupidArtnet", "dmx")
 }
 
 /// `sacn PORT` or `artnet PORT UNIVERSE`: prints its port, then a JSON line a packet until 3 s

@@ -7,16 +7,10 @@
 
 use std::process::{Command, Stdio};
 
+mod common;
+
 fn python() -> Option<String> {
-    let py = std::env::var("TEDI_OSC_PYTHON").unwrap_or_else(|_| "python3".into());
-    if Command::new(&py).args(["-c", "import pythonosc"]).output().is_ok_and(|o| o.status.success()) {
-        return Some(py);
-    }
-    if std::env::var("TEDI_REQUIRE_OSC").is_ok_and(|v| v == "1") {
-        panic!("TEDI_REQUIRE_OSC=1 but {py} has no python-osc");
-    }
-    println!("SKIPPED osc_in: {py} has no python-osc");
-    None
+    common::python_with("TEDI_OSC_PYTHON", "TEDI_REQUIRE_OSC", "pythonosc", "osc_in")
 }
 
 const CLIENT: &str = r#"

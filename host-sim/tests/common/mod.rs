@@ -26,3 +26,20 @@ pub fn rig(text: &str, blob: &BlobBytes) -> (Rig<'static>, &'static tedi_core::b
     let text: &'static str = Box::leak(text.to_string().into_boxed_str());
     (Rig::parse(text.as_bytes(), model).unwrap(), model)
 }
+
+/// A Python (`$ENV`, else `python3`) that imports `modules` (`"pythonosc"`, `"sacn, stupidArtnet"`);
+/// without one the test prints `SKIPPED` and passes (`None`), unless `$REQUIRE` is `1` (as
+/// `.ci/run` sets it), which fails it.
+pub fn python_with(env: &str, require: &str, modules: &str, test: &str) -> Option<String> {
+    let py = std::env::var(env).unwrap_or_else(|_| "python3".into());
+    let import = format!("import {modules}");
+    let ok = std::process::Command::new(&py).args(["-c", &import]).output().is_ok_and(|o| o.status.success());
+    if ok {
+        return Some(py);
+    }
+    if std::env::var(require).is_ok_and(|v| v == "1") {
+        panic!("{require}=1 but {py} cannot import {modules}");
+    }
+    println!("SKIPPED {test}: {py} cannot import {modules}");
+    None
+}
