@@ -254,8 +254,11 @@ impl<'a> Rig<'a> {
             if s.us_per_deg.abs() == 0.0 || s.us_per_deg.abs() >= 100.0 || (s.direction != 1 && s.direction != -1) {
                 return Err(Error::RigValue { servo: i, what: "us_per_deg (0 < |v| < 100) and direction (1 or -1)" });
             }
-            if s.channel > MAX_CHANNEL || !matches!(s.dmx_bits, 0 | 8 | 16) {
-                return Err(Error::RigValue { servo: i, what: "channel (0..=512) or dmx_bits (8 or 16)" });
+            if s.channel > MAX_CHANNEL {
+                return Err(Error::RigValue { servo: i, what: "channel (0..=512)" });
+            }
+            if !matches!(s.dmx_bits, 0 | 8 | 16) {
+                return Err(Error::RigValue { servo: i, what: "dmx_bits (8 or 16)" });
             }
             if r.servos.iter().take(i).any(|o| o.channel == s.channel) {
                 return Err(Error::RigValue { servo: i, what: "channel (used by an earlier servo)" });

@@ -13,8 +13,14 @@ use tedi_core::Error;
 
 /// The integer fields of a servo and their ranges (the core's types: the parser refuses a
 /// value outside them only as "a value has the wrong type").
-const INTEGER_FIELDS: [(&str, i64, i64); 5] =
-    [("channel", 0, 255), ("min_us", 0, 65535), ("max_us", 0, 65535), ("center_us", 0, 65535), ("direction", -1, 1)];
+const INTEGER_FIELDS: [(&str, i64, i64); 6] = [
+    ("channel", 0, 512),
+    ("min_us", 0, 65535),
+    ("max_us", 0, 65535),
+    ("center_us", 0, 65535),
+    ("direction", -1, 1),
+    ("dmx_bits", 0, 255),
+];
 
 /// Parses `text` (from `label`) for `model` and checks it as the tools require.
 ///
@@ -149,8 +155,8 @@ mod tests {
         let s2 = name(&base, 2);
         let cases = [
             (
-                edited(|v| v["servos"][2]["channel"] = 300.into()),
-                format!("servo 2 (\"{s2}\"): channel is 300, must be an integer 0..=255"),
+                edited(|v| v["servos"][2]["channel"] = 70_000.into()),
+                format!("servo 2 (\"{s2}\"): channel is 70000, must be an integer 0..=512"),
             ),
             (
                 edited(|v| v["servos"][2]["joint"] = "elbow_left".into()),
