@@ -19,24 +19,28 @@ fn python() -> Option<String> {
     common::python_with("TEDI_DMX_PYTHON", "TEDI_REQUIRE_DMX", "sacn, stupidArtnet", "dmx")
 }
 
-/// `sacn PORT` or `artnet PORT UNIVERSE`: prints its port, then a JSON line a packet until 3 s
-/// of silence after the first.
+/// `sacn` or `artnet UNIVERSE`: prints its port, then a JSON line a packet, until its stdin
+/// closes (the run is over) and half a second more has passed.
 const RECEIVER: &str = r#"
-import json, socket, sys, time
+import json, select, socket, sys, time
 kind = sys.argv[1]
+def stdin_closed(timeout):
+    r, _, _ = select.select([sys.stdin], [], [], timeout)
+    return bool(r) and sys.stdin.read(1) == ""
 if kind == "sacn":
     from sacn.messages.data_packet import DataPacket
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
     s.bind(("127.0.0.1", 0))
     print(s.getsockname()[1], flush=True)
-    s.settimeout(20.0)
-    while True:
-        try:
-            data, _ = s.recvfrom(1024)
-        except socket.timeout:
-            break
-        s.settimeout(3.0)
+    end = None
+    while end is None or time.time() < end:
+        r, _, _ = select.select([s, sys.stdin] if end is None else [s], [], [], 0.1)
+        if sys.stdin in r and sys.stdin.read(1) == "":
+            end = time.time() + 0.5
+        if s not in r:
+            continue
+        data, _ = s.recvfrom(1024)
         p = DataPacket.make_data_packet(data)
         n = len(data) - 126
         print(json.dumps({"seq": p.sequence, "universe": p.universe, "priority": p.priority,
@@ -53,13 +57,15 @@ else:
     server.register_listener(universe=int(sys.argv[2]), callback_function=lambda data: got.append(list(data)))
     time.sleep(0.2)
     print(port, flush=True)
-    seen, last = 0, time.time() + 20
-    while time.time() < last:
-        time.sleep(0.1)
+    seen, end = 0, None
+    while end is None or time.time() < end:
+        if end is None and stdin_closed(0.1):
+            end = time.time() + 0.5
+        elif end is not None:
+            time.sleep(0.1)
         while seen < len(got):
             print(json.dumps({"data": got[seen]}), flush=True)
             seen += 1
-            last = time.time() + 3
     server.close()
 "#;
 
@@ -97,8 +103,12 @@ fn slots_of(row: &[&str], servos: &[(u16, bool, f64, f64)], len: usize) -> Vec<u
 }
 
 fn run_link(py: &str, kind: &str, universe: u16, seconds: usize) -> (Vec<serde_json::Value>, Vec<Vec<String>>) {
-    let mut child =
-        Command::new(py).args(["-c", RECEIVER, kind, &universe.to_string()]).stdout(Stdio::piped()).spawn().unwrap();
+    let mut child = Command::new(py)
+        .args(["-c", RECEIVER, kind, &universe.to_string()])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
     let mut out = BufReader::new(child.stdout.take().unwrap());
     let mut port = String::new();
     out.read_line(&mut port).unwrap();
@@ -121,6 +131,8 @@ fn run_link(py: &str, kind: &str, universe: u16, seconds: usize) -> (Vec<serde_j
     };
     let report = run(&opts, &AtomicBool::new(false)).unwrap();
     assert_eq!(report.servo.as_ref().unwrap().link_errors, 0);
+    // The run is over: the receiver drains what is on its way and ends.
+    drop(child.stdin.take());
     let mut text = String::new();
     out.read_to_string(&mut text).unwrap();
     child.wait().unwrap();
