@@ -56,6 +56,9 @@ pub const DURATION_PER_DEGREE_US: i64 = 5_000;
 /// The bounds of a turn's angles (Q16 degrees) and speeds (Q16 degrees a second).
 const MAX_ANGLE: i64 = 360 * DEGREE;
 const MAX_SPEED: i64 = 3600 * DEGREE;
+/// The longest gap between two frames that still counts as "the frame before" (a 30 fps frame
+/// is 33.3 ms; 24 fps 41.7).
+const MAX_FRAME_GAP_US: i64 = 50_000;
 /// The release's curve is a turn's this many degrees larger than the turn let go.
 pub const RELEASE_EXTRA_DEGREES: i64 = 60;
 /// `ω D`: `(1 + 5.3) e^-5.3 < 1/30`, so the turn is within a thirtieth of its amplitude at `D`.
@@ -70,6 +73,14 @@ pub struct Share {
 }
 
 impl Share {
+    fn get(&self, axis: Axis) -> i64 {
+        if axis == Axis::Y {
+            self.yaw
+        } else {
+            self.pitch
+        }
+    }
+
     fn set(&mut self, axis: Axis, share: i64) {
         if axis == Axis::Y {
             self.yaw = share;
@@ -99,9 +110,10 @@ impl Shares {
         self.n == 0
     }
 
-    /// Bit `j` for every joint `j` of the chain.
+    /// Bit `j` for every joint `j` with a share (a joint whose shares were passed on is not
+    /// turned, and a guide must not hold it).
     pub fn mask(&self) -> u32 {
-        self.iter().filter(|s| s.joint < 32).fold(0, |m, s| m | 1 << s.joint)
+        self.iter().filter(|s| s.joint < 32 && (s.yaw != 0 || s.pitch != 0)).fold(0, |m, s| m | 1 << s.joint)
     }
 
     /// The default split ([`DEFAULT_SHARES`]) on `model`'s joints: the whole turn on the head
@@ -157,11 +169,23 @@ impl Shares {
             for s in out.list.iter_mut() {
                 s.set(axis, 0);
             }
+            // Entries left with no share make room (the rig's parser allows at most
+            // `MAX_SHARED` joints with shares).
+            let mut kept = Shares::none();
+            for s in out.iter().filter(|s| s.yaw != 0 || s.pitch != 0) {
+                if let Some(k) = kept.list.get_mut(kept.n) {
+                    *k = *s;
+                    kept.n += 1;
+                }
+            }
+            out = kept;
             for s in rig.servos.iter().filter(given) {
                 let i = out.list.iter().take(out.n).position(|sh| sh.joint == s.joint).unwrap_or(out.n);
                 if let Some(sh) = out.list.get_mut(i) {
+                    // Two servos on one joint and axis: their shares add (as the sum check did).
+                    let had = if i < out.n { sh.get(axis) } else { 0 };
                     sh.joint = s.joint;
-                    sh.set(axis, s.attention);
+                    sh.set(axis, had + s.attention);
                     out.n = out.n.max(i + 1);
                 }
             }
@@ -194,6 +218,13 @@ pub fn exp_neg_q24(u: i64) -> i64 {
         t = ONE_Q30 - round_shift(y * t, 30) / i;
     }
     round_shift(t, 6 + n as u32)
+}
+
+/// `(1 + ωτ) e^-ωτ` in Q15 (`ω` Q16 per second, `τ` microseconds): a critically damped
+/// curve's remaining share of a step from rest.
+fn from_rest_q15(omega: i64, tau: i64) -> i64 {
+    let u = omega * tau * 256 / 1_000_000;
+    round_shift((((1 << 24) + u) * exp_neg_q24(u)) >> 24, 9)
 }
 
 /// The time a turn of `amplitude` (Q16 degrees) takes to come within a thirtieth of it.
@@ -251,6 +282,10 @@ pub struct Attention {
     last: [([i64; 2], i64); 2],
     /// What the head has still to turn at the last frame ([`Attention::gaze_lead`]).
     lead: [i64; 2],
+    /// Each shared joint's twists (yaw, pitch) at the last frame, and at the turn's start its
+    /// difference from its share of the turn (faded out as the turn goes).
+    joints: [[i64; 2]; MAX_SHARED],
+    residual: [[i64; 2]; MAX_SHARED],
 }
 
 impl Default for Attention {
@@ -274,6 +309,8 @@ impl Attention {
             pending: None,
             last: [([0; 2], 0); 2],
             lead: [0; 2],
+            joints: [[0; 2]; MAX_SHARED],
+            residual: [[0; 2]; MAX_SHARED],
         }
     }
 
@@ -310,9 +347,7 @@ impl Attention {
         // Let go as gently as a turn 60 degrees larger: the stream's own head may be that far
         // from the turn by then.
         let omega = omega_for(hypot(x[0], x[1]) + RELEASE_EXTRA_DEGREES * DEGREE);
-        let u = omega * tau * 256 / 1_000_000;
-        // (1 + u) e^-u, Q15.
-        let b = round_shift((((1 << 24) + u) * exp_neg_q24(u)) >> 24, 9);
+        let b = from_rest_q15(omega, tau);
         if b == 0 {
             self.active = false;
         }
@@ -332,13 +367,27 @@ impl Attention {
             let dt = t1.saturating_sub(t0);
             let c = |a: i64| a.clamp(-MAX_ANGLE, MAX_ANGLE);
             let speed = |a: i64, b: i64| if dt >= 1000 { (c(a) - c(b)) * 1_000_000 / dt } else { 0 };
-            let v = [speed(d1[0], d0[0]), speed(d1[1], d0[1])];
-            (if t1 > 0 && t1 < t { t1 } else { t }, d1, v)
+            // The last frame's time only when it is the frame before (not after a hold at home).
+            let recent = t1 > 0 && t1 < t && t - t1 <= MAX_FRAME_GAP_US;
+            let v = if recent { [speed(d1[0], d0[0]), speed(d1[1], d0[1])] } else { [0, 0] };
+            (if recent { t1 } else { t }, d1, v)
         };
         // Within a turn and ten turns a second: the closed form's products stay inside i64.
         let (x, v) = (x.map(|a| a.clamp(-MAX_ANGLE, MAX_ANGLE)), v.map(|a| a.clamp(-MAX_SPEED, MAX_SPEED)));
         let target = target.map(|a| a.clamp(-MAX_ANGLE, MAX_ANGLE));
         let amplitude = hypot(target[0] - x[0], target[1] - x[1]);
+        // Each joint starts where the last frame had it: its difference from its share of the
+        // turn's start fades out on the turn's own curve (the differences sum to about 0, so the
+        // turn as a whole is unchanged). A turn held already carries on with what is left of
+        // its differences.
+        let left = from_rest_q15(self.seg.omega, (t - self.seg.t0).clamp(0, 10_000_000));
+        for ((r, j), s) in self.residual.iter_mut().zip(&self.joints).zip(self.shares.list) {
+            *r = if held {
+                r.map(|v| round_shift(v * left, 15))
+            } else {
+                [j[0] - round_shift(x[0] * s.yaw, 15), j[1] - round_shift(x[1] * s.pitch, 15)]
+            };
+        }
         self.seg = Segment { t0: t, x0: x, v0: v, target, omega: omega_for(amplitude) };
         self.release_at = release_at.max(t);
         self.active = true;
@@ -349,6 +398,11 @@ impl Attention {
     pub fn turn(&mut self, t: i64, target: [i64; 2], release_at: i64) {
         self.pending = None;
         self.start(t, target, release_at);
+    }
+
+    /// Whether a turn waits for its time ([`Attention::turn_later`]).
+    pub fn waiting(&self) -> bool {
+        self.pending.is_some()
     }
 
     /// [`Attention::turn`] at `at` (a turn under way goes on until then).
@@ -372,14 +426,17 @@ impl Attention {
     /// twist range about y for yaw and x for pitch), and whether it was cut short by more than
     /// half a degree.
     pub fn reach(&self, target: [i64; 2], limits: &JointLimits) -> ([i64; 2], bool) {
-        let mut out = [0i64; 2];
+        // The turn is split by the shares, so it reaches as far as the first joint to meet its
+        // limit allows: each limit divided by its joint's share bounds the whole turn.
+        let mut out = target;
         for s in self.shares.iter() {
-            for ((o, t), (axis, share)) in out.iter_mut().zip(target).zip([(Axis::Y, s.yaw), (Axis::X, s.pitch)]) {
-                let want = round_shift(t * share, 15);
-                *o += limits
-                    .iter()
-                    .filter(|l| l.joint == s.joint && l.axis == axis)
-                    .fold(want, |v, l| v.clamp(l.lo, l.hi));
+            for (o, (axis, share)) in out.iter_mut().zip([(Axis::Y, s.yaw), (Axis::X, s.pitch)]) {
+                if share <= 0 {
+                    continue;
+                }
+                for l in limits.iter().filter(|l| l.joint == s.joint && l.axis == axis) {
+                    *o = (*o).clamp((l.lo << 15) / share, (l.hi << 15) / share);
+                }
             }
         }
         let limited = out.iter().zip(target).any(|(o, t)| (o - t).abs() > DEGREE / 2);
@@ -393,35 +450,48 @@ impl Attention {
     pub fn apply(&mut self, model: &Model, t: i64, row: &mut [i16], limits: &JointLimits) -> bool {
         let b = self.hold_at(t);
         let ([x_yaw, x_pitch], _) = self.seg.at(t);
+        let fade = from_rest_q15(self.seg.omega, (t - self.seg.t0).clamp(0, 10_000_000));
         let rot = FeatureLayout::new(model.dims.joints, model.dims.contacts).rotations();
         let mut sat = 0;
         let (mut dir_yaw, mut dir_pitch) = (0i64, 0i64);
-        for s in self.shares.iter() {
+        for (i, s) in self.shares.iter().enumerate() {
+            let [res_yaw, res_pitch] = self.residual.get(i).copied().unwrap_or([0, 0]);
             let base = rot + 6 * s.joint;
             let six: [i64; 6] = core::array::from_fn(|k| Decoder::raw_q16(model, row, base + k));
             let mut r = rotation_from_6d(six);
             let mut changed = false;
-            for (axis, share, name, x, dir) in
-                [(Axis::X, s.pitch, b'x', x_pitch, &mut dir_pitch), (Axis::Y, s.yaw, b'y', x_yaw, &mut dir_yaw)]
-            {
+            let mut now = [0i64; 2];
+            for (axis, share, name, x, res, dir, k) in [
+                (Axis::X, s.pitch, b'x', x_pitch, res_pitch, &mut dir_pitch, 1),
+                (Axis::Y, s.yaw, b'y', x_yaw, res_yaw, &mut dir_yaw, 0),
+            ] {
                 if share == 0 {
                     continue;
                 }
                 let own = twist_deg_q30(&r, axis);
-                let delta = blend(own, round_shift(x * share, 15), b) - own;
+                let want = round_shift(x * share, 15) + round_shift(res * fade, 15);
+                let delta = blend(own, want, b) - own;
                 if delta != 0 {
                     r = mat_mul(&r, &rot_about(name, binary_of_q16_deg(delta)));
                     changed = true;
                 }
                 *dir += own + delta;
+                if let Some(n) = now.get_mut(k) {
+                    *n = own + delta;
+                }
+            }
+            if let Some(j) = self.joints.get_mut(i) {
+                *j = now;
             }
             if changed {
                 write_rotation(model, row, s.joint, &r, &mut sat);
             }
         }
         self.last = [self.last[1], ([dir_yaw, dir_pitch], t)];
+        // The eyes lead while the turn is held; once it is let go they rest in the middle.
         let [ty, tp] = self.seg.target;
-        self.lead = [round_shift((ty - dir_yaw) * b, 15), round_shift((tp - dir_pitch) * b, 15)];
+        let lead = |target: i64, dir: i64| if t < self.release_at { round_shift((target - dir) * b, 15) } else { 0 };
+        self.lead = [lead(ty, dir_yaw), lead(tp, dir_pitch)];
         if b == 0 {
             return false;
         }
@@ -480,12 +550,10 @@ pub fn aim_at(model: &Model, head: usize, point: [i64; 3]) -> [i64; 2] {
     let mut at = [0i64, model.mean.get(3) as i64, 0];
     let mut j = head;
     for _ in 0..model.joints.len() {
-        let Some(v) = model.joints.get(j) else { break };
+        // The root's own offset is where the root channels place it: not added again.
+        let Some(v) = model.joints.get(j).filter(|v| v.parent >= 0) else { break };
         for (a, o) in at.iter_mut().zip(v.offset) {
             *a += o as i64;
-        }
-        if v.parent < 0 {
-            break;
         }
         j = v.parent as usize;
     }

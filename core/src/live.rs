@@ -198,11 +198,15 @@ impl Live {
         }
         let start = Self::start(st, at).map_err(Problem::Protected)?;
         let (reached, limited) = self.attention.reach(target, st.limits());
-        self.cut_looks(start);
+        // Everything that can refuse first: a refused look changes nothing.
         let slot = self.free_slot().map_err(Problem::Text)?;
+        if at.is_some() && self.attention.waiting() {
+            return Err(Problem::Text("another look waits for its frame (one at a time)"));
+        }
+        self.cut_looks(start);
         let pose = self.poses.get_mut(slot).ok_or(Problem::Text("no slot"))?;
         let mut sat = 0;
-        for s in shares.iter() {
+        for s in shares.iter().filter(|s| s.yaw != 0 || s.pitch != 0) {
             let (y, p) = (round_shift(reached[0] * s.yaw, 15), round_shift(reached[1] * s.pitch, 15));
             let m = mat_mul(&rot_about(b'x', binary_of_q16_deg(p)), &rot_about(b'y', binary_of_q16_deg(y)));
             write_rotation(model, pose, s.joint, &m, &mut sat);

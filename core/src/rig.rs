@@ -264,10 +264,7 @@ impl<'a> Rig<'a> {
                 return Err(Error::RigValue { servo: i, what: "channel (used by an earlier servo)" });
             }
             if !(0.0..=1.0).contains(&s.attention) || (s.attention > 0.0 && (axis == Axis::Z || joint == 0 || gaze)) {
-                return Err(Error::RigValue {
-                    servo: i,
-                    what: "attention (0..1, on an x or y servo of a joint not the root)",
-                });
+                return Err(Error::RigValue { servo: i, what: "attention (0..1, an x or y servo, not the root)" });
             }
             let attention = q16(s.attention) >> 1;
             if let Some(sum) = shares.get_mut(usize::from(axis == Axis::Y)) {
@@ -300,13 +297,17 @@ impl<'a> Rig<'a> {
         if servos.is_empty() {
             return Err(Error::RigValue { servo: usize::MAX, what: "servos (at least one)" });
         }
+        // At most four joints with shares (the overlay's chain).
+        let shared = |i: usize, s: &Servo| {
+            s.attention > 0 && !servos.iter().take(i).any(|o: &Servo| o.attention > 0 && o.joint == s.joint)
+        };
+        if servos.iter().enumerate().filter(|(i, s)| shared(*i, s)).count() > crate::attention::MAX_SHARED {
+            return Err(Error::RigValue { servo: usize::MAX, what: "attention (at most 4 joints with shares)" });
+        }
         // Within a hundredth of one, per axis given.
         for sum in shares {
             if sum > 0 && (sum - (1 << 15)).abs() > 328 {
-                return Err(Error::RigValue {
-                    servo: usize::MAX,
-                    what: "attention (the shares of the y servos, and of the x servos, each sum to 1)",
-                });
+                return Err(Error::RigValue { servo: usize::MAX, what: "attention (each axis's shares sum to 1)" });
             }
         }
         Ok(Rig { name: r.name, update_hz: r.update_hz as u32, watchdog_ms: r.watchdog_ms, servos })

@@ -155,8 +155,10 @@ fn impose(guides: &[LiveGuide], frame: u64, rot: usize, joints: usize, c: usize,
         let (len, fade) = (g.len.max(1) as usize, g.fade as usize);
         // The guide's weight rises by 1/(fade+1) a frame to 1, and after its last frame falls
         // the same way (the last frame's values).
+        // A guide held for less than its fade (a look cut short by the next) falls from the
+        // weight it had reached, not from 1.
         let (src, w, n) = if f >= len {
-            (len - 1, (len + fade - f) as i64, fade as i64 + 1)
+            (len - 1, (len + fade - f).min(len) as i64, fade as i64 + 1)
         } else if f < fade {
             (f, f as i64 + 1, fade as i64 + 1)
         } else {

@@ -58,11 +58,11 @@ fn a_rig_shares_a_turn_over_the_joints_it_turns_or_as_its_servos_say() {
     let rig = Rig::parse(json.as_bytes(), &m).unwrap();
     let s = Shares::for_rig(&rig, &m);
     let abdomen = joint(&m, "abdomen");
-    assert_eq!(shares(&s), vec![(chest, 0, 0), (neck, 0, 0), (head, 24_576, 32_768), (abdomen, 8_192, 0)]);
+    assert_eq!(shares(&s), vec![(head, 24_576, 32_768), (abdomen, 8_192, 0)]);
     // Refusals, by field.
     for (servos, what) in [
-        (vec![("pan", "head", "y", Some(0.5))], "attention (the shares of the y servos"),
-        (vec![("roll", "head", "z", Some(1.0))], "attention (0..1, on an x or y servo"),
+        (vec![("pan", "head", "y", Some(0.5))], "attention (each axis's shares sum to 1)"),
+        (vec![("roll", "head", "z", Some(1.0))], "attention (0..1, an x or y servo"),
         (vec![("pan", "head", "y", Some(1.5))], "attention (0..1"),
     ] {
         let json = rig_with(&servos);

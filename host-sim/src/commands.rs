@@ -27,10 +27,18 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+/// A TCP client's connection, shared by its lines' answers. Once a write fails (the client
+/// stopped reading and the write timed out) its answers are dropped and the connection is
+/// closed, so a client that never reads costs the stream one timeout, not one per line.
+pub struct Client {
+    stream: TcpStream,
+    dead: std::sync::atomic::AtomicBool,
+}
+
 /// Where an answer goes.
 pub enum Reply {
     Stdout,
-    Socket(TcpStream),
+    Socket(Arc<Client>),
     /// An OSC message's sender.
     Osc(UdpSocket, SocketAddr),
 }
@@ -44,8 +52,11 @@ impl Reply {
                 let _ = o.flush();
             }
             // A client that stopped reading loses its answers, not the stream.
-            Reply::Socket(s) => {
-                let _ = s.write_all(line.as_bytes());
+            Reply::Socket(c) => {
+                if !c.dead.load(Ordering::Relaxed) && (&c.stream).write_all(line.as_bytes()).is_err() {
+                    c.dead.store(true, Ordering::Relaxed);
+                    let _ = c.stream.shutdown(std::net::Shutdown::Both);
+                }
             }
             Reply::Osc(sock, to) => osc_reply(sock, *to, line),
         }
@@ -75,6 +86,8 @@ fn osc_send(sock: &UdpSocket, to: SocketAddr, ok: bool, text: &str) {
 
 /// The largest OSC packet read (a UDP datagram's limit).
 const MAX_OSC_PACKET: usize = 65_536;
+/// OSC senders remembered at once.
+const MAX_OSC_SENDERS: usize = 4096;
 /// OSC cues waiting for their time tags at once.
 const MAX_SCHEDULED: usize = 64;
 
@@ -124,10 +137,8 @@ pub fn is_live(spec: &str) -> bool {
 fn serve_client(conn: TcpStream, id: u64, inbox: &Inbox<LiveLine>) {
     let _ = conn.set_write_timeout(Some(Duration::from_millis(200)));
     let Ok(reader) = conn.try_clone() else { return };
-    read_lines(reader, |line| {
-        let Ok(w) = conn.try_clone() else { return false };
-        inbox.push(id, vec![LiveLine { line, reply: Reply::Socket(w) }])
-    });
+    let client = Arc::new(Client { stream: conn, dead: std::sync::atomic::AtomicBool::new(false) });
+    read_lines(reader, |line| inbox.push(id, vec![LiveLine { line, reply: Reply::Socket(client.clone()) }]));
     inbox.hang_up(id);
 }
 
@@ -157,7 +168,11 @@ pub fn open(spec: &str) -> Result<Commands> {
         std::thread::spawn(move || {
             let clients = Arc::new(AtomicUsize::new(0));
             for (id, conn) in (1u64..).zip(listener.incoming()) {
-                let Ok(mut conn) = conn else { continue };
+                let Ok(mut conn) = conn else {
+                    // Out of descriptors, say: do not spin.
+                    std::thread::sleep(Duration::from_millis(50));
+                    continue;
+                };
                 if clients.load(Ordering::Relaxed) >= MAX_CLIENTS {
                     let _ = conn.set_write_timeout(Some(Duration::from_millis(200)));
                     let _ = writeln!(conn, "{{\"error\":\"too many clients (at most {MAX_CLIENTS} at once)\"}}");
@@ -192,11 +207,19 @@ pub fn open(spec: &str) -> Result<Commands> {
 fn serve_osc(sock: &UdpSocket, inbox: &Arc<Inbox<LiveLine>>) {
     let scheduled = Arc::new(AtomicUsize::new(0));
     let mut senders: std::collections::HashMap<SocketAddr, u64> = std::collections::HashMap::new();
+    let mut next_id = 0u64;
     let mut buf = vec![0u8; MAX_OSC_PACKET];
     loop {
         let Ok((n, from)) = sock.recv_from(&mut buf) else { continue };
-        let next = senders.len() as u64;
-        let id = *senders.entry(from).or_insert(next);
+        // A sender's id, kept for the addresses seen lately (a tool sending each message from
+        // a fresh port would otherwise grow the map for ever).
+        if senders.len() >= MAX_OSC_SENDERS {
+            senders.clear();
+        }
+        let id = *senders.entry(from).or_insert_with(|| {
+            next_id += 1;
+            next_id
+        });
         // The lines in order, grouped by time tag; what cannot be read is answered at once.
         let mut groups: Vec<(u64, Vec<LiveLine>)> = Vec::new();
         let parsed = tedi_core::osc::parse_packet(&buf[..n], &mut |m| match tedi_core::osc::to_json(&m) {
@@ -245,7 +268,10 @@ fn offer(
     sock: &UdpSocket,
     from: SocketAddr,
 ) -> Result<(), Refused> {
-    match inbox.try_push(id, lines) {
+    let r = inbox.try_push(id, lines);
+    // Its queue goes once drained; the sender's next message makes a new one.
+    inbox.hang_up(id);
+    match r {
         Ok(()) => Ok(()),
         Err((Refused::Busy, _)) => {
             let text = format!("busy: {MAX_WAITING} of this sender's commands wait to be issued; not taken");
