@@ -113,6 +113,13 @@ fn run_link(py: &str, kind: &str, universe: u16, seconds: usize) -> (Vec<serde_j
     let mut port = String::new();
     out.read_line(&mut port).unwrap();
     let port: u16 = port.trim().parse().unwrap();
+    // Its lines read as they come: a receiver blocked on a full pipe would stop reading its
+    // socket, and the kernel would drop what the socket cannot hold.
+    let lines = std::thread::spawn(move || {
+        let mut text = String::new();
+        out.read_to_string(&mut text).unwrap();
+        text
+    });
     let dir = std::env::temp_dir().join(format!("tedi-sim-dmx-{kind}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let (rig, _) = dmx_rig();
@@ -133,8 +140,7 @@ fn run_link(py: &str, kind: &str, universe: u16, seconds: usize) -> (Vec<serde_j
     assert_eq!(report.servo.as_ref().unwrap().link_errors, 0);
     // The run is over: the receiver drains what is on its way and ends.
     drop(child.stdin.take());
-    let mut text = String::new();
-    out.read_to_string(&mut text).unwrap();
+    let text = lines.join().unwrap();
     child.wait().unwrap();
     let packets = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     let csv = std::fs::read_to_string(dir.join("pulses.csv")).unwrap();

@@ -44,6 +44,12 @@ fn python_osc_receives_every_frame_and_tick_as_the_files_have_them() {
     let mut port = String::new();
     out.read_line(&mut port).unwrap();
     let port: u16 = port.trim().parse().unwrap();
+    // Its lines read as they come, so it never blocks on a full pipe while datagrams arrive.
+    let lines = std::thread::spawn(move || {
+        let mut text = String::new();
+        out.read_to_string(&mut text).unwrap();
+        text
+    });
     let dir = std::env::temp_dir().join(format!("tedi-sim-osc-out-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let opts = StreamOptions {
@@ -61,8 +67,7 @@ fn python_osc_receives_every_frame_and_tick_as_the_files_have_them() {
         ..Default::default()
     };
     run(&opts, &AtomicBool::new(false)).unwrap();
-    let mut text = String::new();
-    out.read_to_string(&mut text).unwrap();
+    let text = lines.join().unwrap();
     child.wait().unwrap();
     let msgs: Vec<(u64, String, Vec<serde_json::Value>)> = text
         .lines()
