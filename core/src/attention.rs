@@ -196,6 +196,7 @@ impl Shares {
 
 /// `sqrt(a^2 + b^2)` of two values within +-2^30 (Q16 degrees or metres: far beyond any turn
 /// or point).
+#[inline(never)]
 fn hypot(a: i64, b: i64) -> i64 {
     let (a, b) = (a.clamp(-(1 << 30), 1 << 30), b.clamp(-(1 << 30), 1 << 30));
     isqrt_u64((a * a + b * b) as u64) as i64
@@ -203,6 +204,7 @@ fn hypot(a: i64, b: i64) -> i64 {
 
 /// `e^(-u)` for `u` in Q24 (`u >= 0`), Q24: `2^-(u log2 e)`, the fraction's power by a Taylor
 /// series of `e^-y` to `y^7` (`y < ln 2`: error below 2e-6).
+#[inline(never)]
 pub fn exp_neg_q24(u: i64) -> i64 {
     if u <= 0 {
         return 1 << 24;
@@ -222,6 +224,7 @@ pub fn exp_neg_q24(u: i64) -> i64 {
 
 /// `(1 + ωτ) e^-ωτ` in Q15 (`ω` Q16 per second, `τ` microseconds): a critically damped
 /// curve's remaining share of a step from rest.
+#[inline(never)]
 fn from_rest_q15(omega: i64, tau: i64) -> i64 {
     let u = omega * tau * 256 / 1_000_000;
     round_shift((((1 << 24) + u) * exp_neg_q24(u)) >> 24, 9)
@@ -232,6 +235,7 @@ pub fn duration_us(amplitude: i64) -> i64 {
     DURATION_BASE_US + round_shift(amplitude.abs() * DURATION_PER_DEGREE_US, 16)
 }
 
+#[inline(never)]
 fn omega_for(amplitude: i64) -> i64 {
     OMEGA_TIMES_D_Q16 * 1_000_000 / duration_us(amplitude).max(1)
 }
@@ -249,6 +253,7 @@ struct Segment {
 
 impl Segment {
     /// Position and velocity at `t` (microseconds).
+    #[inline(never)]
     fn at(&self, t: i64) -> ([i64; 2], [i64; 2]) {
         // Ten seconds on, every turn has settled (ω >= 1.4 rad/s): the products stay in i64.
         let tau = (t - self.t0).clamp(0, 10_000_000);
