@@ -8,8 +8,6 @@
 //! Needs a Python with both packages (`TEDI_DMX_PYTHON`, default `python3`); without one the
 //! test prints `SKIPPED` and passes, unless `TEDI_REQUIRE_DMX=1` (set by `.ci/run`) makes it fail.
 
-use std::io::{BufRead, BufReader, Read};
-use std::process::{Command, Stdio};
 use std::sync::atomic::AtomicBool;
 use tedi_sim::stream::{run, StreamOptions};
 
@@ -103,23 +101,8 @@ fn slots_of(row: &[&str], servos: &[(u16, bool, f64, f64)], len: usize) -> Vec<u
 }
 
 fn run_link(py: &str, kind: &str, universe: u16, seconds: usize) -> (Vec<serde_json::Value>, Vec<Vec<String>>) {
-    let mut child = Command::new(py)
-        .args(["-c", RECEIVER, kind, &universe.to_string()])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut out = BufReader::new(child.stdout.take().unwrap());
-    let mut port = String::new();
-    out.read_line(&mut port).unwrap();
-    let port: u16 = port.trim().parse().unwrap();
-    // Its lines read as they come: a receiver blocked on a full pipe would stop reading its
-    // socket, and the kernel would drop what the socket cannot hold.
-    let lines = std::thread::spawn(move || {
-        let mut text = String::new();
-        out.read_to_string(&mut text).unwrap();
-        text
-    });
+    let universe = universe.to_string();
+    let (mut child, port, lines) = common::spawn_receiver(py, &["-c", RECEIVER, kind, &universe]);
     let dir = std::env::temp_dir().join(format!("tedi-sim-dmx-{kind}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let (rig, _) = dmx_rig();

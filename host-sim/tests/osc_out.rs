@@ -5,8 +5,6 @@
 //! Needs a Python with `python-osc` (`TEDI_OSC_PYTHON`, default `python3`); without one the test
 //! prints `SKIPPED` and passes, unless `TEDI_REQUIRE_OSC=1` (set by `.ci/run`) makes it fail.
 
-use std::io::{BufRead, BufReader, Read};
-use std::process::{Command, Stdio};
 use std::sync::atomic::AtomicBool;
 use tedi_sim::stream::{run, StreamOptions};
 
@@ -39,17 +37,7 @@ while True:
 #[test]
 fn python_osc_receives_every_frame_and_tick_as_the_files_have_them() {
     let Some(py) = python() else { return };
-    let mut child = Command::new(&py).args(["-c", LISTENER]).stdout(Stdio::piped()).spawn().unwrap();
-    let mut out = BufReader::new(child.stdout.take().unwrap());
-    let mut port = String::new();
-    out.read_line(&mut port).unwrap();
-    let port: u16 = port.trim().parse().unwrap();
-    // Its lines read as they come, so it never blocks on a full pipe while datagrams arrive.
-    let lines = std::thread::spawn(move || {
-        let mut text = String::new();
-        out.read_to_string(&mut text).unwrap();
-        text
-    });
+    let (mut child, port, lines) = common::spawn_receiver(&py, &["-c", LISTENER]);
     let dir = std::env::temp_dir().join(format!("tedi-sim-osc-out-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let opts = StreamOptions {

@@ -43,3 +43,27 @@ pub fn python_with(env: &str, require: &str, modules: &str, test: &str) -> Optio
     println!("SKIPPED {test}: {py} cannot import {modules}");
     None
 }
+
+/// A receiver script run by `py` with `args` (stdin piped: closing it tells the script the run
+/// is over): the port it prints on its first line, and its other lines, read as they come (a
+/// receiver blocked on a full pipe would stop reading its socket, and the kernel would drop
+/// what the socket cannot hold), as the thread's result.
+pub fn spawn_receiver(py: &str, args: &[&str]) -> (std::process::Child, u16, std::thread::JoinHandle<String>) {
+    use std::io::{BufRead, Read};
+    let mut child = std::process::Command::new(py)
+        .args(args)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut port = String::new();
+    out.read_line(&mut port).unwrap();
+    let port: u16 = port.trim().parse().unwrap_or_else(|_| panic!("the receiver printed {port:?}"));
+    let lines = std::thread::spawn(move || {
+        let mut text = String::new();
+        out.read_to_string(&mut text).unwrap();
+        text
+    });
+    (child, port, lines)
+}
