@@ -341,6 +341,11 @@ impl Attention {
     /// The hold on the joints at `t`, Q15.
     pub fn hold_at(&mut self, t: i64) -> i64 {
         let _ = self.state_at(t);
+        self.hold(t)
+    }
+
+    /// [`Attention::hold_at`] once the turn waiting for `t` is started.
+    fn hold(&mut self, t: i64) -> i64 {
         if !self.active {
             return 0;
         }
@@ -453,8 +458,8 @@ impl Attention {
     /// it changed the frame.
     #[inline(never)]
     pub fn apply(&mut self, model: &Model, t: i64, row: &mut [i16], limits: &JointLimits) -> bool {
-        let b = self.hold_at(t);
-        let ([x_yaw, x_pitch], _) = self.seg.at(t);
+        let ([x_yaw, x_pitch], _) = self.state_at(t);
+        let b = self.hold(t);
         let fade = from_rest_q15(self.seg.omega, (t - self.seg.t0).clamp(0, 10_000_000));
         let rot = FeatureLayout::new(model.dims.joints, model.dims.contacts).rotations();
         let mut sat = 0;

@@ -120,9 +120,7 @@ impl Default for Live {
 /// Degrees (f32 from the JSON) to a binary angle; exact conversions only, so every target
 /// gets the same bits.
 fn binary_deg(d: f32) -> u32 {
-    let q16 = crate::rig::q16(d);
-    // q16 * 2^32 / (360 * 2^16) = q16 * 2^16 / 360.
-    ((q16 << 16) / 360) as u32
+    binary_of_q16_deg(crate::rig::q16(d))
 }
 
 /// The buffer value of channel `ch` whose raw value is nearest 0 (a root channel of a figure
