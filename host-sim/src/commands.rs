@@ -39,8 +39,8 @@ pub struct Client {
 pub enum Reply {
     Stdout,
     Socket(Arc<Client>),
-    /// An OSC message's sender.
-    Osc(UdpSocket, SocketAddr),
+    /// An OSC message's sender, answered on the socket it came in on (one for all messages).
+    Osc(Arc<UdpSocket>, SocketAddr),
 }
 
 impl Reply {
@@ -192,7 +192,7 @@ pub fn open(spec: &str) -> Result<Commands> {
         let sock = UdpSocket::bind(addr).with_context(|| format!("--osc-in udp:{addr}: listening"))?;
         let inbox = Arc::new(Inbox::default());
         let i = inbox.clone();
-        std::thread::spawn(move || serve_osc(&sock, &i));
+        std::thread::spawn(move || serve_osc(&Arc::new(sock), &i));
         return Ok(Commands { script: Vec::new(), live: Some(inbox) });
     }
     let text = tedi_motion::read_text_capped(std::path::Path::new(spec), crate::stream::MAX_SCRIPT_BYTES)
@@ -204,7 +204,7 @@ pub fn open(spec: &str) -> Result<Commands> {
 /// sender; a packet's messages in order, those of a bundle whose time tag lies ahead together
 /// at that time (at most [`MAX_SCHEDULED`] bundles waiting). A sender with [`MAX_WAITING`]
 /// lines waiting is answered "busy". Ends when the stream is gone.
-fn serve_osc(sock: &UdpSocket, inbox: &Arc<Inbox<LiveLine>>) {
+fn serve_osc(sock: &Arc<UdpSocket>, inbox: &Arc<Inbox<LiveLine>>) {
     let scheduled = Arc::new(AtomicUsize::new(0));
     let mut senders: std::collections::HashMap<SocketAddr, u64> = std::collections::HashMap::new();
     let mut next_id = 0u64;
@@ -224,8 +224,7 @@ fn serve_osc(sock: &UdpSocket, inbox: &Arc<Inbox<LiveLine>>) {
         let mut groups: Vec<(u64, Vec<LiveLine>)> = Vec::new();
         let parsed = tedi_core::osc::parse_packet(&buf[..n], &mut |m| match tedi_core::osc::to_json(&m) {
             Ok(json) => {
-                let Ok(reply_sock) = sock.try_clone() else { return };
-                let line = LiveLine { line: Ok(json.to_string()), reply: Reply::Osc(reply_sock, from) };
+                let line = LiveLine { line: Ok(json.to_string()), reply: Reply::Osc(sock.clone(), from) };
                 match groups.last_mut() {
                     Some((tag, lines)) if *tag == m.time_tag => lines.push(line),
                     _ => groups.push((m.time_tag, vec![line])),
@@ -244,8 +243,7 @@ fn serve_osc(sock: &UdpSocket, inbox: &Arc<Inbox<LiveLine>>) {
                     }
                 }
                 Some(wait) if scheduled.load(Ordering::Relaxed) < MAX_SCHEDULED => {
-                    let (inbox, scheduled) = (inbox.clone(), scheduled.clone());
-                    let Ok(sock) = sock.try_clone() else { continue };
+                    let (inbox, scheduled, sock) = (inbox.clone(), scheduled.clone(), sock.clone());
                     scheduled.fetch_add(1, Ordering::Relaxed);
                     std::thread::spawn(move || {
                         std::thread::sleep(wait);
